@@ -1,0 +1,71 @@
+"""Benchmark the playground: movements per second on CPU.
+
+    python experiments/bench_env.py [--agents 1 100 1000 10000] [--repeats 5] [--dtype float32]
+
+For each batch size A it times full rollouts (DMP, arm, stick, toy, sensory vector) of random commands and prints
+movements per second, then the time of a single rollout at A = 1. The last line is a JSON object with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+import torch
+
+from torchtool.config import EnvConfig
+from torchtool.env import reset_context, rollout
+from torchtool.rng import Purpose, RandomStreams, derive_seeds
+
+
+def _time_rollouts(num_agents: int, repeats: int, dtype: torch.dtype, config: EnvConfig) -> float:
+    """Best seconds per rollout of ``num_agents`` movements over ``repeats`` timed runs (after a warm-up)."""
+    streams = RandomStreams(derive_seeds(0, num_agents))
+    motor = (2 * streams.uniform(0, Purpose.BOOTSTRAP_MOTOR, 9) - 1).to(dtype)
+    context = reset_context(streams, 0, config, dtype)
+    rollout(motor, context, config)
+    inner = max(1, 20000 // num_agents)  # enough rollouts per timing that small batches are measurable
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(inner):
+            rollout(motor, context, config)
+        best = min(best, (time.perf_counter() - start) / inner)
+    return best
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--agents",
+        type=int,
+        nargs="+",
+        default=[1, 100, 1000, 10000],
+        help="batch sizes to time (default: 1 100 1000 10000)",
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=5, help="timed runs per batch size; the best is kept (default: 5)"
+    )
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
+    args = parser.parse_args(argv)
+    if min(args.agents) < 1 or args.repeats < 1:
+        parser.error("--agents and --repeats must be positive")
+    dtype = getattr(torch, args.dtype)
+    config = EnvConfig()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}")
+    figures = {}
+    for num_agents in args.agents:
+        seconds = _time_rollouts(num_agents, args.repeats, dtype, config)
+        figures[str(num_agents)] = num_agents / seconds
+        print(f"A = {num_agents:>6}: {num_agents / seconds:>12,.0f} movements/s  ({seconds * 1e3:8.3f} ms per rollout)")
+    single = _time_rollouts(1, args.repeats, dtype, config)
+    print(f"one rollout at A = 1: {single * 1e3:.3f} ms")
+    print(json.dumps({"dtype": args.dtype, "movements_per_second": figures, "single_rollout_ms": single * 1e3}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,31 @@
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def shared_dir() -> Path:
+    """The shared reference folder: $TORCHTOOL_SHARED, else ../shared next to the checkout."""
+    return Path(os.environ.get("TORCHTOOL_SHARED", ROOT.parent / "shared"))
+
+
+@pytest.fixture(scope="session")
+def golden_subset() -> dict[str, np.ndarray]:
+    return dict(np.load(DATA / "golden_subset.npz", allow_pickle=False))
+
+
+@pytest.fixture(scope="session")
+def golden_full() -> dict[str, np.ndarray]:
+    path = shared_dir() / "reference" / "golden" / "golden_env.npz"
+    if not path.exists():
+        pytest.skip(f"full golden set not present at {path}")
+    return dict(np.load(path, allow_pickle=False))

@@ -1,0 +1,137 @@
+"""Per-agent, counter-based random streams.
+
+Every random number an agent uses is a pure function of ``(agent seed, counter, purpose, index)``: a SplitMix64-style
+hash evaluated with int64 torch ops. Nothing is stateful and nothing is shared between agents, so agent k's draws
+are identical whether it runs alone, in a batch of 500, or in a shard on another machine (the architecture's
+"Randomness" rule). The ``counter`` is usually the agent's iteration number and ``purpose`` says what the draw is
+for, so that two uses in one iteration never share numbers.
+
+Uniform draws are float64 in [0, 1) with 53 random bits; callers cast the values they turn into positions to their
+compute dtype, and make their probability comparisons in float64.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import torch
+
+_MASK64 = (1 << 64) - 1
+
+
+def _signed(value: int) -> int:
+    """An unsigned 64-bit constant as the int64 with the same bits."""
+    value &= _MASK64
+    return value - (1 << 64) if value >= 1 << 63 else value
+
+
+_GOLDEN = _signed(0x9E3779B97F4A7C15)
+_MIX1 = _signed(0xBF58476D1CE4E5B9)
+_MIX2 = _signed(0x94D049BB133111EB)
+_PURPOSE_SALT = _signed(0xD6E8FEB86659FD93)
+_INDEX_SALT = _signed(0xA0761D6478BD642F)
+
+
+def _shift_right(x: torch.Tensor, bits: int) -> torch.Tensor:
+    """Logical right shift of int64 values (torch's ``>>`` is arithmetic)."""
+    return (x >> bits) & ((1 << (64 - bits)) - 1)
+
+
+def _mix(x: torch.Tensor) -> torch.Tensor:
+    """SplitMix64 finaliser: a bijective avalanche on 64 bits (int64 arithmetic wraps)."""
+    x = x + _GOLDEN
+    x = (x ^ _shift_right(x, 30)) * _MIX1
+    x = (x ^ _shift_right(x, 27)) * _MIX2
+    return x ^ _shift_right(x, 31)
+
+
+class Purpose(enum.IntEnum):
+    """What a draw is for; each purpose gets its own numbers at a given counter."""
+
+    RESET = 1
+    """Block position at a reset (spec §1.9)."""
+    BOOTSTRAP_MOTOR = 2
+    """Random motor command of the bootstrap (spec §2.11)."""
+    SPACE_CHOICE = 3
+    """Choice of the goal space (spec §2.6)."""
+    GOAL = 4
+    """Random goal in S_Hand or S_Stick (spec §2.7)."""
+    STRATEGY_CHOICE = 5
+    """Choice between the hand and the tool strategy (spec §2.8)."""
+    RANDOM_MOTOR = 6
+    """A random motor vector returned by an inverse model that cannot infer (spec §2.3, §2.4)."""
+    EXPLORATION_NOISE = 7
+    """Gaussian exploration noise of model 1 (spec §2.9)."""
+    TIE_BREAK = 8
+    """Choice among exactly tied nearest neighbours (spec §2.2)."""
+    HANDLE_NOISE = 9
+    """Noise on a held stick's angle (spec §1.4)."""
+    FORWARD_MODEL = 10
+    """Reservoir sampling and initialisation of the optional forward models."""
+
+
+def derive_seeds(root_seed: int, num: int, *, salt: int = 0) -> torch.Tensor:
+    """Per-agent seeds ``(num,)`` int64 derived from one root seed; agent i's seed depends only on (root, salt, i)."""
+    if num < 0:
+        raise ValueError(f"num: expected a non-negative count, got {num}")
+    index = torch.arange(num, dtype=torch.int64)
+    root = torch.tensor(_signed(root_seed), dtype=torch.int64)
+    return _mix(_mix(root + _signed(salt * _PURPOSE_SALT)) ^ index)
+
+
+@dataclass(frozen=True)
+class RandomStreams:
+    """The random streams of A agents, one per agent.
+
+    Attributes:
+        seeds: (A,) int64, one seed per agent.
+    """
+
+    seeds: torch.Tensor
+
+    def __post_init__(self) -> None:
+        if self.seeds.dim() != 1 or self.seeds.dtype != torch.int64:
+            raise ValueError(
+                f"seeds: expected a 1-D int64 tensor of per-agent seeds, got shape {tuple(self.seeds.shape)} "
+                f"and dtype {self.seeds.dtype}"
+            )
+
+    @staticmethod
+    def from_seeds(seeds: torch.Tensor | list[int]) -> RandomStreams:
+        """Streams for explicit per-agent seeds."""
+        if not isinstance(seeds, torch.Tensor):
+            seeds = torch.tensor([_signed(int(s)) for s in seeds], dtype=torch.int64)
+        return RandomStreams(seeds.to(torch.int64))
+
+    @property
+    def num_agents(self) -> int:
+        """Number of agents A."""
+        return int(self.seeds.shape[0])
+
+    def select(self, index: torch.Tensor | slice) -> RandomStreams:
+        """The streams of a subset of the agents (same numbers as in the full batch)."""
+        return RandomStreams(self.seeds[index])
+
+    def bits(self, counter: int | torch.Tensor, purpose: Purpose, num: int) -> torch.Tensor:
+        """Raw 64-bit draws ``(A, num)`` int64 for ``(seed, counter, purpose, 0..num-1)``.
+
+        ``counter`` is an int or an (A,) int64 tensor (agents at different counters).
+        """
+        counter_t = torch.as_tensor(counter, dtype=torch.int64, device=self.seeds.device)
+        if counter_t.dim() == 0:
+            counter_t = counter_t.expand(self.seeds.shape[0])
+        key = _mix(_mix(self.seeds ^ _mix(counter_t)) + _signed(int(purpose) * _PURPOSE_SALT))  # (A,)
+        index = torch.arange(num, dtype=torch.int64, device=self.seeds.device) * _INDEX_SALT
+        return _mix(key[:, None] ^ index[None, :])  # (A, num)
+
+    def uniform(self, counter: int | torch.Tensor, purpose: Purpose, num: int) -> torch.Tensor:
+        """Uniform draws in [0, 1): (A, num) float64 with 53 random bits each."""
+        return _shift_right(self.bits(counter, purpose, num), 11).to(torch.float64) * (2.0**-53)
+
+    def normal(self, counter: int | torch.Tensor, purpose: Purpose, num: int) -> torch.Tensor:
+        """Standard normal draws (A, num) float64 (Box–Muller on pairs of uniforms)."""
+        u = self.uniform(counter, purpose, 2 * num)
+        radius = torch.sqrt(-2.0 * torch.log1p(-u[:, :num]))  # 1 - u in (0, 1]: finite
+        return radius * torch.cos((2.0 * math.pi) * u[:, num:])
