@@ -9,23 +9,23 @@ from torchtool.rng import Purpose, RandomStreams, derive_seeds
 
 def test_uniform_range_and_moments():
     streams = RandomStreams(derive_seeds(0, 2000))
-    u = streams.uniform(5, Purpose.GOAL, 50)
+    u = streams.uniform(5, Purpose.STEP_UNIFORM, 50)
     assert u.shape == (2000, 50) and u.dtype == torch.float64
     assert float(u.min()) >= 0.0 and float(u.max()) < 1.0
     assert abs(float(u.mean()) - 0.5) < 0.005 and abs(float(u.var()) - 1 / 12) < 0.002
 
 
 def test_normal_moments():
-    z = RandomStreams(derive_seeds(1, 2000)).normal(0, Purpose.EXPLORATION_NOISE, 50)
+    z = RandomStreams(derive_seeds(1, 2000)).normal(0, Purpose.STEP_NORMAL, 50)
     assert abs(float(z.mean())) < 0.01 and abs(float(z.std()) - 1.0) < 0.01
     assert bool(torch.isfinite(z).all())
 
 
 def test_draws_depend_only_on_the_agent_seed():
     seeds = derive_seeds(42, 64)
-    batch = RandomStreams(seeds).uniform(torch.arange(64) % 7, Purpose.GOAL, 6)
+    batch = RandomStreams(seeds).uniform(torch.arange(64) % 7, Purpose.STEP_UNIFORM, 6)
     for k in [0, 13, 63]:
-        alone = RandomStreams(seeds[k : k + 1]).uniform(k % 7, Purpose.GOAL, 6)
+        alone = RandomStreams(seeds[k : k + 1]).uniform(k % 7, Purpose.STEP_UNIFORM, 6)
         assert torch.equal(alone[0], batch[k])
     # A seed is a function of (root, index), not of how many seeds were derived.
     assert torch.equal(derive_seeds(42, 10), seeds[:10])
@@ -33,17 +33,17 @@ def test_draws_depend_only_on_the_agent_seed():
 
 def test_purposes_counters_and_seeds_give_different_numbers():
     streams = RandomStreams(derive_seeds(3, 4))
-    base = streams.uniform(1, Purpose.GOAL, 8)
-    assert not torch.equal(base, streams.uniform(2, Purpose.GOAL, 8))
-    assert not torch.equal(base, streams.uniform(1, Purpose.SPACE_CHOICE, 8))
-    assert not torch.equal(base, RandomStreams(derive_seeds(4, 4)).uniform(1, Purpose.GOAL, 8))
+    base = streams.uniform(1, Purpose.STEP_UNIFORM, 8)
+    assert not torch.equal(base, streams.uniform(2, Purpose.STEP_UNIFORM, 8))
+    assert not torch.equal(base, streams.uniform(1, Purpose.RESET, 8))
+    assert not torch.equal(base, RandomStreams(derive_seeds(4, 4)).uniform(1, Purpose.STEP_UNIFORM, 8))
     assert len(set(base.flatten().tolist())) == base.numel()
     # The first k draws of a purpose do not depend on how many are requested.
-    assert torch.equal(streams.uniform(1, Purpose.GOAL, 3), base[:, :3])
+    assert torch.equal(streams.uniform(1, Purpose.STEP_UNIFORM, 3), base[:, :3])
 
 
 def test_neighbouring_agents_are_uncorrelated():
-    u = RandomStreams(derive_seeds(0, 5000)).uniform(0, Purpose.GOAL, 2)
+    u = RandomStreams(derive_seeds(0, 5000)).uniform(0, Purpose.STEP_UNIFORM, 2)
     corr = torch.corrcoef(torch.stack([u[:-1, 0], u[1:, 0]]))[0, 1]
     assert abs(float(corr)) < 0.05
 
@@ -51,5 +51,5 @@ def test_neighbouring_agents_are_uncorrelated():
 def test_explicit_seeds():
     a = RandomStreams.from_seeds([1, 2, 2**63 + 5])
     assert a.seeds.dtype == torch.int64 and a.num_agents == 3
-    u = a.uniform(0, Purpose.GOAL, 1)
+    u = a.uniform(0, Purpose.STEP_UNIFORM, 1)
     assert float(u[1, 0]) != float(u[0, 0])

@@ -13,6 +13,7 @@ The default profile is ``paper``. Any single field can be flipped with :func:`da
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
@@ -197,3 +198,339 @@ class EnvConfig:
         if parse_profile(profile) is Profile.ICDL2016:
             return EnvConfig(sensory=SensoryConfig(sample_rows=(15, 32, 49)))
         return EnvConfig()
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The learner (spec §2) and the protocol (spec §3)
+
+
+class Condition(enum.Enum):
+    """The experimental conditions: how the agent chooses between the hand and the tool strategy (spec §2.8, §3.1)."""
+
+    GC = "GC"
+    """Greedy on competence (H-AMB-GC): argmax of competence_for_context, epsilon-greedy."""
+    MC = "MC"
+    """Matching law on competence (H-AMB-MC): proportional rule on competence_for_context."""
+    GI = "GI"
+    """Greedy on interest (H-AMB-GI): argmax of interest_pt, epsilon-greedy."""
+    MI = "MI"
+    """Matching law on interest (H-AMB-MI): proportional rule on interest_pt."""
+    RANDOM = "RANDOM"
+    """Uniform random choice (H-AMB-RDM, not in the paper; spec §5 row 27)."""
+
+
+def parse_condition(condition: Condition | str) -> Condition:
+    """Return the :class:`Condition` named by ``condition`` (its value, case-insensitive).
+
+    Raises:
+        ValueError: if the name is not a condition.
+    """
+    if isinstance(condition, Condition):
+        return condition
+    for member in Condition:
+        if isinstance(condition, str) and condition.upper() == member.value:
+            return member
+    allowed = ", ".join(c.value for c in Condition)
+    raise ValueError(f"condition: unknown condition {condition!r}; allowed: {allowed}")
+
+
+class Model(enum.IntEnum):
+    """The four sensorimotor models (spec §2.1); the value is the per-agent code used in records."""
+
+    MOTOR_TO_HAND = 0
+    """Model 1: motor command -> S_Hand (controller for S_Hand goals)."""
+    HAND_TO_STICK = 1
+    """Model 2: S_Hand -> S_Stick (controller for S_Stick goals)."""
+    HAND_TO_TOY = 2
+    """Model 3, the hand strategy: S_Hand -> S_Block."""
+    STICK_TO_TOY = 3
+    """Model 4, the tool strategy: S_Stick -> S_Block."""
+
+
+class Strategy(enum.IntEnum):
+    """The two strategies for the toy, in the original's child order [model 3, model 4] (spec §2.1)."""
+
+    HAND = 0
+    TOOL = 1
+
+
+class TieRule(enum.Enum):
+    """How a nearest-neighbour query chooses among exactly tied points (spec §2.2, trap 19).
+
+    The original returns a KD-tree-dependent choice. Ties are common: identical stick-at-rest outcomes in model 2,
+    repeated contexts, all phase-2 attempts at one context beyond the caps of 100 and 10.
+    """
+
+    RANDOM = "random"
+    """Each tied point is equally likely, drawn from the agent's own stream. When only some of the tied points fit
+    under a cap, a random cyclic window of them (in index order) is taken."""
+    LOWEST_INDEX = "lowest_index"
+    """The oldest tied points first."""
+
+
+class NoisePlacement(enum.Enum):
+    """Where exploration noise enters the inference chain of the toy space (spec §2.9, §5 row 11)."""
+
+    MOTOR_IF_KNOWN = "motor_if_known"
+    """The original: no noise at the contextual level; model 1 adds noise to the motor command, except when the
+    contextual model saw a new context (then the whole chain exploits)."""
+    CONTEXTUAL_OUTPUT = "contextual_output"
+    """The paper: noise is added to the contextual model's output (the 6-D hand or stick trajectory, clipped to its
+    box), and the models below it exploit."""
+
+
+class Normalisation(enum.Enum):
+    """The normalisers of distances in the toy space (spec §2.1, §5 row 13)."""
+
+    CODE = "code"
+    """The original: models 3 and 4 divide competences and context penalties by the diagonal of their whole 11-D
+    motor+sensory box (3*sqrt(11)); interest_pt's 1/d uses the raw distance; the interest models use 3*sqrt(6)
+    (S_Hand, S_Stick) and 3*sqrt(5) (S_Block)."""
+    EQ2 = "eq2"
+    """The paper's Eq. 2: every distance in a space is divided by that space's maximal distance: 3*sqrt(6) for
+    S_Hand and S_Stick, 3*sqrt(5) for S_Block (competences, context penalties and interest_pt's distance alike)."""
+
+
+class ContextualProgress(enum.Enum):
+    """The learning progress of models 3 and 4 (spec §2.5, §5 row 18)."""
+
+    ABSOLUTE_MIN_OLD = "absolute_min_old"
+    """The original (explauto 11307b7): p = |c - c_old| per update, c_old the minimum competence among the (at most
+    10) stored goals identical to the nearest previous goal."""
+    SIGNED_EQ3 = "signed_eq3"
+    """The paper: Eq. 3 as for models 1 and 2, p = c - c_j with j the nearest previous goal; the interest is the
+    absolute value of the running mean (Eq. 4-5)."""
+
+
+class KnownContextChoice(enum.Enum):
+    """Which stored trajectory the contextual inverse replays for a known context (spec §2.4, §5 row 12)."""
+
+    PENALISED_NEAREST = "penalised_nearest"
+    """The original: among the (at most ``known_context_cap``) nearest samples within the known-context radius, the
+    argmax of competence - context distance / normaliser; ties go to the nearest."""
+    SMALLEST_COST = "smallest_cost"
+    """The paper: the smallest cost (highest competence) among all samples within the known-context radius; ties go
+    to the nearest."""
+
+
+class Routing(enum.Enum):
+    """Which contextual model a movement's outcome is stored in (spec §2.10, §5 row 20)."""
+
+    TOOL_PATH = "tool_path"
+    """The original's heuristic on the sensory vector (spec §1.7 step 5): model 4 if the magnet's y changed between the
+    first and last samples or the magnet ends on the block, else model 3."""
+    STICK_GRASPED = "stick_grasped"
+    """The paper: model 4 if the agent grasped the tool during the movement, else model 3."""
+
+
+class Phase2Start(enum.Enum):
+    """The agent that phase 2 starts from, at each experience level N (spec §3.3, §5 rows 22-23, trap 17)."""
+
+    REPLAY_LOG = "replay_log"
+    """The original: a fresh agent whose sensorimotor models get the first N logged phase-1 movements (no bootstrap
+    movements) and whose interest models are new and empty."""
+    CONTINUE = "continue"
+    """The paper: the phase-1 agent itself after N phase-1 iterations, models and interests intact."""
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """The learning agent: models, interest, choices and the inference chain (spec §2)."""
+
+    space_epsilon: float = 0.05
+    """Probability of a uniform choice of goal space in Active Space Babbling. The original uses 0.2; the paper says
+    5 % (spec §2.6, §5 row 1)."""
+    strategy_epsilon: float = 0.05
+    """Probability of a uniform choice between the hand and the tool strategy (spec §2.8)."""
+    exploration_noise: float = 0.01
+    """Std of the Gaussian exploration noise. The original uses 0.01 times the motor range, 0.02 per normalised
+    motor dim; the paper says sigma = 0.01 (spec §2.1, §5 row 10)."""
+    noise_placement: NoisePlacement = NoisePlacement.CONTEXTUAL_OUTPUT
+    """Where the noise enters for the toy space (spec §2.9, §5 row 11)."""
+    normalisation: Normalisation = Normalisation.EQ2
+    """Distance normalisers (spec §2.1, §5 row 13)."""
+    contextual_progress: ContextualProgress = ContextualProgress.SIGNED_EQ3
+    """Learning progress of models 3 and 4 (spec §2.5, §5 row 18)."""
+    known_context_choice: KnownContextChoice = KnownContextChoice.SMALLEST_COST
+    """The contextual inverse's rule for a known context (spec §2.4, §5 row 12)."""
+    routing: Routing = Routing.STICK_GRASPED
+    """Routing of outcomes to models 3 and 4, and the interest gating label (spec §2.10, §5 row 20)."""
+    tie_rule: TieRule = TieRule.RANDOM
+    """Choice among exactly tied nearest neighbours (spec §2.2)."""
+    known_context_radius: float = 0.05
+    """A context is known when a stored context lies within this distance (inclusive) (spec §2.4)."""
+    known_context_cap: int | None = 100
+    """At most this many nearest samples within the radius are scored for a known context (spec §2.4)."""
+    interest_radius: float = 0.001
+    """interest_pt uses the stored samples strictly within this distance of the context (spec §2.4, §5 row 17)."""
+    interest_min_samples: int = 2
+    """interest_pt's derivative branch needs at least this many samples at the context (spec §2.4, §5 row 17)."""
+    interest_cap: int | None = None
+    """interest_pt uses at most this many of those samples (the nearest). The original caps at 100 (kd-tree k);
+    the paper's Eq. 6 uses all previous attempts at the context, None (spec §2.4, §2.2, §5 row 17)."""
+    interest_new_value_at_zero: float = 100.0
+    """interest_pt's value when the nearest good context is at distance exactly 0 and the context is new (spec §2.4)."""
+    interest_empty_value: float = 1.0
+    """interest_pt of a model with no sample, or with no good context and a new context (spec §2.4)."""
+    competence_no_grasp: float = -1.0
+    """competence_for_context when the model has samples but no good context (spec §2.4, §5 row 15)."""
+    im_window: int = 1000
+    """n of the running mean of progress, Eq. 4: P <- P + (p - P) / n (spec §2.5, the IM's ``win_size``)."""
+    im_identical_goal_radius: float = 0.001
+    """Models 3 and 4, ABSOLUTE_MIN_OLD progress: past goals within this distance of the nearest one are identical
+    (spec §2.5)."""
+    im_identical_goal_cap: int = 10
+    """... and at most this many nearest are considered (spec §2.5, the contextual IM's k = 10)."""
+    moved_tolerance: float = 1e-4
+    """The block moved when |dy| exceeds this; likewise the tool-path tests (spec §1.7.5, §2.4, §3.3)."""
+
+    def __post_init__(self) -> None:
+        for name in ("space_epsilon", "strategy_epsilon"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name}: expected a probability in [0, 1], got {value}")
+        if self.exploration_noise < 0:
+            raise ValueError(f"exploration_noise: expected a non-negative std, got {self.exploration_noise}")
+        for name in ("known_context_cap", "interest_cap"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name}: expected a positive count or None, got {value}")
+        if self.im_identical_goal_cap < 1 or self.interest_min_samples < 1 or self.im_window < 1:
+            raise ValueError("im_identical_goal_cap, interest_min_samples and im_window must be positive")
+        for name in ("known_context_radius", "interest_radius", "im_identical_goal_radius"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name}: expected a positive radius, got {getattr(self, name)}")
+
+    @property
+    def block_normaliser(self) -> float:
+        """Normaliser of models 3 and 4's point competences and context penalties (spec §2.1, §2.4)."""
+        if self.normalisation is Normalisation.CODE:
+            return 3.0 * math.sqrt(11.0)  # the diagonal of the 11-D motor+sensory box [-1.5, 1.5]^11
+        return 3.0 * math.sqrt(5.0)  # Eq. 2: the diagonal of S_Block
+
+    @property
+    def interest_distance_normaliser(self) -> float:
+        """Normaliser of interest_pt's distance to the nearest good context (spec §2.4)."""
+        return 1.0 if self.normalisation is Normalisation.CODE else 3.0 * math.sqrt(5.0)
+
+    @property
+    def im_hand_normaliser(self) -> float:
+        """Normaliser of the interest models of models 1 and 2: 3*sqrt(6), the diagonal of S_Hand (spec §2.1, §2.5)."""
+        return 3.0 * math.sqrt(6.0)
+
+    @property
+    def im_block_normaliser(self) -> float:
+        """Normaliser of the interest models of models 3 and 4: 3*sqrt(5), the diagonal of S_Block (spec §2.5)."""
+        return 3.0 * math.sqrt(5.0)
+
+
+@dataclass(frozen=True)
+class ProblemSpec:
+    """A phase-2 problem: the block placed out of the hand's reach (spec §3.3)."""
+
+    name: str
+    position: tuple[float, float]
+
+
+PAPER_PROBLEMS = (ProblemSpec("A", (-0.1, 1.2)), ProblemSpec("B", (0.0, 1.25)), ProblemSpec("C", (0.1, 1.2)))
+"""Problems A, B, C, solved in this order by the same agent (spec §3.3)."""
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """Bootstrap, phase 1 and phase 2 (spec §2.11, §3)."""
+
+    bootstrap: int = 100
+    """Random motor movements before phase 1; they update the sensorimotor models only (spec §2.11, §5 row 22)."""
+    phase1_iterations: int = 10000
+    """Goal-babbling iterations of phase 1, one continuous run per agent (spec §3.2)."""
+    reset_period: int = 20
+    """The block is reset (drawn in the reset box) before iterations t (1-based) with t mod period == 0, and in the
+    bootstrap at iterations 0, period, 2 period, ... The original's effective period is 10; the paper says 20
+    (spec §1.9, §5 row 2)."""
+    experience: tuple[int, ...] = (1000, 2000, 5000, 10000)
+    """Phase-1 experience levels N at which phase 2 is evaluated (spec §3.3, §3.7)."""
+    attempts: int = 200
+    """Attempts per phase-2 problem, stopping at the first success (spec §3.3, §5 row 24)."""
+    problems: tuple[ProblemSpec, ...] = PAPER_PROBLEMS
+    """The phase-2 problems, in order (spec §3.3)."""
+    phase2_start: Phase2Start = Phase2Start.CONTINUE
+    """The agent phase 2 starts from (spec §3.3, §5 rows 22-23)."""
+
+    def __post_init__(self) -> None:
+        if self.bootstrap < 0:
+            raise ValueError(f"bootstrap: expected a non-negative count, got {self.bootstrap}")
+        if self.phase1_iterations < 0:
+            raise ValueError(f"phase1_iterations: expected a non-negative count, got {self.phase1_iterations}")
+        if self.reset_period < 1:
+            raise ValueError(f"reset_period: expected a positive period, got {self.reset_period}")
+        if self.attempts < 1:
+            raise ValueError(f"attempts: expected a positive count, got {self.attempts}")
+        levels = tuple(self.experience)
+        if any(level < 0 for level in levels) or len(set(levels)) != len(levels):
+            raise ValueError(f"experience: expected distinct non-negative levels, got {levels}")
+        beyond = [level for level in levels if level > self.phase1_iterations]
+        if beyond:
+            raise ValueError(
+                f"experience: levels {beyond} exceed phase1_iterations = {self.phase1_iterations}; allowed: levels in "
+                f"[0, {self.phase1_iterations}]"
+            )
+
+    @property
+    def capacity(self) -> int:
+        """Memory capacity per agent: bootstrap + phase 1 + every phase-2 attempt (spec §3)."""
+        return self.bootstrap + self.phase1_iterations + self.attempts * len(self.problems)
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything: environment, agent and protocol."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+
+    @staticmethod
+    def for_profile(profile: Profile | str = Profile.PAPER, **protocol: object) -> Config:
+        """The configuration of a named profile; keyword arguments override protocol fields (e.g. lengths).
+
+        Raises:
+            ValueError: for an unknown profile or protocol field.
+        """
+        profile = parse_profile(profile)
+        known = {f.name for f in dataclasses.fields(ProtocolConfig)}
+        unknown = sorted(set(protocol) - known)
+        if unknown:
+            raise ValueError(f"protocol: unknown fields {unknown}; allowed: {sorted(known)}")
+        if profile is Profile.ICDL2016:
+            agent = AgentConfig(
+                space_epsilon=0.2,
+                exploration_noise=0.02,
+                noise_placement=NoisePlacement.MOTOR_IF_KNOWN,
+                normalisation=Normalisation.CODE,
+                contextual_progress=ContextualProgress.ABSOLUTE_MIN_OLD,
+                known_context_choice=KnownContextChoice.PENALISED_NEAREST,
+                routing=Routing.TOOL_PATH,
+                interest_cap=100,
+            )
+            base = ProtocolConfig(reset_period=10, phase2_start=Phase2Start.REPLAY_LOG)
+        else:
+            agent = AgentConfig()
+            base = ProtocolConfig()
+        return Config(env=EnvConfig.for_profile(profile), agent=agent, protocol=dataclasses.replace(base, **protocol))
+
+
+PROFILE_DIFFERENCES: tuple[tuple[str, str], ...] = (
+    ("agent.space_epsilon", "§5 row 1"),
+    ("protocol.reset_period", "§5 row 2"),
+    ("env.sensory.sample_rows", "§5 row 4"),
+    ("agent.exploration_noise", "§5 row 10"),
+    ("agent.noise_placement", "§5 row 11"),
+    ("agent.known_context_choice", "§5 row 12"),
+    ("agent.normalisation", "§5 row 13"),
+    ("agent.interest_cap", "§5 row 17"),
+    ("agent.contextual_progress", "§5 row 18"),
+    ("agent.routing", "§5 row 20"),
+    ("protocol.phase2_start", "§5 rows 22-23"),
+)
+"""Every field whose value differs between the ``paper`` and ``icdl2016`` profiles, with its spec row."""

@@ -54,21 +54,13 @@ class Purpose(enum.IntEnum):
     """Block position at a reset (spec §1.9)."""
     BOOTSTRAP_MOTOR = 2
     """Random motor command of the bootstrap (spec §2.11)."""
-    SPACE_CHOICE = 3
-    """Choice of the goal space (spec §2.6)."""
-    GOAL = 4
-    """Random goal in S_Hand or S_Stick (spec §2.7)."""
-    STRATEGY_CHOICE = 5
-    """Choice between the hand and the tool strategy (spec §2.8)."""
-    RANDOM_MOTOR = 6
-    """A random motor vector returned by an inverse model that cannot infer (spec §2.3, §2.4)."""
-    EXPLORATION_NOISE = 7
-    """Gaussian exploration noise of model 1 (spec §2.9)."""
-    TIE_BREAK = 8
-    """Choice among exactly tied nearest neighbours (spec §2.2)."""
-    HANDLE_NOISE = 9
+    STEP_UNIFORM = 3
+    """The uniform draws of one iteration of the learner (laid out by :class:`torchtool.agent.Draws`)."""
+    STEP_NORMAL = 4
+    """The normal draws of one iteration of the learner (exploration noise)."""
+    HANDLE_NOISE = 5
     """Noise on a held stick's angle (spec §1.4)."""
-    FORWARD_MODEL = 10
+    FORWARD_MODEL = 6
     """Reservoir sampling and initialisation of the optional forward models."""
 
 

@@ -46,6 +46,7 @@ class Outcome:
         block_grasped_by_hand: (A,) bool, the block was held by the hand at some step.
         block_captured_by_magnet: (A,) bool, the block was held by the magnet at some step.
         tool_path: (A,) bool, the original's tool-path heuristic (spec §1.7 step 5).
+        final_block: (A, 2) the block's position after the last step, not clipped: where it stays (spec §1.7 step 7).
         context: (A, 2) the block position before the movement.
         hand_x, hand_y, magnet_x, magnet_y: (A, T) coordinate planes of the hand and magnet trajectories.
         last_link_angle: (A, T) the last link's cumulative angle, units of pi, not wrapped.
@@ -60,6 +61,7 @@ class Outcome:
     block_grasped_by_hand: torch.Tensor
     block_captured_by_magnet: torch.Tensor
     tool_path: torch.Tensor
+    final_block: torch.Tensor
     context: torch.Tensor
     hand_x: torch.Tensor
     hand_y: torch.Tensor
@@ -193,6 +195,22 @@ def _block_grasps(
     return hand_from, magnet_from
 
 
+def _block_at(
+    step: int,
+    planes: tuple[torch.Tensor, ...],
+    hand_from: torch.Tensor,
+    magnet_from: torch.Tensor,
+    context: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The block's (x, y) (A,) at one step, from the hand and magnet planes (A, T) and the grasp steps."""
+    hand_x, hand_y, magnet_x, magnet_y = planes
+    by_hand = hand_from <= step  # (A,)
+    by_magnet = (magnet_from <= step) & ~by_hand
+    block_x = torch.where(by_hand, hand_x[:, step], torch.where(by_magnet, magnet_x[:, step], context[:, 0]))
+    block_y = torch.where(by_hand, hand_y[:, step], torch.where(by_magnet, magnet_y[:, step], context[:, 1]))
+    return block_x, block_y
+
+
 def _sensory(
     planes: tuple[torch.Tensor, ...],
     hand_from: torch.Tensor,
@@ -212,11 +230,7 @@ def _sensory(
     clip = sensory_config.clip
     hand_samples = torch.cat([hand_x[:, rows], hand_y[:, rows]], dim=1).clamp_(-clip, clip)  # (A, 6): x then y
     magnet_samples = torch.cat([magnet_x[:, rows], magnet_y[:, rows]], dim=1).clamp_(-clip, clip)
-    last = rows[-1]
-    by_hand = hand_from <= last  # (A,)
-    by_magnet = (magnet_from <= last) & ~by_hand
-    final_x = torch.where(by_hand, hand_x[:, last], torch.where(by_magnet, magnet_x[:, last], context[:, 0]))
-    final_y = torch.where(by_hand, hand_y[:, last], torch.where(by_magnet, magnet_y[:, last], context[:, 1]))
+    final_x, final_y = _block_at(rows[-1], planes, hand_from, magnet_from, context)
     final_x, final_y = final_x.clamp(-clip, clip), final_y.clamp(-clip, clip)  # (A,)
     displacement = torch.stack([final_x, final_y], dim=1) - context  # (A, 2)
     placeholder = torch.zeros_like(final_x)
@@ -288,6 +302,7 @@ def rollout(
         block_grasped_by_hand=hand_from < num_steps,
         block_captured_by_magnet=magnet_from < num_steps,
         tool_path=tool_path,
+        final_block=torch.stack(_block_at(num_steps - 1, planes, hand_from, magnet_from, context), dim=1),
         context=context,
         hand_x=pose.hand_x,
         hand_y=pose.hand_y,

@@ -1,0 +1,444 @@
+"""The agent: its state and one iteration of the loop, for A agents in lockstep (spec §2.12).
+
+:func:`step` reads top to bottom in the order the data flows::
+
+    interest -> choose goal space -> goal -> choose strategy (hand / tool) -> inverse chain -> motor (A, 9)
+    -> playground rollout -> sensory outcome (A, 17) -> credit outcome to a model -> update interest
+
+Every random number of an iteration comes from the agent's own counter-based stream (:class:`Draws`), so an agent's
+history depends only on its seed, its condition and the configuration, never on the other agents of its batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from dataclasses import dataclass
+
+import torch
+
+from torchtool import spaces
+from torchtool.choice import choose_space, choose_strategy
+from torchtool.config import Config, Model, NoisePlacement, Routing, Strategy
+from torchtool.env import rollout
+from torchtool.interest import (
+    ContextInterest,
+    GoalInterest,
+    competence_for_context,
+    interest_pt,
+    point_competence,
+    query_context,
+)
+from torchtool.memory import ContextMemory, SampleMemory
+from torchtool.models.nn_inverse import contextual_inverse, motor_inverse, stick_inverse
+from torchtool.rng import Purpose, RandomStreams
+from torchtool.spaces import Space
+
+NO_MODEL = -1
+"""Routing label of a movement that goes to model 3 without moving the block (spec §2.5 "none")."""
+
+
+class Tie(enum.IntEnum):
+    """The tie-break draw of each nearest-neighbour query of an iteration (see :mod:`torchtool.models.neighbours`)."""
+
+    MOTOR = 0
+    STICK = 1
+    HAND_TOY_GOOD = 2
+    TOOL_TOY_GOOD = 3
+    HAND_TOY_INTEREST = 4
+    TOOL_TOY_INTEREST = 5
+    INVERSE_CAP = 6
+    INVERSE_PICK = 7
+    IM_NEAREST = 8
+    IM_IDENTICAL = 9
+
+
+_UNIFORM_LAYOUT = (("space", 3), ("goal", 6), ("strategy", 3), ("random_motor", 9), ("random_hand", 6),
+                   ("random_trajectory", 6), ("ties", len(Tie)))  # fmt: skip
+_NORMAL_LAYOUT = (("motor_noise", 9), ("trajectory_noise", 6))
+
+
+@dataclass(frozen=True)
+class Draws:
+    """Every random number one agent may use in one iteration, (A, k) float64 each.
+
+    ``space`` and ``strategy`` are (epsilon test, uniform pick, proportional pick) triples (spec §2.6, §2.8);
+    ``goal`` a uniform S_Hand / S_Stick goal; ``random_*`` the uniform fallbacks of the inverse models; the
+    ``*_noise`` standard normals for exploration; ``ties`` one tie-break draw per :class:`Tie`.
+    """
+
+    space: torch.Tensor
+    goal: torch.Tensor
+    strategy: torch.Tensor
+    random_motor: torch.Tensor
+    random_hand: torch.Tensor
+    random_trajectory: torch.Tensor
+    ties: torch.Tensor
+    motor_noise: torch.Tensor
+    trajectory_noise: torch.Tensor
+
+    @staticmethod
+    def at(streams: RandomStreams, counter: torch.Tensor) -> Draws:
+        """The draws of each agent at its counter (A,)."""
+        parts = {}
+        for purpose, layout, draw in (
+            (Purpose.STEP_UNIFORM, _UNIFORM_LAYOUT, streams.uniform),
+            (Purpose.STEP_NORMAL, _NORMAL_LAYOUT, streams.normal),
+        ):
+            values = draw(counter, purpose, sum(n for _, n in layout))
+            start = 0
+            for name, num in layout:
+                parts[name] = values[:, start : start + num]
+                start += num
+        return Draws(**parts)
+
+    def tie(self, which: Tie) -> torch.Tensor:
+        """The (A,) draw of one query."""
+        return self.ties[:, int(which)]
+
+
+def _box(uniform: torch.Tensor, bound: float, dtype: torch.dtype) -> torch.Tensor:
+    """Uniform draws in [0, 1) mapped to [-bound, bound)."""
+    return (bound * (2.0 * uniform - 1.0)).to(dtype)
+
+
+@dataclass
+class Snapshot:
+    """The small part of an :class:`AgentState` (fill counts, flags, progress), enough to roll the append-only
+    buffers back to an earlier iteration with :meth:`AgentState.restore_`."""
+
+    tensors: dict[str, torch.Tensor]
+
+
+@dataclass
+class AgentState:
+    """A agents: memories, interest models, the block's position, conditions and seeds.
+
+    Attributes:
+        samples: every movement (models 1 and 2).
+        hand_toy: model 3's memory (the hand strategy).
+        tool_toy: model 4's memory (the tool strategy).
+        hand_interest: model 1's interest model (S_Hand goals).
+        stick_interest: model 2's interest model (S_Stick goals).
+        hand_toy_interest: model 3's interest model.
+        tool_toy_interest: model 4's interest model.
+        context: (A, 2) the block's current position.
+        condition: (A,) int64 codes into :data:`torchtool.choice.CONDITIONS`.
+        seeds: (A,) int64 the agents' seeds.
+    """
+
+    samples: SampleMemory
+    hand_toy: ContextMemory
+    tool_toy: ContextMemory
+    hand_interest: GoalInterest
+    stick_interest: GoalInterest
+    hand_toy_interest: ContextInterest
+    tool_toy_interest: ContextInterest
+    context: torch.Tensor
+    condition: torch.Tensor
+    seeds: torch.Tensor
+
+    @staticmethod
+    def empty(
+        condition: torch.Tensor,
+        seeds: torch.Tensor,
+        capacity: int,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str = "cpu",
+    ) -> AgentState:
+        """Fresh agents with empty memories for ``capacity`` movements; the block at the origin."""
+        num = int(condition.shape[0])
+        return AgentState(
+            samples=SampleMemory.empty(num, capacity, dtype, device),
+            hand_toy=ContextMemory.empty(num, capacity, dtype, device),
+            tool_toy=ContextMemory.empty(num, capacity, dtype, device),
+            hand_interest=GoalInterest.empty(num, capacity, dtype, device),
+            stick_interest=GoalInterest.empty(num, capacity, dtype, device),
+            hand_toy_interest=ContextInterest.empty(num, capacity, dtype, device),
+            tool_toy_interest=ContextInterest.empty(num, capacity, dtype, device),
+            context=torch.zeros(num, 2, dtype=dtype, device=device),
+            condition=condition.to(device=device, dtype=torch.int64),
+            seeds=seeds.to(device=device, dtype=torch.int64),
+        )
+
+    @property
+    def num_agents(self) -> int:
+        """A."""
+        return int(self.condition.shape[0])
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """The floating dtype of the memories."""
+        return self.context.dtype
+
+    @property
+    def streams(self) -> RandomStreams:
+        """The agents' random streams."""
+        return RandomStreams(self.seeds)
+
+    def space_interest(self) -> torch.Tensor:
+        """(A, 3) I_Hand = I(model 1), I_Stick = I(model 2), I_Block = I(model 3) + I(model 4) (spec §2.6)."""
+        toy = self.hand_toy_interest.interest + self.tool_toy_interest.interest
+        return torch.stack([self.hand_interest.interest, self.stick_interest.interest, toy], dim=1)
+
+    def model_interest(self) -> torch.Tensor:
+        """(A, 4) the interest of models 1 to 4."""
+        return torch.stack([im.interest for im in self._interests()], dim=1)
+
+    def _interests(self) -> tuple[GoalInterest | ContextInterest, ...]:
+        return (self.hand_interest, self.stick_interest, self.hand_toy_interest, self.tool_toy_interest)
+
+    def _small_tensors(self) -> dict[str, torch.Tensor]:
+        named = {"samples": self.samples, "hand_toy": self.hand_toy, "tool_toy": self.tool_toy}
+        named.update(zip(("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"),
+                         self._interests(), strict=True))  # fmt: skip
+        small = {}
+        for owner, part in named.items():
+            for item in dataclasses.fields(part):
+                value = getattr(part, item.name)
+                if value.dim() <= 1 or item.name == "last_outcome":
+                    small[f"{owner}.{item.name}"] = value
+        small["context"] = self.context
+        return small
+
+    def snapshot(self) -> Snapshot:
+        """Copy the small state; buffers are append-only, so this plus the counts is the whole state."""
+        return Snapshot({name: value.clone() for name, value in self._small_tensors().items()})
+
+    def restore_(self, snapshot: Snapshot) -> None:
+        """Roll back to a :meth:`snapshot` taken earlier on this state, in place (later items are forgotten)."""
+        saved = snapshot.tensors
+        self.samples.truncate_(saved["samples.count"])
+        self.hand_toy.truncate_(saved["hand_toy.count"], saved["hand_toy.good_count"])
+        self.tool_toy.truncate_(saved["tool_toy.count"], saved["tool_toy.good_count"])
+        for name, im in zip(("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"),
+                            self._interests(), strict=True):  # fmt: skip
+            im.truncate_(saved[f"{name}.count"])
+        for name, value in self._small_tensors().items():
+            value.copy_(saved[name])
+
+    def clear_(self) -> None:
+        """Forget everything, in place: empty memories, fresh interest models (spec §3.3, REPLAY_LOG)."""
+        fresh = AgentState.empty(self.condition, self.seeds, 1, self.dtype, self.context.device)
+        zeros = torch.zeros_like(self.samples.count)
+        self.samples.truncate_(zeros)
+        self.hand_toy.truncate_(zeros, zeros)
+        self.tool_toy.truncate_(zeros, zeros)
+        for im in self._interests():
+            im.truncate_(zeros)
+        for name, value in self._small_tensors().items():
+            value.copy_(fresh._small_tensors()[name])
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """What happened in one iteration, per agent.
+
+    Attributes:
+        space: (A,) int64 the goal space (:class:`~torchtool.spaces.Space` value).
+        controller: (A,) int64 the model that infers from the goal (:class:`~torchtool.config.Model` value).
+        goal: (A, 6) the goal; for S_Block (c_x, c_y, 0, -c_x, -c_y, NaN).
+        motor: (A, 9) the executed motor command.
+        sensory: (A, 17) the sensory outcome.
+        label: (A,) int64 the routing label: model 4, model 3 (the block moved) or :data:`NO_MODEL` (spec §2.5).
+        tool_outcome: (A,) bool the original's outcome label "tool" (tool_path; spec §3.3).
+        stick_grasped: (A,) bool the stick was grasped.
+        block_moved: (A,) bool |dy| > tolerance: a phase-2 success (spec §3.3).
+        space_interest: (A, 3) the space interests after the update.
+        model_interest: (A, 4) the model interests after the update.
+        measure: (A, 2) the measures of models 3 and 4 that the strategy choice used (NaN if not S_Block or RANDOM).
+        p_hand: (A,) float64 the probability that the rule chose the hand (NaN if not S_Block).
+        context_was_new: (A,) bool the chosen contextual model saw a new context (False if not S_Block).
+    """
+
+    space: torch.Tensor
+    controller: torch.Tensor
+    goal: torch.Tensor
+    motor: torch.Tensor
+    sensory: torch.Tensor
+    label: torch.Tensor
+    tool_outcome: torch.Tensor
+    stick_grasped: torch.Tensor
+    block_moved: torch.Tensor
+    space_interest: torch.Tensor
+    model_interest: torch.Tensor
+    measure: torch.Tensor
+    p_hand: torch.Tensor
+    context_was_new: torch.Tensor
+
+
+def learn_sensorimotor_(
+    state: AgentState,
+    motor: torch.Tensor,
+    sensory: torch.Tensor,
+    stick_grasped: torch.Tensor,
+    active: torch.Tensor,
+    config: Config,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Store a movement in the sensorimotor models, routed by outcome (spec §2.10).
+
+    Models 1 and 2 always get it; model 4 if the routing rule says the tool was used, else model 3.
+
+    Returns:
+        ``(slot, label)``: (A,) the movement's sample-memory slot, and (A,) int64 the routing label.
+    """
+    agent = config.agent
+    flags = spaces.path_flags(sensory, agent.moved_tolerance)
+    by_tool = flags.tool_path if agent.routing is Routing.TOOL_PATH else stick_grasped
+    slot = state.samples.append_(motor, sensory, active)
+    outcome = spaces.block(sensory)  # (A, 5)
+    competence = point_competence(outcome, agent.block_normaliser, agent.moved_tolerance)
+    state.hand_toy.append_(outcome, competence, slot, flags.block_moved, active & ~by_tool)
+    state.tool_toy.append_(outcome, competence, slot, flags.block_moved, active & by_tool)
+    label = torch.where(by_tool, int(Model.STICK_TO_TOY), torch.where(flags.block_moved, int(Model.HAND_TO_TOY), -1))
+    return slot, label
+
+
+def step(
+    state: AgentState,
+    config: Config,
+    counter: torch.Tensor,
+    *,
+    forced_space: Space | None = None,
+    active: torch.Tensor | None = None,
+) -> StepRecord:
+    """One iteration for every agent (spec §2.12 steps 2–7; the caller does the resets of step 1).
+
+    Args:
+        state: the agents, updated in place.
+        config: the configuration.
+        counter: (A,) int64 each agent's draw counter for this iteration.
+        forced_space: explore this space instead of choosing one (phase 2 forces S_Block; spec §3.3).
+        active: (A,) bool the agents that act; the others are left unchanged. Default: all.
+
+    Returns:
+        The :class:`StepRecord`.
+    """
+    agent = config.agent
+    num, dtype, device = state.num_agents, state.dtype, state.context.device
+    active = torch.ones(num, dtype=torch.bool, device=device) if active is None else active
+    draws = Draws.at(state.streams, counter)
+    context = state.context
+
+    # 1. Choose a goal space (Active Space Babbling, spec §2.6).
+    if forced_space is None:
+        space = choose_space(state.space_interest(), agent.space_epsilon, draws.space)
+    else:
+        space = torch.full((num,), forced_space.value, dtype=torch.int64, device=device)
+    on_hand, on_stick, on_toy = (space == s.value for s in (Space.HAND, Space.STICK, Space.BLOCK))
+
+    # 2. The goal (spec §2.7): uniform in the box for S_Hand / S_Stick; "bring the block at c to the origin".
+    random_goal = _box(draws.goal, spaces.SENSORY_BOUND, dtype)  # (A, 6)
+    toy_goal = torch.cat([context, torch.zeros_like(context[:, :1]), -context], dim=1)  # (A, 5)
+
+    # 3. For the toy, choose the strategy by the agent's condition (spec §2.8).
+    strategy = torch.zeros(num, dtype=torch.int64, device=device)
+    p_hand = torch.full((num,), float("nan"), dtype=torch.float64, device=device)
+    measure = torch.full((num, 2), float("nan"), dtype=torch.float64, device=device)
+    any_toy = bool(on_toy.any())
+    if any_toy:
+        hand_query = query_context(state.hand_toy, context, agent.tie_rule, draws.tie(Tie.HAND_TOY_GOOD))
+        tool_query = query_context(state.tool_toy, context, agent.tie_rule, draws.tie(Tie.TOOL_TOY_GOOD))
+        competence = torch.stack([competence_for_context(state.hand_toy, hand_query, agent),
+                                  competence_for_context(state.tool_toy, tool_query, agent)], dim=1)  # fmt: skip
+        interest = torch.stack([interest_pt(state.hand_toy, hand_query, agent, draws.tie(Tie.HAND_TOY_INTEREST)),
+                                interest_pt(state.tool_toy, tool_query, agent, draws.tie(Tie.TOOL_TOY_INTEREST))],
+                               dim=1)  # fmt: skip
+        chosen, chosen_p, chosen_measure = choose_strategy(
+            state.condition, competence, interest, agent.strategy_epsilon, draws.strategy
+        )
+        strategy = torch.where(on_toy, chosen, strategy)
+        p_hand = torch.where(on_toy, chosen_p, p_hand)
+        measure = torch.where(on_toy[:, None], chosen_measure, measure)
+    by_hand_toy = on_toy & (strategy == Strategy.HAND)
+    by_tool_toy = on_toy & (strategy == Strategy.TOOL)
+    controller = torch.where(on_toy, int(Model.HAND_TO_TOY) + strategy, space)
+
+    # 4. The inference chain down to a motor command, and where the exploration noise enters (spec §2.9).
+    random_trajectory = _box(draws.random_trajectory, spaces.SENSORY_BOUND, dtype)
+    toy_trajectory = random_trajectory
+    chain_new = torch.zeros(num, dtype=torch.bool, device=device)
+    for uses, memory, query, trajectories in (
+        (by_hand_toy, state.hand_toy, hand_query if any_toy else None, state.samples.hand),
+        (by_tool_toy, state.tool_toy, tool_query if any_toy else None, state.samples.stick),
+    ):
+        if not bool(uses.any()):
+            continue
+        trajectory, was_new = contextual_inverse(
+            memory, query, trajectories, random_trajectory, agent, draws.tie(Tie.INVERSE_CAP),
+            draws.tie(Tie.INVERSE_PICK),
+        )  # fmt: skip
+        toy_trajectory = torch.where(uses[:, None], trajectory, toy_trajectory)
+        memory.context_was_new = torch.where(uses & active, was_new, memory.context_was_new)
+        chain_new |= uses & was_new
+    if agent.noise_placement is NoisePlacement.CONTEXTUAL_OUTPUT:
+        noisy = toy_trajectory + agent.exploration_noise * draws.trajectory_noise.to(dtype)
+        toy_trajectory = noisy.clamp(-spaces.SENSORY_BOUND, spaces.SENSORY_BOUND)
+        explore = ~on_toy
+    else:
+        explore = ~chain_new
+    needs_stick_model = on_stick | by_tool_toy
+    hand_goal = torch.where(on_hand[:, None], random_goal, toy_trajectory)
+    if bool(needs_stick_model.any()):
+        stick_goal = torch.where(on_stick[:, None], random_goal, toy_trajectory)
+        hand_from_stick = stick_inverse(
+            state.samples, stick_goal, _box(draws.random_hand, spaces.SENSORY_BOUND, dtype), agent,
+            draws.tie(Tie.STICK),
+        )  # fmt: skip
+        hand_goal = torch.where(needs_stick_model[:, None], hand_from_stick, hand_goal)
+    motor = motor_inverse(
+        state.samples, hand_goal, explore, draws.motor_noise.to(dtype),
+        _box(draws.random_motor, spaces.MOTOR_BOUND, dtype), agent, draws.tie(Tie.MOTOR),
+    )  # fmt: skip
+
+    # 5. Execute (spec §1).
+    outcome = rollout(motor, context, config.env)
+    sensory = outcome.sensory
+
+    # 6. Credit the outcome to the sensorimotor models, then the controller's interest model (spec §2.10, §2.5).
+    slot, label = learn_sensorimotor_(state, motor, sensory, outcome.stick_grasped, active, config)
+    gate = active & ((controller <= int(Model.HAND_TO_STICK)) | (label == controller) | (label == NO_MODEL))
+    if bool((gate & on_hand).any()):
+        state.hand_interest.update_(random_goal, spaces.hand(sensory), slot, state.samples.hand, gate & on_hand,
+                                    agent, draws.tie(Tie.IM_NEAREST))  # fmt: skip
+    if bool((gate & on_stick).any()):
+        state.stick_interest.update_(random_goal, spaces.stick(sensory), slot, state.samples.stick,
+                                     gate & on_stick, agent, draws.tie(Tie.IM_NEAREST))  # fmt: skip
+    for uses, im in ((by_hand_toy, state.hand_toy_interest), (by_tool_toy, state.tool_toy_interest)):
+        if bool((gate & uses).any()):
+            im.update_(spaces.block(sensory), gate & uses, agent, draws.tie(Tie.IM_NEAREST),
+                       draws.tie(Tie.IM_IDENTICAL))  # fmt: skip
+
+    # 7. The block stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
+    state.context = torch.where(active[:, None], outcome.final_block.to(dtype), context)
+
+    goal = torch.where(on_toy[:, None], torch.cat([toy_goal, torch.full_like(context[:, :1], float("nan"))], 1),
+                       random_goal)  # fmt: skip
+    flags = spaces.path_flags(sensory, agent.moved_tolerance)
+    return StepRecord(
+        space=space,
+        controller=controller,
+        goal=goal,
+        motor=motor,
+        sensory=sensory,
+        label=label,
+        tool_outcome=flags.tool_path,
+        stick_grasped=outcome.stick_grasped,
+        block_moved=flags.block_moved,
+        space_interest=state.space_interest(),
+        model_interest=state.model_interest(),
+        measure=measure,
+        p_hand=p_hand,
+        context_was_new=on_toy & chain_new,
+    )
+
+
+def babble_(state: AgentState, config: Config, counter: torch.Tensor, active: torch.Tensor | None = None) -> None:
+    """One bootstrap movement: a uniformly random command, sensorimotor models only (spec §2.11)."""
+    num = state.num_agents
+    active = torch.ones(num, dtype=torch.bool, device=state.context.device) if active is None else active
+    uniform = state.streams.uniform(counter, Purpose.BOOTSTRAP_MOTOR, spaces.MOTOR_DIM)
+    motor = _box(uniform, spaces.MOTOR_BOUND, state.dtype)
+    outcome = rollout(motor, state.context, config.env)
+    learn_sensorimotor_(state, motor, outcome.sensory, outcome.stick_grasped, active, config)
+    state.context = torch.where(active[:, None], outcome.final_block.to(state.dtype), state.context)

@@ -1,0 +1,218 @@
+"""Preallocated per-agent experience buffers with fill counts, written in place (spec §2.2, §2.4).
+
+Every buffer has a leading agent dimension and a fixed capacity N (from the protocol's length). Vector-valued
+buffers are feature-major, ``(A, D, N)``, which is what the nearest-neighbour passes read; scalar ones are ``(A, N)``.
+Unfilled slots hold a fill value: :data:`~torchtool.models.neighbours.SENTINEL` for coordinates (so they are never
+near anything), -1 for indices. Functions that write end in ``_``.
+
+Models 1 and 2 receive every movement (spec §2.10), so they share one :class:`SampleMemory`: model 1 is
+(motor -> S_Hand) and model 2 is (S_Hand -> S_Stick) over the same samples. Models 3 and 4 each own a
+:class:`ContextMemory` of the movements routed to them; it refers to the shared samples by index for the trajectory
+(its "motor" part).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from torchtool import spaces
+from torchtool.models.neighbours import SENTINEL
+
+
+def allocate(
+    num_agents: int, dim: int | None, capacity: int, dtype: torch.dtype, fill: float, device: torch.device | str
+) -> torch.Tensor:
+    """A buffer (A, dim, N), or (A, N) when ``dim`` is None, filled with ``fill``."""
+    shape = (num_agents, capacity) if dim is None else (num_agents, dim, capacity)
+    return torch.full(shape, fill, dtype=dtype, device=device)
+
+
+def append_(
+    buffers: Sequence[torch.Tensor], values: Sequence[torch.Tensor], count: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
+    """Write one item per masked agent at its next free slot, in place, and advance ``count``.
+
+    Args:
+        buffers: buffers sharing ``count``, each (A, D, N) or (A, N).
+        values: one value per buffer, (A, D) or (A,).
+        count: (A,) int64 fill counts; incremented in place where ``mask``.
+        mask: (A,) bool, the agents that append.
+
+    Returns:
+        (A,) int64 the slot written for each agent (its count before the call; meaningless where not masked).
+
+    Raises:
+        ValueError: if a masked agent's buffer is full.
+    """
+    slot = count.clone()
+    rows = torch.nonzero(mask).flatten()
+    if rows.numel() == 0:
+        return slot
+    capacity = buffers[0].shape[-1]
+    if int(slot[rows].max()) >= capacity:
+        raise ValueError(f"memory: a buffer of capacity {capacity} is full; increase the protocol's capacity")
+    positions = slot[rows]
+    for buffer, value in zip(buffers, values, strict=True):
+        if buffer.dim() == 3:
+            buffer[rows, :, positions] = value[rows].to(buffer.dtype)
+        else:
+            buffer[rows, positions] = value[rows].to(buffer.dtype)
+    count.add_(mask.to(count.dtype))
+    return slot
+
+
+def truncate_(
+    buffers: Sequence[torch.Tensor], fills: Sequence[float], count: torch.Tensor, new_count: torch.Tensor
+) -> None:
+    """Forget every item at or beyond ``new_count`` (A,), in place: refill those slots and set ``count``."""
+    high = int(count.max()) if count.numel() else 0
+    if high > 0:
+        forget = torch.arange(high, device=count.device)[None, :] >= new_count[:, None]  # (A, high)
+        for buffer, fill in zip(buffers, fills, strict=True):
+            head = buffer[..., :high]
+            head.masked_fill_(forget[:, None, :] if buffer.dim() == 3 else forget, fill)
+    count.copy_(new_count)
+
+
+def filled(buffer: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+    """The filled head of a buffer: slots [0, max count) (a view)."""
+    return buffer[..., : int(count.max())] if count.numel() else buffer[..., :0]
+
+
+@dataclass
+class SampleMemory:
+    """Every executed movement: the data of models 1 and 2 (spec §2.2–§2.3, §2.10).
+
+    Attributes:
+        motor: (A, 9, N) the executed motor commands.
+        hand: (A, 6, N) their S_Hand outcomes.
+        stick: (A, 6, N) their S_Stick outcomes.
+        count: (A,) int64 filled slots.
+        hand_bootstrapped: (A,) bool, model 1 has seen two different S_Hand outcomes (spec §2.3).
+        stick_bootstrapped: (A,) bool, model 2 has seen two different S_Stick outcomes.
+    """
+
+    motor: torch.Tensor
+    hand: torch.Tensor
+    stick: torch.Tensor
+    count: torch.Tensor
+    hand_bootstrapped: torch.Tensor
+    stick_bootstrapped: torch.Tensor
+
+    @staticmethod
+    def empty(num_agents: int, capacity: int, dtype: torch.dtype, device: torch.device | str) -> SampleMemory:
+        """An empty memory."""
+        return SampleMemory(
+            motor=allocate(num_agents, spaces.MOTOR_DIM, capacity, dtype, SENTINEL, device),
+            hand=allocate(num_agents, 6, capacity, dtype, SENTINEL, device),
+            stick=allocate(num_agents, 6, capacity, dtype, SENTINEL, device),
+            count=torch.zeros(num_agents, dtype=torch.int64, device=device),
+            hand_bootstrapped=torch.zeros(num_agents, dtype=torch.bool, device=device),
+            stick_bootstrapped=torch.zeros(num_agents, dtype=torch.bool, device=device),
+        )
+
+    def _buffers(self) -> tuple[torch.Tensor, ...]:
+        return (self.motor, self.hand, self.stick)
+
+    def last(self, buffer: torch.Tensor) -> torch.Tensor:
+        """The most recent item (A, D) of one of this memory's buffers (slot 0's fill for an empty memory)."""
+        return buffer[torch.arange(buffer.shape[0], device=buffer.device), :, (self.count - 1).clamp(min=0)]
+
+    def append_(self, motor: torch.Tensor, sensory: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Store (motor (A, 9), S_Hand, S_Stick of sensory (A, 17)) for the masked agents; returns their slots.
+
+        A model becomes bootstrapped the first time a new outcome differs exactly from the previous one (spec §2.3).
+        """
+        hand, stick = spaces.hand(sensory), spaces.stick(sensory)
+        has_previous = self.count > 0
+        changed_hand = has_previous & (hand.to(self.hand.dtype) != self.last(self.hand)).any(dim=1)
+        changed_stick = has_previous & (stick.to(self.stick.dtype) != self.last(self.stick)).any(dim=1)
+        self.hand_bootstrapped |= mask & changed_hand
+        self.stick_bootstrapped |= mask & changed_stick
+        return append_(self._buffers(), (motor, hand, stick), self.count, mask)
+
+    def truncate_(self, new_count: torch.Tensor) -> None:
+        """Forget the items beyond ``new_count`` (the bootstrapped flags are restored by the caller)."""
+        truncate_(self._buffers(), (SENTINEL,) * 3, self.count, new_count)
+
+
+@dataclass
+class ContextMemory:
+    """The samples of a contextual model, model 3 (hand) or 4 (tool) (spec §2.4).
+
+    Attributes:
+        context: (A, 2, N) the context of each sample.
+        competence: (A, N) its point competence comp_pt (the negative, normalised cost).
+        sample: (A, N) int64 its slot in the :class:`SampleMemory` (for the trajectory, the model's motor part).
+        count: (A,) int64 filled slots.
+        good_context: (A, 2, N) the contexts of the samples in which the block moved ("good contexts").
+        good_sample: (A, N) int64 their slots in the :class:`SampleMemory`.
+        good_count: (A,) int64.
+        last_outcome: (A, 5) the S_Block outcome of the most recent sample (for the bootstrapped test).
+        bootstrapped: (A,) bool, two different outcomes have been seen (spec §2.3–§2.4).
+        context_was_new: (A,) bool, the flag of the last inverse call; starts True (spec §2.4).
+    """
+
+    context: torch.Tensor
+    competence: torch.Tensor
+    sample: torch.Tensor
+    count: torch.Tensor
+    good_context: torch.Tensor
+    good_sample: torch.Tensor
+    good_count: torch.Tensor
+    last_outcome: torch.Tensor
+    bootstrapped: torch.Tensor
+    context_was_new: torch.Tensor
+
+    @staticmethod
+    def empty(num_agents: int, capacity: int, dtype: torch.dtype, device: torch.device | str) -> ContextMemory:
+        """An empty memory."""
+        return ContextMemory(
+            context=allocate(num_agents, 2, capacity, dtype, SENTINEL, device),
+            competence=allocate(num_agents, None, capacity, dtype, 0.0, device),
+            sample=allocate(num_agents, None, capacity, torch.int64, -1, device),
+            count=torch.zeros(num_agents, dtype=torch.int64, device=device),
+            good_context=allocate(num_agents, 2, capacity, dtype, SENTINEL, device),
+            good_sample=allocate(num_agents, None, capacity, torch.int64, -1, device),
+            good_count=torch.zeros(num_agents, dtype=torch.int64, device=device),
+            last_outcome=torch.zeros(num_agents, 5, dtype=dtype, device=device),
+            bootstrapped=torch.zeros(num_agents, dtype=torch.bool, device=device),
+            context_was_new=torch.ones(num_agents, dtype=torch.bool, device=device),
+        )
+
+    def append_(
+        self,
+        outcome: torch.Tensor,
+        competence: torch.Tensor,
+        sample: torch.Tensor,
+        moved: torch.Tensor,
+        mask: torch.Tensor,
+    ) -> None:
+        """Store a sample for the masked agents.
+
+        Args:
+            outcome: (A, 5) the S_Block outcome (context x, y, min distance, dx, dy).
+            competence: (A,) its point competence.
+            sample: (A,) int64 its slot in the sample memory.
+            moved: (A,) bool, the block moved: the context is also stored as a good context.
+            mask: (A,) bool, the agents whose movement is routed to this model.
+        """
+        changed = (self.count > 0) & (outcome.to(self.last_outcome.dtype) != self.last_outcome).any(dim=1)
+        self.bootstrapped |= mask & changed
+        self.last_outcome = torch.where(mask[:, None], outcome.to(self.last_outcome.dtype), self.last_outcome)
+        context = outcome[:, :2]
+        append_((self.context, self.competence, self.sample), (context, competence, sample), self.count, mask)
+        append_((self.good_context, self.good_sample), (context, sample), self.good_count, mask & moved)
+
+    def truncate_(self, new_count: torch.Tensor, new_good_count: torch.Tensor) -> None:
+        """Forget the samples beyond the given counts (flags are restored by the caller)."""
+        truncate_((self.context, self.competence, self.sample), (SENTINEL, 0.0, -1), self.count, new_count)
+        truncate_((self.good_context, self.good_sample), (SENTINEL, -1), self.good_count, new_good_count)
+
+    def replace(self, **changes: torch.Tensor) -> ContextMemory:
+        """A copy with some fields replaced (buffers shared)."""
+        return dataclasses.replace(self, **changes)

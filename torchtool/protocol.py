@@ -1,0 +1,337 @@
+"""The experiment protocol: bootstrap, phase 1, and phase 2 at several experience levels (spec §2.11, §3).
+
+* :func:`bootstrap_` — random motor babbling, sensorimotor models only (spec §2.11).
+* :func:`phase1_` — goal babbling with periodic block resets (spec §3.2), recorded in a :class:`Phase1Record`.
+* :func:`phase2` — the three out-of-reach problems, attempted in order until the first success (spec §3.3),
+  recorded in a :class:`Phase2Record`.
+* :func:`run` — the whole protocol for a batch of agents, phase 2 evaluated at every experience level, from the agent
+  the profile prescribes (:class:`~torchtool.config.Phase2Start`).
+
+Draw counters: movement k of the bootstrap and phase 1 (k = 0 .. bootstrap + N1 - 1) uses counter k; the j-th
+phase-2 movement of an agent at the i-th experience level uses ``PHASE2_COUNTER + i * 2**24 + j``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+
+from torchtool.agent import AgentState, Snapshot, StepRecord, babble_, learn_sensorimotor_, step
+from torchtool.choice import condition_codes
+from torchtool.config import Condition, Config, Phase2Start, parse_condition
+from torchtool.env import reset_context
+from torchtool.spaces import Space
+
+PHASE2_COUNTER = 1 << 40
+"""First draw counter of phase 2 (far beyond any phase-1 movement index)."""
+_LEVEL_STRIDE = 1 << 24
+
+
+def init_agents(
+    config: Config,
+    seeds: torch.Tensor,
+    conditions: list[Condition | str] | tuple[Condition | str, ...],
+    *,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str = "cpu",
+) -> AgentState:
+    """Fresh agents, one per (seed, condition), with memories sized for the whole protocol.
+
+    Raises:
+        ValueError: for no agents, mismatched lengths or an unknown condition.
+    """
+    seeds = torch.as_tensor(seeds, dtype=torch.int64)
+    if seeds.dim() != 1 or seeds.numel() < 1:
+        raise ValueError(f"seeds: expected a non-empty 1-D tensor of per-agent seeds, got shape {tuple(seeds.shape)}")
+    if len(conditions) != seeds.numel():
+        raise ValueError(f"conditions: expected one condition per agent ({seeds.numel()}), got {len(conditions)}")
+    codes = condition_codes([parse_condition(c) for c in conditions])
+    return AgentState.empty(codes, seeds, config.protocol.capacity, dtype, device)
+
+
+def _reset_(state: AgentState, config: Config, counter: torch.Tensor, mask: torch.Tensor) -> None:
+    """Draw a new block position for the masked agents (spec §1.9)."""
+    drawn = reset_context(state.streams, counter, config.env, state.dtype)
+    state.context = torch.where(mask[:, None], drawn, state.context)
+
+
+def bootstrap_(state: AgentState, config: Config) -> None:
+    """The bootstrap: ``bootstrap`` random movements, resets at 0, period, 2 period, ... (spec §2.11, §1.9)."""
+    num = state.num_agents
+    everyone = torch.ones(num, dtype=torch.bool, device=state.context.device)
+    for movement in range(config.protocol.bootstrap):
+        counter = torch.full((num,), movement, dtype=torch.int64, device=state.context.device)
+        if movement % config.protocol.reset_period == 0:
+            _reset_(state, config, counter, everyone)
+        babble_(state, config, counter)
+
+
+@dataclass
+class Phase1Record:
+    """Per phase-1 iteration and agent, preallocated (A, T, ...) (spec §3.4). Filled by :func:`phase1_`.
+
+    Attributes mirror :class:`~torchtool.agent.StepRecord`; ``iterations`` counts the filled iterations.
+    """
+
+    space: torch.Tensor
+    controller: torch.Tensor
+    goal: torch.Tensor
+    motor: torch.Tensor
+    sensory: torch.Tensor
+    label: torch.Tensor
+    stick_grasped: torch.Tensor
+    space_interest: torch.Tensor
+    model_interest: torch.Tensor
+    measure: torch.Tensor
+    p_hand: torch.Tensor
+    iterations: int = 0
+
+    @staticmethod
+    def empty(num_agents: int, iterations: int, dtype: torch.dtype, device: torch.device | str) -> Phase1Record:
+        """A record for ``iterations`` iterations."""
+
+        def floats(*shape: int) -> torch.Tensor:
+            return torch.full((num_agents, iterations, *shape), float("nan"), dtype=dtype, device=device)
+
+        def codes() -> torch.Tensor:
+            return torch.full((num_agents, iterations), -1, dtype=torch.int8, device=device)
+
+        return Phase1Record(
+            space=codes(),
+            controller=codes(),
+            goal=floats(6),
+            motor=floats(9),
+            sensory=floats(17),
+            label=codes(),
+            stick_grasped=torch.zeros(num_agents, iterations, dtype=torch.bool, device=device),
+            space_interest=floats(3),
+            model_interest=floats(4),
+            measure=floats(2),
+            p_hand=floats(),
+        )
+
+    def write_(self, index: int, record: StepRecord) -> None:
+        """Store iteration ``index`` (0-based)."""
+        for name in ("space", "controller", "label"):
+            getattr(self, name)[:, index] = getattr(record, name).to(torch.int8)
+        for name in ("goal", "motor", "sensory", "stick_grasped", "space_interest", "model_interest", "measure",
+                     "p_hand"):  # fmt: skip
+            target = getattr(self, name)
+            target[:, index] = getattr(record, name).to(target.dtype)
+        self.iterations = max(self.iterations, index + 1)
+
+
+def phase1_(
+    state: AgentState,
+    config: Config,
+    record: Phase1Record | None = None,
+    *,
+    start: int = 0,
+    stop: int | None = None,
+    on_iteration: Callable[[int], None] | None = None,
+) -> None:
+    """Phase-1 iterations ``start + 1 .. stop`` (1-based t; default all), in place (spec §2.12, §3.2).
+
+    Before iteration t with t mod reset_period == 0 the block is reset. ``on_iteration(t)`` is called after each.
+    """
+    protocol = config.protocol
+    stop = protocol.phase1_iterations if stop is None else stop
+    num = state.num_agents
+    device = state.context.device
+    everyone = torch.ones(num, dtype=torch.bool, device=device)
+    for t in range(start + 1, stop + 1):
+        counter = torch.full((num,), protocol.bootstrap + t - 1, dtype=torch.int64, device=device)
+        if t % protocol.reset_period == 0:
+            _reset_(state, config, counter, everyone)
+        result = step(state, config, counter)
+        if record is not None:
+            record.write_(t - 1, result)
+        if on_iteration is not None:
+            on_iteration(t)
+
+
+@dataclass
+class Phase2Record:
+    """The phase-2 attempts of A agents at one experience level (spec §3.3).
+
+    Attributes:
+        level: the experience level N.
+        success: (A, P) bool the problem was solved within the attempt budget.
+        attempts: (A, P) int64 attempts used: the 0-based index of the successful attempt, or the budget.
+        chosen: (A, P, M) int8 the chosen strategy (0 hand, 1 tool; -1 no attempt).
+        tool_outcome: (A, P, M) bool the original's outcome label "tool" (tool_path), as it labels attempts.
+        p_hand: (A, P, M) float64 the probability that the rule chose the hand.
+        measure: (A, P, M, 2) the measures of models 3 and 4 behind the choice.
+    """
+
+    level: int
+    success: torch.Tensor
+    attempts: torch.Tensor
+    chosen: torch.Tensor
+    tool_outcome: torch.Tensor
+    p_hand: torch.Tensor
+    measure: torch.Tensor
+
+    @property
+    def first_success(self) -> torch.Tensor:
+        """(A, P) int64 the 0-based index of the successful attempt, -1 where unsolved (spec §3.3 results_niter)."""
+        return torch.where(self.success, self.attempts, -1)
+
+
+def phase2(
+    state: AgentState,
+    config: Config,
+    level_index: int,
+    *,
+    on_boundary: Callable[[int, AgentState, torch.Tensor], None] | None = None,
+) -> Phase2Record:
+    """The phase-2 problems on the given agents, in place; learning goes on (spec §3.3).
+
+    Problems are solved in order by each agent; a problem ends at its first success (the block moved) or after
+    ``attempts`` attempts; agents advance independently (an agent that is done waits, unchanged).
+
+    Args:
+        state: the agents at the experience level.
+        config: the configuration.
+        level_index: the level's index in ``config.protocol.experience`` (it keys the draw counters).
+        on_boundary: called as ``on_boundary(p, state, agents)`` just before agents start problem p (for p = 0..P),
+            with ``agents`` the (A,) mask of the agents at that boundary (p = P: the agents that just finished).
+    """
+    protocol = config.protocol
+    num, device = state.num_agents, state.context.device
+    num_problems, budget = len(protocol.problems), protocol.attempts
+    positions = torch.tensor([p.position for p in protocol.problems], dtype=state.dtype, device=device)
+    problem = torch.zeros(num, dtype=torch.int64, device=device)
+    attempt = torch.zeros(num, dtype=torch.int64, device=device)
+    moves = torch.zeros(num, dtype=torch.int64, device=device)
+    success = torch.zeros(num, num_problems, dtype=torch.bool, device=device)
+    attempts = torch.full((num, num_problems), budget, dtype=torch.int64, device=device)
+    chosen = torch.full((num, num_problems, budget), -1, dtype=torch.int8, device=device)
+    tool_outcome = torch.zeros(num, num_problems, budget, dtype=torch.bool, device=device)
+    p_hand = torch.full((num, num_problems, budget), float("nan"), dtype=torch.float64, device=device)
+    measure = torch.full((num, num_problems, budget, 2), float("nan"), dtype=torch.float64, device=device)
+    state.context = positions[problem].clone()  # the block at problem A, the stick at rest
+    if on_boundary is not None:
+        on_boundary(0, state, torch.ones(num, dtype=torch.bool, device=device))
+    base = PHASE2_COUNTER + level_index * _LEVEL_STRIDE
+    while bool((problem < num_problems).any()):
+        active = problem < num_problems
+        result = step(state, config, base + moves, forced_space=Space.BLOCK, active=active)
+        rows = torch.nonzero(active).flatten()
+        at = (rows, problem[rows], attempt[rows])
+        chosen[at] = (result.controller[rows] - 2).to(torch.int8)
+        tool_outcome[at] = result.tool_outcome[rows]
+        p_hand[at] = result.p_hand[rows]
+        measure[at] = result.measure[rows]
+        solved = active & result.block_moved
+        success[rows, problem[rows]] = solved[rows]
+        attempts[rows, problem[rows]] = torch.where(solved[rows], attempt[rows], attempts[rows, problem[rows]])
+        finished = active & (solved | (attempt + 1 >= budget))
+        moves += active.to(torch.int64)
+        attempt = torch.where(finished, 0, attempt + active.to(torch.int64))
+        problem = problem + finished.to(torch.int64)
+        if bool(finished.any()):
+            starting = finished & (problem < num_problems)
+            next_position = positions[problem.clamp(max=num_problems - 1)]
+            state.context = torch.where(starting[:, None], next_position, state.context)
+            if on_boundary is not None:
+                for p in range(1, num_problems + 1):
+                    at_boundary = finished & (problem == p)
+                    if bool(at_boundary.any()):
+                        on_boundary(p, state, at_boundary)
+    return Phase2Record(
+        level=protocol.experience[level_index],
+        success=success,
+        attempts=attempts,
+        chosen=chosen,
+        tool_outcome=tool_outcome,
+        p_hand=p_hand,
+        measure=measure,
+    )
+
+
+def replay_(state: AgentState, record: Phase1Record, iterations: int, config: Config) -> None:
+    """Give fresh agents the first ``iterations`` logged phase-1 movements, sensorimotor models only (spec §3.3)."""
+    everyone = torch.ones(state.num_agents, dtype=torch.bool, device=state.context.device)
+    for t in range(iterations):
+        learn_sensorimotor_(state, record.motor[:, t], record.sensory[:, t], record.stick_grasped[:, t], everyone,
+                            config)  # fmt: skip
+
+
+@dataclass
+class ProtocolResult:
+    """The outcome of :func:`run`.
+
+    Attributes:
+        phase1: the phase-1 record.
+        phase2: one :class:`Phase2Record` per experience level, in the order of ``config.protocol.experience``.
+        state: the agents at the end (after the last phase-2 run).
+    """
+
+    phase1: Phase1Record
+    phase2: list[Phase2Record] = field(default_factory=list)
+    state: AgentState | None = None
+
+
+def run(
+    config: Config,
+    seeds: torch.Tensor,
+    conditions: list[Condition | str] | tuple[Condition | str, ...],
+    *,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str = "cpu",
+    on_iteration: Callable[[int], None] | None = None,
+    on_boundary: Callable[[int, int, AgentState, torch.Tensor], None] | None = None,
+) -> ProtocolResult:
+    """Bootstrap, phase 1, and phase 2 at every experience level, for a batch of agents (spec §3).
+
+    With ``Phase2Start.CONTINUE`` phase 2 starts from the phase-1 agent itself at each level: the small state is
+    snapshotted during phase 1 and the levels are run from the highest down, each rolling the append-only memories
+    back to its level (so no memory is copied). With ``Phase2Start.REPLAY_LOG`` each level rebuilds the agent from the
+    phase-1 record.
+
+    Args:
+        config: the configuration.
+        seeds: (A,) int64 per-agent seeds.
+        conditions: one condition per agent (a batch may mix them).
+        dtype: floating dtype of the memories and the playground.
+        device: torch device.
+        on_iteration: called with t after each phase-1 iteration (a progress bar).
+        on_boundary: called as ``on_boundary(level_index, p, state, agents)`` at phase-2 problem boundaries.
+    """
+    protocol = config.protocol
+    state = init_agents(config, seeds, conditions, dtype=dtype, device=device)
+    bootstrap_(state, config)
+    record = Phase1Record.empty(state.num_agents, protocol.phase1_iterations, dtype, device)
+    levels = list(protocol.experience)
+    snapshots: dict[int, Snapshot] = {}
+    continuing = protocol.phase2_start is Phase2Start.CONTINUE
+
+    def after_iteration(t: int) -> None:
+        if continuing and t in levels:
+            snapshots[t] = state.snapshot()
+        if on_iteration is not None:
+            on_iteration(t)
+
+    if continuing and 0 in levels:
+        snapshots[0] = state.snapshot()
+    phase1_(state, config, record, on_iteration=after_iteration)
+    results: dict[int, Phase2Record] = {}
+    order = sorted(range(len(levels)), key=lambda i: levels[i], reverse=continuing)
+    for index in order:
+        level = levels[index]
+        if continuing:
+            state.restore_(snapshots.pop(level))
+        else:
+            state.clear_()
+            replay_(state, record, level, config)
+        callback = None
+        if on_boundary is not None:
+
+            def callback(p: int, s: AgentState, agents: torch.Tensor, index: int = index) -> None:
+                on_boundary(index, p, s, agents)
+
+        results[index] = phase2(state, config, index, on_boundary=callback)
+    return ProtocolResult(phase1=record, phase2=[results[i] for i in range(len(levels))], state=state)
