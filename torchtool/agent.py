@@ -21,15 +21,9 @@ from torchtool import spaces
 from torchtool.choice import choose_space, choose_strategy
 from torchtool.config import Config, Model, NoisePlacement, Routing, Strategy
 from torchtool.env import rollout
-from torchtool.interest import (
-    ContextInterest,
-    GoalInterest,
-    competence_for_context,
-    interest_pt,
-    point_competence,
-    query_context,
-)
+from torchtool.interest import ContextInterest, GoalInterest, point_competence
 from torchtool.memory import ContextMemory, SampleMemory
+from torchtool.models.neighbours import context_measures
 from torchtool.models.nn_inverse import contextual_inverse, motor_inverse, stick_inverse
 from torchtool.rng import Purpose, RandomStreams
 from torchtool.spaces import Space
@@ -104,8 +98,11 @@ def _box(uniform: torch.Tensor, bound: float, dtype: torch.dtype) -> torch.Tenso
 
 @dataclass
 class Snapshot:
-    """The small part of an :class:`AgentState` (fill counts, flags, progress), enough to roll the append-only
-    buffers back to an earlier iteration with :meth:`AgentState.restore_`."""
+    """The small part of an :class:`AgentState`: fill counts, flags, progress.
+
+    The buffers are append-only, so this is enough to roll them back to an earlier iteration with
+    :meth:`AgentState.restore_`.
+    """
 
     tensors: dict[str, torch.Tensor]
 
@@ -335,15 +332,14 @@ def step(
     strategy = torch.zeros(num, dtype=torch.int64, device=device)
     p_hand = torch.full((num,), float("nan"), dtype=torch.float64, device=device)
     measure = torch.full((num, 2), float("nan"), dtype=torch.float64, device=device)
-    any_toy = bool(on_toy.any())
-    if any_toy:
-        hand_query = query_context(state.hand_toy, context, agent.tie_rule, draws.tie(Tie.HAND_TOY_GOOD))
-        tool_query = query_context(state.tool_toy, context, agent.tie_rule, draws.tie(Tie.TOOL_TOY_GOOD))
-        competence = torch.stack([competence_for_context(state.hand_toy, hand_query, agent),
-                                  competence_for_context(state.tool_toy, tool_query, agent)], dim=1)  # fmt: skip
-        interest = torch.stack([interest_pt(state.hand_toy, hand_query, agent, draws.tie(Tie.HAND_TOY_INTEREST)),
-                                interest_pt(state.tool_toy, tool_query, agent, draws.tie(Tie.TOOL_TOY_INTEREST))],
-                               dim=1)  # fmt: skip
+    toy_rows = torch.nonzero(on_toy & active).flatten()
+    if toy_rows.numel():
+        hand_measures = context_measures(state.hand_toy, context, toy_rows, agent, draws.tie(Tie.HAND_TOY_GOOD),
+                                         draws.tie(Tie.HAND_TOY_INTEREST))  # fmt: skip
+        tool_measures = context_measures(state.tool_toy, context, toy_rows, agent, draws.tie(Tie.TOOL_TOY_GOOD),
+                                         draws.tie(Tie.TOOL_TOY_INTEREST))  # fmt: skip
+        competence = torch.stack([hand_measures.competence, tool_measures.competence], dim=1)
+        interest = torch.stack([hand_measures.interest, tool_measures.interest], dim=1)
         chosen, chosen_p, chosen_measure = choose_strategy(
             state.condition, competence, interest, agent.strategy_epsilon, draws.strategy
         )
@@ -358,18 +354,19 @@ def step(
     random_trajectory = _box(draws.random_trajectory, spaces.SENSORY_BOUND, dtype)
     toy_trajectory = random_trajectory
     chain_new = torch.zeros(num, dtype=torch.bool, device=device)
-    for uses, memory, query, trajectories in (
-        (by_hand_toy, state.hand_toy, hand_query if any_toy else None, state.samples.hand),
-        (by_tool_toy, state.tool_toy, tool_query if any_toy else None, state.samples.stick),
+    for uses, memory, trajectories, measures in (
+        (by_hand_toy & active, state.hand_toy, state.samples.hand, hand_measures if toy_rows.numel() else None),
+        (by_tool_toy & active, state.tool_toy, state.samples.stick, tool_measures if toy_rows.numel() else None),
     ):
-        if not bool(uses.any()):
+        rows = torch.nonzero(uses).flatten()
+        if rows.numel() == 0:
             continue
         trajectory, was_new = contextual_inverse(
-            memory, query, trajectories, random_trajectory, agent, draws.tie(Tie.INVERSE_CAP),
-            draws.tie(Tie.INVERSE_PICK),
+            memory, context, measures.good_slot, rows, trajectories, random_trajectory, agent,
+            draws.tie(Tie.INVERSE_CAP), draws.tie(Tie.INVERSE_PICK),
         )  # fmt: skip
         toy_trajectory = torch.where(uses[:, None], trajectory, toy_trajectory)
-        memory.context_was_new = torch.where(uses & active, was_new, memory.context_was_new)
+        memory.context_was_new = torch.where(uses, was_new, memory.context_was_new)
         chain_new |= uses & was_new
     if agent.noise_placement is NoisePlacement.CONTEXTUAL_OUTPUT:
         noisy = toy_trajectory + agent.exploration_noise * draws.trajectory_noise.to(dtype)
@@ -377,17 +374,17 @@ def step(
         explore = ~on_toy
     else:
         explore = ~chain_new
-    needs_stick_model = on_stick | by_tool_toy
     hand_goal = torch.where(on_hand[:, None], random_goal, toy_trajectory)
-    if bool(needs_stick_model.any()):
+    stick_rows = torch.nonzero((on_stick | by_tool_toy) & active).flatten()
+    if stick_rows.numel():
         stick_goal = torch.where(on_stick[:, None], random_goal, toy_trajectory)
         hand_from_stick = stick_inverse(
-            state.samples, stick_goal, _box(draws.random_hand, spaces.SENSORY_BOUND, dtype), agent,
+            state.samples, stick_goal, stick_rows, _box(draws.random_hand, spaces.SENSORY_BOUND, dtype), agent,
             draws.tie(Tie.STICK),
         )  # fmt: skip
-        hand_goal = torch.where(needs_stick_model[:, None], hand_from_stick, hand_goal)
+        hand_goal = torch.where((on_stick | by_tool_toy)[:, None], hand_from_stick, hand_goal)
     motor = motor_inverse(
-        state.samples, hand_goal, explore, draws.motor_noise.to(dtype),
+        state.samples, hand_goal, torch.nonzero(active).flatten(), explore, draws.motor_noise.to(dtype),
         _box(draws.random_motor, spaces.MOTOR_BOUND, dtype), agent, draws.tie(Tie.MOTOR),
     )  # fmt: skip
 

@@ -48,7 +48,8 @@ def _inverse_weights(values: torch.Tensor) -> torch.Tensor:
     """1 / v normalised, for rows with negative sum and no zero; NaN rows (all -inf) become uniform."""
     weights = 1.0 / values  # -inf -> -0: never picked
     weights = weights / weights.sum(dim=1, keepdim=True)
-    return torch.where(torch.isnan(weights).any(dim=1, keepdim=True), torch.ones_like(weights), weights)
+    uniform = torch.full_like(weights, 1.0 / weights.shape[1])
+    return torch.where(torch.isnan(weights).any(dim=1, keepdim=True), uniform, weights)
 
 
 def proportional(values: torch.Tensor, epsilon: float, draws: torch.Tensor) -> torch.Tensor:
@@ -74,15 +75,17 @@ def probability_of_first(values: torch.Tensor, epsilon: float, rule_is_greedy: t
     num = values.shape[1]
     total = values.sum(dim=1)
     floor = epsilon / num
-    greedy_p = torch.where(values.argmax(dim=1) == 0, 1.0 - epsilon + floor, floor)
+    high = torch.full_like(total, 1.0 - epsilon + floor)
+    low = torch.full_like(total, floor)
+    greedy_p = torch.where(values.argmax(dim=1) == 0, high, low)
     positive_p = (1.0 - epsilon) * values[:, 0] / total + floor
     zero = values == 0
-    first_zero_p = torch.where(zero.to(torch.uint8).argmax(dim=1) == 0, 1.0 - epsilon + floor, floor)
+    first_zero_p = torch.where(zero.to(torch.uint8).argmax(dim=1) == 0, high, low)
     inverse_p = (1.0 - epsilon) * _inverse_weights(values)[:, 0] + floor
     negative_p = torch.where(zero.any(dim=1), first_zero_p, inverse_p)
     proportional_p = torch.where(total > 0, positive_p, negative_p)
     p = torch.where(rule_is_greedy, greedy_p, proportional_p)
-    return torch.where((total == 0) | torch.isnan(total), 1.0 / num, p)
+    return torch.where((total == 0) | torch.isnan(total), torch.full_like(total, 1.0 / num), p)
 
 
 def choose_space(interests: torch.Tensor, epsilon: float, draws: torch.Tensor) -> torch.Tensor:
@@ -116,6 +119,7 @@ def choose_strategy(
     measure = torch.where(on_competence[:, None], competence, interest).to(torch.float64)
     chosen = torch.where(is_greedy, greedy(measure, epsilon, draws), proportional(measure, epsilon, draws))
     strategy = torch.where(is_random, _uniform_pick(draws[:, 1], 2), chosen)
-    p_hand = torch.where(is_random, 0.5, probability_of_first(measure, epsilon, is_greedy))
+    p_hand = probability_of_first(measure, epsilon, is_greedy)
+    p_hand = torch.where(is_random, torch.full_like(p_hand, 0.5), p_hand)
     measure = torch.where(is_random[:, None], float("nan"), measure)
     return strategy, p_hand, measure

@@ -5,8 +5,8 @@
   smoothed by Eq. 4 and made absolute by Eq. 5.
 * :class:`ContextInterest` — the interest model of models 3 and 4 (spec §2.5), with the original's per-update absolute
   progress or the paper's signed Eq. 3.
-* :func:`competence_for_context` and :func:`interest_pt` — the local measures of the method choice (Eq. 6; spec §2.4),
-  from a :class:`ContextQuery`.
+The local measures of the method choice, competence_for_context and interest_pt (Eq. 6; spec §2.4), are searches
+in a contextual model's memory: :func:`torchtool.models.neighbours.context_measures`.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import torch
 
-from torchtool.config import AgentConfig, ContextualProgress, TieRule
-from torchtool.memory import ContextMemory, allocate, append_, filled, truncate_
+from torchtool.config import AgentConfig, ContextualProgress
+from torchtool.memory import allocate, append_, truncate_
 from torchtool.models import neighbours
 from torchtool.models.neighbours import SENTINEL
 
@@ -83,7 +83,8 @@ class GoalInterest:
         """Eq. 3–5 for the masked agents, then store the goal.
 
         Args:
-            goal: (A, 6) the goal. reached: (A, 6) the outcome in this model's space.
+            goal: (A, 6) the goal.
+            reached: (A, 6) the outcome in this model's space.
             sample: (A,) int64 the movement's slot in the sample memory.
             outcomes: (A, 6, N) the sample memory's buffer of this space (S_Hand or S_Stick), for the outcome
                 reached at the nearest previous goal.
@@ -93,10 +94,10 @@ class GoalInterest:
         """
         normaliser = config.im_hand_normaliser
         competence = -torch.linalg.vector_norm(goal - reached, dim=1) / normaliser
-        sq_dist = neighbours.squared_distances(filled(self.goals, self.count), goal)
-        nearest, _ = neighbours.nearest(sq_dist, self.count, config.tie_rule, draw)
+        rows = torch.nonzero(mask).flatten()
+        nearest, _ = neighbours.nearest(self.goals, self.count, goal, rows, config.tie_rule, draw)
         previous_slot = self.sample.gather(1, nearest.clamp(min=0)[:, None])[:, 0]
-        previous_reached = neighbours.gather_points(outcomes, previous_slot)
+        previous_reached = neighbours.gather_rows(outcomes, previous_slot)
         # Eq. 3: D(g, r_j) - D(g, r), with r_j reached for the nearest previous goal g_j.
         step = competence + torch.linalg.vector_norm(goal - previous_reached, dim=1) / normaliser
         step = torch.where(self.count > 0, step, 0.0)
@@ -159,27 +160,17 @@ class ContextInterest:
         """
         context = outcome[:, 0:2]
         competence = point_competence(outcome, config.im_block_normaliser, config.moved_tolerance)
-        goals = filled(self.goals, self.count)  # (A, 2, n)
-        stored = filled(self.competence, self.count)  # (A, n)
-        if goals.shape[-1] == 0:
-            step = torch.zeros_like(competence)
+        rows = torch.nonzero(mask & (self.count > 0)).flatten()
+        nearest, _ = neighbours.nearest(self.goals, self.count, context, rows, config.tie_rule, draw_nearest, 2.0)
+        if config.contextual_progress is ContextualProgress.SIGNED_EQ3:
+            step = competence - self.competence.gather(1, nearest.clamp(min=0)[:, None])[:, 0]  # Eq. 3
         else:
-            sq_dist = neighbours.squared_distances(goals, context, scale=2.0)  # 5-D goal distances
-            nearest, _ = neighbours.nearest(sq_dist, self.count, config.tie_rule, draw_nearest)
-            if config.contextual_progress is ContextualProgress.SIGNED_EQ3:
-                step = competence - stored.gather(1, nearest.clamp(min=0)[:, None])[:, 0]  # Eq. 3
-            else:
-                # c_old: the minimum competence among the (<= cap) nearest goals within the radius of the nearest.
-                around = neighbours.squared_distances(goals, neighbours.gather_points(goals, nearest), scale=2.0)
-                identical = neighbours.within(
-                    around,
-                    config.im_identical_goal_radius,
-                    strict=True,
-                    cap=config.im_identical_goal_cap,
-                    tie_rule=config.tie_rule,
-                    draw=draw_identical,
-                )
-                step = (competence - torch.where(identical, stored, float("inf")).amin(dim=1)).abs()
+            # c_old: the minimum competence among the (<= cap) goals identical to the nearest goal (spec §2.5).
+            oldest_min = neighbours.identical_min(
+                self.goals, self.competence, self.count, nearest, rows, config.im_identical_goal_radius,
+                config.im_identical_goal_cap, config.tie_rule, draw_identical,
+            )  # fmt: skip
+            step = (competence - oldest_min).abs()
         step = torch.where(self.count > 0, step, 0.0)
         _smooth_(self.progress, self.interest, step, mask, config.im_window)
         append_((self.goals, self.competence), (context, competence), self.count, mask)
@@ -187,73 +178,3 @@ class ContextInterest:
     def truncate_(self, new_count: torch.Tensor) -> None:
         """Forget the goals beyond ``new_count`` (progress and interest are restored by the caller)."""
         truncate_((self.goals, self.competence), (SENTINEL, 0.0), self.count, new_count)
-
-
-@dataclass(frozen=True)
-class ContextQuery:
-    """A contextual model's view of the current context c, shared by its measures and its inverse (spec §2.4).
-
-    Attributes:
-        sq_dist: (A, n) squared distances from c to the model's stored contexts (n = filled head).
-        good_slot: (A,) int64 the good-context slot nearest to c (-1 if none).
-        good_distance: (A,) its distance to c (+inf if none).
-    """
-
-    sq_dist: torch.Tensor
-    good_slot: torch.Tensor
-    good_distance: torch.Tensor
-
-
-def query_context(memory: ContextMemory, context: torch.Tensor, tie_rule: TieRule, draw: torch.Tensor) -> ContextQuery:
-    """Distances from each agent's context (A, 2) to its model's contexts, and the nearest good context."""
-    sq_dist = neighbours.squared_distances(filled(memory.context, memory.count), context)
-    good_sq = neighbours.squared_distances(filled(memory.good_context, memory.good_count), context)
-    good_slot, good_sq_min = neighbours.nearest(good_sq, memory.good_count, tie_rule, draw)
-    return ContextQuery(sq_dist, good_slot, good_sq_min.sqrt())
-
-
-def competence_for_context(memory: ContextMemory, query: ContextQuery, config: AgentConfig) -> torch.Tensor:
-    """The GC / MC measure (A,): how close c is to a context where the model moved the block (spec §2.4).
-
-    -inf for an empty model; -distance to the nearest good context / normaliser if there is one; else -1.
-    """
-    value = torch.where(
-        memory.good_count > 0,
-        -query.good_distance / config.block_normaliser,
-        torch.full_like(query.good_distance, config.competence_no_grasp),
-    )
-    return torch.where(memory.count > 0, value, float("-inf"))
-
-
-def interest_pt(memory: ContextMemory, query: ContextQuery, config: AgentConfig, draw: torch.Tensor) -> torch.Tensor:
-    """The GI / MI measure (A,), the paper's Eq. 6 local interest at context c (spec §2.4).
-
-    With at least ``interest_min_samples`` stored samples strictly within ``interest_radius`` of c (at most
-    ``interest_cap``, the nearest), sorted by time: |mean(second half) - mean(first half)| of their point
-    competences, split at floor(n/2). Otherwise ("new" context): 1 / (distance to the nearest good context), with
-    ``interest_new_value_at_zero`` at distance 0 and ``interest_empty_value`` without a good context. An empty model
-    has ``interest_empty_value``.
-    """
-    same = neighbours.within(
-        query.sq_dist,
-        config.interest_radius,
-        strict=True,
-        cap=config.interest_cap,
-        tie_rule=config.tie_rule,
-        draw=draw,
-    )  # (A, n), in time order
-    num_same = same.sum(dim=1)
-    half = num_same // 2
-    rank = torch.cumsum(same, dim=1)  # 1-based rank among the selected, by time
-    first = same & (rank <= half[:, None])
-    second = same & (rank > half[:, None])
-    competence = filled(memory.competence, memory.count)
-    dtype = competence.dtype
-    mean_first = torch.where(first, competence, 0.0).sum(dim=1) / half.clamp(min=1).to(dtype)
-    mean_second = torch.where(second, competence, 0.0).sum(dim=1) / (num_same - half).clamp(min=1).to(dtype)
-    derivative = (mean_second - mean_first).abs()
-    distance = query.good_distance / config.interest_distance_normaliser
-    inverse = torch.where(distance == 0, config.interest_new_value_at_zero, 1.0 / distance)
-    new_value = torch.where(memory.good_count > 0, inverse, config.interest_empty_value)
-    value = torch.where(num_same >= config.interest_min_samples, derivative, new_value)
-    return torch.where(memory.count > 0, value, config.interest_empty_value)

@@ -1,7 +1,8 @@
 """Preallocated per-agent experience buffers with fill counts, written in place (spec §2.2, §2.4).
 
 Every buffer has a leading agent dimension and a fixed capacity N (from the protocol's length). Vector-valued
-buffers are feature-major, ``(A, D, N)``, which is what the nearest-neighbour passes read; scalar ones are ``(A, N)``.
+buffers are feature-major, ``(A, D, N)`` (each coordinate's values contiguous, which is what the searches stream
+through); scalar ones are ``(A, N)``.
 Unfilled slots hold a fill value: :data:`~torchtool.models.neighbours.SENTINEL` for coordinates (so they are never
 near anything), -1 for indices. Functions that write end in ``_``.
 
@@ -13,7 +14,6 @@ Models 1 and 2 receive every movement (spec §2.10), so they share one :class:`S
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -78,9 +78,9 @@ def truncate_(
     count.copy_(new_count)
 
 
-def filled(buffer: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
-    """The filled head of a buffer: slots [0, max count) (a view)."""
-    return buffer[..., : int(count.max())] if count.numel() else buffer[..., :0]
+def last(buffer: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+    """The most recent item (A, D) of a buffer (A, D, N) (slot 0's fill where empty)."""
+    return buffer[torch.arange(buffer.shape[0], device=buffer.device), :, (count - 1).clamp(min=0)]
 
 
 @dataclass
@@ -118,10 +118,6 @@ class SampleMemory:
     def _buffers(self) -> tuple[torch.Tensor, ...]:
         return (self.motor, self.hand, self.stick)
 
-    def last(self, buffer: torch.Tensor) -> torch.Tensor:
-        """The most recent item (A, D) of one of this memory's buffers (slot 0's fill for an empty memory)."""
-        return buffer[torch.arange(buffer.shape[0], device=buffer.device), :, (self.count - 1).clamp(min=0)]
-
     def append_(self, motor: torch.Tensor, sensory: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Store (motor (A, 9), S_Hand, S_Stick of sensory (A, 17)) for the masked agents; returns their slots.
 
@@ -129,8 +125,8 @@ class SampleMemory:
         """
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
         has_previous = self.count > 0
-        changed_hand = has_previous & (hand.to(self.hand.dtype) != self.last(self.hand)).any(dim=1)
-        changed_stick = has_previous & (stick.to(self.stick.dtype) != self.last(self.stick)).any(dim=1)
+        changed_hand = has_previous & (hand.to(self.hand.dtype) != last(self.hand, self.count)).any(dim=1)
+        changed_stick = has_previous & (stick.to(self.stick.dtype) != last(self.stick, self.count)).any(dim=1)
         self.hand_bootstrapped |= mask & changed_hand
         self.stick_bootstrapped |= mask & changed_stick
         return append_(self._buffers(), (motor, hand, stick), self.count, mask)
@@ -212,7 +208,3 @@ class ContextMemory:
         """Forget the samples beyond the given counts (flags are restored by the caller)."""
         truncate_((self.context, self.competence, self.sample), (SENTINEL, 0.0, -1), self.count, new_count)
         truncate_((self.good_context, self.good_sample), (SENTINEL, -1), self.good_count, new_good_count)
-
-    def replace(self, **changes: torch.Tensor) -> ContextMemory:
-        """A copy with some fields replaced (buffers shared)."""
-        return dataclasses.replace(self, **changes)

@@ -39,6 +39,8 @@ def init_agents(
 ) -> AgentState:
     """Fresh agents, one per (seed, condition), with memories sized for the whole protocol.
 
+    The block is placed by a reset (draw counter 0) as the world is created (spec §1.9).
+
     Raises:
         ValueError: for no agents, mismatched lengths or an unknown condition.
     """
@@ -48,7 +50,10 @@ def init_agents(
     if len(conditions) != seeds.numel():
         raise ValueError(f"conditions: expected one condition per agent ({seeds.numel()}), got {len(conditions)}")
     codes = condition_codes([parse_condition(c) for c in conditions])
-    return AgentState.empty(codes, seeds, config.protocol.capacity, dtype, device)
+    state = AgentState.empty(codes, seeds, config.protocol.capacity, dtype, device)
+    everyone = torch.ones(state.num_agents, dtype=torch.bool, device=device)
+    _reset_(state, config, torch.zeros_like(state.seeds), everyone)  # the block is placed when the world is made
+    return state
 
 
 def _reset_(state: AgentState, config: Config, counter: torch.Tensor, mask: torch.Tensor) -> None:

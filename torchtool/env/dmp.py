@@ -11,8 +11,9 @@ T = 50 steps does, in this order,
 
 Because the start is at rest and x does not depend on the parameters, y is linear in the goal g and in the products
 g * w_b: ``y_t = g * a_t + sum_b (g * w_b) * b_{b,t}``. The coefficient rows a and b are computed once per
-configuration by running the recursion above on unit inputs (in float64), so a whole batch of movements is one
-small matrix product. The result is smooth (linear) in the motor parameters, hence differentiable everywhere.
+configuration by running the recursion above on unit inputs (in float64), so a whole batch of movements is one small
+matrix product, written out elementwise so that an agent's trajectory does not depend on the batch it is in. The
+result is smooth (linear) in the motor parameters, hence differentiable everywhere.
 """
 
 from __future__ import annotations
@@ -90,5 +91,8 @@ def trajectory(motor: torch.Tensor, config: DmpConfig) -> torch.Tensor:
     coef = coefficients(config, motor.dtype, motor.device)  # (1 + K, T)
     # With y0 = 0 the goal term is alpha_y * beta_y * (g - y0) = alpha_y * beta_y * g.
     inputs = torch.cat([(goal - config.start)[..., None], front_factor(goal, config)[..., None] * weights], dim=-1)
-    joints = inputs @ coef + config.start  # (A, J, T)
+    # The product written out (not a BLAS call), so that each agent's result is bitwise independent of the batch.
+    joints = inputs[..., 0:1] * coef[0] + config.start  # (A, J, T)
+    for k in range(1, coef.shape[0]):
+        joints = joints + inputs[..., k : k + 1] * coef[k]
     return joints.transpose(1, 2)  # (A, T, J)

@@ -1,147 +1,358 @@
-"""Exact, batched nearest-neighbour queries with a defined tie rule (spec §2.2).
+"""Exact, batched nearest-neighbour searches with a defined tie rule (spec §2.2).
 
-Points are stored feature-major, ``(A, D, N)``: each agent's buffer of N slots, of which the first ``count[a]`` are
-filled. Unfilled slots hold :data:`SENTINEL`, so that their distance to any query is astronomically large and no
-masking pass is needed; queries on an empty buffer are recognised from the count.
+Buffers are per agent and feature-major, ``(A, D, N)``: N slots of which the first ``count[a]`` are filled.
+Distances are exact squared Euclidean distances summed coordinate 0 first, so identical points have identical
+distances and exact ties are detected as such. Every search is done only for the agents listed in ``rows``; the
+outputs of the other agents hold their defaults.
 
-Distances are exact squared Euclidean distances accumulated one coordinate at a time (the order of the sum is fixed:
-coordinate 0 first), so identical points have identical distances and exact ties are detected as such.
-
-Tie rule (:class:`~torchtool.config.TieRule`), for a query that must choose ``need`` of ``t`` points tied at the
-boundary distance:
+Tie rule (:class:`~torchtool.config.TieRule`), for a search that must choose ``need`` of ``t`` points tied at the
+boundary distance (or, for the contextual inverse, tied on score and distance):
 
 * ``LOWEST_INDEX``: the ``need`` oldest of the tied points.
-* ``RANDOM``: with the agent's draw u in [0, 1), offset ``r = floor(u t)``; the tied points whose rank among the tied
-  (0-based, in index order) satisfies ``(rank - r) mod t < need``. For ``need = 1`` this is the r-th tied point: each
-  is equally likely.
+* ``RANDOM``: with the agent's draw u in [0, 1), offset ``r = min(floor(u t), t - 1)``; the tied points whose rank
+  among the tied (0-based, in index order) satisfies ``(rank - r) mod t < need``. For ``need = 1`` this is the r-th
+  tied point: each is equally likely.
+
+Capped sets ("at most ``cap`` nearest points within a radius") keep every point strictly closer than the cap-th
+nearest one, and choose among the points at exactly that distance by the tie rule.
+
+Two implementations give the same results: numba kernels (``_kernels.py``: one pass per agent, no intermediate
+arrays) on CPU, and torch operations (any device). :func:`use_backend` picks one; ``"auto"`` (the default) uses the
+kernels for CPU tensors.
 """
 
 from __future__ import annotations
 
+import contextlib
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
 import torch
 
 from torchtool.config import TieRule
 
 SENTINEL = 1.0e15
-"""Coordinate value of an unfilled slot. Squared distances to it (~1e30 per coordinate) stay finite in float32."""
+"""Coordinate value of an unfilled slot (far from everything; squared distances stay finite in float32)."""
+
+_BACKEND = "auto"
+_BACKENDS = ("auto", "torch", "kernels")
+
+
+@contextlib.contextmanager
+def use_backend(name: str) -> Iterator[None]:
+    """Run the enclosed searches with the named backend: ``auto``, ``torch`` or ``kernels``.
+
+    Raises:
+        ValueError: for an unknown name.
+    """
+    global _BACKEND
+    if name not in _BACKENDS:
+        raise ValueError(f"backend: unknown backend {name!r}; allowed: {', '.join(_BACKENDS)}")
+    previous, _BACKEND = _BACKEND, name
+    try:
+        yield
+    finally:
+        _BACKEND = previous
+
+
+def _kernels_for(tensor: torch.Tensor):
+    """The kernel module if the kernels should run on this tensor, else None."""
+    if _BACKEND == "torch" or tensor.device.type != "cpu":
+        if _BACKEND == "kernels":
+            raise ValueError(f"backend: the numba kernels run on CPU tensors only, got device {tensor.device}")
+        return None
+    from torchtool.models import _kernels
+
+    return _kernels
+
+
+def _np(tensor: torch.Tensor) -> np.ndarray:
+    return tensor.detach().numpy()
+
+
+def _params(values: list[float], like: torch.Tensor) -> np.ndarray:
+    return np.asarray(values, dtype=_np(like[:0]).dtype)
+
+
+def _head(buffer: torch.Tensor, count: torch.Tensor, rows: torch.Tensor) -> int:
+    """Number of slots to scan: the largest count among the listed agents."""
+    return int(count[rows].max()) if rows.numel() else 0
 
 
 def squared_distances(points: torch.Tensor, query: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
-    """Squared distances ``(A, n)`` from each agent's query ``(A, D)`` to its points ``(A, D, n)``.
-
-    ``scale`` multiplies the result (e.g. 2 for the 5-D distance between two S_Block goals (c, 0, -c), which is
-    sqrt(2) times the distance between their contexts).
-    """
+    """Squared distances (R, n) from queries (R, D) to points (R, D, n), coordinate 0 first, times ``scale``."""
     delta = points[:, 0, :] - query[:, 0:1]
     total = delta * delta
     for d in range(1, points.shape[1]):
-        torch.sub(points[:, d, :], query[:, d : d + 1], out=delta)
-        total.addcmul_(delta, delta)
-    if scale != 1.0:
-        total.mul_(scale)
-    return total
+        delta = points[:, d, :] - query[:, d : d + 1]
+        total = total + delta * delta
+    return total * scale if scale != 1.0 else total
 
 
 def _uniform_rank(draw: torch.Tensor, num: torch.Tensor) -> torch.Tensor:
-    """floor(draw * num), clamped into [0, num - 1], as int64 (draw is float64 in [0, 1))."""
+    """min(floor(draw * num), num - 1) as int64 (draw float64 in [0, 1))."""
     return torch.minimum((draw * num.to(torch.float64)).long(), (num - 1).clamp(min=0))
 
 
-def pick_one(mask: torch.Tensor, tie_rule: TieRule, draw: torch.Tensor) -> torch.Tensor:
-    """One True position per row of ``mask`` (A, n) by the tie rule; -1 where a row has none.
-
-    Args:
-        mask: (A, n) bool, the candidates.
-        tie_rule: the rule.
-        draw: (A,) float64 uniform draws in [0, 1), used by ``RANDOM``.
-    """
-    if mask.shape[1] == 0:
-        return torch.full(mask.shape[:1], -1, dtype=torch.int64, device=mask.device)
+def _pick(mask: torch.Tensor, random: bool, draw: torch.Tensor) -> torch.Tensor:
+    """One True position per row of ``mask`` (R, n) by the tie rule; -1 for a row without any."""
     num = mask.sum(dim=1)
-    if tie_rule is TieRule.LOWEST_INDEX:
-        first = mask.to(torch.uint8).argmax(dim=1)
-    else:
-        wanted = _uniform_rank(draw, num)  # (A,)
-        rank = torch.cumsum(mask, dim=1) - 1  # (A, n) rank among the candidates
-        first = (mask & (rank == wanted[:, None])).to(torch.uint8).argmax(dim=1)
+    if mask.shape[1] == 0:
+        return torch.full_like(num, -1)
+    wanted = _uniform_rank(draw, num) if random else torch.zeros_like(num)
+    rank = torch.cumsum(mask, dim=1) - 1
+    first = (mask & (rank == wanted[:, None])).to(torch.uint8).argmax(dim=1)
     return torch.where(num > 0, first, -1)
 
 
+def _keep_capped(candidates: torch.Tensor, sq: torch.Tensor, cap: int | None, random: bool, draw: torch.Tensor):
+    """Restrict a candidate mask (R, n) to its ``cap`` nearest by ``sq``, boundary ties by the tie rule."""
+    if cap is None or candidates.shape[1] <= cap:
+        return candidates
+    over = candidates.sum(dim=1) > cap
+    if not bool(over.any()):
+        return candidates
+    masked = torch.where(candidates, sq, float("inf"))
+    boundary = masked.kthvalue(cap, dim=1).values[:, None]
+    closer = masked < boundary
+    tied = masked == boundary
+    need = cap - closer.sum(dim=1, keepdim=True)
+    num_tied = tied.sum(dim=1, keepdim=True)
+    rank = torch.cumsum(tied, dim=1) - 1
+    offset = _uniform_rank(draw, num_tied[:, 0])[:, None] if random else torch.zeros_like(num_tied)
+    chosen = tied & (torch.remainder(rank - offset, num_tied.clamp(min=1)) < need)
+    return torch.where(over[:, None], closer | chosen, candidates)
+
+
+def _scatter(default: torch.Tensor, rows: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    out = default.clone()
+    out[rows] = values.to(out.dtype)
+    return out
+
+
 def nearest(
-    sq_dist: torch.Tensor, count: torch.Tensor, tie_rule: TieRule, draw: torch.Tensor
+    points: torch.Tensor,
+    count: torch.Tensor,
+    query: torch.Tensor,
+    rows: torch.Tensor,
+    tie_rule: TieRule,
+    draw: torch.Tensor,
+    scale: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The nearest filled point per agent.
+    """The nearest filled point of each listed agent.
 
     Args:
-        sq_dist: (A, n) squared distances, from :func:`squared_distances` over the first n slots.
-        count: (A,) filled slots per agent.
+        points: (A, D, N) buffer.
+        count: (A,) filled slots.
+        query: (A, D) one query per agent.
+        rows: (R,) int64 the agents to search for.
         tie_rule: the rule for exactly tied nearest points.
-        draw: (A,) float64 uniform draws for the ``RANDOM`` rule.
+        draw: (A,) float64 tie-break draws.
+        scale: multiplies the squared distances (2 for S_Block goals (c, 0, -c) compared by their contexts).
 
     Returns:
-        ``(index, sq_min)``: (A,) int64 slot of the nearest point (-1 for an empty buffer) and its squared distance
-        (+inf for an empty buffer).
+        ``(index, sq)``: (A,) int64 the nearest slot (-1 if empty or not listed) and its squared distance (+inf).
     """
-    num_agents = sq_dist.shape[0]
-    if sq_dist.shape[1] == 0:
-        index = torch.full((num_agents,), -1, dtype=torch.int64, device=sq_dist.device)
-        return index, torch.full((num_agents,), float("inf"), dtype=sq_dist.dtype, device=sq_dist.device)
-    sq_min, index = sq_dist.min(dim=1)  # the first minimal index: the lowest-index rule
-    if tie_rule is TieRule.RANDOM:
-        tied = sq_dist == sq_min[:, None]
-        num_tied = tied.sum(dim=1)
-        rows = torch.nonzero(num_tied > 1).flatten()
-        if rows.numel() > 0:
-            index[rows] = pick_one(tied[rows], tie_rule, draw[rows])
-    empty = count == 0
-    index = torch.where(empty, -1, index)
-    sq_min = torch.where(empty, float("inf"), sq_min)
-    return index, sq_min
+    num = points.shape[0]
+    index = torch.full((num,), -1, dtype=torch.int64)
+    sq = torch.full((num,), float("inf"), dtype=points.dtype)
+    random = tie_rule is TieRule.RANDOM
+    kernels = _kernels_for(points)
+    if kernels is not None:
+        kernels.nearest(_np(points), _np(count), _np(query.contiguous()), _np(rows), random, _np(draw),
+                        _params([scale], points), _np(index), _np(sq))  # fmt: skip
+        return index, sq
+    head = _head(points, count, rows)
+    if rows.numel() == 0 or head == 0:
+        return index, sq
+    dist = squared_distances(points[rows, :, :head], query[rows], scale)  # (R, n)
+    dist = torch.where(torch.arange(head) < count[rows, None], dist, float("inf"))
+    best = dist.amin(dim=1)
+    found = torch.isfinite(best)
+    slot = _pick(dist == best[:, None], random, draw[rows])
+    return _scatter(index, rows, torch.where(found, slot, -1)), _scatter(sq, rows, best)
 
 
-def within(
-    sq_dist: torch.Tensor,
+@dataclass(frozen=True)
+class ContextMeasures:
+    """A contextual model's measures at the current context (spec §2.4), for the listed agents.
+
+    Attributes:
+        good_slot: (A,) int64 the nearest good context's slot (-1 if none).
+        good_distance: (A,) its distance (+inf if none).
+        competence: (A,) competence_for_context (GC, MC).
+        interest: (A,) interest_pt, the paper's Eq. 6 (GI, MI).
+    """
+
+    good_slot: torch.Tensor
+    good_distance: torch.Tensor
+    competence: torch.Tensor
+    interest: torch.Tensor
+
+
+def context_measures(
+    memory,
+    context: torch.Tensor,
+    rows: torch.Tensor,
+    config,
+    draw_good: torch.Tensor,
+    draw_interest: torch.Tensor,
+) -> ContextMeasures:
+    """Nearest good context, competence_for_context and interest_pt at ``context`` (A, 2) (spec §2.4).
+
+    competence_for_context: -inf for an empty model; -distance to the nearest good context / block normaliser if
+    there is one; else ``competence_no_grasp``. interest_pt: with at least ``interest_min_samples`` stored samples
+    strictly within ``interest_radius`` of c (at most ``interest_cap``, the nearest), in time order, the absolute
+    difference between the mean point competence of the second half and of the first half (split at floor(n/2));
+    otherwise 1 / (distance to the nearest good context / normaliser), ``interest_new_value_at_zero`` at distance
+    0, ``interest_empty_value`` without a good context or for an empty model.
+    """
+    num, dtype = context.shape[0], context.dtype
+    good_slot = torch.full((num,), -1, dtype=torch.int64)
+    good_distance = torch.full((num,), float("inf"), dtype=dtype)
+    competence = torch.full((num,), float("nan"), dtype=dtype)
+    interest = torch.full((num,), float("nan"), dtype=dtype)
+    random = config.tie_rule is TieRule.RANDOM
+    cap = -1 if config.interest_cap is None else config.interest_cap
+    params = [config.interest_radius**2, config.block_normaliser, config.interest_distance_normaliser,
+              config.interest_new_value_at_zero, config.interest_empty_value, config.competence_no_grasp]  # fmt: skip
+    kernels = _kernels_for(context)
+    if kernels is not None:
+        kernels.context_measures(
+            _np(memory.context), _np(memory.competence), _np(memory.count), _np(memory.good_context),
+            _np(memory.good_count), _np(context.contiguous()), _np(rows), _params(params, context), cap,
+            config.interest_min_samples, random, _np(draw_good), _np(draw_interest), _np(good_slot),
+            _np(good_distance), _np(competence), _np(interest),
+        )  # fmt: skip
+        return ContextMeasures(good_slot, good_distance, competence, interest)
+    slot, good_sq = nearest(memory.good_context, memory.good_count, context, rows, config.tie_rule, draw_good)
+    distance = torch.where(slot >= 0, good_sq.sqrt(), float("inf"))[rows]
+    count = memory.count[rows]
+    head = max(_head(memory.context, memory.count, rows), 1)
+    sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
+    valid = torch.arange(head) < count[:, None]
+    same = _keep_capped(valid & (sq < config.interest_radius**2), sq, config.interest_cap, random,
+                        draw_interest[rows])  # fmt: skip
+    num_same = same.sum(dim=1)
+    half = num_same // 2
+    rank = torch.cumsum(same, dim=1)  # 1-based rank among the selected, by time
+    values = memory.competence[rows, :head]
+    # Sums in time order (a cumulative sum is a sequential scan on CPU), as the kernels and the reference do.
+    first = torch.where(same & (rank <= half[:, None]), values, 0.0).cumsum(dim=1)[:, -1] / half.clamp(min=1).to(dtype)
+    second = torch.where(same & (rank > half[:, None]), values, 0.0).cumsum(dim=1)[:, -1]
+    second = second / (num_same - half).clamp(min=1).to(dtype)
+    derivative = (second - first).abs()
+    has_good = memory.good_count[rows] > 0
+    scaled = distance / config.interest_distance_normaliser
+    inverse = torch.where(scaled == 0, config.interest_new_value_at_zero, 1.0 / scaled)
+    new_value = torch.where(has_good, inverse, config.interest_empty_value)
+    value = torch.where(num_same >= config.interest_min_samples, derivative, new_value)
+    value = torch.where(count > 0, value, config.interest_empty_value)
+    comp = torch.where(has_good, -distance / config.block_normaliser, config.competence_no_grasp)
+    comp = torch.where(count > 0, comp, float("-inf"))
+    return ContextMeasures(slot, _scatter(good_distance, rows, distance), _scatter(competence, rows, comp),
+                           _scatter(interest, rows, value))  # fmt: skip
+
+
+def contextual_choice(
+    memory,
+    context: torch.Tensor,
+    rows: torch.Tensor,
+    config,
+    draw_cap: torch.Tensor,
+    draw_pick: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The stored sample a contextual inverse replays at a known context (spec §2.4 step 3, §5 row 12).
+
+    The context is known when a stored context lies within ``known_context_radius`` (inclusive). Candidates: the
+    samples within that radius, capped at ``known_context_cap`` (the nearest) for ``PENALISED_NEAREST``, all of them
+    for ``SMALLEST_COST``. Score: point competence minus distance / block normaliser (``PENALISED_NEAREST``), or the
+    point competence. The best score wins; ties go to the nearest; exact ties on both by the tie rule.
+
+    Returns:
+        ``(slot, new)``: (A,) int64 the chosen slot of the model's memory (-1 for a new context), (A,) bool new.
+    """
+    from torchtool.config import KnownContextChoice
+
+    num = context.shape[0]
+    slot = torch.full((num,), -1, dtype=torch.int64)
+    new = torch.ones(num, dtype=torch.bool)
+    penalised = config.known_context_choice is KnownContextChoice.PENALISED_NEAREST
+    cap = config.known_context_cap if penalised and config.known_context_cap is not None else -1
+    random = config.tie_rule is TieRule.RANDOM
+    kernels = _kernels_for(context)
+    if kernels is not None:
+        params = _params([config.known_context_radius**2, config.block_normaliser], context)
+        kernels.contextual_choice(_np(memory.context), _np(memory.competence), _np(memory.count),
+                                  _np(context.contiguous()), _np(rows), params, cap, penalised, random,
+                                  _np(draw_cap), _np(draw_pick), _np(slot), _np(new))  # fmt: skip
+        return slot, new
+    head = max(_head(memory.context, memory.count, rows), 1)
+    sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
+    valid = torch.arange(head) < memory.count[rows, None]
+    candidates = valid & (sq <= config.known_context_radius**2)
+    known = candidates.any(dim=1)
+    candidates = _keep_capped(candidates, sq, None if cap < 0 else cap, random, draw_cap[rows])
+    score = memory.competence[rows, :head]
+    if penalised:
+        score = score - sq.sqrt() / config.block_normaliser
+    score = torch.where(candidates, score, float("-inf"))
+    best = candidates & (score == score.amax(dim=1, keepdim=True))
+    best_sq = torch.where(best, sq, float("inf"))
+    best = best & (best_sq == best_sq.amin(dim=1, keepdim=True))
+    chosen = _pick(best, random, draw_pick[rows])
+    return _scatter(slot, rows, torch.where(known, chosen, -1)), _scatter(new, rows, ~known)
+
+
+def identical_min(
+    goals: torch.Tensor,
+    competence: torch.Tensor,
+    count: torch.Tensor,
+    nearest_slot: torch.Tensor,
+    rows: torch.Tensor,
     radius: float,
-    *,
-    strict: bool,
-    cap: int | None,
+    cap: int,
     tie_rule: TieRule,
     draw: torch.Tensor,
 ) -> torch.Tensor:
-    """The points within ``radius`` of the query, at most ``cap`` of them (the nearest), as a mask (A, n).
+    """The minimum competence among the (<= ``cap`` nearest) goals strictly within ``radius`` of the nearest goal.
 
-    Args:
-        sq_dist: (A, n) squared distances (unfilled slots are far away by construction).
-        radius: the radius; ``strict`` says whether a point at exactly that distance is excluded.
-        cap: keep at most this many, the nearest; points tied at the boundary distance are chosen by the tie rule.
-        tie_rule: the rule.
-        draw: (A,) float64 uniform draws for the ``RANDOM`` rule.
+    Goals are S_Block goals (c, 0, -c) stored as contexts (A, 2, N): their 5-D distances are sqrt(2) times the
+    contexts' (spec §2.5, the original's c_old). Returns (A,) (+inf for agents not listed).
     """
-    limit = radius * radius
-    inside = sq_dist < limit if strict else sq_dist <= limit
-    if cap is None or inside.shape[1] <= cap:
-        return inside
-    num_inside = inside.sum(dim=1)
-    rows = torch.nonzero(num_inside > cap).flatten()
-    if rows.numel() == 0:
-        return inside
-    candidates = torch.where(inside[rows], sq_dist[rows], float("inf"))  # (R, n)
-    boundary = candidates.kthvalue(cap, dim=1).values  # (R,) distance of the cap-th nearest
-    closer = candidates < boundary[:, None]
-    tied = candidates == boundary[:, None]
-    need = cap - closer.sum(dim=1)  # (R,) >= 1
-    num_tied = tied.sum(dim=1)
-    rank = torch.cumsum(tied, dim=1) - 1
-    if tie_rule is TieRule.LOWEST_INDEX:
-        chosen = tied & (rank < need[:, None])
-    else:
-        offset = _uniform_rank(draw[rows], num_tied)
-        chosen = tied & (torch.remainder(rank - offset[:, None], num_tied[:, None]) < need[:, None])
-    inside[rows] = closer | chosen
-    return inside
+    num = goals.shape[0]
+    out = torch.full((num,), float("inf"), dtype=goals.dtype)
+    random = tie_rule is TieRule.RANDOM
+    kernels = _kernels_for(goals)
+    if kernels is not None:
+        kernels.identical_min(_np(goals), _np(competence), _np(count), _np(nearest_slot), _np(rows),
+                              _params([radius**2], goals), cap, random, _np(draw), _np(out))  # fmt: skip
+        return out
+    head = max(_head(goals, count, rows), 1)
+    centre = goals[rows, :, nearest_slot[rows]]  # (R, 2)
+    sq = squared_distances(goals[rows, :, :head], centre) * 2.0
+    valid = torch.arange(head) < count[rows, None]
+    keep = _keep_capped(valid & (sq < radius**2), sq, cap, random, draw[rows])
+    lowest = torch.where(keep, competence[rows, :head], float("inf")).amin(dim=1)
+    return _scatter(out, rows, lowest)
 
 
-def gather_points(points: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """The points at per-agent slots: (A, D, N) and (A,) -> (A, D). A slot of -1 gives slot 0's (ignored) value."""
-    slot = index.clamp(min=0)
-    return points[torch.arange(points.shape[0], device=points.device), :, slot]
+def gather_rows(buffer: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
+    """Items at per-agent slots: (A, D, N) and (A,) -> (A, D); a slot of -1 gives slot 0's (to be ignored) item."""
+    return buffer[torch.arange(buffer.shape[0]), :, slot.clamp(min=0)]
+
+
+__all__ = [
+    "SENTINEL",
+    "ContextMeasures",
+    "context_measures",
+    "contextual_choice",
+    "gather_rows",
+    "identical_min",
+    "math",
+    "nearest",
+    "squared_distances",
+    "use_backend",
+]

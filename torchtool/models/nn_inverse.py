@@ -14,15 +14,15 @@ from __future__ import annotations
 import torch
 
 from torchtool import spaces
-from torchtool.config import AgentConfig, KnownContextChoice
-from torchtool.interest import ContextQuery
-from torchtool.memory import ContextMemory, SampleMemory, filled
+from torchtool.config import AgentConfig
+from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models import neighbours
 
 
 def motor_inverse(
     samples: SampleMemory,
     hand_goal: torch.Tensor,
+    rows: torch.Tensor,
     explore: torch.Tensor,
     noise: torch.Tensor,
     random_motor: torch.Tensor,
@@ -34,15 +34,15 @@ def motor_inverse(
     Args:
         samples: the shared sample memory.
         hand_goal: (A, 6) the goal in S_Hand.
+        rows: (R,) int64 the agents that need a command.
         explore: (A,) bool, explore mode: add ``exploration_noise * noise`` to the nearest sample's command.
         noise: (A, 9) standard-normal draws.
         random_motor: (A, 9) uniform commands in [-1, 1]^9 for a model that cannot infer yet.
         config: the agent configuration (tie rule, noise std).
         draw: (A,) float64 tie-break draw.
     """
-    sq_dist = neighbours.squared_distances(filled(samples.hand, samples.count), hand_goal)
-    index, _ = neighbours.nearest(sq_dist, samples.count, config.tie_rule, draw)
-    motor = neighbours.gather_points(samples.motor, index)
+    index, _ = neighbours.nearest(samples.hand, samples.count, hand_goal, rows, config.tie_rule, draw)
+    motor = neighbours.gather_rows(samples.motor, index)
     motor = torch.where(explore[:, None], motor + config.exploration_noise * noise, motor)
     ready = (samples.count > 0) & samples.hand_bootstrapped
     motor = torch.where(ready[:, None], motor, random_motor)
@@ -52,17 +52,18 @@ def motor_inverse(
 def stick_inverse(
     samples: SampleMemory,
     stick_goal: torch.Tensor,
+    rows: torch.Tensor,
     random_hand: torch.Tensor,
     config: AgentConfig,
     draw: torch.Tensor,
 ) -> torch.Tensor:
     """Model 2's inverse, always in exploit mode: the S_Hand trajectory (A, 6) for an S_Stick goal (A, 6).
 
-    ``random_hand`` (A, 6), uniform in [-1.5, 1.5]^6, is returned while model 2 cannot infer (spec §2.3, §2.9).
+    Searched for the agents ``rows`` (R,) only. ``random_hand`` (A, 6), uniform in [-1.5, 1.5]^6, is returned while
+    model 2 cannot infer (spec §2.3, §2.9).
     """
-    sq_dist = neighbours.squared_distances(filled(samples.stick, samples.count), stick_goal)
-    index, _ = neighbours.nearest(sq_dist, samples.count, config.tie_rule, draw)
-    hand = neighbours.gather_points(samples.hand, index)
+    index, _ = neighbours.nearest(samples.stick, samples.count, stick_goal, rows, config.tie_rule, draw)
+    hand = neighbours.gather_rows(samples.hand, index)
     ready = (samples.count > 0) & samples.stick_bootstrapped
     hand = torch.where(ready[:, None], hand, random_hand)
     return hand.clamp(-spaces.SENSORY_BOUND, spaces.SENSORY_BOUND)
@@ -70,7 +71,9 @@ def stick_inverse(
 
 def contextual_inverse(
     memory: ContextMemory,
-    query: ContextQuery,
+    context: torch.Tensor,
+    good_slot: torch.Tensor,
+    rows: torch.Tensor,
     trajectories: torch.Tensor,
     random_trajectory: torch.Tensor,
     config: AgentConfig,
@@ -79,9 +82,15 @@ def contextual_inverse(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Model 3's or 4's inverse for the goal "bring the block at c to the origin" (spec §2.4, steps 1–3).
 
+    A new context (no stored context within the radius) replays the trajectory of the sample at the nearest good
+    context, without noise, or a random trajectory if there is no good context. A known context replays the best
+    stored trajectory around c (:func:`~torchtool.models.neighbours.contextual_choice`).
+
     Args:
         memory: the model's memory.
-        query: the model's :class:`~torchtool.interest.ContextQuery` for the current context.
+        context: (A, 2) the current context.
+        good_slot: (A,) the nearest good context's slot (from :func:`~torchtool.models.neighbours.context_measures`).
+        rows: (R,) int64 the agents that use this model now.
         trajectories: (A, 6, N) the sample memory's buffer of the model's input space (S_Hand for model 3,
             S_Stick for model 4).
         random_trajectory: (A, 6) uniform in [-1.5, 1.5]^6, returned while the model cannot infer or when the
@@ -94,34 +103,12 @@ def contextual_inverse(
         ``(trajectory, context_was_new)``: (A, 6) the trajectory to pass down the chain, and (A,) bool the model's
         ``context_was_new`` flag after this call (unchanged where the model cannot infer).
     """
-    sq_dist = query.sq_dist
-    radius = config.known_context_radius
-    if sq_dist.shape[1]:
-        nearest_sq = sq_dist.amin(dim=1)
-    else:
-        nearest_sq = torch.full_like(query.good_distance, float("inf"))
-    new = nearest_sq > radius * radius  # no stored context within the radius
-    # New context: the trajectory of the sample at the nearest good context, if any (no noise; spec §2.4 step 2).
-    good_sample = memory.good_sample.gather(1, query.good_slot.clamp(min=0)[:, None])[:, 0]
-    new_trajectory = torch.where(
-        (memory.good_count > 0)[:, None], neighbours.gather_points(trajectories, good_sample), random_trajectory
-    )
-    # Known context: the best-scored stored sample around c (spec §2.4 step 3, §5 row 12).
-    if config.known_context_choice is KnownContextChoice.PENALISED_NEAREST:
-        cap = config.known_context_cap
-        candidates = neighbours.within(sq_dist, radius, strict=False, cap=cap, tie_rule=config.tie_rule, draw=draw_cap)
-        score = filled(memory.competence, memory.count) - sq_dist.sqrt() / config.block_normaliser
-    else:
-        candidates = neighbours.within(sq_dist, radius, strict=False, cap=None, tie_rule=config.tie_rule, draw=draw_cap)
-        score = filled(memory.competence, memory.count)
-    score = torch.where(candidates, score, float("-inf"))
-    best = candidates & (score == score.amax(dim=1, keepdim=True)) if score.shape[1] else candidates
-    # Ties on the score go to the nearest; exact ties on distance too follow the tie rule.
-    best_sq = torch.where(best, sq_dist, float("inf"))
-    best = best & (best_sq == best_sq.amin(dim=1, keepdim=True)) if best_sq.shape[1] else best
-    slot = neighbours.pick_one(best, config.tie_rule, draw_pick)
+    slot, new = neighbours.contextual_choice(memory, context, rows, config, draw_cap, draw_pick)
+    good_sample = memory.good_sample.gather(1, good_slot.clamp(min=0)[:, None])[:, 0]
+    has_good = (memory.good_count > 0)[:, None]
+    new_trajectory = torch.where(has_good, neighbours.gather_rows(trajectories, good_sample), random_trajectory)
     known_sample = memory.sample.gather(1, slot.clamp(min=0)[:, None])[:, 0]
-    known_trajectory = neighbours.gather_points(trajectories, known_sample)
+    known_trajectory = neighbours.gather_rows(trajectories, known_sample)
     trajectory = torch.where(new[:, None], new_trajectory, known_trajectory)
     ready = (memory.count > 0) & memory.bootstrapped
     trajectory = torch.where(ready[:, None], trajectory, random_trajectory)

@@ -1,0 +1,81 @@
+"""Benchmark the learner: bootstrap plus a phase-1 run for A agents, in agent-iterations per second.
+
+    python experiments/bench.py [--agents 500] [--iterations 10000] [--profile paper] [--dtype float32]
+
+The agents are split evenly over the five conditions (GC, MC, GI, MI, RANDOM), in one batch. Progress is printed
+every --report iterations. The last line is one JSON object with agents, iterations, seconds,
+agent_iterations_per_second and peak_rss_mb (and the per-segment rates).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import sys
+import time
+
+import torch
+
+from torchtool.config import Condition, Config
+from torchtool.protocol import bootstrap_, init_agents, phase1_
+from torchtool.rng import derive_seeds
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, default=500, help="number of agents A (default: 500)")
+    parser.add_argument("--iterations", type=int, default=10000, help="phase-1 iterations (default: 10000)")
+    parser.add_argument("--profile", choices=["paper", "icdl2016"], default="paper", help="default: paper")
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
+    parser.add_argument("--report", type=int, default=1000, help="print progress every N iterations (default: 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    args = parser.parse_args(argv)
+    if args.agents < 1 or args.iterations < 1 or args.report < 1:
+        parser.error("--agents, --iterations and --report must be positive")
+
+    config = Config.for_profile(args.profile, phase1_iterations=args.iterations, experience=())
+    conditions = [list(Condition)[i % len(Condition)] for i in range(args.agents)]
+    dtype = getattr(torch, args.dtype)
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.machine()}; "
+        f"A = {args.agents}, {args.iterations} iterations, profile {args.profile}, {args.dtype}",
+        flush=True,
+    )
+    start = time.perf_counter()
+    state = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
+    bootstrap_(state, config)
+    segments = []
+    last = [time.perf_counter(), 0]
+
+    def report(t: int) -> None:
+        if t % args.report == 0 or t == args.iterations:
+            now = time.perf_counter()
+            rate = args.agents * (t - last[1]) / (now - last[0])
+            segments.append({"until": t, "agent_iterations_per_second": round(rate)})
+            print(f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}", flush=True)
+            last[0], last[1] = now, t
+
+    phase1_(state, config, on_iteration=report)
+    seconds = time.perf_counter() - start
+    result = {
+        "agents": args.agents,
+        "iterations": args.iterations,
+        "profile": args.profile,
+        "dtype": args.dtype,
+        "seconds": round(seconds, 2),
+        "agent_iterations_per_second": round(args.agents * args.iterations / seconds),
+        "peak_rss_mb": round(_peak_rss_mb(), 1),
+        "segments": segments,
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

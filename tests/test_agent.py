@@ -1,0 +1,179 @@
+"""The batched learner against the plain per-agent reference, batch invariance, determinism and the two backends."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from reference_agent import run_reference
+
+from torchtool.config import Condition, Config, ProblemSpec, TieRule
+from torchtool.models.neighbours import use_backend
+from torchtool.protocol import ProtocolResult, run
+from torchtool.rng import derive_seeds
+
+CONDITIONS = list(Condition)
+REACHABLE = (
+    ProblemSpec("near left", (-0.2, 0.7)),
+    ProblemSpec("near", (0.0, 0.7)),
+    ProblemSpec("near right", (0.2, 0.7)),
+)
+"""The spec's commented-out "reachable" problems (§3.3): solvable by hand, so phase-2 successes happen early."""
+
+DISCRETE = ("space", "controller", "label")
+CONTINUOUS = ("goal", "motor", "sensory", "space_interest", "model_interest", "measure", "p_hand")
+
+
+def _compare(result: ProtocolResult, agent: int, reference: dict, atol: float) -> None:
+    """Agent ``agent`` of a batched run equals the reference run, iteration by iteration and attempt by attempt."""
+    record = result.phase1
+    for t, expected in enumerate(reference["phase1"]):
+        for name in DISCRETE:
+            got = int(getattr(record, name)[agent, t])
+            assert got == expected[name], f"phase-1 iteration {t + 1}: {name} {got} != reference {expected[name]}"
+        for name in CONTINUOUS:
+            got = getattr(record, name)[agent, t].double().numpy()
+            np.testing.assert_allclose(
+                got, np.asarray(expected[name], dtype=np.float64), rtol=0, atol=atol, equal_nan=True,
+                err_msg=f"phase-1 iteration {t + 1}: {name}",
+            )  # fmt: skip
+    for level, expected in zip(result.phase2, reference["phase2"], strict=True):
+        assert level.level == expected["level"]
+        assert level.success[agent].tolist() == expected["success"], f"level {level.level}: success"
+        assert level.attempts[agent].tolist() == expected["attempts"], f"level {level.level}: attempts"
+        for p, trials in enumerate(expected["problems"]):
+            for i, trial in enumerate(trials):
+                where = f"level {level.level}, problem {p}, attempt {i}"
+                assert int(level.chosen[agent, p, i]) == trial["chosen"], where
+                assert bool(level.tool_outcome[agent, p, i]) == trial["tool_outcome"], where
+                np.testing.assert_allclose(float(level.p_hand[agent, p, i]), trial["p_hand"], atol=atol, err_msg=where)
+                np.testing.assert_allclose(
+                    level.measure[agent, p, i].numpy(), trial["measure"], atol=atol, equal_nan=True, err_msg=where
+                )
+            assert int((level.chosen[agent, p] >= 0).sum()) == len(trials), f"level {level.level}: problem {p} length"
+
+
+def _against_reference(config: Config, seeds: torch.Tensor, conditions: list[Condition]) -> ProtocolResult:
+    result = run(config, seeds, conditions, dtype=torch.float64)
+    for agent, (seed, condition) in enumerate(zip(seeds.tolist(), conditions, strict=True)):
+        _compare(result, agent, run_reference(config, seed, condition), atol=1e-9)
+    return result
+
+
+def test_matches_reference_icdl2016_every_condition():
+    """500 phase-1 iterations per condition, then phase 2 at two levels (replayed agents, spec §3.3)."""
+    config = Config.for_profile("icdl2016", phase1_iterations=500, experience=(250, 500), attempts=40)
+    result = _against_reference(config, derive_seeds(11, len(CONDITIONS)), CONDITIONS)
+    chosen = torch.stack([level.chosen for level in result.phase2])
+    assert int((chosen == 0).sum()) > 0 and int((chosen == 1).sum()) > 0  # both strategies were tried
+
+
+def test_matches_reference_with_successes_caps_and_lowest_index_ties():
+    """Reachable problems (successes stop problems early), small caps (the capped sets are exercised)."""
+    base = Config.for_profile("icdl2016", phase1_iterations=500, experience=(0, 200, 500), attempts=30,
+                              problems=REACHABLE)  # fmt: skip
+    for tie_rule in TieRule:
+        agent = dataclasses.replace(base.agent, tie_rule=tie_rule, interest_cap=4, known_context_cap=3,
+                                    im_identical_goal_cap=2)  # fmt: skip
+        config = dataclasses.replace(base, agent=agent)
+        result = _against_reference(config, derive_seeds(5, len(CONDITIONS)), CONDITIONS)
+        assert bool(torch.stack([level.success for level in result.phase2]).any())
+
+
+def test_matches_reference_paper_profile_every_condition():
+    """The paper profile: phase 2 continues from the phase-1 agent (snapshots, rolled back level by level)."""
+    config = Config.for_profile("paper", phase1_iterations=500, experience=(0, 300, 500), attempts=30,
+                                problems=(REACHABLE[0], *Config().protocol.problems[1:]))  # fmt: skip
+    _against_reference(config, derive_seeds(21, len(CONDITIONS)), CONDITIONS)
+
+
+def _records_equal(a: ProtocolResult, i: int, b: ProtocolResult, j: int, atol: float) -> None:
+    for name in DISCRETE:
+        assert torch.equal(getattr(a.phase1, name)[i], getattr(b.phase1, name)[j]), name
+    for name in CONTINUOUS:
+        torch.testing.assert_close(getattr(a.phase1, name)[i], getattr(b.phase1, name)[j], rtol=0, atol=atol,
+                                   equal_nan=True, msg=name)  # fmt: skip
+    for x, y in zip(a.phase2, b.phase2, strict=True):
+        for name in ("success", "attempts", "chosen", "tool_outcome"):
+            assert torch.equal(getattr(x, name)[i], getattr(y, name)[j]), name
+        for name in ("p_hand", "measure"):
+            torch.testing.assert_close(getattr(x, name)[i], getattr(y, name)[j], rtol=0, atol=atol, equal_nan=True)
+
+
+@pytest.mark.parametrize("profile", ["paper", "icdl2016"])
+def test_an_agent_does_not_depend_on_its_batch(profile):
+    """Agent k alone == agent k in a batch of 64 mixing all conditions, over 300 iterations and a phase 2."""
+    config = Config.for_profile(profile, phase1_iterations=300, experience=(150, 300), attempts=20,
+                                problems=REACHABLE)  # fmt: skip
+    seeds = derive_seeds(3, 64)
+    conditions = [CONDITIONS[(7 * i) % len(CONDITIONS)] for i in range(64)]
+    batch = run(config, seeds, conditions)
+    for k in (0, 17, 42, 63):
+        alone = run(config, seeds[k : k + 1], conditions[k : k + 1])
+        _records_equal(alone, 0, batch, k, atol=1e-6)
+
+
+def test_same_seed_same_history():
+    config = Config.for_profile("paper", phase1_iterations=200, experience=(200,), attempts=10)
+    seeds = derive_seeds(9, 10)
+    first = run(config, seeds, CONDITIONS * 2)
+    second = run(config, seeds, CONDITIONS * 2)
+    for i in range(10):
+        _records_equal(first, i, second, i, atol=0.0)
+    other = run(config, derive_seeds(10, 10), CONDITIONS * 2)
+    assert not torch.equal(first.phase1.motor, other.phase1.motor)
+
+
+def test_torch_backend_equals_kernels():
+    """The device-agnostic torch searches and the CPU kernels give the same histories (float64)."""
+    base = Config.for_profile("icdl2016", phase1_iterations=250, experience=(100, 250), attempts=15,
+                              problems=REACHABLE)  # fmt: skip
+    config = dataclasses.replace(base, agent=dataclasses.replace(base.agent, interest_cap=3, known_context_cap=2))
+    seeds = derive_seeds(4, 10)
+    with use_backend("kernels"):
+        kernels = run(config, seeds, CONDITIONS * 2, dtype=torch.float64)
+    with use_backend("torch"):
+        plain = run(config, seeds, CONDITIONS * 2, dtype=torch.float64)
+    for i in range(10):
+        _records_equal(kernels, i, plain, i, atol=1e-12)
+
+
+def test_records_are_consistent():
+    config = Config.for_profile("icdl2016", phase1_iterations=400, experience=(400,), attempts=10)
+    result = run(config, derive_seeds(2, 10), CONDITIONS * 2)
+    record, state = result.phase1, result.state
+    assert record.iterations == 400
+    toy = record.space == 2
+    # The controller follows the space; the toy space is controlled by model 3 or 4.
+    assert bool((record.controller[record.space == 0] == 0).all())
+    assert bool((record.controller[record.space == 1] == 1).all())
+    assert bool(((record.controller[toy] == 2) | (record.controller[toy] == 3)).all())
+    # p_hand exists exactly for the toy space.
+    assert bool(torch.isnan(record.p_hand[~toy]).all()) and bool(torch.isfinite(record.p_hand[toy]).all())
+    assert float(record.p_hand[toy].min()) >= 0.0 and float(record.p_hand[toy].max()) <= 1.0
+    assert float(record.model_interest.min()) >= 0.0
+    torch.testing.assert_close(
+        record.space_interest[..., 2], record.model_interest[..., 2] + record.model_interest[..., 3]
+    )
+    assert set(record.label.unique().tolist()) <= {-1, 2, 3}
+    # Models 3 and 4 together hold every movement once; model 1/2 memories hold them all.
+    assert torch.equal(state.hand_toy.count + state.tool_toy.count, state.samples.count)
+    assert bool((state.samples.count >= 100).all())
+
+
+def test_mixed_conditions_choose_by_their_own_rule():
+    config = Config.for_profile("icdl2016", phase1_iterations=300, experience=())
+    result = run(config, derive_seeds(6, 10), CONDITIONS * 2)
+    record = result.phase1
+    toy = record.space == 2
+    for agent, condition in enumerate(CONDITIONS * 2):
+        p = record.p_hand[agent][toy[agent]]
+        assert p.numel() > 0
+        if condition is Condition.RANDOM:
+            assert bool((p == 0.5).all()) and bool(torch.isnan(record.measure[agent][toy[agent]]).all())
+        elif condition in (Condition.GC, Condition.GI):
+            assert set(torch.round(p * 1000).unique().tolist()) <= {25.0, 975.0, 500.0}
+        else:
+            assert bool(torch.isfinite(record.measure[agent][toy[agent]]).any())

@@ -1,0 +1,92 @@
+"""Competence, learning progress (Eq. 3-5) and the contextual progress, against hand-computed values."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchtool.config import AgentConfig, ContextualProgress, TieRule
+from torchtool.interest import ContextInterest, GoalInterest, point_competence
+
+D6 = 3 * math.sqrt(6)
+D5 = 3 * math.sqrt(5)
+
+
+def _t(*values):
+    return torch.tensor([values], dtype=torch.float64)
+
+
+def test_point_competence():
+    outcome = torch.tensor([[0.3, 0.4, 0.2, 0.0, 0.0], [0.3, 0.4, 0.2, -0.3, 0.1]], dtype=torch.float64)
+    got = point_competence(outcome, 2.0, 1e-4)
+    # Not moved: (|c| + d) / 2; moved: |c + delta| / 2, the min distance dropped.
+    torch.testing.assert_close(got, torch.tensor([-(0.5 + 0.2) / 2, -0.5 / 2], dtype=torch.float64))
+
+
+def test_eq3_progress_on_a_hand_computed_sequence():
+    config = AgentConfig(im_window=2, tie_rule=TieRule.LOWEST_INDEX)
+    im = GoalInterest.empty(1, 8, torch.float64, "cpu")
+    outcomes = torch.zeros(1, 6, 8, dtype=torch.float64)  # the sample memory's S_Hand buffer
+    goals = [_t(1, 0, 0, 0, 0, 0), _t(0.9, 0, 0, 0, 0, 0), _t(0, 1, 0, 0, 0, 0)]
+    reached = [_t(0, 0, 0, 0, 0, 0), _t(0.5, 0, 0, 0, 0, 0), _t(0, 0.2, 0, 0, 0, 0)]
+    expected_progress = []
+    progress = 0.0
+    for t, (goal, outcome) in enumerate(zip(goals, reached, strict=True)):
+        outcomes[0, :, t] = outcome[0]
+        if t == 0:
+            step = 0.0
+        else:
+            # The nearest previous goal: goal 0 for goal 1 (distance 0.1); goal 1 for goal 2 (sqrt(1.81) < sqrt(2)).
+            previous = reached[t - 1][0]
+            step = (float((goal[0] - previous).norm()) - float((goal[0] - outcome[0]).norm())) / D6
+        progress += (step - progress) / 2
+        expected_progress.append(progress)
+        im.update_(goal, outcome, torch.tensor([t]), outcomes, torch.tensor([True]), config,
+                   torch.zeros(1, dtype=torch.float64))  # fmt: skip
+        assert float(im.progress[0]) == pytest.approx(progress, abs=1e-15)
+        assert float(im.interest[0]) == pytest.approx(abs(progress), abs=1e-15)
+    assert expected_progress[1] == pytest.approx(((0.9 - 0.4) / D6) / 2)
+    assert int(im.count[0]) == 3
+
+
+def test_masked_agents_are_not_updated():
+    config = AgentConfig()
+    im = GoalInterest.empty(2, 4, torch.float64, "cpu")
+    outcomes = torch.zeros(2, 6, 4, dtype=torch.float64)
+    goal = torch.ones(2, 6, dtype=torch.float64)
+    for t in range(3):
+        outcomes[:, :, t] = 0.5 * goal * t
+        im.update_(goal * t, 0.5 * goal * t, torch.tensor([t, t]), outcomes, torch.tensor([True, False]), config,
+                   torch.zeros(2, dtype=torch.float64))  # fmt: skip
+    assert im.count.tolist() == [3, 0] and float(im.progress[1]) == 0.0 and float(im.progress[0]) != 0.0
+
+
+def _outcome(cx, cy, d, dx, dy):
+    return torch.tensor([[cx, cy, d, dx, dy]], dtype=torch.float64)
+
+
+@pytest.mark.parametrize("backend", ["kernels", "torch"])
+def test_contextual_progress_both_readings(backend):
+    from torchtool.models.neighbours import use_backend
+
+    sequence = [_outcome(0.1, 0.1, 0.5, 0, 0), _outcome(0.1, 0.1, 0.3, 0, 0), _outcome(0.1, 0.1, 0.4, 0, 0),
+                _outcome(0.3, 0.0, 0.2, 0, 0)]  # fmt: skip
+    comp = [-(math.hypot(0.1, 0.1) + 0.5) / D5, -(math.hypot(0.1, 0.1) + 0.3) / D5,
+            -(math.hypot(0.1, 0.1) + 0.4) / D5, -(0.3 + 0.2) / D5]  # fmt: skip
+    # ABSOLUTE_MIN_OLD: |c - min over identical past goals|; SIGNED_EQ3: c - c of the nearest (lowest index).
+    absolute = [0.0, abs(comp[1] - comp[0]), abs(comp[2] - min(comp[0], comp[1])), abs(comp[3] - min(comp[:3]))]
+    signed = [0.0, comp[1] - comp[0], comp[2] - comp[0], comp[3] - comp[0]]
+    for mode, steps in ((ContextualProgress.ABSOLUTE_MIN_OLD, absolute), (ContextualProgress.SIGNED_EQ3, signed)):
+        config = AgentConfig(contextual_progress=mode, tie_rule=TieRule.LOWEST_INDEX, im_window=4)
+        im = ContextInterest.empty(1, 8, torch.float64, "cpu")
+        progress = 0.0
+        with use_backend(backend):
+            for outcome, step in zip(sequence, steps, strict=True):
+                im.update_(outcome, torch.tensor([True]), config, torch.zeros(1, dtype=torch.float64),
+                           torch.zeros(1, dtype=torch.float64))  # fmt: skip
+                progress += (step - progress) / 4
+                assert float(im.progress[0]) == pytest.approx(progress, abs=1e-15), mode
+                assert float(im.interest[0]) == pytest.approx(abs(progress), abs=1e-15)
+        torch.testing.assert_close(im.competence[0, :4], torch.tensor(comp, dtype=torch.float64))

@@ -1,0 +1,83 @@
+"""Preallocated per-agent buffers: append in place, capacity, truncation; the agent's snapshot and restore."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchtool.config import Config
+from torchtool.memory import ContextMemory, SampleMemory
+from torchtool.models.neighbours import SENTINEL
+from torchtool.protocol import bootstrap_, init_agents, phase1_
+from torchtool.rng import derive_seeds
+
+
+def test_append_writes_in_place_per_agent():
+    memory = SampleMemory.empty(3, 4, torch.float64, "cpu")
+    buffer = memory.hand
+    sensory = torch.arange(3 * 17, dtype=torch.float64).reshape(3, 17)
+    slot = memory.append_(torch.ones(3, 9), sensory, torch.tensor([True, False, True]))
+    assert memory.hand is buffer  # in place
+    assert memory.count.tolist() == [1, 0, 1] and slot.tolist() == [0, 0, 0]
+    torch.testing.assert_close(memory.hand[0, :, 0], sensory[0, 2:8])
+    assert float(memory.hand[1, 0, 0]) == SENTINEL
+    memory.append_(torch.ones(3, 9), sensory + 1, torch.tensor([True, True, False]))
+    assert memory.count.tolist() == [2, 1, 1]
+    assert memory.hand_bootstrapped.tolist() == [True, False, False]  # agent 0 saw two different outcomes
+
+
+def test_a_full_buffer_is_an_error():
+    memory = SampleMemory.empty(1, 1, torch.float32, "cpu")
+    memory.append_(torch.zeros(1, 9), torch.zeros(1, 17), torch.tensor([True]))
+    with pytest.raises(ValueError, match="memory: a buffer of capacity 1 is full"):
+        memory.append_(torch.zeros(1, 9), torch.zeros(1, 17), torch.tensor([True]))
+
+
+def test_context_memory_keeps_good_contexts():
+    memory = ContextMemory.empty(1, 5, torch.float64, "cpu")
+    for moved in (False, True, False, True):
+        outcome = torch.tensor([[0.1, 0.2, 0.3, 0.0, 0.5 if moved else 0.0]], dtype=torch.float64)
+        memory.append_(outcome, torch.tensor([-0.1], dtype=torch.float64), memory.count.clone(),
+                       torch.tensor([moved]), torch.tensor([True]))  # fmt: skip
+    assert int(memory.count[0]) == 4 and int(memory.good_count[0]) == 2
+    assert memory.good_sample[0, :2].tolist() == [1, 3]
+    memory.truncate_(torch.tensor([2]), torch.tensor([1]))
+    assert int(memory.count[0]) == 2 and int(memory.good_count[0]) == 1
+    assert float(memory.context[0, 0, 2]) == SENTINEL and int(memory.good_sample[0, 1]) == -1
+
+
+def test_snapshot_and_restore_roll_the_agent_back():
+    config = Config.for_profile("paper", phase1_iterations=120, experience=())
+    state = init_agents(config, derive_seeds(0, 5), ["GC", "MC", "GI", "MI", "RANDOM"])
+    bootstrap_(state, config)
+    phase1_(state, config, stop=60)
+    snapshot = state.snapshot()
+    counts = state.samples.count.clone()
+    interest = state.model_interest().clone()
+    hand = state.samples.hand.clone()
+    phase1_(state, config, start=60, stop=120)
+    assert not torch.equal(state.samples.count, counts)
+    state.restore_(snapshot)
+    assert torch.equal(state.samples.count, counts)
+    torch.testing.assert_close(state.model_interest(), interest)
+    assert torch.equal(state.samples.hand, hand)  # later items forgotten: back to the fill value
+    # Running on after the restore reproduces the same continuation.
+    again = init_agents(config, derive_seeds(0, 5), ["GC", "MC", "GI", "MI", "RANDOM"])
+    bootstrap_(again, config)
+    phase1_(again, config, stop=120)
+    phase1_(state, config, start=60, stop=120)
+    assert torch.equal(state.samples.motor, again.samples.motor)
+    torch.testing.assert_close(state.model_interest(), again.model_interest())
+
+
+def test_clear_forgets_everything():
+    config = Config.for_profile("icdl2016", phase1_iterations=30, experience=())
+    state = init_agents(config, derive_seeds(1, 2), ["MI", "GC"])
+    bootstrap_(state, config)
+    phase1_(state, config)
+    state.clear_()
+    fresh = init_agents(config, derive_seeds(1, 2), ["MI", "GC"])
+    for ours, theirs in ((state.samples, fresh.samples), (state.hand_toy, fresh.hand_toy),
+                         (state.tool_toy_interest, fresh.tool_toy_interest)):  # fmt: skip
+        for name in ours.__dataclass_fields__:
+            assert torch.equal(getattr(ours, name), getattr(theirs, name)), name

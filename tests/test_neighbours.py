@@ -1,0 +1,189 @@
+"""Nearest-neighbour searches: kernels == torch == a brute-force reference, with ties and caps (spec §2.2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torchtool.config import AgentConfig, KnownContextChoice, TieRule
+from torchtool.memory import ContextMemory
+from torchtool.models import neighbours
+from torchtool.models.neighbours import use_backend
+
+
+def _points(num_agents: int, dim: int, capacity: int, seed: int, dtype=torch.float64):
+    """Random points with many exact duplicates (a few distinct values) and uneven fill counts."""
+    generator = torch.Generator().manual_seed(seed)
+    distinct = torch.rand(num_agents, dim, 7, dtype=dtype, generator=generator)
+    pick = torch.randint(0, 7, (num_agents, capacity), generator=generator)
+    points = torch.gather(distinct, 2, pick[:, None, :].expand(-1, dim, -1)).contiguous()
+    points[:, :, ::3] = torch.rand(num_agents, dim, (capacity + 2) // 3, dtype=dtype, generator=generator)
+    count = torch.randint(0, capacity + 1, (num_agents,), generator=generator)
+    count[0] = 0
+    return points, count
+
+
+def _brute_nearest(points, count, query, tie_rule, draw):
+    index, best = [], []
+    for a in range(points.shape[0]):
+        n = int(count[a])
+        if n == 0:
+            index.append(-1)
+            best.append(np.inf)
+            continue
+        d2 = ((points[a, :, :n].numpy() - query[a].numpy()[:, None]) ** 2).sum(0)
+        tied = np.flatnonzero(d2 == d2.min())
+        r = 0 if tie_rule is TieRule.LOWEST_INDEX else min(int(float(draw[a]) * len(tied)), len(tied) - 1)
+        index.append(int(tied[r]))
+        best.append(d2.min())
+    return index, best
+
+
+@pytest.mark.parametrize("tie_rule", list(TieRule))
+@pytest.mark.parametrize("backend", ["kernels", "torch"])
+def test_nearest_matches_brute_force(tie_rule, backend):
+    points, count = _points(40, 6, 300, seed=1)
+    generator = torch.Generator().manual_seed(2)
+    query = points[torch.arange(40), :, torch.randint(0, 100, (40,), generator=generator)].clone()  # exact hits
+    query[::2] = torch.rand(20, 6, dtype=torch.float64, generator=generator)
+    draw = torch.rand(40, dtype=torch.float64, generator=generator)
+    rows = torch.arange(40)[1::1]
+    with use_backend(backend):
+        index, sq = neighbours.nearest(points, count, query, rows, tie_rule, draw)
+    expected_index, expected_sq = _brute_nearest(points, count, query, tie_rule, draw)
+    assert index.tolist() == expected_index
+    np.testing.assert_allclose(sq.numpy(), expected_sq, rtol=1e-12)
+
+
+def test_nearest_only_for_listed_agents_and_scaled():
+    points, count = _points(6, 2, 50, seed=3)
+    count[:] = 50
+    query = torch.zeros(6, 2, dtype=torch.float64)
+    rows = torch.tensor([1, 4])
+    for backend in ("kernels", "torch"):
+        with use_backend(backend):
+            index, sq = neighbours.nearest(points, count, query, rows, TieRule.LOWEST_INDEX, torch.zeros(6), 2.0)
+        assert index[[0, 2, 3, 5]].tolist() == [-1] * 4 and bool(torch.isinf(sq[[0, 2, 3, 5]]).all())
+        plain = ((points[1] - 0.0) ** 2).sum(0)
+        assert float(sq[1]) == pytest.approx(2 * float(plain.min()))
+
+
+def test_random_ties_are_uniform():
+    points = torch.zeros(2000, 2, 5, dtype=torch.float64)  # five identical points per agent
+    count = torch.full((2000,), 5)
+    draw = torch.rand(2000, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    for backend in ("kernels", "torch"):
+        with use_backend(backend):
+            index, _ = neighbours.nearest(points, count, torch.zeros(2000, 2, dtype=torch.float64),
+                                          torch.arange(2000), TieRule.RANDOM, draw)  # fmt: skip
+        frequencies = torch.bincount(index, minlength=5).double() / 2000
+        assert float((frequencies - 0.2).abs().max()) < 0.04
+
+
+def _context_memory(seed: int, dtype=torch.float64) -> ContextMemory:
+    """A contextual memory with repeated contexts, some good ones, and uneven counts."""
+    generator = torch.Generator().manual_seed(seed)
+    num, capacity = 30, 80
+    memory = ContextMemory.empty(num, capacity, dtype, "cpu")
+    centres = torch.rand(num, 4, 2, dtype=dtype, generator=generator) * 0.2
+    for t in range(capacity):
+        which = torch.randint(0, 4, (num,), generator=generator)
+        context = centres[torch.arange(num), which]
+        jitter = (
+            (torch.rand(num, 1, generator=generator) < 0.3)
+            * torch.rand(num, 2, dtype=dtype, generator=generator)
+            * 0.03
+        )
+        outcome = torch.cat([context + jitter, torch.rand(num, 3, dtype=dtype, generator=generator) * 0.1], dim=1)
+        competence = -torch.round(torch.rand(num, dtype=dtype, generator=generator) * 4) / 10  # ties on score
+        moved = torch.rand(num, generator=generator) < 0.2
+        active = torch.rand(num, generator=generator) < 0.8
+        active[0] = False  # agent 0 stays empty
+        memory.append_(outcome, competence, torch.full((num,), t), moved, active)
+    return memory
+
+
+@pytest.mark.parametrize("tie_rule", list(TieRule))
+@pytest.mark.parametrize("cap", [None, 3])
+def test_context_measures_backends_agree(tie_rule, cap):
+    memory = _context_memory(4)
+    config = AgentConfig(tie_rule=tie_rule, interest_cap=cap, interest_radius=0.02)
+    generator = torch.Generator().manual_seed(5)
+    context = memory.context[torch.arange(30), :, 0].clone()  # a stored context: known, with repeats
+    context[::3] += 0.5  # far away: new
+    rows = torch.arange(30)
+    draws = [torch.rand(30, dtype=torch.float64, generator=generator) for _ in range(2)]
+    results = {}
+    for backend in ("kernels", "torch"):
+        with use_backend(backend):
+            results[backend] = neighbours.context_measures(memory, context, rows, config, *draws)
+    for name in ("good_slot", "good_distance", "competence", "interest"):
+        torch.testing.assert_close(getattr(results["kernels"], name), getattr(results["torch"], name), rtol=1e-12,
+                                   atol=0, msg=name)  # fmt: skip
+    measures = results["kernels"]
+    assert float(measures.competence[0]) == float("-inf") and float(measures.interest[0]) == 1.0
+
+
+@pytest.mark.parametrize("tie_rule", list(TieRule))
+@pytest.mark.parametrize("choice", list(KnownContextChoice))
+def test_contextual_choice_backends_agree(tie_rule, choice):
+    memory = _context_memory(6)
+    config = AgentConfig(tie_rule=tie_rule, known_context_choice=choice, known_context_cap=4)
+    context = memory.context[torch.arange(30), :, 1].clone()
+    context[::4] += 0.5
+    generator = torch.Generator().manual_seed(7)
+    draws = [torch.rand(30, dtype=torch.float64, generator=generator) for _ in range(2)]
+    results = {}
+    for backend in ("kernels", "torch"):
+        with use_backend(backend):
+            results[backend] = neighbours.contextual_choice(memory, context, torch.arange(30), config, *draws)
+    assert torch.equal(results["kernels"][0], results["torch"][0])
+    assert torch.equal(results["kernels"][1], results["torch"][1])
+    slot, new = results["kernels"]
+    assert bool(new[::4][1:].all()) and bool((slot[new] == -1).all())
+    known = ~new
+    assert bool(known.any()) and bool((slot[known] >= 0).all())
+
+
+def test_contextual_choice_picks_the_best_score():
+    memory = ContextMemory.empty(1, 4, torch.float64, "cpu")
+    for context, competence in [((0.0, 0.0), -0.3), ((0.01, 0.0), -0.1), ((0.2, 0.0), -0.05), ((0.0, 0.0), -0.1)]:
+        outcome = torch.tensor([[*context, 0.0, 0.0, 0.0]], dtype=torch.float64)
+        memory.append_(outcome, torch.tensor([competence], dtype=torch.float64), memory.count.clone(),
+                       torch.tensor([False]), torch.tensor([True]))  # fmt: skip
+    query = torch.zeros(1, 2, dtype=torch.float64)
+    zero = torch.zeros(1, dtype=torch.float64)
+    for backend in ("kernels", "torch"):
+        with use_backend(backend):
+            smallest, _ = neighbours.contextual_choice(
+                memory, query, torch.tensor([0]), AgentConfig(known_context_choice=KnownContextChoice.SMALLEST_COST),
+                zero, zero,
+            )  # fmt: skip
+            penalised, _ = neighbours.contextual_choice(
+                memory, query, torch.tensor([0]),
+                AgentConfig(known_context_choice=KnownContextChoice.PENALISED_NEAREST), zero, zero,
+            )  # fmt: skip
+        # Slots 1 and 3 share the best competence -0.1; slot 3 is nearer (distance 0): it wins the tie.
+        assert int(smallest[0]) == 3
+        assert int(penalised[0]) == 3
+
+
+def test_identical_min_backends_agree():
+    memory = _context_memory(8)
+    nearest_slot = torch.zeros(30, dtype=torch.int64)
+    rows = torch.nonzero(memory.count > 0).flatten()
+    draw = torch.rand(30, dtype=torch.float64, generator=torch.Generator().manual_seed(9))
+    out = {}
+    for backend in ("kernels", "torch"):
+        with use_backend(backend):
+            out[backend] = neighbours.identical_min(memory.context, memory.competence, memory.count, nearest_slot,
+                                                    rows, 0.001, 2, TieRule.RANDOM, draw)  # fmt: skip
+    torch.testing.assert_close(out["kernels"], out["torch"])
+    assert bool(torch.isfinite(out["kernels"][rows]).all())
+
+
+def test_unknown_backend_is_rejected():
+    with pytest.raises(ValueError, match="backend: unknown backend 'gpu'; allowed: auto, torch, kernels"):
+        with use_backend("gpu"):
+            pass

@@ -1,0 +1,75 @@
+"""The protocol: bad input, phase-2 bookkeeping, the two phase-2 starting points."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from torchtool.config import Config, Phase2Start, ProblemSpec, ProtocolConfig
+from torchtool.protocol import init_agents, run
+from torchtool.rng import derive_seeds
+
+REACHABLE = (ProblemSpec("a", (-0.2, 0.7)), ProblemSpec("b", (0.0, 0.7)), ProblemSpec("c", (0.2, 0.7)))
+
+
+def test_unknown_names_and_impossible_configs_are_rejected():
+    config = Config.for_profile("paper", phase1_iterations=10, experience=(10,))
+    with pytest.raises(ValueError, match="condition: unknown condition 'XY'; allowed: GC, MC, GI, MI, RANDOM"):
+        init_agents(config, derive_seeds(0, 1), ["XY"])
+    with pytest.raises(ValueError, match="profile: unknown profile 'icdl'"):
+        Config.for_profile("icdl")
+    with pytest.raises(ValueError, match=r"experience: levels \[20\] exceed phase1_iterations = 10"):
+        Config.for_profile("paper", phase1_iterations=10, experience=(5, 20))
+    with pytest.raises(ValueError, match="seeds: expected a non-empty 1-D tensor"):
+        init_agents(config, torch.zeros(0, dtype=torch.int64), [])
+    with pytest.raises(ValueError, match=r"conditions: expected one condition per agent \(2\), got 1"):
+        init_agents(config, derive_seeds(0, 2), ["GC"])
+    with pytest.raises(ValueError, match="protocol: unknown fields \\['iterations'\\]"):
+        Config.for_profile("paper", iterations=5)
+    with pytest.raises(ValueError, match="reset_period: expected a positive period"):
+        ProtocolConfig(reset_period=0)
+    with pytest.raises(ValueError, match="attempts: expected a positive count"):
+        ProtocolConfig(attempts=0)
+
+
+def test_phase2_stops_each_problem_at_its_first_success():
+    config = Config.for_profile("icdl2016", phase1_iterations=300, experience=(300,), attempts=25, problems=REACHABLE)
+    result = run(config, derive_seeds(1, 10), ["GC", "MC", "GI", "MI", "RANDOM"] * 2)
+    level = result.phase2[0]
+    assert level.level == 300
+    used = (level.chosen >= 0).sum(dim=2)  # (A, P) attempts made
+    assert torch.equal(used, torch.where(level.success, level.attempts + 1, 25))
+    assert bool(level.success.any()) and not bool(level.success.all())
+    assert torch.equal(level.first_success, torch.where(level.success, level.attempts, -1))
+    # p_hand and the measures are recorded for every attempt made, and only for those.
+    made = level.chosen >= 0
+    assert bool(torch.isfinite(level.p_hand[made]).all()) and bool(torch.isnan(level.p_hand[~made]).all())
+
+
+def test_the_two_phase2_starting_points_differ():
+    base = Config.for_profile("paper", phase1_iterations=200, experience=(200,), attempts=10, problems=REACHABLE)
+    replay = dataclasses.replace(base, protocol=dataclasses.replace(base.protocol, phase2_start=Phase2Start.REPLAY_LOG))
+    seeds = derive_seeds(2, 5)
+    continuing = run(base, seeds, ["MI"] * 5)
+    replayed = run(replay, seeds, ["MI"] * 5)
+    # Phase 1 is the same; phase 2 starts from different agents (with or without bootstrap samples and interests).
+    assert torch.equal(continuing.phase1.motor, replayed.phase1.motor)
+    assert int(continuing.state.samples.count.min()) > int(replayed.state.samples.count.max()) - 30
+    assert not torch.equal(continuing.phase2[0].chosen, replayed.phase2[0].chosen)
+
+
+def test_levels_in_any_order_and_level_zero():
+    config = Config.for_profile("paper", phase1_iterations=100, experience=(100, 0, 50), attempts=5)
+    seen = {}
+
+    def at_boundary(level_index, problem, state, agents):
+        if problem == 0:
+            seen[level_index] = (state.samples.count.tolist(), state.hand_interest.count.sum().item())
+
+    result = run(config, derive_seeds(3, 5), ["GC", "MC", "GI", "MI", "RANDOM"], on_boundary=at_boundary)
+    assert [level.level for level in result.phase2] == [100, 0, 50]
+    # Each level starts from the phase-1 agent after that many iterations (plus the 100 bootstrap movements).
+    assert seen[0][0] == [200] * 5 and seen[1][0] == [100] * 5 and seen[2][0] == [150] * 5
+    assert seen[1][1] == 0 and seen[0][1] > seen[2][1] > 0  # interest models as they were at that point

@@ -1,0 +1,277 @@
+"""Numba kernels for the nearest-neighbour searches on CPU; see :mod:`torchtool.models.neighbours` for the rules.
+
+Each kernel handles one agent per (parallel) loop iteration, in one pass over its feature-major buffer (A, D, N),
+for the listed agents only (``rows``), and writes into preallocated outputs. Distances are computed a block of
+slots at a time into a small local buffer (a loop that vectorises), then scanned. Arithmetic stays in the buffers'
+dtype: float parameters come in a ``params`` array of that dtype. The results are exactly those of the torch
+implementation in ``neighbours.py``.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+BLOCK = 512
+"""Slots per distance block."""
+
+
+@nb.njit(inline="always")
+def _block_distances(points, a, start, stop, query, scale, out):
+    """out[:stop-start] = squared distances of points[a, :, start:stop] to query (D,), coordinate 0 first."""
+    num = stop - start
+    row = points[a, 0, start:stop]
+    q = query[0]
+    for j in range(num):
+        delta = row[j] - q
+        out[j] = delta * delta
+    for k in range(1, points.shape[1]):
+        row = points[a, k, start:stop]
+        q = query[k]
+        for j in range(num):
+            delta = row[j] - q
+            out[j] += delta * delta
+    if scale != 1:
+        for j in range(num):
+            out[j] *= scale
+
+
+@nb.njit(inline="always")
+def _uniform_rank(draw, num):
+    rank = int(draw * num)
+    return rank if rank < num else num - 1
+
+
+@nb.njit(inline="always")
+def _nearest_one(points, count, query, a, random, draw, scale):
+    """(slot, squared distance) of agent a's nearest point to query (D,), by the tie rule; (-1, inf) if empty."""
+    num = count[a]
+    buffer = np.empty(BLOCK, points.dtype)
+    best = np.inf
+    first = -1
+    ties = 0
+    for start in range(0, num, BLOCK):
+        stop = min(start + BLOCK, num)
+        _block_distances(points, a, start, stop, query, scale, buffer)
+        block_min = buffer[0]
+        for j in range(1, stop - start):
+            block_min = min(block_min, buffer[j])
+        if block_min > best:
+            continue
+        for j in range(stop - start):
+            s = buffer[j]
+            if s < best:
+                best = s
+                first = start + j
+                ties = 1
+            elif s == best:
+                ties += 1
+    if random and ties > 1:
+        wanted = _uniform_rank(draw, ties)
+        seen = 0
+        for start in range(0, num, BLOCK):
+            stop = min(start + BLOCK, num)
+            _block_distances(points, a, start, stop, query, scale, buffer)
+            done = False
+            for j in range(stop - start):
+                if buffer[j] == best:
+                    if seen == wanted:
+                        first = start + j
+                        done = True
+                        break
+                    seen += 1
+            if done:
+                break
+    return first, best
+
+
+@nb.njit(inline="always")
+def _within(points, count, query, a, limit, inclusive, index, sq):
+    """Fill index/sq with the slots (in order) whose squared distance is < limit (<= if inclusive); return count."""
+    num = count[a]
+    buffer = np.empty(BLOCK, points.dtype)
+    found = 0
+    for start in range(0, num, BLOCK):
+        stop = min(start + BLOCK, num)
+        _block_distances(points, a, start, stop, query, 1, buffer)
+        for j in range(stop - start):
+            s = buffer[j]
+            if s < limit or (inclusive and s == limit):
+                index[found] = start + j
+                sq[found] = s
+                found += 1
+    return found
+
+
+@nb.njit(inline="always")
+def _keep_capped(sq, num, cap, offset_draw, random, keep):
+    """keep[:num] = the ``cap`` nearest of sq[:num], boundary ties chosen by the tie rule; returns how many kept."""
+    if cap < 0 or num <= cap:
+        for i in range(num):
+            keep[i] = True
+        return num
+    boundary = np.sort(sq[:num])[cap - 1]
+    closer = 0
+    tied = 0
+    for i in range(num):
+        if sq[i] < boundary:
+            closer += 1
+        elif sq[i] == boundary:
+            tied += 1
+    need = cap - closer
+    offset = _uniform_rank(offset_draw, tied) if random else 0
+    rank = 0
+    for i in range(num):
+        if sq[i] < boundary:
+            keep[i] = True
+        elif sq[i] == boundary:
+            keep[i] = ((rank - offset) % tied) < need
+            rank += 1
+        else:
+            keep[i] = False
+    return cap
+
+
+@nb.njit(parallel=True, cache=True)
+def nearest(points, count, query, rows, random, draw, scale, out_index, out_sq):
+    """Nearest point of each listed agent: points (A, D, N), query (A, D); writes out_index (A,), out_sq (A,)."""
+    for r in nb.prange(rows.shape[0]):
+        a = rows[r]
+        index, best = _nearest_one(points, count, query[a], a, random, draw[a], scale[0])
+        out_index[a] = index
+        out_sq[a] = best
+
+
+@nb.njit(parallel=True, cache=True)
+def context_measures(
+    context, competence, count, good_context, good_count, query, rows, params, cap, min_samples, random,
+    draw_good, draw_interest, out_good_slot, out_good_distance, out_competence, out_interest,
+):  # fmt: skip
+    """Nearest good context, competence_for_context and interest_pt of one contextual model for listed agents.
+
+    params = (interest radius^2, block normaliser, interest-distance normaliser, value at zero distance,
+    empty value, competence without good context).
+    """
+    radius_sq, block_norm, interest_norm = params[0], params[1], params[2]
+    at_zero, empty, no_grasp = params[3], params[4], params[5]
+    one = params[0] * 0 + 1
+    for r in nb.prange(rows.shape[0]):
+        a = rows[r]
+        slot, good_sq = _nearest_one(good_context, good_count, query[a], a, random, draw_good[a], one)
+        distance = np.sqrt(good_sq) if slot >= 0 else np.inf
+        out_good_slot[a] = slot
+        out_good_distance[a] = distance
+        num = count[a]
+        if num == 0:
+            out_competence[a] = -np.inf
+            out_interest[a] = empty
+            continue
+        out_competence[a] = -distance / block_norm if slot >= 0 else no_grasp
+        index = np.empty(num, np.int64)
+        sq = np.empty(num, context.dtype)
+        found = _within(context, count, query[a], a, radius_sq, False, index, sq)
+        keep = np.empty(found, np.bool_)
+        kept = _keep_capped(sq, found, cap, draw_interest[a], random, keep)
+        if kept >= min_samples:
+            half = kept // 2
+            first = competence[a, 0] * 0
+            second = competence[a, 0] * 0
+            seen = 0
+            for i in range(found):
+                if keep[i]:
+                    if seen < half:
+                        first += competence[a, index[i]]
+                    else:
+                        second += competence[a, index[i]]
+                    seen += 1
+            zero = competence[a, 0] * 0  # divide in the buffers' dtype
+            out_interest[a] = abs(second / (zero + (kept - half)) - first / (zero + half))
+        elif slot >= 0:
+            scaled = distance / interest_norm
+            out_interest[a] = at_zero if scaled == 0 else 1 / scaled
+        else:
+            out_interest[a] = empty
+
+
+@nb.njit(parallel=True, cache=True)
+def contextual_choice(
+    context, competence, count, query, rows, params, cap, penalised, random, draw_cap, draw_pick, out_slot, out_new,
+):  # fmt: skip
+    """The known-context sample a contextual inverse replays, for listed agents; -1 and new=True for a new context.
+
+    params = (known radius^2, block normaliser).
+    """
+    radius_sq, block_norm = params[0], params[1]
+    for r in nb.prange(rows.shape[0]):
+        a = rows[r]
+        num = count[a]
+        index = np.empty(num, np.int64)
+        sq = np.empty(num, context.dtype)
+        found = _within(context, count, query[a], a, radius_sq, True, index, sq)
+        if found == 0:
+            out_slot[a] = -1
+            out_new[a] = True
+            continue
+        out_new[a] = False
+        keep = np.empty(found, np.bool_)
+        _keep_capped(sq, found, cap if penalised else -1, draw_cap[a], random, keep)
+        best_score = -np.inf
+        best_sq = np.inf
+        ties = 0
+        for i in range(found):
+            if not keep[i]:
+                continue
+            score = competence[a, index[i]]
+            if penalised:
+                score = score - np.sqrt(sq[i]) / block_norm
+            if score > best_score or (score == best_score and sq[i] < best_sq):
+                best_score = score
+                best_sq = sq[i]
+                ties = 1
+            elif score == best_score and sq[i] == best_sq:
+                ties += 1
+        wanted = _uniform_rank(draw_pick[a], ties) if random else 0
+        seen = 0
+        for i in range(found):
+            if not keep[i]:
+                continue
+            score = competence[a, index[i]]
+            if penalised:
+                score = score - np.sqrt(sq[i]) / block_norm
+            if score == best_score and sq[i] == best_sq:
+                if seen == wanted:
+                    out_slot[a] = index[i]
+                    break
+                seen += 1
+
+
+@nb.njit(parallel=True, cache=True)
+def identical_min(goals, competence, count, nearest_slot, rows, params, cap, random, draw, out_min):
+    """Minimum competence among the (<= cap) goals within a radius of the nearest goal, 5-D (scale 2) distances.
+
+    goals (A, 2, N); params = (radius^2,).
+    """
+    radius_sq = params[0]
+    for r in nb.prange(rows.shape[0]):
+        a = rows[r]
+        num = count[a]
+        centre = goals[a, :, nearest_slot[a]].copy()
+        index = np.empty(num, np.int64)
+        sq = np.empty(num, goals.dtype)
+        buffer = np.empty(BLOCK, goals.dtype)
+        found = 0
+        for start in range(0, num, BLOCK):
+            stop = min(start + BLOCK, num)
+            _block_distances(goals, a, start, stop, centre, 2, buffer)
+            for j in range(stop - start):
+                if buffer[j] < radius_sq:
+                    index[found] = start + j
+                    sq[found] = buffer[j]
+                    found += 1
+        keep = np.empty(found, np.bool_)
+        _keep_capped(sq, found, cap, draw[a], random, keep)
+        lowest = np.inf
+        for i in range(found):
+            if keep[i] and competence[a, index[i]] < lowest:
+                lowest = competence[a, index[i]]
+        out_min[a] = lowest
