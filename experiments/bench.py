@@ -9,7 +9,6 @@ agent_iterations_per_second and peak_rss_mb (and the per-segment rates).
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import resource
@@ -17,6 +16,7 @@ import sys
 import time
 
 import torch
+from _common import Parser
 
 from torchtool.config import Condition, Config
 from torchtool.protocol import bootstrap_, init_agents, phase1_
@@ -28,7 +28,7 @@ def _peak_rss_mb() -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = Parser(prog="bench.py", description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=500, help="number of agents A (default: 500)")
     parser.add_argument("--iterations", type=int, default=10000, help="phase-1 iterations (default: 10000)")
     parser.add_argument("--profile", choices=["paper", "icdl2016"], default="paper", help="default: paper")

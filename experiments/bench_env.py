@@ -8,13 +8,13 @@ movements per second, then the time of a single rollout at A = 1. The last line 
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import sys
 import time
 
 import torch
+from _common import Parser
 
 from torchtool.config import EnvConfig
 from torchtool.env import reset_context, rollout
@@ -38,7 +38,7 @@ def _time_rollouts(num_agents: int, repeats: int, dtype: torch.dtype, config: En
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = Parser(prog="bench_env.py", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--agents",
         type=int,

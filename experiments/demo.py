@@ -8,11 +8,11 @@ Writes ``scenes.png`` (the final step of a few movements, preferring ones that g
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import torch
+from _common import Parser
 
 from torchtool import plots
 from torchtool.config import EnvConfig
@@ -21,7 +21,7 @@ from torchtool.rng import Purpose, RandomStreams, derive_seeds
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = Parser(prog="demo.py", description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=2000, help="number of random movements (default: 2000)")
     parser.add_argument("--seed", type=int, default=0, help="root random seed (default: 0)")
     parser.add_argument("--out", type=Path, default=Path("results/demo"), help="output folder (default: results/demo)")

@@ -36,9 +36,13 @@ def _compare(result: ProtocolResult, agent: int, reference: dict, atol: float) -
         for name in CONTINUOUS:
             got = getattr(record, name)[agent, t].double().numpy()
             np.testing.assert_allclose(
-                got, np.asarray(expected[name], dtype=np.float64), rtol=0, atol=atol, equal_nan=True,
+                got,
+                np.asarray(expected[name], dtype=np.float64),
+                rtol=0,
+                atol=atol,
+                equal_nan=True,
                 err_msg=f"phase-1 iteration {t + 1}: {name}",
-            )  # fmt: skip
+            )
     for level, expected in zip(result.phase2, reference["phase2"], strict=True):
         assert level.level == expected["level"]
         assert level.success[agent].tolist() == expected["success"], f"level {level.level}: success"
@@ -72,11 +76,13 @@ def test_matches_reference_icdl2016_every_condition():
 
 def test_matches_reference_with_successes_caps_and_lowest_index_ties():
     """Reachable problems (successes stop problems early), small caps (the capped sets are exercised)."""
-    base = Config.for_profile("icdl2016", phase1_iterations=500, experience=(0, 200, 500), attempts=30,
-                              problems=REACHABLE)  # fmt: skip
+    base = Config.for_profile(
+        "icdl2016", phase1_iterations=500, experience=(0, 200, 500), attempts=30, problems=REACHABLE
+    )
     for tie_rule in TieRule:
-        agent = dataclasses.replace(base.agent, tie_rule=tie_rule, interest_cap=4, known_context_cap=3,
-                                    im_identical_goal_cap=2)  # fmt: skip
+        agent = dataclasses.replace(
+            base.agent, tie_rule=tie_rule, interest_cap=4, known_context_cap=3, im_identical_goal_cap=2
+        )
         config = dataclasses.replace(base, agent=agent)
         result = _against_reference(config, derive_seeds(5, len(CONDITIONS)), CONDITIONS)
         assert bool(torch.stack([level.success for level in result.phase2]).any())
@@ -84,8 +90,13 @@ def test_matches_reference_with_successes_caps_and_lowest_index_ties():
 
 def test_matches_reference_paper_profile_every_condition():
     """The paper profile: phase 2 continues from the phase-1 agent (snapshots, rolled back level by level)."""
-    config = Config.for_profile("paper", phase1_iterations=500, experience=(0, 300, 500), attempts=30,
-                                problems=(REACHABLE[0], *Config().protocol.problems[1:]))  # fmt: skip
+    config = Config.for_profile(
+        "paper",
+        phase1_iterations=500,
+        experience=(0, 300, 500),
+        attempts=30,
+        problems=(REACHABLE[0], *Config().protocol.problems[1:]),
+    )
     _against_reference(config, derive_seeds(21, len(CONDITIONS)), CONDITIONS)
 
 
@@ -93,8 +104,9 @@ def _records_equal(a: ProtocolResult, i: int, b: ProtocolResult, j: int, atol: f
     for name in DISCRETE:
         assert torch.equal(getattr(a.phase1, name)[i], getattr(b.phase1, name)[j]), name
     for name in CONTINUOUS:
-        torch.testing.assert_close(getattr(a.phase1, name)[i], getattr(b.phase1, name)[j], rtol=0, atol=atol,
-                                   equal_nan=True, msg=name)  # fmt: skip
+        torch.testing.assert_close(
+            getattr(a.phase1, name)[i], getattr(b.phase1, name)[j], rtol=0, atol=atol, equal_nan=True, msg=name
+        )
     for x, y in zip(a.phase2, b.phase2, strict=True):
         for name in ("success", "attempts", "chosen", "tool_outcome"):
             assert torch.equal(getattr(x, name)[i], getattr(y, name)[j]), name
@@ -105,8 +117,7 @@ def _records_equal(a: ProtocolResult, i: int, b: ProtocolResult, j: int, atol: f
 @pytest.mark.parametrize("profile", ["paper", "icdl2016"])
 def test_an_agent_does_not_depend_on_its_batch(profile):
     """Agent k alone == agent k in a batch of 64 mixing all conditions, over 300 iterations and a phase 2."""
-    config = Config.for_profile(profile, phase1_iterations=300, experience=(150, 300), attempts=20,
-                                problems=REACHABLE)  # fmt: skip
+    config = Config.for_profile(profile, phase1_iterations=300, experience=(150, 300), attempts=20, problems=REACHABLE)
     seeds = derive_seeds(3, 64)
     conditions = [CONDITIONS[(7 * i) % len(CONDITIONS)] for i in range(64)]
     batch = run(config, seeds, conditions)
@@ -128,8 +139,7 @@ def test_same_seed_same_history():
 
 def test_torch_backend_equals_kernels():
     """The device-agnostic torch searches and the CPU kernels give the same histories (float64)."""
-    base = Config.for_profile("icdl2016", phase1_iterations=250, experience=(100, 250), attempts=15,
-                              problems=REACHABLE)  # fmt: skip
+    base = Config.for_profile("icdl2016", phase1_iterations=250, experience=(100, 250), attempts=15, problems=REACHABLE)
     config = dataclasses.replace(base, agent=dataclasses.replace(base.agent, interest_cap=3, known_context_cap=2))
     seeds = derive_seeds(4, 10)
     with use_backend("kernels"):

@@ -41,8 +41,15 @@ def test_every_config_field_has_a_docstring_citing_the_spec():
     from torchtool import config as module
 
     source = inspect.getsource(module)
-    for cls in (module.DmpConfig, module.ArmConfig, module.StickConfig, module.ToyConfig, module.SensoryConfig,
-                module.AgentConfig, module.ProtocolConfig):  # fmt: skip
+    for cls in (
+        module.DmpConfig,
+        module.ArmConfig,
+        module.StickConfig,
+        module.ToyConfig,
+        module.SensoryConfig,
+        module.AgentConfig,
+        module.ProtocolConfig,
+    ):
         for field in dataclasses.fields(cls):
             marker = f"    {field.name}: "
             start = source.index(marker, source.index(f"class {cls.__name__}"))

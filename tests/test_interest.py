@@ -43,8 +43,15 @@ def test_eq3_progress_on_a_hand_computed_sequence():
             step = (float((goal[0] - previous).norm()) - float((goal[0] - outcome[0]).norm())) / D6
         progress += (step - progress) / 2
         expected_progress.append(progress)
-        im.update_(goal, outcome, torch.tensor([t]), outcomes, torch.tensor([True]), config,
-                   torch.zeros(1, dtype=torch.float64))  # fmt: skip
+        im.update_(
+            goal,
+            outcome,
+            torch.tensor([t]),
+            outcomes,
+            torch.tensor([True]),
+            config,
+            torch.zeros(1, dtype=torch.float64),
+        )
         assert float(im.progress[0]) == pytest.approx(progress, abs=1e-15)
         assert float(im.interest[0]) == pytest.approx(abs(progress), abs=1e-15)
     assert expected_progress[1] == pytest.approx(((0.9 - 0.4) / D6) / 2)
@@ -58,8 +65,15 @@ def test_masked_agents_are_not_updated():
     goal = torch.ones(2, 6, dtype=torch.float64)
     for t in range(3):
         outcomes[:, :, t] = 0.5 * goal * t
-        im.update_(goal * t, 0.5 * goal * t, torch.tensor([t, t]), outcomes, torch.tensor([True, False]), config,
-                   torch.zeros(2, dtype=torch.float64))  # fmt: skip
+        im.update_(
+            goal * t,
+            0.5 * goal * t,
+            torch.tensor([t, t]),
+            outcomes,
+            torch.tensor([True, False]),
+            config,
+            torch.zeros(2, dtype=torch.float64),
+        )
     assert im.count.tolist() == [3, 0] and float(im.progress[1]) == 0.0 and float(im.progress[0]) != 0.0
 
 
@@ -71,10 +85,18 @@ def _outcome(cx, cy, d, dx, dy):
 def test_contextual_progress_both_readings(backend):
     from torchtool.models.neighbours import use_backend
 
-    sequence = [_outcome(0.1, 0.1, 0.5, 0, 0), _outcome(0.1, 0.1, 0.3, 0, 0), _outcome(0.1, 0.1, 0.4, 0, 0),
-                _outcome(0.3, 0.0, 0.2, 0, 0)]  # fmt: skip
-    comp = [-(math.hypot(0.1, 0.1) + 0.5) / D5, -(math.hypot(0.1, 0.1) + 0.3) / D5,
-            -(math.hypot(0.1, 0.1) + 0.4) / D5, -(0.3 + 0.2) / D5]  # fmt: skip
+    sequence = [
+        _outcome(0.1, 0.1, 0.5, 0, 0),
+        _outcome(0.1, 0.1, 0.3, 0, 0),
+        _outcome(0.1, 0.1, 0.4, 0, 0),
+        _outcome(0.3, 0.0, 0.2, 0, 0),
+    ]
+    comp = [
+        -(math.hypot(0.1, 0.1) + 0.5) / D5,
+        -(math.hypot(0.1, 0.1) + 0.3) / D5,
+        -(math.hypot(0.1, 0.1) + 0.4) / D5,
+        -(0.3 + 0.2) / D5,
+    ]
     # ABSOLUTE_MIN_OLD: |c - min over identical past goals|; SIGNED_EQ3: c - c of the nearest (lowest index).
     absolute = [0.0, abs(comp[1] - comp[0]), abs(comp[2] - min(comp[0], comp[1])), abs(comp[3] - min(comp[:3]))]
     signed = [0.0, comp[1] - comp[0], comp[2] - comp[0], comp[3] - comp[0]]
@@ -84,8 +106,13 @@ def test_contextual_progress_both_readings(backend):
         progress = 0.0
         with use_backend(backend):
             for outcome, step in zip(sequence, steps, strict=True):
-                im.update_(outcome, torch.tensor([True]), config, torch.zeros(1, dtype=torch.float64),
-                           torch.zeros(1, dtype=torch.float64))  # fmt: skip
+                im.update_(
+                    outcome,
+                    torch.tensor([True]),
+                    config,
+                    torch.zeros(1, dtype=torch.float64),
+                    torch.zeros(1, dtype=torch.float64),
+                )
                 progress += (step - progress) / 4
                 assert float(im.progress[0]) == pytest.approx(progress, abs=1e-15), mode
                 assert float(im.interest[0]) == pytest.approx(abs(progress), abs=1e-15)

@@ -37,8 +37,13 @@ def test_context_memory_keeps_good_contexts():
     memory = ContextMemory.empty(1, 5, torch.float64, "cpu")
     for moved in (False, True, False, True):
         outcome = torch.tensor([[0.1, 0.2, 0.3, 0.0, 0.5 if moved else 0.0]], dtype=torch.float64)
-        memory.append_(outcome, torch.tensor([-0.1], dtype=torch.float64), memory.count.clone(),
-                       torch.tensor([moved]), torch.tensor([True]))  # fmt: skip
+        memory.append_(
+            outcome,
+            torch.tensor([-0.1], dtype=torch.float64),
+            memory.count.clone(),
+            torch.tensor([moved]),
+            torch.tensor([True]),
+        )
     assert int(memory.count[0]) == 4 and int(memory.good_count[0]) == 2
     assert memory.good_sample[0, :2].tolist() == [1, 3]
     memory.truncate_(torch.tensor([2]), torch.tensor([1]))
@@ -77,7 +82,10 @@ def test_clear_forgets_everything():
     phase1_(state, config)
     state.clear_()
     fresh = init_agents(config, derive_seeds(1, 2), ["MI", "GC"])
-    for ours, theirs in ((state.samples, fresh.samples), (state.hand_toy, fresh.hand_toy),
-                         (state.tool_toy_interest, fresh.tool_toy_interest)):  # fmt: skip
+    for ours, theirs in (
+        (state.samples, fresh.samples),
+        (state.hand_toy, fresh.hand_toy),
+        (state.tool_toy_interest, fresh.tool_toy_interest),
+    ):
         for name in ours.__dataclass_fields__:
             assert torch.equal(getattr(ours, name), getattr(theirs, name)), name

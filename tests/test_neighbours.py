@@ -75,8 +75,9 @@ def test_random_ties_are_uniform():
     draw = torch.rand(2000, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     for backend in ("kernels", "torch"):
         with use_backend(backend):
-            index, _ = neighbours.nearest(points, count, torch.zeros(2000, 2, dtype=torch.float64),
-                                          torch.arange(2000), TieRule.RANDOM, draw)  # fmt: skip
+            index, _ = neighbours.nearest(
+                points, count, torch.zeros(2000, 2, dtype=torch.float64), torch.arange(2000), TieRule.RANDOM, draw
+            )
         frequencies = torch.bincount(index, minlength=5).double() / 2000
         assert float((frequencies - 0.2).abs().max()) < 0.04
 
@@ -119,8 +120,9 @@ def test_context_measures_backends_agree(tie_rule, cap):
         with use_backend(backend):
             results[backend] = neighbours.context_measures(memory, context, rows, config, *draws)
     for name in ("good_slot", "good_distance", "competence", "interest"):
-        torch.testing.assert_close(getattr(results["kernels"], name), getattr(results["torch"], name), rtol=1e-12,
-                                   atol=0, msg=name)  # fmt: skip
+        torch.testing.assert_close(
+            getattr(results["kernels"], name), getattr(results["torch"], name), rtol=1e-12, atol=0, msg=name
+        )
     measures = results["kernels"]
     assert float(measures.competence[0]) == float("-inf") and float(measures.interest[0]) == 1.0
 
@@ -150,20 +152,33 @@ def test_contextual_choice_picks_the_best_score():
     memory = ContextMemory.empty(1, 4, torch.float64, "cpu")
     for context, competence in [((0.0, 0.0), -0.3), ((0.01, 0.0), -0.1), ((0.2, 0.0), -0.05), ((0.0, 0.0), -0.1)]:
         outcome = torch.tensor([[*context, 0.0, 0.0, 0.0]], dtype=torch.float64)
-        memory.append_(outcome, torch.tensor([competence], dtype=torch.float64), memory.count.clone(),
-                       torch.tensor([False]), torch.tensor([True]))  # fmt: skip
+        memory.append_(
+            outcome,
+            torch.tensor([competence], dtype=torch.float64),
+            memory.count.clone(),
+            torch.tensor([False]),
+            torch.tensor([True]),
+        )
     query = torch.zeros(1, 2, dtype=torch.float64)
     zero = torch.zeros(1, dtype=torch.float64)
     for backend in ("kernels", "torch"):
         with use_backend(backend):
             smallest, _ = neighbours.contextual_choice(
-                memory, query, torch.tensor([0]), AgentConfig(known_context_choice=KnownContextChoice.SMALLEST_COST),
-                zero, zero,
-            )  # fmt: skip
+                memory,
+                query,
+                torch.tensor([0]),
+                AgentConfig(known_context_choice=KnownContextChoice.SMALLEST_COST),
+                zero,
+                zero,
+            )
             penalised, _ = neighbours.contextual_choice(
-                memory, query, torch.tensor([0]),
-                AgentConfig(known_context_choice=KnownContextChoice.PENALISED_NEAREST), zero, zero,
-            )  # fmt: skip
+                memory,
+                query,
+                torch.tensor([0]),
+                AgentConfig(known_context_choice=KnownContextChoice.PENALISED_NEAREST),
+                zero,
+                zero,
+            )
         # Slots 1 and 3 share the best competence -0.1; slot 3 is nearer (distance 0): it wins the tie.
         assert int(smallest[0]) == 3
         assert int(penalised[0]) == 3
@@ -177,8 +192,9 @@ def test_identical_min_backends_agree():
     out = {}
     for backend in ("kernels", "torch"):
         with use_backend(backend):
-            out[backend] = neighbours.identical_min(memory.context, memory.competence, memory.count, nearest_slot,
-                                                    rows, 0.001, 2, TieRule.RANDOM, draw)  # fmt: skip
+            out[backend] = neighbours.identical_min(
+                memory.context, memory.competence, memory.count, nearest_slot, rows, 0.001, 2, TieRule.RANDOM, draw
+            )
     torch.testing.assert_close(out["kernels"], out["torch"])
     assert bool(torch.isfinite(out["kernels"][rows]).all())
 

@@ -47,8 +47,15 @@ class Tie(enum.IntEnum):
     IM_IDENTICAL = 9
 
 
-_UNIFORM_LAYOUT = (("space", 3), ("goal", 6), ("strategy", 3), ("random_motor", 9), ("random_hand", 6),
-                   ("random_trajectory", 6), ("ties", len(Tie)))  # fmt: skip
+_UNIFORM_LAYOUT = (
+    ("space", 3),
+    ("goal", 6),
+    ("strategy", 3),
+    ("random_motor", 9),
+    ("random_hand", 6),
+    ("random_trajectory", 6),
+    ("ties", len(Tie)),
+)
 _NORMAL_LAYOUT = (("motor_noise", 9), ("trajectory_noise", 6))
 
 
@@ -187,8 +194,13 @@ class AgentState:
 
     def _small_tensors(self) -> dict[str, torch.Tensor]:
         named = {"samples": self.samples, "hand_toy": self.hand_toy, "tool_toy": self.tool_toy}
-        named.update(zip(("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"),
-                         self._interests(), strict=True))  # fmt: skip
+        named.update(
+            zip(
+                ("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"),
+                self._interests(),
+                strict=True,
+            )
+        )
         small = {}
         for owner, part in named.items():
             for item in dataclasses.fields(part):
@@ -208,8 +220,11 @@ class AgentState:
         self.samples.truncate_(saved["samples.count"])
         self.hand_toy.truncate_(saved["hand_toy.count"], saved["hand_toy.good_count"])
         self.tool_toy.truncate_(saved["tool_toy.count"], saved["tool_toy.good_count"])
-        for name, im in zip(("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"),
-                            self._interests(), strict=True):  # fmt: skip
+        for name, im in zip(
+            ("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"),
+            self._interests(),
+            strict=True,
+        ):
             im.truncate_(saved[f"{name}.count"])
         for name, value in self._small_tensors().items():
             value.copy_(saved[name])
@@ -334,10 +349,12 @@ def step(
     measure = torch.full((num, 2), float("nan"), dtype=torch.float64, device=device)
     toy_rows = torch.nonzero(on_toy & active).flatten()
     if toy_rows.numel():
-        hand_measures = context_measures(state.hand_toy, context, toy_rows, agent, draws.tie(Tie.HAND_TOY_GOOD),
-                                         draws.tie(Tie.HAND_TOY_INTEREST))  # fmt: skip
-        tool_measures = context_measures(state.tool_toy, context, toy_rows, agent, draws.tie(Tie.TOOL_TOY_GOOD),
-                                         draws.tie(Tie.TOOL_TOY_INTEREST))  # fmt: skip
+        hand_measures = context_measures(
+            state.hand_toy, context, toy_rows, agent, draws.tie(Tie.HAND_TOY_GOOD), draws.tie(Tie.HAND_TOY_INTEREST)
+        )
+        tool_measures = context_measures(
+            state.tool_toy, context, toy_rows, agent, draws.tie(Tie.TOOL_TOY_GOOD), draws.tie(Tie.TOOL_TOY_INTEREST)
+        )
         competence = torch.stack([hand_measures.competence, tool_measures.competence], dim=1)
         interest = torch.stack([hand_measures.interest, tool_measures.interest], dim=1)
         chosen, chosen_p, chosen_measure = choose_strategy(
@@ -362,9 +379,16 @@ def step(
         if rows.numel() == 0:
             continue
         trajectory, was_new = contextual_inverse(
-            memory, context, measures.good_slot, rows, trajectories, random_trajectory, agent,
-            draws.tie(Tie.INVERSE_CAP), draws.tie(Tie.INVERSE_PICK),
-        )  # fmt: skip
+            memory,
+            context,
+            measures.good_slot,
+            rows,
+            trajectories,
+            random_trajectory,
+            agent,
+            draws.tie(Tie.INVERSE_CAP),
+            draws.tie(Tie.INVERSE_PICK),
+        )
         toy_trajectory = torch.where(uses[:, None], trajectory, toy_trajectory)
         memory.context_was_new = torch.where(uses, was_new, memory.context_was_new)
         chain_new |= uses & was_new
@@ -379,14 +403,24 @@ def step(
     if stick_rows.numel():
         stick_goal = torch.where(on_stick[:, None], random_goal, toy_trajectory)
         hand_from_stick = stick_inverse(
-            state.samples, stick_goal, stick_rows, _box(draws.random_hand, spaces.SENSORY_BOUND, dtype), agent,
+            state.samples,
+            stick_goal,
+            stick_rows,
+            _box(draws.random_hand, spaces.SENSORY_BOUND, dtype),
+            agent,
             draws.tie(Tie.STICK),
-        )  # fmt: skip
+        )
         hand_goal = torch.where((on_stick | by_tool_toy)[:, None], hand_from_stick, hand_goal)
     motor = motor_inverse(
-        state.samples, hand_goal, torch.nonzero(active).flatten(), explore, draws.motor_noise.to(dtype),
-        _box(draws.random_motor, spaces.MOTOR_BOUND, dtype), agent, draws.tie(Tie.MOTOR),
-    )  # fmt: skip
+        state.samples,
+        hand_goal,
+        torch.nonzero(active).flatten(),
+        explore,
+        draws.motor_noise.to(dtype),
+        _box(draws.random_motor, spaces.MOTOR_BOUND, dtype),
+        agent,
+        draws.tie(Tie.MOTOR),
+    )
 
     # 5. Execute (spec §1).
     outcome = rollout(motor, context, config.env)
@@ -396,21 +430,37 @@ def step(
     slot, label = learn_sensorimotor_(state, motor, sensory, outcome.stick_grasped, active, config)
     gate = active & ((controller <= int(Model.HAND_TO_STICK)) | (label == controller) | (label == NO_MODEL))
     if bool((gate & on_hand).any()):
-        state.hand_interest.update_(random_goal, spaces.hand(sensory), slot, state.samples.hand, gate & on_hand,
-                                    agent, draws.tie(Tie.IM_NEAREST))  # fmt: skip
+        state.hand_interest.update_(
+            random_goal,
+            spaces.hand(sensory),
+            slot,
+            state.samples.hand,
+            gate & on_hand,
+            agent,
+            draws.tie(Tie.IM_NEAREST),
+        )
     if bool((gate & on_stick).any()):
-        state.stick_interest.update_(random_goal, spaces.stick(sensory), slot, state.samples.stick,
-                                     gate & on_stick, agent, draws.tie(Tie.IM_NEAREST))  # fmt: skip
+        state.stick_interest.update_(
+            random_goal,
+            spaces.stick(sensory),
+            slot,
+            state.samples.stick,
+            gate & on_stick,
+            agent,
+            draws.tie(Tie.IM_NEAREST),
+        )
     for uses, im in ((by_hand_toy, state.hand_toy_interest), (by_tool_toy, state.tool_toy_interest)):
         if bool((gate & uses).any()):
-            im.update_(spaces.block(sensory), gate & uses, agent, draws.tie(Tie.IM_NEAREST),
-                       draws.tie(Tie.IM_IDENTICAL))  # fmt: skip
+            im.update_(
+                spaces.block(sensory), gate & uses, agent, draws.tie(Tie.IM_NEAREST), draws.tie(Tie.IM_IDENTICAL)
+            )
 
     # 7. The block stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
     state.context = torch.where(active[:, None], outcome.final_block.to(dtype), context)
 
-    goal = torch.where(on_toy[:, None], torch.cat([toy_goal, torch.full_like(context[:, :1], float("nan"))], 1),
-                       random_goal)  # fmt: skip
+    goal = torch.where(
+        on_toy[:, None], torch.cat([toy_goal, torch.full_like(context[:, :1], float("nan"))], 1), random_goal
+    )
     flags = spaces.path_flags(sensory, agent.moved_tolerance)
     return StepRecord(
         space=space,

@@ -534,3 +534,73 @@ PROFILE_DIFFERENCES: tuple[tuple[str, str], ...] = (
     ("protocol.phase2_start", "§5 rows 22-23"),
 )
 """Every field whose value differs between the ``paper`` and ``icdl2016`` profiles, with its spec row."""
+
+
+def to_dict(config: object) -> object:
+    """A JSON-ready view of a configuration: dataclasses as dicts, enums as their values, tuples as lists."""
+    if dataclasses.is_dataclass(config) and not isinstance(config, type):
+        return {f.name: to_dict(getattr(config, f.name)) for f in dataclasses.fields(config)}
+    if isinstance(config, enum.Enum):
+        return config.value
+    if isinstance(config, tuple | list):
+        return [to_dict(item) for item in config]
+    return config
+
+
+def _from_value(kind: object, value: object) -> object:
+    """Rebuild one field's value from its JSON form, given the field's type annotation (a string)."""
+    names = {
+        "DmpConfig": DmpConfig,
+        "ArmConfig": ArmConfig,
+        "StickConfig": StickConfig,
+        "ToyConfig": ToyConfig,
+        "SensoryConfig": SensoryConfig,
+        "EnvConfig": EnvConfig,
+        "AgentConfig": AgentConfig,
+        "ProtocolConfig": ProtocolConfig,
+        "ProblemSpec": ProblemSpec,
+    }
+    enums = {
+        cls.__name__: cls
+        for cls in (
+            BasisLayout,
+            TieRule,
+            NoisePlacement,
+            Normalisation,
+            ContextualProgress,
+            KnownContextChoice,
+            Routing,
+            Phase2Start,
+        )
+    }
+    kind = str(kind)
+    for name, cls in names.items():
+        if kind == name:
+            return _from_dict(cls, value)
+    for name, cls in enums.items():
+        if kind == name:
+            return cls(value)
+    if kind.startswith("tuple[ProblemSpec"):
+        return tuple(_from_dict(ProblemSpec, item) for item in value)
+    if kind.startswith("tuple"):
+        return tuple(value)
+    return value
+
+
+def _from_dict(cls: type, data: object) -> object:
+    if not isinstance(data, dict):
+        raise ValueError(f"config: expected an object for {cls.__name__}, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"config: unknown fields {unknown} in {cls.__name__}; allowed: {sorted(fields)}")
+    return cls(**{name: _from_value(fields[name].type, value) for name, value in data.items()})
+
+
+def from_dict(data: dict) -> Config:
+    """The :class:`Config` of a :func:`to_dict` view (missing fields take their defaults).
+
+    Raises:
+        ValueError: on unknown fields or invalid values.
+    """
+    return _from_dict(Config, data)

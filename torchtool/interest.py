@@ -167,9 +167,16 @@ class ContextInterest:
         else:
             # c_old: the minimum competence among the (<= cap) goals identical to the nearest goal (spec §2.5).
             oldest_min = neighbours.identical_min(
-                self.goals, self.competence, self.count, nearest, rows, config.im_identical_goal_radius,
-                config.im_identical_goal_cap, config.tie_rule, draw_identical,
-            )  # fmt: skip
+                self.goals,
+                self.competence,
+                self.count,
+                nearest,
+                rows,
+                config.im_identical_goal_radius,
+                config.im_identical_goal_cap,
+                config.tie_rule,
+                draw_identical,
+            )
             step = (competence - oldest_min).abs()
         step = torch.where(self.count > 0, step, 0.0)
         _smooth_(self.progress, self.interest, step, mask, config.im_window)

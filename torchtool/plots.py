@@ -124,3 +124,161 @@ def scene_grid(outcome: Outcome, agents: list[int], step: int = -1, config: EnvC
 def save_figure(figure: Figure, path: str | os.PathLike) -> Path:
     """Write a figure atomically."""
     return _atomic_save(figure, path)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The paper's figures (spec §4), drawn from the tables of torchtool.metrics
+
+CONDITION_COLOURS = {"GC": "#1b9e77", "MC": "#d95f02", "GI": "#7570b3", "MI": "#e7298a", "RANDOM": "#666666"}
+HAND_COLOUR = "#2166ac"
+TOOL_COLOUR = "#1a9850"
+
+
+def _grid(rows: int, columns: int, width: float = 3.6, height: float = 3.0) -> tuple[Figure, np.ndarray]:
+    figure = Figure(figsize=(width * columns, height * rows), dpi=100)
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(rows, columns, squeeze=False)
+    return figure, axes
+
+
+def fig3_success(rates) -> Figure:
+    """Fig. 3: success rate vs experience with 95 % Wilson intervals.
+
+    One panel per (profile, problem), one line per condition.
+    """
+    profiles = list(dict.fromkeys(rates["profile"]))
+    problems = list(dict.fromkeys(rates["problem"]))
+    figure, axes = _grid(len(profiles), len(problems))
+    for i, profile in enumerate(profiles):
+        for j, problem in enumerate(problems):
+            ax = axes[i, j]
+            part = rates[(rates["profile"] == profile) & (rates["problem"] == problem)]
+            for condition, line in part.groupby("condition", sort=False):
+                line = line.sort_values("experience")
+                x = line["experience"].to_numpy()
+                y = line["rate"].to_numpy()
+                error = np.stack([y - line["low"].to_numpy(), line["high"].to_numpy() - y])
+                ax.errorbar(
+                    x, y, yerr=error, marker="o", capsize=3, label=condition, color=CONDITION_COLOURS.get(condition)
+                )
+            ax.set_xscale("log")
+            ax.set_ylim(-0.02, 1.02)
+            ax.set_title(f"{profile}: problem {problem}")
+            ax.set_xlabel("phase-1 iterations (experience)")
+            ax.set_ylabel("success rate")
+            ax.grid(alpha=0.3)
+    axes[0, -1].legend(title="condition", fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def fig4_interests(interests) -> Figure:
+    """Fig. 4: one MI agent's space interests (hand, stick, block) over phase 1, one panel per profile."""
+    detailed = interests[interests["detailed"]]
+    profiles = list(dict.fromkeys(detailed["profile"]))
+    figure, axes = _grid(1, max(len(profiles), 1), width=6.0, height=3.4)
+    for ax, profile in zip(axes[0], profiles, strict=False):
+        part = detailed[detailed["profile"] == profile]
+        mi = part[part["condition"] == "MI"]
+        chosen = mi if len(mi) else part
+        agent = int(chosen["agent"].iloc[0])
+        trace = chosen[chosen["agent"] == agent].sort_values("iteration")
+        for space, colour in (("hand", HAND_COLOUR), ("stick", _STICK_COLOUR), ("block", TOOL_COLOUR)):
+            ax.plot(trace["iteration"], trace[space], label=f"I_{space}", color=colour, linewidth=1.2)
+        condition = trace["condition"].iloc[0]
+        ax.set_title(f"{profile}: interests of one {condition} agent (seed {int(trace['seed'].iloc[0])})")
+        ax.set_xlabel("phase-1 iteration")
+        ax.set_ylabel("interest")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    figure.tight_layout()
+    return figure
+
+
+def preference_colormap():
+    """Green (tool, P(hand) = 0) -> white (0.5) -> blue (hand, P(hand) = 1)."""
+    from matplotlib.colors import LinearSegmentedColormap
+
+    return LinearSegmentedColormap.from_list("tool_white_hand", [TOOL_COLOUR, "#ffffff", HAND_COLOUR])
+
+
+MOMENTS = ("before A", "after A", "after B", "after C")
+
+
+def fig5_preference_maps(
+    maps: list[dict], problems: list[tuple[str, tuple[float, float]]], bound: float = 1.5
+) -> Figure:
+    """Fig. 5: P(hand) maps, one row per (profile, condition) agent, one column per moment of phase 2.
+
+    Each entry of ``maps`` has ``profile``, ``condition``, ``seed``, ``solved`` (problems solved) and ``maps``
+    (4, size, size) indexed [moment, iy, ix]; x is drawn horizontally. Problems are marked.
+    """
+    figure, axes = _grid(max(len(maps), 1), len(MOMENTS), width=2.6, height=2.6)
+    colormap = preference_colormap()
+    image = None
+    for row, entry in enumerate(maps):
+        for column, moment in enumerate(MOMENTS):
+            ax = axes[row, column]
+            image = ax.imshow(
+                entry["maps"][column],
+                origin="lower",
+                extent=(-bound, bound, -bound, bound),
+                cmap=colormap,
+                vmin=0.0,
+                vmax=1.0,
+                interpolation="nearest",
+            )
+            for name, (x, y) in problems:
+                ax.plot(x, y, marker="x", color="black", markersize=5)
+                ax.annotate(name, (x, y), textcoords="offset points", xytext=(3, 3), fontsize=7)
+            ax.add_patch(Circle((0.0, 0.0), 1.0, fill=False, linestyle=":", color="grey"))
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if row == 0:
+                ax.set_title(moment, fontsize=9)
+            if column == 0:
+                ax.set_ylabel(f"{entry['profile']}\n{entry['condition']} ({entry['solved']}/3 solved)", fontsize=8)
+    if image is not None:
+        figure.colorbar(image, ax=axes, shrink=0.6, label="P(hand): green tool, white 0.5, blue hand")
+    return figure
+
+
+def waves_figure(attempts, per_condition: int = 10) -> Figure:
+    """Per-agent strategy sequences over the phase-2 attempts at the highest experience level, problems in order.
+
+    One panel per (profile, condition); one row per agent; each attempt a cell: blue hand, green tool (the chosen
+    strategy), a black dot on a success.
+    """
+    if attempts.empty:
+        figure, _ = _grid(1, 1)
+        return figure
+    highest = attempts["experience"].max()
+    data = attempts[attempts["experience"] == highest]
+    panels = list(data.groupby(["profile", "condition"], sort=False))
+    columns = min(len(panels), 5)
+    rows = (len(panels) + columns - 1) // columns
+    figure, axes = _grid(rows, columns, width=3.4, height=2.6)
+    problems = list(dict.fromkeys(data["problem"]))
+    for ax in axes.flat[len(panels) :]:
+        ax.axis("off")
+    for ax, ((profile, condition), part) in zip(axes.flat, panels, strict=False):
+        seeds = list(dict.fromkeys(part["seed"]))[:per_condition]
+        offset = 0
+        for name in problems:
+            problem = part[part["problem"] == name]
+            width = int(problem["attempt"].max()) + 1 if len(problem) else 1
+            for row, seed in enumerate(seeds):
+                agent = problem[problem["seed"] == seed]
+                x = offset + agent["attempt"].to_numpy()
+                colours = np.where(agent["chosen"].to_numpy() == "hand", HAND_COLOUR, TOOL_COLOUR)
+                ax.scatter(x, np.full(len(x), row), c=colours, marker="s", s=6, linewidths=0)
+                won = agent[agent["success"]]
+                ax.scatter(offset + won["attempt"].to_numpy(), np.full(len(won), row), c="black", s=8)
+            ax.axvline(offset - 0.5, color="grey", linewidth=0.5)
+            ax.text(offset, len(seeds) - 0.3, name, fontsize=7)
+            offset += width + 2
+        ax.set_title(f"{profile} {condition} (N = {highest})", fontsize=9)
+        ax.set_xlabel("attempts, problems in order")
+        ax.set_yticks([])
+    figure.tight_layout()
+    return figure

@@ -121,8 +121,16 @@ class Phase1Record:
         """Store iteration ``index`` (0-based)."""
         for name in ("space", "controller", "label"):
             getattr(self, name)[:, index] = getattr(record, name).to(torch.int8)
-        for name in ("goal", "motor", "sensory", "stick_grasped", "space_interest", "model_interest", "measure",
-                     "p_hand"):  # fmt: skip
+        for name in (
+            "goal",
+            "motor",
+            "sensory",
+            "stick_grasped",
+            "space_interest",
+            "model_interest",
+            "measure",
+            "p_hand",
+        ):
             target = getattr(self, name)
             target[:, index] = getattr(record, name).to(target.dtype)
         self.iterations = max(self.iterations, index + 1)
@@ -261,8 +269,9 @@ def replay_(state: AgentState, record: Phase1Record, iterations: int, config: Co
     """Give fresh agents the first ``iterations`` logged phase-1 movements, sensorimotor models only (spec §3.3)."""
     everyone = torch.ones(state.num_agents, dtype=torch.bool, device=state.context.device)
     for t in range(iterations):
-        learn_sensorimotor_(state, record.motor[:, t], record.sensory[:, t], record.stick_grasped[:, t], everyone,
-                            config)  # fmt: skip
+        learn_sensorimotor_(
+            state, record.motor[:, t], record.sensory[:, t], record.stick_grasped[:, t], everyone, config
+        )
 
 
 @dataclass
@@ -280,6 +289,136 @@ class ProtocolResult:
     state: AgentState | None = None
 
 
+@dataclass
+class ProtocolRun:
+    """A protocol run in progress, which can be advanced, saved (:mod:`torchtool.checkpoint`) and resumed.
+
+    With ``Phase2Start.CONTINUE`` phase 2 starts from the phase-1 agent itself at each level: the small state is
+    snapshotted during phase 1 and the levels run from the highest down, each rolling the append-only memories back
+    to its level (no memory is copied). With ``Phase2Start.REPLAY_LOG`` each level rebuilds the agent from the
+    phase-1 record.
+
+    Attributes:
+        config: the configuration.
+        state: the agents.
+        record: the phase-1 record (filled up to ``iteration``).
+        iteration: phase-1 iterations done (the bootstrap is done when the run is created).
+        snapshots: the states at the experience levels reached so far (``CONTINUE`` only), by level.
+        phase2: the finished phase-2 levels, by level index.
+    """
+
+    config: Config
+    state: AgentState
+    record: Phase1Record
+    iteration: int = 0
+    snapshots: dict[int, Snapshot] = field(default_factory=dict)
+    phase2: dict[int, Phase2Record] = field(default_factory=dict)
+
+    @staticmethod
+    def start(
+        config: Config,
+        seeds: torch.Tensor,
+        conditions: list[Condition | str] | tuple[Condition | str, ...],
+        *,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str = "cpu",
+    ) -> ProtocolRun:
+        """New agents after the bootstrap, ready for phase 1."""
+        state = init_agents(config, seeds, conditions, dtype=dtype, device=device)
+        bootstrap_(state, config)
+        record = Phase1Record.empty(state.num_agents, config.protocol.phase1_iterations, dtype, device)
+        run = ProtocolRun(config, state, record)
+        run._snapshot_if_level(0)
+        return run
+
+    @property
+    def continuing(self) -> bool:
+        """Whether phase 2 continues from the phase-1 agent (``Phase2Start.CONTINUE``)."""
+        return self.config.protocol.phase2_start is Phase2Start.CONTINUE
+
+    @property
+    def phase1_done(self) -> bool:
+        """Whether every phase-1 iteration has run."""
+        return self.iteration >= self.config.protocol.phase1_iterations
+
+    @property
+    def done(self) -> bool:
+        """Whether phase 2 has run at every level."""
+        return self.phase1_done and len(self.phase2) == len(self.config.protocol.experience)
+
+    def _snapshot_if_level(self, t: int) -> None:
+        if self.continuing and t in self.config.protocol.experience:
+            self.snapshots[t] = self.state.snapshot()
+
+    def run_phase1(self, until: int | None = None, on_iteration: Callable[[int], None] | None = None) -> None:
+        """Advance phase 1 to iteration ``until`` (default: the end)."""
+        until = (
+            self.config.protocol.phase1_iterations
+            if until is None
+            else min(until, self.config.protocol.phase1_iterations)
+        )
+
+        def after(t: int) -> None:
+            self.iteration = t
+            self._snapshot_if_level(t)
+            if on_iteration is not None:
+                on_iteration(t)
+
+        phase1_(self.state, self.config, self.record, start=self.iteration, stop=until, on_iteration=after)
+
+    def level_order(self) -> list[int]:
+        """The order in which the levels run (indices into ``experience``): highest first when continuing."""
+        levels = self.config.protocol.experience
+        return sorted(range(len(levels)), key=lambda i: levels[i], reverse=self.continuing)
+
+    def run_level(
+        self, index: int, on_boundary: Callable[[int, AgentState, torch.Tensor], None] | None = None
+    ) -> Phase2Record:
+        """Phase 2 at one level (an index into ``experience``), from the agent the profile prescribes."""
+        if not self.phase1_done:
+            raise ValueError(
+                f"phase 2: phase 1 is at iteration {self.iteration} of "
+                f"{self.config.protocol.phase1_iterations}; run it to the end first"
+            )
+        level = self.config.protocol.experience[index]
+        if self.continuing:
+            self.state.restore_(self.snapshots[level])
+        else:
+            self.state.clear_()
+            replay_(self.state, self.record, level, self.config)
+        result = phase2(self.state, self.config, index, on_boundary=on_boundary)
+        self.phase2[index] = result
+        return result
+
+    def run_phase2(
+        self,
+        on_boundary: Callable[[int, int, AgentState, torch.Tensor], None] | None = None,
+        after_level: Callable[[int, Phase2Record], None] | None = None,
+    ) -> None:
+        """Phase 2 at every level not yet done, in :meth:`level_order`.
+
+        ``on_boundary(level_index, p, state, agents)`` is called at problem boundaries (see :func:`phase2`);
+        ``after_level(level_index, record)`` after each level, while the state is still the one phase 2 left.
+        """
+        for index in self.level_order():
+            if index in self.phase2:
+                continue
+            callback = None
+            if on_boundary is not None:
+
+                def callback(p: int, s: AgentState, agents: torch.Tensor, index: int = index) -> None:
+                    on_boundary(index, p, s, agents)
+
+            result = self.run_level(index, callback)
+            if after_level is not None:
+                after_level(index, result)
+
+    def result(self) -> ProtocolResult:
+        """The records so far (phase-2 levels in the order of ``experience``)."""
+        levels = [self.phase2[i] for i in range(len(self.config.protocol.experience)) if i in self.phase2]
+        return ProtocolResult(phase1=self.record, phase2=levels, state=self.state)
+
+
 def run(
     config: Config,
     seeds: torch.Tensor,
@@ -292,11 +431,6 @@ def run(
 ) -> ProtocolResult:
     """Bootstrap, phase 1, and phase 2 at every experience level, for a batch of agents (spec §3).
 
-    With ``Phase2Start.CONTINUE`` phase 2 starts from the phase-1 agent itself at each level: the small state is
-    snapshotted during phase 1 and the levels are run from the highest down, each rolling the append-only memories
-    back to its level (so no memory is copied). With ``Phase2Start.REPLAY_LOG`` each level rebuilds the agent from the
-    phase-1 record.
-
     Args:
         config: the configuration.
         seeds: (A,) int64 per-agent seeds.
@@ -306,37 +440,7 @@ def run(
         on_iteration: called with t after each phase-1 iteration (a progress bar).
         on_boundary: called as ``on_boundary(level_index, p, state, agents)`` at phase-2 problem boundaries.
     """
-    protocol = config.protocol
-    state = init_agents(config, seeds, conditions, dtype=dtype, device=device)
-    bootstrap_(state, config)
-    record = Phase1Record.empty(state.num_agents, protocol.phase1_iterations, dtype, device)
-    levels = list(protocol.experience)
-    snapshots: dict[int, Snapshot] = {}
-    continuing = protocol.phase2_start is Phase2Start.CONTINUE
-
-    def after_iteration(t: int) -> None:
-        if continuing and t in levels:
-            snapshots[t] = state.snapshot()
-        if on_iteration is not None:
-            on_iteration(t)
-
-    if continuing and 0 in levels:
-        snapshots[0] = state.snapshot()
-    phase1_(state, config, record, on_iteration=after_iteration)
-    results: dict[int, Phase2Record] = {}
-    order = sorted(range(len(levels)), key=lambda i: levels[i], reverse=continuing)
-    for index in order:
-        level = levels[index]
-        if continuing:
-            state.restore_(snapshots.pop(level))
-        else:
-            state.clear_()
-            replay_(state, record, level, config)
-        callback = None
-        if on_boundary is not None:
-
-            def callback(p: int, s: AgentState, agents: torch.Tensor, index: int = index) -> None:
-                on_boundary(index, p, s, agents)
-
-        results[index] = phase2(state, config, index, on_boundary=callback)
-    return ProtocolResult(phase1=record, phase2=[results[i] for i in range(len(levels))], state=state)
+    protocol_run = ProtocolRun.start(config, seeds, conditions, dtype=dtype, device=device)
+    protocol_run.run_phase1(on_iteration=on_iteration)
+    protocol_run.run_phase2(on_boundary=on_boundary)
+    return protocol_run.result()

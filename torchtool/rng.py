@@ -65,12 +65,12 @@ class Purpose(enum.IntEnum):
 
 
 def derive_seeds(root_seed: int, num: int, *, salt: int = 0) -> torch.Tensor:
-    """Per-agent seeds ``(num,)`` int64 derived from one root seed; agent i's seed depends only on (root, salt, i)."""
+    """Per-agent seeds ``(num,)`` int64 >= 0 derived from one root seed; seed i depends only on (root, salt, i)."""
     if num < 0:
         raise ValueError(f"num: expected a non-negative count, got {num}")
     index = torch.arange(num, dtype=torch.int64)
     root = torch.tensor(_signed(root_seed), dtype=torch.int64)
-    return _mix(_mix(root + _signed(salt * _PURPOSE_SALT)) ^ index)
+    return _mix(_mix(root + _signed(salt * _PURPOSE_SALT)) ^ index) & ((1 << 63) - 1)
 
 
 @dataclass(frozen=True)

@@ -144,9 +144,24 @@ def nearest(points, count, query, rows, random, draw, scale, out_index, out_sq):
 
 @nb.njit(parallel=True, cache=True)
 def context_measures(
-    context, competence, count, good_context, good_count, query, rows, params, cap, min_samples, random,
-    draw_good, draw_interest, out_good_slot, out_good_distance, out_competence, out_interest,
-):  # fmt: skip
+    context,
+    competence,
+    count,
+    good_context,
+    good_count,
+    query,
+    rows,
+    params,
+    cap,
+    min_samples,
+    random,
+    draw_good,
+    draw_interest,
+    out_good_slot,
+    out_good_distance,
+    out_competence,
+    out_interest,
+):
     """Nearest good context, competence_for_context and interest_pt of one contextual model for listed agents.
 
     params = (interest radius^2, block normaliser, interest-distance normaliser, value at zero distance,
@@ -195,8 +210,20 @@ def context_measures(
 
 @nb.njit(parallel=True, cache=True)
 def contextual_choice(
-    context, competence, count, query, rows, params, cap, penalised, random, draw_cap, draw_pick, out_slot, out_new,
-):  # fmt: skip
+    context,
+    competence,
+    count,
+    query,
+    rows,
+    params,
+    cap,
+    penalised,
+    random,
+    draw_cap,
+    draw_pick,
+    out_slot,
+    out_new,
+):
     """The known-context sample a contextual inverse replays, for listed agents; -1 and new=True for a new context.
 
     params = (known radius^2, block normaliser).

@@ -161,8 +161,17 @@ def nearest(
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(points)
     if kernels is not None:
-        kernels.nearest(_np(points), _np(count), _np(query.contiguous()), _np(rows), random, _np(draw),
-                        _params([scale], points), _np(index), _np(sq))  # fmt: skip
+        kernels.nearest(
+            _np(points),
+            _np(count),
+            _np(query.contiguous()),
+            _np(rows),
+            random,
+            _np(draw),
+            _params([scale], points),
+            _np(index),
+            _np(sq),
+        )
         return index, sq
     head = _head(points, count, rows)
     if rows.numel() == 0 or head == 0:
@@ -216,16 +225,35 @@ def context_measures(
     interest = torch.full((num,), float("nan"), dtype=dtype)
     random = config.tie_rule is TieRule.RANDOM
     cap = -1 if config.interest_cap is None else config.interest_cap
-    params = [config.interest_radius**2, config.block_normaliser, config.interest_distance_normaliser,
-              config.interest_new_value_at_zero, config.interest_empty_value, config.competence_no_grasp]  # fmt: skip
+    params = [
+        config.interest_radius**2,
+        config.block_normaliser,
+        config.interest_distance_normaliser,
+        config.interest_new_value_at_zero,
+        config.interest_empty_value,
+        config.competence_no_grasp,
+    ]
     kernels = _kernels_for(context)
     if kernels is not None:
         kernels.context_measures(
-            _np(memory.context), _np(memory.competence), _np(memory.count), _np(memory.good_context),
-            _np(memory.good_count), _np(context.contiguous()), _np(rows), _params(params, context), cap,
-            config.interest_min_samples, random, _np(draw_good), _np(draw_interest), _np(good_slot),
-            _np(good_distance), _np(competence), _np(interest),
-        )  # fmt: skip
+            _np(memory.context),
+            _np(memory.competence),
+            _np(memory.count),
+            _np(memory.good_context),
+            _np(memory.good_count),
+            _np(context.contiguous()),
+            _np(rows),
+            _params(params, context),
+            cap,
+            config.interest_min_samples,
+            random,
+            _np(draw_good),
+            _np(draw_interest),
+            _np(good_slot),
+            _np(good_distance),
+            _np(competence),
+            _np(interest),
+        )
         return ContextMeasures(good_slot, good_distance, competence, interest)
     slot, good_sq = nearest(memory.good_context, memory.good_count, context, rows, config.tie_rule, draw_good)
     distance = torch.where(slot >= 0, good_sq.sqrt(), float("inf"))[rows]
@@ -233,8 +261,7 @@ def context_measures(
     head = max(_head(memory.context, memory.count, rows), 1)
     sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
     valid = torch.arange(head) < count[:, None]
-    same = _keep_capped(valid & (sq < config.interest_radius**2), sq, config.interest_cap, random,
-                        draw_interest[rows])  # fmt: skip
+    same = _keep_capped(valid & (sq < config.interest_radius**2), sq, config.interest_cap, random, draw_interest[rows])
     num_same = same.sum(dim=1)
     half = num_same // 2
     rank = torch.cumsum(same, dim=1)  # 1-based rank among the selected, by time
@@ -252,8 +279,9 @@ def context_measures(
     value = torch.where(count > 0, value, config.interest_empty_value)
     comp = torch.where(has_good, -distance / config.block_normaliser, config.competence_no_grasp)
     comp = torch.where(count > 0, comp, float("-inf"))
-    return ContextMeasures(slot, _scatter(good_distance, rows, distance), _scatter(competence, rows, comp),
-                           _scatter(interest, rows, value))  # fmt: skip
+    return ContextMeasures(
+        slot, _scatter(good_distance, rows, distance), _scatter(competence, rows, comp), _scatter(interest, rows, value)
+    )
 
 
 def contextual_choice(
@@ -285,9 +313,21 @@ def contextual_choice(
     kernels = _kernels_for(context)
     if kernels is not None:
         params = _params([config.known_context_radius**2, config.block_normaliser], context)
-        kernels.contextual_choice(_np(memory.context), _np(memory.competence), _np(memory.count),
-                                  _np(context.contiguous()), _np(rows), params, cap, penalised, random,
-                                  _np(draw_cap), _np(draw_pick), _np(slot), _np(new))  # fmt: skip
+        kernels.contextual_choice(
+            _np(memory.context),
+            _np(memory.competence),
+            _np(memory.count),
+            _np(context.contiguous()),
+            _np(rows),
+            params,
+            cap,
+            penalised,
+            random,
+            _np(draw_cap),
+            _np(draw_pick),
+            _np(slot),
+            _np(new),
+        )
         return slot, new
     head = max(_head(memory.context, memory.count, rows), 1)
     sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
@@ -327,8 +367,18 @@ def identical_min(
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(goals)
     if kernels is not None:
-        kernels.identical_min(_np(goals), _np(competence), _np(count), _np(nearest_slot), _np(rows),
-                              _params([radius**2], goals), cap, random, _np(draw), _np(out))  # fmt: skip
+        kernels.identical_min(
+            _np(goals),
+            _np(competence),
+            _np(count),
+            _np(nearest_slot),
+            _np(rows),
+            _params([radius**2], goals),
+            cap,
+            random,
+            _np(draw),
+            _np(out),
+        )
         return out
     head = max(_head(goals, count, rows), 1)
     centre = goals[rows, :, nearest_slot[rows]]  # (R, 2)

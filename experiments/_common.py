@@ -1,0 +1,128 @@
+"""Shared plumbing of the experiment scripts: argument parsing, output folders, atomic writes, manifests."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+from collections.abc import Sequence
+from importlib import metadata
+from pathlib import Path
+
+import pandas as pd
+
+import torchtool
+from torchtool.config import Condition, parse_condition
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (what is wrong and what is allowed), exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: a positive integer."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """An argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
+    return value
+
+
+def condition(text: str) -> Condition:
+    """An argparse type: a condition name."""
+    try:
+        return parse_condition(text)
+    except ValueError:
+        allowed = ", ".join(c.value for c in Condition)
+        raise argparse.ArgumentTypeError(f"unknown condition {text!r}; allowed: {allowed}") from None
+
+
+def prepare_output(parser: Parser, out: Path, *, overwrite: bool, resume: bool, outputs: Sequence[str]) -> None:
+    """Create the output folder; refuse an existing non-empty one unless ``overwrite`` (clears the known outputs)
+    or ``resume``."""
+    if overwrite and resume:
+        parser.error("--overwrite and --resume exclude each other: choose one")
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out: {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if overwrite:
+            for name in outputs:
+                target = out / name
+                if target.is_dir():
+                    shutil.rmtree(target)
+                elif target.exists():
+                    target.unlink()
+        elif not resume:
+            parser.error(
+                f"--out: {out} exists and is not empty; pass --overwrite to replace it or --resume to continue"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def atomic_path(path: Path) -> Path:
+    """A temporary sibling of ``path`` to write into before :func:`os.replace`."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def write_parquet(frame: pd.DataFrame, path: Path) -> None:
+    """Write a table atomically."""
+    temporary = atomic_path(path)
+    frame.to_parquet(temporary, index=False)
+    os.replace(temporary, path)
+
+
+def write_text(text: str, path: Path) -> None:
+    """Write a text file atomically."""
+    temporary = atomic_path(path)
+    temporary.write_text(text)
+    os.replace(temporary, path)
+
+
+def write_json(data: object, path: Path) -> None:
+    """Write JSON atomically."""
+    write_text(json.dumps(data, indent=1, default=str) + "\n", path)
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and of the packages the results depend on."""
+    found = {"python": platform.python_version(), "torchtool": torchtool.__version__}
+    for name in ("torch", "numpy", "numba", "pandas", "pyarrow", "matplotlib", "safetensors"):
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = "not installed"
+    return found
+
+
+def git_commit() -> str | None:
+    """The checkout's commit, with ``+dirty`` if it has uncommitted changes; None outside git."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+        status = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit.stdout.strip() + ("+dirty" if status.stdout.strip() else "")

@@ -1,0 +1,121 @@
+"""Run the phase-2 problems from a saved checkpoint.
+
+    python experiments/phase2.py --from checkpoints/<run-name>[/ckpt-...] [--out results/phase2/<run-name>]
+
+The experience level is the checkpoint's phase-1 iteration N. As the checkpoint's profile prescribes, phase 2 starts
+from the checkpoint's agents themselves (paper) or from fresh agents given the first N logged movements (icdl2016).
+Writes phase2.parquet, attempts.parquet, summary.csv, summary.md and manifest.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from _common import (
+    Parser,
+    atomic_path,
+    git_commit,
+    positive_int,
+    prepare_output,
+    versions,
+    write_json,
+    write_parquet,
+    write_text,
+)
+
+from torchtool import checkpoint, metrics
+from torchtool.config import Phase2Start, to_dict
+from torchtool.protocol import ProtocolResult, phase2, replay_
+
+OUTPUTS = ("phase2.parquet", "attempts.parquet", "summary.csv", "summary.md", "manifest.json")
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="phase2.py", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--from",
+        dest="source",
+        type=Path,
+        required=True,
+        help="a checkpoint folder, or a run folder (its latest checkpoint)",
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="output folder (default: results/phase2/<run folder name>-<iteration>)"
+    )
+    parser.add_argument(
+        "--attempts",
+        type=positive_int,
+        default=None,
+        help="attempts per problem (default: the checkpoint's configuration, 200)",
+    )
+    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        run = checkpoint.load(args.source)
+    except checkpoint.CheckpointError as error:
+        parser.error(str(error))
+    level = run.iteration
+    protocol = dataclasses.replace(
+        run.config.protocol, experience=(level,), attempts=args.attempts or run.config.protocol.attempts
+    )
+    config = dataclasses.replace(run.config, protocol=protocol)
+    source = args.source if (args.source / checkpoint.META).exists() else checkpoint.latest(args.source)
+    out = args.out or Path("results/phase2") / f"{source.parent.name}-{level}"
+    prepare_output(parser, out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS)
+    state = run.state
+    if protocol.phase2_start is Phase2Start.REPLAY_LOG:
+        state.clear_()
+        replay_(state, run.record, level, config)
+    start = time.perf_counter()
+    print(
+        f"phase 2 for {state.num_agents} agents at experience {level} ({protocol.phase2_start.value}) -> {out}",
+        flush=True,
+    )
+    record = phase2(state, config, 0)
+    result = ProtocolResult(phase1=run.record, phase2=[record], state=state)
+    labels = metrics.RunLabels.of(_profile_name(config), state)
+    table = metrics.phase2_table(result, labels, config)
+    attempts = metrics.attempts_table(result, labels, config)
+    write_parquet(table, out / "phase2.parquet")
+    write_parquet(attempts, out / "attempts.parquet")
+    summary, text = metrics.summary_tables(table, attempts, [p.name for p in protocol.problems])
+    temporary = atomic_path(out / "summary.csv")
+    summary.to_csv(temporary, index=False)
+    temporary.replace(out / "summary.csv")
+    write_text(text, out / "summary.md")
+    write_json(
+        {
+            "command": ["python", "experiments/phase2.py", *(argv if argv is not None else sys.argv[1:])],
+            "checkpoint": str(source),
+            "experience": level,
+            "config": to_dict(config),
+            "seeds": state.seeds.tolist(),
+            "versions": versions(),
+            "git_commit": git_commit(),
+            "wall_seconds": round(time.perf_counter() - start, 1),
+        },
+        out / "manifest.json",
+    )
+    print(f"solved A/B/C: {record.success.double().mean(dim=0).tolist()} (fraction of agents)")
+    return 0
+
+
+def _profile_name(config) -> str:
+    from torchtool.config import Config
+
+    for name in ("paper", "icdl2016"):
+        if dataclasses.replace(Config.for_profile(name), protocol=config.protocol) == config:
+            return name
+    return "custom"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

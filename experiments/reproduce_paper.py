@@ -1,0 +1,307 @@
+"""Reproduce Forestier & Oudeyer (ICDL 2016): phase 1 and phase 2 for every condition, tables and figures.
+
+    python experiments/reproduce_paper.py [--profiles paper icdl2016] [--agents 100] [--quick] ...
+
+For each profile, all conditions' agents run in one batch: the bootstrap, phase 1, then phase 2 at each experience
+level. Writes into --out: phase2.parquet, attempts.parquet, interests.parquet, preference_maps.npz, summary.csv,
+summary.md, fig3_success.png, fig4_interests.png, fig5_preference_maps.png, waves.png and manifest.json. The results
+depend only on the configuration and the root seed. An interrupted run continues with --resume (checkpoints in
+<out>/checkpoints/<profile>/).
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from _common import (
+    Parser,
+    atomic_path,
+    condition,
+    git_commit,
+    positive_int,
+    prepare_output,
+    versions,
+    write_json,
+    write_parquet,
+    write_text,
+)
+from tqdm import tqdm
+
+from torchtool import checkpoint, metrics, plots
+from torchtool.config import Condition, Config, Profile, to_dict
+from torchtool.protocol import ProtocolRun
+from torchtool.rng import derive_seeds
+
+OUTPUTS = (
+    "phase2.parquet",
+    "attempts.parquet",
+    "interests.parquet",
+    "preference_maps.npz",
+    "summary.csv",
+    "summary.md",
+    "fig3_success.png",
+    "fig4_interests.png",
+    "fig5_preference_maps.png",
+    "waves.png",
+    "manifest.json",
+    "parts",
+    "checkpoints",
+)
+RATE_ESTIMATE = 20000.0
+"""Agent-iterations per second assumed for the time estimate (experiments/bench.py on the 2-core machine)."""
+QUICK = {"agents": 8, "experience": [100, 200, 400], "attempts": 30}
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="reproduce_paper.py", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--profiles",
+        nargs="+",
+        choices=[p.value for p in Profile],
+        default=["paper", "icdl2016"],
+        help="profiles to run, side by side (default: paper icdl2016)",
+    )
+    parser.add_argument(
+        "--conditions",
+        nargs="+",
+        type=condition,
+        default=list(Condition),
+        help="conditions (default: GC MC GI MI RANDOM)",
+    )
+    parser.add_argument(
+        "--agents",
+        type=positive_int,
+        default=None,
+        help=f"agents per condition (default: 100; {QUICK['agents']} with --quick)",
+    )
+    parser.add_argument(
+        "--experience",
+        nargs="+",
+        type=positive_int,
+        default=[1000, 2000, 5000, 10000],
+        help="phase-1 experience levels at which phase 2 is run; phase 1 lasts as long as the "
+        "largest (default: 1000 2000 5000 10000)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    parser.add_argument(
+        "--out", type=Path, default=Path("results/reproduce"), help="output folder (default: results/reproduce)"
+    )
+    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"a small run for tests and a first look: {QUICK['agents']} agents per condition, "
+        f"experience {QUICK['experience']}, {QUICK['attempts']} attempts per problem",
+    )
+    parser.add_argument(
+        "--checkpoint-every",
+        type=positive_int,
+        default=2000,
+        help="phase-1 iterations between checkpoints (default: 2000)",
+    )
+    return parser
+
+
+def _seeds(root: int, conditions: list[Condition], agents: int) -> tuple[torch.Tensor, list[Condition]]:
+    """Per-agent seeds: agent i of a condition has the same seed in every profile (paired comparisons)."""
+    seeds, labels = [], []
+    for item in conditions:
+        seeds.append(derive_seeds(root, agents, salt=1 + list(Condition).index(item)))
+        labels += [item] * agents
+    return torch.cat(seeds), labels
+
+
+class BoundaryStates:
+    """The small state of every agent at each phase-2 problem boundary of one level (for the preference maps)."""
+
+    def __init__(self) -> None:
+        self.merged: dict[int, dict[str, torch.Tensor]] = {}
+
+    def __call__(self, problem: int, state, agents: torch.Tensor) -> None:
+        small = state._small_tensors()
+        if problem not in self.merged:
+            self.merged[problem] = {name: value.clone() for name, value in small.items()}
+        for name, value in small.items():
+            self.merged[problem][name][agents] = value[agents]
+
+
+def _preference_maps(run: ProtocolRun, index: int, boundaries: BoundaryStates, profile: str) -> list[dict]:
+    """One agent per condition (the first that solved all problems, else the one that solved most): 4 maps."""
+    from torchtool.agent import Snapshot
+
+    level = run.phase2[index]
+    solved = metrics.solved_counts(level)
+    entries = []
+    for code in sorted(set(run.state.condition.tolist())):
+        agents = torch.nonzero(run.state.condition == code).flatten()
+        agent = int(agents[torch.argmax(solved[agents])])
+        maps = np.stack(
+            [
+                metrics.preference_map(
+                    metrics.agent_at(run.state, agent, Snapshot(boundaries.merged[p])), run.config.agent
+                )
+                for p in range(len(run.config.protocol.problems) + 1)
+            ]
+        )
+        entries.append(
+            {
+                "profile": profile,
+                "condition": list(Condition)[code].value,
+                "agent": agent,
+                "seed": int(run.state.seeds[agent]),
+                "solved": int(solved[agent]),
+                "maps": maps,
+            }
+        )
+    return entries
+
+
+def run_profile(profile: str, args, config: Config, seeds: torch.Tensor, labels: list[Condition], out: Path) -> dict:
+    """One profile, all conditions in one batch; resumable; writes its tables into out/parts/<profile>/."""
+    part = out / "parts" / profile
+    if (part / "DONE").exists():
+        return {"resumed": "already complete"}
+    folder = out / "checkpoints" / profile
+    found = checkpoint.latest(folder) if args.resume else None
+    run = checkpoint.load(found, expected=config) if found else ProtocolRun.start(config, seeds, labels)
+    start_iteration, start = run.iteration, time.perf_counter()
+    total = config.protocol.phase1_iterations
+    with tqdm(
+        total=total, initial=run.iteration, desc=f"{profile} phase 1", unit="it", disable=None, dynamic_ncols=True
+    ) as bar:
+
+        def progress(t: int) -> None:
+            bar.update(1)
+            elapsed = time.perf_counter() - start
+            bar.set_postfix_str(f"{run.state.num_agents * (t - start_iteration) / max(elapsed, 1e-9):,.0f} agent-it/s")
+            if t % args.checkpoint_every == 0 and t < total:
+                checkpoint.save(run, folder, keep=2)
+
+        run.run_phase1(on_iteration=progress)
+    phase1_seconds = time.perf_counter() - start
+    checkpoint.save(run, folder, keep=2)
+    highest = max(range(len(config.protocol.experience)), key=lambda i: config.protocol.experience[i])
+    boundaries = BoundaryStates()
+
+    def on_boundary(index: int, problem: int, state, agents: torch.Tensor) -> None:
+        if index == highest:
+            boundaries(problem, state, agents)
+
+    def after_level(index: int, record) -> None:
+        if index == highest:
+            metrics.save_preference_maps(
+                _preference_maps(run, index, boundaries, profile), part / "preference_maps.npz"
+            )
+        checkpoint.save(run, folder, keep=2)
+
+    if highest in run.phase2 and not (part / "preference_maps.npz").exists():
+        run.phase2.pop(highest)  # the maps need the boundary states of that level: run it again (deterministic)
+    part.mkdir(parents=True, exist_ok=True)
+    start2 = time.perf_counter()
+    print(f"{profile}: phase 2 at levels {list(config.protocol.experience)}", flush=True)
+    run.run_phase2(on_boundary=on_boundary, after_level=after_level)
+    result = run.result()
+    run_labels = metrics.RunLabels.of(profile, run.state)
+    write_parquet(metrics.phase2_table(result, run_labels, config), part / "phase2.parquet")
+    write_parquet(metrics.attempts_table(result, run_labels, config), part / "attempts.parquet")
+    write_parquet(metrics.interests_table(result, run_labels), part / "interests.parquet")
+    timing = {
+        "phase1_seconds_this_session": round(phase1_seconds, 1),
+        "phase1_agent_iterations_per_second": round(
+            run.state.num_agents * (total - start_iteration) / max(phase1_seconds, 1e-9)
+        ),
+        "phase2_seconds_this_session": round(time.perf_counter() - start2, 1),
+    }
+    write_json(timing, part / "timing.json")
+    (part / "DONE").write_text("complete\n")
+    shutil.rmtree(folder, ignore_errors=True)  # the profile's tables are written: its checkpoints are not needed
+    return timing
+
+
+def summarise(out: Path, config_by_profile: dict[str, Config]) -> None:
+    """Merge the profiles' parts into the final tables, summary and figures."""
+    profiles = list(config_by_profile)
+    parts = [out / "parts" / p for p in profiles]
+    phase2 = pd.concat([pd.read_parquet(p / "phase2.parquet") for p in parts], ignore_index=True)
+    attempts = pd.concat([pd.read_parquet(p / "attempts.parquet") for p in parts], ignore_index=True)
+    interests = pd.concat([pd.read_parquet(p / "interests.parquet") for p in parts], ignore_index=True)
+    maps = [entry for p in parts for entry in metrics.load_preference_maps(p / "preference_maps.npz")]
+    write_parquet(phase2, out / "phase2.parquet")
+    write_parquet(attempts, out / "attempts.parquet")
+    write_parquet(interests, out / "interests.parquet")
+    metrics.save_preference_maps(maps, out / "preference_maps.npz")
+    first = config_by_profile[profiles[0]]
+    problems = [p.name for p in first.protocol.problems]
+    rates = metrics.success_rates(phase2)
+    summary, text = metrics.summary_tables(phase2, attempts, problems)
+    temporary = atomic_path(out / "summary.csv")
+    summary.to_csv(temporary, index=False)
+    temporary.replace(out / "summary.csv")
+    write_text(text, out / "summary.md")
+    plots.save_figure(plots.fig3_success(rates), out / "fig3_success.png")
+    plots.save_figure(plots.fig4_interests(interests), out / "fig4_interests.png")
+    positions = [(p.name, p.position) for p in first.protocol.problems]
+    plots.save_figure(plots.fig5_preference_maps(maps, positions), out / "fig5_preference_maps.png")
+    plots.save_figure(plots.waves_figure(attempts), out / "waves.png")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.agents is None:
+        args.agents = QUICK["agents"] if args.quick else 100
+    if args.quick:
+        args.experience = QUICK["experience"]
+    conditions = list(dict.fromkeys(args.conditions))
+    levels = sorted(set(args.experience))
+    prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)
+    overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
+    if args.quick:
+        overrides["attempts"] = QUICK["attempts"]
+    configs = {p: Config.for_profile(p, **overrides) for p in dict.fromkeys(args.profiles)}
+    seeds, labels = _seeds(args.seed, conditions, args.agents)
+    num = len(labels)
+    phase1 = num * max(levels) * len(configs)
+    phase2 = num * len(levels) * len(configs) * next(iter(configs.values())).protocol.attempts * 3
+    print(
+        f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "
+        f"profile; phase 1 {max(levels)} iterations; phase 2 at {levels}; {phase1:,} phase-1 agent-iterations "
+        f"(+ at most {phase2:,} phase-2 attempts); estimated {(phase1 + phase2 / 4) / RATE_ESTIMATE / 60:.1f} min "
+        f"at ~{RATE_ESTIMATE:,.0f} agent-iterations/s; output {args.out}",
+        flush=True,
+    )
+    start = time.perf_counter()
+    timings = {p: run_profile(p, args, config, seeds, labels, args.out) for p, config in configs.items()}
+    summarise(args.out, configs)
+    wall = time.perf_counter() - start
+    manifest = {
+        "command": ["python", "experiments/reproduce_paper.py", *(argv if argv is not None else sys.argv[1:])],
+        "profiles": {p: to_dict(c) for p, c in configs.items()},
+        "root_seed": args.seed,
+        "agents_per_condition": args.agents,
+        "quick": args.quick,
+        "agents": [
+            {"index": i, "condition": c.value, "seed": int(s)}
+            for i, (c, s) in enumerate(zip(labels, seeds.tolist(), strict=True))
+        ],
+        "versions": versions(),
+        "git_commit": git_commit(),
+        "wall_seconds_this_session": round(wall, 1),
+        "timing_by_profile": timings,
+        "agent_iterations_per_second": round(phase1 / wall) if wall > 0 else None,
+        "outputs": [name for name in OUTPUTS if name not in ("parts", "checkpoints")],
+    }
+    write_json(manifest, args.out / "manifest.json")
+    print(f"done in {wall / 60:.1f} min; results in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""Train agents through the bootstrap and phase 1, with checkpoints, resumable after any interruption.
+
+    python experiments/train.py --conditions MI --agents 10 --iterations 10000 --checkpoint-every 1000
+
+Checkpoints go to <checkpoints>/<run-name>/ckpt-*/ (see torchtool.checkpoint). On SIGINT or SIGTERM the run
+finishes its current iteration, writes a checkpoint and exits (status 130 or 143); a run killed outright continues
+from its last checkpoint. With --resume the run continues from the latest checkpoint and ends with exactly the state
+and records of an uninterrupted run. Phase 2 from any checkpoint: experiments/phase2.py --from <checkpoint>.
+"""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import sys
+import time
+from pathlib import Path
+
+import torch
+from _common import Parser, condition, non_negative_int, positive_int
+from tqdm import tqdm
+
+from torchtool import checkpoint
+from torchtool.config import Condition, Config, Profile
+from torchtool.protocol import ProtocolRun
+from torchtool.rng import derive_seeds
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="train.py", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--conditions",
+        nargs="+",
+        type=condition,
+        default=[Condition.MI],
+        help="conditions to train, --agents of each (default: MI)",
+    )
+    parser.add_argument("--agents", type=positive_int, default=10, help="agents per condition (default: 10)")
+    parser.add_argument(
+        "--iterations", type=non_negative_int, default=10000, help="phase-1 iterations (default: 10000)"
+    )
+    parser.add_argument("--profile", choices=[p.value for p in Profile], default="paper", help="default: paper")
+    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    parser.add_argument(
+        "--checkpoint-every", type=positive_int, default=1000, help="iterations between checkpoints (default: 1000)"
+    )
+    parser.add_argument("--keep", type=positive_int, default=3, help="checkpoints kept (default: 3)")
+    parser.add_argument(
+        "--checkpoints", type=Path, default=Path("checkpoints"), help="folder of the run folders (default: checkpoints)"
+    )
+    parser.add_argument(
+        "--run-name", default=None, help="the run folder's name (default: <profile>-<conditions>-<agents>x-seed<seed>)"
+    )
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
+    parser.add_argument("--resume", action="store_true", help="continue from the run folder's latest checkpoint")
+    parser.add_argument("--overwrite", action="store_true", help="delete an existing run folder first")
+    return parser
+
+
+def seeds_for(root: int, conditions: list[Condition], agents: int) -> tuple[torch.Tensor, list[Condition]]:
+    """Agent i of a condition has the same seed here as in reproduce_paper.py with the same root seed."""
+    seeds, labels = [], []
+    for item in conditions:
+        seeds.append(derive_seeds(root, agents, salt=1 + list(Condition).index(item)))
+        labels += [item] * agents
+    return torch.cat(seeds), labels
+
+
+class Interrupt:
+    """Turns SIGINT and SIGTERM into a flag that the loop checks after each iteration."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        for number in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(number, self._handle)
+
+    def _handle(self, number: int, frame: object) -> None:
+        self.signal = number
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.resume and args.overwrite:
+        parser.error("--overwrite and --resume exclude each other: choose one")
+    conditions = list(dict.fromkeys(args.conditions))
+    name = args.run_name or f"{args.profile}-{'-'.join(c.value for c in conditions)}-{args.agents}x-seed{args.seed}"
+    folder = args.checkpoints / name
+    config = Config.for_profile(args.profile, phase1_iterations=args.iterations, experience=(args.iterations,))
+    found = checkpoint.latest(folder)
+    if found is not None and not args.resume:
+        if not args.overwrite:
+            parser.error(f"--run-name: {folder} already holds checkpoints; pass --resume to continue or --overwrite")
+        shutil.rmtree(folder)
+        found = None
+    interrupt = Interrupt()
+    if args.resume and found is not None:
+        run = checkpoint.load(found, expected=config)
+        print(f"resuming {folder} at iteration {run.iteration}", flush=True)
+    else:
+        seeds, labels = seeds_for(args.seed, conditions, args.agents)
+        run = ProtocolRun.start(config, seeds, labels, dtype=getattr(torch, args.dtype))
+        checkpoint.save(run, folder, keep=args.keep)
+        print(f"training {run.state.num_agents} agents into {folder}", flush=True)
+    start, first = time.perf_counter(), run.iteration
+    with tqdm(total=args.iterations, initial=run.iteration, unit="it", disable=None, desc=name) as bar:
+        while not run.phase1_done:
+            target = min(args.iterations, (run.iteration // args.checkpoint_every + 1) * args.checkpoint_every)
+            stopped = False
+
+            def after(t: int) -> None:
+                bar.update(1)
+                if interrupt.signal is not None:
+                    raise KeyboardInterrupt
+
+            try:
+                run.run_phase1(until=target, on_iteration=after)
+            except KeyboardInterrupt:
+                stopped = True
+            path = checkpoint.save(run, folder, keep=args.keep)
+            if stopped:
+                number = interrupt.signal or signal.SIGINT
+                print(f"\ninterrupted at iteration {run.iteration}: wrote {path}; continue with --resume", flush=True)
+                return 128 + int(number)
+    seconds = time.perf_counter() - start
+    rate = run.state.num_agents * (run.iteration - first) / seconds if seconds > 0 else 0.0
+    print(
+        f"done: {run.iteration} iterations, {rate:,.0f} agent-iterations/s; latest checkpoint "
+        f"{checkpoint.latest(folder)}",
+        flush=True,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

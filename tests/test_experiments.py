@@ -1,0 +1,304 @@
+"""The experiment scripts end to end in subprocesses, on --quick budgets; the notebooks; resume after signals."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from nbclient import NotebookClient
+from PIL import Image
+
+from torchtool import checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = ROOT / "experiments"
+
+
+def _run(*args: str, timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess:
+    result = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    if check and result.returncode != 0:
+        raise AssertionError(f"{args} exited {result.returncode}:\n{result.stdout}\n{result.stderr}")
+    return result
+
+
+def _not_blank(path: Path) -> None:
+    assert path.exists() and path.stat().st_size > 2000, path
+    with Image.open(path) as image:
+        pixels = np.asarray(image.convert("RGB"), dtype=np.float64)
+    assert pixels.std() > 5.0 and len(np.unique(pixels.reshape(-1, 3), axis=0)) > 20, path
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("quick") / "results"
+    _run(str(SCRIPTS / "reproduce_paper.py"), "--quick", "--out", str(out))
+    return out
+
+
+PHASE2_COLUMNS = {
+    "profile": "object",
+    "condition": "object",
+    "seed": "int64",
+    "agent": "int64",
+    "experience": "int64",
+    "problem": "object",
+    "success": "bool",
+    "attempts": "int64",
+    "hand_attempts": "int64",
+    "tool_attempts": "int64",
+    "hand_outcomes": "int64",
+    "tool_outcomes": "int64",
+    "first_strategy": "object",
+    "first_outcome": "object",
+}
+ATTEMPT_COLUMNS = {
+    "profile": "object",
+    "condition": "object",
+    "seed": "int64",
+    "experience": "int64",
+    "problem": "object",
+    "attempt": "int64",
+    "chosen": "object",
+    "outcome": "object",
+    "p_hand": "float64",
+    "success": "bool",
+}
+
+
+def _check_columns(frame: pd.DataFrame, expected: dict[str, str]) -> None:
+    for name, kind in expected.items():
+        assert name in frame.columns, name
+        got = str(frame[name].dtype)
+        assert got == kind or (kind == "object" and got in ("str", "string")), (name, got)
+
+
+def test_quick_reproduction_writes_every_output(quick):
+    for name in (
+        "phase2.parquet",
+        "attempts.parquet",
+        "interests.parquet",
+        "preference_maps.npz",
+        "summary.csv",
+        "summary.md",
+        "manifest.json",
+    ):
+        assert (quick / name).exists(), name
+    for name in ("fig3_success.png", "fig4_interests.png", "fig5_preference_maps.png", "waves.png"):
+        _not_blank(quick / name)
+    phase2 = pd.read_parquet(quick / "phase2.parquet")
+    _check_columns(phase2, PHASE2_COLUMNS)
+    assert set(phase2["profile"]) == {"paper", "icdl2016"}
+    assert set(phase2["condition"]) == {"GC", "MC", "GI", "MI", "RANDOM"}
+    assert len(phase2) == 2 * 5 * 8 * 3 * 3  # profiles x conditions x agents x levels x problems
+    assert set(phase2["first_strategy"]) <= {"hand", "tool"}
+    attempts = pd.read_parquet(quick / "attempts.parquet")
+    _check_columns(attempts, ATTEMPT_COLUMNS)
+    assert set(attempts["chosen"]) == {"hand", "tool"} and set(attempts["outcome"]) <= {"hand", "tool"}
+    made = attempts.groupby(["profile", "condition", "seed", "experience", "problem"]).size()
+    used = phase2.set_index(["profile", "condition", "seed", "experience", "problem"])
+    expected = np.where(used["success"], used["attempts"] + 1, used["attempts"])
+    assert (made.loc[used.index].to_numpy() == expected).all()
+    assert (used["hand_attempts"] + used["tool_attempts"]).to_numpy().tolist() == expected.tolist()
+    interests = pd.read_parquet(quick / "interests.parquet")
+    assert {"iteration", "hand", "stick", "block", "detailed"} <= set(interests.columns)
+    assert interests[interests["detailed"]].groupby(["profile", "agent"]).size().max() == 400
+    summary = pd.read_csv(quick / "summary.csv")
+    assert {
+        "success",
+        "waves_before_hand",
+        "waves_after_hand",
+        "chen_siegler_non_tool_chosen",
+        "chen_siegler_non_tool_outcome",
+    } == set(summary["measure"])
+    success = summary[summary["measure"] == "success"]
+    assert ((success["low"] <= success["value"]) & (success["value"] <= success["high"])).all()
+    manifest = __import__("json").loads((quick / "manifest.json").read_text())
+    assert manifest["root_seed"] == 0 and len(manifest["agents"]) == 40 and "torch" in manifest["versions"]
+    assert not (quick / "checkpoints" / "paper").exists()  # removed once a profile's tables are written
+
+
+def test_results_depend_only_on_config_and_seed(quick, tmp_path):
+    """A second run, and a run with fewer conditions (other batch composition), give the same rows."""
+    again = tmp_path / "again"
+    _run(
+        str(SCRIPTS / "reproduce_paper.py"),
+        "--quick",
+        "--out",
+        str(again),
+        "--profiles",
+        "paper",
+        "--conditions",
+        "MI",
+        "GC",
+    )
+    first = pd.read_parquet(quick / "phase2.parquet")
+    second = pd.read_parquet(again / "phase2.parquet")
+    subset = first[(first["profile"] == "paper") & first["condition"].isin(["MI", "GC"])]
+    key = ["condition", "seed", "experience", "problem"]
+    left = subset.drop(columns=["agent"]).sort_values(key).reset_index(drop=True)
+    right = second.drop(columns=["agent"]).sort_values(key).reset_index(drop=True)
+    pd.testing.assert_frame_equal(left, right)
+
+
+def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
+    out = tmp_path / "killed"
+    command = [
+        sys.executable,
+        str(SCRIPTS / "reproduce_paper.py"),
+        "--quick",
+        "--out",
+        str(out),
+        "--checkpoint-every",
+        "100",
+    ]
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and not (out / "parts" / "paper" / "DONE").exists():
+        time.sleep(0.2)
+    while time.time() < deadline and not checkpoint.list_checkpoints(out / "checkpoints" / "icdl2016"):
+        time.sleep(0.1)
+    process.kill()  # SIGKILL: no chance to clean up
+    process.wait()
+    assert not (out / "manifest.json").exists()
+    refused = _run(str(SCRIPTS / "reproduce_paper.py"), "--quick", "--out", str(out), check=False)
+    assert refused.returncode == 2 and "--resume" in refused.stderr
+    _run(str(SCRIPTS / "reproduce_paper.py"), "--quick", "--out", str(out), "--resume")
+    for name in ("phase2.parquet", "attempts.parquet", "interests.parquet"):
+        pd.testing.assert_frame_equal(pd.read_parquet(out / name), pd.read_parquet(quick / name))
+
+
+@pytest.mark.parametrize("notebook", ["01_paper_figures.ipynb", "02_overlapping_waves.ipynb"])
+def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
+    path = ROOT / "analysis" / notebook
+    book = nbformat.read(path, as_version=4)
+    assert all(not cell.get("outputs") for cell in book.cells if cell.cell_type == "code"), "stored with outputs"
+    monkeypatch.setenv("TORCHTOOL_RESULTS", str(quick))
+    NotebookClient(
+        book, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+    ).execute()
+    assert any(output.get("output_type") == "display_data" for cell in book.cells for output in cell.get("outputs", []))
+
+
+def _train(folder: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        str(SCRIPTS / "train.py"),
+        "--conditions",
+        "MI",
+        "GC",
+        "--agents",
+        "3",
+        "--iterations",
+        "600",
+        "--checkpoint-every",
+        "50",
+        "--checkpoints",
+        str(folder),
+        "--run-name",
+        "run",
+        *extra,
+    ]
+
+
+def _final(folder: Path) -> checkpoint.ProtocolRun:
+    run = checkpoint.load(folder / "run")
+    assert run.iteration == 600
+    return run
+
+
+def _assert_same_run(a, b) -> None:
+    for name in ("motor", "sensory", "space", "controller", "model_interest"):
+        assert torch.equal(getattr(a.record, name), getattr(b.record, name)), name
+    for name, value in a.state.snapshot().tensors.items():
+        assert torch.equal(value, b.state.snapshot().tensors[name]), name
+    assert torch.equal(a.state.samples.motor, b.state.samples.motor)
+    assert torch.equal(a.state.tool_toy_interest.goals, b.state.tool_toy_interest.goals)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> checkpoint.ProtocolRun:
+    folder = tmp_path_factory.mktemp("plain")
+    subprocess.run(_train(folder), cwd=ROOT, check=True, capture_output=True, timeout=600)
+    return _final(folder)
+
+
+@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_train_resumes_exactly_after_a_signal(tmp_path, uninterrupted, signal_number):
+    process = subprocess.Popen(_train(tmp_path), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline:  # wait for a checkpoint beyond the start, then interrupt mid-segment
+        found = checkpoint.latest(tmp_path / "run")
+        if found is not None and int(found.name.split("-")[1]) >= 100:
+            break
+        time.sleep(0.05)
+    time.sleep(0.3)
+    process.send_signal(signal_number)
+    out, err = process.communicate(timeout=120)
+    if signal_number == signal.SIGKILL:
+        assert process.returncode == -signal.SIGKILL
+    else:
+        assert process.returncode == 128 + signal_number, err
+        assert "interrupted at iteration" in out and "Traceback" not in err
+        stopped = checkpoint.load(tmp_path / "run")
+        assert 100 <= stopped.iteration < 600
+    subprocess.run([*_train(tmp_path), "--resume"], cwd=ROOT, check=True, capture_output=True, timeout=600)
+    _assert_same_run(_final(tmp_path), uninterrupted)
+
+
+def test_phase2_from_a_checkpoint(tmp_path, uninterrupted):
+    folder = tmp_path / "ckpts"
+    subprocess.run(_train(folder), cwd=ROOT, check=True, capture_output=True, timeout=600)
+    middle = checkpoint.list_checkpoints(folder / "run")[0]
+    out = tmp_path / "phase2"
+    _run(str(SCRIPTS / "phase2.py"), "--from", str(middle), "--out", str(out), "--attempts", "10")
+    table = pd.read_parquet(out / "phase2.parquet")
+    _check_columns(table, PHASE2_COLUMNS)
+    assert len(table) == 6 * 3 and set(table["experience"]) == {int(middle.name.split("-")[1])}
+    assert (out / "summary.md").exists() and (out / "manifest.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("script", "args", "message"),
+    [
+        ("reproduce_paper.py", ["--agents", "0"], "--agents: expected a positive integer, got 0"),
+        ("reproduce_paper.py", ["--bogus"], "unrecognized arguments: --bogus"),
+        ("reproduce_paper.py", ["--conditions", "XY"], "unknown condition 'XY'; allowed: GC, MC, GI, MI, RANDOM"),
+        ("reproduce_paper.py", ["--profiles", "icdl"], "invalid choice: 'icdl'"),
+        ("reproduce_paper.py", ["--experience", "ten"], "--experience: expected a positive integer, got 'ten'"),
+        ("reproduce_paper.py", ["--overwrite", "--resume"], "--overwrite and --resume exclude each other"),
+        ("train.py", ["--iterations", "-5"], "--iterations: expected a non-negative integer, got -5"),
+        ("phase2.py", [], "the following arguments are required: --from"),
+        ("phase2.py", ["--from", "/nonexistent/run"], "no checkpoint found"),
+        ("bench.py", ["--agents", "x"], "argument --agents"),
+    ],
+)
+def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):
+    extra = ["--out", str(tmp_path / "out")] if script == "reproduce_paper.py" else []
+    result = _run(str(SCRIPTS / script), *args, *extra, check=False, timeout=120)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("script", ["reproduce_paper", "train", "phase2", "bench", "bench_env", "demo"])
+def test_help_documents_every_option_with_its_default(script, monkeypatch):
+    result = _run(str(SCRIPTS / f"{script}.py"), "--help", timeout=120)
+    assert result.stdout.startswith("usage:")
+    monkeypatch.syspath_prepend(str(SCRIPTS))
+    module = __import__(script)
+    parser = module.build_parser() if hasattr(module, "build_parser") else None
+    if parser is None:
+        return
+    for action in parser._actions:
+        if action.dest == "help" or action.nargs == 0 or action.required:
+            continue
+        assert "default" in (action.help or ""), f"{script}: {action.option_strings} does not state its default"

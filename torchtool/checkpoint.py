@@ -1,0 +1,246 @@
+"""Save, load and resume a protocol run: every tensor in safetensors, metadata in JSON, written atomically.
+
+A checkpoint is a folder ``ckpt-<iteration>-<levels done>/`` inside a run folder, holding ``tensors.safetensors``
+(the agents' memories and interest models, the phase-1 record so far, the experience-level snapshots, the finished
+phase-2 levels) and ``meta.json`` (format version, package version, configuration, iteration, dtype, the tensors
+file's SHA-256). It is written into a temporary folder and renamed into place, so a checkpoint folder either is
+complete or does not exist. Random streams are counter-based, so the position of every agent's stream is its
+iteration: nothing else is needed to continue exactly.
+
+::
+
+    from torchtool import checkpoint
+    run = checkpoint.load("checkpoints/my-run")         # the latest checkpoint of a run folder (or one checkpoint)
+    run.run_phase1(until=run.iteration + 100)           # step further; run.state is the agents' state
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+import torchtool
+from torchtool.agent import AgentState, Snapshot
+from torchtool.config import Config, from_dict, to_dict
+from torchtool.protocol import Phase1Record, Phase2Record, ProtocolRun
+
+FORMAT_VERSION = 1
+"""Bumped whenever the layout of a checkpoint changes; loading another version is refused."""
+
+TENSORS = "tensors.safetensors"
+META = "meta.json"
+_PREFIX = "ckpt-"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be loaded: missing, truncated, corrupted, of another format or configuration."""
+
+
+def _parts(state: AgentState) -> dict[str, object]:
+    return {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+
+
+def _state_tensors(state: AgentState) -> dict[str, torch.Tensor]:
+    """Every tensor of the state, buffers trimmed to their filled head (slots beyond it hold fill values)."""
+    tensors = {}
+    for name, part in _parts(state).items():
+        if isinstance(part, torch.Tensor):
+            tensors[f"state.{name}"] = part
+            continue
+        counts = [getattr(part, f.name) for f in dataclasses.fields(part) if f.name.endswith("count")]
+        head = max((int(c.max()) for c in counts if c.numel()), default=0)
+        for item in dataclasses.fields(part):
+            value = getattr(part, item.name)
+            is_buffer = value.dim() >= 2 and item.name != "last_outcome"
+            tensors[f"state.{name}.{item.name}"] = value[..., :head] if is_buffer else value
+    return tensors
+
+
+def _record_tensors(record: Phase1Record, iterations: int) -> dict[str, torch.Tensor]:
+    return {
+        f"record.{f.name}": getattr(record, f.name)[:, :iterations]
+        for f in dataclasses.fields(record)
+        if f.name != "iterations"
+    }
+
+
+def _contiguous(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {name: value.detach().cpu().contiguous() for name, value in tensors.items()}
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for chunk in iter(lambda: handle.read(1 << 22), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def checkpoint_name(run: ProtocolRun) -> str:
+    """``ckpt-<iteration, 7 digits>-<phase-2 levels done, 2 digits>``: names sort in the order of progress."""
+    return f"{_PREFIX}{run.iteration:07d}-{len(run.phase2):02d}"
+
+
+def save(run: ProtocolRun, folder: str | os.PathLike, *, keep: int | None = None) -> Path:
+    """Write a checkpoint of ``run`` into the run folder ``folder`` (created if needed); returns its path.
+
+    The checkpoint is complete or absent: it is written to a temporary folder and renamed. With ``keep``, only the
+    ``keep`` most recent checkpoints of the folder are kept.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    target = folder / checkpoint_name(run)
+    temporary = folder / f".tmp-{target.name}-{os.getpid()}"
+    if temporary.exists():
+        shutil.rmtree(temporary)
+    temporary.mkdir()
+    tensors = _state_tensors(run.state)
+    tensors.update(_record_tensors(run.record, run.iteration))
+    for level, snapshot in run.snapshots.items():
+        tensors.update({f"snapshot.{level}.{name}": value for name, value in snapshot.tensors.items()})
+    for index, result in run.phase2.items():
+        for item in dataclasses.fields(result):
+            if item.name != "level":
+                tensors[f"phase2.{index}.{item.name}"] = getattr(result, item.name)
+    save_file(_contiguous(tensors), temporary / TENSORS)
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "torchtool_version": torchtool.__version__,
+        "config": to_dict(run.config),
+        "iteration": run.iteration,
+        "phase2_levels_done": sorted(run.phase2),
+        "snapshot_levels": sorted(run.snapshots),
+        "num_agents": run.state.num_agents,
+        "dtype": str(run.state.dtype).removeprefix("torch."),
+        "tensors_sha256": _sha256(temporary / TENSORS),
+    }
+    (temporary / META).write_text(json.dumps(meta, indent=1))
+    if target.exists():
+        shutil.rmtree(target)
+    os.replace(temporary, target)
+    if keep is not None:
+        for old in list_checkpoints(folder)[:-keep]:
+            shutil.rmtree(old, ignore_errors=True)
+    return target
+
+
+def list_checkpoints(folder: str | os.PathLike) -> list[Path]:
+    """The complete checkpoints of a run folder, oldest first (temporary folders are ignored)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.is_dir() and p.name.startswith(_PREFIX))
+
+
+def latest(folder: str | os.PathLike) -> Path | None:
+    """The most advanced checkpoint of a run folder, or None."""
+    found = list_checkpoints(folder)
+    return found[-1] if found else None
+
+
+def _fail(path: Path, problem: str) -> CheckpointError:
+    return CheckpointError(f"checkpoint {path}: {problem}")
+
+
+def _read_meta(path: Path) -> dict:
+    meta_path = path / META
+    if not meta_path.is_file():
+        raise _fail(path, f"no {META} (not a checkpoint folder, or an incomplete one)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise _fail(meta_path, f"unreadable metadata ({error})") from error
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise _fail(meta_path, f"format version {meta.get('format_version')!r}, this torchtool reads {FORMAT_VERSION}")
+    return meta
+
+
+def _config_differences(a: object, b: object, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        found = []
+        for key in sorted(set(a) | set(b)):
+            found += _config_differences(a.get(key), b.get(key), f"{prefix}{key}.")
+        return found
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+def load(path: str | os.PathLike, *, expected: Config | None = None, device: torch.device | str = "cpu") -> ProtocolRun:
+    """Load a checkpoint (a checkpoint folder, or a run folder: its latest checkpoint) as a :class:`ProtocolRun`.
+
+    Args:
+        path: the checkpoint or run folder.
+        expected: if given, the configuration the checkpoint must have (e.g. the one of the run being resumed).
+        device: where to put the tensors.
+
+    Raises:
+        CheckpointError: naming the file and the problem, for a missing, truncated or corrupted checkpoint, another
+            format version, or a configuration that differs from ``expected``. Nothing is returned half-loaded.
+    """
+    path = Path(path)
+    if not (path / META).exists():
+        found = latest(path)
+        if found is None:
+            raise _fail(path, "no checkpoint found (expected a ckpt-* folder or a run folder containing one)")
+        path = found
+    meta = _read_meta(path)
+    tensors_path = path / TENSORS
+    if not tensors_path.is_file():
+        raise _fail(tensors_path, "missing")
+    if _sha256(tensors_path) != meta.get("tensors_sha256"):
+        raise _fail(tensors_path, "the file does not match its recorded SHA-256 (truncated or corrupted)")
+    try:
+        config = from_dict(meta["config"])
+    except (ValueError, TypeError, KeyError) as error:
+        raise _fail(path / META, f"invalid configuration ({error})") from error
+    if expected is not None and config != expected:
+        fields = _config_differences(to_dict(config), to_dict(expected))
+        raise _fail(path / META, f"its configuration differs from the expected one in {fields}")
+    try:
+        tensors = load_file(tensors_path, device=str(device))
+    except (SafetensorError, OSError) as error:
+        raise _fail(tensors_path, f"unreadable tensors ({error})") from error
+    try:
+        return _rebuild(config, meta, tensors, device)
+    except (KeyError, RuntimeError, ValueError) as error:
+        raise _fail(tensors_path, f"inconsistent contents ({error})") from error
+
+
+def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], device: torch.device | str) -> ProtocolRun:
+    dtype = getattr(torch, meta["dtype"])
+    state = AgentState.empty(
+        tensors["state.condition"], tensors["state.seeds"], config.protocol.capacity, dtype, device
+    )
+    for name, part in _parts(state).items():
+        if isinstance(part, torch.Tensor):
+            part.copy_(tensors[f"state.{name}"])
+            continue
+        for item in dataclasses.fields(part):
+            value = getattr(part, item.name)
+            saved = tensors[f"state.{name}.{item.name}"]
+            value[..., : saved.shape[-1]].copy_(saved)
+    iteration = int(meta["iteration"])
+    record = Phase1Record.empty(state.num_agents, config.protocol.phase1_iterations, dtype, device)
+    for item in dataclasses.fields(record):
+        if item.name != "iterations":
+            getattr(record, item.name)[:, :iteration].copy_(tensors[f"record.{item.name}"])
+    record.iterations = iteration
+    small_names = set(state.snapshot().tensors)
+    snapshots = {
+        int(level): Snapshot({name: tensors[f"snapshot.{level}.{name}"] for name in small_names})
+        for level in meta["snapshot_levels"]
+    }
+    phase2 = {}
+    for index in meta["phase2_levels_done"]:
+        fields = {f.name for f in dataclasses.fields(Phase2Record)} - {"level"}
+        phase2[int(index)] = Phase2Record(
+            level=config.protocol.experience[int(index)], **{name: tensors[f"phase2.{index}.{name}"] for name in fields}
+        )
+    return ProtocolRun(config, state, record, iteration, snapshots, phase2)

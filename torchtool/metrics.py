@@ -1,0 +1,403 @@
+"""Measures of the paper's results, shared by the experiment scripts and the notebooks (spec §4).
+
+* :func:`phase2_table`, :func:`attempts_table`, :func:`interests_table` — the records of a protocol run as tidy
+  pandas tables (one row per (agent, level, problem), per attempt, per kept phase-1 iteration).
+* :func:`wilson_interval`, :func:`success_rates` — Fig. 3: the fraction of agents that solved each problem, with
+  95 % Wilson score intervals (spec §4.1).
+* :func:`waves` — the overlapping-waves measure of the original analysis (spec §4.2 mode "waves"): the pooled
+  fraction of "hand" outcomes before and after an agent's first solved problem.
+* :func:`chen_siegler` — Chen & Siegler's measure: the proportion of attempts not using the tool after an agent's
+  first tool attempt, on the chosen strategy and on the outcome label.
+* :func:`preference_map` — Fig. 5: P(choose the hand) on a grid of contexts, computed exactly from the choice rule
+  (spec §4.4), for one agent at one moment.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from torchtool.agent import AgentState, Snapshot
+from torchtool.choice import CONDITIONS, probability_of_first
+from torchtool.config import AgentConfig, Condition, Config
+from torchtool.models.neighbours import context_measures
+from torchtool.protocol import Phase2Record, ProtocolResult
+
+STRATEGIES = ("hand", "tool")
+"""Strategy labels, by the :class:`~torchtool.config.Strategy` value."""
+
+
+def wilson_interval(successes: np.ndarray | int, total: np.ndarray | int, z: float = 1.959964) -> tuple:
+    """The Wilson score interval (low, high) of a binomial proportion; NaN where ``total`` is 0."""
+    k = np.asarray(successes, dtype=np.float64)
+    n = np.asarray(total, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = k / n
+        denominator = 1 + z * z / n
+        centre = (p + z * z / (2 * n)) / denominator
+        half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
+    return centre - half, centre + half
+
+
+@dataclass(frozen=True)
+class RunLabels:
+    """What identifies the agents of a run in the tables: profile name, per-agent condition names and seeds."""
+
+    profile: str
+    conditions: list[str]
+    seeds: list[int]
+
+    @staticmethod
+    def of(profile: str, state: AgentState) -> RunLabels:
+        """Labels from an agent state."""
+        return RunLabels(profile, [CONDITIONS[int(c)].value for c in state.condition], state.seeds.tolist())
+
+
+def _agent_columns(labels: RunLabels, repeat: int) -> dict[str, np.ndarray]:
+    return {
+        "profile": np.full(len(labels.seeds) * repeat, labels.profile),
+        "condition": np.repeat(np.asarray(labels.conditions), repeat),
+        "seed": np.repeat(np.asarray(labels.seeds, dtype=np.int64), repeat),
+        "agent": np.repeat(np.arange(len(labels.seeds)), repeat),
+    }
+
+
+def phase2_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
+    """One row per (agent, experience level, problem): success, attempts used and strategy counts.
+
+    ``attempts`` is the 0-based index of the successful attempt, or the budget if unsolved (spec §3.3);
+    ``hand_attempts``/``tool_attempts`` count the chosen strategies, ``hand_outcomes``/``tool_outcomes`` the outcome
+    labels (tool = the original's tool-path heuristic), ``first_strategy``/``first_outcome`` those of attempt 0.
+    """
+    names = [p.name for p in config.protocol.problems]
+    frames = []
+    for level in result.phase2:
+        num, num_problems, _ = level.chosen.shape
+        chosen = level.chosen.numpy()
+        made = chosen >= 0
+        tool_outcome = level.tool_outcome.numpy() & made
+        columns = _agent_columns(labels, num_problems)
+        columns.update(
+            experience=np.full(num * num_problems, level.level),
+            problem=np.tile(np.asarray(names), num),
+            success=level.success.numpy().reshape(-1),
+            attempts=level.attempts.numpy().reshape(-1),
+            hand_attempts=((chosen == 0) & made).sum(axis=2).reshape(-1),
+            tool_attempts=((chosen == 1) & made).sum(axis=2).reshape(-1),
+            hand_outcomes=(made & ~tool_outcome).sum(axis=2).reshape(-1),
+            tool_outcomes=tool_outcome.sum(axis=2).reshape(-1),
+            first_strategy=np.asarray(STRATEGIES)[chosen[:, :, 0].clip(0)].reshape(-1),
+            first_outcome=np.where(tool_outcome[:, :, 0], "tool", "hand").reshape(-1),
+        )
+        frames.append(pd.DataFrame(columns))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def attempts_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
+    """One row per phase-2 attempt made: chosen strategy, outcome label, P(hand), the measures, success."""
+    names = np.asarray([p.name for p in config.protocol.problems])
+    frames = []
+    for level in result.phase2:
+        chosen = level.chosen.numpy()
+        agent, problem, attempt = np.nonzero(chosen >= 0)
+        success = level.success.numpy()[agent, problem] & (level.attempts.numpy()[agent, problem] == attempt)
+        frames.append(
+            pd.DataFrame(
+                {
+                    "profile": labels.profile,
+                    "condition": np.asarray(labels.conditions)[agent],
+                    "seed": np.asarray(labels.seeds, dtype=np.int64)[agent],
+                    "agent": agent,
+                    "experience": level.level,
+                    "problem": names[problem],
+                    "attempt": attempt,
+                    "chosen": np.asarray(STRATEGIES)[chosen[agent, problem, attempt]],
+                    "outcome": np.where(level.tool_outcome.numpy()[agent, problem, attempt], "tool", "hand"),
+                    "p_hand": level.p_hand.numpy()[agent, problem, attempt],
+                    "measure_hand": level.measure.numpy()[agent, problem, attempt, 0],
+                    "measure_tool": level.measure.numpy()[agent, problem, attempt, 1],
+                    "success": success,
+                }
+            )
+        )
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def interests_table(result: ProtocolResult, labels: RunLabels, *, every: int = 10, detailed: int = 2) -> pd.DataFrame:
+    """Phase-1 interests, every ``every``-th iteration for all agents.
+
+    Every iteration for the first ``detailed`` agents of each condition (``detailed`` column True).
+
+    Columns ``hand``, ``stick``, ``block`` are the space interests (spec §2.6); ``model_1`` .. ``model_4`` the models'.
+    """
+    record = result.phase1
+    iterations = record.iterations
+    conditions = np.asarray(labels.conditions)
+    detailed_agents = np.zeros(len(conditions), dtype=bool)
+    for name in dict.fromkeys(conditions):
+        detailed_agents[np.flatnonzero(conditions == name)[:detailed]] = True
+    t = np.arange(1, iterations + 1)
+    keep = (t[None, :] % every == 0) | detailed_agents[:, None]  # (A, T)
+    agent, index = np.nonzero(keep)
+    space = record.space_interest[:, :iterations].double().numpy()
+    model = record.model_interest[:, :iterations].double().numpy()
+    columns = {
+        "profile": labels.profile,
+        "condition": conditions[agent],
+        "seed": np.asarray(labels.seeds, dtype=np.int64)[agent],
+        "agent": agent,
+        "detailed": detailed_agents[agent],
+        "iteration": t[index],
+        "hand": space[agent, index, 0],
+        "stick": space[agent, index, 1],
+        "block": space[agent, index, 2],
+    }
+    columns.update({f"model_{m + 1}": model[agent, index, m] for m in range(4)})
+    return pd.DataFrame(columns)
+
+
+GROUP = ["profile", "condition", "experience"]
+
+
+def success_rates(phase2: pd.DataFrame) -> pd.DataFrame:
+    """Fig. 3: success rates with 95 % Wilson intervals (spec §4.1).
+
+    Per (profile, condition, experience, problem): the number of agents, successes, rate, low and high.
+    """
+    grouped = phase2.groupby([*GROUP, "problem"], sort=False)["success"]
+    table = grouped.agg(agents="size", successes="sum").reset_index()
+    table["rate"] = table["successes"] / table["agents"]
+    table["low"], table["high"] = wilson_interval(table["successes"].to_numpy(), table["agents"].to_numpy())
+    return table
+
+
+def _first_solved(phase2: pd.DataFrame, problems: list[str]) -> pd.Series:
+    """Per (profile, condition, seed, experience): the index of the first solved problem in order, or len."""
+    order = {name: i for i, name in enumerate(problems)}
+    solved = phase2[phase2["success"]].assign(order=lambda d: d["problem"].map(order))
+    first = solved.groupby([*GROUP, "seed"])["order"].min()
+    return first
+
+
+def waves(attempts: pd.DataFrame, phase2: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
+    """The original's "waves" measure (spec §4.2), per (profile, condition, experience).
+
+    The pooled fraction of "hand" outcomes before and after an agent's first solved problem; NaN where a pool is
+    empty (the original prints -1).
+
+    Before: the attempts on the problems preceding the first solved one (all three if none is solved). After: the
+    attempts on the problems following it. The first solved problem's own attempts are in neither pool.
+    """
+    order = {name: i for i, name in enumerate(problems)}
+    first = _first_solved(phase2, problems).rename("first")
+    data = attempts.assign(order=attempts["problem"].map(order)).join(first, on=[*GROUP, "seed"])
+    data["first"] = data["first"].fillna(len(problems))
+    data["pool"] = np.where(
+        data["order"] < data["first"], "before", np.where(data["order"] > data["first"], "after", "solved")
+    )
+    data["hand"] = data["outcome"] == "hand"
+    rows = []
+    for key, group in data.groupby(GROUP, sort=False):
+        row = dict(zip(GROUP, key, strict=True))
+        for pool in ("before", "after"):
+            part = group[group["pool"] == pool]
+            row[f"{pool}_attempts"] = len(part)
+            row[f"{pool}_hand"] = part["hand"].mean() if len(part) else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def chen_siegler(attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
+    """Chen & Siegler's measure, per (profile, condition, experience).
+
+    The proportion of attempts not using the tool among those after an agent's first tool attempt (problems in
+    order, attempts in order), on the chosen strategy (``chosen_*``) and on the outcome label (``outcome_*``).
+    Agents without a tool attempt contribute nothing.
+    """
+    order = {name: i for i, name in enumerate(problems)}
+    data = attempts.assign(order=attempts["problem"].map(order)).sort_values([*GROUP, "seed", "order", "attempt"])
+    data["position"] = data.groupby([*GROUP, "seed"]).cumcount()
+    rows = []
+    for key, group in data.groupby(GROUP, sort=False):
+        row = dict(zip(GROUP, key, strict=True))
+        for label in ("chosen", "outcome"):
+            tool = group[label] == "tool"
+            first_tool = group[tool].groupby("seed")["position"].min()
+            after = group.join(first_tool.rename("first_tool"), on="seed")
+            after = after[after["position"] > after["first_tool"]]
+            row[f"{label}_agents"] = int(first_tool.size)
+            row[f"{label}_attempts"] = len(after)
+            row[f"{label}_non_tool"] = float((after[label] != "tool").mean()) if len(after) else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def markdown(frame: pd.DataFrame) -> str:
+    """A table as GitHub Markdown (floats with 3 decimals, NaN blank)."""
+    columns = list(frame.columns)
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for row in frame.itertuples(index=False):
+        cells = []
+        for value in row:
+            if isinstance(value, float):
+                cells.append("" if math.isnan(value) else f"{value:.3f}")
+            else:
+                cells.append(str(value))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+SUMMARY_COLUMNS = ["measure", *GROUP, "problem", "value", "low", "high", "count", "n"]
+"""Columns of :func:`summary_tables`' tidy table."""
+
+CHEN_SIEGLER_TODDLERS = {"1.5-year-olds": 0.84, "2.5-year-olds": 0.48}
+"""Chen & Siegler (2000), control condition: proportion of toddlers who used other strategies after their first use
+of the tool."""
+
+
+def summary_tables(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[str]) -> tuple[pd.DataFrame, str]:
+    """The summary of a results folder: a tidy table and its Markdown rendering.
+
+    Measures: ``success`` (Fig. 3, value = rate, low/high = 95 % Wilson interval, count = successes, n = agents),
+    ``waves_before_hand`` and ``waves_after_hand`` (spec §4.2; n = attempts pooled), and
+    ``chen_siegler_non_tool_chosen`` / ``..._outcome`` (count = agents with a tool attempt, n = attempts after it).
+    """
+    rates = success_rates(phase2)
+    wave = waves(attempts, phase2, problems)
+    siegler = chen_siegler(attempts, problems)
+    tidy = [rates.assign(measure="success", value=rates["rate"], count=rates["successes"], n=rates["agents"])]
+    for pool in ("before", "after"):
+        tidy.append(
+            wave.assign(
+                measure=f"waves_{pool}_hand",
+                problem="",
+                value=wave[f"{pool}_hand"],
+                low=np.nan,
+                high=np.nan,
+                count=np.nan,
+                n=wave[f"{pool}_attempts"],
+            )
+        )
+    for label in ("chosen", "outcome"):
+        tidy.append(
+            siegler.assign(
+                measure=f"chen_siegler_non_tool_{label}",
+                problem="",
+                value=siegler[f"{label}_non_tool"],
+                low=np.nan,
+                high=np.nan,
+                count=siegler[f"{label}_agents"],
+                n=siegler[f"{label}_attempts"],
+            )
+        )
+    summary = pd.concat([part[SUMMARY_COLUMNS] for part in tidy], ignore_index=True)
+    toddlers = ", ".join(f"{share:.0%} of {age}" for age, share in CHEN_SIEGLER_TODDLERS.items())
+    text = "\n".join(
+        [
+            "# Summary\n",
+            "## Success rate (Fig. 3), 95 % Wilson intervals\n",
+            markdown(rates[[*GROUP, "problem", "agents", "successes", "rate", "low", "high"]]),
+            "\n## Overlapping waves (spec §4.2): fraction of hand outcomes before / after the first solved problem\n",
+            markdown(wave),
+            "\n## Chen & Siegler: proportion of attempts not using the tool after the first tool attempt\n",
+            "By the chosen strategy and by the outcome label. Toddlers in Chen & Siegler's control condition: "
+            f"{toddlers} used other strategies after their first tool use.\n",
+            markdown(siegler),
+        ]
+    )
+    return summary, text + "\n"
+
+
+def agent_at(state: AgentState, agent: int, snapshot: Snapshot | None = None) -> AgentState:
+    """A one-agent view of ``state`` (buffers shared), with the small state of ``snapshot`` if given.
+
+    The buffers are append-only and every search reads only the filled head, so the view shows the agent as it was
+    when the snapshot was taken, as long as nothing was forgotten since.
+    """
+    view = AgentState.empty(state.condition[agent : agent + 1], state.seeds[agent : agent + 1], 1, state.dtype)
+    for name in (
+        "samples",
+        "hand_toy",
+        "tool_toy",
+        "hand_interest",
+        "stick_interest",
+        "hand_toy_interest",
+        "tool_toy_interest",
+    ):
+        part = getattr(state, name)
+        fields = {f: getattr(part, f)[agent : agent + 1] for f in part.__dataclass_fields__}
+        setattr(view, name, type(part)(**fields))
+    view.context = state.context[agent : agent + 1]
+    if snapshot is not None:
+        for name in view._small_tensors():
+            saved = snapshot.tensors[name][agent : agent + 1]
+            owner, _, attribute = name.rpartition(".")
+            target = getattr(view, owner) if owner else view
+            setattr(target, attribute, saved.clone())
+    return view
+
+
+def preference_map(view: AgentState, config: AgentConfig, size: int = 100, bound: float = 1.5) -> np.ndarray:
+    """P(choose the hand) (size, size) of a one-agent view on a grid of contexts over [-bound, bound]^2.
+
+    Row i is y = linspace(-bound, bound)[i], column j is x: index ``[iy, ix]``, so that an image shows x
+    horizontally. Computed exactly from the agent's condition and the measures of models 3 and 4 at each grid
+    context (spec §4.4), without changing the agent; the tie-break draws are 0 (capped sets take the oldest tied
+    points, which changes the value only where more samples than the cap share one context).
+    """
+    axis = torch.linspace(-bound, bound, size, dtype=view.dtype)
+    grid_y, grid_x = torch.meshgrid(axis, axis, indexing="ij")
+    contexts = torch.stack([grid_x.reshape(-1), grid_y.reshape(-1)], dim=1)  # (G, 2), row-major over (y, x)
+    num = contexts.shape[0]
+    rows = torch.arange(num)
+    zeros = torch.zeros(num, dtype=torch.float64)
+    measures = []
+    for memory in (view.hand_toy, view.tool_toy):
+        expanded = type(memory)(
+            **{
+                name: getattr(memory, name).expand(num, *getattr(memory, name).shape[1:])
+                for name in memory.__dataclass_fields__
+            }
+        )
+        measures.append(context_measures(expanded, contexts, rows, config, zeros, zeros))
+    condition = CONDITIONS[int(view.condition[0])]
+    if condition is Condition.RANDOM:
+        return np.full((size, size), 0.5)
+    on_competence = condition in (Condition.GC, Condition.MC)
+    values = torch.stack([m.competence if on_competence else m.interest for m in measures], dim=1)
+    greedy = torch.full((num,), condition in (Condition.GC, Condition.GI))
+    p = probability_of_first(values, config.strategy_epsilon, greedy)
+    return p.reshape(size, size).numpy()
+
+
+def save_preference_maps(entries: list[dict], path: str | os.PathLike) -> None:
+    """Write preference maps (entries with profile, condition, agent, seed, solved, maps (4, G, G)) atomically."""
+    path = Path(path)
+    temporary = path.with_name(f".{path.stem}.tmp-{os.getpid()}.npz")
+    np.savez_compressed(
+        temporary,
+        profile=np.array([e["profile"] for e in entries], dtype=str),
+        condition=np.array([e["condition"] for e in entries], dtype=str),
+        agent=np.array([e["agent"] for e in entries], dtype=np.int64),
+        seed=np.array([e["seed"] for e in entries], dtype=np.int64),
+        solved=np.array([e["solved"] for e in entries], dtype=np.int64),
+        maps=np.stack([e["maps"] for e in entries]) if entries else np.zeros((0, 4, 100, 100)),
+    )
+    os.replace(temporary, path)
+
+
+def load_preference_maps(path: str | os.PathLike) -> list[dict]:
+    """The entries written by :func:`save_preference_maps`."""
+    data = np.load(path, allow_pickle=False)
+    return [{name: data[name][i] for name in data.files} for i in range(len(data["profile"]))]
+
+
+def solved_counts(level: Phase2Record) -> torch.Tensor:
+    """(A,) the number of problems each agent solved at a level."""
+    return level.success.sum(dim=1)
