@@ -54,7 +54,9 @@ OUTPUTS = (
     "checkpoints",
 )
 RATE_ESTIMATE = 20000.0
-"""Agent-iterations per second assumed for the time estimate (experiments/bench.py on the 2-core machine)."""
+"""Phase-1 agent-iterations per second assumed for the time estimate (experiments/bench.py on the 2-core machine)."""
+PHASE2_RATE_ESTIMATE = 15000.0
+"""Phase-2 attempt budget (agents x levels x problems x attempts) per second, measured on the default run."""
 QUICK = {"agents": 8, "experience": [100, 200, 400], "attempts": 30}
 
 
@@ -273,8 +275,9 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "
         f"profile; phase 1 {max(levels)} iterations; phase 2 at {levels}; {phase1:,} phase-1 agent-iterations "
-        f"(+ at most {phase2:,} phase-2 attempts); estimated {(phase1 + phase2 / 4) / RATE_ESTIMATE / 60:.1f} min "
-        f"at ~{RATE_ESTIMATE:,.0f} agent-iterations/s; output {args.out}",
+        f"(+ at most {phase2:,} phase-2 attempts); estimated "
+        f"{(phase1 / RATE_ESTIMATE + phase2 / PHASE2_RATE_ESTIMATE) / 60:.1f} min on a 2-core machine; "
+        f"output {args.out}",
         flush=True,
     )
     start = time.perf_counter()

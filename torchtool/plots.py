@@ -275,10 +275,11 @@ def waves_figure(attempts, per_condition: int = 10) -> Figure:
                 won = agent[agent["success"]]
                 ax.scatter(offset + won["attempt"].to_numpy(), np.full(len(won), row), c="black", s=8)
             ax.axvline(offset - 0.5, color="grey", linewidth=0.5)
-            ax.text(offset, len(seeds) - 0.3, name, fontsize=7)
+            ax.text(offset, -1.4, name, fontsize=7)
             offset += width + 2
         ax.set_title(f"{profile} {condition} (N = {highest})", fontsize=9)
         ax.set_xlabel("attempts, problems in order")
+        ax.set_ylim(-2, len(seeds))
         ax.set_yticks([])
     figure.tight_layout()
     return figure
