@@ -35,8 +35,7 @@ from tqdm import tqdm
 
 from torchtool import checkpoint, metrics, plots
 from torchtool.config import Condition, Config, Profile, to_dict
-from torchtool.protocol import ProtocolRun
-from torchtool.rng import derive_seeds
+from torchtool.protocol import ProtocolRun, condition_seeds
 
 OUTPUTS = (
     "phase2.parquet",
@@ -109,15 +108,6 @@ def build_parser() -> Parser:
         help="phase-1 iterations between checkpoints (default: 2000)",
     )
     return parser
-
-
-def _seeds(root: int, conditions: list[Condition], agents: int) -> tuple[torch.Tensor, list[Condition]]:
-    """Per-agent seeds: agent i of a condition has the same seed in every profile (paired comparisons)."""
-    seeds, labels = [], []
-    for item in conditions:
-        seeds.append(derive_seeds(root, agents, salt=1 + list(Condition).index(item)))
-        labels += [item] * agents
-    return torch.cat(seeds), labels
 
 
 class BoundaryStates:
@@ -268,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         overrides["attempts"] = QUICK["attempts"]
     configs = {p: Config.for_profile(p, **overrides) for p in dict.fromkeys(args.profiles)}
-    seeds, labels = _seeds(args.seed, conditions, args.agents)
+    seeds, labels = condition_seeds(args.seed, conditions, args.agents)
     num = len(labels)
     phase1 = num * max(levels) * len(configs)
     phase2 = num * len(levels) * len(configs) * next(iter(configs.values())).protocol.attempts * 3

@@ -22,8 +22,7 @@ from tqdm import tqdm
 
 from torchtool import checkpoint
 from torchtool.config import Condition, Config, Profile
-from torchtool.protocol import ProtocolRun
-from torchtool.rng import derive_seeds
+from torchtool.protocol import ProtocolRun, condition_seeds
 
 
 def build_parser() -> Parser:
@@ -55,15 +54,6 @@ def build_parser() -> Parser:
     parser.add_argument("--resume", action="store_true", help="continue from the run folder's latest checkpoint")
     parser.add_argument("--overwrite", action="store_true", help="delete an existing run folder first")
     return parser
-
-
-def seeds_for(root: int, conditions: list[Condition], agents: int) -> tuple[torch.Tensor, list[Condition]]:
-    """Agent i of a condition has the same seed here as in reproduce_paper.py with the same root seed."""
-    seeds, labels = [], []
-    for item in conditions:
-        seeds.append(derive_seeds(root, agents, salt=1 + list(Condition).index(item)))
-        labels += [item] * agents
-    return torch.cat(seeds), labels
 
 
 class Interrupt:
@@ -98,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         run = checkpoint.load(found, expected=config)
         print(f"resuming {folder} at iteration {run.iteration}", flush=True)
     else:
-        seeds, labels = seeds_for(args.seed, conditions, args.agents)
+        seeds, labels = condition_seeds(args.seed, conditions, args.agents)
         run = ProtocolRun.start(config, seeds, labels, dtype=getattr(torch, args.dtype))
         checkpoint.save(run, folder, keep=args.keep)
         print(f"training {run.state.num_agents} agents into {folder}", flush=True)

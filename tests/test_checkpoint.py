@@ -25,17 +25,9 @@ def _same(a: ProtocolRun, b: ProtocolRun) -> None:
     assert a.iteration == b.iteration and a.config == b.config
     for name, value in a.state.snapshot().tensors.items():
         assert torch.equal(value, b.state.snapshot().tensors[name]), name
-    for part in (
-        "samples",
-        "hand_toy",
-        "tool_toy",
-        "hand_interest",
-        "stick_interest",
-        "hand_toy_interest",
-        "tool_toy_interest",
-    ):
-        for name in getattr(a.state, part).__dataclass_fields__:
-            assert torch.equal(getattr(getattr(a.state, part), name), getattr(getattr(b.state, part), name)), name
+    for part_name, part in a.state.parts().items():
+        for name in part.__dataclass_fields__:
+            assert torch.equal(getattr(part, name), getattr(b.state.parts()[part_name], name)), f"{part_name}.{name}"
     assert a.record.iterations == b.record.iterations
     for name in ("motor", "sensory", "space", "controller", "model_interest", "p_hand"):
         torch.testing.assert_close(getattr(a.record, name), getattr(b.record, name), rtol=0, atol=0, equal_nan=True)

@@ -7,11 +7,24 @@ import dataclasses
 import pytest
 import torch
 
-from torchtool.config import Config, Phase2Start, ProblemSpec, ProtocolConfig
-from torchtool.protocol import init_agents, run
+from torchtool.config import Condition, Config, Phase2Start, ProblemSpec, ProtocolConfig
+from torchtool.protocol import condition_seeds, init_agents, run
 from torchtool.rng import derive_seeds
 
 REACHABLE = (ProblemSpec("a", (-0.2, 0.7)), ProblemSpec("b", (0.0, 0.7)), ProblemSpec("c", (0.2, 0.7)))
+
+
+def test_condition_seeds_depend_only_on_root_condition_and_index():
+    seeds, labels = condition_seeds(3, ["MI", Condition.GC], 4)
+    assert labels == [Condition.MI] * 4 + [Condition.GC] * 4
+    assert seeds.shape == (8,) and len(set(seeds.tolist())) == 8 and bool((seeds >= 0).all())
+    alone, _ = condition_seeds(3, ["GC"], 6)
+    assert torch.equal(alone[:4], seeds[4:])  # the same GC agents, whatever else runs and however many
+    assert not torch.equal(condition_seeds(4, ["GC"], 4)[0], seeds[4:])
+    with pytest.raises(ValueError, match="condition: unknown condition 'XY'"):
+        condition_seeds(0, ["XY"], 2)
+    with pytest.raises(ValueError, match="conditions: expected at least one condition"):
+        condition_seeds(0, [], 2)
 
 
 def test_unknown_names_and_impossible_configs_are_rejected():

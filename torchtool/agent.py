@@ -192,17 +192,21 @@ class AgentState:
     def _interests(self) -> tuple[GoalInterest | ContextInterest, ...]:
         return (self.hand_interest, self.stick_interest, self.hand_toy_interest, self.tool_toy_interest)
 
+    def parts(self) -> dict[str, SampleMemory | ContextMemory | GoalInterest | ContextInterest]:
+        """The memories and interest models by attribute name, in declaration order (each a dataclass of tensors)."""
+        return {
+            "samples": self.samples,
+            "hand_toy": self.hand_toy,
+            "tool_toy": self.tool_toy,
+            "hand_interest": self.hand_interest,
+            "stick_interest": self.stick_interest,
+            "hand_toy_interest": self.hand_toy_interest,
+            "tool_toy_interest": self.tool_toy_interest,
+        }
+
     def _small_tensors(self) -> dict[str, torch.Tensor]:
-        named = {"samples": self.samples, "hand_toy": self.hand_toy, "tool_toy": self.tool_toy}
-        named.update(
-            zip(
-                ("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"),
-                self._interests(),
-                strict=True,
-            )
-        )
         small = {}
-        for owner, part in named.items():
+        for owner, part in self.parts().items():
             for item in dataclasses.fields(part):
                 value = getattr(part, item.name)
                 if value.dim() <= 1 or item.name == "last_outcome":
@@ -220,12 +224,8 @@ class AgentState:
         self.samples.truncate_(saved["samples.count"])
         self.hand_toy.truncate_(saved["hand_toy.count"], saved["hand_toy.good_count"])
         self.tool_toy.truncate_(saved["tool_toy.count"], saved["tool_toy.good_count"])
-        for name, im in zip(
-            ("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"),
-            self._interests(),
-            strict=True,
-        ):
-            im.truncate_(saved[f"{name}.count"])
+        for name in ("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"):
+            self.parts()[name].truncate_(saved[f"{name}.count"])
         for name, value in self._small_tensors().items():
             value.copy_(saved[name])
 

@@ -321,16 +321,7 @@ def agent_at(state: AgentState, agent: int, snapshot: Snapshot | None = None) ->
     when the snapshot was taken, as long as nothing was forgotten since.
     """
     view = AgentState.empty(state.condition[agent : agent + 1], state.seeds[agent : agent + 1], 1, state.dtype)
-    for name in (
-        "samples",
-        "hand_toy",
-        "tool_toy",
-        "hand_interest",
-        "stick_interest",
-        "hand_toy_interest",
-        "tool_toy_interest",
-    ):
-        part = getattr(state, name)
+    for name, part in state.parts().items():
         fields = {f: getattr(part, f)[agent : agent + 1] for f in part.__dataclass_fields__}
         setattr(view, name, type(part)(**fields))
     view.context = state.context[agent : agent + 1]

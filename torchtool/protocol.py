@@ -22,11 +22,34 @@ from torchtool.agent import AgentState, Snapshot, StepRecord, babble_, learn_sen
 from torchtool.choice import condition_codes
 from torchtool.config import Condition, Config, Phase2Start, parse_condition
 from torchtool.env import reset_context
+from torchtool.rng import derive_seeds
 from torchtool.spaces import Space
 
 PHASE2_COUNTER = 1 << 40
 """First draw counter of phase 2 (far beyond any phase-1 movement index)."""
 _LEVEL_STRIDE = 1 << 24
+
+
+def condition_seeds(
+    root_seed: int, conditions: list[Condition | str] | tuple[Condition | str, ...], agents: int
+) -> tuple[torch.Tensor, list[Condition]]:
+    """The seeds and conditions of ``agents`` agents per condition, condition by condition.
+
+    Agent i of a condition gets the same seed whatever the other conditions, the profile or the batch: its seed
+    depends only on (root seed, condition, i), so runs that differ in one setting compare the same agents.
+
+    Returns:
+        seeds: (len(conditions) * agents,) int64.
+        labels: the condition of each agent, in the same order.
+    """
+    seeds, labels = [], []
+    for item in conditions:
+        condition = parse_condition(item)
+        seeds.append(derive_seeds(root_seed, agents, salt=1 + list(Condition).index(condition)))
+        labels += [condition] * agents
+    if not seeds:
+        raise ValueError("conditions: expected at least one condition")
+    return torch.cat(seeds), labels
 
 
 def init_agents(
