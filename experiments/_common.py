@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 
 import torchtool
-from torchtool.config import Condition, parse_condition
+from torchtool.config import PAPER_CONDITIONS, Condition, parse_condition
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,12 +52,17 @@ def non_negative_int(text: str) -> int:
 
 
 def condition(text: str) -> Condition:
-    """An argparse type: a condition name."""
+    """An argparse type: the name of one of the paper's conditions (GC, MC, GI, MI, RANDOM)."""
+    allowed = ", ".join(c.value for c in PAPER_CONDITIONS)
     try:
-        return parse_condition(text)
+        parsed = parse_condition(text)
     except ValueError:
-        allowed = ", ".join(c.value for c in Condition)
         raise argparse.ArgumentTypeError(f"unknown condition {text!r}; allowed: {allowed}") from None
+    if parsed not in PAPER_CONDITIONS:
+        raise argparse.ArgumentTypeError(
+            f"condition {parsed.value} needs forward models (experiments/compare_lp.py); allowed here: {allowed}"
+        )
+    return parsed
 
 
 def prepare_output(parser: Parser, out: Path, *, overwrite: bool, resume: bool, outputs: Sequence[str]) -> None:

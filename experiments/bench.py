@@ -1,14 +1,18 @@
 """Benchmark the learner: bootstrap plus a phase-1 run for A agents, in agent-iterations per second.
 
     python experiments/bench.py [--agents 500] [--iterations 10000] [--profile paper] [--dtype float32]
+                                [--forward-models]
 
-The agents are split evenly over the five conditions (GC, MC, GI, MI, RANDOM), in one batch. Progress is printed
+The agents are split evenly over the five conditions (GC, MC, GI, MI, RANDOM), in one batch. With
+--forward-models the agents also train the four online forward models (default settings; the paper's interest
+still drives behaviour, so the work done is the same apart from the forward models). Progress is printed
 every --report iterations. The last line is one JSON object with agents, iterations, seconds,
 agent_iterations_per_second and peak_rss_mb (and the per-segment rates).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import resource
@@ -18,7 +22,7 @@ import time
 import torch
 from _common import Parser
 
-from torchtool.config import Condition, Config
+from torchtool.config import PAPER_CONDITIONS, Config, ForwardModelConfig
 from torchtool.protocol import bootstrap_, init_agents, phase1_
 from torchtool.rng import derive_seeds
 
@@ -35,16 +39,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
     parser.add_argument("--report", type=int, default=1000, help="print progress every N iterations (default: 1000)")
     parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    parser.add_argument(
+        "--forward-models", action="store_true", help="also train the online forward models (default: off)"
+    )
     args = parser.parse_args(argv)
     if args.agents < 1 or args.iterations < 1 or args.report < 1:
         parser.error("--agents, --iterations and --report must be positive")
 
     config = Config.for_profile(args.profile, phase1_iterations=args.iterations, experience=())
-    conditions = [list(Condition)[i % len(Condition)] for i in range(args.agents)]
+    if args.forward_models:
+        forward = ForwardModelConfig(enabled=True)
+        config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, forward=forward))
+    conditions = [PAPER_CONDITIONS[i % len(PAPER_CONDITIONS)] for i in range(args.agents)]
     dtype = getattr(torch, args.dtype)
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.machine()}; "
-        f"A = {args.agents}, {args.iterations} iterations, profile {args.profile}, {args.dtype}",
+        f"A = {args.agents}, {args.iterations} iterations, profile {args.profile}, {args.dtype}, "
+        f"forward models {'on' if args.forward_models else 'off'}",
         flush=True,
     )
     start = time.perf_counter()
@@ -68,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         "iterations": args.iterations,
         "profile": args.profile,
         "dtype": args.dtype,
+        "forward_models": args.forward_models,
         "seconds": round(seconds, 2),
         "agent_iterations_per_second": round(args.agents * args.iterations / seconds),
         "peak_rss_mb": round(_peak_rss_mb(), 1),

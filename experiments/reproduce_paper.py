@@ -34,7 +34,7 @@ from _common import (
 from tqdm import tqdm
 
 from torchtool import checkpoint, metrics, plots
-from torchtool.config import Condition, Config, Profile, to_dict
+from torchtool.config import PAPER_CONDITIONS, Condition, Config, Profile, to_dict
 from torchtool.protocol import ProtocolRun, condition_seeds
 
 OUTPUTS = (
@@ -72,7 +72,7 @@ def build_parser() -> Parser:
         "--conditions",
         nargs="+",
         type=condition,
-        default=list(Condition),
+        default=list(PAPER_CONDITIONS),
         help="conditions (default: GC MC GI MI RANDOM)",
     )
     parser.add_argument(

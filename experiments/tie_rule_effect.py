@@ -19,7 +19,7 @@ import pandas as pd
 from _common import Parser, git_commit, positive_int, prepare_output, versions, write_json, write_text
 
 from torchtool import metrics
-from torchtool.config import Condition, Config, Profile, TieRule, to_dict
+from torchtool.config import PAPER_CONDITIONS, Config, Profile, TieRule, to_dict
 from torchtool.protocol import condition_seeds, run
 
 
@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         outputs=("summary.md", "comparison.csv", "manifest.json"),
     )
     levels = tuple(sorted(set(args.experience)))
-    seeds, labels = condition_seeds(args.seed, list(Condition), args.agents)
+    seeds, labels = condition_seeds(args.seed, PAPER_CONDITIONS, args.agents)
     tables, configs, start = {}, {}, time.perf_counter()
     for profile in args.profiles:
         base = Config.for_profile(profile, phase1_iterations=max(levels), experience=levels)

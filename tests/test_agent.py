@@ -9,12 +9,12 @@ import pytest
 import torch
 from reference_agent import run_reference
 
-from torchtool.config import Condition, Config, ProblemSpec, TieRule
+from torchtool.config import PAPER_CONDITIONS, Condition, Config, ProblemSpec, TieRule
 from torchtool.models.neighbours import use_backend
 from torchtool.protocol import ProtocolResult, run
 from torchtool.rng import derive_seeds
 
-CONDITIONS = list(Condition)
+CONDITIONS = list(PAPER_CONDITIONS)
 REACHABLE = (
     ProblemSpec("near left", (-0.2, 0.7)),
     ProblemSpec("near", (0.0, 0.7)),

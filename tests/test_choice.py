@@ -89,10 +89,14 @@ def test_probability_matches_the_rule_frequencies(values, greedy_rule):
 def test_choose_strategy_per_condition():
     conditions = list(CONDITIONS)
     codes = condition_codes(conditions)
-    competence = torch.tensor([[-0.1, -0.3]] * 5, dtype=torch.float64)  # the hand is closer to a grasped context
-    interest = torch.tensor([[0.1, 0.5]] * 5, dtype=torch.float64)  # the tool is more interesting
-    strategy, p_hand, measure = choose_strategy(codes, competence, interest, 0.05, _draws(0.9, 0.9, 0.5, rows=5))
-    by = dict(zip(conditions, range(5), strict=True))
+    rows = len(conditions)
+    competence = torch.tensor([[-0.1, -0.3]] * rows, dtype=torch.float64)  # the hand is closer to a grasped context
+    interest = torch.tensor([[0.1, 0.5]] * rows, dtype=torch.float64)  # the tool is more interesting
+    forward = torch.tensor([[0.3, 0.1]] * rows, dtype=torch.float64)  # the hand's predictions progress faster
+    strategy, p_hand, measure = choose_strategy(
+        codes, competence, interest, forward, 0.05, _draws(0.9, 0.9, 0.5, rows=rows)
+    )
+    by = dict(zip(conditions, range(rows), strict=True))
     assert int(strategy[by[Condition.GC]]) == 0 and int(strategy[by[Condition.GI]]) == 1
     assert float(p_hand[by[Condition.GC]]) == pytest.approx(0.975)
     assert float(p_hand[by[Condition.MC]]) == pytest.approx(0.95 * 0.75 + 0.025)
@@ -100,3 +104,6 @@ def test_choose_strategy_per_condition():
     assert float(p_hand[by[Condition.RANDOM]]) == 0.5 and bool(torch.isnan(measure[by[Condition.RANDOM]]).all())
     torch.testing.assert_close(measure[by[Condition.GC]], competence[0])
     torch.testing.assert_close(measure[by[Condition.GI]], interest[0])
+    assert int(strategy[by[Condition.GFI]]) == 0 and float(p_hand[by[Condition.GFI]]) == pytest.approx(0.975)
+    assert float(p_hand[by[Condition.MFI]]) == pytest.approx(0.95 * 0.75 + 0.025)
+    torch.testing.assert_close(measure[by[Condition.MFI]], forward[0])

@@ -49,12 +49,14 @@ def test_every_config_field_has_a_docstring_citing_the_spec():
         module.SensoryConfig,
         module.AgentConfig,
         module.ProtocolConfig,
+        module.ForwardModelConfig,
     ):
         for field in dataclasses.fields(cls):
             marker = f"    {field.name}: "
             start = source.index(marker, source.index(f"class {cls.__name__}"))
             docstring = source[start : source.index('"""', source.index('"""', start) + 3)]
-            assert "spec" in docstring or "Eq." in docstring, f"{cls.__name__}.{field.name} cites no spec section"
+            cited = any(mark in docstring for mark in ("spec", "Eq.", "forward-model-lp.md"))
+            assert cited, f"{cls.__name__}.{field.name} cites no spec section"
 
 
 @pytest.mark.parametrize(

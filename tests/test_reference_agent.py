@@ -21,7 +21,7 @@ from reference_agent import (
 )
 
 from torchtool import spaces
-from torchtool.config import Condition, Config, Phase2Start, TieRule
+from torchtool.config import PAPER_CONDITIONS, Condition, Config, Phase2Start, TieRule
 from torchtool.rng import Purpose, RandomStreams
 
 EPS = 0.05
@@ -34,7 +34,7 @@ def short_config(profile: str = "icdl2016") -> Config:
 @pytest.fixture(scope="module")
 def icdl_runs() -> dict[Condition, dict]:
     config = short_config()
-    return {cond: run_reference(config, 7, cond) for cond in Condition}
+    return {cond: run_reference(config, 7, cond) for cond in PAPER_CONDITIONS}
 
 
 # -- choice rules on hand-made vectors ---------------------------------------------------------------------------
@@ -120,7 +120,7 @@ def check_choice(record: dict, condition: Condition, streams: RandomStreams) -> 
         assert all(x >= 0 for x in v)
 
 
-@pytest.mark.parametrize("condition", list(Condition))
+@pytest.mark.parametrize("condition", PAPER_CONDITIONS)
 def test_short_icdl_run_is_well_formed(icdl_runs, condition):
     config = short_config()
     run = icdl_runs[condition]

@@ -19,10 +19,31 @@ import torch
 
 from torchtool import spaces
 from torchtool.choice import choose_space, choose_strategy
-from torchtool.config import Config, Model, NoisePlacement, Routing, Strategy
+from torchtool.config import (
+    AgentConfig,
+    Config,
+    ForwardModelConfig,
+    InterestSource,
+    Model,
+    NoisePlacement,
+    ProgressUpdate,
+    Routing,
+    Strategy,
+)
 from torchtool.env import rollout
 from torchtool.interest import ContextInterest, GoalInterest, point_competence
 from torchtool.memory import ContextMemory, SampleMemory
+from torchtool.models.forward_mlp import (
+    ForwardModel,
+    ForwardModels,
+    Head,
+    Observation,
+    head_inputs,
+    head_outputs,
+    local_interest,
+    observe_,
+    smooth_,
+)
 from torchtool.models.neighbours import context_measures
 from torchtool.models.nn_inverse import contextual_inverse, motor_inverse, stick_inverse
 from torchtool.rng import Purpose, RandomStreams
@@ -98,6 +119,18 @@ class Draws:
         return self.ties[:, int(which)]
 
 
+def is_buffer(part: object, name: str) -> bool:
+    """Whether field ``name`` of a state part is an append-only buffer rather than small state.
+
+    Buffers are rolled back by truncation and trimmed to their filled head in checkpoints; small state is copied by
+    a snapshot.
+    """
+    if isinstance(part, ForwardModel):
+        return name in ForwardModel.APPEND_ONLY
+    value = getattr(part, name)
+    return value.dim() >= 2 and name != "last_outcome"
+
+
 def _box(uniform: torch.Tensor, bound: float, dtype: torch.dtype) -> torch.Tensor:
     """Uniform draws in [0, 1) mapped to [-bound, bound)."""
     return (bound * (2.0 * uniform - 1.0)).to(dtype)
@@ -129,6 +162,7 @@ class AgentState:
         context: (A, 2) the block's current position.
         condition: (A,) int64 codes into :data:`torchtool.choice.CONDITIONS`.
         seeds: (A,) int64 the agents' seeds.
+        forward: the optional forward models (None when off; forward-model-lp.md).
     """
 
     samples: SampleMemory
@@ -141,6 +175,7 @@ class AgentState:
     context: torch.Tensor
     condition: torch.Tensor
     seeds: torch.Tensor
+    forward: ForwardModels | None = None
 
     @staticmethod
     def empty(
@@ -149,9 +184,17 @@ class AgentState:
         capacity: int,
         dtype: torch.dtype = torch.float32,
         device: torch.device | str = "cpu",
+        forward: ForwardModelConfig | None = None,
     ) -> AgentState:
-        """Fresh agents with empty memories for ``capacity`` movements; the block at the origin."""
+        """Fresh agents with empty memories for ``capacity`` movements; the block at the origin.
+
+        With ``forward`` enabled, fresh forward models too (initial weights from the agents' seeds).
+        """
         num = int(condition.shape[0])
+        seeds = seeds.to(device=device, dtype=torch.int64)
+        models = None
+        if forward is not None and forward.enabled:
+            models = ForwardModels.empty(RandomStreams(seeds), capacity, forward, dtype, device)
         return AgentState(
             samples=SampleMemory.empty(num, capacity, dtype, device),
             hand_toy=ContextMemory.empty(num, capacity, dtype, device),
@@ -162,7 +205,8 @@ class AgentState:
             tool_toy_interest=ContextInterest.empty(num, capacity, dtype, device),
             context=torch.zeros(num, 2, dtype=dtype, device=device),
             condition=condition.to(device=device, dtype=torch.int64),
-            seeds=seeds.to(device=device, dtype=torch.int64),
+            seeds=seeds,
+            forward=models,
         )
 
     @property
@@ -192,9 +236,12 @@ class AgentState:
     def _interests(self) -> tuple[GoalInterest | ContextInterest, ...]:
         return (self.hand_interest, self.stick_interest, self.hand_toy_interest, self.tool_toy_interest)
 
-    def parts(self) -> dict[str, SampleMemory | ContextMemory | GoalInterest | ContextInterest]:
-        """The memories and interest models by attribute name, in declaration order (each a dataclass of tensors)."""
-        return {
+    def parts(self) -> dict[str, SampleMemory | ContextMemory | GoalInterest | ContextInterest | ForwardModel]:
+        """The memories, interest models and forward models (if on), each a dataclass of tensors.
+
+        Keyed by dotted attribute path, in declaration order.
+        """
+        parts = {
             "samples": self.samples,
             "hand_toy": self.hand_toy,
             "tool_toy": self.tool_toy,
@@ -203,16 +250,38 @@ class AgentState:
             "hand_toy_interest": self.hand_toy_interest,
             "tool_toy_interest": self.tool_toy_interest,
         }
+        if self.forward is not None:
+            parts.update({f"forward.{name}": model for name, model in self.forward.by_name().items()})
+        return parts
 
     def _small_tensors(self) -> dict[str, torch.Tensor]:
         small = {}
         for owner, part in self.parts().items():
             for item in dataclasses.fields(part):
-                value = getattr(part, item.name)
-                if value.dim() <= 1 or item.name == "last_outcome":
-                    small[f"{owner}.{item.name}"] = value
+                if not is_buffer(part, item.name):
+                    small[f"{owner}.{item.name}"] = getattr(part, item.name)
         small["context"] = self.context
         return small
+
+    def resolve(self, path: str) -> object:
+        """The object at a dotted attribute path of :meth:`parts` or :meth:`snapshot` ("" is the state itself)."""
+        target = self
+        for name in filter(None, path.split(".")):
+            target = getattr(target, name)
+        return target
+
+    def select(self, index: slice) -> AgentState:
+        """A view of the agents ``index`` (a slice): every tensor is a view of this state's."""
+        view = dataclasses.replace(
+            self, context=self.context[index], condition=self.condition[index], seeds=self.seeds[index]
+        )
+        for name, part in self.parts().items():
+            if not name.startswith("forward."):
+                fields = {f.name: getattr(part, f.name)[index] for f in dataclasses.fields(part)}
+                setattr(view, name, type(part)(**fields))
+        if self.forward is not None:
+            view.forward = self.forward.select(index)
+        return view
 
     def snapshot(self) -> Snapshot:
         """Copy the small state; buffers are append-only, so this plus the counts is the whole state."""
@@ -226,18 +295,25 @@ class AgentState:
         self.tool_toy.truncate_(saved["tool_toy.count"], saved["tool_toy.good_count"])
         for name in ("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"):
             self.parts()[name].truncate_(saved[f"{name}.count"])
+        if self.forward is not None:
+            for name, model in self.forward.by_name().items():
+                model.truncate_(saved[f"forward.{name}.count"])
         for name, value in self._small_tensors().items():
             value.copy_(saved[name])
 
     def clear_(self) -> None:
         """Forget everything, in place: empty memories, fresh interest models (spec §3.3, REPLAY_LOG)."""
-        fresh = AgentState.empty(self.condition, self.seeds, 1, self.dtype, self.context.device)
+        forward = self.forward.config if self.forward is not None else None
+        fresh = AgentState.empty(self.condition, self.seeds, 1, self.dtype, self.context.device, forward)
         zeros = torch.zeros_like(self.samples.count)
         self.samples.truncate_(zeros)
         self.hand_toy.truncate_(zeros, zeros)
         self.tool_toy.truncate_(zeros, zeros)
         for im in self._interests():
             im.truncate_(zeros)
+        if self.forward is not None:
+            for model in self.forward.by_name().values():
+                model.truncate_(zeros)
         for name, value in self._small_tensors().items():
             value.copy_(fresh._small_tensors()[name])
 
@@ -261,6 +337,9 @@ class StepRecord:
         measure: (A, 2) the measures of models 3 and 4 that the strategy choice used (NaN if not S_Block or RANDOM).
         p_hand: (A,) float64 the probability that the rule chose the hand (NaN if not S_Block).
         context_was_new: (A,) bool the chosen contextual model saw a new context (False if not S_Block).
+        forward_interest: (A, 4) the forward models' interests after the update ((A, 0) when they are off).
+        forward_error: (A, 4) their prequential errors of this movement (NaN where not received; (A, 0) when off).
+        forward_progress: (A, 4) their per-sample progress P_t (NaN where not received; (A, 0) when off).
     """
 
     space: torch.Tensor
@@ -277,6 +356,9 @@ class StepRecord:
     measure: torch.Tensor
     p_hand: torch.Tensor
     context_was_new: torch.Tensor
+    forward_interest: torch.Tensor
+    forward_error: torch.Tensor
+    forward_progress: torch.Tensor
 
 
 def learn_sensorimotor_(
@@ -286,24 +368,76 @@ def learn_sensorimotor_(
     stick_grasped: torch.Tensor,
     active: torch.Tensor,
     config: Config,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Store a movement in the sensorimotor models, routed by outcome (spec §2.10).
+    counter: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, dict[Head, Observation]]:
+    """Store a movement in the sensorimotor models, routed by outcome (spec §2.10), and train the forward models.
 
-    Models 1 and 2 always get it; model 4 if the routing rule says the tool was used, else model 3.
+    Models 1 and 2 always get it; model 4 if the routing rule says the tool was used, else model 3. The forward
+    models (if on) measure their prequential error and train first, while the memories still hold only the earlier
+    movements (their nn-delta search looks at those); they draw at ``counter`` (A,), required when they are on.
 
     Returns:
-        ``(slot, label)``: (A,) the movement's sample-memory slot, and (A,) int64 the routing label.
+        ``(slot, label, observations)``: (A,) the movement's sample-memory slot, (A,) int64 the routing label, and
+        what the movement did to each forward model (empty when they are off).
     """
     agent = config.agent
     flags = spaces.path_flags(sensory, agent.moved_tolerance)
     by_tool = flags.tool_path if agent.routing is Routing.TOOL_PATH else stick_grasped
+    observations = {}
+    if state.forward is not None:
+        if counter is None:
+            raise ValueError("counter: the forward models need the movement's draw counter")
+        observations = _learn_forward_(state, motor, sensory, active & ~by_tool, active & by_tool, counter, config)
     slot = state.samples.append_(motor, sensory, active)
     outcome = spaces.block(sensory)  # (A, 5)
     competence = point_competence(outcome, agent.block_normaliser, agent.moved_tolerance)
     state.hand_toy.append_(outcome, competence, slot, flags.block_moved, active & ~by_tool)
     state.tool_toy.append_(outcome, competence, slot, flags.block_moved, active & by_tool)
     label = torch.where(by_tool, int(Model.STICK_TO_TOY), torch.where(flags.block_moved, int(Model.HAND_TO_TOY), -1))
-    return slot, label
+    return slot, label, observations
+
+
+def _learn_forward_(
+    state: AgentState,
+    motor: torch.Tensor,
+    sensory: torch.Tensor,
+    to_hand_toy: torch.Tensor,
+    to_tool_toy: torch.Tensor,
+    counter: torch.Tensor,
+    config: Config,
+) -> dict[Head, Observation]:
+    """Each forward model measures and learns the movement if it receives it (forward-model-lp.md)."""
+    forward = state.forward
+    per_model = ForwardModels.draws_per_model(forward.config)
+    draws = state.streams.uniform(counter, Purpose.FORWARD_MODEL, per_model * len(Head))
+    received = {
+        Head.MOTOR_TO_HAND: to_hand_toy | to_tool_toy,
+        Head.HAND_TO_STICK: to_hand_toy | to_tool_toy,
+        Head.HAND_TO_TOY: to_hand_toy,
+        Head.STICK_TO_TOY: to_tool_toy,
+    }
+    stored = {  # the inputs received before this movement, searched by nn-delta
+        Head.MOTOR_TO_HAND: (state.samples.motor, state.samples.count),
+        Head.HAND_TO_STICK: (state.samples.hand, state.samples.count),
+        Head.HAND_TO_TOY: (forward.hand_toy.inputs, forward.hand_toy.count),
+        Head.STICK_TO_TOY: (forward.tool_toy.inputs, forward.tool_toy.count),
+    }
+    observations = {}
+    for head, model in forward.by_head().items():
+        observations[head] = observe_(
+            model,
+            head,
+            head_inputs(head, motor, sensory),
+            head_outputs(head, sensory),
+            received[head],
+            *stored[head],
+            draws[:, int(head) * per_model : (int(head) + 1) * per_model],
+            forward.config,
+            config.agent.tie_rule,
+        )
+        if forward.config.update is ProgressUpdate.EVERY_SAMPLE:
+            smooth_(model, observations[head].step_progress, received[head], forward.config)
+    return observations
 
 
 def step(
@@ -334,7 +468,7 @@ def step(
 
     # 1. Choose a goal space (Active Space Babbling, spec §2.6).
     if forced_space is None:
-        space = choose_space(state.space_interest(), agent.space_epsilon, draws.space)
+        space = choose_space(_driving_space_interest(state, agent), agent.space_epsilon, draws.space)
     else:
         space = torch.full((num,), forced_space.value, dtype=torch.int64, device=device)
     on_hand, on_stick, on_toy = (space == s.value for s in (Space.HAND, Space.STICK, Space.BLOCK))
@@ -357,8 +491,17 @@ def step(
         )
         competence = torch.stack([hand_measures.competence, tool_measures.competence], dim=1)
         interest = torch.stack([hand_measures.interest, tool_measures.interest], dim=1)
+        forward_interest = torch.full_like(interest, float("nan"), dtype=torch.float64)
+        if state.forward is not None:  # the local prediction progress of models 3 and 4 (GFI, MFI)
+            forward_interest = torch.stack(
+                [
+                    local_interest(m, context, toy_rows, agent.forward)
+                    for m in (state.forward.hand_toy, state.forward.tool_toy)
+                ],
+                dim=1,
+            )
         chosen, chosen_p, chosen_measure = choose_strategy(
-            state.condition, competence, interest, agent.strategy_epsilon, draws.strategy
+            state.condition, competence, interest, forward_interest, agent.strategy_epsilon, draws.strategy
         )
         strategy = torch.where(on_toy, chosen, strategy)
         p_hand = torch.where(on_toy, chosen_p, p_hand)
@@ -427,7 +570,9 @@ def step(
     sensory = outcome.sensory
 
     # 6. Credit the outcome to the sensorimotor models, then the controller's interest model (spec §2.10, §2.5).
-    slot, label = learn_sensorimotor_(state, motor, sensory, outcome.stick_grasped, active, config)
+    slot, label, observations = learn_sensorimotor_(
+        state, motor, sensory, outcome.stick_grasped, active, config, counter
+    )
     gate = active & ((controller <= int(Model.HAND_TO_STICK)) | (label == controller) | (label == NO_MODEL))
     if bool((gate & on_hand).any()):
         state.hand_interest.update_(
@@ -455,6 +600,11 @@ def step(
                 spaces.block(sensory), gate & uses, agent, draws.tie(Tie.IM_NEAREST), draws.tie(Tie.IM_IDENTICAL)
             )
 
+    if state.forward is not None and agent.forward.update is ProgressUpdate.CONTROLLER:
+        for head, model in state.forward.by_head().items():  # the same gating as the interest models (spec §2.5)
+            chosen_model = gate & (controller == int(head)) & observations[head].received
+            smooth_(model, observations[head].step_progress, chosen_model, agent.forward)
+
     # 7. The block stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
     state.context = torch.where(active[:, None], outcome.final_block.to(dtype), context)
 
@@ -477,7 +627,31 @@ def step(
         measure=measure,
         p_hand=p_hand,
         context_was_new=on_toy & chain_new,
+        forward_interest=_forward_interest(state),
+        forward_error=_observed(observations, "error", state),
+        forward_progress=_observed(observations, "step_progress", state),
     )
+
+
+def _driving_space_interest(state: AgentState, agent: AgentConfig) -> torch.Tensor:
+    """(A, 3) the interests that Active Space Babbling reads: the paper's, or the forward models' (spec §2.6)."""
+    if agent.forward.space_interest is InterestSource.FORWARD_MODEL:
+        return state.forward.space_interest()
+    return state.space_interest()
+
+
+def _forward_interest(state: AgentState) -> torch.Tensor:
+    """(A, 4) the forward models' interests, or (A, 0) when they are off."""
+    if state.forward is None:
+        return state.context.new_empty((state.num_agents, 0))
+    return state.forward.interest()
+
+
+def _observed(observations: dict[Head, Observation], name: str, state: AgentState) -> torch.Tensor:
+    """(A, 4) one field of the forward models' observations (NaN where not received), or (A, 0) when off."""
+    if not observations:
+        return state.context.new_empty((state.num_agents, 0))
+    return torch.stack([getattr(observations[head], name) for head in Head], dim=1)
 
 
 def babble_(state: AgentState, config: Config, counter: torch.Tensor, active: torch.Tensor | None = None) -> None:
@@ -487,5 +661,5 @@ def babble_(state: AgentState, config: Config, counter: torch.Tensor, active: to
     uniform = state.streams.uniform(counter, Purpose.BOOTSTRAP_MOTOR, spaces.MOTOR_DIM)
     motor = _box(uniform, spaces.MOTOR_BOUND, state.dtype)
     outcome = rollout(motor, state.context, config.env)
-    learn_sensorimotor_(state, motor, outcome.sensory, outcome.stick_grasped, active, config)
+    learn_sensorimotor_(state, motor, outcome.sensory, outcome.stick_grasped, active, config, counter)
     state.context = torch.where(active[:, None], outcome.final_block.to(state.dtype), state.context)

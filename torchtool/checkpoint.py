@@ -28,7 +28,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 import torchtool
-from torchtool.agent import AgentState, Snapshot
+from torchtool.agent import AgentState, Snapshot, is_buffer
 from torchtool.config import Config, from_dict, to_dict
 from torchtool.protocol import Phase1Record, Phase2Record, ProtocolRun
 
@@ -45,7 +45,8 @@ class CheckpointError(ValueError):
 
 
 def _parts(state: AgentState) -> dict[str, object]:
-    return {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+    """The state's tensors and parts (memories, interest and forward models) by name."""
+    return {"context": state.context, "condition": state.condition, "seeds": state.seeds, **state.parts()}
 
 
 def _state_tensors(state: AgentState) -> dict[str, torch.Tensor]:
@@ -59,8 +60,7 @@ def _state_tensors(state: AgentState) -> dict[str, torch.Tensor]:
         head = max((int(c.max()) for c in counts if c.numel()), default=0)
         for item in dataclasses.fields(part):
             value = getattr(part, item.name)
-            is_buffer = value.dim() >= 2 and item.name != "last_outcome"
-            tensors[f"state.{name}.{item.name}"] = value[..., :head] if is_buffer else value
+            tensors[f"state.{name}.{item.name}"] = value[..., :head] if is_buffer(part, item.name) else value
     return tensors
 
 
@@ -216,7 +216,12 @@ def load(path: str | os.PathLike, *, expected: Config | None = None, device: tor
 def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], device: torch.device | str) -> ProtocolRun:
     dtype = getattr(torch, meta["dtype"])
     state = AgentState.empty(
-        tensors["state.condition"], tensors["state.seeds"], config.protocol.capacity, dtype, device
+        tensors["state.condition"],
+        tensors["state.seeds"],
+        config.protocol.capacity,
+        dtype,
+        device,
+        config.agent.forward,
     )
     for name, part in _parts(state).items():
         if isinstance(part, torch.Tensor):
@@ -227,7 +232,9 @@ def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], devic
             saved = tensors[f"state.{name}.{item.name}"]
             value[..., : saved.shape[-1]].copy_(saved)
     iteration = int(meta["iteration"])
-    record = Phase1Record.empty(state.num_agents, config.protocol.phase1_iterations, dtype, device)
+    record = Phase1Record.empty(
+        state.num_agents, config.protocol.phase1_iterations, dtype, device, config.agent.forward.enabled
+    )
     for item in dataclasses.fields(record):
         if item.name != "iterations":
             getattr(record, item.name)[:, :iteration].copy_(tensors[f"record.{item.name}"])

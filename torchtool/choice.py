@@ -97,6 +97,7 @@ def choose_strategy(
     condition: torch.Tensor,
     competence: torch.Tensor,
     interest: torch.Tensor,
+    forward_interest: torch.Tensor,
     epsilon: float,
     draws: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -106,17 +107,25 @@ def choose_strategy(
         condition: (A,) int64 codes into :data:`CONDITIONS`.
         competence: (A, 2) competence_for_context of models 3 and 4.
         interest: (A, 2) interest_pt of models 3 and 4.
+        forward_interest: (A, 2) the forward models' local interest of models 3 and 4 (read by GFI and MFI only).
         epsilon: the method-choice epsilon.
         draws: (A, 3) float64 uniform draws.
 
     Returns:
         ``(strategy, p_hand, measure)``: (A,) int64 the choice, (A,) float64 the probability that the rule chooses
-        the hand, and (A, 2) the measure the rule used (competence for GC/MC, interest for GI/MI; NaN for RANDOM).
+        the hand, and (A, 2) the measure the rule used (competence for GC/MC, interest for GI/MI, forward-model
+        interest for GFI/MFI; NaN for RANDOM).
     """
-    on_competence = (condition == CONDITIONS.index(Condition.GC)) | (condition == CONDITIONS.index(Condition.MC))
-    is_greedy = (condition == CONDITIONS.index(Condition.GC)) | (condition == CONDITIONS.index(Condition.GI))
-    is_random = condition == CONDITIONS.index(Condition.RANDOM)
-    measure = torch.where(on_competence[:, None], competence, interest).to(torch.float64)
+
+    def member(*conditions: Condition) -> torch.Tensor:
+        return torch.isin(condition, torch.tensor([CONDITIONS.index(c) for c in conditions], device=condition.device))
+
+    on_competence = member(Condition.GC, Condition.MC)
+    on_forward = member(Condition.GFI, Condition.MFI)
+    is_greedy = member(Condition.GC, Condition.GI, Condition.GFI)
+    is_random = member(Condition.RANDOM)
+    measure = torch.where(on_competence[:, None], competence.to(torch.float64), interest.to(torch.float64))
+    measure = torch.where(on_forward[:, None], forward_interest.to(torch.float64), measure)
     chosen = torch.where(is_greedy, greedy(measure, epsilon, draws), proportional(measure, epsilon, draws))
     strategy = torch.where(is_random, _uniform_pick(draws[:, 1], 2), chosen)
     p_hand = probability_of_first(measure, epsilon, is_greedy)

@@ -217,6 +217,20 @@ class Condition(enum.Enum):
     """Matching law on interest (H-AMB-MI): proportional rule on interest_pt."""
     RANDOM = "RANDOM"
     """Uniform random choice (H-AMB-RDM, not in the paper; spec §5 row 27)."""
+    GFI = "GFI"
+    """Greedy on forward-model interest (not in the paper; forward-model-lp.md "Using it" (b)): argmax of the local
+    prediction progress of models 3 and 4 near the current context, epsilon-greedy. Needs forward models on."""
+    MFI = "MFI"
+    """Matching law on forward-model interest (as GFI, with the proportional rule). Needs forward models on."""
+
+    @property
+    def uses_forward_models(self) -> bool:
+        """Whether the condition reads the forward models' progress (GFI, MFI)."""
+        return self in (Condition.GFI, Condition.MFI)
+
+
+PAPER_CONDITIONS: tuple[Condition, ...] = (Condition.GC, Condition.MC, Condition.GI, Condition.MI, Condition.RANDOM)
+"""The conditions of the original experiment (spec §3.1): the paper's four and the original's random choice."""
 
 
 def parse_condition(condition: Condition | str) -> Condition:
@@ -333,6 +347,92 @@ class Phase2Start(enum.Enum):
     """The paper: the phase-1 agent itself after N phase-1 iterations, models and interests intact."""
 
 
+class ProgressSignal(enum.Enum):
+    """How a forward model's learning progress is measured from its prequential errors (forward-model-lp.md)."""
+
+    NN_DELTA = "nn_delta"
+    """P_t = e_old - e_t, e_old the prequential error recorded for the stored input nearest to x_t (Eq. 3 with the
+    prediction error in place of the goal distance). The default."""
+    WINDOW = "window"
+    """IAC / R-IAC: over the model's last 2w prequential errors, mean(first w) - mean(last w); 0 until 2w exist."""
+    MODEL_GAIN = "model_gain"
+    """Prediction gain: the error on the new pair before the model's update minus the error after it."""
+
+
+class ProgressSign(enum.Enum):
+    """How the smoothed progress becomes an interest (forward-model-lp.md, Eq. 5)."""
+
+    ABSOLUTE = "absolute"
+    """I = |P| as in Eq. 5."""
+    POSITIVE = "positive"
+    """I = max(P, 0): only progress counts, as in IAC."""
+
+
+class ProgressUpdate(enum.Enum):
+    """When a forward model's smoothed progress is updated (forward-model-lp.md)."""
+
+    CONTROLLER = "controller"
+    """On the iterations where the model was the controller and received the movement, like the paper's interest
+    models (spec §2.5 gating)."""
+    EVERY_SAMPLE = "every_sample"
+    """On every movement the model receives, the bootstrap's included."""
+
+
+class InterestSource(enum.Enum):
+    """Which interest drives Active Space Babbling (spec §2.6; forward-model-lp.md "Using it" (a))."""
+
+    GOAL_PROGRESS = "goal_progress"
+    """The paper's interest models: Eq. 3-5 on goals (and the contextual version for models 3 and 4)."""
+    FORWARD_MODEL = "forward_model"
+    """The forward models' prediction-progress interest. Needs forward models on."""
+
+
+@dataclass(frozen=True)
+class ForwardModelConfig:
+    """Optional online MLP forward models and their prediction-progress interest (forward-model-lp.md).
+
+    Off by default: then nothing is allocated, trained or recorded, and the agent is exactly the paper's.
+    """
+
+    enabled: bool = False
+    """Train one forward MLP per (agent, sensorimotor model) online (forward-model-lp.md "Forward models")."""
+    hidden: int = 32
+    """Width of the single tanh hidden layer (a "small MLP", forward-model-lp.md; our choice)."""
+    learning_rate: float = 3e-3
+    """Adam's step size; moments and step counts are per agent (forward-model-lp.md: no coupling; our choice)."""
+    steps: int = 2
+    """Optimiser steps after each movement the model receives ("a fixed number", forward-model-lp.md)."""
+    batch: int = 16
+    """Mini-batch: the new pair and ``batch - 1`` pairs drawn uniformly from the reservoir (forward-model-lp.md)."""
+    reservoir: int = 500
+    """Capacity of each model's reservoir: Algorithm R over every pair received (forward-model-lp.md)."""
+    signal: ProgressSignal = ProgressSignal.NN_DELTA
+    """The progress measure (forward-model-lp.md "Progress signals")."""
+    window: int = 50
+    """w of :attr:`ProgressSignal.WINDOW` (forward-model-lp.md: 50 by default)."""
+    smoothing: int = 1000
+    """n of Eq. 4: P <- (1 - 1/n) P + P_t / n (forward-model-lp.md: 1000, as the paper's interest models)."""
+    sign: ProgressSign = ProgressSign.ABSOLUTE
+    """Interest from the smoothed progress: |P| (Eq. 5) or max(P, 0)."""
+    update: ProgressUpdate = ProgressUpdate.CONTROLLER
+    """When the smoothed progress is updated (forward-model-lp.md; default as spec §2.5's gating)."""
+    local_neighbours: int = 20
+    """GFI / MFI: the local progress of models 3 and 4 at a context is the mean per-sample progress of the model's
+    ``local_neighbours`` stored samples nearest in context, made an interest by :attr:`sign`; 1 for an empty model
+    (as interest_pt, spec §2.4)."""
+    space_interest: InterestSource = InterestSource.GOAL_PROGRESS
+    """Which interest the choice of goal space reads (spec §2.6; forward-model-lp.md "Using it")."""
+
+    def __post_init__(self) -> None:
+        for name in ("hidden", "steps", "batch", "reservoir", "window", "smoothing", "local_neighbours"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"forward.{name}: expected a positive integer, got {getattr(self, name)}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"forward.learning_rate: expected a positive step size, got {self.learning_rate}")
+        if self.space_interest is InterestSource.FORWARD_MODEL and not self.enabled:
+            raise ValueError("forward.space_interest: 'forward_model' needs forward models on (forward.enabled = True)")
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     """The learning agent: models, interest, choices and the inference chain (spec §2)."""
@@ -383,6 +483,8 @@ class AgentConfig:
     """... and at most this many nearest are considered (spec §2.5, the contextual IM's k = 10)."""
     moved_tolerance: float = 1e-4
     """The block moved when |dy| exceeds this; likewise the tool-path tests (spec §1.7.5, §2.4, §3.3)."""
+    forward: ForwardModelConfig = field(default_factory=ForwardModelConfig)
+    """Optional forward models and their interest (forward-model-lp.md; not part of the original model)."""
 
     def __post_init__(self) -> None:
         for name in ("space_epsilon", "strategy_epsilon"):
@@ -559,6 +661,7 @@ def _from_value(kind: object, value: object) -> object:
         "AgentConfig": AgentConfig,
         "ProtocolConfig": ProtocolConfig,
         "ProblemSpec": ProblemSpec,
+        "ForwardModelConfig": ForwardModelConfig,
     }
     enums = {
         cls.__name__: cls
@@ -571,6 +674,10 @@ def _from_value(kind: object, value: object) -> object:
             KnownContextChoice,
             Routing,
             Phase2Start,
+            ProgressSignal,
+            ProgressSign,
+            ProgressUpdate,
+            InterestSource,
         )
     }
     kind = str(kind)

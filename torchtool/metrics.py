@@ -320,17 +320,12 @@ def agent_at(state: AgentState, agent: int, snapshot: Snapshot | None = None) ->
     The buffers are append-only and every search reads only the filled head, so the view shows the agent as it was
     when the snapshot was taken, as long as nothing was forgotten since.
     """
-    view = AgentState.empty(state.condition[agent : agent + 1], state.seeds[agent : agent + 1], 1, state.dtype)
-    for name, part in state.parts().items():
-        fields = {f: getattr(part, f)[agent : agent + 1] for f in part.__dataclass_fields__}
-        setattr(view, name, type(part)(**fields))
-    view.context = state.context[agent : agent + 1]
+    view = state.select(slice(agent, agent + 1))
     if snapshot is not None:
         for name in view._small_tensors():
             saved = snapshot.tensors[name][agent : agent + 1]
             owner, _, attribute = name.rpartition(".")
-            target = getattr(view, owner) if owner else view
-            setattr(target, attribute, saved.clone())
+            setattr(view.resolve(owner), attribute, saved.clone())
     return view
 
 

@@ -65,15 +65,22 @@ def init_agents(
     The block is placed by a reset (draw counter 0) as the world is created (spec §1.9).
 
     Raises:
-        ValueError: for no agents, mismatched lengths or an unknown condition.
+        ValueError: for no agents, mismatched lengths, an unknown condition, or GFI / MFI without forward models.
     """
     seeds = torch.as_tensor(seeds, dtype=torch.int64)
     if seeds.dim() != 1 or seeds.numel() < 1:
         raise ValueError(f"seeds: expected a non-empty 1-D tensor of per-agent seeds, got shape {tuple(seeds.shape)}")
     if len(conditions) != seeds.numel():
         raise ValueError(f"conditions: expected one condition per agent ({seeds.numel()}), got {len(conditions)}")
-    codes = condition_codes([parse_condition(c) for c in conditions])
-    state = AgentState.empty(codes, seeds, config.protocol.capacity, dtype, device)
+    parsed = [parse_condition(c) for c in conditions]
+    needing = sorted({c.value for c in parsed if c.uses_forward_models})
+    if needing and not config.agent.forward.enabled:
+        raise ValueError(
+            f"conditions: {', '.join(needing)} choose by forward-model interest; turn the forward models on "
+            "(agent.forward.enabled = True) or use GC, MC, GI, MI, RANDOM"
+        )
+    codes = condition_codes(parsed)
+    state = AgentState.empty(codes, seeds, config.protocol.capacity, dtype, device, config.agent.forward)
     everyone = torch.ones(state.num_agents, dtype=torch.bool, device=device)
     _reset_(state, config, torch.zeros_like(state.seeds), everyone)  # the block is placed when the world is made
     return state
@@ -114,11 +121,15 @@ class Phase1Record:
     model_interest: torch.Tensor
     measure: torch.Tensor
     p_hand: torch.Tensor
+    forward_interest: torch.Tensor
+    forward_error: torch.Tensor
     iterations: int = 0
 
     @staticmethod
-    def empty(num_agents: int, iterations: int, dtype: torch.dtype, device: torch.device | str) -> Phase1Record:
-        """A record for ``iterations`` iterations."""
+    def empty(
+        num_agents: int, iterations: int, dtype: torch.dtype, device: torch.device | str, forward: bool = False
+    ) -> Phase1Record:
+        """A record for ``iterations`` iterations; the forward models' columns are (A, T, 0) unless ``forward``."""
 
         def floats(*shape: int) -> torch.Tensor:
             return torch.full((num_agents, iterations, *shape), float("nan"), dtype=dtype, device=device)
@@ -138,6 +149,8 @@ class Phase1Record:
             model_interest=floats(4),
             measure=floats(2),
             p_hand=floats(),
+            forward_interest=floats(4 if forward else 0),
+            forward_error=floats(4 if forward else 0),
         )
 
     def write_(self, index: int, record: StepRecord) -> None:
@@ -153,6 +166,8 @@ class Phase1Record:
             "model_interest",
             "measure",
             "p_hand",
+            "forward_interest",
+            "forward_error",
         ):
             target = getattr(self, name)
             target[:, index] = getattr(record, name).to(target.dtype)
@@ -292,8 +307,9 @@ def replay_(state: AgentState, record: Phase1Record, iterations: int, config: Co
     """Give fresh agents the first ``iterations`` logged phase-1 movements, sensorimotor models only (spec §3.3)."""
     everyone = torch.ones(state.num_agents, dtype=torch.bool, device=state.context.device)
     for t in range(iterations):
+        counter = torch.full_like(state.seeds, config.protocol.bootstrap + t)  # the movement's phase-1 counter
         learn_sensorimotor_(
-            state, record.motor[:, t], record.sensory[:, t], record.stick_grasped[:, t], everyone, config
+            state, record.motor[:, t], record.sensory[:, t], record.stick_grasped[:, t], everyone, config, counter
         )
 
 
@@ -349,7 +365,9 @@ class ProtocolRun:
         """New agents after the bootstrap, ready for phase 1."""
         state = init_agents(config, seeds, conditions, dtype=dtype, device=device)
         bootstrap_(state, config)
-        record = Phase1Record.empty(state.num_agents, config.protocol.phase1_iterations, dtype, device)
+        record = Phase1Record.empty(
+            state.num_agents, config.protocol.phase1_iterations, dtype, device, config.agent.forward.enabled
+        )
         run = ProtocolRun(config, state, record)
         run._snapshot_if_level(0)
         return run

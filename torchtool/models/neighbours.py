@@ -107,8 +107,13 @@ def _pick(mask: torch.Tensor, random: bool, draw: torch.Tensor) -> torch.Tensor:
     return torch.where(num > 0, first, -1)
 
 
-def _keep_capped(candidates: torch.Tensor, sq: torch.Tensor, cap: int | None, random: bool, draw: torch.Tensor):
-    """Restrict a candidate mask (R, n) to its ``cap`` nearest by ``sq``, boundary ties by the tie rule."""
+def keep_capped(
+    candidates: torch.Tensor, sq: torch.Tensor, cap: int | None, random: bool, draw: torch.Tensor | None
+) -> torch.Tensor:
+    """Restrict a candidate mask (R, n) to its ``cap`` nearest by ``sq``, boundary ties by the tie rule.
+
+    ``random`` False takes the oldest tied points (``draw`` may then be None); True draws with ``draw`` (R,).
+    """
     if cap is None or candidates.shape[1] <= cap:
         return candidates
     over = candidates.sum(dim=1) > cap
@@ -261,7 +266,7 @@ def context_measures(
     head = max(_head(memory.context, memory.count, rows), 1)
     sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
     valid = torch.arange(head) < count[:, None]
-    same = _keep_capped(valid & (sq < config.interest_radius**2), sq, config.interest_cap, random, draw_interest[rows])
+    same = keep_capped(valid & (sq < config.interest_radius**2), sq, config.interest_cap, random, draw_interest[rows])
     num_same = same.sum(dim=1)
     half = num_same // 2
     rank = torch.cumsum(same, dim=1)  # 1-based rank among the selected, by time
@@ -334,7 +339,7 @@ def contextual_choice(
     valid = torch.arange(head) < memory.count[rows, None]
     candidates = valid & (sq <= config.known_context_radius**2)
     known = candidates.any(dim=1)
-    candidates = _keep_capped(candidates, sq, None if cap < 0 else cap, random, draw_cap[rows])
+    candidates = keep_capped(candidates, sq, None if cap < 0 else cap, random, draw_cap[rows])
     score = memory.competence[rows, :head]
     if penalised:
         score = score - sq.sqrt() / config.block_normaliser
@@ -384,7 +389,7 @@ def identical_min(
     centre = goals[rows, :, nearest_slot[rows]]  # (R, 2)
     sq = squared_distances(goals[rows, :, :head], centre) * 2.0
     valid = torch.arange(head) < count[rows, None]
-    keep = _keep_capped(valid & (sq < radius**2), sq, cap, random, draw[rows])
+    keep = keep_capped(valid & (sq < radius**2), sq, cap, random, draw[rows])
     lowest = torch.where(keep, competence[rows, :head], float("inf")).amin(dim=1)
     return _scatter(out, rows, lowest)
 

@@ -1,0 +1,267 @@
+"""Online forward models and prediction-progress interest: the oracles of forward-model-lp.md, gradients, invariance."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from torchtool import checkpoint
+from torchtool.config import (
+    Config,
+    ForwardModelConfig,
+    InterestSource,
+    ProgressSignal,
+    ProgressUpdate,
+    TieRule,
+)
+from torchtool.interest import GoalInterest
+from torchtool.memory import allocate, append_
+from torchtool.models import forward_mlp as fm
+from torchtool.models.forward_mlp import ForwardModel, Head
+from torchtool.models.neighbours import SENTINEL
+from torchtool.protocol import ProtocolRun, condition_seeds, init_agents, run
+from torchtool.rng import Purpose, RandomStreams, derive_seeds
+
+HEAD = Head.MOTOR_TO_HAND
+
+
+def _same(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """Exactly equal, NaN where NaN (unfilled history slots hold NaN)."""
+    return a.shape == b.shape and bool(((a == b) | (torch.isnan(a) & torch.isnan(b))).all())
+
+
+def _drive(outputs, steps: int, num: int = 4, **options) -> tuple[torch.Tensor, torch.Tensor]:
+    """Feed ``steps`` pairs (uniform motor x, y = outputs(t, x, noise)) to one model per agent, every sample counted.
+
+    Returns (errors (num, steps), interest (num, steps)).
+    """
+    config = ForwardModelConfig(enabled=True, update=ProgressUpdate.EVERY_SAMPLE, **options)
+    streams = RandomStreams(derive_seeds(5, num))
+    model = ForwardModel.empty(HEAD, streams, steps, config, torch.float64, "cpu")
+    stored = allocate(num, HEAD.input_dim, steps, torch.float64, SENTINEL, "cpu")
+    count = torch.zeros(num, dtype=torch.int64)
+    everyone = torch.ones(num, dtype=torch.bool)
+    errors, interest = [], []
+    per_model = fm.ForwardModels.draws_per_model(config)
+    for t in range(steps):
+        u = streams.uniform(t, Purpose.STEP_UNIFORM, HEAD.input_dim + HEAD.output_dim).to(torch.float64)
+        x = 2 * u[:, : HEAD.input_dim] - 1
+        y = outputs(t, x, 3 * u[:, HEAD.input_dim :] - 1.5)
+        draws = streams.uniform(t, Purpose.FORWARD_MODEL, per_model)
+        seen = fm.observe_(model, HEAD, x, y, everyone, stored, count, draws, config, TieRule.RANDOM)
+        fm.smooth_(model, seen.step_progress, everyone, config)
+        append_((stored,), (x,), count, everyone)
+        errors.append(seen.error)
+        interest.append(model.interest.clone())
+    return torch.stack(errors, 1), torch.stack(interest, 1)
+
+
+def _linear(sign: float):
+    weights = torch.linspace(-0.6, 0.6, HEAD.input_dim * HEAD.output_dim, dtype=torch.float64).view(9, 6)
+    return lambda t, x, noise: sign * (x @ weights) / 3
+
+
+STEPS, SMOOTHING = 1500, 200
+
+
+def test_learnable_mapping_error_falls_interest_rises_then_decays():
+    errors, interest = _drive(_linear(1.0), STEPS, num=8, smoothing=SMOOTHING)
+    assert errors[:, -200:].mean() < 0.3 * errors[:, :50].mean()
+    mean = interest.mean(0)
+    peak = int(mean.argmax())
+    assert 20 < peak < STEPS // 2
+    assert mean[-1] < 0.4 * mean[peak]
+
+
+def test_pure_noise_error_stays_high_interest_stays_near_zero():
+    # Outputs uniform in [-0.5, 0.5]^6 whatever the input: the scale of the learnable mapping's outputs.
+    errors, interest = _drive(lambda t, x, noise: noise / 3, STEPS, num=8, smoothing=SMOOTHING)
+    learnable_errors, learnable_interest = _drive(_linear(1.0), STEPS, num=8, smoothing=SMOOTHING)
+    assert errors[:, -300:].mean() > 0.9 * errors[:, 200:500].mean()  # nothing left to learn once it knows the mean
+    assert errors[:, -300:].mean() > 3 * learnable_errors[:, -300:].mean()
+    assert interest[:, 300:].mean() < 0.25 * learnable_interest.mean(0).max()
+
+
+def test_mapping_switch_makes_interest_rise_again():
+    switch = 1000
+    errors, interest = _drive(
+        lambda t, x, noise: _linear(1.0 if t < switch else -1.0)(t, x, noise), 2000, num=8, smoothing=SMOOTHING
+    )
+    mean = interest.mean(0)
+    assert errors[:, switch : switch + 20].mean() > 3 * errors[:, switch - 100 : switch].mean()
+    assert mean[switch : switch + 500].max() > 2 * mean[switch - 1]
+    assert mean[-1] < 0.6 * mean[switch : switch + 500].max()
+
+
+@pytest.mark.parametrize("signal", list(ProgressSignal))
+def test_every_signal_learns_and_reports_finite_progress(signal):
+    errors, interest = _drive(_linear(1.0), 300, num=2, signal=signal, window=20, smoothing=20)
+    assert torch.isfinite(errors).all() and torch.isfinite(interest).all()
+    assert interest.max() > 0
+    assert errors[:, -50:].mean() < errors[:, :20].mean()
+
+
+def test_window_signal_is_zero_until_two_windows_then_the_difference_of_means():
+    config = ForwardModelConfig(enabled=True, signal=ProgressSignal.WINDOW, window=3)
+    model = ForwardModel.empty(HEAD, RandomStreams(derive_seeds(0, 1)), 10, config, torch.float64, "cpu")
+    model.error[0, :6] = torch.tensor([0.9, 0.8, 0.7, 0.3, 0.2, 0.1], dtype=torch.float64)
+    model.count[0] = 4  # the fifth error is the current one (slot 4): only 5 exist
+    assert fm._window_progress(model, 3)[0] == 0
+    model.count[0] = 5
+    assert math.isclose(float(fm._window_progress(model, 3)[0]), 0.8 - 0.2)
+
+
+def test_nn_delta_with_goal_distance_is_eq3_on_a_hand_computed_sequence():
+    # Goals g and reached points r (6-D): g1, g1, g2, g2. Where the nearest previous goal is the goal itself (steps
+    # 1 and 3), Eq. 3 p = D(g, r_j) - D(g, r) is nn-delta with e = D(goal, reached) and the goal as the input.
+    g1, g2 = [0.1] * 6, [1.0, -1.0, 0.5, 0.0, 0.2, 0.3]
+    goals = torch.tensor([g1, g1, g2, g2], dtype=torch.float64)
+    reached = torch.tensor([[0.5] * 6, [0.3] * 6, [0.0] * 6, [1.0, -1.0, 0.5, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    diameter = 3 * math.sqrt(6)
+    d = torch.linalg.vector_norm(goals - reached, dim=1) / diameter  # e_t
+    by_hand = {0: 0.0, 1: float(d[0] - d[1]), 3: float(d[2] - d[3])}
+    eq3_step2 = float(torch.linalg.vector_norm(goals[2] - reached[0]) / diameter - d[2])  # nearest previous: g_0
+    stored = allocate(1, 6, 4, torch.float64, SENTINEL, "cpu")
+    stored_error = torch.full((1, 4), float("nan"), dtype=torch.float64)
+    count = torch.zeros(1, dtype=torch.int64)
+    one = torch.ones(1, dtype=torch.bool)
+    im = GoalInterest.empty(1, 4, torch.float64, "cpu")
+    outcomes = allocate(1, 6, 4, torch.float64, SENTINEL, "cpu")
+    agent = Config.for_profile("paper").agent
+    for t in range(4):
+        g, e = goals[t : t + 1], d[t : t + 1]
+        p = float(fm.nn_delta(stored, count, stored_error, g, e, one, TieRule.LOWEST_INDEX, torch.zeros(1))[0])
+        # The paper's interest model on the same sequence: its running progress moves by (p_eq3 - P) / 1000.
+        before = float(im.progress[0])
+        outcomes[0, :, t] = reached[t]
+        im.update_(g, reached[t : t + 1], torch.tensor([t]), outcomes, one, agent, torch.zeros(1))
+        eq3 = before + 1000 * (float(im.progress[0]) - before)
+        if t in by_hand:
+            assert math.isclose(p, by_hand[t], abs_tol=1e-12) and math.isclose(eq3, by_hand[t], abs_tol=1e-9)
+        else:
+            assert math.isclose(eq3, eq3_step2, abs_tol=1e-9) and not math.isclose(p, eq3, abs_tol=1e-6)
+        stored_error[0, t] = e[0]
+        append_((stored,), (g,), count, one)
+
+
+def test_hand_written_gradient_matches_autograd():
+    torch.manual_seed(0)
+    params = torch.randn(3, fm.num_params(8, 5, 3), dtype=torch.float64)
+    x, y = torch.randn(3, 7, 8, dtype=torch.float64), torch.randn(3, 7, 3, dtype=torch.float64)
+    loss, gradient = fm.loss_and_gradient(params, x, y, 5)
+    leaf = params.clone().requires_grad_(True)
+    reference = 0.5 * ((fm.predict(leaf, x, 5, 3) - y) ** 2).sum(2).mean(1)
+    reference.sum().backward()
+    assert torch.allclose(loss, reference.detach()) and torch.allclose(gradient, leaf.grad)
+
+
+def test_adam_updates_only_masked_agents_with_their_own_step_counts():
+    params = torch.ones(2, 4, dtype=torch.float64)
+    m1, m2 = torch.zeros_like(params), torch.zeros_like(params)
+    steps = torch.zeros(2, dtype=torch.int64)
+    fm.adam_(params, m1, m2, steps, torch.ones_like(params), torch.tensor([True, False]), 0.1)
+    assert steps.tolist() == [1, 0]
+    assert torch.allclose(params[0], torch.full((4,), 0.9, dtype=torch.float64), atol=1e-6)
+    assert torch.equal(params[1], torch.ones(4, dtype=torch.float64)) and torch.equal(m1[1], torch.zeros(4))
+
+
+def _forward_config(**options) -> Config:
+    base = Config.for_profile("paper", phase1_iterations=120, experience=(60, 120), attempts=6)
+    forward = ForwardModelConfig(enabled=True, smoothing=50, **options)
+    return dataclasses.replace(base, agent=dataclasses.replace(base.agent, forward=forward))
+
+
+CONDITIONS = ["GC", "MC", "GI", "MI", "RANDOM", "GFI", "MFI"]
+
+
+def test_an_agent_is_the_same_alone_or_in_a_batch():
+    config = _forward_config(space_interest=InterestSource.FORWARD_MODEL)
+    seeds, labels = condition_seeds(3, CONDITIONS, 2)
+    batch = run(config, seeds, labels)
+    for agent in (1, 6, 12):
+        alone = run(config, seeds[agent : agent + 1], labels[agent : agent + 1])
+        for name in ("forward_interest", "forward_error", "model_interest", "motor", "p_hand"):
+            assert _same(getattr(alone.phase1, name)[0], getattr(batch.phase1, name)[agent]), name
+        for head, model in batch.state.forward.by_name().items():
+            single = getattr(alone.state.forward, head)
+            assert torch.equal(single.params[0], model.params[agent]), head
+            assert torch.equal(single.reservoir_x[0], model.reservoir_x[agent]), head
+        for level, level_alone in zip(batch.phase2, alone.phase2, strict=True):
+            assert torch.equal(level_alone.chosen[0], level.chosen[agent])
+
+
+def test_forward_models_record_both_signals_and_drive_the_new_choices():
+    config = _forward_config(space_interest=InterestSource.FORWARD_MODEL)
+    seeds, labels = condition_seeds(4, ["GFI", "MFI", "MI"], 3)
+    result = run(config, seeds, labels)
+    record = result.phase1
+    assert record.forward_interest.shape == (9, 120, 4) and record.model_interest.shape == (9, 120, 4)
+    assert torch.isfinite(record.forward_interest).all() and (record.forward_interest.sum(2) > 0).any()
+    hand_errors = record.forward_error[:, :, 0]
+    assert torch.isfinite(hand_errors).all()  # model 1 receives every movement
+    toy = record.space == 2
+    forward_choosers = torch.tensor([label.value in ("GFI", "MFI") for label in labels])
+    measured = torch.isfinite(record.measure[..., 0])
+    assert bool(measured[forward_choosers[:, None] & toy].all())
+    assert result.phase2[0].success.shape == (9, 3)
+
+
+def test_forward_models_off_cost_nothing_and_change_nothing():
+    base = Config.for_profile("paper", phase1_iterations=60, experience=(60,), attempts=4)
+    seeds, labels = condition_seeds(1, ["GC", "MI"], 2)
+    off = run(base, seeds, labels)
+    assert off.state.forward is None and off.phase1.forward_interest.shape == (4, 60, 0)
+    with_options = dataclasses.replace(
+        base, agent=dataclasses.replace(base.agent, forward=ForwardModelConfig(enabled=False, hidden=7))
+    )
+    same = run(with_options, seeds, labels)
+    assert torch.equal(off.phase1.motor, same.phase1.motor)
+    on = run(_forward_config(), seeds, labels)  # the goal-driven behaviour is unchanged by merely observing
+    assert torch.equal(on.phase1.motor[:, :60], off.phase1.motor)
+
+
+def test_forward_conditions_and_space_interest_need_forward_models():
+    base = Config.for_profile("paper", phase1_iterations=10, experience=(10,))
+    with pytest.raises(ValueError, match="conditions: GFI choose by forward-model interest; turn the forward models"):
+        init_agents(base, derive_seeds(0, 2), ["GFI", "GC"])
+    with pytest.raises(ValueError, match=r"forward\.space_interest: 'forward_model' needs forward models on"):
+        ForwardModelConfig(space_interest=InterestSource.FORWARD_MODEL)
+    with pytest.raises(ValueError, match=r"forward\.batch: expected a positive integer, got 0"):
+        ForwardModelConfig(batch=0)
+
+
+def test_checkpoint_resume_with_forward_models_is_exact(tmp_path):
+    config = _forward_config(space_interest=InterestSource.FORWARD_MODEL)
+    seeds, labels = condition_seeds(2, ["GFI", "MI"], 2)
+    straight = ProtocolRun.start(config, seeds, labels)
+    straight.run_phase1(until=120)
+    halfway = ProtocolRun.start(config, seeds, labels)
+    halfway.run_phase1(until=50)
+    checkpoint.save(halfway, tmp_path)
+    resumed = checkpoint.load(tmp_path, expected=config)
+    resumed.run_phase1(until=120)
+    for name, model in straight.state.forward.by_name().items():
+        other = getattr(resumed.state.forward, name)
+        for item in dataclasses.fields(model):
+            assert _same(getattr(model, item.name), getattr(other, item.name)), f"{name}.{item.name}"
+    assert _same(straight.record.forward_interest, resumed.record.forward_interest)
+    assert torch.equal(straight.record.motor, resumed.record.motor)
+
+
+def test_snapshot_restore_rolls_back_the_forward_models():
+    config = _forward_config()
+    state = init_agents(config, derive_seeds(0, 2), ["MI", "GFI"])
+    run_ = ProtocolRun.start(config, derive_seeds(0, 2), ["MI", "GFI"])
+    run_.run_phase1(until=30)
+    saved = run_.state.snapshot()
+    params = run_.state.forward.motor_hand.params.clone()
+    run_.run_phase1(until=60)
+    assert not torch.equal(params, run_.state.forward.motor_hand.params)
+    run_.state.restore_(saved)
+    assert torch.equal(params, run_.state.forward.motor_hand.params)
+    assert int(run_.state.forward.motor_hand.count[0]) == config.protocol.bootstrap + 30
+    assert torch.isnan(run_.state.forward.motor_hand.error[:, config.protocol.bootstrap + 30 :]).all()
+    assert state.forward is not None

@@ -1,0 +1,506 @@
+"""Online MLP forward models and their prediction-progress interest (``shared/reference/forward-model-lp.md``).
+
+One small MLP per (agent, sensorimotor model) predicts the model's outcome from its input:
+
+=========  ==============================  ==============================  =====================================
+model      input x                         output y                        output box (diameter of Eq. 2)
+=========  ==============================  ==============================  =====================================
+1          motor command (9)               S_Hand (6)                      [-1.5, 1.5]^6 (3 sqrt 6)
+2          S_Hand (6)                      S_Stick (6)                     [-1.5, 1.5]^6 (3 sqrt 6)
+3          context, S_Hand (8)             min distance, dx, dy (3)        [-1.5, 1.5]^3 (3 sqrt 3)
+4          context, S_Stick (8)            min distance, dx, dy (3)        [-1.5, 1.5]^3 (3 sqrt 3)
+=========  ==============================  ==============================  =====================================
+
+The weights of all agents are stacked, ``(A, P)`` per model, and every agent trains in one batched computation; an
+agent's update depends only on its own data (per-agent losses, per-agent Adam moments and step counts, no
+clipping), so its weights are the same alone or in any batch. Inputs and outputs are scaled by their declared
+bounds into [-1, 1].
+
+After each movement a model receives, in this order (:func:`observe_`):
+
+1. the **prequential error** e_t = D(f(x_t), y_t) of the model *before* it trains on the pair (Eq. 2 distance);
+2. the per-sample **progress** P_t of the configured :class:`~torchtool.config.ProgressSignal`;
+3. the pair joins the model's reservoir (Algorithm R) and the model takes ``steps`` Adam steps on mini-batches of
+   the new pair and ``batch - 1`` reservoir pairs drawn uniformly;
+4. the caller decides whether the smoothed progress is updated (Eq. 4-5: :func:`smooth_`).
+
+Every random number comes from the agent's stream with :attr:`~torchtool.rng.Purpose.FORWARD_MODEL`: the initial
+weights at counter :data:`INIT_COUNTER`, the reservoir and mini-batch draws at the movement's counter.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, fields
+from typing import ClassVar
+
+import torch
+
+from torchtool import spaces
+from torchtool.config import ForwardModelConfig, ProgressSign, ProgressSignal, TieRule
+from torchtool.memory import allocate, append_, truncate_
+from torchtool.models import neighbours
+from torchtool.models.neighbours import SENTINEL
+from torchtool.rng import Purpose, RandomStreams
+
+INIT_COUNTER = -1
+"""Draw counter of the initial weights (no movement uses a negative counter)."""
+ADAM_BETAS = (0.9, 0.999)
+"""Adam's moment decay rates (Kingma & Ba's defaults)."""
+ADAM_EPS = 1e-8
+"""Adam's denominator guard."""
+EMPTY_LOCAL_INTEREST = 1.0
+"""The local interest of a contextual model with no sample (as interest_pt's empty value, spec §2.4)."""
+
+
+class Head(enum.IntEnum):
+    """The four forward models, in the order of the sensorimotor models (spec §2.1)."""
+
+    MOTOR_TO_HAND = 0
+    HAND_TO_STICK = 1
+    HAND_TO_TOY = 2
+    STICK_TO_TOY = 3
+
+    @property
+    def input_dim(self) -> int:
+        """Size of x: 9, 6, 8, 8."""
+        return (spaces.MOTOR_DIM, 6, 8, 8)[self]
+
+    @property
+    def output_dim(self) -> int:
+        """Size of y: 6, 6, 3, 3."""
+        return (6, 6, 3, 3)[self]
+
+    @property
+    def input_bound(self) -> float:
+        """Declared bound of every input dimension (spec §1.8): 1 for motor commands, 1.5 for sensory dims."""
+        return spaces.MOTOR_BOUND if self is Head.MOTOR_TO_HAND else spaces.SENSORY_BOUND
+
+    @property
+    def diameter(self) -> float:
+        """Diagonal of the output's declared box, the normaliser of the prediction error (Eq. 2)."""
+        return 2 * spaces.SENSORY_BOUND * math.sqrt(self.output_dim)
+
+    @property
+    def contextual(self) -> bool:
+        """Models 3 and 4: the input starts with the context, and the inputs are stored here."""
+        return self in (Head.HAND_TO_TOY, Head.STICK_TO_TOY)
+
+
+def head_inputs(head: Head, motor: torch.Tensor, sensory: torch.Tensor) -> torch.Tensor:
+    """The model's input x (A, I) of a movement: motor (A, 9) and sensory (A, 17) vectors."""
+    if head is Head.MOTOR_TO_HAND:
+        return motor
+    if head is Head.HAND_TO_STICK:
+        return spaces.hand(sensory)
+    trajectory = spaces.hand(sensory) if head is Head.HAND_TO_TOY else spaces.stick(sensory)
+    return torch.cat([spaces.context(sensory), trajectory], dim=-1)
+
+
+def head_outputs(head: Head, sensory: torch.Tensor) -> torch.Tensor:
+    """The model's outcome y (A, O) of a sensory vector (A, 17)."""
+    if head is Head.MOTOR_TO_HAND:
+        return spaces.hand(sensory)
+    if head is Head.HAND_TO_STICK:
+        return spaces.stick(sensory)
+    return spaces.block(sensory)[..., 2:]  # (min distance, dx, dy): S_Block without its context
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The MLP as pure functions of stacked parameters (A, P)
+
+
+def num_params(input_dim: int, hidden: int, output_dim: int) -> int:
+    """Parameters of one MLP: W1 (I, H), b1 (H), W2 (H, O), b2 (O)."""
+    return input_dim * hidden + hidden + hidden * output_dim + output_dim
+
+
+def unpack(params: torch.Tensor, input_dim: int, hidden: int, output_dim: int) -> tuple[torch.Tensor, ...]:
+    """Views (W1 (A, I, H), b1 (A, H), W2 (A, H, O), b2 (A, O)) of stacked parameters (A, P)."""
+    num = params.shape[0]
+    sizes = (input_dim * hidden, hidden, hidden * output_dim, output_dim)
+    w1, b1, w2, b2 = torch.split(params, sizes, dim=1)
+    return w1.view(num, input_dim, hidden), b1, w2.view(num, hidden, output_dim), b2
+
+
+def init_params(
+    streams: RandomStreams, input_dim: int, hidden: int, output_dim: int, head: int, dtype: torch.dtype
+) -> torch.Tensor:
+    """Initial parameters (A, P): every weight and bias uniform in +-1/sqrt(fan_in), as torch.nn.Linear does.
+
+    Model ``head`` (0-3) draws at counter ``INIT_COUNTER - head``.
+    """
+    total = num_params(input_dim, hidden, output_dim)
+    uniform = streams.uniform(INIT_COUNTER - head, Purpose.FORWARD_MODEL, total)  # (A, P)
+    first = input_dim * hidden + hidden
+    bounds = [1.0 / math.sqrt(input_dim)] * first + [1.0 / math.sqrt(hidden)] * (total - first)
+    scale = torch.tensor(bounds, dtype=torch.float64, device=uniform.device)
+    return ((2.0 * uniform - 1.0) * scale).to(dtype)
+
+
+def predict(params: torch.Tensor, x: torch.Tensor, hidden: int, output_dim: int) -> torch.Tensor:
+    """Scaled predictions (A, B, O) for scaled inputs x (A, B, I)."""
+    w1, b1, w2, b2 = unpack(params, x.shape[-1], hidden, output_dim)
+    return torch.bmm(torch.tanh(torch.bmm(x, w1) + b1[:, None, :]), w2) + b2[:, None, :]
+
+
+def loss_and_gradient(
+    params: torch.Tensor, x: torch.Tensor, y: torch.Tensor, hidden: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-agent loss (A,) and its gradient (A, P): L = mean over the batch of 0.5 ||f(x) - y||^2 (scaled units).
+
+    Written out by hand (backpropagation through one tanh layer) so that nothing couples the agents.
+    """
+    num, batch, input_dim = x.shape
+    output_dim = y.shape[-1]
+    w1, b1, w2, b2 = unpack(params, input_dim, hidden, output_dim)
+    h = torch.tanh(torch.bmm(x, w1) + b1[:, None, :])  # (A, B, H)
+    residual = torch.bmm(h, w2) + b2[:, None, :] - y  # (A, B, O)
+    loss = 0.5 * (residual * residual).sum(dim=2).mean(dim=1)
+    d_out = residual / batch
+    d_hidden = torch.bmm(d_out, w2.transpose(1, 2)) * (1.0 - h * h)  # (A, B, H)
+    gradient = torch.cat(
+        [
+            torch.bmm(x.transpose(1, 2), d_hidden).reshape(num, -1),
+            d_hidden.sum(dim=1),
+            torch.bmm(h.transpose(1, 2), d_out).reshape(num, -1),
+            d_out.sum(dim=1),
+        ],
+        dim=1,
+    )
+    return loss, gradient
+
+
+def adam_(
+    params: torch.Tensor,
+    moment1: torch.Tensor,
+    moment2: torch.Tensor,
+    steps: torch.Tensor,
+    gradient: torch.Tensor,
+    mask: torch.Tensor,
+    learning_rate: float,
+) -> None:
+    """One Adam step in place for the masked agents (A,); each agent has its own moments and step count."""
+    beta1, beta2 = ADAM_BETAS
+    steps.add_(mask.to(steps.dtype))
+    m = beta1 * moment1 + (1.0 - beta1) * gradient
+    v = beta2 * moment2 + (1.0 - beta2) * gradient * gradient
+    t = steps.clamp(min=1).to(params.dtype)[:, None]
+    update = learning_rate * (m / (1.0 - beta1**t)) / (torch.sqrt(v / (1.0 - beta2**t)) + ADAM_EPS)
+    keep = mask[:, None]
+    moment1.copy_(torch.where(keep, m, moment1))
+    moment2.copy_(torch.where(keep, v, moment2))
+    params.copy_(torch.where(keep, params - update, params))
+
+
+def prediction_error(params: torch.Tensor, head: Head, hidden: int, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """D(f(x), y) (A,) for raw x (A, I) and y (A, O): the distance in the output's units over its diameter (Eq. 2)."""
+    scaled = predict(params, (x / head.input_bound)[:, None, :], hidden, head.output_dim)[:, 0]
+    return torch.linalg.vector_norm(scaled * spaces.SENSORY_BOUND - y, dim=1) / head.diameter
+
+
+def interest_of(progress: torch.Tensor, sign: ProgressSign) -> torch.Tensor:
+    """Interest from smoothed progress: |P| (Eq. 5) or max(P, 0)."""
+    return progress.abs() if sign is ProgressSign.ABSOLUTE else progress.clamp(min=0.0)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The state of one forward model for A agents
+
+
+@dataclass
+class ForwardModel:
+    """One sensorimotor model's forward MLP, optimiser, reservoir, error history and progress, for A agents.
+
+    Attributes:
+        params: (A, P) the MLP's parameters (:func:`unpack`).
+        moment1, moment2: (A, P) Adam's moments.
+        adam_steps: (A,) int64 Adam's step counts.
+        reservoir_x: (A, R, I) scaled inputs of the reservoir.
+        reservoir_y: (A, R, O) scaled outputs of the reservoir.
+        seen: (A,) int64 pairs offered to the reservoir (its fill is min(seen, R)).
+        inputs: (A, I, N) every input received, for the nn-delta search; models 3 and 4 only (models 1 and 2 search
+            the shared sample memory's motor commands and S_Hand), else (A, I, 0).
+        error: (A, N) the prequential error of each received pair.
+        step_progress: (A, N) the per-sample progress P_t of each received pair.
+        count: (A,) int64 pairs received.
+        progress: (A,) the smoothed progress P (Eq. 4).
+        interest: (A,) its interest (Eq. 5, or its positive part).
+    """
+
+    APPEND_ONLY: ClassVar[tuple[str, ...]] = ("inputs", "error", "step_progress")
+    """The buffers aligned with ``count``: rolled back by truncation; every other field is copied by a snapshot."""
+
+    params: torch.Tensor
+    moment1: torch.Tensor
+    moment2: torch.Tensor
+    adam_steps: torch.Tensor
+    reservoir_x: torch.Tensor
+    reservoir_y: torch.Tensor
+    seen: torch.Tensor
+    inputs: torch.Tensor
+    error: torch.Tensor
+    step_progress: torch.Tensor
+    count: torch.Tensor
+    progress: torch.Tensor
+    interest: torch.Tensor
+
+    @staticmethod
+    def empty(
+        head: Head,
+        streams: RandomStreams,
+        capacity: int,
+        config: ForwardModelConfig,
+        dtype: torch.dtype,
+        device: torch.device | str,
+    ) -> ForwardModel:
+        """A fresh model: initial weights from the agents' streams, empty reservoir and history."""
+        num = streams.num_agents
+        params = init_params(streams, head.input_dim, config.hidden, head.output_dim, int(head), dtype).to(device)
+        return ForwardModel(
+            params=params,
+            moment1=torch.zeros_like(params),
+            moment2=torch.zeros_like(params),
+            adam_steps=torch.zeros(num, dtype=torch.int64, device=device),
+            reservoir_x=torch.zeros(num, config.reservoir, head.input_dim, dtype=dtype, device=device),
+            reservoir_y=torch.zeros(num, config.reservoir, head.output_dim, dtype=dtype, device=device),
+            seen=torch.zeros(num, dtype=torch.int64, device=device),
+            inputs=allocate(num, head.input_dim, capacity if head.contextual else 0, dtype, SENTINEL, device),
+            error=allocate(num, None, capacity, dtype, float("nan"), device),
+            step_progress=allocate(num, None, capacity, dtype, float("nan"), device),
+            count=torch.zeros(num, dtype=torch.int64, device=device),
+            progress=torch.zeros(num, dtype=dtype, device=device),
+            interest=torch.zeros(num, dtype=dtype, device=device),
+        )
+
+    def truncate_(self, new_count: torch.Tensor) -> None:
+        """Forget the history beyond ``new_count`` (the other fields are restored by the caller)."""
+        buffers, fills = [self.error, self.step_progress], [float("nan"), float("nan")]
+        if self.inputs.shape[-1]:
+            buffers.append(self.inputs)
+            fills.append(SENTINEL)
+        truncate_(buffers, fills, self.count, new_count)
+
+    def select(self, index: torch.Tensor | slice) -> ForwardModel:
+        """The model of a subset of the agents (views where possible)."""
+        return ForwardModel(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What one movement did to a forward model, per agent (NaN where the model did not receive it).
+
+    Attributes:
+        error: (A,) the prequential error e_t.
+        step_progress: (A,) the per-sample progress P_t.
+        received: (A,) bool the model received the movement.
+    """
+
+    error: torch.Tensor
+    step_progress: torch.Tensor
+    received: torch.Tensor
+
+
+def _reservoir_add_(model: ForwardModel, x: torch.Tensor, y: torch.Tensor, mask: torch.Tensor, draw: torch.Tensor):
+    """Algorithm R: pair n (0-based) takes slot n while the reservoir fills, then replaces slot floor(u (n + 1)) < R."""
+    capacity = model.reservoir_x.shape[1]
+    replace = torch.minimum((draw * (model.seen + 1).to(torch.float64)).long(), model.seen)
+    slot = torch.where(model.seen < capacity, model.seen, replace)
+    write = mask & (slot < capacity)
+    rows = torch.nonzero(write).flatten()
+    if rows.numel():
+        model.reservoir_x[rows, slot[rows]] = x[rows].to(model.reservoir_x.dtype)
+        model.reservoir_y[rows, slot[rows]] = y[rows].to(model.reservoir_y.dtype)
+    model.seen.add_(mask.to(model.seen.dtype))
+
+
+def nn_delta(
+    stored_inputs: torch.Tensor,
+    stored_count: torch.Tensor,
+    stored_error: torch.Tensor,
+    x: torch.Tensor,
+    error: torch.Tensor,
+    mask: torch.Tensor,
+    tie_rule: TieRule,
+    draw: torch.Tensor,
+) -> torch.Tensor:
+    """Nearest-neighbour progress P_t = e_old - e_t (A,), 0 where nothing is stored (forward-model-lp.md signal 1).
+
+    e_old is ``stored_error`` (A, N) at the stored input (A, I, N) nearest to x (A, I). With e the distance from a
+    goal to the outcome reached for it and x the goal, this is Eq. 3 whenever the nearest previous goal is the goal
+    itself.
+    """
+    searched = torch.nonzero(mask & (stored_count > 0)).flatten()
+    nearest, _ = neighbours.nearest(stored_inputs, stored_count, x, searched, tie_rule, draw)
+    previous = stored_error.gather(1, nearest.clamp(min=0)[:, None])[:, 0]
+    return torch.where(nearest >= 0, previous - error, torch.zeros_like(error))
+
+
+def _window_progress(model: ForwardModel, window: int) -> torch.Tensor:
+    """mean(first w) - mean(last w) of the last 2w prequential errors (the current one included); 0 before 2w."""
+    num = model.error.shape[0]
+    end = model.count + 1  # the current error is already written at slot count
+    offsets = torch.arange(2 * window, device=end.device)
+    index = (end[:, None] - 2 * window + offsets[None, :]).clamp(min=0, max=model.error.shape[1] - 1)
+    values = model.error.gather(1, index)
+    older, recent = values[:, :window].mean(dim=1), values[:, window:].mean(dim=1)
+    result = torch.where(end >= 2 * window, older - recent, torch.zeros(num, dtype=values.dtype, device=end.device))
+    return torch.nan_to_num(result, nan=0.0)
+
+
+def observe_(
+    model: ForwardModel,
+    head: Head,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    mask: torch.Tensor,
+    stored_inputs: torch.Tensor,
+    stored_count: torch.Tensor,
+    draws: torch.Tensor,
+    config: ForwardModelConfig,
+    tie_rule: TieRule,
+) -> Observation:
+    """Measure, then learn one new pair per masked agent, in place (steps 1-3 of the module docstring).
+
+    Args:
+        model: the model, updated in place.
+        head: which sensorimotor model it is.
+        x: (A, I) raw inputs.
+        y: (A, O) raw outcomes.
+        mask: (A,) bool the agents whose model receives the pair.
+        stored_inputs: (A, I, N) the inputs received before this one (the model's own for models 3 and 4, the
+            sample memory's for models 1 and 2), searched by nn-delta.
+        stored_count: (A,) their fill.
+        draws: (A, 2 + steps * (batch - 1)) float64 uniforms: nn-delta tie-break, reservoir slot, mini-batch picks.
+        config: the forward-model configuration.
+        tie_rule: the agent's rule for exactly tied nearest inputs.
+
+    Returns:
+        The :class:`Observation`.
+    """
+    dtype = model.params.dtype
+    x, y = x.to(dtype), y.to(dtype)
+    nan = torch.full_like(model.progress, float("nan"))
+    rows = torch.nonzero(mask).flatten()
+    if rows.numel() == 0:
+        return Observation(nan, nan, mask)
+    hidden = config.hidden
+
+    # 1. The prequential error, before any training on the pair.
+    error = prediction_error(model.params, head, hidden, x, y)
+
+    # 2. The per-sample progress P_t.
+    if config.signal is ProgressSignal.NN_DELTA:
+        step = nn_delta(stored_inputs, stored_count, model.error, x, error, mask, tie_rule, draws[:, 0])
+    if head.contextual:
+        append_((model.inputs,), (x,), model.count.clone(), mask)
+    slot = model.count
+    index = torch.arange(model.error.shape[0], device=slot.device)
+    model.error[rows, slot[rows]] = error[rows]
+    if config.signal is ProgressSignal.WINDOW:
+        step = _window_progress(model, config.window)
+
+    # 3. Reservoir, then the optimiser steps on (new pair + reservoir picks).
+    x_scaled, y_scaled = x / head.input_bound, y / spaces.SENSORY_BOUND
+    _reservoir_add_(model, x_scaled, y_scaled, mask, draws[:, 1])
+    fill = torch.clamp(model.seen, max=model.reservoir_x.shape[1]).to(torch.float64)
+    picks = config.batch - 1
+    for s in range(config.steps):
+        u = draws[:, 2 + s * picks : 2 + (s + 1) * picks]
+        chosen = torch.minimum((u * fill[:, None]).long(), (fill.long() - 1).clamp(min=0)[:, None])  # (A, B - 1)
+        batch_x = torch.cat([x_scaled[:, None, :], model.reservoir_x[index[:, None], chosen]], dim=1)
+        batch_y = torch.cat([y_scaled[:, None, :], model.reservoir_y[index[:, None], chosen]], dim=1)
+        _, gradient = loss_and_gradient(model.params, batch_x, batch_y, hidden)
+        adam_(model.params, model.moment1, model.moment2, model.adam_steps, gradient, mask, config.learning_rate)
+    if config.signal is ProgressSignal.MODEL_GAIN:
+        step = error - prediction_error(model.params, head, hidden, x, y)
+
+    model.step_progress[rows, slot[rows]] = step[rows].to(dtype)
+    model.count.add_(mask.to(model.count.dtype))
+    return Observation(torch.where(mask, error, nan), torch.where(mask, step.to(dtype), nan), mask)
+
+
+def smooth_(model: ForwardModel, step: torch.Tensor, mask: torch.Tensor, config: ForwardModelConfig) -> None:
+    """Eq. 4-5 in place for the masked agents: P <- P + (P_t - P) / n, I = |P| (or max(P, 0))."""
+    updated = model.progress + (torch.nan_to_num(step, nan=0.0) - model.progress) / config.smoothing
+    model.progress.copy_(torch.where(mask, updated, model.progress))
+    model.interest.copy_(interest_of(model.progress, config.sign))
+
+
+def local_interest(
+    model: ForwardModel, context: torch.Tensor, rows: torch.Tensor, config: ForwardModelConfig
+) -> torch.Tensor:
+    """The local prediction progress of model 3 or 4 at the current context, as an interest (A,) float64.
+
+    The mean per-sample progress of the model's ``local_neighbours`` stored samples nearest in context (ties to
+    the oldest), made an interest like Eq. 5; :data:`EMPTY_LOCAL_INTEREST` for a model without samples. Computed for
+    ``rows`` only (NaN elsewhere).
+    """
+    num = model.count.shape[0]
+    result = torch.full((num,), float("nan"), dtype=torch.float64, device=context.device)
+    if rows.numel() == 0:
+        return result
+    head = int(model.count[rows].max())
+    value = torch.full((rows.numel(),), EMPTY_LOCAL_INTEREST, dtype=torch.float64, device=context.device)
+    if head > 0:
+        sq = neighbours.squared_distances(model.inputs[rows, 0:2, :head], context[rows].to(model.inputs.dtype))
+        filled = torch.arange(head, device=context.device)[None, :] < model.count[rows, None]
+        near = neighbours.keep_capped(filled, sq, config.local_neighbours, False, None)
+        progress = torch.where(near, model.step_progress[rows, :head], 0.0).to(torch.float64)
+        mean = progress.sum(dim=1) / near.sum(dim=1).clamp(min=1)
+        value = torch.where(model.count[rows] > 0, interest_of(mean, config.sign), value)
+    result[rows] = value
+    return result
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The four models of an agent
+
+
+@dataclass
+class ForwardModels:
+    """The four forward models of A agents, and their configuration."""
+
+    config: ForwardModelConfig
+    motor_hand: ForwardModel
+    hand_stick: ForwardModel
+    hand_toy: ForwardModel
+    tool_toy: ForwardModel
+
+    @staticmethod
+    def empty(
+        streams: RandomStreams,
+        capacity: int,
+        config: ForwardModelConfig,
+        dtype: torch.dtype,
+        device: torch.device | str,
+    ) -> ForwardModels:
+        """Fresh models for the agents of ``streams``."""
+        return ForwardModels(config, *(ForwardModel.empty(h, streams, capacity, config, dtype, device) for h in Head))
+
+    def by_head(self) -> dict[Head, ForwardModel]:
+        """The models by :class:`Head`."""
+        return dict(zip(Head, (self.motor_hand, self.hand_stick, self.hand_toy, self.tool_toy), strict=True))
+
+    def by_name(self) -> dict[str, ForwardModel]:
+        """The models by attribute name."""
+        return {name: getattr(self, name) for name in ("motor_hand", "hand_stick", "hand_toy", "tool_toy")}
+
+    def select(self, index: slice) -> ForwardModels:
+        """The models of the agents ``index`` (views)."""
+        return ForwardModels(self.config, *(model.select(index) for model in self.by_name().values()))
+
+    def interest(self) -> torch.Tensor:
+        """(A, 4) the four models' prediction-progress interests."""
+        return torch.stack([m.interest for m in self.by_head().values()], dim=1)
+
+    def space_interest(self) -> torch.Tensor:
+        """(A, 3) I_Hand = I(1), I_Stick = I(2), I_Block = I(3) + I(4), as the paper's Active Space Babbling sums."""
+        i = self.interest()
+        return torch.stack([i[:, 0], i[:, 1], i[:, 2] + i[:, 3]], dim=1)
+
+    @staticmethod
+    def draws_per_model(config: ForwardModelConfig) -> int:
+        """Uniform draws one model uses per movement (see :func:`observe_`)."""
+        return 2 + config.steps * (config.batch - 1)
