@@ -129,7 +129,15 @@ def save_figure(figure: Figure, path: str | os.PathLike) -> Path:
 # ---------------------------------------------------------------------------------------------------------------------
 # The paper's figures (spec §4), drawn from the tables of torchtool.metrics
 
-CONDITION_COLOURS = {"GC": "#1b9e77", "MC": "#d95f02", "GI": "#7570b3", "MI": "#e7298a", "RANDOM": "#666666"}
+CONDITION_COLOURS = {
+    "GC": "#1b9e77",
+    "MC": "#d95f02",
+    "GI": "#7570b3",
+    "MI": "#e7298a",
+    "RANDOM": "#666666",
+    "GFI": "#a6761d",
+    "MFI": "#e6ab02",
+}
 HAND_COLOUR = "#2166ac"
 TOOL_COLOUR = "#1a9850"
 
@@ -281,5 +289,54 @@ def waves_figure(attempts, per_condition: int = 10) -> Figure:
         ax.set_xlabel("attempts, problems in order")
         ax.set_ylim(-2, len(seeds))
         ax.set_yticks([])
+    figure.tight_layout()
+    return figure
+
+
+SPACE_COLOURS = {"hand": HAND_COLOUR, "stick": _STICK_COLOUR, "toy": TOOL_COLOUR}
+
+
+def lp_traces_figure(traces) -> Figure:
+    """The two learning-progress signals over phase 1, averaged over agents, each scaled to its own maximum.
+
+    One row per driving signal (``goal``: the paper's interest drives behaviour; ``forward``: the forward models'),
+    one column per measured signal; one line per space. Scaling to the maximum puts the two signals, whose units
+    differ, on one axis, so that the order in which the spaces become interesting can be read off.
+    """
+    drivers = list(dict.fromkeys(traces["signal"]))
+    figure, axes = _grid(len(drivers), 2, width=5.0, height=3.2)
+    for i, driver in enumerate(drivers):
+        part = traces[traces["signal"] == driver]
+        mean = part.groupby("iteration", sort=True).mean(numeric_only=True)
+        for j, kind in enumerate(("goal", "forward")):
+            ax = axes[i, j]
+            for space, colour in SPACE_COLOURS.items():
+                values = mean[f"{kind}_{space}"].to_numpy()
+                top = np.nanmax(values) if len(values) else 0.0
+                ax.plot(mean.index, values / top if top > 0 else values, color=colour, label=space, linewidth=1.2)
+            measured = "Eq. 3-6 interest" if kind == "goal" else "forward-model interest"
+            ax.set_title(f"driven by {driver}: {measured}", fontsize=9)
+            ax.set_xlabel("phase-1 iteration")
+            ax.set_ylabel("mean interest / its maximum")
+            ax.set_ylim(-0.02, 1.05)
+            ax.grid(alpha=0.3)
+    axes[0, -1].legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def lp_correlation_figure(summary) -> Figure:
+    """Mean per-agent correlation over time of the two signals, per quantity (models and spaces), per driver."""
+    drivers = list(dict.fromkeys(summary["signal"]))
+    figure, axes = _grid(1, len(drivers), width=5.5, height=3.2)
+    for ax, driver in zip(axes[0], drivers, strict=True):
+        part = summary[summary["signal"] == driver]
+        pooled = part.groupby("quantity", sort=False)["mean"].mean()
+        ax.bar(range(len(pooled)), pooled.to_numpy(), color="#777777")
+        ax.set_xticks(range(len(pooled)), list(pooled.index), rotation=45, ha="right", fontsize=8)
+        ax.axhline(0, color="black", linewidth=0.5)
+        ax.set_ylim(-1, 1)
+        ax.set_title(f"driven by {driver}: corr(Eq. 3-6, forward-model) over time", fontsize=9)
+        ax.set_ylabel("mean Pearson r over agents")
     figure.tight_layout()
     return figure

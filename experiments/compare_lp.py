@@ -1,0 +1,218 @@
+"""Compare the paper's learning progress (Eq. 3-6) with the forward models' prediction progress, on the same agents.
+
+    python experiments/compare_lp.py [--profile paper] [--agents 20] [--experience 1000 2000 5000] [--quick] ...
+
+Runs the same agents (same seeds) twice, with forward models on in both runs so that both signals are recorded:
+
+* ``goal``: the paper's interest drives behaviour (Active Space Babbling on Eq. 3-5, conditions as given);
+* ``forward``: the forward models' interest drives it (the space choice reads it, GI becomes GFI and MI becomes MFI;
+  GC, MC and RANDOM do not read interest and stay as they are).
+
+Writes into --out: traces.parquet (both signals per model and space, every 10th phase-1 iteration), correlations.csv
+and correlation_summary.csv (per-agent correlation over time of the two signals, and its mean), onsets.csv (when
+each space becomes interesting, per signal), phase2.parquet, attempts.parquet, summary.csv and summary.md (success
+rates with Wilson intervals and the overlapping-waves measures per driving signal), fig_lp_traces.png,
+fig_lp_correlation.png, fig_lp_success.png and manifest.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+from _common import (
+    Parser,
+    atomic_path,
+    condition,
+    git_commit,
+    positive_int,
+    prepare_output,
+    versions,
+    write_json,
+    write_parquet,
+    write_text,
+)
+
+from torchtool import lp_signals, metrics, plots
+from torchtool.config import (
+    PAPER_CONDITIONS,
+    Condition,
+    Config,
+    ForwardModelConfig,
+    InterestSource,
+    Profile,
+    ProgressSignal,
+    to_dict,
+)
+from torchtool.protocol import condition_seeds, run
+
+OUTPUTS = (
+    "traces.parquet",
+    "correlations.csv",
+    "correlation_summary.csv",
+    "onsets.csv",
+    "phase2.parquet",
+    "attempts.parquet",
+    "summary.csv",
+    "summary.md",
+    "fig_lp_traces.png",
+    "fig_lp_correlation.png",
+    "fig_lp_success.png",
+    "manifest.json",
+)
+QUICK = {"agents": 4, "experience": [100, 200], "attempts": 20}
+FORWARD_VERSION = {Condition.GI: Condition.GFI, Condition.MI: Condition.MFI}
+"""The forward-model counterpart of each interest-driven condition."""
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="compare_lp.py", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--profile", choices=[p.value for p in Profile], default="paper", help="base profile (default: paper)"
+    )
+    parser.add_argument(
+        "--conditions",
+        nargs="+",
+        type=condition,
+        default=list(PAPER_CONDITIONS),
+        help="conditions of the goal run; GI and MI become GFI and MFI in the forward run "
+        "(default: GC MC GI MI RANDOM)",
+    )
+    parser.add_argument(
+        "--agents",
+        type=positive_int,
+        default=None,
+        help=f"agents per condition (default: 20; {QUICK['agents']} with --quick)",
+    )
+    parser.add_argument(
+        "--experience",
+        nargs="+",
+        type=positive_int,
+        default=[1000, 2000, 5000],
+        help="phase-2 experience levels; phase 1 runs to the highest (default: 1000 2000 5000)",
+    )
+    parser.add_argument(
+        "--signal",
+        choices=[s.value for s in ProgressSignal],
+        default=ProgressSignal.NN_DELTA.value,
+        help="the forward models' progress measure (default: nn_delta)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    parser.add_argument("--out", type=Path, default=Path("results/compare_lp"), help="default: results/compare_lp")
+    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"a small run: {QUICK['agents']} agents per condition, levels {QUICK['experience']}, "
+        f"{QUICK['attempts']} attempts",
+    )
+    return parser
+
+
+def arm_configs(args) -> dict[str, Config]:
+    """The two runs' configurations: forward models on in both, the driving interest differs."""
+    levels = sorted(set(QUICK["experience"] if args.quick else args.experience))
+    overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
+    if args.quick:
+        overrides["attempts"] = QUICK["attempts"]
+    base = Config.for_profile(args.profile, **overrides)
+    configs = {}
+    for arm, source in (("goal", InterestSource.GOAL_PROGRESS), ("forward", InterestSource.FORWARD_MODEL)):
+        forward = ForwardModelConfig(enabled=True, signal=ProgressSignal(args.signal), space_interest=source)
+        configs[arm] = dataclasses.replace(base, agent=dataclasses.replace(base.agent, forward=forward))
+    return configs
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.agents is None:
+        args.agents = QUICK["agents"] if args.quick else 20
+    prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS)
+    configs = arm_configs(args)
+    conditions = list(dict.fromkeys(args.conditions))
+    seeds, goal_labels = condition_seeds(args.seed, conditions, args.agents)
+    labels = {"goal": goal_labels, "forward": [FORWARD_VERSION.get(c, c) for c in goal_labels]}
+    iterations = configs["goal"].protocol.phase1_iterations
+    print(
+        f"torchtool compare_lp ({args.profile}, forward signal {args.signal}): {len(seeds)} agents x 2 runs, phase 1 "
+        f"of {iterations} iterations, phase 2 at {list(configs['goal'].protocol.experience)}; "
+        f"{2 * len(seeds) * iterations:,} agent-iterations; output {args.out}",
+        flush=True,
+    )
+    start = time.perf_counter()
+    traces, phase2, attempts, timing = [], [], [], {}
+    for arm, config in configs.items():
+        arm_start = time.perf_counter()
+        print(f"{arm}: running", flush=True)
+        result = run(config, seeds, labels[arm])
+        run_labels = metrics.RunLabels.of(f"{args.profile}/{arm}", result.state)
+        trace_labels = dataclasses.replace(run_labels, profile=args.profile)
+        traces.append(lp_signals.traces_table(result, trace_labels, arm))
+        phase2.append(metrics.phase2_table(result, run_labels, config).assign(signal=arm))
+        attempts.append(metrics.attempts_table(result, run_labels, config).assign(signal=arm))
+        timing[arm] = round(time.perf_counter() - arm_start, 1)
+    traces = pd.concat(traces, ignore_index=True)
+    phase2 = pd.concat(phase2, ignore_index=True)
+    attempts = pd.concat(attempts, ignore_index=True)
+    per_agent = lp_signals.correlations(traces)
+    correlation_summary = lp_signals.correlation_summary(per_agent)
+    onsets = lp_signals.onsets(traces)
+    write_parquet(traces, args.out / "traces.parquet")
+    write_parquet(phase2, args.out / "phase2.parquet")
+    write_parquet(attempts, args.out / "attempts.parquet")
+    for frame, name in (
+        (per_agent, "correlations.csv"),
+        (correlation_summary, "correlation_summary.csv"),
+        (onsets, "onsets.csv"),
+    ):
+        temporary = atomic_path(args.out / name)
+        frame.to_csv(temporary, index=False)
+        temporary.replace(args.out / name)
+    problems = [p.name for p in configs["goal"].protocol.problems]
+    summary, text = metrics.summary_tables(phase2.drop(columns="signal"), attempts.drop(columns="signal"), problems)
+    mean_onsets = onsets.groupby(["signal", "kind", "space"], sort=False)["onset"].mean().reset_index()
+    text += (
+        "\n## Learning-progress signals\n\nMean per-agent correlation over phase 1 of the two signals' interests:\n\n"
+        + metrics.markdown(correlation_summary)
+        + "\n\nMean onset (first iteration at half the maximum interest), per driving signal and measured signal:\n\n"
+        + metrics.markdown(mean_onsets)
+        + "\n"
+    )
+    temporary = atomic_path(args.out / "summary.csv")
+    summary.to_csv(temporary, index=False)
+    temporary.replace(args.out / "summary.csv")
+    write_text(text, args.out / "summary.md")
+    plots.save_figure(plots.lp_traces_figure(traces), args.out / "fig_lp_traces.png")
+    plots.save_figure(plots.lp_correlation_figure(correlation_summary), args.out / "fig_lp_correlation.png")
+    plots.save_figure(plots.fig3_success(metrics.success_rates(phase2)), args.out / "fig_lp_success.png")
+    wall = time.perf_counter() - start
+    write_json(
+        {
+            "command": ["python", "experiments/compare_lp.py", *(argv if argv is not None else sys.argv[1:])],
+            "configs": {arm: to_dict(config) for arm, config in configs.items()},
+            "root_seed": args.seed,
+            "agents_per_condition": args.agents,
+            "quick": args.quick,
+            "agents": [
+                {"index": i, "goal_condition": g.value, "forward_condition": f.value, "seed": int(s)}
+                for i, (g, f, s) in enumerate(zip(labels["goal"], labels["forward"], seeds.tolist(), strict=True))
+            ],
+            "versions": versions(),
+            "git_commit": git_commit(),
+            "wall_seconds": round(wall, 1),
+            "seconds_by_run": timing,
+            "agent_iterations_per_second": round(2 * len(seeds) * iterations / wall) if wall > 0 else None,
+            "outputs": list(OUTPUTS),
+        },
+        args.out / "manifest.json",
+    )
+    print(f"done in {wall / 60:.1f} min; results in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,76 @@
+"""experiments/compare_lp.py end to end on --quick, its tables and figures, and analysis/03 executed on its output."""
+
+from __future__ import annotations
+
+import json
+
+import nbformat
+import pandas as pd
+import pytest
+from nbclient import NotebookClient
+from test_experiments import ROOT, SCRIPTS, _not_blank, _run
+
+from torchtool import lp_signals
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare") / "results"
+    _run(str(SCRIPTS / "compare_lp.py"), "--quick", "--conditions", "GC", "MI", "--out", str(out))
+    return out
+
+
+def test_compare_lp_writes_both_signals_for_the_same_agents(compared):
+    manifest = json.loads((compared / "manifest.json").read_text())
+    assert manifest["quick"] and manifest["configs"]["goal"]["agent"]["forward"]["enabled"]
+    assert manifest["configs"]["forward"]["agent"]["forward"]["space_interest"] == "forward_model"
+    assert {a["forward_condition"] for a in manifest["agents"]} == {"GC", "MFI"}
+    traces = pd.read_parquet(compared / "traces.parquet")
+    assert set(traces["signal"]) == {"goal", "forward"}
+    assert set(lp_signals.QUANTITIES) <= set(traces.columns)
+    goal, forward = (traces[traces["signal"] == s] for s in ("goal", "forward"))
+    assert sorted(set(goal["seed"])) == sorted(set(forward["seed"]))  # the same agents under both signals
+    assert (traces[list(lp_signals.QUANTITIES)] >= 0).all().all()
+    phase2 = pd.read_parquet(compared / "phase2.parquet")
+    assert set(phase2["profile"]) == {"paper/goal", "paper/forward"} and phase2["success"].dtype == bool
+    assert set(phase2["condition"]) == {"GC", "MI", "MFI"}
+    correlations = pd.read_csv(compared / "correlation_summary.csv")
+    assert set(correlations["quantity"]) == {*lp_signals.MODELS, *lp_signals.SPACES}
+    assert correlations["mean"].dropna().between(-1, 1).all()
+    onsets = pd.read_csv(compared / "onsets.csv")
+    assert set(onsets["kind"]) == {"goal", "forward"} and set(onsets["space"]) == set(lp_signals.SPACES)
+    assert "Learning-progress signals" in (compared / "summary.md").read_text()
+    for name in ("fig_lp_traces.png", "fig_lp_correlation.png", "fig_lp_success.png"):
+        _not_blank(compared / name)
+
+
+def test_learning_progress_notebook_executes_on_quick_results(compared, monkeypatch):
+    path = ROOT / "analysis" / "03_learning_progress.ipynb"
+    book = nbformat.read(path, as_version=4)
+    assert all(not cell.get("outputs") for cell in book.cells if cell.cell_type == "code"), "stored with outputs"
+    monkeypatch.setenv("TORCHTOOL_RESULTS", str(compared))
+    NotebookClient(
+        book, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+    ).execute()
+    shown = [output for cell in book.cells for output in cell.get("outputs", [])]
+    assert sum(output.get("output_type") in ("display_data", "execute_result") for output in shown) >= 5
+
+
+def test_compare_lp_bad_options_exit_2_with_one_line():
+    result = _run(str(SCRIPTS / "compare_lp.py"), "--signal", "nope", check=False)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "--signal" in result.stderr and "nn_delta" in result.stderr
+    result = _run(str(SCRIPTS / "compare_lp.py"), "--conditions", "GFI", check=False)
+    assert result.returncode == 2 and "needs forward models" in result.stderr
+
+
+def test_traces_need_forward_models():
+    from torchtool.config import Config
+    from torchtool.metrics import RunLabels
+    from torchtool.protocol import condition_seeds, run
+
+    config = Config.for_profile("paper", phase1_iterations=20, experience=(20,), attempts=2)
+    seeds, labels = condition_seeds(0, ["GC"], 1)
+    result = run(config, seeds, labels)
+    with pytest.raises(ValueError, match="traces_table: the run has no forward models"):
+        lp_signals.traces_table(result, RunLabels.of("paper", result.state), "goal")

@@ -1,0 +1,110 @@
+"""Comparing the two learning-progress signals of a run: the paper's (Eq. 3-6) and the forward models' (tables).
+
+On a run with forward models on, every phase-1 iteration records both interests of the four models
+(``Phase1Record.model_interest`` and ``Phase1Record.forward_interest``). These functions turn them into tables:
+
+* :func:`traces_table` — one row per (agent, traced iteration): both interests of every model and space.
+* :func:`correlations` — per agent, the Pearson correlation over time of the two signals for each model and space.
+* :func:`onsets` — per agent, signal and space, the first iteration at which the interest reaches a fraction of its
+  maximum: the order in which the hand, the stick and the toy become interesting.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from torchtool.metrics import RunLabels
+from torchtool.protocol import ProtocolResult
+
+MODELS = ("motor_hand", "hand_stick", "hand_toy", "tool_toy")
+"""The four sensorimotor models, in order (spec §2.1)."""
+SPACES = ("hand", "stick", "toy")
+"""The three goal spaces; the toy's interest is the sum of models 3 and 4 (spec §2.6)."""
+KINDS = ("goal", "forward")
+"""The two signals: ``goal`` the paper's interest models, ``forward`` the forward models' prediction progress."""
+QUANTITIES = tuple(f"{kind}_{name}" for kind in KINDS for name in (*MODELS, *SPACES))
+"""The columns of a traces table that hold interests."""
+
+
+def traces_table(result: ProtocolResult, labels: RunLabels, signal: str, *, every: int = 10) -> pd.DataFrame:
+    """Both signals' interests, every ``every``-th phase-1 iteration (and the last), for every agent.
+
+    Args:
+        result: a run with forward models on.
+        labels: the agents' labels.
+        signal: which signal drove behaviour in this run (``goal`` or ``forward``), kept as a column.
+        every: the tracing period.
+
+    Raises:
+        ValueError: if the run has no forward-model record.
+    """
+    record = result.phase1
+    if record.forward_interest.shape[-1] == 0:
+        raise ValueError("traces_table: the run has no forward models (agent.forward.enabled is False)")
+    total = record.iterations
+    iterations = sorted(set(range(every - 1, total, every)) | {total - 1})
+    goal = record.model_interest[:, iterations].double().numpy()  # (A, T', 4)
+    forward = record.forward_interest[:, iterations].double().numpy()
+    num, steps = goal.shape[:2]
+    columns = {
+        "profile": np.full(num * steps, labels.profile),
+        "signal": np.full(num * steps, signal),
+        "condition": np.repeat(np.asarray(labels.conditions), steps),
+        "seed": np.repeat(np.asarray(labels.seeds, dtype=np.int64), steps),
+        "agent": np.repeat(np.arange(num), steps),
+        "iteration": np.tile(np.asarray(iterations) + 1, num),
+    }
+    for kind, values in (("goal", goal), ("forward", forward)):
+        for index, name in enumerate(MODELS):
+            columns[f"{kind}_{name}"] = values[:, :, index].reshape(-1)
+        spaces = (values[:, :, 0], values[:, :, 1], values[:, :, 2] + values[:, :, 3])
+        for name, value in zip(SPACES, spaces, strict=True):
+            columns[f"{kind}_{name}"] = value.reshape(-1)
+    return pd.DataFrame(columns)
+
+
+AGENT_KEY = ["profile", "signal", "condition", "seed", "agent"]
+
+
+def _pearson(x: np.ndarray, y: np.ndarray) -> float:
+    """Pearson correlation; NaN where either series is constant or too short."""
+    if len(x) < 3 or np.std(x) == 0 or np.std(y) == 0:
+        return float("nan")
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+def correlations(traces: pd.DataFrame) -> pd.DataFrame:
+    """Per agent and quantity (each model and space), the correlation over time of the two signals' interests."""
+    rows = []
+    for key, agent in traces.groupby(AGENT_KEY, sort=False):
+        for name in (*MODELS, *SPACES):
+            goal, forward = agent[f"goal_{name}"].to_numpy(), agent[f"forward_{name}"].to_numpy()
+            rows.append(
+                {**dict(zip(AGENT_KEY, key, strict=True)), "quantity": name, "correlation": _pearson(goal, forward)}
+            )
+    return pd.DataFrame(rows)
+
+
+def correlation_summary(per_agent: pd.DataFrame) -> pd.DataFrame:
+    """Mean, standard deviation and count of the per-agent correlations per (profile, signal, condition, quantity)."""
+    grouped = per_agent.groupby(["profile", "signal", "condition", "quantity"], sort=False)["correlation"]
+    return grouped.agg(mean="mean", std="std", agents="count").reset_index()
+
+
+def onsets(traces: pd.DataFrame, fraction: float = 0.5) -> pd.DataFrame:
+    """When each space becomes interesting: per agent, signal kind and space, the first traced iteration.
+
+    The onset is the first iteration where the interest reaches ``fraction`` of its maximum over the run (NaN for
+    an interest that stays 0).
+    """
+    rows = []
+    for key, agent in traces.groupby(AGENT_KEY, sort=False):
+        iterations = agent["iteration"].to_numpy()
+        for kind in KINDS:
+            for space in SPACES:
+                values = agent[f"{kind}_{space}"].to_numpy()
+                peak = values.max() if len(values) else 0.0
+                onset = float(iterations[np.argmax(values >= fraction * peak)]) if peak > 0 else float("nan")
+                rows.append({**dict(zip(AGENT_KEY, key, strict=True)), "kind": kind, "space": space, "onset": onset})
+    return pd.DataFrame(rows)
