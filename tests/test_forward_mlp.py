@@ -188,7 +188,7 @@ def test_an_agent_is_the_same_alone_or_in_a_batch():
         for head, model in batch.state.forward.by_name().items():
             single = getattr(alone.state.forward, head)
             assert torch.equal(single.params[0], model.params[agent]), head
-            assert torch.equal(single.reservoir_x[0], model.reservoir_x[agent]), head
+            assert torch.equal(single.reservoir[0], model.reservoir[agent]), head
         for level, level_alone in zip(batch.phase2, alone.phase2, strict=True):
             assert torch.equal(level_alone.chosen[0], level.chosen[agent])
 
@@ -265,3 +265,44 @@ def test_snapshot_restore_rolls_back_the_forward_models():
     assert int(run_.state.forward.motor_hand.count[0]) == config.protocol.bootstrap + 30
     assert torch.isnan(run_.state.forward.motor_hand.error[:, config.protocol.bootstrap + 30 :]).all()
     assert state.forward is not None
+
+
+def test_preference_map_of_a_forward_condition_uses_the_local_forward_interest():
+    from torchtool import metrics
+    from torchtool.choice import probability_of_first
+
+    config = _forward_config()
+    result = run(config, derive_seeds(8, 2), ["GFI", "MFI"])
+    for agent, greedy in ((0, True), (1, False)):
+        view = metrics.agent_at(result.state, agent)
+        grid = metrics.preference_map(view, config.agent, size=5)
+        assert grid.shape == (5, 5) and ((grid >= 0) & (grid <= 1)).all()
+        context = torch.tensor([[-1.5, -1.5]], dtype=view.dtype)  # grid cell [0, 0]
+        values = torch.stack(
+            [
+                fm.local_interest(m, context, torch.tensor([0]), config.agent.forward)
+                for m in (view.forward.hand_toy, view.forward.tool_toy)
+            ],
+            dim=1,
+        )
+        expected = probability_of_first(values, config.agent.strategy_epsilon, torch.tensor([greedy]))
+        assert math.isclose(grid[0, 0], float(expected[0]))
+
+
+def test_replayed_phase2_agents_get_fresh_forward_models_trained_on_the_log():
+    # icdl2016: phase 2 starts from fresh agents fed the first N logged movements, no bootstrap (spec §3.3).
+    base = Config.for_profile("icdl2016", phase1_iterations=40, experience=(20, 40), attempts=3)
+    forward = ForwardModelConfig(enabled=True)
+    config = dataclasses.replace(base, agent=dataclasses.replace(base.agent, forward=forward))
+    seeds, labels = condition_seeds(6, ["MFI", "GC"], 2)
+    seen = {}
+
+    def at_boundary(index, problem, state, agents):
+        if problem == 0:
+            seen[index] = (state.forward.motor_hand.count.clone(), state.forward.motor_hand.adam_steps.clone())
+
+    result = run(config, seeds, labels, on_boundary=at_boundary)
+    assert result.state.forward.motor_hand.count.min() >= 40
+    for index, level in enumerate((20, 40)):
+        count, steps = seen[index]
+        assert (count == level).all() and (steps == level * forward.steps).all()

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 
 from torchtool import spaces
-from torchtool.choice import choose_space, choose_strategy
+from torchtool.choice import choose_space, choose_strategy, uses_forward_models
 from torchtool.config import (
     AgentConfig,
     Config,
@@ -492,10 +492,11 @@ def step(
         competence = torch.stack([hand_measures.competence, tool_measures.competence], dim=1)
         interest = torch.stack([hand_measures.interest, tool_measures.interest], dim=1)
         forward_interest = torch.full_like(interest, float("nan"), dtype=torch.float64)
-        if state.forward is not None:  # the local prediction progress of models 3 and 4 (GFI, MFI)
+        forward_rows = toy_rows[uses_forward_models(state.condition[toy_rows])]
+        if forward_rows.numel():  # GFI, MFI: the local prediction progress of models 3 and 4
             forward_interest = torch.stack(
                 [
-                    local_interest(m, context, toy_rows, agent.forward)
+                    local_interest(m, context, forward_rows, agent.forward)
                     for m in (state.forward.hand_toy, state.forward.tool_toy)
                 ],
                 dim=1,

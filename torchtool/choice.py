@@ -27,6 +27,12 @@ def condition_codes(conditions: list[Condition] | tuple[Condition, ...]) -> torc
     return torch.tensor([CONDITIONS.index(c) for c in conditions], dtype=torch.int64)
 
 
+def uses_forward_models(codes: torch.Tensor) -> torch.Tensor:
+    """(A,) bool: the agents whose condition reads the forward models (GFI, MFI), from condition codes (A,)."""
+    forward = [CONDITIONS.index(c) for c in CONDITIONS if c.uses_forward_models]
+    return torch.isin(codes, torch.tensor(forward, device=codes.device))
+
+
 def _uniform_pick(draw: torch.Tensor, num: int) -> torch.Tensor:
     return torch.clamp((draw * num).long(), max=num - 1)
 

@@ -26,6 +26,7 @@ import torch
 from torchtool.agent import AgentState, Snapshot
 from torchtool.choice import CONDITIONS, probability_of_first
 from torchtool.config import AgentConfig, Condition, Config
+from torchtool.models.forward_mlp import local_interest
 from torchtool.models.neighbours import context_measures
 from torchtool.protocol import Phase2Record, ProtocolResult
 
@@ -357,7 +358,15 @@ def preference_map(view: AgentState, config: AgentConfig, size: int = 100, bound
         return np.full((size, size), 0.5)
     on_competence = condition in (Condition.GC, Condition.MC)
     values = torch.stack([m.competence if on_competence else m.interest for m in measures], dim=1)
-    greedy = torch.full((num,), condition in (Condition.GC, Condition.GI))
+    if condition.uses_forward_models:  # GFI, MFI: the forward models' local interest of models 3 and 4
+        values = torch.stack(
+            [
+                local_interest(model.select(slice(0, 1)).expand(num), contexts, rows, config.forward)
+                for model in (view.forward.hand_toy, view.forward.tool_toy)
+            ],
+            dim=1,
+        )
+    greedy = torch.full((num,), condition in (Condition.GC, Condition.GI, Condition.GFI))
     p = probability_of_first(values, config.strategy_epsilon, greedy)
     return p.reshape(size, size).numpy()
 

@@ -178,20 +178,26 @@ def adam_(
     moment2: torch.Tensor,
     steps: torch.Tensor,
     gradient: torch.Tensor,
-    mask: torch.Tensor,
+    mask: torch.Tensor | None,
     learning_rate: float,
 ) -> None:
-    """One Adam step in place for the masked agents (A,); each agent has its own moments and step count."""
+    """One Adam step in place for the masked agents (A,), all if ``mask`` is None; per-agent moments and steps."""
     beta1, beta2 = ADAM_BETAS
-    steps.add_(mask.to(steps.dtype))
-    m = beta1 * moment1 + (1.0 - beta1) * gradient
-    v = beta2 * moment2 + (1.0 - beta2) * gradient * gradient
-    t = steps.clamp(min=1).to(params.dtype)[:, None]
-    update = learning_rate * (m / (1.0 - beta1**t)) / (torch.sqrt(v / (1.0 - beta2**t)) + ADAM_EPS)
-    keep = mask[:, None]
-    moment1.copy_(torch.where(keep, m, moment1))
-    moment2.copy_(torch.where(keep, v, moment2))
-    params.copy_(torch.where(keep, params - update, params))
+    if mask is not None:
+        m, v, t = moment1.clone(), moment2.clone(), steps.clone()
+        p = params.clone()
+        adam_(p, m, v, t, gradient, None, learning_rate)
+        keep = mask[:, None]
+        for target, value in ((params, p), (moment1, m), (moment2, v)):
+            target.copy_(torch.where(keep, value, target))
+        steps.copy_(torch.where(mask, t, steps))
+        return
+    steps.add_(1)
+    moment1.lerp_(gradient, 1.0 - beta1)  # m <- beta1 m + (1 - beta1) g
+    moment2.mul_(beta2).addcmul_(gradient, gradient, value=1.0 - beta2)
+    t = steps.to(params.dtype)[:, None]
+    denominator = (moment2 / (1.0 - beta2**t)).sqrt_().add_(ADAM_EPS)
+    params.addcdiv_(moment1, denominator * (1.0 - beta1**t), value=-learning_rate)
 
 
 def prediction_error(params: torch.Tensor, head: Head, hidden: int, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -217,8 +223,7 @@ class ForwardModel:
         params: (A, P) the MLP's parameters (:func:`unpack`).
         moment1, moment2: (A, P) Adam's moments.
         adam_steps: (A,) int64 Adam's step counts.
-        reservoir_x: (A, R, I) scaled inputs of the reservoir.
-        reservoir_y: (A, R, O) scaled outputs of the reservoir.
+        reservoir: (A, R, I + O) the reservoir's pairs, scaled input then scaled output.
         seen: (A,) int64 pairs offered to the reservoir (its fill is min(seen, R)).
         inputs: (A, I, N) every input received, for the nn-delta search; models 3 and 4 only (models 1 and 2 search
             the shared sample memory's motor commands and S_Hand), else (A, I, 0).
@@ -236,8 +241,7 @@ class ForwardModel:
     moment1: torch.Tensor
     moment2: torch.Tensor
     adam_steps: torch.Tensor
-    reservoir_x: torch.Tensor
-    reservoir_y: torch.Tensor
+    reservoir: torch.Tensor
     seen: torch.Tensor
     inputs: torch.Tensor
     error: torch.Tensor
@@ -263,8 +267,7 @@ class ForwardModel:
             moment1=torch.zeros_like(params),
             moment2=torch.zeros_like(params),
             adam_steps=torch.zeros(num, dtype=torch.int64, device=device),
-            reservoir_x=torch.zeros(num, config.reservoir, head.input_dim, dtype=dtype, device=device),
-            reservoir_y=torch.zeros(num, config.reservoir, head.output_dim, dtype=dtype, device=device),
+            reservoir=torch.zeros(num, config.reservoir, head.input_dim + head.output_dim, dtype=dtype, device=device),
             seen=torch.zeros(num, dtype=torch.int64, device=device),
             inputs=allocate(num, head.input_dim, capacity if head.contextual else 0, dtype, SENTINEL, device),
             error=allocate(num, None, capacity, dtype, float("nan"), device),
@@ -286,6 +289,11 @@ class ForwardModel:
         """The model of a subset of the agents (views where possible)."""
         return ForwardModel(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
+    def expand(self, num: int) -> ForwardModel:
+        """A one-agent model repeated ``num`` times (views, read only): to query it at ``num`` contexts at once."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return ForwardModel(**{name: value.expand(num, *value.shape[1:]) for name, value in values.items()})
+
 
 @dataclass(frozen=True)
 class Observation:
@@ -302,16 +310,15 @@ class Observation:
     received: torch.Tensor
 
 
-def _reservoir_add_(model: ForwardModel, x: torch.Tensor, y: torch.Tensor, mask: torch.Tensor, draw: torch.Tensor):
+def _reservoir_add_(model: ForwardModel, pair: torch.Tensor, mask: torch.Tensor, draw: torch.Tensor) -> None:
     """Algorithm R: pair n (0-based) takes slot n while the reservoir fills, then replaces slot floor(u (n + 1)) < R."""
-    capacity = model.reservoir_x.shape[1]
+    capacity = model.reservoir.shape[1]
     replace = torch.minimum((draw * (model.seen + 1).to(torch.float64)).long(), model.seen)
     slot = torch.where(model.seen < capacity, model.seen, replace)
     write = mask & (slot < capacity)
     rows = torch.nonzero(write).flatten()
     if rows.numel():
-        model.reservoir_x[rows, slot[rows]] = x[rows].to(model.reservoir_x.dtype)
-        model.reservoir_y[rows, slot[rows]] = y[rows].to(model.reservoir_y.dtype)
+        model.reservoir[rows, slot[rows]] = pair[rows].to(model.reservoir.dtype)
     model.seen.add_(mask.to(model.seen.dtype))
 
 
@@ -386,39 +393,53 @@ def observe_(
     if rows.numel() == 0:
         return Observation(nan, nan, mask)
     hidden = config.hidden
+    everyone = rows.numel() == mask.shape[0]
+    # The receiving agents' weights and optimiser state: views if all receive, else copies written back below.
+    params, moment1, moment2, adam_steps = (
+        (model.params, model.moment1, model.moment2, model.adam_steps)
+        if everyone
+        else (model.params[rows], model.moment1[rows], model.moment2[rows], model.adam_steps[rows])
+    )
+    x_rows, y_rows, draw_rows = x[rows], y[rows], draws[rows]
 
     # 1. The prequential error, before any training on the pair.
-    error = prediction_error(model.params, head, hidden, x, y)
+    error = nan.clone()
+    error[rows] = prediction_error(params, head, hidden, x_rows, y_rows)
 
     # 2. The per-sample progress P_t.
     if config.signal is ProgressSignal.NN_DELTA:
         step = nn_delta(stored_inputs, stored_count, model.error, x, error, mask, tie_rule, draws[:, 0])
     if head.contextual:
         append_((model.inputs,), (x,), model.count.clone(), mask)
-    slot = model.count
-    index = torch.arange(model.error.shape[0], device=slot.device)
-    model.error[rows, slot[rows]] = error[rows]
+    slot = model.count[rows]
+    model.error[rows, slot] = error[rows]
     if config.signal is ProgressSignal.WINDOW:
         step = _window_progress(model, config.window)
 
     # 3. Reservoir, then the optimiser steps on (new pair + reservoir picks).
-    x_scaled, y_scaled = x / head.input_bound, y / spaces.SENSORY_BOUND
-    _reservoir_add_(model, x_scaled, y_scaled, mask, draws[:, 1])
-    fill = torch.clamp(model.seen, max=model.reservoir_x.shape[1]).to(torch.float64)
+    pair = torch.cat([x / head.input_bound, y / spaces.SENSORY_BOUND], dim=1)  # (A, I + O) scaled
+    _reservoir_add_(model, pair, mask, draws[:, 1])
+    capacity = model.reservoir.shape[1]
+    fill = torch.clamp(model.seen[rows], max=capacity).to(torch.float64)
+    flat = model.reservoir.view(-1, pair.shape[1])  # (A R, I + O)
     picks = config.batch - 1
     for s in range(config.steps):
-        u = draws[:, 2 + s * picks : 2 + (s + 1) * picks]
-        chosen = torch.minimum((u * fill[:, None]).long(), (fill.long() - 1).clamp(min=0)[:, None])  # (A, B - 1)
-        batch_x = torch.cat([x_scaled[:, None, :], model.reservoir_x[index[:, None], chosen]], dim=1)
-        batch_y = torch.cat([y_scaled[:, None, :], model.reservoir_y[index[:, None], chosen]], dim=1)
-        _, gradient = loss_and_gradient(model.params, batch_x, batch_y, hidden)
-        adam_(model.params, model.moment1, model.moment2, model.adam_steps, gradient, mask, config.learning_rate)
+        u = draw_rows[:, 2 + s * picks : 2 + (s + 1) * picks]
+        chosen = torch.minimum((u * fill[:, None]).long(), (fill.long() - 1).clamp(min=0)[:, None])  # (R, B - 1)
+        drawn = flat.index_select(0, (rows[:, None] * capacity + chosen).flatten()).view(rows.numel(), picks, -1)
+        batch = torch.cat([pair[rows, None, :], drawn], dim=1)  # (R, B, I + O)
+        _, gradient = loss_and_gradient(params, batch[..., : head.input_dim], batch[..., head.input_dim :], hidden)
+        adam_(params, moment1, moment2, adam_steps, gradient, None, config.learning_rate)
+    if not everyone:
+        model.params[rows], model.moment1[rows], model.moment2[rows] = params, moment1, moment2
+        model.adam_steps[rows] = adam_steps
     if config.signal is ProgressSignal.MODEL_GAIN:
-        step = error - prediction_error(model.params, head, hidden, x, y)
+        step = nan.clone()
+        step[rows] = error[rows] - prediction_error(params, head, hidden, x_rows, y_rows)
 
-    model.step_progress[rows, slot[rows]] = step[rows].to(dtype)
+    model.step_progress[rows, slot] = step[rows].to(dtype)
     model.count.add_(mask.to(model.count.dtype))
-    return Observation(torch.where(mask, error, nan), torch.where(mask, step.to(dtype), nan), mask)
+    return Observation(error, torch.where(mask, step.to(dtype), nan), mask)
 
 
 def smooth_(model: ForwardModel, step: torch.Tensor, mask: torch.Tensor, config: ForwardModelConfig) -> None:
