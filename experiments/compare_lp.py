@@ -8,7 +8,8 @@ Runs the same agents (same seeds) twice, with forward models on in both runs so 
 * ``forward``: the forward models' interest drives it (the space choice reads it, GI becomes GFI and MI becomes MFI;
   GC, MC and RANDOM do not read interest and stay as they are).
 
-Writes into --out: traces.parquet (both signals per model and space, every 10th phase-1 iteration), correlations.csv
+Writes into --out: traces.parquet (both signals per model and space over phase 1: every iteration for 2 agents
+per condition, every 10th for all), correlations.csv
 and correlation_summary.csv (per-agent correlation over time of the two signals, and its mean), onsets.csv (when
 each space becomes interesting, per signal), phase2.parquet, attempts.parquet, summary.csv and summary.md (success
 rates with Wilson intervals and the overlapping-waves measures per driving signal), fig_lp_traces.png,

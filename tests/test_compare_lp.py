@@ -31,6 +31,10 @@ def test_compare_lp_writes_both_signals_for_the_same_agents(compared):
     goal, forward = (traces[traces["signal"] == s] for s in ("goal", "forward"))
     assert sorted(set(goal["seed"])) == sorted(set(forward["seed"]))  # the same agents under both signals
     assert (traces[list(lp_signals.QUANTITIES)] >= 0).all().all()
+    detailed = traces[traces["detailed"]]
+    assert detailed.groupby(["signal", "agent"])["iteration"].count().eq(200).all()  # every iteration (quick: 200)
+    assert set(traces.loc[traces["on_grid"], "iteration"]) == set(range(10, 201, 10))
+    assert traces["detailed"].any() and not traces["detailed"].all()
     phase2 = pd.read_parquet(compared / "phase2.parquet")
     assert set(phase2["profile"]) == {"paper/goal", "paper/forward"} and phase2["success"].dtype == bool
     assert set(phase2["condition"]) == {"GC", "MI", "MFI"}

@@ -3,7 +3,8 @@
 On a run with forward models on, every phase-1 iteration records both interests of the four models
 (``Phase1Record.model_interest`` and ``Phase1Record.forward_interest``). These functions turn them into tables:
 
-* :func:`traces_table` — one row per (agent, traced iteration): both interests of every model and space.
+* :func:`traces_table` — one row per (agent, traced iteration): both interests of every model and space; every
+  iteration for a few agents per condition, every 10th for all.
 * :func:`correlations` — per agent, the Pearson correlation over time of the two signals for each model and space.
 * :func:`onsets` — per agent, signal and space, the first iteration at which the interest reaches a fraction of its
   maximum: the order in which the hand, the stick and the toy become interesting.
@@ -27,14 +28,21 @@ QUANTITIES = tuple(f"{kind}_{name}" for kind in KINDS for name in (*MODELS, *SPA
 """The columns of a traces table that hold interests."""
 
 
-def traces_table(result: ProtocolResult, labels: RunLabels, signal: str, *, every: int = 10) -> pd.DataFrame:
-    """Both signals' interests, every ``every``-th phase-1 iteration (and the last), for every agent.
+def traces_table(
+    result: ProtocolResult, labels: RunLabels, signal: str, *, every: int = 10, detailed: int = 2
+) -> pd.DataFrame:
+    """Both signals' interests of every model and space over phase 1.
+
+    Every iteration for the first ``detailed`` agents of each condition (``detailed`` column True); every
+    ``every``-th iteration (and the last) for all agents, the rows of that common grid marked ``on_grid`` (averages
+    over agents and the per-agent measures below use only those).
 
     Args:
         result: a run with forward models on.
         labels: the agents' labels.
         signal: which signal drove behaviour in this run (``goal`` or ``forward``), kept as a column.
-        every: the tracing period.
+        every: the period of the common grid.
+        detailed: agents per condition traced at every iteration.
 
     Raises:
         ValueError: if the run has no forward-model record.
@@ -43,24 +51,31 @@ def traces_table(result: ProtocolResult, labels: RunLabels, signal: str, *, ever
     if record.forward_interest.shape[-1] == 0:
         raise ValueError("traces_table: the run has no forward models (agent.forward.enabled is False)")
     total = record.iterations
-    iterations = sorted(set(range(every - 1, total, every)) | {total - 1})
-    goal = record.model_interest[:, iterations].double().numpy()  # (A, T', 4)
-    forward = record.forward_interest[:, iterations].double().numpy()
-    num, steps = goal.shape[:2]
+    conditions = np.asarray(labels.conditions)
+    detailed_agents = np.zeros(len(conditions), dtype=bool)
+    for name in dict.fromkeys(labels.conditions):
+        detailed_agents[np.flatnonzero(conditions == name)[:detailed]] = True
+    t = np.arange(1, total + 1)
+    on_grid = (t % every == 0) | (t == total)  # (T,)
+    keep = on_grid[None, :] | detailed_agents[:, None]  # (A, T)
+    agent, step = np.nonzero(keep)
+    goal = record.model_interest[:, :total].numpy()[agent, step].astype(np.float64)  # (rows, 4)
+    forward = record.forward_interest[:, :total].numpy()[agent, step].astype(np.float64)
     columns = {
-        "profile": np.full(num * steps, labels.profile),
-        "signal": np.full(num * steps, signal),
-        "condition": np.repeat(np.asarray(labels.conditions), steps),
-        "seed": np.repeat(np.asarray(labels.seeds, dtype=np.int64), steps),
-        "agent": np.repeat(np.arange(num), steps),
-        "iteration": np.tile(np.asarray(iterations) + 1, num),
+        "profile": np.full(len(agent), labels.profile),
+        "signal": np.full(len(agent), signal),
+        "condition": conditions[agent],
+        "seed": np.asarray(labels.seeds, dtype=np.int64)[agent],
+        "agent": agent,
+        "iteration": t[step],
+        "detailed": detailed_agents[agent],
+        "on_grid": on_grid[step],
     }
     for kind, values in (("goal", goal), ("forward", forward)):
         for index, name in enumerate(MODELS):
-            columns[f"{kind}_{name}"] = values[:, :, index].reshape(-1)
-        spaces = (values[:, :, 0], values[:, :, 1], values[:, :, 2] + values[:, :, 3])
-        for name, value in zip(SPACES, spaces, strict=True):
-            columns[f"{kind}_{name}"] = value.reshape(-1)
+            columns[f"{kind}_{name}"] = values[:, index]
+        for name, value in zip(SPACES, (values[:, 0], values[:, 1], values[:, 2] + values[:, 3]), strict=True):
+            columns[f"{kind}_{name}"] = value
     return pd.DataFrame(columns)
 
 
@@ -77,7 +92,7 @@ def _pearson(x: np.ndarray, y: np.ndarray) -> float:
 def correlations(traces: pd.DataFrame) -> pd.DataFrame:
     """Per agent and quantity (each model and space), the correlation over time of the two signals' interests."""
     rows = []
-    for key, agent in traces.groupby(AGENT_KEY, sort=False):
+    for key, agent in traces[traces["on_grid"]].groupby(AGENT_KEY, sort=False):
         for name in (*MODELS, *SPACES):
             goal, forward = agent[f"goal_{name}"].to_numpy(), agent[f"forward_{name}"].to_numpy()
             rows.append(
@@ -99,7 +114,7 @@ def onsets(traces: pd.DataFrame, fraction: float = 0.5) -> pd.DataFrame:
     an interest that stays 0).
     """
     rows = []
-    for key, agent in traces.groupby(AGENT_KEY, sort=False):
+    for key, agent in traces[traces["on_grid"]].groupby(AGENT_KEY, sort=False):
         iterations = agent["iteration"].to_numpy()
         for kind in KINDS:
             for space in SPACES:

@@ -306,7 +306,7 @@ def lp_traces_figure(traces) -> Figure:
     drivers = list(dict.fromkeys(traces["signal"]))
     figure, axes = _grid(len(drivers), 2, width=5.0, height=3.2)
     for i, driver in enumerate(drivers):
-        part = traces[traces["signal"] == driver]
+        part = traces[(traces["signal"] == driver) & traces["on_grid"]]
         mean = part.groupby("iteration", sort=True).mean(numeric_only=True)
         for j, kind in enumerate(("goal", "forward")):
             ax = axes[i, j]
