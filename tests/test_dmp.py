@@ -45,6 +45,14 @@ def test_current_pydmps_layout():
     np.testing.assert_allclose(widths, [2**1.5, 2**1.5 / np.exp(-1.0)])
 
 
+def test_late_explauto_layout():
+    centres, widths = DmpConfig(basis_layout=BasisLayout.EXPLAUTO_LATE_2016).basis()
+    np.testing.assert_allclose(centres, [0.4, 0.8])
+    np.testing.assert_allclose(widths, [2**1.5 / 0.4, 2**1.5 / 0.8])
+    centres, _ = DmpConfig(basis_layout=BasisLayout.EXPLAUTO_LATE_2016, num_basis=5).basis()
+    np.testing.assert_allclose(centres, [0.4, 0.5, 0.6, 0.7, 0.8])
+
+
 def test_golden_dmp_trajectories(golden_subset):
     params = torch.from_numpy(golden_subset["dmp_params"])
     got = dmp.trajectory(params, DmpConfig())
@@ -62,6 +70,7 @@ def test_golden_dmp_trajectories(golden_subset):
         DmpConfig(basis_layout=BasisLayout.PYDMPS_CURRENT),
         DmpConfig(goal_scaled_forcing=False),
         DmpConfig(zero_goal_front_term=True),
+        DmpConfig(basis_layout=BasisLayout.EXPLAUTO_LATE_2016, goal_scaled_forcing=False),
     ],
 )
 def test_closed_form_equals_step_by_step(config):

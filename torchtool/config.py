@@ -52,6 +52,11 @@ class BasisLayout(enum.Enum):
     PYDMPS_CURRENT = "pydmps_current"
     """Current pydmps releases (2017 and later): centres ``exp(-alpha_x * linspace(0, run_time, n))``, widths
     ``n^1.5 / c / alpha_x`` (spec §7). For n = 2: c = (1, 0.368)."""
+    EXPLAUTO_LATE_2016 = "explauto_late_2016"
+    """The author's later copy in explauto (a June 2016 patch, after the paper; spec §7): centres
+    ``linspace(0.4, 0.8, n)``; that patch also removed the goal scaling (set ``goal_scaled_forcing = False`` with
+    it). The spec does not give its widths: the 2014 rule ``n^1.5 / c`` is used (an assumption). No profile uses it;
+    it exists for the published-vs-code ablation (issue 6)."""
 
 
 @dataclass(frozen=True)
@@ -102,10 +107,13 @@ class DmpConfig:
             des = [low + (high - low) * i / (n - 1) for i in range(n)] if n > 1 else [low]
             centres = tuple(-math.log(d) for d in des)
             widths = tuple(n**1.5 / c for c in centres)
-        else:
+        elif self.basis_layout is BasisLayout.PYDMPS_CURRENT:
             times = [self.run_time * i / (n - 1) for i in range(n)] if n > 1 else [0.0]
             centres = tuple(math.exp(-self.alpha_x * t) for t in times)
             widths = tuple(n**1.5 / c / self.alpha_x for c in centres)
+        else:
+            centres = tuple(0.4 + 0.4 * i / (n - 1) for i in range(n)) if n > 1 else (0.4,)
+            widths = tuple(n**1.5 / c for c in centres)
         return centres, widths
 
 
