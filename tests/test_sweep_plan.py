@@ -1,0 +1,89 @@
+"""Sweep descriptions: parsing, the grid of cells, shards that cover every agent once with shard-invariant seeds,
+and clear errors naming the line and the field."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchtool import sweep_plan
+from torchtool.config import Condition, NoisePlacement
+from torchtool.protocol import condition_seeds
+
+GOOD = """\
+profile = "icdl2016"
+conditions = ["GC", "MI"]
+agents = 5
+experience = [20, 10]
+shard_agents = 2
+seed = 3
+
+[vary]
+"agent.space_epsilon" = [0.05, 0.2]
+"agent.noise_placement" = ["motor_if_known", "contextual_output"]
+"""
+
+
+def test_a_sweep_file_gives_the_grid_and_the_shards(tmp_path):
+    path = tmp_path / "sweep.toml"
+    path.write_text(GOOD)
+    spec = sweep_plan.load(path)
+    assert spec.conditions == (Condition.GC, Condition.MI) and spec.experience == (10, 20)
+    cells = sweep_plan.cells(spec)
+    assert len(cells) == 4
+    assert cells[1].values == (("agent.space_epsilon", 0.05), ("agent.noise_placement", "contextual_output"))
+    assert cells[1].config.agent.noise_placement is NoisePlacement.CONTEXTUAL_OUTPUT
+    assert cells[2].config.agent.space_epsilon == 0.2 and cells[2].config.protocol.phase1_iterations == 20
+    assert cells[0].config.protocol.reset_period == 10  # the base profile's other values
+    shards = sweep_plan.shards(spec)
+    assert len(shards) == 4 * 2 * 3  # cells x conditions x ceil(5 / 2)
+    for cell in cells:
+        for condition in spec.conditions:
+            mine = [s for s in shards if s.cell.index == cell.index and s.condition is condition]
+            assert [(s.start, s.stop) for s in mine] == [(0, 2), (2, 4), (4, 5)]
+            expected, _ = condition_seeds(3, [condition], 5)
+            assert torch.equal(torch.cat([s.seeds for s in mine]), expected)  # as if run in one process
+    assert len({s.key for s in shards}) == len(shards)
+    assert sweep_plan.shards(sweep_plan.load(path))[7].key == shards[7].key  # stable
+
+
+def test_no_vary_table_is_one_cell_of_the_base_profile():
+    spec = sweep_plan.parse('profile = "paper"\nagents = 3\nexperience = [5]\n')
+    (cell,) = sweep_plan.cells(spec)
+    assert cell.values == () and cell.config.agent.space_epsilon == 0.05
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ('profile = "paper"\nagents = 3 3\n', r"sweep file s\.toml: not valid TOML \(.*at line 2"),
+        ('profile = "paper"\nagentz = 3\n', r"s\.toml, line 2: agentz: unknown key; allowed: agents, conditions"),
+        ('profile = "papr"\n', r"line 1: profile: unknown profile 'papr'; allowed: paper, icdl2016"),
+        ('conditions = ["GC", "XX"]\n', r"line 1: conditions: condition: unknown condition 'XX'"),
+        ("agents = 0\n", r"line 1: agents: expected a positive integer, got 0"),
+        ("experience = []\n", r"line 1: experience: expected a non-empty list of positive integers"),
+        (
+            '[vary]\n"agent.space_epsilonn" = [0.1]\n',
+            r"line 2: agent\.space_epsilonn: value 0\.1: unknown field 'space_epsilonn' in agent; "
+            r"allowed: .*space_epsilon",
+        ),
+        (
+            '[vary]\n"agent.space_epsilon" = [1.5]\n',
+            r"line 2: agent\.space_epsilon: value 1\.5: space_epsilon: expected",
+        ),
+        (
+            '[vary]\n"agent.routing" = ["by_magic"]\n',
+            r"line 2: agent\.routing: value 'by_magic': 'by_magic' is not a valid",
+        ),
+        ('[vary]\n"agent.forward" = [1]\n', r"line 2: agent\.forward: value 1: agent\.forward is a group of fields"),
+        ('[vary]\n"protocol.reset_period" = 10\n', r"line 2: protocol\.reset_period: expected a non-empty list"),
+    ],
+)
+def test_malformed_sweep_files_name_the_line_and_the_field(text, match):
+    with pytest.raises(sweep_plan.SweepError, match=match):
+        sweep_plan.parse(text, "s.toml")
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(sweep_plan.SweepError, match="cannot be read"):
+        sweep_plan.load(tmp_path / "nope.toml")

@@ -1,0 +1,243 @@
+"""A sweep description (a TOML file) and its split into shards: the planning half of issue 6's sweeps.
+
+A sweep file names a base profile, the configuration fields to vary and their values, the conditions, the agents
+per cell and the experience levels::
+
+    profile = "icdl2016"
+    conditions = ["GC", "MI"]
+    agents = 100                 # per condition and cell
+    experience = [1000, 2000, 5000, 10000]
+    shard_agents = 50            # agents of one condition in one batched process
+    seed = 0
+
+    [vary]
+    "agent.space_epsilon" = [0.05, 0.2]
+    "protocol.reset_period" = [10, 20]
+
+The cells are the Cartesian product of the varied values (each field path is a dotted path into
+:class:`~torchtool.config.Config`; enum fields take their string values). Each cell's agents are split into shards
+of at most ``shard_agents`` agents of one condition. Agent i of a condition has the seed
+``condition_seeds(seed, [condition], agents)[i]`` whatever the shard, so the merged results of a sweep do not depend
+on how it was sharded.
+
+Errors in a sweep file name the file, the line and the field, and say what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import os
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from torchtool.config import PAPER_CONDITIONS, Condition, Config, Profile, from_dict, parse_condition, to_dict
+from torchtool.protocol import condition_seeds
+
+_KEYS = {"profile", "conditions", "agents", "experience", "shard_agents", "seed", "vary"}
+
+
+class SweepError(ValueError):
+    """A sweep file that cannot be used: the message names the file, the line and the field."""
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed sweep description.
+
+    Attributes:
+        profile: the base profile.
+        conditions: the conditions run in every cell.
+        agents: agents per condition and cell.
+        experience: the phase-2 experience levels; phase 1 runs to the highest.
+        shard_agents: at most this many agents (of one condition) per shard.
+        seed: the root seed.
+        vary: (dotted field path, values) pairs, in file order.
+    """
+
+    profile: Profile
+    conditions: tuple[Condition, ...]
+    agents: int
+    experience: tuple[int, ...]
+    shard_agents: int
+    seed: int
+    vary: tuple[tuple[str, tuple[object, ...]], ...]
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One point of the grid: the varied fields' values and the resulting configuration."""
+
+    index: int
+    values: tuple[tuple[str, object], ...]
+    config: Config
+
+
+@dataclass(frozen=True)
+class Shard:
+    """One batched process: agents ``start .. stop - 1`` of one condition in one cell."""
+
+    cell: Cell
+    condition: Condition
+    start: int
+    stop: int
+    seeds: torch.Tensor
+
+    @property
+    def key(self) -> str:
+        """A stable name: the same cell, condition, agents and seeds always give the same key."""
+        payload = json.dumps(
+            [to_dict(self.cell.config), self.condition.value, self.start, self.stop, self.seeds.tolist()],
+            sort_keys=True,
+        )
+        digest = hashlib.sha256(payload.encode()).hexdigest()[:12]
+        return f"cell{self.cell.index:03d}-{self.condition.value}-{self.start:05d}-{digest}"
+
+
+def _line_of(text: str, key: str) -> int | None:
+    """The 1-based line where ``key`` is assigned (quoted or bare), if it can be found."""
+    pattern = re.compile(rf'^\s*(?:"{re.escape(key)}"|\'{re.escape(key)}\'|{re.escape(key)})\s*=')
+    for number, line in enumerate(text.splitlines(), start=1):
+        if pattern.match(line):
+            return number
+    return None
+
+
+def _fail(path: str, text: str, key: str, problem: str) -> SweepError:
+    line = _line_of(text, key)
+    where = f"{path}, line {line}" if line is not None else path
+    return SweepError(f"sweep file {where}: {key}: {problem}")
+
+
+def _positive(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value > 0
+
+
+def _set_path(data: dict, path: str, value: object) -> None:
+    """Set a dotted path in a nested to_dict view, refusing unknown names (the message lists the allowed ones)."""
+    parts = path.split(".")
+    target = data
+    for depth, name in enumerate(parts):
+        if not isinstance(target, dict) or name not in target:
+            allowed = sorted(target) if isinstance(target, dict) else []
+            prefix = ".".join(parts[:depth]) or "the configuration"
+            raise KeyError(f"unknown field {name!r} in {prefix}; allowed: {', '.join(allowed)}")
+        if depth == len(parts) - 1:
+            if isinstance(target[name], dict):
+                raise KeyError(
+                    f"{path} is a group of fields, not a field; vary one of: {', '.join(sorted(target[name]))}"
+                )
+            target[name] = value
+        else:
+            target = target[name]
+
+
+def parse(text: str, path: str = "<sweep>") -> SweepSpec:
+    """Parse a sweep description (TOML text).
+
+    Raises:
+        SweepError: naming the line and the field, for invalid TOML, unknown keys or fields, or bad values.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise SweepError(f"sweep file {path}: not valid TOML ({error})") from error
+    for key in data:
+        if key not in _KEYS:
+            raise _fail(path, text, key, f"unknown key; allowed: {', '.join(sorted(_KEYS))}")
+    try:
+        profile = Profile(data.get("profile", Profile.PAPER.value))
+    except ValueError:
+        allowed = ", ".join(p.value for p in Profile)
+        raise _fail(path, text, "profile", f"unknown profile {data.get('profile')!r}; allowed: {allowed}") from None
+    try:
+        conditions = tuple(parse_condition(c) for c in data.get("conditions", [c.value for c in PAPER_CONDITIONS]))
+    except (ValueError, AttributeError) as error:
+        raise _fail(path, text, "conditions", str(error)) from None
+    if not conditions:
+        raise _fail(path, text, "conditions", "expected at least one condition")
+    for key, default in (("agents", 100), ("shard_agents", 50)):
+        if not _positive(data.get(key, default)):
+            raise _fail(path, text, key, f"expected a positive integer, got {data.get(key)!r}")
+    experience = data.get("experience", [1000, 2000, 5000, 10000])
+    if not isinstance(experience, list) or not experience or not all(_positive(v) for v in experience):
+        raise _fail(path, text, "experience", f"expected a non-empty list of positive integers, got {experience!r}")
+    seed = data.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise _fail(path, text, "seed", f"expected an integer, got {seed!r}")
+    vary = data.get("vary", {})
+    if not isinstance(vary, dict):
+        raise _fail(path, text, "vary", "expected a table of field paths and lists of values")
+    items = []
+    for field_path, values in vary.items():
+        if not isinstance(values, list) or not values:
+            raise _fail(path, text, field_path, f"expected a non-empty list of values, got {values!r}")
+        items.append((field_path, tuple(values)))
+    spec = SweepSpec(
+        profile=profile,
+        conditions=conditions,
+        agents=data.get("agents", 100),
+        experience=tuple(sorted(set(experience))),
+        shard_agents=data.get("shard_agents", 50),
+        seed=seed,
+        vary=tuple(items),
+    )
+    for field_path, values in spec.vary:  # every value must make a valid configuration
+        for value in values:
+            try:
+                _config(spec, ((field_path, value),))
+            except (KeyError, ValueError, TypeError) as error:
+                message = error.args[0] if error.args else str(error)
+                raise _fail(path, text, field_path, f"value {value!r}: {message}") from None
+    return spec
+
+
+def load(path: str | os.PathLike) -> SweepSpec:
+    """Parse a sweep file.
+
+    Raises:
+        SweepError: for a missing or unreadable file, or an invalid description.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise SweepError(f"sweep file {path}: cannot be read ({error.strerror})") from error
+    return parse(text, str(path))
+
+
+def _config(spec: SweepSpec, values: tuple[tuple[str, object], ...]) -> Config:
+    base = Config.for_profile(spec.profile, phase1_iterations=max(spec.experience), experience=spec.experience)
+    data = copy.deepcopy(to_dict(base))
+    for field_path, value in values:
+        _set_path(data, field_path, value)
+    return from_dict(data)
+
+
+def cells(spec: SweepSpec) -> list[Cell]:
+    """The grid: one cell per combination of the varied values (one cell, the base profile, if nothing varies)."""
+    names = [name for name, _ in spec.vary]
+    grid = itertools.product(*(values for _, values in spec.vary))
+    result = []
+    for index, combination in enumerate(grid):
+        values = tuple(zip(names, combination, strict=True))
+        result.append(Cell(index, values, _config(spec, values)))
+    return result
+
+
+def shards(spec: SweepSpec) -> list[Shard]:
+    """Every shard of the sweep, cell by cell, condition by condition, in agent order."""
+    result = []
+    for cell in cells(spec):
+        for condition in spec.conditions:
+            seeds, _ = condition_seeds(spec.seed, [condition], spec.agents)
+            for start in range(0, spec.agents, spec.shard_agents):
+                stop = min(start + spec.shard_agents, spec.agents)
+                result.append(Shard(cell, condition, start, stop, seeds[start:stop]))
+    return result
