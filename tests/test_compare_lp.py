@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import json
 
-import nbformat
 import pandas as pd
 import pytest
-from nbclient import NotebookClient
-from test_experiments import ROOT, SCRIPTS, _not_blank, _run
+from test_experiments import SCRIPTS, _not_blank, _run, execute_notebook
 
 from torchtool import lp_signals
 
@@ -49,14 +47,7 @@ def test_compare_lp_writes_both_signals_for_the_same_agents(compared):
 
 
 def test_learning_progress_notebook_executes_on_quick_results(compared, monkeypatch):
-    path = ROOT / "analysis" / "03_learning_progress.ipynb"
-    book = nbformat.read(path, as_version=4)
-    assert all(not cell.get("outputs") for cell in book.cells if cell.cell_type == "code"), "stored with outputs"
-    monkeypatch.setenv("TORCHTOOL_RESULTS", str(compared))
-    NotebookClient(
-        book, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
-    ).execute()
-    shown = [output for cell in book.cells for output in cell.get("outputs", [])]
+    shown = execute_notebook("03_learning_progress.ipynb", compared, monkeypatch)
     assert sum(output.get("output_type") in ("display_data", "execute_result") for output in shown) >= 5
 
 

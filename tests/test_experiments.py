@@ -175,16 +175,22 @@ def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
         pd.testing.assert_frame_equal(pd.read_parquet(out / name), pd.read_parquet(quick / name))
 
 
-@pytest.mark.parametrize("notebook", ["01_paper_figures.ipynb", "02_overlapping_waves.ipynb"])
-def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
-    path = ROOT / "analysis" / notebook
+def execute_notebook(name: str, results: Path, monkeypatch) -> list[dict]:
+    """Run analysis/<name> (stored without outputs) on a results folder; returns every output of its cells."""
+    path = ROOT / "analysis" / name
     book = nbformat.read(path, as_version=4)
     assert all(not cell.get("outputs") for cell in book.cells if cell.cell_type == "code"), "stored with outputs"
-    monkeypatch.setenv("TORCHTOOL_RESULTS", str(quick))
+    monkeypatch.setenv("TORCHTOOL_RESULTS", str(results))
     NotebookClient(
         book, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
     ).execute()
-    assert any(output.get("output_type") == "display_data" for cell in book.cells for output in cell.get("outputs", []))
+    return [output for cell in book.cells for output in cell.get("outputs", [])]
+
+
+@pytest.mark.parametrize("notebook", ["01_paper_figures.ipynb", "02_overlapping_waves.ipynb"])
+def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
+    outputs = execute_notebook(notebook, quick, monkeypatch)
+    assert any(output.get("output_type") == "display_data" for output in outputs)
 
 
 def _train(folder: Path, *extra: str) -> list[str]:

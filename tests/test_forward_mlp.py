@@ -158,14 +158,17 @@ def test_hand_written_gradient_matches_autograd():
     assert torch.allclose(loss, reference.detach()) and torch.allclose(gradient, leaf.grad)
 
 
-def test_adam_updates_only_masked_agents_with_their_own_step_counts():
+def test_adam_uses_each_agents_own_moments_and_step_count():
     params = torch.ones(2, 4, dtype=torch.float64)
     m1, m2 = torch.zeros_like(params), torch.zeros_like(params)
-    steps = torch.zeros(2, dtype=torch.int64)
-    fm.adam_(params, m1, m2, steps, torch.ones_like(params), torch.tensor([True, False]), 0.1)
-    assert steps.tolist() == [1, 0]
-    assert torch.allclose(params[0], torch.full((4,), 0.9, dtype=torch.float64), atol=1e-6)
-    assert torch.equal(params[1], torch.ones(4, dtype=torch.float64)) and torch.equal(m1[1], torch.zeros(4))
+    steps = torch.tensor([0, 9], dtype=torch.int64)  # agent 1 has trained before (its moments are still 0)
+    fm.adam_(params, m1, m2, steps, torch.ones_like(params), 0.1)
+    assert steps.tolist() == [1, 10]
+    assert torch.allclose(params[0], torch.full((4,), 0.9, dtype=torch.float64), atol=1e-6)  # bias-corrected step
+    c1, c2 = 1 - 0.9**10, 1 - 0.999**10  # agent 1's bias corrections at its own step 10
+    expected = 1 - 0.1 * (0.1 / c1) / (math.sqrt(0.001 / c2) + fm.ADAM_EPS)
+    assert torch.allclose(params[1], torch.full((4,), expected, dtype=torch.float64))
+    assert torch.allclose(m1, torch.full_like(m1, 0.1)) and torch.allclose(m2, torch.full_like(m2, 0.001))
 
 
 def _forward_config(**options) -> Config:

@@ -31,7 +31,7 @@ from torchtool.config import (
     Strategy,
 )
 from torchtool.env import rollout
-from torchtool.interest import ContextInterest, GoalInterest, point_competence
+from torchtool.interest import ContextInterest, GoalInterest, point_competence, space_interest
 from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models.forward_mlp import (
     ForwardModel,
@@ -226,8 +226,7 @@ class AgentState:
 
     def space_interest(self) -> torch.Tensor:
         """(A, 3) I_Hand = I(model 1), I_Stick = I(model 2), I_Block = I(model 3) + I(model 4) (spec §2.6)."""
-        toy = self.hand_toy_interest.interest + self.tool_toy_interest.interest
-        return torch.stack([self.hand_interest.interest, self.stick_interest.interest, toy], dim=1)
+        return space_interest(self.model_interest())
 
     def model_interest(self) -> torch.Tensor:
         """(A, 4) the interest of models 1 to 4."""
@@ -293,8 +292,9 @@ class AgentState:
         self.samples.truncate_(saved["samples.count"])
         self.hand_toy.truncate_(saved["hand_toy.count"], saved["hand_toy.good_count"])
         self.tool_toy.truncate_(saved["tool_toy.count"], saved["tool_toy.good_count"])
+        parts = self.parts()
         for name in ("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"):
-            self.parts()[name].truncate_(saved[f"{name}.count"])
+            parts[name].truncate_(saved[f"{name}.count"])
         if self.forward is not None:
             for name, model in self.forward.by_name().items():
                 model.truncate_(saved[f"forward.{name}.count"])

@@ -33,6 +33,16 @@ def point_competence(outcome: torch.Tensor, normaliser: float, tolerance: float)
     return -cost / normaliser
 
 
+def space_interest(model_interest: torch.Tensor) -> torch.Tensor:
+    """Space interests (..., 3) from the four models' interests (..., 4) (spec §2.6).
+
+    I_Hand = I(model 1), I_Stick = I(model 2), I_Block = I(model 3) + I(model 4).
+    """
+    return torch.stack(
+        [model_interest[..., 0], model_interest[..., 1], model_interest[..., 2] + model_interest[..., 3]], dim=-1
+    )
+
+
 def _smooth_(progress: torch.Tensor, interest: torch.Tensor, step: torch.Tensor, mask: torch.Tensor, window: int):
     """Eq. 4–5 in place: P <- P + (p - P) / n and I = |P|, for the masked agents."""
     updated = progress + (step - progress) / window

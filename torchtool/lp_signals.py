@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from torchtool.interest import space_interest
 from torchtool.metrics import RunLabels
 from torchtool.protocol import ProtocolResult
 
@@ -59,8 +60,8 @@ def traces_table(
     on_grid = (t % every == 0) | (t == total)  # (T,)
     keep = on_grid[None, :] | detailed_agents[:, None]  # (A, T)
     agent, step = np.nonzero(keep)
-    goal = record.model_interest[:, :total].numpy()[agent, step].astype(np.float64)  # (rows, 4)
-    forward = record.forward_interest[:, :total].numpy()[agent, step].astype(np.float64)
+    goal = record.model_interest[:, :total][agent, step].double()  # (rows, 4)
+    forward = record.forward_interest[:, :total][agent, step].double()
     columns = {
         "profile": np.full(len(agent), labels.profile),
         "signal": np.full(len(agent), signal),
@@ -73,9 +74,9 @@ def traces_table(
     }
     for kind, values in (("goal", goal), ("forward", forward)):
         for index, name in enumerate(MODELS):
-            columns[f"{kind}_{name}"] = values[:, index]
-        for name, value in zip(SPACES, (values[:, 0], values[:, 1], values[:, 2] + values[:, 3]), strict=True):
-            columns[f"{kind}_{name}"] = value
+            columns[f"{kind}_{name}"] = values[:, index].numpy()
+        for index, name in enumerate(SPACES):
+            columns[f"{kind}_{name}"] = space_interest(values)[:, index].numpy()
     return pd.DataFrame(columns)
 
 

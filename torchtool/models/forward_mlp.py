@@ -39,6 +39,7 @@ import torch
 
 from torchtool import spaces
 from torchtool.config import ForwardModelConfig, ProgressSign, ProgressSignal, TieRule
+from torchtool.interest import space_interest
 from torchtool.memory import allocate, append_, truncate_
 from torchtool.models import neighbours
 from torchtool.models.neighbours import SENTINEL
@@ -178,20 +179,13 @@ def adam_(
     moment2: torch.Tensor,
     steps: torch.Tensor,
     gradient: torch.Tensor,
-    mask: torch.Tensor | None,
     learning_rate: float,
 ) -> None:
-    """One Adam step in place for the masked agents (A,), all if ``mask`` is None; per-agent moments and steps."""
+    """One Adam step in place for every agent given (A,): per-agent moments (A, P) and step counts (A,).
+
+    The caller passes only the agents that train (:func:`observe_` selects the receiving ones).
+    """
     beta1, beta2 = ADAM_BETAS
-    if mask is not None:
-        m, v, t = moment1.clone(), moment2.clone(), steps.clone()
-        p = params.clone()
-        adam_(p, m, v, t, gradient, None, learning_rate)
-        keep = mask[:, None]
-        for target, value in ((params, p), (moment1, m), (moment2, v)):
-            target.copy_(torch.where(keep, value, target))
-        steps.copy_(torch.where(mask, t, steps))
-        return
     steps.add_(1)
     moment1.lerp_(gradient, 1.0 - beta1)  # m <- beta1 m + (1 - beta1) g
     moment2.mul_(beta2).addcmul_(gradient, gradient, value=1.0 - beta2)
@@ -429,7 +423,7 @@ def observe_(
         drawn = flat.index_select(0, (rows[:, None] * capacity + chosen).flatten()).view(rows.numel(), picks, -1)
         batch = torch.cat([pair[rows, None, :], drawn], dim=1)  # (R, B, I + O)
         _, gradient = loss_and_gradient(params, batch[..., : head.input_dim], batch[..., head.input_dim :], hidden)
-        adam_(params, moment1, moment2, adam_steps, gradient, None, config.learning_rate)
+        adam_(params, moment1, moment2, adam_steps, gradient, config.learning_rate)
     if not everyone:
         model.params[rows], model.moment1[rows], model.moment2[rows] = params, moment1, moment2
         model.adam_steps[rows] = adam_steps
@@ -462,13 +456,13 @@ def local_interest(
     result = torch.full((num,), float("nan"), dtype=torch.float64, device=context.device)
     if rows.numel() == 0:
         return result
-    head = int(model.count[rows].max())
+    span = int(model.count[rows].max())  # the filled head to scan
     value = torch.full((rows.numel(),), EMPTY_LOCAL_INTEREST, dtype=torch.float64, device=context.device)
-    if head > 0:
-        sq = neighbours.squared_distances(model.inputs[rows, 0:2, :head], context[rows].to(model.inputs.dtype))
-        filled = torch.arange(head, device=context.device)[None, :] < model.count[rows, None]
+    if span > 0:
+        sq = neighbours.squared_distances(model.inputs[rows, 0:2, :span], context[rows].to(model.inputs.dtype))
+        filled = torch.arange(span, device=context.device)[None, :] < model.count[rows, None]
         near = neighbours.keep_capped(filled, sq, config.local_neighbours, False, None)
-        progress = torch.where(near, model.step_progress[rows, :head], 0.0).to(torch.float64)
+        progress = torch.where(near, model.step_progress[rows, :span], 0.0).to(torch.float64)
         mean = progress.sum(dim=1) / near.sum(dim=1).clamp(min=1)
         value = torch.where(model.count[rows] > 0, interest_of(mean, config.sign), value)
     result[rows] = value
@@ -518,8 +512,7 @@ class ForwardModels:
 
     def space_interest(self) -> torch.Tensor:
         """(A, 3) I_Hand = I(1), I_Stick = I(2), I_Block = I(3) + I(4), as the paper's Active Space Babbling sums."""
-        i = self.interest()
-        return torch.stack([i[:, 0], i[:, 1], i[:, 2] + i[:, 3]], dim=1)
+        return space_interest(self.interest())
 
     @staticmethod
     def draws_per_model(config: ForwardModelConfig) -> int:
