@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import platform
 import shutil
 import subprocess
@@ -13,10 +11,9 @@ from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
 
-import pandas as pd
-
 import torchtool
 from torchtool.config import PAPER_CONDITIONS, Condition, parse_condition
+from torchtool.files import atomic_path, write_csv, write_json, write_parquet, write_text  # noqa: F401 (re-exported)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,31 +82,6 @@ def prepare_output(parser: Parser, out: Path, *, overwrite: bool, resume: bool, 
                 f"--out: {out} exists and is not empty; pass --overwrite to replace it or --resume to continue"
             )
     out.mkdir(parents=True, exist_ok=True)
-
-
-def atomic_path(path: Path) -> Path:
-    """A temporary sibling of ``path`` to write into before :func:`os.replace`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
-
-
-def write_parquet(frame: pd.DataFrame, path: Path) -> None:
-    """Write a table atomically."""
-    temporary = atomic_path(path)
-    frame.to_parquet(temporary, index=False)
-    os.replace(temporary, path)
-
-
-def write_text(text: str, path: Path) -> None:
-    """Write a text file atomically."""
-    temporary = atomic_path(path)
-    temporary.write_text(text)
-    os.replace(temporary, path)
-
-
-def write_json(data: object, path: Path) -> None:
-    """Write JSON atomically."""
-    write_text(json.dumps(data, indent=1, default=str) + "\n", path)
 
 
 def versions() -> dict[str, str]:

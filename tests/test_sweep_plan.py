@@ -87,3 +87,54 @@ def test_malformed_sweep_files_name_the_line_and_the_field(text, match):
 def test_missing_file(tmp_path):
     with pytest.raises(sweep_plan.SweepError, match="cannot be read"):
         sweep_plan.load(tmp_path / "nope.toml")
+
+
+def test_set_fixes_fields_in_every_cell_and_cannot_also_vary():
+    spec = sweep_plan.parse('agents = 2\nexperience = [5]\n[vary]\n"agent.space_epsilon" = [0.1, 0.3]\n'
+                            '[set]\n"protocol.attempts" = 7\n')  # fmt: skip
+    assert [c.config.protocol.attempts for c in sweep_plan.cells(spec)] == [7, 7]
+    with pytest.raises(sweep_plan.SweepError, match=r"line 2: agent\.space_epsilon: both varied and set"):
+        sweep_plan.parse('[vary]\n"agent.space_epsilon" = [0.1]\n[set]\n"agent.space_epsilon" = 0.2\n', "s.toml")
+    with pytest.raises(sweep_plan.SweepError, match=r"line 2: protocol\.attempts: value 0: "):
+        sweep_plan.parse('[set]\n"protocol.attempts" = 0\n', "s.toml")
+
+
+def test_the_ablation_preset_flips_each_difference_alone_from_both_profiles():
+    from torchtool.config import PROFILE_DIFFERENCES, Config, Profile, to_dict
+
+    spec = sweep_plan.parse('preset = "ablation"\nagents = 2\nexperience = [5, 10]\n')
+    grid = sweep_plan.cells(spec)
+    assert len(grid) == 2 * (1 + len(PROFILE_DIFFERENCES)) + 3  # references, flips, DMP variants
+
+    def flat(config, prefix=""):
+        items = {}
+        for key, value in (to_dict(config) if prefix == "" else config).items():
+            if isinstance(value, dict):
+                items.update(flat(value, f"{prefix}{key}."))
+            else:
+                items[f"{prefix}{key}"] = value
+        return items
+
+    references = {c.profile: c for c in grid if not c.values}
+    assert set(references) == {Profile.ICDL2016, Profile.PAPER}
+    for cell in grid:
+        if not cell.values:
+            continue
+        base, mine = flat(references[cell.profile].config), flat(cell.config)
+        changed = {key for key in base if base[key] != mine[key]}
+        assert changed == {path for path, _ in cell.values}, cell.name
+        if len(cell.values) == 1 and not cell.values[0][0].startswith("env.dmp"):
+            (path, value), other = cell.values[0], flat(Config.for_profile(
+                Profile.PAPER if cell.profile is Profile.ICDL2016 else Profile.ICDL2016))  # fmt: skip
+            assert value == other[path]  # flipped to the other profile's value
+    assert set(spec.swept) == {p for p, _ in PROFILE_DIFFERENCES} | {
+        "env.dmp.basis_layout",
+        "env.dmp.goal_scaled_forcing",
+    }
+    columns = grid[-2].columns(spec.swept)
+    assert columns["env.dmp.basis_layout"] == "explauto_late_2016" and columns["env.dmp.goal_scaled_forcing"] is False
+    assert columns["env.sensory.sample_rows"] == "[15, 32, 49]"  # lists as JSON text: one type per column
+    with pytest.raises(sweep_plan.SweepError, match=r"line 2: vary: not used with preset = 'ablation'"):
+        sweep_plan.parse('preset = "ablation"\n[vary]\n"agent.space_epsilon" = [0.1]\n', "s.toml")
+    with pytest.raises(sweep_plan.SweepError, match=r"line 1: preset: unknown preset 'abl'; allowed: ablation"):
+        sweep_plan.parse('preset = "abl"\n', "s.toml")

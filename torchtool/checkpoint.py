@@ -17,7 +17,6 @@ iteration: nothing else is needed to continue exactly.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import shutil
@@ -30,6 +29,7 @@ from safetensors.torch import load_file, save_file
 import torchtool
 from torchtool.agent import AgentState, Snapshot, is_buffer
 from torchtool.config import Config, from_dict, to_dict
+from torchtool.files import sha256
 from torchtool.protocol import Phase1Record, Phase2Record, ProtocolRun
 
 FORMAT_VERSION = 1
@@ -76,14 +76,6 @@ def _contiguous(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {name: value.detach().cpu().contiguous() for name, value in tensors.items()}
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 22), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def checkpoint_name(run: ProtocolRun) -> str:
     """``ckpt-<iteration, 7 digits>-<phase-2 levels done, 2 digits>``: names sort in the order of progress."""
     return f"{_PREFIX}{run.iteration:07d}-{len(run.phase2):02d}"
@@ -120,7 +112,7 @@ def save(run: ProtocolRun, folder: str | os.PathLike, *, keep: int | None = None
         "snapshot_levels": sorted(run.snapshots),
         "num_agents": run.state.num_agents,
         "dtype": str(run.state.dtype).removeprefix("torch."),
-        "tensors_sha256": _sha256(temporary / TENSORS),
+        "tensors_sha256": sha256(temporary / TENSORS),
     }
     (temporary / META).write_text(json.dumps(meta, indent=1))
     if target.exists():
@@ -194,7 +186,7 @@ def load(path: str | os.PathLike, *, expected: Config | None = None, device: tor
     tensors_path = path / TENSORS
     if not tensors_path.is_file():
         raise _fail(tensors_path, "missing")
-    if _sha256(tensors_path) != meta.get("tensors_sha256"):
+    if sha256(tensors_path) != meta.get("tensors_sha256"):
         raise _fail(tensors_path, "the file does not match its recorded SHA-256 (truncated or corrupted)")
     try:
         config = from_dict(meta["config"])

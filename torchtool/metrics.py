@@ -2,6 +2,7 @@
 
 * :func:`phase2_table`, :func:`attempts_table`, :func:`interests_table` — the records of a protocol run as tidy
   pandas tables (one row per (agent, level, problem), per attempt, per kept phase-1 iteration).
+* :func:`phase1_table` — phase-1 tool use per agent and experience level.
 * :func:`wilson_interval`, :func:`success_rates` — Fig. 3: the fraction of agents that solved each problem, with
   95 % Wilson score intervals (spec §4.1).
 * :func:`waves` — the overlapping-waves measure of the original analysis (spec §4.2 mode "waves"): the pooled
@@ -25,7 +26,7 @@ import torch
 
 from torchtool.agent import AgentState, Snapshot
 from torchtool.choice import CONDITIONS, probability_of_first
-from torchtool.config import AgentConfig, Condition, Config
+from torchtool.config import AgentConfig, Condition, Config, Model
 from torchtool.models.forward_mlp import local_interest
 from torchtool.models.neighbours import context_measures
 from torchtool.protocol import Phase2Record, ProtocolResult
@@ -130,10 +131,13 @@ def attempts_table(result: ProtocolResult, labels: RunLabels, config: Config) ->
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
-def interests_table(result: ProtocolResult, labels: RunLabels, *, every: int = 10, detailed: int = 2) -> pd.DataFrame:
+def interests_table(
+    result: ProtocolResult, labels: RunLabels, *, every: int = 10, detailed: int = 2, first_position: int = 0
+) -> pd.DataFrame:
     """Phase-1 interests, every ``every``-th iteration for all agents.
 
-    Every iteration for the first ``detailed`` agents of each condition (``detailed`` column True).
+    Every iteration for the first ``detailed`` agents of each condition (``detailed`` column True). The batch's first
+    agent of each condition is that condition's agent number ``first_position`` (a shard of a sweep starts later).
 
     Columns ``hand``, ``stick``, ``block`` are the space interests (spec §2.6); ``model_1`` .. ``model_4`` the models'.
     """
@@ -142,7 +146,7 @@ def interests_table(result: ProtocolResult, labels: RunLabels, *, every: int = 1
     conditions = np.asarray(labels.conditions)
     detailed_agents = np.zeros(len(conditions), dtype=bool)
     for name in dict.fromkeys(conditions):
-        detailed_agents[np.flatnonzero(conditions == name)[:detailed]] = True
+        detailed_agents[np.flatnonzero(conditions == name)[: max(detailed - first_position, 0)]] = True
     t = np.arange(1, iterations + 1)
     keep = (t[None, :] % every == 0) | detailed_agents[:, None]  # (A, T)
     agent, index = np.nonzero(keep)
@@ -161,6 +165,29 @@ def interests_table(result: ProtocolResult, labels: RunLabels, *, every: int = 1
     }
     columns.update({f"model_{m + 1}": model[agent, index, m] for m in range(4)})
     return pd.DataFrame(columns)
+
+
+def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
+    """Phase-1 tool use, one row per (agent, experience level).
+
+    Over the phase-1 movements up to that level: the fraction with the stick grasped, with the block moved by the
+    stick (routed to model 4) and by the hand (routed to model 3) (spec §2.5).
+    """
+    record = result.phase1
+    grasped = record.stick_grasped.numpy()
+    label = record.label.numpy()
+    levels = [n for n in sorted(config.protocol.experience) if n <= record.iterations]
+    frames = []
+    for level in levels:
+        columns = _agent_columns(labels, 1)
+        columns.update(
+            experience=np.full(len(labels.seeds), level),
+            stick_grasped=grasped[:, :level].mean(axis=1),
+            block_moved_by_stick=(label[:, :level] == int(Model.STICK_TO_TOY)).mean(axis=1),
+            block_moved_by_hand=(label[:, :level] == int(Model.HAND_TO_TOY)).mean(axis=1),
+        )
+        frames.append(pd.DataFrame(columns))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
 GROUP = ["profile", "condition", "experience"]
@@ -182,8 +209,7 @@ def _first_solved(phase2: pd.DataFrame, problems: list[str]) -> pd.Series:
     """Per (profile, condition, seed, experience): the index of the first solved problem in order, or len."""
     order = {name: i for i, name in enumerate(problems)}
     solved = phase2[phase2["success"]].assign(order=lambda d: d["problem"].map(order))
-    first = solved.groupby([*GROUP, "seed"])["order"].min()
-    return first
+    return solved.groupby([*GROUP, "seed"])["order"].min().astype("float64")  # float even when nothing is solved
 
 
 def waves(attempts: pd.DataFrame, phase2: pd.DataFrame, problems: list[str]) -> pd.DataFrame:

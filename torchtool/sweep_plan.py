@@ -1,7 +1,7 @@
-"""A sweep description (a TOML file) and its split into shards: the planning half of issue 6's sweeps.
+"""A sweep description (a TOML file) and its split into shards: the planning half of a sweep (run: torchtool.sweep).
 
-A sweep file names a base profile, the configuration fields to vary and their values, the conditions, the agents
-per cell and the experience levels::
+A sweep file names a base profile, the configuration fields to vary and their values (or a named preset), the
+conditions, the agents per cell and the experience levels::
 
     profile = "icdl2016"
     conditions = ["GC", "MI"]
@@ -10,12 +10,20 @@ per cell and the experience levels::
     shard_agents = 50            # agents of one condition in one batched process
     seed = 0
 
+    interests_every = 100        # phase-1 interests kept every this many iterations in interests.parquet
+
     [vary]
     "agent.space_epsilon" = [0.05, 0.2]
     "protocol.reset_period" = [10, 20]
 
+    [set]                        # fixed for every cell
+    "protocol.attempts" = 50
+
 The cells are the Cartesian product of the varied values (each field path is a dotted path into
-:class:`~torchtool.config.Config`; enum fields take their string values). Each cell's agents are split into shards
+:class:`~torchtool.config.Config`; enum fields take their string values). Instead of ``[vary]``, ``preset =
+"ablation"`` gives the cells of the ablation study (:mod:`torchtool.ablation`: each profile difference flipped one
+at a time from both profiles, and the DMP variants); the preset names its own base profiles, so ``profile`` is not
+used with it. Each cell's agents are split into shards
 of at most ``shard_agents`` agents of one condition. Agent i of a condition has the seed
 ``condition_seeds(seed, [condition], agents)[i]`` whatever the shard, so the merged results of a sweep do not depend
 on how it was sharded.
@@ -26,6 +34,7 @@ Errors in a sweep file name the file, the line and the field, and say what is al
 from __future__ import annotations
 
 import copy
+import enum
 import hashlib
 import itertools
 import json
@@ -40,7 +49,25 @@ import torch
 from torchtool.config import PAPER_CONDITIONS, Condition, Config, Profile, from_dict, parse_condition, to_dict
 from torchtool.protocol import condition_seeds
 
-_KEYS = {"profile", "conditions", "agents", "experience", "shard_agents", "seed", "vary"}
+_KEYS = {
+    "profile",
+    "conditions",
+    "agents",
+    "experience",
+    "shard_agents",
+    "seed",
+    "interests_every",
+    "vary",
+    "set",
+    "preset",
+}
+
+
+class Preset(enum.Enum):
+    """Named grids of cells."""
+
+    ABLATION = "ablation"
+    """Every profile difference flipped one at a time, from both profiles, and the DMP variants (torchtool.ablation)."""
 
 
 class SweepError(ValueError):
@@ -52,13 +79,16 @@ class SweepSpec:
     """A parsed sweep description.
 
     Attributes:
-        profile: the base profile.
+        profile: the base profile (of every cell, unless a preset names others).
         conditions: the conditions run in every cell.
         agents: agents per condition and cell.
         experience: the phase-2 experience levels; phase 1 runs to the highest.
         shard_agents: at most this many agents (of one condition) per shard.
         seed: the root seed.
         vary: (dotted field path, values) pairs, in file order.
+        fixed: (dotted field path, value) pairs set in every cell (the file's ``[set]`` table).
+        preset: a named grid instead of ``vary``, or None.
+        interests_every: the phase-1 interests are kept every this many iterations.
     """
 
     profile: Profile
@@ -67,16 +97,42 @@ class SweepSpec:
     experience: tuple[int, ...]
     shard_agents: int
     seed: int
-    vary: tuple[tuple[str, tuple[object, ...]], ...]
+    vary: tuple[tuple[str, tuple[object, ...]], ...] = ()
+    fixed: tuple[tuple[str, object], ...] = ()
+    preset: Preset | None = None
+    interests_every: int = 100
+
+    @property
+    def swept(self) -> tuple[str, ...]:
+        """The field paths that differ between cells (the merged tables' extra columns), in order."""
+        if self.preset is None:
+            return tuple(name for name, _ in self.vary)
+        return tuple(dict.fromkeys(name for _, _, values in _preset_cells(self.preset) for name, _ in values))
 
 
 @dataclass(frozen=True)
 class Cell:
-    """One point of the grid: the varied fields' values and the resulting configuration."""
+    """One point of the grid: its base profile, a name, the fields it sets and the resulting configuration.
+
+    A cell with no ``values`` is its profile's reference.
+    """
 
     index: int
+    profile: Profile
+    name: str
     values: tuple[tuple[str, object], ...]
     config: Config
+
+    def columns(self, swept: tuple[str, ...]) -> dict[str, object]:
+        """What identifies the cell in the merged tables: index, name, and the value of every swept field here."""
+        data = to_dict(self.config)
+        result: dict[str, object] = {"cell": self.index, "variant": self.name}
+        for path in swept:
+            value = data
+            for part in path.split("."):
+                value = value[part]
+            result[path] = json.dumps(value) if isinstance(value, list) else value
+        return result
 
 
 @dataclass(frozen=True)
@@ -101,8 +157,9 @@ class Shard:
 
 
 def _line_of(text: str, key: str) -> int | None:
-    """The 1-based line where ``key`` is assigned (quoted or bare), if it can be found."""
-    pattern = re.compile(rf'^\s*(?:"{re.escape(key)}"|\'{re.escape(key)}\'|{re.escape(key)})\s*=')
+    """The 1-based line where ``key`` is assigned or its table starts (quoted or bare), if it can be found."""
+    name = rf'(?:"{re.escape(key)}"|\'{re.escape(key)}\'|{re.escape(key)})'
+    pattern = re.compile(rf"^\s*(?:{name}\s*=|\[\s*{name}\s*\])")  # an assignment or a table header
     for number, line in enumerate(text.splitlines(), start=1):
         if pattern.match(line):
             return number
@@ -151,6 +208,16 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
     for key in data:
         if key not in _KEYS:
             raise _fail(path, text, key, f"unknown key; allowed: {', '.join(sorted(_KEYS))}")
+    preset = None
+    if "preset" in data:
+        try:
+            preset = Preset(data["preset"])
+        except ValueError:
+            allowed = ", ".join(p.value for p in Preset)
+            raise _fail(path, text, "preset", f"unknown preset {data['preset']!r}; allowed: {allowed}") from None
+        for other in ("vary", "profile"):
+            if other in data:
+                raise _fail(path, text, other, f"not used with preset = {preset.value!r} (the preset names its cells)")
     try:
         profile = Profile(data.get("profile", Profile.PAPER.value))
     except ValueError:
@@ -162,7 +229,7 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
         raise _fail(path, text, "conditions", str(error)) from None
     if not conditions:
         raise _fail(path, text, "conditions", "expected at least one condition")
-    for key, default in (("agents", 100), ("shard_agents", 50)):
+    for key, default in (("agents", 100), ("shard_agents", 50), ("interests_every", 100)):
         if not _positive(data.get(key, default)):
             raise _fail(path, text, key, f"expected a positive integer, got {data.get(key)!r}")
     experience = data.get("experience", [1000, 2000, 5000, 10000])
@@ -179,6 +246,12 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
         if not isinstance(values, list) or not values:
             raise _fail(path, text, field_path, f"expected a non-empty list of values, got {values!r}")
         items.append((field_path, tuple(values)))
+    fixed = data.get("set", {})
+    if not isinstance(fixed, dict):
+        raise _fail(path, text, "set", "expected a table of field paths and values")
+    for field_path in fixed:
+        if field_path in vary:
+            raise _fail(path, text, field_path, "both varied and set: give it in one of [vary] and [set]")
     spec = SweepSpec(
         profile=profile,
         conditions=conditions,
@@ -187,14 +260,18 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
         shard_agents=data.get("shard_agents", 50),
         seed=seed,
         vary=tuple(items),
+        fixed=tuple(fixed.items()),
+        preset=preset,
+        interests_every=data.get("interests_every", 100),
     )
-    for field_path, values in spec.vary:  # every value must make a valid configuration
-        for value in values:
-            try:
-                _config(spec, ((field_path, value),))
-            except (KeyError, ValueError, TypeError) as error:
-                message = error.args[0] if error.args else str(error)
-                raise _fail(path, text, field_path, f"value {value!r}: {message}") from None
+    checks = [(name, value, ()) for name, value in spec.fixed]
+    checks += [(name, value, spec.fixed) for name, values in spec.vary for value in values]
+    for field_path, value, others in checks:  # every value must make a valid configuration
+        try:
+            _config(spec, spec.profile, (*others, (field_path, value)))
+        except (KeyError, ValueError, TypeError) as error:
+            message = error.args[0] if error.args else str(error)
+            raise _fail(path, text, field_path, f"value {value!r}: {message}") from None
     return spec
 
 
@@ -212,23 +289,39 @@ def load(path: str | os.PathLike) -> SweepSpec:
     return parse(text, str(path))
 
 
-def _config(spec: SweepSpec, values: tuple[tuple[str, object], ...]) -> Config:
-    base = Config.for_profile(spec.profile, phase1_iterations=max(spec.experience), experience=spec.experience)
+def _config(spec: SweepSpec, profile: Profile, values: tuple[tuple[str, object], ...]) -> Config:
+    base = Config.for_profile(profile, phase1_iterations=max(spec.experience), experience=spec.experience)
     data = copy.deepcopy(to_dict(base))
-    for field_path, value in values:
+    for field_path, value in (*spec.fixed, *values):
         _set_path(data, field_path, value)
     return from_dict(data)
 
 
+def _preset_cells(preset: Preset) -> list[tuple[Profile, str, tuple[tuple[str, object], ...]]]:
+    from torchtool import ablation  # the ablation study defines its grid
+
+    assert preset is Preset.ABLATION
+    return [(variant.profile, variant.name, variant.values) for variant in ablation.variants()]
+
+
 def cells(spec: SweepSpec) -> list[Cell]:
-    """The grid: one cell per combination of the varied values (one cell, the base profile, if nothing varies)."""
-    names = [name for name, _ in spec.vary]
-    grid = itertools.product(*(values for _, values in spec.vary))
-    result = []
-    for index, combination in enumerate(grid):
-        values = tuple(zip(names, combination, strict=True))
-        result.append(Cell(index, values, _config(spec, values)))
-    return result
+    """The grid: one cell per combination of the varied values, or the preset's cells.
+
+    A sweep that varies nothing is one cell, the base profile.
+    """
+    if spec.preset is not None:
+        planned = _preset_cells(spec.preset)
+    else:
+        names = [name for name, _ in spec.vary]
+        planned = []
+        for combination in itertools.product(*(values for _, values in spec.vary)):
+            values = tuple(zip(names, combination, strict=True))
+            name = ", ".join(f"{n} = {v}" for n, v in values) or f"{spec.profile.value} (reference)"
+            planned.append((spec.profile, name, values))
+    return [
+        Cell(index, profile, name, values, _config(spec, profile, values))
+        for index, (profile, name, values) in enumerate(planned)
+    ]
 
 
 def shards(spec: SweepSpec) -> list[Shard]:

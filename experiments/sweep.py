@@ -1,0 +1,148 @@
+"""Run a sweep described in a TOML file: its shards on a local process pool or a Dask cluster, then merged tables.
+
+    python experiments/sweep.py SWEEP.toml [--out results/sweep/NAME] [--backend local|dask] [--workers N]
+                                [--scheduler tcp://host:8786]
+
+The sweep file names a base profile, the fields to vary and their values (or preset = "ablation"), the conditions,
+the agents per cell and the experience levels (format: torchtool/sweep_plan.py; examples in experiments/sweeps/).
+Each shard (a block of agents of one condition in one cell) is one batched process writing its own tables; a shard
+whose complete outputs exist is skipped, so after a crash, a killed worker or a lost node the same command runs only
+what is missing. When every shard is complete, writes into --out: phase1.parquet, phase2.parquet, attempts.parquet,
+interests.parquet, summary.csv, summary.md (cell, name and swept fields as columns), cells.csv and manifest.json.
+Exit status 0 when the sweep is complete, 1 when shards failed (listed in failed.json; run again to retry them).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from _common import Parser, git_commit, non_negative_int, positive_int, versions, write_json
+
+from torchtool import sweep, sweep_plan
+from torchtool.shard import MARKER, folder
+
+RATE_PER_CORE = 8000.0
+"""Phase-1 agent-iterations per second and core assumed for the cost estimate (shards of 50 agents on this
+project's 2-core machine; experiments/bench.py measures the batched rate)."""
+PHASE2_RATE_PER_CORE = 7000.0
+"""Phase-2 attempt budget per second and core assumed for the estimate (most attempts are never made)."""
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="sweep.py", description=__doc__.splitlines()[0])
+    parser.add_argument("sweep", type=Path, help="the sweep file (TOML)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default: results/sweep/<file name>)")
+    parser.add_argument(
+        "--backend",
+        choices=[b.value for b in sweep.Backend],
+        default=sweep.Backend.LOCAL.value,
+        help="local: a process pool on this machine (default); dask: a Dask cluster",
+    )
+    parser.add_argument(
+        "--workers", type=positive_int, default=None, help="worker processes (default: the machine's cores)"
+    )
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        help="address of a running Dask scheduler (with --backend dask); default: start a LocalCluster",
+    )
+    parser.add_argument(
+        "--threads",
+        type=non_negative_int,
+        default=None,
+        help="torch / numba threads per shard (default: cores / workers locally; 0 = the worker's default)",
+    )
+    parser.add_argument("--dry-run", action="store_true", help="print the plan and its cost, run nothing")
+    return parser
+
+
+def describe_cost(spec: sweep_plan.SweepSpec) -> str:
+    """The sweep's size and its expected cost, in one paragraph."""
+    size = sweep.cost(spec)
+    phase1_hours = size["phase1_agent_iterations"] / RATE_PER_CORE / 3600
+    phase2_hours = size["phase2_attempts_at_most"] / PHASE2_RATE_PER_CORE / 3600
+    return (
+        f"{size['cells']} cells x {len(spec.conditions)} conditions x {spec.agents} agents = {size['agents']:,} "
+        f"agents in {size['shards']} shards; {size['phase1_agent_iterations']:,} phase-1 agent-iterations "
+        f"(+ at most {size['phase2_attempts_at_most']:,} phase-2 attempts); estimated "
+        f"{phase1_hours + phase2_hours:,.1f} core-hours ({RATE_PER_CORE:,.0f} agent-it/s per core assumed)"
+    )
+
+
+def measured(out: Path, keys: list[str]) -> dict:
+    """Shard seconds recorded by the shards this call ran."""
+    seconds = []
+    for key in keys:
+        try:
+            seconds.append(json.loads((folder(out, key) / MARKER).read_text())["seconds"])
+        except (OSError, ValueError, KeyError):
+            pass
+    return {"shards": len(seconds), "shard_seconds": round(sum(seconds), 1)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.scheduler is not None and args.backend != "dask":
+        parser.error("--scheduler is only used with --backend dask")
+    try:
+        spec = sweep_plan.load(args.sweep)
+    except sweep_plan.SweepError as error:
+        print(f"sweep.py: error: {error}", file=sys.stderr)
+        return 2
+    out = args.out if args.out is not None else Path("results/sweep") / args.sweep.stem
+    print(f"sweep {args.sweep}: {describe_cost(spec)}; output {out}", flush=True)
+    if args.dry_run:
+        return 0
+    return run(spec, out, args, argv, source=args.sweep.read_text())
+
+
+def run(spec: sweep_plan.SweepSpec, out: Path, args, argv, source: str | None = None) -> int:
+    """Execute the sweep and write its manifest; the exit status (0 complete, 1 shards failed, 2 unusable)."""
+    start = time.perf_counter()
+    try:
+        report = sweep.execute(
+            spec,
+            out,
+            backend=sweep.Backend(args.backend),
+            workers=args.workers,
+            scheduler=args.scheduler,
+            threads=args.threads,
+        )
+    except sweep_plan.SweepError as error:
+        print(f"sweep.py: error: {error}", file=sys.stderr)
+        return 2
+    wall = time.perf_counter() - start
+    ran = measured(out, report.ran)
+    print(
+        f"sweep: {report.total} shards: {report.skipped} already complete, {len(report.ran)} ran, "
+        f"{len(report.failed)} failed; {wall / 60:.1f} min",
+        flush=True,
+    )
+    if report.failed:
+        for entry in report.failed:
+            print(f"  failed: {entry['shard']}: {entry['error']}", file=sys.stderr)
+        print(f"sweep: details in {out / sweep.FAILED}; run the same command again to retry them", file=sys.stderr)
+        return 1
+    manifest = {
+        "command": ["python", *sys.argv] if argv is None else ["python", "experiments/sweep.py", *argv],
+        "sweep_file": source,
+        "cost": sweep.cost(spec),
+        "backend": args.backend,
+        "workers": args.workers,
+        "versions": versions(),
+        "git_commit": git_commit(),
+        "wall_seconds_this_call": round(wall, 1),
+        "this_call": {"skipped": report.skipped, "ran": len(report.ran), **ran},
+        "outputs": [f"{name}.parquet" for name in sweep.SORT] + ["summary.csv", "summary.md", "cells.csv"],
+    }
+    write_json(manifest, out / "manifest.json")
+    print(f"sweep: complete; merged tables in {out}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

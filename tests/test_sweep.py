@@ -1,0 +1,255 @@
+"""Sweeps: merged tables identical to the whole grid run in one process, whatever the shard size or the backend;
+killed workers and partial outputs; the CLI; the missing-Dask message."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from torchtool import shard, sweep, sweep_plan
+from torchtool.protocol import ProtocolRun, condition_seeds
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SWEEP = """\
+profile = "icdl2016"
+conditions = ["GC", "MI"]
+agents = {agents}
+experience = [{low}, {high}]
+shard_agents = {shard_agents}
+seed = 5
+interests_every = 10
+
+[vary]
+"agent.space_epsilon" = [0.05]
+
+[set]
+"protocol.attempts" = {attempts}
+"""
+
+
+def _spec(agents=4, shard_agents=2, low=15, high=30, attempts=4) -> sweep_plan.SweepSpec:
+    text = SWEEP.format(agents=agents, shard_agents=shard_agents, low=low, high=high, attempts=attempts)
+    return sweep_plan.parse(text, "test.toml")
+
+
+def in_one_process(spec: sweep_plan.SweepSpec) -> dict[str, pd.DataFrame]:
+    """The grid run without shards: each cell's agents of every condition in one batch, in this process."""
+    frames: dict[str, list[pd.DataFrame]] = {name: [] for name in shard.TABLES}
+    seeds, labels = condition_seeds(spec.seed, spec.conditions, spec.agents)
+    for cell in sweep_plan.cells(spec):
+        run = ProtocolRun.start(cell.config, seeds, labels)
+        run.run_phase1()
+        run.run_phase2()
+        task = shard.ShardTask(
+            key="whole",
+            profile=cell.profile.value,
+            columns=tuple(cell.columns(spec.swept).items()),
+            config="",
+            condition="",
+            first_agent=0,
+            agent_offset=0,
+            seeds=(),
+            interests_every=spec.interests_every,
+        )
+        for name, frame in shard.tables(run, task, cell.config, first_agent=0, agent_offset=0).items():
+            frames[name].append(frame)
+    return {name: sweep.sort_table(name, pd.concat(parts, ignore_index=True)) for name, parts in frames.items()}
+
+
+def _merged(out: Path) -> dict[str, pd.DataFrame]:
+    return {name: pd.read_parquet(out / f"{name}.parquet") for name in shard.TABLES}
+
+
+def _assert_same(merged: dict[str, pd.DataFrame], expected: dict[str, pd.DataFrame]) -> None:
+    for name in shard.TABLES:
+        pd.testing.assert_frame_equal(merged[name], expected[name], check_exact=True, obj=name)
+
+
+@pytest.fixture(scope="module")
+def reference() -> dict[str, pd.DataFrame]:
+    return in_one_process(_spec())
+
+
+def test_the_reference_covers_every_agent_and_the_swept_column(reference):
+    phase2 = reference["phase2"]
+    assert sorted(phase2["agent"].unique()) == list(range(8))
+    assert set(phase2["condition"]) == {"GC", "MI"} and (phase2["agent.space_epsilon"] == 0.05).all()
+    assert list(phase2.columns[:3]) == ["cell", "variant", "agent.space_epsilon"]
+    assert (reference["phase1"]["stick_grasped"].between(0, 1)).all()
+    detailed = reference["interests"].groupby("agent")["detailed"].first()
+    assert detailed.tolist() == [True, True, False, False] * 2  # the first two agents of each condition
+
+
+def test_local_backend_and_other_shard_sizes_give_the_one_process_tables(tmp_path, reference):
+    spec = _spec()
+    assert len(sweep_plan.shards(spec)) == 4
+    report = sweep.execute(spec, tmp_path / "local", workers=2, progress=False)
+    assert report.merged and len(report.ran) == 4 and not report.failed
+    _assert_same(_merged(tmp_path / "local"), reference)
+    summary = pd.read_csv(tmp_path / "local" / "summary.csv")
+    assert {"cell", "variant", "agent.space_epsilon", "measure", "value"} <= set(summary.columns)
+    # uneven shards of 3 agents, one worker: the same tables
+    uneven = _spec(shard_agents=3)
+    report = sweep.execute(uneven, tmp_path / "uneven", workers=1, progress=False)
+    assert len(report.ran) == 4 and report.merged
+    _assert_same(_merged(tmp_path / "uneven"), reference)
+    # a second run finds everything complete and runs nothing
+    again = sweep.execute(spec, tmp_path / "local", workers=2, progress=False)
+    assert again.skipped == 4 and again.ran == [] and again.merged
+
+
+def test_dask_local_cluster_gives_the_one_process_tables(tmp_path, reference):
+    pytest.importorskip("distributed")
+    report = sweep.execute(_spec(), tmp_path / "dask", backend=sweep.Backend.DASK, workers=2, progress=False)
+    assert report.merged and len(report.ran) == 4 and not report.failed
+    _assert_same(_merged(tmp_path / "dask"), reference)
+
+
+def _kill_when_running(out: Path, done: threading.Event, killed: list[int], pids=None) -> None:
+    """Kill the worker of the first shard seen running (its partial folder names its pid) once one is complete."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not done.is_set():
+        complete = [p for p in (out / "shards").glob("cell*") if (p / shard.MARKER).exists()]
+        for partial in shard.partial_folders(out):
+            pid_file = partial / "worker.pid"
+            if complete and pid_file.exists():
+                try:
+                    pid = int(pid_file.read_text())
+                except ValueError:
+                    continue
+                if pids is None or pid in pids:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+                    return
+        time.sleep(0.01)
+
+
+def test_dask_worker_killed_mid_shard_is_rerun_elsewhere(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    spec = _spec(low=60, high=120, attempts=10)
+    expected = in_one_process(spec)
+    out = tmp_path / "dask-kill"
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        pids = set(client.run(os.getpid).values())
+        done, killed = threading.Event(), []
+        killer = threading.Thread(target=_kill_when_running, args=(out, done, killed, pids))
+        killer.start()
+        try:
+            report = sweep.execute(
+                spec, out, backend=sweep.Backend.DASK, scheduler=cluster.scheduler_address, progress=False
+            )
+        finally:
+            done.set()
+            killer.join()
+    assert killed, "no shard was seen running"
+    assert report.merged and not report.failed
+    _assert_same(_merged(out), expected)
+
+
+def _cli(*args: str, timeout: float = 300) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, str(ROOT / "experiments" / "sweep.py"), *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_killing_a_worker_mid_sweep_then_rerunning_runs_only_the_missing_shards(tmp_path):
+    text = SWEEP.format(agents=4, shard_agents=2, low=60, high=120, attempts=10)
+    path = tmp_path / "kill.toml"
+    path.write_text(text)
+    spec = sweep_plan.load(path)
+    out = tmp_path / "out"
+    process = _cli(str(path), "--out", str(out), "--workers", "1")
+    done, killed = threading.Event(), []
+    killer = threading.Thread(target=_kill_when_running, args=(out, done, killed))
+    killer.start()
+    stdout, stderr = process.communicate(timeout=300)
+    done.set()
+    killer.join()
+    assert killed, f"no shard was seen running:\n{stdout}\n{stderr}"
+    assert process.returncode == 1, stdout + stderr
+    assert "worker process died" in stderr and "seeds" in stderr  # reported with its configuration and seeds
+    failed = json.loads((out / sweep.FAILED).read_text())
+    assert len(failed) == 1 and failed[0]["seeds"] and failed[0]["condition"] in ("GC", "MI")
+    complete = {t.key for t in sweep.tasks(spec) if shard.is_complete(out, t.key)}
+    assert len(complete) == 3  # the others carried on
+    runs = {key: json.loads((shard.folder(out, key) / shard.MARKER).read_text())["run"] for key in complete}
+    assert not (out / "phase2.parquet").exists()  # nothing merged while a shard is missing
+
+    process = _cli(str(path), "--out", str(out), "--workers", "1")
+    stdout, stderr = process.communicate(timeout=300)
+    assert process.returncode == 0, stdout + stderr
+    assert "3 already complete, 1 ran, 0 failed" in stdout
+    for key, run in runs.items():  # the complete shards were not run again
+        assert json.loads((shard.folder(out, key) / shard.MARKER).read_text())["run"] == run
+    assert not (out / sweep.FAILED).exists() and not shard.partial_folders(out)
+    _assert_same(_merged(out), in_one_process(spec))
+
+
+def test_partial_or_damaged_outputs_are_never_taken_as_complete(tmp_path, reference):
+    spec = _spec()
+    out = tmp_path / "out"
+    sweep.execute(spec, out, workers=1, progress=False)
+    first, second, third, _ = (t.key for t in sweep.tasks(spec))
+    table = shard.folder(out, first) / "phase2.parquet"
+    table.write_bytes(table.read_bytes()[:-10])  # truncated
+    (shard.folder(out, second) / shard.MARKER).unlink()  # no marker
+    assert not shard.is_complete(out, first) and not shard.is_complete(out, second)
+    leftover = out / "shards" / f".{third}{shard.PARTIAL}dead"  # a killed shard's partial folder
+    leftover.mkdir()
+    (leftover / "phase2.parquet").write_bytes(b"half")
+    report = sweep.execute(spec, out, workers=1, progress=False)
+    assert sorted(report.ran) == sorted([first, second]) and report.skipped == 2
+    assert not leftover.exists()
+    _assert_same(_merged(out), reference)
+
+
+def test_a_folder_holds_one_sweep(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    sweep._check_plan(_spec(), out)
+    with pytest.raises(sweep_plan.SweepError, match="holds another sweep"):
+        sweep._check_plan(_spec(agents=5), out)
+
+
+def test_cli_dry_run_prints_the_cost_and_a_bad_file_names_line_and_field(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(SWEEP.format(agents=4, shard_agents=2, low=15, high=30, attempts=4))
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "sweep.py"), str(path), "--dry-run"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "4 shards" in result.stdout and "240 phase-1 agent-iterations" in result.stdout
+    assert "core-hours" in result.stdout
+    path.write_text(path.read_text().replace('"protocol.attempts" = 4', '"protocol.attempts" = -4'))
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "sweep.py"), str(path)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert f"{path}, line 13: protocol.attempts: value -4" in result.stderr
+
+
+def test_dask_backend_without_dask_says_how_to_install_it(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    with pytest.raises(sweep_plan.SweepError, match=r"pip install -e '\.\[dask\]'.*or use --backend local"):
+        sweep.execute(_spec(), tmp_path / "out", backend=sweep.Backend.DASK, progress=False)

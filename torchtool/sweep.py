@@ -1,0 +1,428 @@
+"""Running a sweep: its shards on a process pool or a Dask cluster, resumably, then the merged tables.
+
+* :func:`execute` — run every shard of a :class:`~torchtool.sweep_plan.SweepSpec` that is not complete yet into an
+  output folder, on a :class:`Backend`, with a progress display of shards done / running / failed; a failed shard
+  is reported with its configuration and seeds and the others carry on; when every shard is complete, the tables
+  are merged (:func:`merge`).
+* :func:`merge` — the merged tables of a sweep (``phase1.parquet``, ``phase2.parquet``, ``attempts.parquet``,
+  ``interests.parquet``, ``summary.csv``, ``summary.md``, ``cells.csv``), with the cell, its name and every swept
+  field as columns.
+
+Shards are idempotent (:mod:`torchtool.shard`): re-running a sweep after a crash, a killed worker or a lost node
+runs only the shards whose complete outputs are missing. The merged tables do not depend on the shard size or the
+backend: every agent's random stream depends only on its seed (``condition_seeds``) and the tables number agents
+as in the whole cell.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import multiprocessing
+import os
+import shutil
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+from tqdm import tqdm
+
+from torchtool import metrics
+from torchtool.config import to_dict
+from torchtool.files import write_csv, write_json, write_parquet, write_text
+from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
+from torchtool.sweep_plan import SweepError, SweepSpec, cells, shards
+
+SORT = {
+    "phase1": ["cell", "agent", "experience"],
+    "phase2": ["cell", "experience", "agent", "problem"],
+    "attempts": ["cell", "experience", "agent", "problem", "attempt"],
+    "interests": ["cell", "agent", "iteration"],
+}
+"""The order of the merged tables' rows (independent of how the sweep was sharded)."""
+PLAN = "plan.json"
+FAILED = "failed.json"
+DASK_MISSING = (
+    "--backend dask needs Dask's distributed scheduler, which is not installed; install the optional extra with "
+    "pip install -e '.[dask]' (or pip install 'dask[distributed]'), or use --backend local"
+)
+
+
+class Backend(enum.Enum):
+    """Where the shards run."""
+
+    LOCAL = "local"
+    """A process pool on this machine."""
+    DASK = "dask"
+    """A Dask distributed cluster: a LocalCluster, or the scheduler at a given address."""
+
+
+@dataclass
+class SweepReport:
+    """What a call of :func:`execute` did.
+
+    Attributes:
+        total: the sweep's shards.
+        skipped: shards already complete when the call started (or finished by another worker).
+        ran: keys of the shards this call ran.
+        failed: one entry per failed shard: key, description (configuration and seeds), error, traceback.
+        merged: whether the merged tables were written (every shard complete).
+    """
+
+    total: int
+    skipped: int = 0
+    ran: list[str] = field(default_factory=list)
+    failed: list[dict] = field(default_factory=list)
+    merged: bool = False
+
+
+def tasks(spec: SweepSpec, threads: int = 0) -> list[ShardTask]:
+    """The sweep's shards as worker tasks, in plan order."""
+    swept = spec.swept
+    return [
+        ShardTask.of(shard, swept, spec.agents, spec.conditions, spec.interests_every, threads)
+        for shard in shards(spec)
+    ]
+
+
+def plan(spec: SweepSpec) -> dict:
+    """The sweep's description as stored in ``plan.json`` (a folder holds one sweep)."""
+    return {
+        "conditions": [c.value for c in spec.conditions],
+        "agents": spec.agents,
+        "experience": list(spec.experience),
+        "seed": spec.seed,
+        "interests_every": spec.interests_every,
+        "cells": [
+            {"cell": c.index, "profile": c.profile.value, "variant": c.name, "config": to_dict(c.config)}
+            for c in cells(spec)
+        ],
+    }
+
+
+def cost(spec: SweepSpec) -> dict[str, float]:
+    """The sweep's size: cells, shards, agents, phase-1 agent-iterations and the most phase-2 attempts."""
+    grid = cells(spec)
+    agents = len(grid) * len(spec.conditions) * spec.agents
+    attempts = sum(
+        len(spec.conditions)
+        * spec.agents
+        * len(spec.experience)
+        * len(c.config.protocol.problems)
+        * c.config.protocol.attempts
+        for c in grid
+    )
+    return {
+        "cells": len(grid),
+        "shards": len(shards(spec)),
+        "agents": agents,
+        "phase1_agent_iterations": agents * max(spec.experience),
+        "phase2_attempts_at_most": attempts,
+    }
+
+
+def _check_plan(spec: SweepSpec, out: Path) -> None:
+    path = out / PLAN
+    mine = plan(spec)
+    if path.exists():
+        try:
+            theirs = json.loads(path.read_text())
+        except ValueError:
+            theirs = None
+        if theirs != json.loads(json.dumps(mine, default=str)):
+            raise SweepError(
+                f"{out} holds another sweep (its {PLAN} differs from this one): use another output folder, or "
+                "remove it to start again"
+            )
+    else:
+        write_json(mine, path)
+
+
+class Progress:
+    """Shards done / running / failed: a bar on a terminal, one line per event otherwise."""
+
+    def __init__(self, total: int, done: int, enabled: bool = True) -> None:
+        self.total, self.done, self.failed, self.running = total, done, 0, 0
+        self.enabled = enabled
+        self.bar = tqdm(total=total, initial=done, unit="shard", desc="sweep", disable=None if enabled else True)
+
+    def _state(self) -> str:
+        return f"done {self.done}/{self.total}, running {self.running}, failed {self.failed}"
+
+    def update(self, running: int) -> None:
+        """The number of shards running now."""
+        if running != self.running:
+            self.running = running
+            self.bar.set_postfix_str(self._state())
+
+    def finished(self, task: ShardTask, outcome: dict) -> None:
+        """A shard is complete (ran or found complete)."""
+        self.done += 1
+        self.bar.update(1)
+        self.bar.set_postfix_str(self._state())
+        if self.enabled and self.bar.disable:
+            seconds = f" in {outcome['seconds']:.1f} s" if "seconds" in outcome else ""
+            print(f"sweep: {task.key} {outcome['status']}{seconds} ({self._state()})", flush=True)
+
+    def failure(self, entry: dict) -> None:
+        """A shard failed: its description and error go to stderr at once."""
+        self.failed += 1
+        self.bar.set_postfix_str(self._state())
+        self.bar.write(f"sweep: FAILED {entry['shard']}: {entry['error']}", file=sys.stderr)
+
+    def close(self) -> None:
+        """End the display."""
+        self.bar.close()
+
+
+def _failure(task: ShardTask, error: BaseException) -> dict:
+    text = "".join(traceback.format_exception(type(error), error, error.__traceback__))
+    cause = getattr(error, "__cause__", None)  # a process pool puts the worker's traceback here
+    if cause is not None:
+        text = str(cause) + "\n" + text
+    return {
+        "key": task.key,
+        "shard": task.describe(),
+        "values": dict(task.columns),
+        "condition": task.condition,
+        "seeds": list(task.seeds),
+        "error": f"{type(error).__name__}: {error}",
+        "traceback": text,
+    }
+
+
+def _poll(
+    futures: dict, running: Callable[[], int], progress: Progress, on_done: Callable[[ShardTask, object], None]
+) -> None:
+    """Wait for the futures (of either backend), reporting each as it finishes."""
+    pending = dict(futures)
+    while pending:
+        finished = [f for f in pending if f.done()]
+        for future in finished:
+            on_done(pending.pop(future), future)
+        progress.update(running())
+        if pending and not finished:
+            time.sleep(0.2)
+
+
+def _run_local(todo: list[ShardTask], out: Path, workers: int, report: SweepReport, progress: Progress) -> None:
+    """A process pool on this machine.
+
+    A dead worker (killed, out of memory) fails the shard it was running; the shards it had not started run in a
+    fresh pool.
+    """
+    queue = todo
+    context = multiprocessing.get_context("spawn")  # fresh interpreters: no forked torch / numba thread state
+    while queue:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            futures = {pool.submit(run_shard, task, str(out)): task for task in queue}
+            outcome = _LocalOutcome(out, report, progress)
+            _poll(futures, lambda futures=futures: min(workers, sum(f.running() for f in futures)), progress, outcome)
+        if outcome.retry and not outcome.started_any:
+            for task in outcome.retry:
+                _fail(report, progress, task, RuntimeError("the process pool could not run any shard"))
+            outcome.retry = []
+        queue = outcome.retry
+
+
+class _LocalOutcome:
+    """What to do with a finished future of the process pool."""
+
+    def __init__(self, out: Path, report: SweepReport, progress: Progress) -> None:
+        self.out, self.report, self.progress = out, report, progress
+        self.retry: list[ShardTask] = []
+        self.started_any = False
+
+    def __call__(self, task: ShardTask, future) -> None:
+        error = future.exception()
+        if error is None:
+            self.started_any = True
+            _record(self.report, self.progress, task, future.result())
+        elif isinstance(error, BrokenProcessPool) and not partial_folders(self.out, task.key):
+            self.retry.append(task)  # never started: its worker died running another shard
+        else:
+            self.started_any = True
+            if isinstance(error, BrokenProcessPool):
+                error = RuntimeError("its worker process died (killed, or out of memory) while running it")
+            _fail(self.report, self.progress, task, error)
+
+
+def _run_dask(
+    todo: list[ShardTask], out: Path, workers: int, scheduler: str | None, report: SweepReport, progress: Progress
+) -> None:
+    """A Dask cluster. A task whose worker dies is re-run elsewhere by the scheduler (up to its allowed failures)."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise SweepError(DASK_MISSING) from None
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        )
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        futures = {
+            client.submit(run_shard, task, str(out.resolve()), key=f"shard-{task.key}", pure=False): task
+            for task in todo
+        }
+
+        def running() -> int:
+            return sum(len(keys) for keys in client.processing().values())
+
+        def done(task: ShardTask, future) -> None:
+            if future.status == "finished":
+                _record(report, progress, task, future.result())
+            else:
+                _fail(report, progress, task, future.exception())
+
+        _poll(futures, running, progress, done)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _record(report: SweepReport, progress: Progress, task: ShardTask, outcome: dict) -> None:
+    if outcome["status"] == "ran":
+        report.ran.append(task.key)
+    else:
+        report.skipped += 1
+    progress.finished(task, outcome)
+
+
+def _fail(report: SweepReport, progress: Progress, task: ShardTask, error: BaseException) -> None:
+    entry = _failure(task, error)
+    report.failed.append(entry)
+    progress.failure(entry)
+
+
+def execute(
+    spec: SweepSpec,
+    out: str | os.PathLike,
+    *,
+    backend: Backend = Backend.LOCAL,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+) -> SweepReport:
+    """Run the shards of ``spec`` that are not complete in ``out``, then merge the tables if all are.
+
+    Args:
+        spec: the sweep.
+        out: its output folder (one sweep per folder; shared by every worker of a Dask cluster).
+        backend: where the shards run.
+        workers: processes (local) or LocalCluster workers (dask); default: the machine's cores (at most the shards).
+        scheduler: a Dask scheduler address (dask only); None starts a LocalCluster.
+        threads: torch / numba threads per shard; default: cores // workers locally, the worker's default on a
+            remote cluster.
+        progress: show the progress display.
+
+    Raises:
+        SweepError: for a folder that holds another sweep, an unknown backend or a missing Dask.
+    """
+    out = Path(out)
+    if scheduler is not None and backend is not Backend.DASK:
+        raise SweepError("a scheduler address is only used with --backend dask")
+    if backend is Backend.DASK:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise SweepError(DASK_MISSING) from None
+    out.mkdir(parents=True, exist_ok=True)
+    _check_plan(spec, out)
+    for stale in partial_folders(out):  # left by shards killed part-way in an earlier run: never complete
+        shutil.rmtree(stale, ignore_errors=True)
+    cores = os.cpu_count() or 1
+    all_tasks = tasks(spec)
+    todo = [task for task in all_tasks if not is_complete(out, task.key)]
+    workers = max(1, min(workers or cores, len(todo) or 1))
+    if threads is None:
+        threads = 0 if scheduler is not None else max(1, cores // workers)
+    todo = [dataclasses.replace(task, threads=threads) for task in todo]
+    report = SweepReport(total=len(all_tasks), skipped=len(all_tasks) - len(todo))
+    display = Progress(len(all_tasks), report.skipped, enabled=progress)
+    try:
+        if todo and backend is Backend.LOCAL:
+            _run_local(todo, out, workers, report, display)
+        elif todo:
+            _run_dask(todo, out, workers, scheduler, report, display)
+    finally:
+        display.close()
+    if report.failed:
+        write_json(report.failed, out / FAILED)
+        return report
+    (out / FAILED).unlink(missing_ok=True)
+    merge(spec, out)
+    report.merged = True
+    return report
+
+
+def _cells_table(spec: SweepSpec) -> pd.DataFrame:
+    return pd.DataFrame(
+        [
+            {
+                "cell": c.index,
+                "profile": c.profile.value,
+                "variant": c.name,
+                "reference": not c.values,
+                "values": json.dumps(dict(c.values), default=str),
+            }
+            for c in cells(spec)
+        ]
+    )
+
+
+def merged_tables(spec: SweepSpec, out: str | os.PathLike) -> dict[str, pd.DataFrame]:
+    """The shards' tables concatenated and put in :data:`SORT` order.
+
+    Raises:
+        SweepError: if a shard is not complete.
+    """
+    out = Path(out)
+    all_tasks = tasks(spec)
+    missing = [task.key for task in all_tasks if not is_complete(out, task.key)]
+    if missing:
+        raise SweepError(f"{len(missing)} shards are not complete (first: {missing[0]}); run the sweep to finish them")
+    result = {}
+    for name in TABLES:
+        frames = [pd.read_parquet(folder(out, task.key) / f"{name}.parquet") for task in all_tasks]
+        result[name] = sort_table(name, pd.concat(frames, ignore_index=True))
+    return result
+
+
+def sort_table(name: str, frame: pd.DataFrame) -> pd.DataFrame:
+    """A table in its :data:`SORT` order, index reset."""
+    return frame.sort_values(SORT[name], kind="stable").reset_index(drop=True)
+
+
+def merge(spec: SweepSpec, out: str | os.PathLike) -> dict[str, pd.DataFrame]:
+    """Write the merged tables, the per-cell summary and the cells table into ``out``; returns the tables."""
+    out = Path(out)
+    frames = merged_tables(spec, out)
+    for name, frame in frames.items():
+        write_parquet(frame, out / f"{name}.parquet")
+    grid = cells(spec)
+    problems = [p.name for p in grid[0].config.protocol.problems]
+    summaries, texts = [], ["# Sweep summary\n"]
+    phase2, attempts = frames["phase2"], frames["attempts"]
+    for cell in grid:
+        columns = cell.columns(spec.swept)
+        summary, text = metrics.summary_tables(
+            phase2[phase2["cell"] == cell.index], attempts[attempts["cell"] == cell.index], problems
+        )
+        identity = pd.DataFrame({k: [v] * len(summary) for k, v in columns.items()}, index=summary.index)
+        summaries.append(pd.concat([identity, summary], axis=1))
+        texts.append(f"## Cell {cell.index}: {cell.name}\n\n" + text.replace("# Summary\n", "").replace("## ", "### "))
+    write_csv(pd.concat(summaries, ignore_index=True), out / "summary.csv")
+    write_text("\n".join(texts), out / "summary.md")
+    write_csv(_cells_table(spec), out / "cells.csv")
+    return frames
