@@ -24,12 +24,6 @@ from _common import Parser, git_commit, non_negative_int, positive_int, versions
 from torchtool import sweep, sweep_plan
 from torchtool.shard import MARKER, folder
 
-RATE_PER_CORE = 8000.0
-"""Phase-1 agent-iterations per second and core assumed for the cost estimate (shards of 50 agents on this
-project's 2-core machine; experiments/bench.py measures the batched rate)."""
-PHASE2_RATE_PER_CORE = 7000.0
-"""Phase-2 attempt budget per second and core assumed for the estimate (most attempts are never made)."""
-
 
 def build_parser() -> Parser:
     parser = Parser(prog="sweep.py", description=__doc__.splitlines()[0])
@@ -59,19 +53,6 @@ def build_parser() -> Parser:
     return parser
 
 
-def describe_cost(spec: sweep_plan.SweepSpec) -> str:
-    """The sweep's size and its expected cost, in one paragraph."""
-    size = sweep.cost(spec)
-    phase1_hours = size["phase1_agent_iterations"] / RATE_PER_CORE / 3600
-    phase2_hours = size["phase2_attempts_at_most"] / PHASE2_RATE_PER_CORE / 3600
-    return (
-        f"{size['cells']} cells x {len(spec.conditions)} conditions x {spec.agents} agents = {size['agents']:,} "
-        f"agents in {size['shards']} shards; {size['phase1_agent_iterations']:,} phase-1 agent-iterations "
-        f"(+ at most {size['phase2_attempts_at_most']:,} phase-2 attempts); estimated "
-        f"{phase1_hours + phase2_hours:,.1f} core-hours ({RATE_PER_CORE:,.0f} agent-it/s per core assumed)"
-    )
-
-
 def measured(out: Path, keys: list[str]) -> dict:
     """Shard seconds recorded by the shards this call ran."""
     seconds = []
@@ -94,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sweep.py: error: {error}", file=sys.stderr)
         return 2
     out = args.out if args.out is not None else Path("results/sweep") / args.sweep.stem
-    print(f"sweep {args.sweep}: {describe_cost(spec)}; output {out}", flush=True)
+    print(f"sweep {args.sweep}: {sweep.describe_cost(spec)}; output {out}", flush=True)
     if args.dry_run:
         return 0
     return run(spec, out, args, argv, source=args.sweep.read_text())

@@ -24,9 +24,10 @@ import numpy as np
 import pandas as pd
 import torch
 
+from torchtool import spaces
 from torchtool.agent import AgentState, Snapshot
 from torchtool.choice import CONDITIONS, probability_of_first
-from torchtool.config import AgentConfig, Condition, Config, Model
+from torchtool.config import AgentConfig, Condition, Config
 from torchtool.models.forward_mlp import local_interest
 from torchtool.models.neighbours import context_measures
 from torchtool.protocol import Phase2Record, ProtocolResult
@@ -170,12 +171,13 @@ def interests_table(
 def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
     """Phase-1 tool use, one row per (agent, experience level).
 
-    Over the phase-1 movements up to that level: the fraction with the stick grasped, with the block moved by the
-    stick (routed to model 4) and by the hand (routed to model 3) (spec §2.5).
+    Over the phase-1 movements up to that level: the fraction with the stick grasped, and with the block moved
+    (its y displaced, spec §2.10) while holding the stick and without it.
     """
     record = result.phase1
     grasped = record.stick_grasped.numpy()
-    label = record.label.numpy()
+    moved = spaces.path_flags(record.sensory[:, : record.iterations], config.agent.moved_tolerance).block_moved
+    moved = moved.numpy()
     levels = [n for n in sorted(config.protocol.experience) if n <= record.iterations]
     frames = []
     for level in levels:
@@ -183,8 +185,8 @@ def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
         columns.update(
             experience=np.full(len(labels.seeds), level),
             stick_grasped=grasped[:, :level].mean(axis=1),
-            block_moved_by_stick=(label[:, :level] == int(Model.STICK_TO_TOY)).mean(axis=1),
-            block_moved_by_hand=(label[:, :level] == int(Model.HAND_TO_TOY)).mean(axis=1),
+            block_moved_by_stick=(moved[:, :level] & grasped[:, :level]).mean(axis=1),
+            block_moved_by_hand=(moved[:, :level] & ~grasped[:, :level]).mean(axis=1),
         )
         frames.append(pd.DataFrame(columns))
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()

@@ -340,3 +340,45 @@ def lp_correlation_figure(summary) -> Figure:
         ax.set_ylabel("mean Pearson r over agents")
     figure.tight_layout()
     return figure
+
+
+PROBLEM_MARKERS = {"A": "o", "B": "s", "C": "^"}
+
+
+def ablation_figure(changes, experience: int) -> Figure:
+    """The ablation: each variant's change in success rate against its profile's reference, at one experience level.
+
+    One panel per condition; one row per variant (grouped by base profile); one marker per problem with its 95 %
+    Newcombe interval; filled where the interval excludes 0. ``changes`` is :func:`torchtool.ablation.success_changes`.
+    """
+    data = changes[(changes["experience"] == experience) & changes["reference"].ne(changes["cell"])]
+    variants = list(dict.fromkeys(data.sort_values("cell")["variant"]))
+    conditions = list(dict.fromkeys(data["condition"]))
+    problems = list(dict.fromkeys(data["problem"]))
+    figure = Figure(figsize=(3.0 * len(conditions) + 4.5, 0.32 * len(variants) + 1.6), dpi=100)
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(1, len(conditions), sharey=True, squeeze=False)[0]
+    rows = {name: i for i, name in enumerate(variants)}
+    for ax, condition in zip(axes, conditions, strict=True):
+        part = data[data["condition"] == condition]
+        for k, problem in enumerate(problems):
+            mine = part[part["problem"] == problem]
+            y = mine["variant"].map(rows).to_numpy() + (k - (len(problems) - 1) / 2) * 0.22
+            x = mine["change"].to_numpy()
+            error = np.stack([x - mine["low"].to_numpy(), mine["high"].to_numpy() - x])
+            colour = f"C{k}"
+            ax.errorbar(x, y, xerr=error, fmt="none", ecolor=colour, alpha=0.6, capsize=2)
+            filled = mine["significant"].to_numpy()
+            marker = PROBLEM_MARKERS.get(problem, "o")
+            ax.scatter(x[filled], y[filled], marker=marker, color=colour, s=22, label=f"problem {problem}")
+            ax.scatter(x[~filled], y[~filled], marker=marker, facecolors="white", edgecolors=colour, s=22)
+        ax.axvline(0.0, color="black", linewidth=0.8)
+        ax.set_title(condition)
+        ax.set_xlabel("change in success rate")
+        ax.grid(alpha=0.3, axis="x")
+    axes[0].set_yticks(range(len(variants)), variants, fontsize=7)
+    axes[0].invert_yaxis()
+    axes[-1].legend(fontsize=7, loc="lower right")
+    figure.suptitle(f"Ablation: change in success against the profile's reference at experience {experience}")
+    figure.tight_layout()
+    return figure

@@ -107,8 +107,19 @@ def plan(spec: SweepSpec) -> dict:
     }
 
 
+RATE_PER_CORE = 8000.0
+"""Phase-1 agent-iterations per second and core assumed for the cost estimate (shards of 50-100 agents, one
+thread each, on this project's 2-core machine; experiments/bench.py measures the batched rate)."""
+PHASE2_RATE_PER_CORE = 7000.0
+"""Phase-2 attempt budget per second and core assumed for the estimate (most of the budget is never used)."""
+
+
 def cost(spec: SweepSpec) -> dict[str, float]:
-    """The sweep's size: cells, shards, agents, phase-1 agent-iterations and the most phase-2 attempts."""
+    """The sweep's size and expected cost.
+
+    Cells, shards, agents, phase-1 agent-iterations, the most phase-2 attempts, and the core-hours they take at
+    :data:`RATE_PER_CORE` and :data:`PHASE2_RATE_PER_CORE`.
+    """
     grid = cells(spec)
     agents = len(grid) * len(spec.conditions) * spec.agents
     attempts = sum(
@@ -119,13 +130,26 @@ def cost(spec: SweepSpec) -> dict[str, float]:
         * c.config.protocol.attempts
         for c in grid
     )
+    iterations = agents * max(spec.experience)
     return {
         "cells": len(grid),
         "shards": len(shards(spec)),
         "agents": agents,
-        "phase1_agent_iterations": agents * max(spec.experience),
+        "phase1_agent_iterations": iterations,
         "phase2_attempts_at_most": attempts,
+        "core_hours_estimate": round((iterations / RATE_PER_CORE + attempts / PHASE2_RATE_PER_CORE) / 3600, 2),
     }
+
+
+def describe_cost(spec: SweepSpec) -> str:
+    """The sweep's size and expected cost, in one line."""
+    size = cost(spec)
+    return (
+        f"{size['cells']} cells x {len(spec.conditions)} conditions x {spec.agents} agents = {size['agents']:,} "
+        f"agents in {size['shards']} shards; {size['phase1_agent_iterations']:,} phase-1 agent-iterations "
+        f"(+ at most {size['phase2_attempts_at_most']:,} phase-2 attempts); estimated "
+        f"{size['core_hours_estimate']:,.2f} core-hours ({RATE_PER_CORE:,.0f} agent-it/s per core assumed)"
+    )
 
 
 def _check_plan(spec: SweepSpec, out: Path) -> None:

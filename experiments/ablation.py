@@ -1,0 +1,224 @@
+"""The ablation study: which differences between the paper's text and the original code change its conclusions?
+
+    python experiments/ablation.py [--quick] [--agents 100] [--backend local|dask] [--scheduler ADDRESS] ...
+
+A sweep preset (torchtool/ablation.py): from the icdl2016 profile, each field of the profile table flipped one at a
+time to its paper value, and the reverse from the paper profile; plus the DMP variants of spec §7 on icdl2016; all
+five conditions at the paper's experience levels. The sweep is resumable like experiments/sweep.py (the same
+command runs only what is missing). Writes into --out, beside the sweep's merged tables: ablation_success.csv
+(change in success per cell, condition, level and problem with 95 % intervals), ablation_findings.csv (the paper's
+qualitative findings per cell), ablation_waves.csv, ablation_tool_use.csv (phase-1 tool use), ablation.md (the
+report) and ablation.png (the figure). The full default is sized for a cluster; its cost is printed first.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from _common import Parser, condition, git_commit, positive_int, versions, write_csv, write_json, write_text
+
+from torchtool import ablation, plots, sweep, sweep_plan
+from torchtool.config import PAPER_CONDITIONS, Profile
+
+QUICK = {"agents": 4, "experience": [100, 300], "attempts": 20, "shard_agents": 4}
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="ablation.py", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--agents", type=positive_int, default=None, help="agents per condition and cell (default: 100; 4 --quick)"
+    )
+    parser.add_argument(
+        "--experience",
+        nargs="+",
+        type=positive_int,
+        default=None,
+        help="experience levels (default: 1000 2000 5000 10000; 100 300 with --quick)",
+    )
+    parser.add_argument(
+        "--conditions", nargs="+", type=condition, default=list(PAPER_CONDITIONS), help="conditions (default: all 5)"
+    )
+    parser.add_argument("--shard-agents", type=positive_int, default=None, help="agents per shard (default: 50)")
+    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="output folder (default: results/ablation, results/ablation-quick)"
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"a small version for a first look and the tests: {QUICK['agents']} agents, experience "
+        f"{QUICK['experience']}, {QUICK['attempts']} attempts per problem",
+    )
+    parser.add_argument("--backend", choices=[b.value for b in sweep.Backend], default="local")
+    parser.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: the cores)")
+    parser.add_argument("--scheduler", default=None, help="a Dask scheduler address (with --backend dask)")
+    parser.add_argument("--threads", type=int, default=None, help="torch / numba threads per shard")
+    parser.add_argument("--dry-run", action="store_true", help="print the plan and its cost, run nothing")
+    return parser
+
+
+def sweep_file(args) -> str:
+    """The ablation as a sweep file (written into --out: ``python experiments/sweep.py`` runs the same shards)."""
+    lines = [
+        'preset = "ablation"',
+        f"conditions = [{', '.join(repr(c.value).replace(chr(39), chr(34)) for c in args.conditions)}]",
+        f"agents = {args.agents}",
+        f"experience = {sorted(set(args.experience))}",
+        f"shard_agents = {args.shard_agents}",
+        f"seed = {args.seed}",
+        "interests_every = 100",
+    ]
+    if args.quick:
+        lines += ["", "[set]", f'"protocol.attempts" = {QUICK["attempts"]}']
+    return "\n".join(lines) + "\n"
+
+
+def _interval(row, low="low", high="high", value="change") -> str:
+    return f"{row[value]:+.2f} [{row[low]:+.2f}, {row[high]:+.2f}]" + (" *" if row.get("significant") else "")
+
+
+def report(out: Path, spec: sweep_plan.SweepSpec) -> str:
+    """The analysis of a complete ablation folder: tables, figure and the Markdown report."""
+    phase2 = pd.read_parquet(out / "phase2.parquet")
+    attempts = pd.read_parquet(out / "attempts.parquet")
+    phase1 = pd.read_parquet(out / "phase1.parquet")
+    cells = pd.read_csv(out / "cells.csv")
+    problems = sorted(phase2["problem"].unique())
+    top = int(phase2["experience"].max())
+    changes = ablation.success_changes(phase2, cells)
+    found = ablation.findings(phase2, attempts, problems).merge(cells[["cell", "variant"]], on="cell")
+    waves = ablation.waves_changes(attempts, phase2, cells, problems).merge(cells[["cell", "variant"]], on="cell")
+    tools = ablation.tool_use(phase1).merge(cells[["cell", "variant"]], on="cell")
+    write_csv(changes, out / "ablation_success.csv")
+    write_csv(found, out / "ablation_findings.csv")
+    write_csv(waves, out / "ablation_waves.csv")
+    write_csv(tools, out / "ablation_tool_use.csv")
+    plots.save_figure(plots.ablation_figure(changes, top), out / "ablation.png")
+
+    lines = [
+        "# Ablation of the paper-vs-code differences\n",
+        f"{spec.agents} agents per condition and cell, experience levels {list(spec.experience)}, root seed "
+        f"{spec.seed}. Changes are against the cell's profile reference, with 95 % Newcombe intervals; * where the "
+        "interval excludes 0. Figure: ablation.png. All numbers: ablation_*.csv.\n",
+        f"## Change in success rate at experience {top}\n",
+    ]
+    at_top = changes[(changes["experience"] == top) & (changes["cell"] != changes["reference"])]
+    table = at_top.pivot_table(index=["cell", "variant", "condition"], columns="problem", values="change").round(3)
+    shown = []
+    for (cell, variant, cond), _ in table.iterrows():
+        row = {"variant": variant, "condition": cond}
+        for problem in problems:
+            match = at_top[(at_top["cell"] == cell) & (at_top["condition"] == cond) & (at_top["problem"] == problem)]
+            row[problem] = _interval(match.iloc[0]) if len(match) else ""
+        shown.append(row)
+    lines.append(_markdown(pd.DataFrame(shown)))
+    lines.append("\n## The paper's qualitative findings, per cell (point estimates)\n")
+    lines += [f"- `{name}`: {text}" for name, text in ablation.FINDINGS]
+    lines.append("")
+    columns = ["variant", *(name for name, _ in ablation.FINDINGS)]
+    lines.append(_markdown(found[columns].replace({True: "yes", False: "no", None: "n/a"})))
+    lines.append(f"\n## Overlapping waves at experience {top}: fraction of hand outcomes after the first success\n")
+    order = list(cells.sort_values("cell")["variant"])
+    conditions = list(dict.fromkeys(waves["condition"]))
+    for column, title in (
+        ("after_hand", ""),
+        ("after_change", "\nChange against the reference (blank where a pool is empty; before the first success: "
+         "ablation_waves.csv):\n"),
+    ):  # fmt: skip
+        if title:
+            lines.append(title)
+        pivot = waves.pivot(index="variant", columns="condition", values=column).reindex(order)[conditions]
+        lines.append(_markdown(pivot.round(3).reset_index()))
+    lines.append("\n## The DMP variants beside the reference profile (the published-vs-code gap)\n")
+    dmp_cells = cells[
+        (cells["profile"] == ablation.DMP_BASE.value) & (cells["reference"] | cells["variant"].str.contains("DMP"))
+    ]
+    rates = (
+        phase2[(phase2["experience"] == top) & phase2["cell"].isin(dmp_cells["cell"])]
+        .groupby(["cell", "condition"])["success"]
+        .mean()
+        .unstack()
+        .round(3)
+    )
+    tool = (
+        tools[tools["cell"].isin(dmp_cells["cell"])].groupby("cell")[["stick_grasped", "block_moved_by_stick"]].mean()
+    )
+    summary = dmp_cells[["cell", "variant"]].set_index("cell").join(rates).join(tool.round(4)).reset_index(drop=True)
+    lines.append(
+        f"Success at experience {top} (pooled over problems A, B, C) per condition, and phase-1 tool use (mean "
+        "fraction of movements with the stick grasped / with the block moved by the stick, all conditions):\n"
+    )
+    lines.append(_markdown(summary))
+    return "\n".join(lines) + "\n"
+
+
+def _markdown(frame: pd.DataFrame) -> str:
+    from torchtool.metrics import markdown
+
+    return markdown(frame.astype(object).where(frame.notna(), np.nan))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.agents = args.agents or (QUICK["agents"] if args.quick else 100)
+    args.experience = args.experience or (QUICK["experience"] if args.quick else [1000, 2000, 5000, 10000])
+    args.shard_agents = args.shard_agents or (QUICK["shard_agents"] if args.quick else 50)
+    out = args.out or Path("results/ablation-quick" if args.quick else "results/ablation")
+    text = sweep_file(args)
+    spec = sweep_plan.parse(text, "ablation preset")
+    grid = sweep_plan.cells(spec)
+    print(
+        f"ablation: {len(grid)} cells ({sum(1 for c in grid if not c.values)} references, "
+        f"{sum(1 for c in grid if c.values and 'DMP' not in c.name)} flips, "
+        f"{sum(1 for c in grid if 'DMP' in c.name)} DMP variants); {sweep.describe_cost(spec)}; output {out}",
+        flush=True,
+    )
+    if args.dry_run:
+        return 0
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(text, out / "sweep.toml")
+    start = time.perf_counter()
+    try:
+        result = sweep.execute(
+            spec, out, backend=sweep.Backend(args.backend), workers=args.workers, scheduler=args.scheduler,
+            threads=args.threads,
+        )  # fmt: skip
+    except sweep_plan.SweepError as error:
+        print(f"ablation.py: error: {error}", file=sys.stderr)
+        return 2
+    print(
+        f"ablation: {result.total} shards: {result.skipped} already complete, {len(result.ran)} ran, "
+        f"{len(result.failed)} failed",
+        flush=True,
+    )
+    if result.failed:
+        for entry in result.failed:
+            print(f"  failed: {entry['shard']}: {entry['error']}", file=sys.stderr)
+        print("ablation: run the same command again to retry the failed shards", file=sys.stderr)
+        return 1
+    write_text(report(out, spec), out / "ablation.md")
+    wall = time.perf_counter() - start
+    write_json(
+        {
+            "command": ["python", "experiments/ablation.py", *(argv if argv is not None else sys.argv[1:])],
+            "sweep_file": text,
+            "profiles": [p.value for p in Profile],
+            "cost": sweep.cost(spec),
+            "this_call": {"skipped": result.skipped, "ran": len(result.ran)},
+            "versions": versions(),
+            "git_commit": git_commit(),
+            "wall_seconds_this_call": round(wall, 1),
+        },
+        out / "manifest.json",
+    )
+    print(f"ablation: done in {wall / 60:.1f} min; report {out / 'ablation.md'}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
