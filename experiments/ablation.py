@@ -13,13 +13,24 @@ report) and ablation.png (the figure). The full default is sized for a cluster; 
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from _common import Parser, condition, git_commit, positive_int, versions, write_csv, write_json, write_text
+from _common import (
+    Parser,
+    condition,
+    git_commit,
+    non_negative_int,
+    positive_int,
+    versions,
+    write_csv,
+    write_json,
+    write_text,
+)
 
 from torchtool import ablation, plots, sweep, sweep_plan
 from torchtool.config import PAPER_CONDITIONS, Profile
@@ -56,8 +67,18 @@ def build_parser() -> Parser:
     parser.add_argument("--backend", choices=[b.value for b in sweep.Backend], default="local")
     parser.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: the cores)")
     parser.add_argument("--scheduler", default=None, help="a Dask scheduler address (with --backend dask)")
-    parser.add_argument("--threads", type=int, default=None, help="torch / numba threads per shard")
+    parser.add_argument(
+        "--threads", type=non_negative_int, default=None, help="torch / numba threads per shard (0: the default)"
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the plan and its cost, run nothing")
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        metavar="FOLDER",
+        help="only write the report of a complete sweep folder that has reference cells (e.g. of "
+        "experiments/sweeps/dmp_variants.toml), into that folder",
+    )
     return parser
 
 
@@ -81,8 +102,9 @@ def _interval(row, low="low", high="high", value="change") -> str:
     return f"{row[value]:+.2f} [{row[low]:+.2f}, {row[high]:+.2f}]" + (" *" if row.get("significant") else "")
 
 
-def report(out: Path, spec: sweep_plan.SweepSpec) -> str:
-    """The analysis of a complete ablation folder: tables, figure and the Markdown report."""
+def report(out: Path) -> str:
+    """The analysis of a complete sweep folder with reference cells: tables, figure and the Markdown report."""
+    plan = json.loads((out / sweep.PLAN).read_text())
     phase2 = pd.read_parquet(out / "phase2.parquet")
     attempts = pd.read_parquet(out / "attempts.parquet")
     phase1 = pd.read_parquet(out / "phase1.parquet")
@@ -101,8 +123,8 @@ def report(out: Path, spec: sweep_plan.SweepSpec) -> str:
 
     lines = [
         "# Ablation of the paper-vs-code differences\n",
-        f"{spec.agents} agents per condition and cell, experience levels {list(spec.experience)}, root seed "
-        f"{spec.seed}. Changes are against the cell's profile reference, with 95 % Newcombe intervals; * where the "
+        f"{plan['agents']} agents per condition and cell, experience levels {plan['experience']}, root seed "
+        f"{plan['seed']}. Changes are against the cell's profile reference, with 95 % Newcombe intervals; * where the "
         "interval excludes 0. Figure: ablation.png. All numbers: ablation_*.csv.\n",
         f"## Change in success rate at experience {top}\n",
     ]
@@ -135,7 +157,7 @@ def report(out: Path, spec: sweep_plan.SweepSpec) -> str:
         lines.append(_markdown(pivot.round(3).reset_index()))
     lines.append("\n## The DMP variants beside the reference profile (the published-vs-code gap)\n")
     dmp_cells = cells[
-        (cells["profile"] == ablation.DMP_BASE.value) & (cells["reference"] | cells["variant"].str.contains("DMP"))
+        (cells["profile"] == ablation.DMP_BASE.value) & (cells["reference"] | cells["values"].str.contains("env.dmp"))
     ]
     rates = (
         phase2[(phase2["experience"] == top) & phase2["cell"].isin(dmp_cells["cell"])]
@@ -165,6 +187,15 @@ def _markdown(frame: pd.DataFrame) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.report is not None:
+        if not (args.report / "phase2.parquet").exists() or not (args.report / "cells.csv").exists():
+            parser.error(f"--report: {args.report} is not a complete sweep folder (no phase2.parquet, cells.csv)")
+        cells = pd.read_csv(args.report / "cells.csv")
+        if not cells["reference"].any():
+            parser.error(f"--report: {args.report} has no reference cell (a cell equal to its base profile)")
+        write_text(report(args.report), args.report / "ablation.md")
+        print(f"ablation: report {args.report / 'ablation.md'}")
+        return 0
     args.agents = args.agents or (QUICK["agents"] if args.quick else 100)
     args.experience = args.experience or (QUICK["experience"] if args.quick else [1000, 2000, 5000, 10000])
     args.shard_agents = args.shard_agents or (QUICK["shard_agents"] if args.quick else 50)
@@ -201,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  failed: {entry['shard']}: {entry['error']}", file=sys.stderr)
         print("ablation: run the same command again to retry the failed shards", file=sys.stderr)
         return 1
-    write_text(report(out, spec), out / "ablation.md")
+    write_text(report(out), out / "ablation.md")
     wall = time.perf_counter() - start
     write_json(
         {

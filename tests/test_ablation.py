@@ -145,3 +145,8 @@ def test_ablation_script_end_to_end(tmp_path):
     assert np.isfinite(tools["stick_grasped"]).all()
     again = _run(str(SCRIPTS / "ablation.py"), *args)  # resumable: nothing left to run
     assert f"{len(cells) * 2} shards: {len(cells) * 2} already complete, 0 ran, 0 failed" in again.stdout
+    (out / "ablation.md").unlink()
+    _run(str(SCRIPTS / "ablation.py"), "--report", str(out))  # the report alone, of any folder with references
+    assert (out / "ablation.md").read_text() == report
+    bad = _run(str(SCRIPTS / "ablation.py"), "--report", str(tmp_path), check=False)
+    assert bad.returncode == 2 and "is not a complete sweep folder" in bad.stderr

@@ -138,3 +138,10 @@ def test_the_ablation_preset_flips_each_difference_alone_from_both_profiles():
         sweep_plan.parse('preset = "ablation"\n[vary]\n"agent.space_epsilon" = [0.1]\n', "s.toml")
     with pytest.raises(sweep_plan.SweepError, match=r"line 1: preset: unknown preset 'abl'; allowed: ablation"):
         sweep_plan.parse('preset = "abl"\n', "s.toml")
+
+
+def test_the_cell_equal_to_its_base_profile_is_the_reference():
+    spec = sweep_plan.parse(
+        'profile = "icdl2016"\nagents = 2\nexperience = [5]\n[vary]\n"agent.space_epsilon" = [0.05, 0.2]\n'
+    )
+    assert [c.is_reference for c in sweep_plan.cells(spec)] == [False, True]  # icdl2016's epsilon is 0.2 (§5 row 1)

@@ -397,7 +397,7 @@ def _cells_table(spec: SweepSpec) -> pd.DataFrame:
                 "cell": c.index,
                 "profile": c.profile.value,
                 "variant": c.name,
-                "reference": not c.values,
+                "reference": c.is_reference,
                 "values": json.dumps(dict(c.values), default=str),
             }
             for c in cells(spec)

@@ -114,7 +114,8 @@ class SweepSpec:
 class Cell:
     """One point of the grid: its base profile, a name, the fields it sets and the resulting configuration.
 
-    A cell with no ``values`` is its profile's reference.
+    A cell whose configuration is its base profile's (with the sweep's ``[set]`` fields) is that profile's
+    reference (:attr:`is_reference`).
     """
 
     index: int
@@ -122,6 +123,8 @@ class Cell:
     name: str
     values: tuple[tuple[str, object], ...]
     config: Config
+
+    is_reference: bool = False
 
     def columns(self, swept: tuple[str, ...]) -> dict[str, object]:
         """What identifies the cell in the merged tables: index, name, and the value of every swept field here."""
@@ -319,8 +322,9 @@ def cells(spec: SweepSpec) -> list[Cell]:
             name = ", ".join(f"{n} = {v}" for n, v in values) or f"{spec.profile.value} (reference)"
             planned.append((spec.profile, name, values))
     return [
-        Cell(index, profile, name, values, _config(spec, profile, values))
+        Cell(index, profile, name, values, config, config == _config(spec, profile, ()))
         for index, (profile, name, values) in enumerate(planned)
+        for config in (_config(spec, profile, values),)
     ]
 
 
