@@ -103,3 +103,65 @@ def git_commit() -> str | None:
     except (OSError, subprocess.CalledProcessError):
         return None
     return commit.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
+
+
+def add_sweep_arguments(parser: Parser) -> None:
+    """The options of a sweep's execution: --backend, --workers, --scheduler, --threads, --dry-run."""
+    from torchtool.sweep import Backend
+
+    parser.add_argument(
+        "--backend",
+        choices=[b.value for b in Backend],
+        default=Backend.LOCAL.value,
+        help="local: a process pool on this machine (default); dask: a Dask cluster",
+    )
+    parser.add_argument(
+        "--workers", type=positive_int, default=None, help="worker processes (default: the machine's cores)"
+    )
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        help="address of a running Dask scheduler (with --backend dask); default: start a LocalCluster",
+    )
+    parser.add_argument(
+        "--threads",
+        type=non_negative_int,
+        default=None,
+        help="torch / numba threads per shard (default: cores / workers locally; 0 = the worker's default)",
+    )
+    parser.add_argument("--dry-run", action="store_true", help="print the plan and its cost, run nothing")
+
+
+def execute_sweep(prog: str, spec, out: Path, args):
+    """Run a sweep with the options of :func:`add_sweep_arguments`, printing what happened.
+
+    Returns:
+        (report, status): the :class:`~torchtool.sweep.SweepReport` (None if the sweep could not start) and the
+        exit status: 0 complete, 1 shards failed (listed; the same command retries them), 2 unusable.
+    """
+    from torchtool import sweep
+    from torchtool.sweep_plan import SweepError
+
+    try:
+        report = sweep.execute(
+            spec,
+            out,
+            backend=sweep.Backend(args.backend),
+            workers=args.workers,
+            scheduler=args.scheduler,
+            threads=args.threads,
+        )
+    except SweepError as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return None, 2
+    print(
+        f"{prog}: {report.total} shards: {report.skipped} already complete, {len(report.ran)} ran, "
+        f"{len(report.failed)} failed",
+        flush=True,
+    )
+    if report.failed:
+        for entry in report.failed:
+            print(f"  failed: {entry['shard']}: {entry['error']}", file=sys.stderr)
+        print(f"{prog}: details in {out / sweep.FAILED}; run the same command again to retry them", file=sys.stderr)
+        return report, 1
+    return report, 0

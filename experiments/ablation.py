@@ -22,9 +22,10 @@ import numpy as np
 import pandas as pd
 from _common import (
     Parser,
+    add_sweep_arguments,
     condition,
+    execute_sweep,
     git_commit,
-    non_negative_int,
     positive_int,
     versions,
     write_csv,
@@ -64,13 +65,7 @@ def build_parser() -> Parser:
         help=f"a small version for a first look and the tests: {QUICK['agents']} agents, experience "
         f"{QUICK['experience']}, {QUICK['attempts']} attempts per problem",
     )
-    parser.add_argument("--backend", choices=[b.value for b in sweep.Backend], default="local")
-    parser.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: the cores)")
-    parser.add_argument("--scheduler", default=None, help="a Dask scheduler address (with --backend dask)")
-    parser.add_argument(
-        "--threads", type=non_negative_int, default=None, help="torch / numba threads per shard (0: the default)"
-    )
-    parser.add_argument("--dry-run", action="store_true", help="print the plan and its cost, run nothing")
+    add_sweep_arguments(parser)
     parser.add_argument(
         "--report",
         type=Path,
@@ -214,24 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_text(text, out / "sweep.toml")
     start = time.perf_counter()
-    try:
-        result = sweep.execute(
-            spec, out, backend=sweep.Backend(args.backend), workers=args.workers, scheduler=args.scheduler,
-            threads=args.threads,
-        )  # fmt: skip
-    except sweep_plan.SweepError as error:
-        print(f"ablation.py: error: {error}", file=sys.stderr)
-        return 2
-    print(
-        f"ablation: {result.total} shards: {result.skipped} already complete, {len(result.ran)} ran, "
-        f"{len(result.failed)} failed",
-        flush=True,
-    )
-    if result.failed:
-        for entry in result.failed:
-            print(f"  failed: {entry['shard']}: {entry['error']}", file=sys.stderr)
-        print("ablation: run the same command again to retry the failed shards", file=sys.stderr)
-        return 1
+    result, status = execute_sweep("ablation", spec, out, args)
+    if result is None or status != 0:
+        return status
     write_text(report(out), out / "ablation.md")
     wall = time.perf_counter() - start
     write_json(

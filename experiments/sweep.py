@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from _common import Parser, git_commit, non_negative_int, positive_int, versions, write_json
+from _common import Parser, add_sweep_arguments, execute_sweep, git_commit, versions, write_json
 
 from torchtool import sweep, sweep_plan
 from torchtool.shard import MARKER, folder
@@ -29,27 +29,7 @@ def build_parser() -> Parser:
     parser = Parser(prog="sweep.py", description=__doc__.splitlines()[0])
     parser.add_argument("sweep", type=Path, help="the sweep file (TOML)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: results/sweep/<file name>)")
-    parser.add_argument(
-        "--backend",
-        choices=[b.value for b in sweep.Backend],
-        default=sweep.Backend.LOCAL.value,
-        help="local: a process pool on this machine (default); dask: a Dask cluster",
-    )
-    parser.add_argument(
-        "--workers", type=positive_int, default=None, help="worker processes (default: the machine's cores)"
-    )
-    parser.add_argument(
-        "--scheduler",
-        default=None,
-        help="address of a running Dask scheduler (with --backend dask); default: start a LocalCluster",
-    )
-    parser.add_argument(
-        "--threads",
-        type=non_negative_int,
-        default=None,
-        help="torch / numba threads per shard (default: cores / workers locally; 0 = the worker's default)",
-    )
-    parser.add_argument("--dry-run", action="store_true", help="print the plan and its cost, run nothing")
+    add_sweep_arguments(parser)
     return parser
 
 
@@ -84,30 +64,11 @@ def main(argv: list[str] | None = None) -> int:
 def run(spec: sweep_plan.SweepSpec, out: Path, args, argv, source: str | None = None) -> int:
     """Execute the sweep and write its manifest; the exit status (0 complete, 1 shards failed, 2 unusable)."""
     start = time.perf_counter()
-    try:
-        report = sweep.execute(
-            spec,
-            out,
-            backend=sweep.Backend(args.backend),
-            workers=args.workers,
-            scheduler=args.scheduler,
-            threads=args.threads,
-        )
-    except sweep_plan.SweepError as error:
-        print(f"sweep.py: error: {error}", file=sys.stderr)
-        return 2
+    report, status = execute_sweep("sweep", spec, out, args)
+    if report is None or status != 0:
+        return status
     wall = time.perf_counter() - start
     ran = measured(out, report.ran)
-    print(
-        f"sweep: {report.total} shards: {report.skipped} already complete, {len(report.ran)} ran, "
-        f"{len(report.failed)} failed; {wall / 60:.1f} min",
-        flush=True,
-    )
-    if report.failed:
-        for entry in report.failed:
-            print(f"  failed: {entry['shard']}: {entry['error']}", file=sys.stderr)
-        print(f"sweep: details in {out / sweep.FAILED}; run the same command again to retry them", file=sys.stderr)
-        return 1
     manifest = {
         "command": ["python", *sys.argv] if argv is None else ["python", "experiments/sweep.py", *argv],
         "sweep_file": source,
