@@ -122,8 +122,9 @@ FINDINGS = (
     ("mi_at_least_mc", "MI at least MC (pooled over problems, at the highest level)"),
     (
         "matching_keeps_both",
-        "after their first tool use, matching-law conditions (MC, MI) use other strategies more than greedy ones "
-        "(GC, GI) (Chen & Siegler measure on the chosen strategy, at the highest level)",
+        "after their first tool use, matching-law conditions (MC, MI) keep using both strategies more than greedy "
+        "ones (GC, GI): the mixing index min(q, 1 - q) of Chen & Siegler's proportion q of non-tool attempts after "
+        "the first tool attempt (chosen strategy, highest level) is higher, on average over the two",
     ),
 )
 """The paper's qualitative findings tested per cell: (column, statement)."""
@@ -158,8 +159,9 @@ def findings(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[str]) 
         )
         mine = attempts[(attempts["cell"] == cell) & (attempts["experience"] == top)]
         siegler = metrics.chen_siegler(mine, problems).set_index("condition")["chosen_non_tool"]
-        matching = [siegler.get(c, math.nan) for c in ("MC", "MI")]
-        greedy = [siegler.get(c, math.nan) for c in ("GC", "GI")]
+        mixing = np.minimum(siegler, 1 - siegler)  # 0: one strategy only; 0.5: both equally
+        matching = [mixing.get(c, math.nan) for c in ("MC", "MI")]
+        greedy = [mixing.get(c, math.nan) for c in ("GC", "GI")]
         row["non_tool_after_first_tool"] = " ".join(f"{c} {v:.3f}" for c, v in siegler.items())
         if np.isnan(matching).all() or np.isnan(greedy).all():
             row["matching_keeps_both"] = None
