@@ -253,3 +253,21 @@ def test_dask_backend_without_dask_says_how_to_install_it(tmp_path, monkeypatch)
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
     with pytest.raises(sweep_plan.SweepError, match=r"pip install -e '\.\[dask\]'.*or use --backend local"):
         sweep.execute(_spec(), tmp_path / "out", backend=sweep.Backend.DASK, progress=False)
+
+
+def test_a_shard_that_raises_is_reported_with_its_config_and_seeds_and_the_others_carry_on(tmp_path, capsys):
+    import dataclasses
+
+    good, other = sweep.tasks(_spec())[:2]
+    broken = dataclasses.replace(other, config='{"agent": {"space_epsilon": 5}}', key="broken-shard")  # invalid
+    report = sweep.SweepReport(total=2)
+    progress = sweep.Progress(2, 0, enabled=True)
+    sweep._run_local([broken, good], tmp_path, 2, report, progress)
+    progress.close()
+    assert report.ran == [good.key] and shard.is_complete(tmp_path, good.key)
+    (failure,) = report.failed
+    assert failure["key"] == "broken-shard" and failure["seeds"] == list(other.seeds)
+    assert failure["condition"] == other.condition and failure["values"]["agent.space_epsilon"] == 0.05
+    assert "space_epsilon: expected a probability" in failure["error"] and "Traceback" in failure["traceback"]
+    err = capsys.readouterr().err
+    assert "FAILED shard broken-shard: cell 0" in err and f"seeds {other.seeds[0]}" in err
