@@ -26,7 +26,7 @@ import pandas as pd
 import torch
 
 from torchtool import metrics
-from torchtool.config import Config, from_dict, parse_condition
+from torchtool.config import Config, from_dict, parse_condition, to_dict
 from torchtool.files import sha256
 from torchtool.protocol import ProtocolRun
 from torchtool.sweep_plan import Shard
@@ -68,8 +68,6 @@ class ShardTask:
     @staticmethod
     def of(shard: Shard, swept: tuple[str, ...], agents: int, conditions: tuple, interests_every: int, threads: int):
         """The task of a planned shard; ``agents`` per condition, ``conditions`` in the cell's order."""
-        from torchtool.config import to_dict
-
         return ShardTask(
             key=shard.key,
             profile=shard.cell.profile.value,
