@@ -81,7 +81,7 @@ def sweep_file(args) -> str:
     """The ablation as a sweep file (written into --out: ``python experiments/sweep.py`` runs the same shards)."""
     lines = [
         'preset = "ablation"',
-        f"conditions = [{', '.join(repr(c.value).replace(chr(39), chr(34)) for c in args.conditions)}]",
+        f"conditions = {json.dumps([c.value for c in args.conditions])}",
         f"agents = {args.agents}",
         f"experience = {sorted(set(args.experience))}",
         f"shard_agents = {args.shard_agents}",

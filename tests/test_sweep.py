@@ -61,7 +61,7 @@ def in_one_process(spec: sweep_plan.SweepSpec) -> dict[str, pd.DataFrame]:
             seeds=(),
             interests_every=spec.interests_every,
         )
-        for name, frame in shard.tables(run, task, cell.config, first_agent=0, agent_offset=0).items():
+        for name, frame in shard.tables(run, task, cell.config).items():
             frames[name].append(frame)
     return {name: sweep.sort_table(name, pd.concat(parts, ignore_index=True)) for name, parts in frames.items()}
 

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from torchtool import metrics
-from torchtool.config import PROFILE_DIFFERENCES, BasisLayout, Config, Profile, to_dict
+from torchtool.config import PROFILE_DIFFERENCES, BasisLayout, Config, Profile, field_value
 
 
 @dataclass(frozen=True)
@@ -48,13 +48,6 @@ DMP_BASE = Profile.ICDL2016
 """The DMP variants are run on the original code's profile: the published-vs-code gap is that profile's."""
 
 
-def _field(config: Config, path: str) -> object:
-    value = to_dict(config)
-    for part in path.split("."):
-        value = value[part]
-    return value
-
-
 def variants() -> list[Variant]:
     """The ablation grid: per profile (icdl2016, then paper) its reference and its flips; then the DMP variants."""
     result = []
@@ -62,7 +55,7 @@ def variants() -> list[Variant]:
         result.append(Variant(base, f"{base.value} (reference)", (), "reference"))
         other_config = Config.for_profile(other)
         for path, row in PROFILE_DIFFERENCES:
-            value = _field(other_config, path)
+            value = field_value(other_config, path)
             result.append(Variant(base, f"{base.value}, {path} as in {other.value} ({row})", ((path, value),), "flip"))
     for name, values in DMP_VARIANTS:
         result.append(Variant(DMP_BASE, f"{DMP_BASE.value}, {name}", values, "dmp"))

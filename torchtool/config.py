@@ -646,6 +646,14 @@ PROFILE_DIFFERENCES: tuple[tuple[str, str], ...] = (
 """Every field whose value differs between the ``paper`` and ``icdl2016`` profiles, with its spec row."""
 
 
+def field_value(config: object, path: str) -> object:
+    """The JSON-ready value (as :func:`to_dict` gives it) of a dotted field path, e.g. ``"env.dmp.basis_layout"``."""
+    value = to_dict(config)
+    for part in path.split("."):
+        value = value[part]
+    return value
+
+
 def to_dict(config: object) -> object:
     """A JSON-ready view of a configuration: dataclasses as dicts, enums as their values, tuples as lists."""
     if dataclasses.is_dataclass(config) and not isinstance(config, type):

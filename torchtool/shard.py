@@ -29,7 +29,7 @@ from torchtool import metrics
 from torchtool.config import Config, from_dict, parse_condition, to_dict
 from torchtool.files import sha256
 from torchtool.protocol import ProtocolRun
-from torchtool.sweep_plan import Shard
+from torchtool.sweep_plan import Shard, SweepSpec
 
 TABLES = ("phase1", "phase2", "attempts", "interests")
 """The tables every shard writes (``<name>.parquet``) and a sweep merges."""
@@ -66,18 +66,18 @@ class ShardTask:
     threads: int = 0
 
     @staticmethod
-    def of(shard: Shard, swept: tuple[str, ...], agents: int, conditions: tuple, interests_every: int, threads: int):
-        """The task of a planned shard; ``agents`` per condition, ``conditions`` in the cell's order."""
+    def of(shard: Shard, spec: SweepSpec, threads: int = 0) -> ShardTask:
+        """The task of one of the sweep's planned shards."""
         return ShardTask(
             key=shard.key,
             profile=shard.cell.profile.value,
-            columns=tuple(shard.cell.columns(swept).items()),
+            columns=tuple(shard.cell.columns(spec.swept).items()),
             config=json.dumps(to_dict(shard.cell.config), sort_keys=True),
             condition=shard.condition.value,
             first_agent=shard.start,
-            agent_offset=conditions.index(shard.condition) * agents + shard.start,
+            agent_offset=spec.conditions.index(shard.condition) * spec.agents + shard.start,
             seeds=tuple(int(s) for s in shard.seeds),
-            interests_every=interests_every,
+            interests_every=spec.interests_every,
             threads=threads,
         )
 
@@ -123,12 +123,10 @@ def partial_folders(root: Path, key: str | None = None) -> list[Path]:
     return sorted(shards.glob(pattern)) if shards.is_dir() else []
 
 
-def tables(
-    run: ProtocolRun, task: ShardTask, config: Config, *, first_agent: int, agent_offset: int
-) -> dict[str, pd.DataFrame]:
+def tables(run: ProtocolRun, task: ShardTask, config: Config) -> dict[str, pd.DataFrame]:
     """The tables of a finished protocol run, with the cell's columns first and agents numbered within the cell.
 
-    Used by shards and by a whole cell run in one process alike (``first_agent`` = 0, ``agent_offset`` = 0).
+    Used by shards and by a whole cell run in one process alike (a task with ``first_agent`` = ``agent_offset`` = 0).
     """
     result = run.result()
     labels = metrics.RunLabels.of(task.profile, run.state)
@@ -136,10 +134,12 @@ def tables(
         "phase1": metrics.phase1_table(result, labels, config),
         "phase2": metrics.phase2_table(result, labels, config),
         "attempts": metrics.attempts_table(result, labels, config),
-        "interests": metrics.interests_table(result, labels, every=task.interests_every, first_position=first_agent),
+        "interests": metrics.interests_table(
+            result, labels, every=task.interests_every, first_position=task.first_agent
+        ),
     }
     for name, frame in frames.items():
-        frame["agent"] = frame["agent"] + agent_offset
+        frame["agent"] = frame["agent"] + task.agent_offset
         cell = pd.DataFrame({column: [value] * len(frame) for column, value in task.columns}, index=frame.index)
         frames[name] = pd.concat([cell, frame], axis=1)
     return frames
@@ -168,7 +168,7 @@ def run_shard(task: ShardTask, root: str | os.PathLike) -> dict:
     run.run_phase1()
     run.run_phase2()
     files = {}
-    frames = tables(run, task, config, first_agent=task.first_agent, agent_offset=task.agent_offset)
+    frames = tables(run, task, config)
     for name, frame in frames.items():
         path = partial / f"{name}.parquet"
         frame.to_parquet(path, index=False)

@@ -85,11 +85,7 @@ class SweepReport:
 
 def tasks(spec: SweepSpec, threads: int = 0) -> list[ShardTask]:
     """The sweep's shards as worker tasks, in plan order."""
-    swept = spec.swept
-    return [
-        ShardTask.of(shard, swept, spec.agents, spec.conditions, spec.interests_every, threads)
-        for shard in shards(spec)
-    ]
+    return [ShardTask.of(shard, spec, threads) for shard in shards(spec)]
 
 
 def plan(spec: SweepSpec) -> dict:
@@ -249,10 +245,10 @@ def _run_local(todo: list[ShardTask], out: Path, workers: int, report: SweepRepo
             futures = {pool.submit(run_shard, task, str(out)): task for task in queue}
             outcome = _LocalOutcome(out, report, progress)
             _poll(futures, lambda futures=futures: min(workers, sum(f.running() for f in futures)), progress, outcome)
-        if outcome.retry and not outcome.started_any:
+        if outcome.retry and not outcome.started_any:  # the pool broke before running anything: do not loop
             for task in outcome.retry:
                 _fail(report, progress, task, RuntimeError("the process pool could not run any shard"))
-            outcome.retry = []
+            break
         queue = outcome.retry
 
 
@@ -282,10 +278,8 @@ def _run_dask(
     todo: list[ShardTask], out: Path, workers: int, scheduler: str | None, report: SweepReport, progress: Progress
 ) -> None:
     """A Dask cluster. A task whose worker dies is re-run elsewhere by the scheduler (up to its allowed failures)."""
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise SweepError(DASK_MISSING) from None
+    from distributed import Client, LocalCluster  # present: execute() checked
+
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(
@@ -351,7 +345,8 @@ def execute(
         progress: show the progress display.
 
     Raises:
-        SweepError: for a folder that holds another sweep, an unknown backend or a missing Dask.
+        SweepError: for a folder that holds another sweep, a scheduler address without the dask backend, or the
+            dask backend without Dask installed.
     """
     out = Path(out)
     if scheduler is not None and backend is not Backend.DASK:

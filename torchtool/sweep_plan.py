@@ -46,7 +46,16 @@ from pathlib import Path
 
 import torch
 
-from torchtool.config import PAPER_CONDITIONS, Condition, Config, Profile, from_dict, parse_condition, to_dict
+from torchtool.config import (
+    PAPER_CONDITIONS,
+    Condition,
+    Config,
+    Profile,
+    field_value,
+    from_dict,
+    parse_condition,
+    to_dict,
+)
 from torchtool.protocol import condition_seeds
 
 _KEYS = {
@@ -128,12 +137,9 @@ class Cell:
 
     def columns(self, swept: tuple[str, ...]) -> dict[str, object]:
         """What identifies the cell in the merged tables: index, name, and the value of every swept field here."""
-        data = to_dict(self.config)
         result: dict[str, object] = {"cell": self.index, "variant": self.name}
         for path in swept:
-            value = data
-            for part in path.split("."):
-                value = value[part]
+            value = field_value(self.config, path)
             result[path] = json.dumps(value) if isinstance(value, list) else value
         return result
 
