@@ -627,11 +627,11 @@ class ReferenceAgent:
             hand_goal = self._mod2_inverse(goal, u)
         else:
             traj = self._contextual_inverse(controller, c, goods[controller - MOD3], u)
-            if agent.noise_placement is NoisePlacement.CONTEXTUAL_OUTPUT:
-                traj = np.clip(traj + agent.exploration_noise * z[Z_TRAJ], -SENSORY_BOUND, SENSORY_BOUND)
-                explore = False
-            else:
+            if agent.noise_placement is NoisePlacement.MOTOR_IF_KNOWN:
                 explore = not self.context_was_new[controller - MOD3]
+            else:
+                traj = np.clip(traj + agent.exploration_noise * z[Z_TRAJ], -SENSORY_BOUND, SENSORY_BOUND)
+                explore = agent.noise_placement is NoisePlacement.BOTH_LEVELS
             hand_goal = self._mod2_inverse(traj, u) if controller == MOD4 else traj
         return self._mod1_inverse(hand_goal, explore, u, z)
 

@@ -536,12 +536,12 @@ def step(
         toy_trajectory = torch.where(uses[:, None], trajectory, toy_trajectory)
         memory.context_was_new = torch.where(uses, was_new, memory.context_was_new)
         chain_new |= uses & was_new
-    if agent.noise_placement is NoisePlacement.CONTEXTUAL_OUTPUT:
+    if agent.noise_placement is NoisePlacement.MOTOR_IF_KNOWN:
+        explore = ~chain_new
+    else:  # the contextual model explores around its output
         noisy = toy_trajectory + agent.exploration_noise * draws.trajectory_noise.to(dtype)
         toy_trajectory = noisy.clamp(-spaces.SENSORY_BOUND, spaces.SENSORY_BOUND)
-        explore = ~on_toy
-    else:
-        explore = ~chain_new
+        explore = ~on_toy if agent.noise_placement is NoisePlacement.CONTEXTUAL_OUTPUT else torch.ones_like(on_toy)
     hand_goal = torch.where(on_hand[:, None], random_goal, toy_trajectory)
     stick_rows = torch.nonzero((on_stick | by_tool_toy) & active).flatten()
     if stick_rows.numel():

@@ -297,8 +297,12 @@ class NoisePlacement(enum.Enum):
     """The original: no noise at the contextual level; model 1 adds noise to the motor command, except when the
     contextual model saw a new context (then the whole chain exploits)."""
     CONTEXTUAL_OUTPUT = "contextual_output"
-    """The paper: noise is added to the contextual model's output (the 6-D hand or stick trajectory, clipped to its
-    box), and the models below it exploit."""
+    """One reading of the paper: noise is added to the contextual model's output (the 6-D hand or stick trajectory,
+    clipped to its box), and the models below it exploit."""
+    BOTH_LEVELS = "both_levels"
+    """The most literal reading of the paper: the contextual model adds noise to its output (as
+    ``CONTEXTUAL_OUTPUT``) and model 1 still explores, adding noise to the motor command, as it does for every goal
+    (the text: model 1 "also adds exploration noise" to explore new motor parameters)."""
 
 
 class Normalisation(enum.Enum):
@@ -453,8 +457,8 @@ class AgentConfig:
     exploration_noise: float = 0.01
     """Std of the Gaussian exploration noise. The original uses 0.01 times the motor range, 0.02 per normalised
     motor dim; the paper says sigma = 0.01 (spec §2.1, §5 row 10)."""
-    noise_placement: NoisePlacement = NoisePlacement.CONTEXTUAL_OUTPUT
-    """Where the noise enters for the toy space (spec §2.9, §5 row 11)."""
+    noise_placement: NoisePlacement = NoisePlacement.BOTH_LEVELS
+    """Where the noise enters for the toy space (spec §2.9, §5 row 11); the paper's most literal reading."""
     normalisation: Normalisation = Normalisation.EQ2
     """Distance normalisers (spec §2.1, §5 row 13)."""
     contextual_progress: ContextualProgress = ContextualProgress.SIGNED_EQ3

@@ -103,7 +103,10 @@ def phase2_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
 
 
 def attempts_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
-    """One row per phase-2 attempt made: chosen strategy, outcome label, P(hand), the measures, success."""
+    """One row per phase-2 attempt made: chosen strategy, outcome label, P(hand), the measures, success.
+
+    ``repeated``: the attempt's motor command was already in the agent's sample memory (replayed exactly).
+    """
     names = np.asarray([p.name for p in config.protocol.problems])
     frames = []
     for level in result.phase2:
@@ -125,6 +128,7 @@ def attempts_table(result: ProtocolResult, labels: RunLabels, config: Config) ->
                     "p_hand": level.p_hand.numpy()[agent, problem, attempt],
                     "measure_hand": level.measure.numpy()[agent, problem, attempt, 0],
                     "measure_tool": level.measure.numpy()[agent, problem, attempt, 1],
+                    "repeated": level.repeated.numpy()[agent, problem, attempt],
                     "success": success,
                 }
             )

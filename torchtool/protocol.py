@@ -215,6 +215,8 @@ class Phase2Record:
         tool_outcome: (A, P, M) bool the original's outcome label "tool" (tool_path), as it labels attempts.
         p_hand: (A, P, M) float64 the probability that the rule chose the hand.
         measure: (A, P, M, 2) the measures of models 3 and 4 behind the choice.
+        repeated: (A, P, M) bool the attempt's motor command equals, exactly, one already in the agent's sample
+            memory (a movement replayed without exploration; docs/model.md "The inference chain").
     """
 
     level: int
@@ -224,6 +226,7 @@ class Phase2Record:
     tool_outcome: torch.Tensor
     p_hand: torch.Tensor
     measure: torch.Tensor
+    repeated: torch.Tensor
 
     @property
     def first_success(self) -> torch.Tensor:
@@ -263,6 +266,7 @@ def phase2(
     tool_outcome = torch.zeros(num, num_problems, budget, dtype=torch.bool, device=device)
     p_hand = torch.full((num, num_problems, budget), float("nan"), dtype=torch.float64, device=device)
     measure = torch.full((num, num_problems, budget, 2), float("nan"), dtype=torch.float64, device=device)
+    repeated = torch.zeros(num, num_problems, budget, dtype=torch.bool, device=device)
     state.context = positions[problem].clone()  # the block at problem A, the stick at rest
     if on_boundary is not None:
         on_boundary(0, state, torch.ones(num, dtype=torch.bool, device=device))
@@ -276,6 +280,7 @@ def phase2(
         tool_outcome[at] = result.tool_outcome[rows]
         p_hand[at] = result.p_hand[rows]
         measure[at] = result.measure[rows]
+        repeated[at] = stored_before(state.samples.motor, state.samples.count - 1, result.motor, rows)
         solved = active & result.block_moved
         success[rows, problem[rows]] = solved[rows]
         attempts[rows, problem[rows]] = torch.where(solved[rows], attempt[rows], attempts[rows, problem[rows]])
@@ -300,7 +305,30 @@ def phase2(
         tool_outcome=tool_outcome,
         p_hand=p_hand,
         measure=measure,
+        repeated=repeated,
     )
+
+
+def stored_before(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """(R,) bool whether ``value[rows]`` equals, exactly, one of the first ``count`` items of ``buffer[rows]``.
+
+    Args:
+        buffer: (A, D, N) a memory buffer.
+        count: (A,) int64 how many of its items to search.
+        value: (A, D) the items to look for.
+        rows: (R,) int64 the agents to answer for.
+    """
+    head = int(count[rows].max()) if rows.numel() else 0
+    found = torch.zeros(rows.numel(), dtype=torch.bool, device=buffer.device)
+    if head <= 0:
+        return found
+    first = buffer[rows, 0, :head] == value[rows, 0, None].to(buffer.dtype)  # (R, head): a cheap first filter
+    first &= torch.arange(head, device=buffer.device)[None, :] < count[rows, None]
+    row, item = torch.nonzero(first, as_tuple=True)
+    if row.numel():
+        same = (buffer[rows[row], :, item] == value[rows[row]].to(buffer.dtype)).all(dim=1)
+        found[row[same]] = True
+    return found
 
 
 def replay_(state: AgentState, record: Phase1Record, iterations: int, config: Config) -> None:

@@ -77,6 +77,8 @@ class Preset(enum.Enum):
 
     ABLATION = "ablation"
     """Every profile difference flipped one at a time, from both profiles, and the DMP variants (torchtool.ablation)."""
+    READINGS = "readings"
+    """The ``paper`` profile and each alternative reading of the text alone (torchtool.readings)."""
 
 
 class SweepError(ValueError):
@@ -307,10 +309,10 @@ def _config(spec: SweepSpec, profile: Profile, values: tuple[tuple[str, object],
 
 
 def _preset_cells(preset: Preset) -> list[tuple[Profile, str, tuple[tuple[str, object], ...]]]:
-    from torchtool import ablation  # the ablation study defines its grid
+    from torchtool import ablation, readings  # the studies define their grids
 
-    assert preset is Preset.ABLATION
-    return [(variant.profile, variant.name, variant.values) for variant in ablation.variants()]
+    grid = ablation.variants() if preset is Preset.ABLATION else readings.variants()
+    return [(variant.profile, variant.name, variant.values) for variant in grid]
 
 
 def cells(spec: SweepSpec) -> list[Cell]:

@@ -1,0 +1,232 @@
+"""The claims' measures on constructed tables whose answers are known, and the verdict rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from torchtool import claims
+from torchtool.claims import Cell, Evidence, Tables, Verdict
+
+PROBLEMS = ("A", "B", "C")
+CONDITIONS = ("GC", "MC", "GI", "MI", "RANDOM")
+
+
+def phase2_from_rates(rates, agents: int = 100, levels=(1000, 10000)) -> pd.DataFrame:
+    """A phase-2 table with exactly ``round(rate * agents)`` successes per (condition, level, problem)."""
+    rows = []
+    for condition in CONDITIONS:
+        for level in levels:
+            for problem in PROBLEMS:
+                solved = round(rates(condition, level, problem) * agents)
+                for seed in range(agents):
+                    rows.append(
+                        {
+                            "profile": "test",
+                            "condition": condition,
+                            "seed": seed,
+                            "experience": level,
+                            "problem": problem,
+                            "success": seed < solved,
+                        }
+                    )
+    return pd.DataFrame(rows)
+
+
+PAPER_LIKE = {
+    ("MC", 1000): (0.21, 0.27, 0.33),
+    ("MI", 1000): (0.25, 0.29, 0.34),
+    ("MC", 10000): (0.45, 0.47, 0.50),
+    ("MI", 10000): (0.50, 0.52, 0.55),
+}
+
+
+def paper_like(condition: str, level: int, problem: str) -> float:
+    """Rates that satisfy C1-C7: rising with experience and from A to C, GC 10 points below MC and GI (MC's rates),
+    MI above MC; MI and MC at the paper's stated values."""
+    index = PROBLEMS.index(problem)
+    if condition == "MI":
+        return PAPER_LIKE["MI", level][index]
+    mc = PAPER_LIKE["MC", level][index]
+    return mc - 0.10 if condition == "GC" else mc
+
+
+def tables(phase2, attempts=None, interests=None) -> Tables:
+    return Tables(phase2, attempts if attempts is not None else pd.DataFrame(), interests, PROBLEMS)
+
+
+def test_verdict_rule():
+    assert claims.verdict(Evidence((), "nothing", 0)) is Verdict.NOT_TESTABLE
+    assert claims.verdict(Evidence((Cell("a", True), Cell("b", True)), "", 2)) is Verdict.HOLDS
+    assert claims.verdict(Evidence((Cell("a", True), Cell("b", False)), "", 2)) is Verdict.PARTLY
+    assert claims.verdict(Evidence((Cell("a", False),), "", 1)) is Verdict.DOES_NOT_HOLD
+
+
+def test_stated_percentages_hold_inside_the_wilson_interval():
+    t = tables(phase2_from_rates(paper_like))
+    for measure in (claims.mi_a_at_1000, claims.mi_a_at_10000, claims.mc_at_1000):
+        evidence = measure(t)
+        assert claims.verdict(evidence) is Verdict.HOLDS
+        assert claims._distance(evidence) == pytest.approx(0.0)
+    c3 = claims.mi_a_at_1000(t)
+    assert c3.value == pytest.approx(0.25) and c3.low < 0.25 < c3.high
+    # 10 % against a stated 25 %, 100 agents: the Wilson interval (0.055, 0.174) excludes it.
+    low = tables(phase2_from_rates(lambda c, n, p: 0.10))
+    assert claims.verdict(claims.mi_a_at_1000(low)) is Verdict.DOES_NOT_HOLD
+    # C5 with one of three problems inside the interval: partly.
+    mixed = tables(phase2_from_rates(lambda c, n, p: {"A": 0.21, "B": 0.05, "C": 0.05}[p]))
+    evidence = claims.mc_at_1000(mixed)
+    assert claims.verdict(evidence) is Verdict.PARTLY and sum(c.holds for c in evidence.cells) == 1
+
+
+def test_a_level_that_was_not_run_is_not_testable():
+    t = tables(phase2_from_rates(lambda c, n, p: 0.3, levels=(100, 200)))
+    assert claims.verdict(claims.mi_a_at_1000(t)) is Verdict.NOT_TESTABLE
+    assert claims.verdict(claims.mi_a_at_10000(t)) is Verdict.NOT_TESTABLE
+
+
+def test_orderings_on_paper_like_rates():
+    t = tables(phase2_from_rates(paper_like))
+    assert claims.verdict(claims.rises_with_experience(t)) is Verdict.HOLDS
+    assert claims.verdict(claims.rises_a_to_c(t)) is Verdict.HOLDS
+    assert claims.verdict(claims.mi_above_mc(t)) is Verdict.HOLDS
+    c6 = claims.gc_lower_by_5_to_20(t)
+    assert len(c6.cells) == 3 * 3 * 2
+    assert claims.verdict(c6) is Verdict.HOLDS, [c for c in c6.cells if not c.holds]
+
+
+def test_orderings_that_fail_and_significance():
+    falling = tables(phase2_from_rates(lambda c, n, p: 0.6 if n == 1000 else 0.2))
+    evidence = claims.rises_with_experience(falling)
+    assert claims.verdict(evidence) is Verdict.DOES_NOT_HOLD
+    rising = tables(phase2_from_rates(lambda c, n, p: 0.2 if n == 1000 else 0.6))
+    evidence = claims.rises_with_experience(rising)
+    assert claims.verdict(evidence) is Verdict.HOLDS
+    assert all(c.significant for c in evidence.cells)  # 0.2 -> 0.6 with 100 agents each
+    flat_gc = tables(phase2_from_rates(lambda c, n, p: 0.3))  # GC equal to the others: 0 points, not 5-20
+    assert claims.verdict(claims.gc_lower_by_5_to_20(flat_gc)) is Verdict.DOES_NOT_HOLD
+    assert claims.verdict(claims.mi_above_mc(flat_gc)) is Verdict.DOES_NOT_HOLD
+
+
+def test_orderings_of_nothing_solved_are_not_testable():
+    nothing = tables(phase2_from_rates(lambda c, n, p: 0.0))
+    for measure in (claims.rises_with_experience, claims.rises_a_to_c, claims.gc_lower_by_5_to_20, claims.mi_above_mc):
+        assert claims.verdict(measure(nothing)) is Verdict.NOT_TESTABLE
+
+
+def interests_table(block_wins: dict[int, bool], iterations: int = 100) -> pd.DataFrame:
+    rows = []
+    for seed, wins in block_wins.items():
+        for t in range(10, iterations + 1, 10):
+            late = t > iterations / 2
+            rows.append(
+                {
+                    "condition": "MI",
+                    "seed": seed,
+                    "iteration": t,
+                    "hand": 0.1,
+                    "stick": 0.2,
+                    "block": 0.5 if (late and wins) else 0.05,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def test_block_interest_dominates_counts_the_mi_agents():
+    most = claims.block_interest_dominates(
+        tables(phase2_from_rates(paper_like), None, interests_table({s: s < 8 for s in range(10)}))
+    )
+    assert most.value == pytest.approx(0.8) and claims.verdict(most) is Verdict.HOLDS
+    few = claims.block_interest_dominates(
+        tables(phase2_from_rates(paper_like), None, interests_table({s: s < 2 for s in range(10)}))
+    )
+    assert few.value == pytest.approx(0.2) and claims.verdict(few) is Verdict.DOES_NOT_HOLD
+
+
+def attempts_table(p_hand_first: dict[str, float], p_hand_last: dict[str, float], tool_after: dict[str, float]):
+    """Per condition, 20 agents, 10 attempts each on problem A: chosen tool at attempt 0, then hand with the given
+    share; P(hand) moves linearly from the first to the last value."""
+    rows = []
+    for condition in ("GC", "MC", "GI", "MI"):
+        for seed in range(20):
+            for attempt in range(10):
+                non_tool = attempt > 0 and (attempt - 1) < round(9 * (1 - tool_after[condition]))
+                p = p_hand_first[condition] + (p_hand_last[condition] - p_hand_first[condition]) * attempt / 9
+                rows.append(
+                    {
+                        "profile": "test",
+                        "condition": condition,
+                        "seed": seed,
+                        "experience": 1000,
+                        "problem": "A",
+                        "attempt": attempt,
+                        "chosen": "hand" if non_tool else "tool",
+                        "outcome": "hand" if non_tool else "tool",
+                        "p_hand": p,
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def test_preference_moves_to_the_tool_and_matching_is_graded():
+    first = {"GC": 0.975, "GI": 0.975, "MC": 0.8, "MI": 0.7}
+    last = {"GC": 0.025, "GI": 0.025, "MC": 0.3, "MI": 0.4}
+    greedy_flat = {"GC": 0.975, "GI": 0.975}
+    attempts = attempts_table(first, last, {c: 0.5 for c in first})
+    # greedy: P(hand) jumps (only the two extreme values), matching: graded values in between
+    attempts.loc[attempts["condition"].isin(["GC", "GI"]), "p_hand"] = np.where(
+        attempts.loc[attempts["condition"].isin(["GC", "GI"]), "attempt"] < 5, 0.975, 0.025
+    )
+    evidence = claims.preference_moves_to_tool(tables(phase2_from_rates(paper_like), attempts))
+    assert claims.verdict(evidence) is Verdict.HOLDS
+    assert all(c.significant for c in evidence.cells[:-1])  # 20 of 20 agents move the same way
+    staying = attempts_table(
+        greedy_flat | {"MC": 0.5, "MI": 0.5}, greedy_flat | {"MC": 0.5, "MI": 0.5}, {c: 0.5 for c in first}
+    )
+    evidence = claims.preference_moves_to_tool(tables(phase2_from_rates(paper_like), staying))
+    assert claims.verdict(evidence) is Verdict.PARTLY  # nothing moves; matching is still graded (0.5)
+
+
+def test_mixing_and_the_toddlers():
+    # After the first (tool) attempt: matching conditions use the hand on 6 of 9 attempts, greedy ones on none.
+    mixing = attempts_table(
+        {c: 0.5 for c in PROBLEMS} | dict.fromkeys(("GC", "MC", "GI", "MI"), 0.5),
+        dict.fromkeys(("GC", "MC", "GI", "MI"), 0.5),
+        {"GC": 1.0, "GI": 1.0, "MC": 1 / 3, "MI": 1 / 3},
+    )
+    t = tables(phase2_from_rates(paper_like), mixing)
+    assert claims.verdict(claims.only_matching_mixes(t)) is Verdict.HOLDS
+    toddlers = claims.matching_like_toddlers(t)
+    assert [c.value for c in toddlers.cells] == pytest.approx([6 / 9, 6 / 9])
+    assert claims.verdict(toddlers) is Verdict.HOLDS
+    everyone = attempts_table(
+        dict.fromkeys(("GC", "MC", "GI", "MI"), 0.5),
+        dict.fromkeys(("GC", "MC", "GI", "MI"), 0.5),
+        dict.fromkeys(("GC", "MC", "GI", "MI"), 1 / 3),
+    )
+    t = tables(phase2_from_rates(paper_like), everyone)
+    assert claims.verdict(claims.only_matching_mixes(t)) is Verdict.DOES_NOT_HOLD  # greedy ones mix too
+    never = attempts_table(
+        dict.fromkeys(("GC", "MC", "GI", "MI"), 0.5),
+        dict.fromkeys(("GC", "MC", "GI", "MI"), 0.5),
+        dict.fromkeys(("GC", "MC", "GI", "MI"), 1.0),
+    )
+    assert claims.verdict(claims.matching_like_toddlers(tables(phase2_from_rates(paper_like), never))) is (
+        Verdict.DOES_NOT_HOLD
+    )
+
+
+def test_report_preferred_and_markdown():
+    good = phase2_from_rates(paper_like).assign(profile="good")
+    bad = phase2_from_rates(lambda c, n, p: 0.0).assign(profile="bad")
+    phase2 = pd.concat([bad, good], ignore_index=True)
+    interests = pd.concat(
+        [interests_table({s: True for s in range(5)}).assign(profile=p) for p in ("bad", "good")], ignore_index=True
+    )
+    table = claims.report(phase2, pd.DataFrame(columns=["profile"]), interests, list(PROBLEMS))
+    assert list(table["claim"].unique()) == [c.id for c in claims.CLAIMS]
+    assert len(table) == 2 * len(claims.CLAIMS)
+    assert claims.preferred(table) == "good"
+    text = claims.markdown(table)
+    assert "| C11 |" in text and "good: ours" in text and "Verdicts" in text

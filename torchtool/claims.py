@@ -1,0 +1,547 @@
+"""The paper's claims, one measure each, and the verdict rule (docs/model.md "The paper's claims and the verdicts").
+
+Forestier & Oudeyer (ICDL 2016, §III–IV) state eleven results (:data:`CLAIMS`). Each has a measure here, computed
+from the tables of a run (:mod:`torchtool.metrics`: ``phase2``, ``attempts``, ``interests``) for one group of
+agents (a profile, or a sweep cell), and a verdict by one rule:
+
+* a **stated percentage** is split into cells (one per stated value); a cell holds when the paper's value lies in
+  our 95 % Wilson interval;
+* an **ordering** or other qualitative statement is split into cells (e.g. one per condition and problem); a cell
+  holds when our point estimates satisfy it, and it is *significant* when the 95 % Newcombe interval of the
+  difference behind it excludes 0 on the stated side;
+* the verdict is *holds* when every testable cell holds, *partly* when some do, *does not hold* when none does,
+  and *not testable at this size* when no cell can be tested (the level was not run, or fewer than
+  :data:`MIN_SUCCESSES` problems were solved in the data an ordering compares, so that there is nothing to order).
+
+:func:`report` gives the table (one row per claim and group) and :func:`markdown` its rendering.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from torchtool import metrics
+
+
+class Verdict(enum.Enum):
+    """The verdict on one claim for one group of agents."""
+
+    HOLDS = "holds"
+    PARTLY = "partly"
+    DOES_NOT_HOLD = "does not hold"
+    NOT_TESTABLE = "not testable at this size"
+
+
+MIN_SUCCESSES = 10
+"""An ordering of success rates is testable only when its data hold at least this many solved problems."""
+
+GREEDY = ("GC", "GI")
+MATCHING = ("MC", "MI")
+PAPER_FOUR = ("GC", "MC", "GI", "MI")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One testable piece of a claim: what it compares, whether it holds, and whether that is significant."""
+
+    name: str
+    holds: bool
+    significant: bool | None = None
+    value: float = math.nan
+    low: float = math.nan
+    high: float = math.nan
+    stated: float = math.nan
+    """The paper's value, for a stated percentage."""
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """A claim's measure on one group: its cells (empty when not testable), our headline figure and the sizes."""
+
+    cells: tuple[Cell, ...]
+    ours: str
+    agents: int
+    value: float = math.nan
+    low: float = math.nan
+    high: float = math.nan
+
+
+@dataclass(frozen=True)
+class Tables:
+    """The tables of one group of agents (one profile or one sweep cell)."""
+
+    phase2: pd.DataFrame
+    attempts: pd.DataFrame
+    interests: pd.DataFrame
+    problems: tuple[str, ...]
+
+
+def verdict(evidence: Evidence) -> Verdict:
+    """The rule: all testable cells hold → holds; some → partly; none → does not hold; no cell → not testable."""
+    if not evidence.cells:
+        return Verdict.NOT_TESTABLE
+    holding = sum(cell.holds for cell in evidence.cells)
+    if holding == len(evidence.cells):
+        return Verdict.HOLDS
+    return Verdict.PARTLY if holding else Verdict.DOES_NOT_HOLD
+
+
+# -- helpers -----------------------------------------------------------------------------------------------------------
+
+
+def _rate(phase2: pd.DataFrame, **where: object) -> tuple[int, int]:
+    """(successes, agents) of the phase-2 rows matching ``where``."""
+    part = phase2
+    for column, value in where.items():
+        part = part[part[column] == value]
+    return int(part["success"].sum()), len(part)
+
+
+def _agents(tables: Tables, conditions: tuple[str, ...] | None = None) -> int:
+    frame = tables.phase2
+    if conditions is not None:
+        frame = frame[frame["condition"].isin(conditions)]
+    return int(frame.drop_duplicates(["condition", "seed"]).shape[0])
+
+
+def _difference(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float, float]:
+    """p1 - p2 and its 95 % Newcombe interval."""
+    from torchtool.ablation import newcombe_interval  # one definition of the interval
+
+    low, high = newcombe_interval(k1, n1, k2, n2)
+    return k1 / n1 - k2 / n2, float(low), float(high)
+
+
+def _ordering(cells: list[Cell], successes: int, agents: int, what: str) -> Evidence:
+    """An ordering claim's evidence: testable only when something was solved."""
+    if successes < MIN_SUCCESSES:
+        return Evidence((), f"{successes} problems solved in all: nothing to order", agents)
+    significant = sum(bool(c.significant) for c in cells)
+    return Evidence(
+        tuple(cells),
+        f"{what} in {sum(c.holds for c in cells)} of {len(cells)} cells ({significant} significant)",
+        agents,
+    )
+
+
+def _percentages(tables: Tables, condition: str, level: int, stated: dict[str, float]) -> Evidence:
+    """Stated success rates of one condition at one level, one cell per problem."""
+    cells, parts = [], []
+    for problem, paper in stated.items():
+        k, n = _rate(tables.phase2, condition=condition, experience=level, problem=problem)
+        if n == 0:
+            continue
+        low, high = (float(x) for x in metrics.wilson_interval(k, n))
+        cells.append(
+            Cell(f"{condition} {problem} at {level}", bool(low <= paper <= high), None, k / n, low, high, paper)
+        )
+        parts.append(f"{problem} {k / n:.2f} [{low:.2f}, {high:.2f}]")
+    if not cells:
+        return Evidence((), f"experience {level} not run", _agents(tables, (condition,)))
+    one = cells[0] if len(cells) == 1 else Cell("", False)
+    return Evidence(tuple(cells), "; ".join(parts), _agents(tables, (condition,)), one.value, one.low, one.high)
+
+
+# -- the measures ------------------------------------------------------------------------------------------------------
+
+
+def rises_with_experience(tables: Tables) -> Evidence:
+    """C1: per (condition, problem), success does not fall from level to level and the highest exceeds the lowest.
+
+    Significant: the Newcombe interval of (highest − lowest level) lies above 0.
+    """
+    levels = sorted(tables.phase2["experience"].unique())
+    if len(levels) < 2:
+        return Evidence((), "one experience level only", _agents(tables))
+    rates = tables.phase2.groupby(["condition", "problem", "experience"])["success"].agg(["sum", "size"])
+    cells = []
+    for (condition, problem), part in rates.groupby(level=[0, 1], sort=True):
+        k, n = part["sum"].to_numpy(), part["size"].to_numpy()
+        p = k / n
+        holds = bool(np.all(np.diff(p) >= 0) and p[-1] > p[0])
+        delta, low, high = _difference(int(k[-1]), int(n[-1]), int(k[0]), int(n[0]))
+        cells.append(Cell(f"{condition} {problem}", holds, low > 0, delta, low, high))
+    return _ordering(cells, int(tables.phase2["success"].sum()), _agents(tables), "rises")
+
+
+def rises_a_to_c(tables: Tables) -> Evidence:
+    """C2: per (condition, level), success does not fall from A to B to C and C exceeds A (significant: C − A > 0)."""
+    first, last = tables.problems[0], tables.problems[-1]
+    rates = tables.phase2.groupby(["condition", "experience", "problem"])["success"].agg(["sum", "size"])
+    cells = []
+    for (condition, level), part in rates.groupby(level=[0, 1], sort=True):
+        part = part.droplevel([0, 1]).reindex(list(tables.problems))
+        p = (part["sum"] / part["size"]).to_numpy()
+        holds = bool(np.all(np.diff(p) >= 0) and p[-1] > p[0])
+        delta, low, high = _difference(
+            int(part.loc[last, "sum"]),
+            int(part.loc[last, "size"]),
+            int(part.loc[first, "sum"]),
+            int(part.loc[first, "size"]),
+        )
+        cells.append(Cell(f"{condition} at {level}", holds, low > 0, delta, low, high))
+    return _ordering(cells, int(tables.phase2["success"].sum()), _agents(tables), "rises from A to C")
+
+
+def mi_a_at_1000(tables: Tables) -> Evidence:
+    """C3: MI's success on problem A at experience 1000 (paper: 25 %)."""
+    return _percentages(tables, "MI", 1000, {"A": 0.25})
+
+
+def mi_a_at_10000(tables: Tables) -> Evidence:
+    """C4: MI's success on problem A at experience 10 000 (paper: 50 %)."""
+    return _percentages(tables, "MI", 10000, {"A": 0.50})
+
+
+def mc_at_1000(tables: Tables) -> Evidence:
+    """C5: MC's success on A, B, C at experience 1000 (paper: 21 %, 27 %, 33 %)."""
+    return _percentages(tables, "MC", 1000, {"A": 0.21, "B": 0.27, "C": 0.33})
+
+
+GC_GAP = (0.05, 0.20)
+"""C6: the stated range of the other conditions' lead over GC, as fractions."""
+
+
+def gc_lower_by_5_to_20(tables: Tables) -> Evidence:
+    """C6: per (other condition of MC, GI, MI; problem; level), other − GC lies in [5, 20] points.
+
+    Significant: the Newcombe interval of the difference lies above 0 (GC lower).
+    """
+    cells = []
+    for other in ("MC", "GI", "MI"):
+        for problem in tables.problems:
+            for level in sorted(tables.phase2["experience"].unique()):
+                k1, n1 = _rate(tables.phase2, condition=other, problem=problem, experience=level)
+                k2, n2 = _rate(tables.phase2, condition="GC", problem=problem, experience=level)
+                if n1 == 0 or n2 == 0:
+                    continue
+                delta, low, high = _difference(k1, n1, k2, n2)
+                holds = bool(GC_GAP[0] - 1e-12 <= delta <= GC_GAP[1] + 1e-12)
+                cells.append(Cell(f"{other} - GC, {problem} at {level}", holds, low > 0, delta, low, high))
+    data = tables.phase2[tables.phase2["condition"].isin(PAPER_FOUR)]
+    return _ordering(cells, int(data["success"].sum()), _agents(tables, PAPER_FOUR), "5 to 20 points")
+
+
+def mi_above_mc(tables: Tables) -> Evidence:
+    """C7: per (problem, level), MI's success exceeds MC's (significant: the interval of MI − MC lies above 0)."""
+    cells = []
+    for problem in tables.problems:
+        for level in sorted(tables.phase2["experience"].unique()):
+            k1, n1 = _rate(tables.phase2, condition="MI", problem=problem, experience=level)
+            k2, n2 = _rate(tables.phase2, condition="MC", problem=problem, experience=level)
+            if n1 == 0 or n2 == 0:
+                continue
+            delta, low, high = _difference(k1, n1, k2, n2)
+            cells.append(Cell(f"MI - MC, {problem} at {level}", delta > 0, low > 0, delta, low, high))
+    data = tables.phase2[tables.phase2["condition"].isin(MATCHING)]
+    return _ordering(cells, int(data["success"].sum()), _agents(tables, MATCHING), "MI above MC")
+
+
+def block_interest_dominates(tables: Tables) -> Evidence:
+    """C8: an MI agent's interest in S_Block comes to exceed its interests in S_Hand and S_Stick.
+
+    Per MI agent (one cell each): over the second half of its phase-1 record, the block interest is above both
+    others at most of the recorded iterations. Our figure is the fraction of MI agents for which this holds, with
+    its Wilson interval; the claim is about a typical agent, so it holds when most MI agents show it.
+    """
+    data = tables.interests[tables.interests["condition"] == "MI"] if not tables.interests.empty else tables.interests
+    if data.empty:
+        return Evidence((), "no MI interests recorded", 0)
+    half = data["iteration"].max() / 2
+    late = data[data["iteration"] > half]
+    above = (late["block"] > late["hand"]) & (late["block"] > late["stick"])
+    share = above.groupby(late["seed"]).mean()
+    shows = share > 0.5
+    k, n = int(shows.sum()), int(shows.size)
+    low, high = (float(x) for x in metrics.wilson_interval(k, n))
+    cells = (Cell("most MI agents", k / n > 0.5, low > 0.5, k / n, low, high),)
+    ours = f"{k} of {n} MI agents ({k / n:.2f} [{low:.2f}, {high:.2f}])"
+    return Evidence(cells, ours, n, k / n, low, high)
+
+
+GRADED = (0.1, 0.9)
+"""C9: a probability of choosing the hand strictly inside this range is graded (not near-deterministic)."""
+
+
+def preference_moves_to_tool(tables: Tables) -> Evidence:
+    """C9: the choice near the problems moves from the hand to the tool across phase 2, graded under matching.
+
+    Cells: per (condition of the paper's four, level), the mean P(hand) at the agents' first phase-2 attempt
+    exceeds its mean at their last attempt (significant: a paired sign test on the agents, two-sided 5 %); and one
+    cell for the shape: the share of attempts with P(hand) inside :data:`GRADED` is higher under matching (MC, MI)
+    than under greedy (GC, GI) rules.
+    """
+    if tables.attempts.empty:
+        return Evidence((), "no phase-2 attempts", 0)
+    data = tables.attempts[tables.attempts["condition"].isin(PAPER_FOUR)]
+    order = {name: i for i, name in enumerate(tables.problems)}
+    data = data.assign(order=data["problem"].map(order)).sort_values(
+        ["condition", "experience", "seed", "order", "attempt"]
+    )
+    cells = []
+    for (condition, level), part in data.groupby(["condition", "experience"], sort=True):
+        by_agent = part.groupby("seed")["p_hand"]
+        first, last = by_agent.first(), by_agent.last()
+        moved = first - last
+        up, down = int((moved > 0).sum()), int((moved < 0).sum())
+        cells.append(
+            Cell(f"{condition} at {level}", bool(first.mean() > last.mean()), _sign_test(up, down), float(moved.mean()))
+        )
+    graded = data["p_hand"].between(*GRADED, inclusive="neither")
+    matching = float(graded[data["condition"].isin(MATCHING)].mean())
+    greedy = float(graded[data["condition"].isin(GREEDY)].mean())
+    cells.append(Cell("graded under matching", bool(matching > greedy), None, matching - greedy))
+    moved_cells = cells[:-1]
+    ours = (
+        f"P(hand) falls across phase 2 in {sum(c.holds for c in moved_cells)} of {len(moved_cells)} cells "
+        f"({sum(bool(c.significant) for c in moved_cells)} significant); graded share {matching:.2f} (matching) vs "
+        f"{greedy:.2f} (greedy)"
+    )
+    return Evidence(tuple(cells), ours, _agents(tables, PAPER_FOUR))
+
+
+def _sign_test(up: int, down: int) -> bool:
+    """Whether a two-sided sign test rejects "no change" at 5 % with ``up`` agents one way and ``down`` the other."""
+    n = up + down
+    if n == 0:
+        return False
+    k = min(up, down)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2**n
+    return bool(up > down and min(1.0, 2 * tail) < 0.05)
+
+
+MIXING_MIN = 0.1
+"""C10: a mixing index min(q, 1 − q) at least this high counts as a concurrent use of both strategies."""
+
+
+def _non_tool(tables: Tables) -> pd.DataFrame:
+    """Chen & Siegler's proportion q on the chosen strategy, per (condition, level), with its counts."""
+    siegler = metrics.chen_siegler(tables.attempts, list(tables.problems))
+    siegler = siegler.assign(count=(siegler["chosen_non_tool"] * siegler["chosen_attempts"]).round())
+    return siegler.set_index(["condition", "experience"])
+
+
+def only_matching_mixes(tables: Tables) -> Evidence:
+    """C10: per level, MC and MI mix the strategies after the first tool use and GC and GI do not.
+
+    The mixing index is min(q, 1 − q) of Chen & Siegler's proportion q of non-tool attempts after the first tool
+    attempt (chosen strategy). A cell (one level) holds when both matching conditions' index is at least
+    :data:`MIXING_MIN` and both greedy conditions' is below it.
+    """
+    if tables.attempts.empty:
+        return Evidence((), "no phase-2 attempts", 0)
+    siegler = _non_tool(tables)
+    cells = []
+    for level in sorted(tables.attempts["experience"].unique()):
+        mixing = {}
+        for condition in PAPER_FOUR:
+            q = siegler["chosen_non_tool"].get((condition, level), math.nan)
+            mixing[condition] = min(q, 1 - q) if not math.isnan(q) else math.nan
+        if any(math.isnan(v) for v in mixing.values()):
+            continue
+        holds = all(mixing[c] >= MIXING_MIN for c in MATCHING) and all(mixing[c] < MIXING_MIN for c in GREEDY)
+        text = ", ".join(f"{c} {v:.2f}" for c, v in mixing.items())
+        cells.append(Cell(f"at {level}: {text}", bool(holds)))
+    if not cells:
+        return Evidence((), "a condition has no attempt after a first tool use", _agents(tables, PAPER_FOUR))
+    ours = f"holds at {sum(c.holds for c in cells)} of {len(cells)} levels; " + "; ".join(c.name for c in cells)
+    return Evidence(tuple(cells), ours, _agents(tables, PAPER_FOUR))
+
+
+TODDLERS = (0.48, 0.84)
+"""C11: the toddlers' proportions of non-tool trials after the first tool use (2.5- and 1.5-year-olds)."""
+
+
+def matching_like_toddlers(tables: Tables) -> Evidence:
+    """C11: per (MC or MI, level), Chen & Siegler's q lies between the toddlers' 48 % and 84 %.
+
+    The Wilson interval is over the pooled attempts; they are not independent (several per agent), so it is too
+    narrow and only the point estimate decides.
+    """
+    if tables.attempts.empty:
+        return Evidence((), "no phase-2 attempts", 0)
+    siegler = _non_tool(tables)
+    cells = []
+    for (condition, level), row in siegler.iterrows():
+        if condition not in MATCHING or row["chosen_attempts"] == 0:
+            continue
+        q = float(row["chosen_non_tool"])
+        low, high = (float(x) for x in metrics.wilson_interval(row["count"], row["chosen_attempts"]))
+        cells.append(Cell(f"{condition} at {level}", bool(TODDLERS[0] <= q <= TODDLERS[1]), None, q, low, high))
+    if not cells:
+        return Evidence((), "no MC or MI attempt after a first tool use", _agents(tables, MATCHING))
+    ours = f"in range in {sum(c.holds for c in cells)} of {len(cells)} cells; " + "; ".join(
+        f"{c.name} {c.value:.2f}" for c in cells
+    )
+    return Evidence(tuple(cells), ours, _agents(tables, MATCHING))
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One result the paper states: its id, statement, the paper's value and our measure."""
+
+    id: str
+    statement: str
+    paper: str
+    measure: Callable[[Tables], Evidence]
+
+
+CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "C1",
+        "success increases with experience, in all conditions and problems (Fig. 3)",
+        "qualitative",
+        rises_with_experience,
+    ),
+    Claim(
+        "C2",
+        "success increases from problem A to B to C, for all conditions and experiences",
+        "qualitative",
+        rises_a_to_c,
+    ),
+    Claim("C3", "MI, problem A: success at experience 1000", "25 %", mi_a_at_1000),
+    Claim("C4", "MI, problem A: success at experience 10 000", "50 %", mi_a_at_10000),
+    Claim("C5", "MC at experience 1000: problems A, B, C", "21 %, 27 %, 33 %", mc_at_1000),
+    Claim(
+        "C6",
+        "GC's success is lower than each of the three other conditions' by 5 to 20 points, on all problems",
+        "5–20 points",
+        gc_lower_by_5_to_20,
+    ),
+    Claim("C7", "MI's success is slightly higher than MC's", "qualitative", mi_above_mc),
+    Claim(
+        "C8",
+        "Fig. 4: an MI agent's interest in S_Block comes to exceed those in S_Hand and S_Stick",
+        "qualitative",
+        block_interest_dominates,
+    ),
+    Claim(
+        "C9",
+        "Fig. 5: the preference near the problems moves from the hand to the tool across phase 2; greedy "
+        "near-deterministic, matching graded",
+        "qualitative",
+        preference_moves_to_tool,
+    ),
+    Claim(
+        "C10",
+        "only MC and MI use the hand and the tool concurrently after the first tool use",
+        "qualitative",
+        only_matching_mixes,
+    ),
+    Claim(
+        "C11",
+        "MC and MI are compatible with Chen & Siegler's toddlers (non-tool trials after the first tool use)",
+        "84 %, 48 %",
+        matching_like_toddlers,
+    ),
+)
+"""The paper's eleven claims, as the paper states them (§III–IV; 100 agents per condition, 200 attempts)."""
+
+COLUMNS = [
+    "claim",
+    "group",
+    "statement",
+    "paper",
+    "ours",
+    "value",
+    "low",
+    "high",
+    "agents",
+    "cells",
+    "holding",
+    "significant",
+    "distance_to_stated",
+    "verdict",
+]
+
+
+def evaluate(tables: Tables, group: str) -> pd.DataFrame:
+    """Every claim on one group of agents: one row per claim (columns :data:`COLUMNS`)."""
+    rows = []
+    for claim in CLAIMS:
+        evidence = claim.measure(tables)
+        rows.append(
+            {
+                "claim": claim.id,
+                "group": group,
+                "statement": claim.statement,
+                "paper": claim.paper,
+                "ours": evidence.ours,
+                "value": evidence.value,
+                "low": evidence.low,
+                "high": evidence.high,
+                "agents": evidence.agents,
+                "cells": len(evidence.cells),
+                "holding": sum(c.holds for c in evidence.cells),
+                "significant": sum(bool(c.significant) for c in evidence.cells),
+                "distance_to_stated": _distance(evidence),
+                "verdict": verdict(evidence).value,
+            }
+        )
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def report(
+    phase2: pd.DataFrame, attempts: pd.DataFrame, interests: pd.DataFrame, problems: list[str], by: str = "profile"
+) -> pd.DataFrame:
+    """Every claim for every group of agents (the values of column ``by``: a profile, or a sweep's ``cell``)."""
+    frames = []
+    for group in dict.fromkeys(phase2[by]):
+        tables = Tables(
+            phase2[phase2[by] == group],
+            attempts[attempts[by] == group] if not attempts.empty else attempts,
+            interests[interests[by] == group] if not interests.empty else interests,
+            tuple(problems),
+        )
+        frames.append(evaluate(tables, str(group)))
+    return pd.concat(frames, ignore_index=True)
+
+
+def _distance(evidence: Evidence) -> float:
+    """Mean |ours − paper| over the cells of a stated percentage (NaN for other claims)."""
+    gaps = [abs(c.value - c.stated) for c in evidence.cells if not math.isnan(c.stated)]
+    return float(np.mean(gaps)) if gaps else math.nan
+
+
+def holding_counts(table: pd.DataFrame) -> pd.DataFrame:
+    """Per group: how many claims have each verdict, and the mean distance of the stated percentages to ours."""
+    rows = []
+    for group, part in table.groupby("group", sort=False):
+        counts = part["verdict"].value_counts()
+        distance = part["distance_to_stated"].mean()  # NaN-skipping
+        row = {"group": group, **{v.value: int(counts.get(v.value, 0)) for v in Verdict}}
+        rows.append({**row, "distance_to_stated": math.inf if math.isnan(distance) else float(distance)})
+    return pd.DataFrame(rows)
+
+
+def preferred(table: pd.DataFrame) -> str:
+    """The group whose claims hold most (a *partly* counts half); ties: the one nearer the stated percentages."""
+    counts = holding_counts(table)
+    score = counts[Verdict.HOLDS.value] + 0.5 * counts[Verdict.PARTLY.value]
+    ranked = counts.assign(score=score).sort_values(
+        ["score", "distance_to_stated"], ascending=[False, True], kind="stable"
+    )
+    return str(ranked.iloc[0]["group"])
+
+
+def markdown(table: pd.DataFrame) -> str:
+    """The claims table as Markdown: one row per claim, one column pair (ours, verdict) per group."""
+    groups = list(dict.fromkeys(table["group"]))
+    header = ["claim", "statement", "paper", *[f"{g}: ours" for g in groups], *[f"{g}: verdict" for g in groups]]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for claim in CLAIMS:
+        rows = table[table["claim"] == claim.id].set_index("group")
+        ours = [str(rows.loc[g, "ours"]) if g in rows.index else "" for g in groups]
+        verdicts = [str(rows.loc[g, "verdict"]) if g in rows.index else "" for g in groups]
+        lines.append("| " + " | ".join([claim.id, claim.statement, claim.paper, *ours, *verdicts]) + " |")
+    summary = "; ".join(
+        f"{row['group']}: " + ", ".join(f"{row[v.value]} {v.value}" for v in Verdict)
+        for row in holding_counts(table).to_dict("records")
+    )
+    return "\n".join(lines) + f"\n\nVerdicts — {summary}.\n"
