@@ -33,7 +33,7 @@ from _common import (
     write_text,
 )
 
-from torchtool import ablation, plots, sweep, sweep_plan
+from torchtool import ablation, claims, plots, sweep, sweep_plan
 from torchtool.config import PAPER_CONDITIONS, Profile
 
 QUICK = {"agents": 4, "experience": [100, 300], "attempts": 20, "shard_agents": 4}
@@ -115,6 +115,14 @@ def report(out: Path) -> str:
     write_csv(waves, out / "ablation_waves.csv")
     write_csv(tools, out / "ablation_tool_use.csv")
     plots.save_figure(plots.ablation_figure(changes, top), out / "ablation.png")
+    interests = pd.read_parquet(out / "interests.parquet")
+    verdicts = claims.report(phase2, attempts, interests, problems, by="variant")
+    claims.write_report(
+        verdicts,
+        out,
+        f"Per sweep cell: {plan['agents']} agents per condition, experience levels {plan['experience']}, root seed "
+        f"{plan['seed']}.",
+    )
 
     lines = [
         "# Ablation of the paper-vs-code differences\n",
@@ -133,6 +141,9 @@ def report(out: Path) -> str:
             row[problem] = _interval(match.iloc[0]) if len(match) else ""
         shown.append(row)
     lines.append(_markdown(pd.DataFrame(shown)))
+    lines.append("\n## The paper's claims, per cell (claims.md, claims.csv)\n")
+    lines.append(claims.RULE + "\n")
+    lines.append(_markdown(claims.verdict_matrix(verdicts).rename(columns={"group": "variant"})))
     lines.append("\n## The paper's qualitative findings, per cell (point estimates)\n")
     lines += [f"- `{name}`: {text}" for name, text in ablation.FINDINGS]
     lines.append("")

@@ -22,7 +22,7 @@ import time
 import torch
 from _common import Parser
 
-from torchtool.config import PAPER_CONDITIONS, Config, ForwardModelConfig
+from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Config, ForwardModelConfig, Profile
 from torchtool.protocol import bootstrap_, init_agents, phase1_
 from torchtool.rng import derive_seeds
 
@@ -35,7 +35,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="bench.py", description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=500, help="number of agents A (default: 500)")
     parser.add_argument("--iterations", type=int, default=10000, help="phase-1 iterations (default: 10000)")
-    parser.add_argument("--profile", choices=["paper", "icdl2016"], default="paper", help="default: paper")
+    parser.add_argument(
+        "--profile",
+        choices=[p.value for p in Profile],
+        default=DEFAULT_PROFILE.value,
+        help=f"default: {DEFAULT_PROFILE.value}",
+    )
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
     parser.add_argument("--report", type=int, default=1000, help="print progress every N iterations (default: 1000)")
     parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")

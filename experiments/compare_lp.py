@@ -39,6 +39,7 @@ from _common import (
 
 from torchtool import lp_signals, metrics, plots
 from torchtool.config import (
+    DEFAULT_PROFILE,
     PAPER_CONDITIONS,
     Condition,
     Config,
@@ -72,7 +73,10 @@ FORWARD_VERSION = {Condition.GI: Condition.GFI, Condition.MI: Condition.MFI}
 def build_parser() -> Parser:
     parser = Parser(prog="compare_lp.py", description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--profile", choices=[p.value for p in Profile], default="paper", help="base profile (default: paper)"
+        "--profile",
+        choices=[p.value for p in Profile],
+        default=DEFAULT_PROFILE.value,
+        help=f"base profile (default: {DEFAULT_PROFILE.value})",
     )
     parser.add_argument(
         "--conditions",

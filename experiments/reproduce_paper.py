@@ -33,8 +33,8 @@ from _common import (
 )
 from tqdm import tqdm
 
-from torchtool import checkpoint, metrics, plots
-from torchtool.config import PAPER_CONDITIONS, Condition, Config, Profile, to_dict
+from torchtool import checkpoint, claims, metrics, plots
+from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Condition, Config, Profile, to_dict
 from torchtool.protocol import ProtocolRun, condition_seeds
 
 OUTPUTS = (
@@ -44,6 +44,8 @@ OUTPUTS = (
     "preference_maps.npz",
     "summary.csv",
     "summary.md",
+    "claims.csv",
+    "claims.md",
     "fig3_success.png",
     "fig4_interests.png",
     "fig5_preference_maps.png",
@@ -56,6 +58,8 @@ RATE_ESTIMATE = 20000.0
 """Phase-1 agent-iterations per second assumed for the time estimate (experiments/bench.py on the 2-core machine)."""
 PHASE2_RATE_ESTIMATE = 15000.0
 """Phase-2 attempt budget (agents x levels x problems x attempts) per second, measured on the default run."""
+PROFILE_ORDER = (DEFAULT_PROFILE, *(p for p in Profile if p is not DEFAULT_PROFILE))
+"""Both profiles, the default first."""
 QUICK = {"agents": 8, "experience": [100, 200, 400], "attempts": 30}
 
 
@@ -65,8 +69,8 @@ def build_parser() -> Parser:
         "--profiles",
         nargs="+",
         choices=[p.value for p in Profile],
-        default=["paper", "icdl2016"],
-        help="profiles to run, side by side (default: paper icdl2016)",
+        default=[p.value for p in PROFILE_ORDER],
+        help=f"profiles to run, side by side (default: {' '.join(p.value for p in PROFILE_ORDER)})",
     )
     parser.add_argument(
         "--conditions",
@@ -237,7 +241,16 @@ def summarise(out: Path, config_by_profile: dict[str, Config]) -> None:
     summary.to_csv(temporary, index=False)
     temporary.replace(out / "summary.csv")
     write_text(text, out / "summary.md")
-    plots.save_figure(plots.fig3_success(rates), out / "fig3_success.png")
+    table = claims.report(phase2, attempts, interests, problems, by="profile")
+    levels = sorted(phase2["experience"].unique())
+    agents = phase2.drop_duplicates(["profile", "condition", "seed"]).groupby(["profile", "condition"]).size()
+    intro = (
+        f"{int(agents.min())}–{int(agents.max())} agents per condition and profile, experience levels "
+        f"{[int(n) for n in levels]}, {first.protocol.attempts} attempts per problem (the paper: 100 agents, levels "
+        "1000, 2000, 5000, 10 000, 200 attempts). Figures: fig3_success.png (stars: the paper's stated rates)."
+    )
+    claims.write_report(table, out, intro)
+    plots.save_figure(plots.fig3_success(rates, claims.STATED_RATES), out / "fig3_success.png")
     plots.save_figure(plots.fig4_interests(interests), out / "fig4_interests.png")
     positions = [(p.name, p.position) for p in first.protocol.problems]
     plots.save_figure(plots.fig5_preference_maps(maps, positions), out / "fig5_preference_maps.png")

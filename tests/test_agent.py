@@ -9,7 +9,7 @@ import pytest
 import torch
 from reference_agent import run_reference
 
-from torchtool.config import PAPER_CONDITIONS, Condition, Config, ProblemSpec, TieRule
+from torchtool.config import PAPER_CONDITIONS, Condition, Config, NoisePlacement, ProblemSpec, TieRule
 from torchtool.models.neighbours import use_backend
 from torchtool.protocol import ProtocolResult, run
 from torchtool.rng import derive_seeds
@@ -98,6 +98,15 @@ def test_matches_reference_paper_profile_every_condition():
         problems=(REACHABLE[0], *Config().protocol.problems[1:]),
     )
     _against_reference(config, derive_seeds(21, len(CONDITIONS)), CONDITIONS)
+
+
+def test_matches_reference_paper_profile_with_noise_at_the_contextual_output_only():
+    """The other reading of the paper's noise placement: the contextual output is perturbed, model 1 exploits."""
+    base = Config.for_profile("paper", phase1_iterations=200, experience=(100, 200), attempts=20, problems=REACHABLE)
+    config = dataclasses.replace(
+        base, agent=dataclasses.replace(base.agent, noise_placement=NoisePlacement.CONTEXTUAL_OUTPUT)
+    )
+    _against_reference(config, derive_seeds(23, len(CONDITIONS)), CONDITIONS)
 
 
 def _records_equal(a: ProtocolResult, i: int, b: ProtocolResult, j: int, atol: float) -> None:

@@ -53,6 +53,14 @@ def test_late_explauto_layout():
     np.testing.assert_allclose(centres, [0.4, 0.5, 0.6, 0.7, 0.8])
 
 
+def test_explauto_2017_layout():
+    centres, widths = DmpConfig(basis_layout=BasisLayout.EXPLAUTO_2017).basis()
+    np.testing.assert_allclose(centres, [np.exp(-0.9), 1.0])
+    np.testing.assert_allclose(widths, [32 / np.exp(-0.9) ** 1.5, 32.0])
+    centres, _ = DmpConfig(basis_layout=BasisLayout.EXPLAUTO_2017, num_basis=4, alpha_x=2.0).basis()
+    np.testing.assert_allclose(centres, np.exp(-2.0 * np.array([0.9, 0.6, 0.3, 0.0])))
+
+
 def test_golden_dmp_trajectories(golden_subset):
     params = torch.from_numpy(golden_subset["dmp_params"])
     got = dmp.trajectory(params, DmpConfig())
@@ -71,6 +79,7 @@ def test_golden_dmp_trajectories(golden_subset):
         DmpConfig(goal_scaled_forcing=False),
         DmpConfig(zero_goal_front_term=True),
         DmpConfig(basis_layout=BasisLayout.EXPLAUTO_LATE_2016, goal_scaled_forcing=False),
+        DmpConfig(basis_layout=BasisLayout.EXPLAUTO_2017, goal_scaled_forcing=False),
     ],
 )
 def test_closed_form_equals_step_by_step(config):

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from torchtool.config import Condition, Config, Phase2Start, ProblemSpec, ProtocolConfig
+from torchtool.config import Condition, Config, NoisePlacement, Phase2Start, ProblemSpec, ProtocolConfig
 from torchtool.protocol import condition_seeds, init_agents, run
 from torchtool.rng import derive_seeds
 
@@ -86,3 +86,38 @@ def test_levels_in_any_order_and_level_zero():
     # Each level starts from the phase-1 agent after that many iterations (plus the 100 bootstrap movements).
     assert seen[0][0] == [200] * 5 and seen[1][0] == [100] * 5 and seen[2][0] == [150] * 5
     assert seen[1][1] == 0 and seen[0][1] > seen[2][1] > 0  # interest models as they were at that point
+
+
+def test_stored_before_finds_exact_copies_only():
+    from torchtool.protocol import stored_before
+
+    buffer = torch.full((2, 3, 5), 9.0)
+    buffer[0, :, 0] = torch.tensor([0.1, 0.2, 0.3])
+    buffer[0, :, 1] = torch.tensor([0.1, 0.2, 0.4])  # shares the first coordinate only
+    buffer[1, :, 2] = torch.tensor([0.5, 0.5, 0.5])
+    value = torch.tensor([[0.1, 0.2, 0.3], [0.5, 0.5, 0.5]])
+    rows = torch.tensor([0, 1])
+    assert stored_before(buffer, torch.tensor([2, 3]), value, rows).tolist() == [True, True]
+    assert stored_before(buffer, torch.tensor([0, 2]), value, rows).tolist() == [False, False]  # beyond the count
+    near = value + torch.tensor([[0.0, 0.0, 1e-6], [0.0, 0.0, 0.0]])
+    assert stored_before(buffer, torch.tensor([2, 3]), near, rows).tolist() == [False, True]
+
+
+@pytest.mark.parametrize("placement, replays", [("contextual_output", True), ("both_levels", False)])
+def test_phase2_repeats_are_the_replayed_commands(placement, replays):
+    """``repeated`` equals a brute-force check over the agent's memory; with noise at the motor level nothing repeats
+    exactly, with noise at the contextual output only most known-context attempts replay a stored command."""
+    base = Config.for_profile("paper", phase1_iterations=150, experience=(150,), attempts=25)
+    config = dataclasses.replace(base, agent=dataclasses.replace(base.agent, noise_placement=NoisePlacement(placement)))
+    result = run(config, derive_seeds(4, 6), ["MC", "MI", "GC", "GI", "RANDOM", "MC"])
+    level, samples = result.phase2[0], result.state.samples
+    start = config.protocol.bootstrap + config.protocol.phase1_iterations
+    for agent in range(6):
+        made = torch.nonzero(level.chosen[agent] >= 0)  # (problem, attempt) in the order they were made
+        for j, (p, i) in enumerate(made.tolist()):
+            slot = start + j
+            earlier = samples.motor[agent, :, :slot]
+            expected = bool((earlier == samples.motor[agent, :, slot, None]).all(dim=0).any())
+            assert bool(level.repeated[agent, p, i]) == expected, (agent, p, i)
+    rate = float(level.repeated[level.chosen >= 0].float().mean())
+    assert (rate > 0.5) if replays else (rate == 0.0), rate

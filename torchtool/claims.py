@@ -189,19 +189,45 @@ def rises_a_to_c(tables: Tables) -> Evidence:
     return _ordering(cells, int(tables.phase2["success"].sum()), _agents(tables), "rises from A to C")
 
 
+@dataclass(frozen=True)
+class StatedRate:
+    """A success rate the paper's text states: claim, condition, problem, experience level and the value."""
+
+    claim: str
+    condition: str
+    problem: str
+    experience: int
+    rate: float
+
+
+STATED_RATES: tuple[StatedRate, ...] = (
+    StatedRate("C3", "MI", "A", 1000, 0.25),
+    StatedRate("C4", "MI", "A", 10000, 0.50),
+    StatedRate("C5", "MC", "A", 1000, 0.21),
+    StatedRate("C5", "MC", "B", 1000, 0.27),
+    StatedRate("C5", "MC", "C", 1000, 0.33),
+)
+"""Every success rate the paper states (§III; also drawn on our Fig. 3)."""
+
+
+def _stated(tables: Tables, claim: str) -> Evidence:
+    stated = [s for s in STATED_RATES if s.claim == claim]
+    return _percentages(tables, stated[0].condition, stated[0].experience, {s.problem: s.rate for s in stated})
+
+
 def mi_a_at_1000(tables: Tables) -> Evidence:
     """C3: MI's success on problem A at experience 1000 (paper: 25 %)."""
-    return _percentages(tables, "MI", 1000, {"A": 0.25})
+    return _stated(tables, "C3")
 
 
 def mi_a_at_10000(tables: Tables) -> Evidence:
     """C4: MI's success on problem A at experience 10 000 (paper: 50 %)."""
-    return _percentages(tables, "MI", 10000, {"A": 0.50})
+    return _stated(tables, "C4")
 
 
 def mc_at_1000(tables: Tables) -> Evidence:
     """C5: MC's success on A, B, C at experience 1000 (paper: 21 %, 27 %, 33 %)."""
-    return _percentages(tables, "MC", 1000, {"A": 0.21, "B": 0.27, "C": 0.33})
+    return _stated(tables, "C5")
 
 
 GC_GAP = (0.05, 0.20)
@@ -545,3 +571,43 @@ def markdown(table: pd.DataFrame) -> str:
         for row in holding_counts(table).to_dict("records")
     )
     return "\n".join(lines) + f"\n\nVerdicts — {summary}.\n"
+
+
+RULE = (
+    'Verdict rule (docs/model.md "The paper\'s claims and the verdicts"): a stated percentage holds when it lies '
+    "inside our 95 % Wilson interval; an ordering holds in a cell when our point estimates are ordered, and is "
+    "significant there when the 95 % Newcombe interval of the difference excludes 0; *holds* = every testable cell "
+    f"holds, *partly* = some do, *does not hold* = none does, *not testable at this size* = no cell (the level was "
+    f"not run, or fewer than {MIN_SUCCESSES} problems solved in the data an ordering compares)."
+)
+
+
+def write_report(table: pd.DataFrame, folder, intro: str) -> None:
+    """Write ``claims.csv`` and ``claims.md`` (the table, the rule and the preferred group) into ``folder``."""
+    from pathlib import Path
+
+    from torchtool.files import write_csv, write_text
+
+    folder = Path(folder)
+    write_csv(table, folder / "claims.csv")
+    groups = list(dict.fromkeys(table["group"]))
+    lines = ["# The paper's claims\n", intro, "", RULE, "", markdown(table)]
+    if len(groups) > 1:
+        lines.append(
+            f"Most claims hold for **{preferred(table)}** (a *partly* counts half; ties: the one nearer the stated "
+            "percentages).\n"
+        )
+    write_text("\n".join(lines), folder / "claims.md")
+
+
+def verdict_matrix(table: pd.DataFrame) -> pd.DataFrame:
+    """One row per group, one column per claim, the verdicts (with "k/n" cells for *partly*)."""
+    shown = table.assign(
+        shown=np.where(
+            table["verdict"] == Verdict.PARTLY.value,
+            table["holding"].astype(str) + "/" + table["cells"].astype(str),
+            table["verdict"],
+        )
+    )
+    matrix = shown.pivot(index="group", columns="claim", values="shown")
+    return matrix.reindex(index=list(dict.fromkeys(table["group"])), columns=[c.id for c in CLAIMS]).reset_index()

@@ -28,6 +28,11 @@ class Profile(enum.Enum):
     """The original code, row by row of the spec's §5 table."""
 
 
+DEFAULT_PROFILE = Profile.PAPER
+"""The profile every script and :meth:`Config.for_profile` use unless told otherwise: the one whose claims table
+holds more of the paper's claims in the default run (docs/model.md "The default profile")."""
+
+
 def parse_profile(profile: Profile | str) -> Profile:
     """Return the :class:`Profile` named by ``profile``.
 
@@ -56,7 +61,12 @@ class BasisLayout(enum.Enum):
     """The author's later copy in explauto (a June 2016 patch, after the paper; spec §7): centres
     ``linspace(0.4, 0.8, n)``; that patch also removed the goal scaling (set ``goal_scaled_forcing = False`` with
     it). The spec does not give its widths: the 2014 rule ``n^1.5 / c`` is used (an assumption). No profile uses it;
-    it exists for the published-vs-code ablation (issue 6)."""
+    it exists for the published-vs-code ablation."""
+    EXPLAUTO_2017 = "explauto_2017"
+    """The author's 2017 copy (after the paper): centres ``exp(-alpha_x * t_i)`` for ``t_i = linspace(0.9, 0, n)``
+    times the run time, widths ``8 n^2 / c_i^1.5``; used without goal scaling (``goal_scaled_forcing = False``).
+    For n = 2: c = (0.407, 1), h = (123.4, 32). No profile uses it; it is a hypothesis for the published-vs-code
+    gap (docs/model.md "The motor primitive")."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +121,10 @@ class DmpConfig:
             times = [self.run_time * i / (n - 1) for i in range(n)] if n > 1 else [0.0]
             centres = tuple(math.exp(-self.alpha_x * t) for t in times)
             widths = tuple(n**1.5 / c / self.alpha_x for c in centres)
+        elif self.basis_layout is BasisLayout.EXPLAUTO_2017:
+            times = [self.run_time * 0.9 * (1 - i / (n - 1)) for i in range(n)] if n > 1 else [0.9 * self.run_time]
+            centres = tuple(math.exp(-self.alpha_x * t) for t in times)
+            widths = tuple(8.0 * n**2 / c**1.5 for c in centres)
         else:
             centres = tuple(0.4 + 0.4 * i / (n - 1) for i in range(n)) if n > 1 else (0.4,)
             widths = tuple(n**1.5 / c for c in centres)
@@ -197,7 +211,7 @@ class EnvConfig:
     sensory: SensoryConfig = field(default_factory=SensoryConfig)
 
     @staticmethod
-    def for_profile(profile: Profile | str = Profile.PAPER) -> EnvConfig:
+    def for_profile(profile: Profile | str = DEFAULT_PROFILE) -> EnvConfig:
         """The environment of a named profile.
 
         The only environment difference is the trajectory sample rows (spec §5 row 4): ``icdl2016`` samples rows
@@ -605,8 +619,10 @@ class Config:
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
 
     @staticmethod
-    def for_profile(profile: Profile | str = Profile.PAPER, **protocol: object) -> Config:
-        """The configuration of a named profile; keyword arguments override protocol fields (e.g. lengths).
+    def for_profile(profile: Profile | str = DEFAULT_PROFILE, **protocol: object) -> Config:
+        """The configuration of a named profile (default :data:`DEFAULT_PROFILE`).
+
+        Keyword arguments override protocol fields (e.g. lengths).
 
         Raises:
             ValueError: for an unknown profile or protocol field.

@@ -271,6 +271,19 @@ def chen_siegler(attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def repeat_rates(attempts: pd.DataFrame) -> pd.DataFrame:
+    """Per (profile, condition, experience): the fraction of phase-2 attempts that replay a stored motor command.
+
+    ``repeated`` counts the attempts whose command was already in the agent's memory, ``n`` the attempts; ``low`` and
+    ``high`` are the 95 % Wilson interval.
+    """
+    table = attempts.groupby(GROUP, sort=False)["repeated"].agg(n="size", repeated="sum").reset_index()
+    table["repeated"] = table["repeated"].astype(np.int64)
+    table["rate"] = table["repeated"] / table["n"]
+    table["low"], table["high"] = wilson_interval(table["repeated"].to_numpy(), table["n"].to_numpy())
+    return table
+
+
 def markdown(frame: pd.DataFrame) -> str:
     """A table as GitHub Markdown (floats with 3 decimals, NaN blank)."""
     columns = list(frame.columns)
@@ -299,7 +312,8 @@ def summary_tables(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[
 
     Measures: ``success`` (Fig. 3, value = rate, low/high = 95 % Wilson interval, count = successes, n = agents),
     ``waves_before_hand`` and ``waves_after_hand`` (spec §4.2; n = attempts pooled), and
-    ``chen_siegler_non_tool_chosen`` / ``..._outcome`` (count = agents with a tool attempt, n = attempts after it).
+    ``chen_siegler_non_tool_chosen`` / ``..._outcome`` (count = agents with a tool attempt, n = attempts after it),
+    and ``repeated_motor`` (:func:`repeat_rates`; count = repeated attempts, n = attempts).
     """
     rates = success_rates(phase2)
     wave = waves(attempts, phase2, problems)
@@ -329,6 +343,8 @@ def summary_tables(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[
                 n=siegler[f"{label}_attempts"],
             )
         )
+    repeats = repeat_rates(attempts)
+    tidy.append(repeats.assign(measure="repeated_motor", problem="", value=repeats["rate"], count=repeats["repeated"]))
     summary = pd.concat([part[SUMMARY_COLUMNS] for part in tidy], ignore_index=True)
     toddlers = ", ".join(f"{share:.0%} of {age}" for age, share in CHEN_SIEGLER_TODDLERS.items())
     text = "\n".join(
@@ -342,6 +358,8 @@ def summary_tables(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[
             "By the chosen strategy and by the outcome label. Toddlers in Chen & Siegler's control condition: "
             f"{toddlers} used other strategies after their first tool use.\n",
             markdown(siegler),
+            "\n## Phase-2 attempts that replay a stored motor command exactly\n",
+            markdown(repeats),
         ]
     )
     return summary, text + "\n"

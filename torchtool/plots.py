@@ -149,10 +149,11 @@ def _grid(rows: int, columns: int, width: float = 3.6, height: float = 3.0) -> t
     return figure, axes
 
 
-def fig3_success(rates) -> Figure:
+def fig3_success(rates, stated=()) -> Figure:
     """Fig. 3: success rate vs experience with 95 % Wilson intervals.
 
-    One panel per (profile, problem), one line per condition.
+    One panel per (profile, problem), one line per condition; ``stated`` (e.g. :data:`torchtool.claims.STATED_RATES`)
+    are the paper's stated rates, drawn as stars in the condition's colour.
     """
     profiles = list(dict.fromkeys(rates["profile"]))
     problems = list(dict.fromkeys(rates["problem"]))
@@ -168,6 +169,17 @@ def fig3_success(rates) -> Figure:
                 error = np.stack([y - line["low"].to_numpy(), line["high"].to_numpy() - y])
                 ax.errorbar(
                     x, y, yerr=error, marker="o", capsize=3, label=condition, color=CONDITION_COLOURS.get(condition)
+                )
+            for point in (p for p in stated if p.problem == problem):
+                ax.plot(
+                    point.experience,
+                    point.rate,
+                    marker="*",
+                    markersize=13,
+                    linestyle="none",
+                    markeredgecolor="black",
+                    color=CONDITION_COLOURS.get(point.condition),
+                    label=f"paper ({point.condition})",
                 )
             ax.set_xscale("log")
             ax.set_ylim(-0.02, 1.02)

@@ -47,6 +47,7 @@ from pathlib import Path
 import torch
 
 from torchtool.config import (
+    DEFAULT_PROFILE,
     PAPER_CONDITIONS,
     Condition,
     Config,
@@ -230,7 +231,7 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
             if other in data:
                 raise _fail(path, text, other, f"not used with preset = {preset.value!r} (the preset names its cells)")
     try:
-        profile = Profile(data.get("profile", Profile.PAPER.value))
+        profile = Profile(data.get("profile", DEFAULT_PROFILE.value))
     except ValueError:
         allowed = ", ".join(p.value for p in Profile)
         raise _fail(path, text, "profile", f"unknown profile {data.get('profile')!r}; allowed: {allowed}") from None

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from torchtool import spaces
-from torchtool.config import EnvConfig, Profile, parse_profile
+from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile, parse_profile
 from torchtool.env import arm, dmp
 from torchtool.rng import Purpose, RandomStreams
 
@@ -248,7 +248,7 @@ def rollout(
     context: torch.Tensor,
     config: EnvConfig | None = None,
     *,
-    profile: Profile | str = Profile.PAPER,
+    profile: Profile | str = DEFAULT_PROFILE,
     noise: torch.Tensor | None = None,
 ) -> Outcome:
     """Run A movements of the playground.
