@@ -111,6 +111,18 @@ def save_movement_gif(
     return path
 
 
+def scene_image(
+    outcome: Outcome, agent: int = 0, step: int = -1, config: EnvConfig | None = None, size: float = 4.0
+) -> np.ndarray:
+    """One agent's scene at one step, with the hand's path so far, as an RGB image (H, W, 3) uint8 (100 dpi)."""
+    figure, ax = _new_figure(size)
+    draw_scene(ax, outcome, agent, step, config)
+    hand = outcome.hand[agent, : (step % outcome.hand.shape[1]) + 1].detach().cpu().numpy()
+    ax.plot(hand[:, 0], hand[:, 1], color="grey", linewidth=1, alpha=0.7)
+    figure.canvas.draw()
+    return np.asarray(figure.canvas.buffer_rgba())[..., :3].copy()
+
+
 def scene_grid(outcome: Outcome, agents: list[int], step: int = -1, config: EnvConfig | None = None) -> Figure:
     """A figure with one scene per listed agent, side by side."""
     figure = Figure(figsize=(3.2 * len(agents), 3.4), dpi=100)

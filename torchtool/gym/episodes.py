@@ -1,0 +1,262 @@
+"""N episodes of the playground stepped as one batch: the state that the single and the vector environment share.
+
+Both :class:`~torchtool.gym.ToolUseEnv` (N = 1) and :class:`~torchtool.gym.ToolUseVectorEnv` keep an
+:class:`Episodes` and step it with :meth:`Episodes.step_`, one :func:`torchtool.env.rollout` of the stepping rows.
+Randomness is per environment (:mod:`torchtool.rng`): environment k's stream is seeded by its ``reset(seed=...)``;
+the toy's position at the j-th reset since then uses draw counter j (``Purpose.RESET``), and the stick's angle noise
+of the m-th movement since then (only when ``config.stick.handle_noise > 0``) counter m. So an environment's
+episodes depend only on its seed, its actions and its options, never on the other environments of its batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from torchtool import spaces
+from torchtool.config import EnvConfig, Profile, parse_profile
+from torchtool.env import Outcome, handle_noise, rollout
+from torchtool.gym._options import parse_option
+from torchtool.gym.observation import Observation
+from torchtool.gym.start import Start
+from torchtool.gym.task import Task
+from torchtool.rng import RandomStreams
+
+DTYPE = torch.float32
+"""The rollout's dtype: the learner's default, and the observations' dtype."""
+
+
+def as_motor(action: object, shape: tuple[int, ...]) -> torch.Tensor:
+    """An action (or a batch of actions) as a float32 tensor of ``shape``; values outside [-1, 1] are clipped later.
+
+    Raises:
+        ValueError: on a wrong shape, a non-numeric value or a value that is not finite.
+    """
+    try:
+        array = np.asarray(action, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise ValueError(f"action: expected numbers of shape {shape}, got {action!r}") from None
+    if array.shape != shape:
+        raise ValueError(f"action: expected shape {shape} (the 9 DMP parameters in [-1, 1]), got {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError("action: expected finite values, got NaN or infinity")
+    return torch.from_numpy(array.copy())
+
+
+@dataclass(frozen=True)
+class Transition:
+    """The result of one movement of M stepping environments.
+
+    Attributes:
+        outcome: the rollout's :class:`~torchtool.env.Outcome` (M rows).
+        reward: (M,) float32.
+        terminated: (M,) bool, the task succeeded.
+        truncated: (M,) bool, the episode reached its movement limit.
+        info: per-environment information, numpy arrays with M rows (see :meth:`Episodes.step_`).
+    """
+
+    outcome: Outcome
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: dict[str, np.ndarray]
+
+
+@dataclass
+class Episodes:
+    """The episodes of N environments (tensors have a leading environment dimension N).
+
+    Attributes:
+        config: the playground.
+        task: the reward and success rule.
+        start: where the toy is placed at a reset without a ``start`` option.
+        observation: what is observed.
+        max_movements: an episode is truncated after this many movements.
+        seeds: (N,) int64 each environment's stream seed.
+        seeded: (N,) bool whether the environment has a seed yet.
+        resets: (N,) int64 resets since seeding (the next reset's draw counter).
+        movements: (N,) int64 movements since seeding (the next movement's noise counter).
+        steps: (N,) int64 movements in the current episode.
+        context: (N, 2) the toy's current position.
+        sensory: (N, 17) the last movement's sensory vector, zeros after a reset.
+        last_motor: (N, 9) the last movement's command (drawn by :meth:`render`), zeros after a reset.
+        last_context: (N, 2) the toy's position before the last movement.
+        last_counter: (N,) int64 the last movement's noise counter.
+    """
+
+    config: EnvConfig
+    task: Task
+    start: Start
+    observation: Observation
+    max_movements: int
+    seeds: torch.Tensor
+    seeded: torch.Tensor
+    resets: torch.Tensor
+    movements: torch.Tensor
+    steps: torch.Tensor
+    context: torch.Tensor
+    sensory: torch.Tensor
+    last_motor: torch.Tensor
+    last_context: torch.Tensor
+    last_counter: torch.Tensor
+
+    @staticmethod
+    def create(
+        num: int, config: EnvConfig, task: Task, start: Start, observation: Observation, max_movements: int
+    ) -> Episodes:
+        """N environments, not yet seeded or reset."""
+
+        def counts() -> torch.Tensor:
+            return torch.zeros(num, dtype=torch.int64)
+
+        return Episodes(
+            config=config,
+            task=task,
+            start=start,
+            observation=observation,
+            max_movements=max_movements,
+            seeds=counts(),
+            seeded=torch.zeros(num, dtype=torch.bool),
+            resets=counts(),
+            movements=counts(),
+            steps=counts(),
+            context=torch.zeros(num, 2, dtype=DTYPE),
+            sensory=torch.zeros(num, spaces.SENSORY_DIM, dtype=DTYPE),
+            last_motor=torch.zeros(num, spaces.MOTOR_DIM, dtype=DTYPE),
+            last_context=torch.zeros(num, 2, dtype=DTYPE),
+            last_counter=counts(),
+        )
+
+    @property
+    def num(self) -> int:
+        """Number of environments N."""
+        return int(self.seeds.shape[0])
+
+    def seed_(self, rows: torch.Tensor, seeds: list[int]) -> None:
+        """Give the environments ``rows`` (M,) new stream seeds; their draw counters restart at 0."""
+        self.seeds[rows] = RandomStreams.from_seeds(seeds).seeds
+        self.seeded[rows] = True
+        self.resets[rows] = 0
+        self.movements[rows] = 0
+
+    def reset_(self, rows: torch.Tensor, start: Start | None = None) -> None:
+        """Start a new episode in the (seeded) environments ``rows`` (M,) int64, the toy placed by ``start``."""
+        if rows.numel() == 0:
+            return
+        start = self.start if start is None else start
+        streams = RandomStreams(self.seeds[rows])
+        self.context[rows] = start.positions(streams, self.resets[rows], self.config, DTYPE)
+        self.resets[rows] += 1
+        self.steps[rows] = 0
+        self.sensory[rows] = 0.0
+        self.last_motor[rows] = 0.0
+        self.last_context[rows] = self.context[rows]
+
+    def step_(self, rows: torch.Tensor | None, motor: torch.Tensor) -> Transition:
+        """One movement of the environments ``rows`` (M,) int64 (None: all), with commands ``motor`` (M, 9).
+
+        The info arrays, M rows each: ``sensory`` (17,) float32, the sensory vector (:mod:`torchtool.spaces`);
+        ``context`` and ``final_block`` (2,) float32, the toy before and after the movement; the bool flags
+        ``stick_grasped``, ``block_grasped_by_hand``, ``block_captured_by_magnet``, ``tool_path`` (the original's
+        tool-path heuristic) and ``success``; ``movement`` int64, the movements of the episode so far.
+        """
+        index = slice(None) if rows is None else rows
+        context = self.context[index].clone()
+        noise = None
+        counter = self.movements[index].clone()
+        if self.config.stick.handle_noise > 0:
+            noise = handle_noise(RandomStreams(self.seeds[index]), counter, self.config)
+        outcome = rollout(motor, context, self.config, noise=noise)
+        success = self.task.success(outcome, self.config)
+        reward = self.task.reward(outcome, self.config)
+        self.last_motor[index] = motor
+        self.last_context[index] = context
+        self.last_counter[index] = counter
+        self.movements[index] += 1
+        self.steps[index] += 1
+        self.context[index] = outcome.final_block
+        self.sensory[index] = outcome.sensory
+        truncated = self.steps[index] >= self.max_movements
+        info = {
+            "sensory": outcome.sensory.numpy().copy(),
+            "context": context.numpy().copy(),
+            "final_block": outcome.final_block.numpy().copy(),
+            "stick_grasped": outcome.stick_grasped.numpy().copy(),
+            "block_grasped_by_hand": outcome.block_grasped_by_hand.numpy().copy(),
+            "block_captured_by_magnet": outcome.block_captured_by_magnet.numpy().copy(),
+            "tool_path": outcome.tool_path.numpy().copy(),
+            "success": success.numpy().copy(),
+            "movement": self.steps[index].numpy().copy(),
+        }
+        return Transition(outcome, reward.numpy().copy(), success.numpy().copy(), truncated.numpy().copy(), info)
+
+    def observe(self) -> np.ndarray:
+        """The observations (N, dim) float32 of every environment."""
+        return self.observation.values(self.context.numpy(), self.sensory.numpy())
+
+    def render(self, row: int, size: float = 4.0) -> np.ndarray:
+        """The scene of environment ``row`` at the end of its last movement (at rest after a reset), RGB uint8."""
+        from torchtool import plots  # matplotlib, only when drawing
+
+        motor = self.last_motor[row : row + 1]
+        noise = None
+        if self.config.stick.handle_noise > 0:
+            streams = RandomStreams(self.seeds[row : row + 1])
+            noise = handle_noise(streams, self.last_counter[row : row + 1], self.config)
+        outcome = rollout(motor, self.last_context[row : row + 1], self.config, noise=noise)
+        return plots.scene_image(outcome, 0, -1, self.config, size)
+
+
+def make_episodes(
+    num: int,
+    task: Task | str,
+    start: Start | str,
+    observation: Observation | str,
+    max_movements: int,
+    profile: Profile | str,
+    config: EnvConfig | None,
+) -> Episodes:
+    """Validated :class:`Episodes` from the environments' constructor arguments.
+
+    Raises:
+        ValueError: for an unknown task, start, observation or profile, a non-positive ``max_movements``, or a
+            ``config`` that is not an :class:`~torchtool.config.EnvConfig`.
+    """
+    if isinstance(max_movements, bool) or not isinstance(max_movements, int | np.integer) or max_movements < 1:
+        raise ValueError(f"max_movements: expected a positive integer, got {max_movements!r}")
+    if config is None:
+        config = EnvConfig.for_profile(parse_profile(profile))
+    elif not isinstance(config, EnvConfig):
+        raise ValueError(f"config: expected a torchtool.config.EnvConfig or None, got {type(config).__name__}")
+    return Episodes.create(
+        num,
+        config,
+        parse_option(Task, task, "task"),
+        parse_option(Start, start, "start"),
+        parse_option(Observation, observation, "observation"),
+        int(max_movements),
+    )
+
+
+RESET_OPTIONS = ("start",)
+"""The options of ``reset(options=...)``: ``start``, where the toy is placed for this episode (a :class:`Start`)."""
+
+
+def reset_start(options: dict | None) -> Start | None:
+    """The ``start`` option of a reset (None when absent).
+
+    Raises:
+        ValueError: for an unknown option or start.
+    """
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise ValueError(f"options: expected a dict or None, got {type(options).__name__}")
+    unknown = sorted(set(options) - set(RESET_OPTIONS))
+    if unknown:
+        raise ValueError(f"options: unknown keys {unknown}; allowed: {list(RESET_OPTIONS)}")
+    if "start" not in options:
+        return None
+    return parse_option(Start, options["start"], "options['start']")

@@ -1,0 +1,199 @@
+"""N playgrounds as one :class:`gymnasium.vector.VectorEnv`: each step is one batched rollout of N movements.
+
+Every sub-environment behaves exactly as a :class:`~torchtool.gym.env.ToolUseEnv` reset with the same seed and
+given the same actions; the batch follows :class:`gymnasium.vector.SyncVectorEnv`'s conventions to the letter:
+
+* ``reset(seed=s)`` seeds sub-environment i with ``s + i``; a list gives one seed (or None) per sub-environment;
+  ``options={"reset_mask": mask}`` resets only the masked ones (other options apply to each reset one);
+* the autoreset mode (``autoreset_mode``, recorded in ``metadata["autoreset_mode"]``) is one of Gymnasium's three
+  (https://farama.org/Vector-Autoreset-Mode): ``NEXT_STEP`` (default) resets an ended sub-environment on the next
+  step, which returns its first observation, reward 0 and no termination, and ignores its action; ``SAME_STEP``
+  resets it within the step that ended it, its last observation and info going to ``info["final_obs"]`` and
+  ``info["final_info"]``; ``DISABLED`` leaves the reset to the caller (``reset_mask``);
+* ``info`` is a dict of arrays with one row per sub-environment, each key with its ``"_key"`` mask of the
+  sub-environments that reported it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import logger
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from torchtool import spaces
+from torchtool.config import EnvConfig, Profile
+from torchtool.gym._options import parse_option
+from torchtool.gym.env import RENDER_MODES, action_space, check_render_mode
+from torchtool.gym.episodes import as_motor, make_episodes, reset_start
+from torchtool.gym.observation import Observation
+from torchtool.gym.start import Start
+from torchtool.gym.task import Task
+
+
+def _masked(info: dict[str, np.ndarray], rows: np.ndarray, num: int) -> dict[str, np.ndarray]:
+    """Arrays (num, ...) holding ``info``'s M rows at ``rows`` (zeros elsewhere), each with its ``_key`` mask."""
+    batched: dict[str, np.ndarray] = {}
+    mask = np.zeros(num, dtype=np.bool_)
+    mask[rows] = True
+    for key, values in info.items():
+        array = np.zeros((num, *values.shape[1:]), dtype=values.dtype)
+        array[rows] = values
+        batched[key], batched[f"_{key}"] = array, mask.copy()
+    return batched
+
+
+class ToolUseVectorEnv(VectorEnv):
+    """``num_envs`` playgrounds stepped as one batch (see the module docstring).
+
+    Args:
+        num_envs: the number of sub-environments N.
+        task, start, observation, max_movements, profile, config, render_mode: as :class:`ToolUseEnv`'s.
+        max_episode_steps: if given, episodes are truncated after ``min(max_movements, max_episode_steps)``
+            movements: what :func:`gymnasium.make`'s ``TimeLimit`` does for a single environment.
+        autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or ``DISABLED`` (or their values).
+
+    Raises:
+        ValueError: for any unknown or invalid argument, naming the allowed values.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        task: Task | str = Task.CAPTURE,
+        *,
+        start: Start | str = Start.PHASE1,
+        observation: Observation | str = Observation.CONTEXT,
+        max_movements: int = 200,
+        max_episode_steps: int | None = None,
+        profile: Profile | str = Profile.PAPER,
+        config: EnvConfig | None = None,
+        render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
+        if max_episode_steps is not None:
+            if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int) or max_episode_steps < 1:
+                raise ValueError(f"max_episode_steps: expected a positive integer or None, got {max_episode_steps!r}")
+            if isinstance(max_movements, int) and not isinstance(max_movements, bool):
+                max_movements = min(max_movements, max_episode_steps)
+        self.num_envs = int(num_envs)
+        self.episodes = make_episodes(self.num_envs, task, start, observation, max_movements, profile, config)
+        self.autoreset_mode = parse_option(AutoresetMode, autoreset_mode, "autoreset_mode")
+        self.render_mode = check_render_mode(render_mode)
+        self.metadata = {"render_modes": list(RENDER_MODES), "render_fps": 4, "autoreset_mode": self.autoreset_mode}
+        self.single_observation_space = self.episodes.observation.space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.single_action_space = action_space()
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._ended = np.zeros(self.num_envs, dtype=np.bool_)
+        self._all = torch.arange(self.num_envs)
+
+    @property
+    def task(self) -> Task:
+        """The task."""
+        return self.episodes.task
+
+    @property
+    def config(self) -> EnvConfig:
+        """The playground's configuration."""
+        return self.episodes.config
+
+    def _seeds(self, seed: int | list[int | None] | None) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            if seed < 0:
+                raise ValueError(f"seed: expected a non-negative integer, got {seed}")
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed: expected one seed per sub-environment ({self.num_envs}), got {len(seeds)}")
+        for value in seeds:
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0):
+                raise ValueError(f"seed: expected non-negative integers or None, got {value!r}")
+        return [None if value is None else int(value) for value in seeds]
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset every sub-environment, or those of ``options["reset_mask"]`` ((N,) bool numpy array)."""
+        seeds = self._seeds(seed)
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            super().reset(seed=int(seed))
+        options = dict(options) if options is not None else None
+        mask = np.ones(self.num_envs, dtype=np.bool_)
+        if options is not None and "reset_mask" in options:
+            mask = options.pop("reset_mask")
+            if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
+                raise ValueError(
+                    f"options['reset_mask']: expected a numpy bool array of shape ({self.num_envs},), got {mask!r}"
+                )
+            if not mask.any():
+                raise ValueError("options['reset_mask']: expected at least one True value, got none")
+        start = reset_start(options)
+        rows = np.flatnonzero(mask)
+        explicit = [int(i) for i in rows if seeds[i] is not None]
+        if explicit:
+            self.episodes.seed_(torch.tensor(explicit), [seeds[i] for i in explicit])
+        fresh = [int(i) for i in rows if seeds[i] is None and not bool(self.episodes.seeded[i])]
+        if fresh:
+            drawn = self.np_random.integers(0, 2**63 - 1, len(fresh))
+            self.episodes.seed_(torch.tensor(fresh), [int(s) for s in drawn])
+        self.episodes.reset_(torch.from_numpy(rows), start)
+        self._ended[rows] = False
+        return self.episodes.observe(), {}
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """One movement of every sub-environment (see the module docstring for the autoreset modes)."""
+        if not bool(self.episodes.seeded.all()):
+            raise ValueError("step: call reset() before the first step")
+        motor = as_motor(actions, (self.num_envs, spaces.MOTOR_DIM))
+        num = self.num_envs
+        rewards = np.zeros(num, dtype=np.float64)
+        terminated = np.zeros(num, dtype=np.bool_)
+        truncated = np.zeros(num, dtype=np.bool_)
+        infos: dict[str, Any] = {}
+        if self.autoreset_mode is AutoresetMode.DISABLED and self._ended.any():
+            ended = np.flatnonzero(self._ended).tolist()
+            raise ValueError(
+                f"step: sub-environments {ended} have ended and autoreset_mode is DISABLED; reset them first with "
+                "reset(options={'reset_mask': mask})"
+            )
+        stepping = ~self._ended if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.ones(num, dtype=np.bool_)
+        if not stepping.all():
+            self.episodes.reset_(torch.from_numpy(np.flatnonzero(~stepping)))
+        rows = np.flatnonzero(stepping)
+        if len(rows):
+            all_rows = len(rows) == num
+            index = None if all_rows else torch.from_numpy(rows)
+            result = self.episodes.step_(index, motor if all_rows else motor[index])
+            rewards[rows] = result.reward
+            terminated[rows] = result.terminated
+            truncated[rows] = result.truncated
+            infos = _masked(result.info, rows, num)
+        observations = self.episodes.observe()
+        ended = terminated | truncated
+        if self.autoreset_mode is AutoresetMode.SAME_STEP and ended.any():
+            done = np.flatnonzero(ended)
+            final_obs = np.full(num, None, dtype=object)
+            for i in done:
+                final_obs[i] = observations[i].copy()
+            final_info = _masked({key: result.info[key][done] for key in result.info}, done, num)
+            infos = _masked({key: result.info[key][~ended] for key in result.info}, np.flatnonzero(~ended), num)
+            infos.update(final_obs=final_obs, _final_obs=ended.copy(), final_info=final_info, _final_info=ended.copy())
+            self.episodes.reset_(torch.from_numpy(done))
+            observations = self.episodes.observe()
+        self._ended = ended
+        return observations, rewards, terminated, truncated, infos
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """The scene of every sub-environment after its last movement, (400, 400, 3) uint8 each."""
+        if self.render_mode is None:
+            logger.warn("render: no render_mode was given; create the environment with render_mode='rgb_array'")
+            return None
+        return tuple(self.episodes.render(i) for i in range(self.num_envs))
