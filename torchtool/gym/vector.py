@@ -184,7 +184,8 @@ class ToolUseVectorEnv(VectorEnv):
             for i in done:
                 final_obs[i] = observations[i].copy()
             final_info = _masked({key: result.info[key][done] for key in result.info}, done, num)
-            infos = _masked({key: result.info[key][~ended] for key in result.info}, np.flatnonzero(~ended), num)
+            going = np.flatnonzero(~ended)
+            infos = _masked({key: result.info[key][going] for key in result.info}, going, num) if len(going) else {}
             infos.update(final_obs=final_obs, _final_obs=ended.copy(), final_info=final_info, _final_info=ended.copy())
             self.episodes.reset_(torch.from_numpy(done))
             observations = self.episodes.observe()

@@ -1,0 +1,309 @@
+"""torchtool.gym: Gymnasium's checker, the registered ids, the vector env against Gymnasium's SyncVectorEnv in every
+autoreset mode, the rollout inside against torchtool.env.rollout, the tasks' rules, seeding and bad arguments."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env, data_equivalence
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import torchtool.gym as tgym
+from torchtool.config import PAPER_PROBLEMS, EnvConfig, StickConfig
+from torchtool.env import handle_noise, reset_context, rollout
+from torchtool.gym import Task, ToolUseEnv, ToolUseVectorEnv
+from torchtool.rng import RandomStreams
+
+PROBLEM_A = PAPER_PROBLEMS[0].position
+
+
+def _actions(seed: int, steps: int, num: int) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1, 1, (steps, num, 9)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def capture_motor() -> np.ndarray:
+    """A command whose stick captures and moves the toy at problem A (found by one batched rollout)."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        motor = torch.from_numpy(rng.uniform(-1, 1, (5000, 9)).astype(np.float32))
+        outcome = rollout(motor, torch.tensor(PROBLEM_A).expand(len(motor), 2).clone())
+        found = torch.nonzero(Task.CAPTURE.success(outcome, EnvConfig())).flatten()
+        if len(found):
+            return motor[found[0]].numpy()
+    raise AssertionError("no capturing command among 100 000 random ones")
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kwargs"),
+    [
+        ("torchtool/ToolUse-v0", {}),
+        ("torchtool/CaptureShaped-v0", {"observation": "context_and_outcome", "start": "B"}),
+        ("torchtool/ToyToOrigin-v0", {"profile": "icdl2016"}),
+    ],
+)
+def test_gymnasium_env_checker_passes_without_warnings(env_id, kwargs):
+    env = gymnasium.make(env_id, **kwargs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+    env.close()
+
+
+def test_registered_ids_fix_their_task_and_make_vec_builds_the_batched_env():
+    assert set(tgym.ENVIRONMENT_IDS) <= set(gymnasium.registry)
+    tasks = {env_id: gymnasium.make(env_id).unwrapped.task for env_id in tgym.ENVIRONMENT_IDS}
+    assert tasks == {
+        "torchtool/ToolUse-v0": Task.CAPTURE,
+        "torchtool/Capture-v0": Task.CAPTURE,
+        "torchtool/CaptureShaped-v0": Task.CAPTURE_SHAPED,
+        "torchtool/ToyToOrigin-v0": Task.TOY_TO_ORIGIN,
+    }
+    envs = gymnasium.make_vec("torchtool/ToyToOrigin-v0", num_envs=3, profile="icdl2016")
+    assert isinstance(envs, ToolUseVectorEnv) and envs.task is Task.TOY_TO_ORIGIN and envs.num_envs == 3
+    assert envs.config.sensory.sample_rows == (15, 32, 49)
+    assert envs.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+    assert envs.single_action_space == gymnasium.spaces.Box(-1, 1, (9,), np.float32)
+    assert envs.observation_space.shape == (3, 2)
+    synced = gymnasium.make_vec("torchtool/ToolUse-v0", num_envs=2, vectorization_mode="sync")
+    assert isinstance(synced, SyncVectorEnv)
+
+
+def _run_pair(reference, candidate, actions, seed):
+    """Step both vector envs with the same actions; every return value must be identical."""
+    obs_a, info_a = reference.reset(seed=seed)
+    obs_b, info_b = candidate.reset(seed=seed)
+    assert data_equivalence(obs_a, obs_b, exact=True) and data_equivalence(info_a, info_b, exact=True)
+    ended = 0
+    for step, action in enumerate(actions):
+        out_a = reference.step(action)
+        out_b = candidate.step(action)
+        for name, a, b in zip(("obs", "reward", "terminated", "truncated", "info"), out_a, out_b, strict=True):
+            assert data_equivalence(a, b, exact=True), (step, name, a, b)
+        ended += int((out_a[2] | out_a[3]).sum())
+        if reference.metadata["autoreset_mode"] is AutoresetMode.DISABLED and (out_a[2] | out_a[3]).any():
+            mask = out_a[2] | out_a[3]
+            reset_a = reference.reset(options={"reset_mask": mask.copy()})
+            reset_b = candidate.reset(options={"reset_mask": mask.copy()})
+            assert data_equivalence(reset_a, reset_b, exact=True)
+    return ended
+
+
+@pytest.mark.parametrize("mode", list(AutoresetMode))
+def test_vector_env_equals_gymnasium_sync_vector_env_of_single_envs(mode):
+    """The batched env and Gymnasium's own SyncVectorEnv over ToolUseEnv agree exactly: single == vector, and the
+    autoreset behaviour (next-step, same-step, disabled) is Gymnasium's."""
+    kwargs = {"task": "toy_to_origin", "max_movements": 4, "observation": "context_and_outcome"}
+    num = 12
+    reference = SyncVectorEnv([lambda: ToolUseEnv(**kwargs) for _ in range(num)], autoreset_mode=mode)
+    candidate = ToolUseVectorEnv(num, autoreset_mode=mode, **kwargs)
+    assert candidate.metadata["autoreset_mode"] is reference.metadata["autoreset_mode"]
+    assert candidate.observation_space == reference.observation_space
+    assert candidate.action_space == reference.action_space
+    ended = _run_pair(reference, candidate, _actions(1, 14, num), seed=100)
+    assert ended >= num  # truncations after 4 movements, and some successes, happened on the way
+
+
+def test_vector_env_terminations_match_with_successful_commands(capture_motor):
+    num = 6
+    actions = _actions(2, 8, num)
+    actions[1, 0] = actions[2, 3] = actions[2, 4] = actions[5, 0] = capture_motor
+    kwargs = {"task": "capture", "start": "A", "max_movements": 50}
+    for mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+        reference = SyncVectorEnv([lambda: ToolUseEnv(**kwargs) for _ in range(num)], autoreset_mode=mode)
+        candidate = ToolUseVectorEnv(num, autoreset_mode=mode, **kwargs)
+        assert _run_pair(reference, candidate, actions, seed=5) >= 3
+
+
+def test_vector_env_is_deterministic_and_each_row_depends_only_on_its_seed():
+    actions = _actions(4, 10, 8)
+    runs = []
+    for _ in range(2):
+        envs = ToolUseVectorEnv(8, task="toy_to_origin", max_movements=3)
+        obs, _ = envs.reset(seed=[11, 12, 13, 14, 15, 16, 17, 18])
+        trace = [obs]
+        for action in actions:
+            trace.append(envs.step(action)[0])
+        runs.append(np.stack(trace))
+    assert np.array_equal(runs[0], runs[1])
+    alone = ToolUseVectorEnv(1, task="toy_to_origin", max_movements=3)
+    obs, _ = alone.reset(seed=14)
+    trace = [obs]
+    for action in actions:
+        trace.append(alone.step(action[3:4])[0])
+    assert np.array_equal(np.stack(trace)[:, 0], runs[0][:, 3])
+
+
+def test_reset_draws_follow_the_environment_stream():
+    env = ToolUseEnv()
+    streams = RandomStreams.from_seeds([42])
+    first, _ = env.reset(seed=42)
+    second, _ = env.reset()
+    assert np.array_equal(first, reset_context(streams, 0, EnvConfig())[0].numpy())
+    assert np.array_equal(second, reset_context(streams, 1, EnvConfig())[0].numpy())
+    again, _ = env.reset(seed=42)
+    assert np.array_equal(again, first)
+    assert not np.array_equal(env.reset(seed=43)[0], first)
+
+
+def test_the_rollout_inside_equals_torchtool_rollout():
+    config = EnvConfig.for_profile("icdl2016")
+    env = ToolUseEnv(task="toy_to_origin", profile="icdl2016", max_movements=50)
+    obs, _ = env.reset(seed=9)
+    motors = _actions(9, 6, 1)[:, 0]
+    for motor in motors:
+        _, reward, _, _, info = env.step(motor)
+        outcome = rollout(torch.from_numpy(motor)[None], torch.from_numpy(obs)[None], config)
+        assert np.array_equal(info["sensory"], outcome.sensory[0].numpy())
+        assert np.array_equal(info["final_block"], outcome.final_block[0].numpy())
+        assert np.array_equal(info["context"], obs)
+        for flag in ("stick_grasped", "block_grasped_by_hand", "block_captured_by_magnet", "tool_path"):
+            assert info[flag] == bool(getattr(outcome, flag)[0])
+        assert reward == -float(torch.sqrt((outcome.final_block[0] ** 2).sum()))
+        obs = outcome.final_block[0].numpy()
+    envs = ToolUseVectorEnv(5, task="capture")
+    obs, _ = envs.reset(seed=0)
+    action = _actions(5, 1, 5)[0]
+    info = envs.step(action)[4]
+    batch = rollout(torch.from_numpy(action), torch.from_numpy(obs), EnvConfig())
+    assert np.array_equal(info["sensory"], batch.sensory.numpy())
+
+
+def test_handle_noise_is_drawn_from_the_environment_stream():
+    config = dataclasses.replace(EnvConfig(), stick=StickConfig(handle_noise=0.1))
+    env = ToolUseEnv(config=config, start="A")
+    env.reset(seed=3)
+    streams = RandomStreams.from_seeds([3])
+    for movement, motor in enumerate(_actions(3, 3, 1)[:, 0]):
+        info = env.step(motor)[4]
+        noise = handle_noise(streams, movement, config)
+        expected = rollout(torch.from_numpy(motor)[None], torch.tensor([PROBLEM_A]), config, noise=noise)
+        assert np.array_equal(info["sensory"], expected.sensory[0].numpy())
+    vector = ToolUseVectorEnv(2, config=config, start="A")
+    vector.reset(seed=[7, 3])
+    info = vector.step(np.stack([_actions(8, 1, 1)[0, 0], _actions(3, 3, 1)[0, 0]]))[4]
+    first = ToolUseEnv(config=config, start="A")
+    first.reset(seed=3)
+    assert np.array_equal(info["sensory"][1], first.step(_actions(3, 3, 1)[0, 0])[4]["sensory"])
+
+
+def test_task_rules(capture_motor):
+    env = ToolUseEnv(task="capture", start="A")
+    env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(np.zeros(9, np.float32))
+    assert (reward, terminated, truncated, info["success"]) == (0.0, False, False, False)
+    obs, reward, terminated, _, info = env.step(capture_motor)
+    assert reward == 1.0 and terminated and info["block_captured_by_magnet"] and abs(info["sensory"][16]) > 1e-4
+    assert not np.allclose(obs, PROBLEM_A)  # the toy stays where the magnet left it
+    shaped = ToolUseEnv(task="capture_shaped", start="A")
+    shaped.reset(seed=0)
+    rewards, grasped = [], []
+    for motor in _actions(5, 60, 1)[:, 0]:
+        _, reward, terminated, _, info = shaped.step(motor)
+        if terminated:
+            assert reward == 1.0
+            continue
+        rewards.append(reward)
+        grasped.append(info["stick_grasped"])
+    rewards, grasped = np.array(rewards), np.array(grasped)
+    assert grasped.any() and (~grasped).any()
+    assert (rewards[grasped] >= -2).all() and (rewards[grasped] < 0).all() and (rewards[~grasped] < -2).all()
+    assert shaped.step(capture_motor)[1:3] == (1.0, True)
+
+
+def test_toy_to_origin_succeeds_within_the_origin_radius():
+    env = ToolUseEnv(task="toy_to_origin", max_movements=1000)
+    env.reset(seed=1)
+    for motor in _actions(6, 400, 1)[:, 0]:
+        _, reward, terminated, truncated, info = env.step(motor)
+        assert math.isclose(reward, -float(np.hypot(*info["final_block"])), rel_tol=1e-6)
+        assert terminated == (-reward < tgym.ORIGIN_RADIUS) == info["success"]
+        assert not truncated
+        if terminated:
+            break
+    assert terminated
+
+
+def test_truncation_start_option_and_observation_with_outcome():
+    env = ToolUseEnv(start="C", observation="context_and_outcome", max_movements=2)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (19,) and np.array_equal(obs[:2], np.float32(PAPER_PROBLEMS[2].position))
+    assert not obs[2:].any()
+    out = env.step(np.full(9, 0.3, np.float32))
+    assert np.array_equal(out[0][2:], out[4]["sensory"]) and not out[3]
+    assert env.step(np.full(9, 0.3, np.float32))[3]  # truncated after 2 movements
+    obs, _ = env.reset(options={"start": "B"})
+    assert np.array_equal(obs[:2], np.float32(PAPER_PROBLEMS[1].position))
+    assert np.array_equal(env.reset()[0][:2], np.float32(PAPER_PROBLEMS[2].position))  # the option lasts one episode
+    assert env.observation_space.contains(obs)
+    envs = gymnasium.make_vec("torchtool/ToolUse-v0", num_envs=2, max_episode_steps=1)
+    envs.reset(seed=0)
+    assert envs.step(np.zeros((2, 9), np.float32))[3].all()
+
+
+def test_rgb_array_render_draws_the_scene():
+    env = gymnasium.make("torchtool/ToolUse-v0", render_mode="rgb_array", start="A")
+    env.reset(seed=0)
+    rest = env.render()
+    assert rest.shape == (400, 400, 3) and rest.dtype == np.uint8 and rest.std() > 5
+    env.step(np.full(9, 0.5, np.float32))
+    assert not np.array_equal(env.render(), rest)
+    envs = ToolUseVectorEnv(2, render_mode="rgb_array")
+    envs.reset(seed=0)
+    frames = envs.render()
+    assert len(frames) == 2 and all(frame.shape == (400, 400, 3) for frame in frames)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"task": "lift"}, "task: unknown value 'lift'; allowed: 'toy_to_origin', 'capture', 'capture_shaped'"),
+        ({"start": "D"}, "start: unknown value 'D'; allowed: 'phase1', 'A', 'B', 'C'"),
+        ({"observation": "pixels"}, "observation: unknown value 'pixels'; allowed: 'context', 'context_and_outcome'"),
+        ({"max_movements": 0}, "max_movements: expected a positive integer, got 0"),
+        ({"profile": "icdl"}, "profile: unknown profile 'icdl'; allowed: 'paper', 'icdl2016'"),
+        ({"render_mode": "human"}, "render_mode: unknown mode 'human'; allowed: None, rgb_array"),
+        ({"config": {"toy": 1}}, "config: expected a torchtool.config.EnvConfig or None, got dict"),
+    ],
+)
+def test_bad_constructor_arguments_are_named(kwargs, message):
+    with pytest.raises(ValueError, match="^" + message.replace("(", r"\(").replace(")", r"\)")):
+        ToolUseEnv(**kwargs)
+    with pytest.raises(ValueError, match="^" + message.replace("(", r"\(").replace(")", r"\)")):
+        ToolUseVectorEnv(2, **kwargs)
+
+
+def test_bad_reset_and_step_arguments_are_named():
+    env = ToolUseEnv()
+    with pytest.raises(ValueError, match="call reset"):
+        env.step(np.zeros(9))
+    with pytest.raises(ValueError, match=r"options: unknown keys \['bogus'\]; allowed: \['start'\]"):
+        env.reset(options={"bogus": 1})
+    with pytest.raises(ValueError, match=r"options\['start'\]: unknown value 'Z'"):
+        env.reset(options={"start": "Z"})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action: expected shape \(9,\)"):
+        env.step(np.zeros(8))
+    with pytest.raises(ValueError, match="action: expected finite values"):
+        env.step(np.full(9, np.nan))
+    envs = ToolUseVectorEnv(3, autoreset_mode="Disabled", max_movements=1)
+    with pytest.raises(ValueError, match="autoreset_mode: unknown value 'sometimes'"):
+        ToolUseVectorEnv(3, autoreset_mode="sometimes")
+    with pytest.raises(ValueError, match="num_envs: expected a positive integer, got 0"):
+        ToolUseVectorEnv(0)
+    with pytest.raises(ValueError, match=r"seed: expected one seed per sub-environment \(3\), got 2"):
+        envs.reset(seed=[1, 2])
+    envs.reset(seed=0)
+    with pytest.raises(ValueError, match=r"options\['reset_mask'\]: expected a numpy bool array of shape \(3,\)"):
+        envs.reset(options={"reset_mask": [True, False, True]})
+    with pytest.raises(ValueError, match=r"action: expected shape \(3, 9\)"):
+        envs.step(np.zeros((2, 9)))
+    envs.step(np.zeros((3, 9)))
+    with pytest.raises(ValueError, match=r"sub-environments \[0, 1, 2\] have ended and autoreset_mode is DISABLED"):
+        envs.step(np.zeros((3, 9)))
