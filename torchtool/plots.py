@@ -394,3 +394,31 @@ def ablation_figure(changes, experience: int) -> Figure:
     figure.suptitle(f"Ablation: change in success against the profile's reference at experience {experience}")
     figure.tight_layout()
     return figure
+
+
+METHOD_COLOURS = {"random": "#666666", "cmaes": "#d95f02", "learner": "#1b9e77"}
+
+
+def baselines_figure(runs, budget: int) -> Figure:
+    """The fraction of runs that solved each problem within m movements, per method (experiments/baselines.py).
+
+    ``runs`` has one row per method, problem and run, with ``success`` and ``movements`` (to the first success).
+    """
+    problems = list(dict.fromkeys(runs["problem"]))
+    figure, axes = _grid(1, len(problems), width=3.8, height=3.2)
+    steps = np.arange(0, budget + 1)
+    for ax, problem in zip(axes[0], problems, strict=True):
+        part = runs[runs["problem"] == problem]
+        for method, group in part.groupby("method", sort=False):
+            solved_at = group.loc[group["success"], "movements"].to_numpy()
+            fraction = (solved_at[None, :] <= steps[:, None]).sum(axis=1) / len(group)
+            ax.step(steps, fraction, where="post", label=method, color=METHOD_COLOURS.get(method))
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlim(0, budget)
+        ax.set_title(f"problem {problem}")
+        ax.set_xlabel("movements")
+        ax.set_ylabel("fraction solved")
+        ax.grid(alpha=0.3)
+    axes[0, -1].legend(fontsize=8)
+    figure.tight_layout()
+    return figure

@@ -1,0 +1,306 @@
+"""Goal-directed baselines on the phase-2 problems, through the Gymnasium interface, beside torchtool's learner.
+
+    python experiments/baselines.py [--seeds 20] [--budget 200] [--profile icdl2016] [--condition MC]
+                                    [--phase1 1000] [--seed 0] [--out results/baselines] [--quick] [--overwrite]
+
+Each method gets ``--budget`` movements per problem (A, B, C: the toy out of the hand's reach) and is scored on
+the movements to its first success and on whether it succeeds within the budget; success is the phase-2 criterion,
+the stick's magnet captures and moves the toy (``torchtool/Capture-v0``, docs/model.md "Phase 2"):
+
+* ``random``: random search, each movement uniform in [-1, 1]^9 from the seed's own generator; one
+  ``gymnasium.make_vec("torchtool/Capture-v0", start=P)`` sub-environment per seed, stepped as one batch.
+* ``cmaes``: CMA-ES (the ``cma`` library; population ``--cma-popsize``, initial step ``--cma-sigma``, bounds
+  [-1, 1], x0 uniform from the seed's generator) maximising the dense reward of ``torchtool/CaptureShaped-v0`` (same success); each generation is
+  one step of a vector env with one sub-environment per candidate; a success ends the run, counted at that
+  candidate's position in the generation.
+* ``learner``: torchtool's learner (``--condition``, ``--profile``) after a bootstrap and ``--phase1`` iterations of
+  phase 1, then phase 2 (:func:`torchtool.protocol.run`) with ``--budget`` attempts per problem: it meets A, B, C in
+  order and goes on learning. Its prior experience (bootstrap + phase 1 movements) is in the ``prior_movements``
+  column; the baselines start from nothing at every problem.
+
+Writes runs.csv (one row per method, problem and seed), summary.csv and summary.md (success rate with its 95 %
+Wilson interval, movements to first success), fig_baselines.png (fraction solved against movements) and
+manifest.json into --out.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from _common import (
+    Parser,
+    condition,
+    git_commit,
+    non_negative_int,
+    positive_int,
+    prepare_output,
+    versions,
+    write_csv,
+    write_json,
+    write_text,
+)
+
+from torchtool import metrics, plots
+from torchtool.config import PAPER_PROBLEMS, Config, Profile, to_dict
+from torchtool.protocol import condition_seeds, run
+
+OUTPUTS = ("runs.csv", "summary.csv", "summary.md", "fig_baselines.png", "manifest.json")
+QUICK = {"seeds": 3, "budget": 20, "phase1": 100}
+METHODS = ("random", "cmaes", "learner")
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="baselines.py", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--seeds", type=positive_int, default=None, help=f"runs per method (default: 20; {QUICK['seeds']} with --quick)"
+    )
+    parser.add_argument(
+        "--budget",
+        type=positive_int,
+        default=None,
+        help=f"movements per problem (default: 200, phase 2's attempts; {QUICK['budget']} with --quick)",
+    )
+    parser.add_argument(
+        "--profile",
+        choices=[p.value for p in Profile],
+        default="icdl2016",
+        help="learner and playground (default: icdl2016)",
+    )
+    parser.add_argument("--condition", type=condition, default="MC", help="the learner's condition (default: MC)")
+    parser.add_argument(
+        "--phase1",
+        type=non_negative_int,
+        default=None,
+        help=f"the learner's phase-1 iterations before phase 2 (default: 1000; {QUICK['phase1']} with --quick)",
+    )
+    parser.add_argument(
+        "--cma-popsize", type=positive_int, default=10, help="CMA-ES population (default: 10, cma's default in 9-D)"
+    )
+    parser.add_argument(
+        "--cma-sigma", type=float, default=0.5, help="CMA-ES initial step size, in [-1, 1] units (default: 0.5)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    parser.add_argument("--out", type=Path, default=Path("results/baselines"), help="default: results/baselines")
+    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"a small run: {QUICK['seeds']} seeds, budget {QUICK['budget']}, phase 1 of {QUICK['phase1']}",
+    )
+    return parser
+
+
+def _first(mask: np.ndarray) -> np.ndarray:
+    """Per row of (S, M) bool, the 1-based index of the first True, or 0 where there is none."""
+    found = mask.any(axis=1)
+    return np.where(found, mask.argmax(axis=1) + 1, 0)
+
+
+def random_search(problem: str, seeds: list[int], budget: int, profile: str) -> np.ndarray:
+    """Movements (S,) to the first success of random search at one problem, 0 where unsolved."""
+    import gymnasium
+
+    envs = gymnasium.make_vec(
+        "torchtool/Capture-v0", num_envs=len(seeds), start=problem, max_movements=budget, profile=profile
+    )
+    envs.reset(seed=seeds)
+    index = [p.name for p in PAPER_PROBLEMS].index(problem)
+    generators = [np.random.default_rng([seed, index]) for seed in seeds]
+    successes = np.zeros((len(seeds), budget), dtype=bool)
+    for movement in range(budget):
+        actions = np.stack([g.uniform(-1, 1, 9) for g in generators]).astype(np.float32)
+        _, _, terminated, _, _ = envs.step(actions)
+        successes[:, movement] = terminated
+        if successes.any(axis=1).all():
+            break
+    envs.close()
+    return _first(successes)
+
+
+def cma_es(problem: str, seed: int, budget: int, profile: str, popsize: int = 10, sigma0: float = 0.5) -> int:
+    """Movements to the first success of CMA-ES at one problem, 0 if unsolved within the budget."""
+    import cma
+    import gymnasium
+
+    index = [p.name for p in PAPER_PROBLEMS].index(problem)
+    x0 = np.random.default_rng([seed, index]).uniform(-1, 1, 9)
+    options = {"bounds": [-1, 1], "popsize": popsize, "seed": seed * 3 + index + 1, "verbose": -9}
+    strategy = cma.CMAEvolutionStrategy(x0, sigma0, options)
+    envs = gymnasium.make_vec(
+        "torchtool/CaptureShaped-v0", num_envs=popsize, start=problem, max_movements=budget, profile=profile
+    )
+    envs.reset(seed=seed)
+    used = 0
+    while used < budget:
+        candidates = strategy.ask()
+        _, rewards, terminated, _, _ = envs.step(np.asarray(candidates, dtype=np.float32))
+        counted = min(popsize, budget - used)
+        hits = np.flatnonzero(terminated[:counted])
+        if len(hits):
+            envs.close()
+            return used + int(hits[0]) + 1
+        used += counted
+        strategy.tell(candidates, (-rewards).tolist())
+    envs.close()
+    return 0
+
+
+def learner(args) -> tuple[pd.DataFrame, int]:
+    """The learner's phase-2 runs: (runs table, prior movements per agent)."""
+    config = Config.for_profile(
+        args.profile, phase1_iterations=args.phase1, experience=(args.phase1,), attempts=args.budget
+    )
+    seeds, labels = condition_seeds(args.seed, [args.condition], args.seeds)
+    result = run(config, seeds, labels)
+    record = result.phase2[0]
+    prior = config.protocol.bootstrap + args.phase1
+    rows = []
+    for p, problem in enumerate(config.protocol.problems):
+        for agent in range(args.seeds):
+            solved = bool(record.success[agent, p])
+            rows.append(
+                {
+                    "method": "learner",
+                    "problem": problem.name,
+                    "seed": int(seeds[agent]),
+                    "success": solved,
+                    "movements": int(record.attempts[agent, p]) + 1 if solved else 0,
+                    "prior_movements": prior,
+                }
+            )
+    return pd.DataFrame(rows), prior
+
+
+def summarise(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per method and problem: runs, solved, success rate with its Wilson interval, movements to first success."""
+    rows = []
+    for (method, problem), part in runs.groupby(["method", "problem"], sort=False):
+        solved = part[part["success"]]
+        low, high = metrics.wilson_interval(len(solved), len(part))
+        rows.append(
+            {
+                "method": method,
+                "problem": problem,
+                "runs": len(part),
+                "solved": len(solved),
+                "success_rate": len(solved) / len(part),
+                "low": float(low),
+                "high": float(high),
+                "median_movements": float(solved["movements"].median()) if len(solved) else float("nan"),
+                "mean_movements": float(solved["movements"].mean()) if len(solved) else float("nan"),
+                "prior_movements": int(part["prior_movements"].iloc[0]),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.cma_sigma > 0:
+        parser.error(f"--cma-sigma: expected a positive step size, got {args.cma_sigma}")
+    for name in ("seeds", "budget", "phase1"):
+        if getattr(args, name) is None:
+            setattr(args, name, QUICK[name] if args.quick else {"seeds": 20, "budget": 200, "phase1": 1000}[name])
+    try:
+        import cma  # noqa: F401
+        import gymnasium  # noqa: F401
+
+        import torchtool.gym  # noqa: F401 (registers the ids)
+    except ImportError as error:
+        parser.error(f"{error.name} is not installed; install the gym extra: pip install -e '.[gym]'")
+    prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS)
+    torch.set_num_threads(1)
+    seeds = [args.seed * 1_000_003 + i for i in range(args.seeds)]
+    problems = [p.name for p in PAPER_PROBLEMS]
+    print(
+        f"baselines ({args.profile}): {args.seeds} seeds, {args.budget} movements per problem; learner "
+        f"{args.condition.value} after {args.phase1} phase-1 iterations; output {args.out}",
+        flush=True,
+    )
+    start = time.perf_counter()
+    timing, tables = {}, []
+    began = time.perf_counter()
+    for problem in problems:
+        found = random_search(problem, seeds, args.budget, args.profile)
+        tables.append(_rows("random", problem, seeds, found))
+    timing["random"] = round(time.perf_counter() - began, 1)
+    began = time.perf_counter()
+    for problem in problems:
+        found = np.array(
+            [cma_es(problem, seed, args.budget, args.profile, args.cma_popsize, args.cma_sigma) for seed in seeds]
+        )
+        tables.append(_rows("cmaes", problem, seeds, found))
+    timing["cmaes"] = round(time.perf_counter() - began, 1)
+    began = time.perf_counter()
+    learned, prior = learner(args)
+    tables.append(learned)
+    timing["learner"] = round(time.perf_counter() - began, 1)
+    runs = pd.concat(tables, ignore_index=True)
+    summary = summarise(runs)
+    write_csv(runs, args.out / "runs.csv")
+    write_csv(summary, args.out / "summary.csv")
+    text = (
+        f"# Baselines on problems A, B, C ({args.profile})\n\n"
+        f"{args.seeds} runs per method, {args.budget} movements per problem; the learner ({args.condition.value}) "
+        f"after {prior} movements of bootstrap and phase 1. Movements to first success over the solved runs.\n\n"
+        + metrics.markdown(summary)
+        + "\n"
+    )
+    write_text(text, args.out / "summary.md")
+    plots.save_figure(plots.baselines_figure(runs, args.budget), args.out / "fig_baselines.png")
+    wall = time.perf_counter() - start
+    write_json(
+        {
+            "command": ["python", "experiments/baselines.py", *(argv if argv is not None else sys.argv[1:])],
+            "profile": args.profile,
+            "condition": args.condition.value,
+            "seeds": seeds,
+            "learner_config": to_dict(
+                Config.for_profile(
+                    args.profile, phase1_iterations=args.phase1, experience=(args.phase1,), attempts=args.budget
+                )
+            ),
+            "budget": args.budget,
+            "phase1": args.phase1,
+            "cma": {"popsize": args.cma_popsize, "sigma0": args.cma_sigma, "bounds": [-1, 1]},
+            "quick": args.quick,
+            "versions": {**versions(), **_gym_versions()},
+            "git_commit": git_commit(),
+            "wall_seconds": round(wall, 1),
+            "seconds_by_method": timing,
+            "outputs": list(OUTPUTS),
+        },
+        args.out / "manifest.json",
+    )
+    print(text)
+    print(f"done in {wall:.1f} s; results in {args.out}")
+    return 0
+
+
+def _rows(method: str, problem: str, seeds: list[int], found: np.ndarray) -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "method": method,
+            "problem": problem,
+            "seed": seeds,
+            "success": found > 0,
+            "movements": found.astype(np.int64),
+            "prior_movements": 0,
+        }
+    )
+
+
+def _gym_versions() -> dict[str, str]:
+    from importlib import metadata
+
+    return {name: metadata.version(name) for name in ("gymnasium", "cma")}
+
+
+if __name__ == "__main__":
+    sys.exit(main())
