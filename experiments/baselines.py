@@ -10,9 +10,9 @@ the stick's magnet captures and moves the toy (``torchtool/Capture-v0``, docs/mo
 * ``random``: random search, each movement uniform in [-1, 1]^9 from the seed's own generator; one
   ``gymnasium.make_vec("torchtool/Capture-v0", start=P)`` sub-environment per seed, stepped as one batch.
 * ``cmaes``: CMA-ES (the ``cma`` library; population ``--cma-popsize``, initial step ``--cma-sigma``, bounds
-  [-1, 1], x0 uniform from the seed's generator) maximising the dense reward of ``torchtool/CaptureShaped-v0`` (same success); each generation is
-  one step of a vector env with one sub-environment per candidate; a success ends the run, counted at that
-  candidate's position in the generation.
+  [-1, 1], x0 uniform from the seed's generator) maximising the dense reward of ``torchtool/CaptureShaped-v0``
+  (same success); each generation is one step of a vector env with one sub-environment per candidate; a success
+  ends the run, counted at that candidate's position in the generation.
 * ``learner``: torchtool's learner (``--condition``, ``--profile``) after a bootstrap and ``--phase1`` iterations of
   phase 1, then phase 2 (:func:`torchtool.protocol.run`) with ``--budget`` attempts per problem: it meets A, B, C in
   order and goes on learning. Its prior experience (bootstrap + phase 1 movements) is in the ``prior_movements``
