@@ -1,7 +1,7 @@
 """Goal-directed baselines on the phase-2 problems, through the Gymnasium interface, beside torchtool's learner.
 
-    python experiments/baselines.py [--seeds 20] [--budget 200] [--profile icdl2016] [--condition MC]
-                                    [--phase1 1000] [--seed 0] [--out results/baselines] [--quick] [--overwrite]
+    python experiments/baselines.py [--seeds 30] [--budget 200] [--profile icdl2016] [--condition MC]
+                                    [--phase1 10000] [--seed 0] [--out results/baselines] [--quick] [--overwrite]
 
 Each method gets ``--budget`` movements per problem (A, B, C: the toy out of the hand's reach) and is scored on
 the movements to its first success and on whether it succeeds within the budget; success is the phase-2 criterion,
@@ -31,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import torch
 from _common import (
     Parser,
     condition,
@@ -57,7 +56,7 @@ METHODS = ("random", "cmaes", "learner")
 def build_parser() -> Parser:
     parser = Parser(prog="baselines.py", description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--seeds", type=positive_int, default=None, help=f"runs per method (default: 20; {QUICK['seeds']} with --quick)"
+        "--seeds", type=positive_int, default=None, help=f"runs per method (default: 30; {QUICK['seeds']} with --quick)"
     )
     parser.add_argument(
         "--budget",
@@ -76,7 +75,7 @@ def build_parser() -> Parser:
         "--phase1",
         type=non_negative_int,
         default=None,
-        help=f"the learner's phase-1 iterations before phase 2 (default: 1000; {QUICK['phase1']} with --quick)",
+        help=f"the learner's phase-1 iterations before phase 2 (default: 10000; {QUICK['phase1']} with --quick)",
     )
     parser.add_argument(
         "--cma-popsize", type=positive_int, default=10, help="CMA-ES population (default: 10, cma's default in 9-D)"
@@ -206,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--cma-sigma: expected a positive step size, got {args.cma_sigma}")
     for name in ("seeds", "budget", "phase1"):
         if getattr(args, name) is None:
-            setattr(args, name, QUICK[name] if args.quick else {"seeds": 20, "budget": 200, "phase1": 1000}[name])
+            setattr(args, name, QUICK[name] if args.quick else {"seeds": 30, "budget": 200, "phase1": 10000}[name])
     try:
         import cma  # noqa: F401
         import gymnasium  # noqa: F401
@@ -215,7 +214,6 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as error:
         parser.error(f"{error.name} is not installed; install the gym extra: pip install -e '.[gym]'")
     prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS)
-    torch.set_num_threads(1)
     seeds = [args.seed * 1_000_003 + i for i in range(args.seeds)]
     problems = [p.name for p in PAPER_PROBLEMS]
     print(

@@ -295,7 +295,7 @@ def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):
     assert "Traceback" not in result.stderr
 
 
-@pytest.mark.parametrize("script", ["reproduce_paper", "train", "phase2", "bench", "bench_env", "demo"])
+@pytest.mark.parametrize("script", ["reproduce_paper", "train", "phase2", "bench", "bench_env", "demo", "baselines"])
 def test_help_documents_every_option_with_its_default(script, monkeypatch):
     result = _run(str(SCRIPTS / f"{script}.py"), "--help", timeout=120)
     assert result.stdout.startswith("usage:")
