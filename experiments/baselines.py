@@ -5,7 +5,8 @@
 
 Each method gets ``--budget`` movements per problem (A, B, C: the toy out of the hand's reach) and is scored on
 the movements to its first success and on whether it succeeds within the budget; success is the phase-2 criterion,
-the stick's magnet captures and moves the toy (``torchtool/Capture-v0``, docs/model.md "Phase 2"):
+the stick's magnet captures and moves the toy (``torchtool/Capture-v0``; docs/model.md "Bootstrap, phase 1,
+phase 2"):
 
 * ``random``: random search, each movement uniform in [-1, 1]^9 from the seed's own generator; one
   ``gymnasium.make_vec("torchtool/Capture-v0", start=P)`` sub-environment per seed, stepped as one batch.

@@ -1,4 +1,4 @@
-"""The playground as a :class:`gymnasium.Env`: one movement per step (docs/model.md "The playground").
+"""The playground as a :class:`gymnasium.Env`: one movement per step (docs/model.md "World").
 
 Observation: the toy's position (the context), or with ``observation="context_and_outcome"`` also the last
 movement's 17-D sensory vector (:class:`~torchtool.gym.observation.Observation`). Action: the 9 DMP parameters,
@@ -32,7 +32,7 @@ RENDER_MODES = ("rgb_array",)
 
 
 def action_space() -> gym_spaces.Box:
-    """The action space of one environment: the 9 DMP parameters in [-1, 1] (docs/model.md "Motor commands")."""
+    """The action space of one environment: the 9 DMP parameters in [-1, 1] (docs/model.md "World")."""
     return gym_spaces.Box(-spaces.MOTOR_BOUND, spaces.MOTOR_BOUND, (spaces.MOTOR_DIM,), np.float32)
 
 

@@ -12,7 +12,7 @@ from torchtool.rng import RandomStreams
 
 
 class Start(enum.Enum):
-    """The toy's position at a reset (docs/model.md "The playground" and "Phase 2")."""
+    """The toy's position at a reset (docs/model.md "Bootstrap, phase 1, phase 2")."""
 
     PHASE1 = "phase1"
     """Uniform in the reset box (``config.toy.reset_low``..``reset_high``), drawn from the environment's own stream

@@ -6,8 +6,8 @@ Every task reads only the movement's :class:`~torchtool.env.Outcome`; rewards ar
 * ``toy_to_origin`` — reward ``-|toy|``, minus the Euclidean distance of the toy's final position (where it stays,
   ``Outcome.final_block``) to the origin, the arm's base. Success: that distance is below :data:`ORIGIN_RADIUS`.
 * ``capture`` — reward 1 on success, else 0. Success: the toy was captured by the stick's magnet during the movement
-  and moved (``|dy| > moved_tolerance``, the sensory vector's displacement, docs/model.md "Phase 2"). For the
-  phase-2 problems, which the hand cannot reach, this is exactly the learner's phase-2 success (the toy moved).
+  and moved (``|dy| > moved_tolerance``, the sensory vector's displacement; docs/model.md "Bootstrap, phase 1,
+  phase 2"). For the phase-2 problems, which the hand cannot reach, this is exactly the learner's phase-2 success.
 * ``capture_shaped`` — the same success, with a dense reward for optimisers: 1 on success; else, if the stick was
   grasped, ``-min(d_magnet, 2)`` with ``d_magnet`` the smallest distance over the movement from the magnet to the
   toy's start; if not, ``-2 - d_handle`` with ``d_handle`` the smallest distance from the hand to the stick's handle
@@ -26,7 +26,7 @@ from torchtool.env import Outcome
 
 ORIGIN_RADIUS = 0.1
 """``toy_to_origin`` succeeds when the toy ends strictly within this distance of the origin: the world's touching
-scale (the stick's grasp radius and the magnet's capture radius are 0.1, docs/model.md "The playground")."""
+scale (the stick's grasp radius and the magnet's capture radius are 0.1, docs/model.md "World")."""
 
 
 def _distance(x: torch.Tensor, y: torch.Tensor, point_x: float | torch.Tensor, point_y: float | torch.Tensor):
