@@ -1,16 +1,25 @@
-"""experiments/baselines.py end to end on a tiny budget: its tables, figure and manifest; its option errors."""
+"""experiments/baselines.py on a tiny budget (in process): its tables, figure and manifest; its option errors."""
 
 from __future__ import annotations
 
 import json
 
 import pandas as pd
-from test_experiments import SCRIPTS, _not_blank, _run
+import pytest
+from test_experiments import SCRIPTS, _not_blank
 
 
-def test_baselines_write_every_method_problem_and_seed(tmp_path):
+@pytest.fixture
+def baselines(monkeypatch):
+    monkeypatch.syspath_prepend(str(SCRIPTS))
+    import baselines
+
+    return baselines
+
+
+def test_baselines_write_every_method_problem_and_seed(baselines, tmp_path):
     out = tmp_path / "baselines"
-    _run(str(SCRIPTS / "baselines.py"), "--quick", "--seeds", "2", "--budget", "6", "--phase1", "5", "--out", str(out))
+    assert baselines.main(["--quick", "--seeds", "2", "--budget", "6", "--phase1", "5", "--out", str(out)]) == 0
     runs = pd.read_csv(out / "runs.csv")
     assert len(runs) == 3 * 3 * 2
     assert set(runs["method"]) == {"random", "cmaes", "learner"} and set(runs["problem"]) == {"A", "B", "C"}
@@ -26,12 +35,16 @@ def test_baselines_write_every_method_problem_and_seed(tmp_path):
     _not_blank(out / "fig_baselines.png")
 
 
-def test_baselines_bad_options_exit_2_with_one_line(tmp_path):
-    for args, message in (
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
         (["--budget", "0"], "--budget: expected a positive integer, got 0"),
         (["--cma-sigma", "0"], "--cma-sigma: expected a positive step size"),
         (["--condition", "GFI"], "needs forward models"),
-    ):
-        result = _run(str(SCRIPTS / "baselines.py"), *args, "--out", str(tmp_path / "o"), check=False)
-        lines = result.stderr.strip().splitlines()
-        assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
+    ],
+)
+def test_baselines_bad_options_exit_2_with_one_line(baselines, args, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exited:
+        baselines.main([*args, "--out", str(tmp_path / "out")])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert exited.value.code == 2 and len(lines) == 1 and message in lines[0], lines
