@@ -42,7 +42,11 @@ def _time_rollouts(num_agents: int, repeats: int, dtype: torch.dtype, config: En
 
 
 def _time_vector_step(num_envs: int, repeats: int, config: EnvConfig) -> tuple[float, float]:
-    """Best seconds of one vector-env step and of one rollout, both of ``num_envs`` movements, timed alternately."""
+    """Least seconds of one vector-env step and of one rollout, both of ``num_envs`` movements.
+
+    The two are timed alternately, one call at a time, ``50 * repeats`` times each, and the minimum of each kept: on
+    a shared machine the least time is the one least disturbed by other work.
+    """
     from torchtool.gym import ToolUseVectorEnv
 
     envs = ToolUseVectorEnv(num_envs, config=config, max_movements=10**9)
@@ -52,17 +56,14 @@ def _time_vector_step(num_envs: int, repeats: int, config: EnvConfig) -> tuple[f
     context = reset_context(RandomStreams(derive_seeds(0, num_envs)), 0, config, torch.float32)
     envs.step(actions)
     rollout(motor, context, config)
-    inner = max(1, 20000 // num_envs)
     best_step = best_rollout = float("inf")
-    for _ in range(repeats):
+    for _ in range(50 * repeats):
         start = time.perf_counter()
-        for _ in range(inner):
-            envs.step(actions)
-        best_step = min(best_step, (time.perf_counter() - start) / inner)
+        envs.step(actions)
+        best_step = min(best_step, time.perf_counter() - start)
         start = time.perf_counter()
-        for _ in range(inner):
-            rollout(motor, context, config)
-        best_rollout = min(best_rollout, (time.perf_counter() - start) / inner)
+        rollout(motor, context, config)
+        best_rollout = min(best_rollout, time.perf_counter() - start)
     return best_step, best_rollout
 
 
