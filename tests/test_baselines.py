@@ -11,6 +11,8 @@ from test_experiments import SCRIPTS, _not_blank
 
 @pytest.fixture
 def baselines(monkeypatch):
+    for name in ("gymnasium", "cma"):
+        pytest.importorskip(name, reason="the gym extra is not installed (pip install -e '.[gym]')")
     monkeypatch.syspath_prepend(str(SCRIPTS))
     import baselines
 

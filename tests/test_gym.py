@@ -7,18 +7,20 @@ import dataclasses
 import math
 import warnings
 
-import gymnasium
 import numpy as np
 import pytest
 import torch
-from gymnasium.utils.env_checker import check_env, data_equivalence
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-import torchtool.gym as tgym
-from torchtool.config import PAPER_PROBLEMS, EnvConfig, StickConfig
-from torchtool.env import handle_noise, reset_context, rollout
-from torchtool.gym import Task, ToolUseEnv, ToolUseVectorEnv
-from torchtool.rng import RandomStreams
+gymnasium = pytest.importorskip("gymnasium", reason="the gym extra is not installed (pip install -e '.[gym]')")
+
+from gymnasium.utils.env_checker import check_env, data_equivalence  # noqa: E402
+from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
+
+import torchtool.gym as tgym  # noqa: E402
+from torchtool.config import PAPER_PROBLEMS, EnvConfig, StickConfig  # noqa: E402
+from torchtool.env import handle_noise, reset_context, rollout  # noqa: E402
+from torchtool.gym import Task, ToolUseEnv, ToolUseVectorEnv  # noqa: E402
+from torchtool.rng import RandomStreams  # noqa: E402
 
 PROBLEM_A = PAPER_PROBLEMS[0].position
 
