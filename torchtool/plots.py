@@ -111,6 +111,18 @@ def save_movement_gif(
     return path
 
 
+def scene_image(
+    outcome: Outcome, agent: int = 0, step: int = -1, config: EnvConfig | None = None, size: float = 4.0
+) -> np.ndarray:
+    """One agent's scene at one step, with the hand's path so far, as an RGB image (H, W, 3) uint8 (100 dpi)."""
+    figure, ax = _new_figure(size)
+    draw_scene(ax, outcome, agent, step, config)
+    hand = outcome.hand[agent, : (step % outcome.hand.shape[1]) + 1].detach().cpu().numpy()
+    ax.plot(hand[:, 0], hand[:, 1], color="grey", linewidth=1, alpha=0.7)
+    figure.canvas.draw()
+    return np.asarray(figure.canvas.buffer_rgba())[..., :3].copy()
+
+
 def scene_grid(outcome: Outcome, agents: list[int], step: int = -1, config: EnvConfig | None = None) -> Figure:
     """A figure with one scene per listed agent, side by side."""
     figure = Figure(figsize=(3.2 * len(agents), 3.4), dpi=100)
@@ -392,5 +404,33 @@ def ablation_figure(changes, experience: int) -> Figure:
     axes[0].invert_yaxis()
     axes[-1].legend(fontsize=7, loc="lower right")
     figure.suptitle(f"Ablation: change in success against the profile's reference at experience {experience}")
+    figure.tight_layout()
+    return figure
+
+
+METHOD_COLOURS = {"random": "#666666", "cmaes": "#d95f02", "learner": "#1b9e77"}
+
+
+def baselines_figure(runs, budget: int) -> Figure:
+    """The fraction of runs that solved each problem within m movements, per method (experiments/baselines.py).
+
+    ``runs`` has one row per method, problem and run, with ``success`` and ``movements`` (to the first success).
+    """
+    problems = list(dict.fromkeys(runs["problem"]))
+    figure, axes = _grid(1, len(problems), width=3.8, height=3.2)
+    steps = np.arange(0, budget + 1)
+    for ax, problem in zip(axes[0], problems, strict=True):
+        part = runs[runs["problem"] == problem]
+        for method, group in part.groupby("method", sort=False):
+            solved_at = group.loc[group["success"], "movements"].to_numpy()
+            fraction = (solved_at[None, :] <= steps[:, None]).sum(axis=1) / len(group)
+            ax.step(steps, fraction, where="post", label=method, color=METHOD_COLOURS.get(method))
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlim(0, budget)
+        ax.set_title(f"problem {problem}")
+        ax.set_xlabel("movements")
+        ax.set_ylabel("fraction solved")
+        ax.grid(alpha=0.3)
+    axes[0, -1].legend(fontsize=8)
     figure.tight_layout()
     return figure
