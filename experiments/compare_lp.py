@@ -90,7 +90,7 @@ def build_parser() -> Parser:
         "--agents",
         type=positive_int,
         default=None,
-        help=f"agents per condition (default: 20; {QUICK['agents']} with --quick)",
+        help=f"agents per condition (default: 100, enough to tell the signals apart; {QUICK['agents']} with --quick)",
     )
     parser.add_argument(
         "--experience",
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.agents is None:
-        args.agents = QUICK["agents"] if args.quick else 20
+        args.agents = QUICK["agents"] if args.quick else 100
     prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS)
     configs = arm_configs(args)
     conditions = list(dict.fromkeys(args.conditions))

@@ -6,7 +6,15 @@ import dataclasses
 
 import pytest
 
-from torchtool.config import PROFILE_DIFFERENCES, AgentConfig, Config, parse_condition, parse_profile
+from torchtool.config import (
+    DEFAULT_PROFILE,
+    PROFILE_DIFFERENCES,
+    AgentConfig,
+    Config,
+    NoisePlacement,
+    parse_condition,
+    parse_profile,
+)
 
 
 def _leaves(value, prefix=""):
@@ -25,14 +33,17 @@ def test_profiles_differ_exactly_in_the_documented_fields():
     assert all(row.startswith("§5 row") for _, row in PROFILE_DIFFERENCES)
 
 
-def test_profile_values_named_in_the_issue():
+def test_profile_values_of_both_profiles():
     paper, code = Config.for_profile("paper"), Config.for_profile("icdl2016")
     assert (paper.agent.space_epsilon, code.agent.space_epsilon) == (0.05, 0.2)
     assert (paper.protocol.reset_period, code.protocol.reset_period) == (20, 10)
     assert (paper.env.sensory.sample_rows, code.env.sensory.sample_rows) == ((16, 32, 49), (15, 32, 49))
     assert (paper.agent.exploration_noise, code.agent.exploration_noise) == (0.01, 0.02)
     assert paper.agent.interest_cap is None and code.agent.interest_cap == 100
-    assert Config() == paper  # the default profile is the paper's
+    assert paper.agent.noise_placement is NoisePlacement.BOTH_LEVELS
+    assert code.agent.noise_placement is NoisePlacement.MOTOR_IF_KNOWN
+    assert Config() == paper  # the dataclass defaults are the paper's values
+    assert Config.for_profile() == Config.for_profile(DEFAULT_PROFILE)
 
 
 def test_every_config_field_has_a_docstring_citing_the_spec():

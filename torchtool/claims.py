@@ -593,9 +593,13 @@ def write_report(table: pd.DataFrame, folder, intro: str) -> None:
     groups = list(dict.fromkeys(table["group"]))
     lines = ["# The paper's claims\n", intro, "", RULE, "", markdown(table)]
     if len(groups) > 1:
+        counts = holding_counts(table)
+        score = counts[Verdict.HOLDS.value] + 0.5 * counts[Verdict.PARTLY.value]
+        tied = bool((score == score.max()).sum() > 1)
         lines.append(
-            f"Most claims hold for **{preferred(table)}** (a *partly* counts half; ties: the one nearer the stated "
-            "percentages).\n"
+            f"Most claims hold for **{preferred(table)}** (a *partly* counts half; "
+            + ("a tie, broken by the distance to the stated percentages" if tied else "no tie")
+            + ").\n"
         )
     write_text("\n".join(lines), folder / "claims.md")
 

@@ -291,7 +291,7 @@ class Strategy(enum.IntEnum):
 
 
 class TieRule(enum.Enum):
-    """How a nearest-neighbour query chooses among exactly tied points (spec §2.2, trap 19).
+    """How a nearest-neighbour query chooses among exactly tied points (spec §2.2).
 
     The original returns a KD-tree-dependent choice. Ties are common: identical stick-at-rest outcomes in model 2,
     repeated contexts, all phase-2 attempts at one context beyond the caps of 100 and 10.
@@ -364,7 +364,7 @@ class Routing(enum.Enum):
 
 
 class Phase2Start(enum.Enum):
-    """The agent that phase 2 starts from, at each experience level N (spec §3.3, §5 rows 22-23, trap 17)."""
+    """The agent that phase 2 starts from, at each experience level N (spec §3.3, §5 rows 22-23)."""
 
     REPLAY_LOG = "replay_log"
     """The original: a fresh agent whose sensorimotor models get the first N logged phase-1 movements (no bootstrap
