@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import importlib
 import signal
 import subprocess
 import sys
@@ -295,16 +297,43 @@ def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):
     assert "Traceback" not in result.stderr
 
 
-@pytest.mark.parametrize("script", ["reproduce_paper", "train", "phase2", "bench", "bench_env", "demo"])
+SCRIPT_NAMES = sorted(path.stem for path in SCRIPTS.glob("*.py") if not path.name.startswith("_"))
+UNDOCUMENTED_DEFAULTS = {"ablation": ["--report"]}
+"""Options known not to state their default: exact, so a new one fails here, and so does a fixed one until removed."""
+
+
+class _ParserBuilt(Exception):
+    """Raised in place of parsing, to hand the parser a script's main() built back to the test."""
+
+
+def _parser_of(module, monkeypatch) -> argparse.ArgumentParser:
+    """A script's parser: its build_parser() where it has one, else the one its main() builds (stopped at parsing)."""
+    if hasattr(module, "build_parser"):
+        return module.build_parser()
+
+    def stop(self, *args, **kwargs):
+        raise _ParserBuilt(self)
+
+    with monkeypatch.context() as patch, pytest.raises(_ParserBuilt) as built:
+        patch.setattr(argparse.ArgumentParser, "parse_args", stop)
+        module.main([])
+    return built.value.args[0]
+
+
+def test_every_script_is_checked():
+    assert {"reproduce_paper", "train", "phase2", "bench", "bench_env", "demo", "sweep"} <= set(SCRIPT_NAMES)
+
+
+@pytest.mark.parametrize("script", SCRIPT_NAMES)
 def test_help_documents_every_option_with_its_default(script, monkeypatch):
     result = _run(str(SCRIPTS / f"{script}.py"), "--help", timeout=120)
     assert result.stdout.startswith("usage:")
     monkeypatch.syspath_prepend(str(SCRIPTS))
-    module = __import__(script)
-    parser = module.build_parser() if hasattr(module, "build_parser") else None
-    if parser is None:
-        return
-    for action in parser._actions:
-        if action.dest == "help" or action.nargs == 0 or action.required:
-            continue
-        assert "default" in (action.help or ""), f"{script}: {action.option_strings} does not state its default"
+    parser = _parser_of(importlib.import_module(script), monkeypatch)
+    assert isinstance(parser, argparse.ArgumentParser), script
+    options = [a for a in parser._actions if a.dest != "help" and a.nargs != 0 and not a.required]
+    assert options, f"{script}: no options found"
+    undocumented = [
+        (action.option_strings or [action.dest])[0] for action in options if "default" not in (action.help or "")
+    ]
+    assert undocumented == UNDOCUMENTED_DEFAULTS.get(script, []), f"{script}: options that do not state their default"
