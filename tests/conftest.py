@@ -3,6 +3,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+# One thread for numba's parallel kernels (torchtool/models/_kernels.py), here and in the scripts the tests start:
+# the tests' batches are a few agents, where a kernel call is dominated by its OpenMP threads' spin-waiting
+# (about 10x the CPU time on a loaded 2-core machine), and the results do not depend on the number of threads
+# (test_threads.py checks that against a two-thread run). Set before anything imports numba; a value given in the
+# environment is kept.
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
 import matplotlib
 import numpy as np
 import pytest

@@ -65,11 +65,26 @@ def test_the_two_phase2_starting_points_differ():
     base = Config.for_profile("paper", phase1_iterations=200, experience=(200,), attempts=10, problems=REACHABLE)
     replay = dataclasses.replace(base, protocol=dataclasses.replace(base.protocol, phase2_start=Phase2Start.REPLAY_LOG))
     seeds = derive_seeds(2, 5)
-    continuing = run(base, seeds, ["MI"] * 5)
-    replayed = run(replay, seeds, ["MI"] * 5)
-    # Phase 1 is the same; phase 2 starts from different agents (with or without bootstrap samples and interests).
+    starts = {}
+
+    def at_start(label):
+        def record(level_index, problem, state, agents):
+            if problem == 0:
+                starts[label] = state.samples.count.clone()
+
+        return record
+
+    continuing = run(base, seeds, ["MI"] * 5, on_boundary=at_start("continuing"))
+    replayed = run(replay, seeds, ["MI"] * 5, on_boundary=at_start("replayed"))
+    # Phase 1 is the same; phase 2 starts from different agents: the phase-1 agent (bootstrap + 200 movements) or a
+    # fresh one fed the 200 logged phase-1 movements alone; each then stores exactly the attempts it made.
     assert torch.equal(continuing.phase1.motor, replayed.phase1.motor)
-    assert int(continuing.state.samples.count.min()) > int(replayed.state.samples.count.max()) - 30
+    bootstrap = base.protocol.bootstrap
+    assert bootstrap > 0
+    assert starts["continuing"].tolist() == [bootstrap + 200] * 5 and starts["replayed"].tolist() == [200] * 5
+    for result, start in ((continuing, bootstrap + 200), (replayed, 200)):
+        made = (result.phase2[0].chosen >= 0).sum(dim=(1, 2))
+        assert torch.equal(result.state.samples.count, start + made)
     assert not torch.equal(continuing.phase2[0].chosen, replayed.phase2[0].chosen)
 
 
