@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from test_experiments import SCRIPTS, _not_blank, _run
+from test_experiments import SCRIPTS, _not_blank, _run, run_main
 
 from torchtool import ablation
 from torchtool.config import PROFILE_DIFFERENCES, Profile
@@ -148,5 +148,5 @@ def test_ablation_script_end_to_end(tmp_path):
     (out / "ablation.md").unlink()
     _run(str(SCRIPTS / "ablation.py"), "--report", str(out))  # the report alone, of any folder with references
     assert (out / "ablation.md").read_text() == report
-    bad = _run(str(SCRIPTS / "ablation.py"), "--report", str(tmp_path), check=False)
-    assert bad.returncode == 2 and "is not a complete sweep folder" in bad.stderr
+    status, _, stderr = run_main("ablation", "--report", str(tmp_path))
+    assert status == 2 and "is not a complete sweep folder" in stderr

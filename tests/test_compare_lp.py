@@ -6,7 +6,7 @@ import json
 
 import pandas as pd
 import pytest
-from test_experiments import SCRIPTS, _not_blank, _run, execute_notebook
+from test_experiments import SCRIPTS, _not_blank, _run, execute_notebook, run_main
 
 from torchtool import lp_signals
 
@@ -52,11 +52,11 @@ def test_learning_progress_notebook_executes_on_quick_results(compared, monkeypa
 
 
 def test_compare_lp_bad_options_exit_2_with_one_line():
-    result = _run(str(SCRIPTS / "compare_lp.py"), "--signal", "nope", check=False)
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert "--signal" in result.stderr and "nn_delta" in result.stderr
-    result = _run(str(SCRIPTS / "compare_lp.py"), "--conditions", "GFI", check=False)
-    assert result.returncode == 2 and "needs forward models" in result.stderr
+    status, _, stderr = run_main("compare_lp", "--signal", "nope")
+    assert status == 2 and len(stderr.strip().splitlines()) == 1
+    assert "--signal" in stderr and "nn_delta" in stderr
+    status, _, stderr = run_main("compare_lp", "--conditions", "GFI")
+    assert status == 2 and "needs forward models" in stderr and len(stderr.strip().splitlines()) == 1
 
 
 def test_traces_need_forward_models():

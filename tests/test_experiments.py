@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import io
 import signal
 import subprocess
 import sys
@@ -29,6 +31,24 @@ def _run(*args: str, timeout: float = 600, check: bool = True) -> subprocess.Com
     if check and result.returncode != 0:
         raise AssertionError(f"{args} exited {result.returncode}:\n{result.stdout}\n{result.stderr}")
     return result
+
+
+def run_main(script: str, *args: str) -> tuple[int, str, str]:
+    """experiments/<script>.py's main(args) in this process: (exit status, stdout, stderr).
+
+    For the scripts' option handling, where a subprocess would mostly time the import of torch; an exception other
+    than SystemExit propagates (a script that ran as a subprocess would print its traceback).
+    """
+    if str(SCRIPTS) not in sys.path:
+        sys.path.insert(0, str(SCRIPTS))
+    module = importlib.import_module(script)
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            status = module.main(list(args))
+        except SystemExit as stop:
+            status = stop.code
+    return status, out.getvalue(), err.getvalue()
 
 
 def _not_blank(path: Path) -> None:
@@ -232,13 +252,23 @@ def _assert_same_run(a, b) -> None:
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory) -> checkpoint.ProtocolRun:
+def trained(tmp_path_factory) -> Path:
+    """The folder of one uninterrupted training run, with its last checkpoints (every 50 iterations, 3 kept)."""
     folder = tmp_path_factory.mktemp("plain")
     subprocess.run(_train(folder), cwd=ROOT, check=True, capture_output=True, timeout=600)
-    return _final(folder)
+    return folder
 
 
-@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+@pytest.fixture(scope="module")
+def uninterrupted(trained) -> checkpoint.ProtocolRun:
+    return _final(trained)
+
+
+@pytest.mark.parametrize(
+    "signal_number",
+    [pytest.param(signal.SIGINT, marks=pytest.mark.slow), signal.SIGTERM, signal.SIGKILL],
+    ids=["SIGINT", "SIGTERM", "SIGKILL"],
+)  # SIGINT takes SIGTERM's handler: the fast suite has the handled and the unhandled signal
 def test_train_resumes_exactly_after_a_signal(tmp_path, uninterrupted, signal_number):
     process = subprocess.Popen(_train(tmp_path), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
@@ -261,10 +291,9 @@ def test_train_resumes_exactly_after_a_signal(tmp_path, uninterrupted, signal_nu
     _assert_same_run(_final(tmp_path), uninterrupted)
 
 
-def test_phase2_from_a_checkpoint(tmp_path, uninterrupted):
-    folder = tmp_path / "ckpts"
-    subprocess.run(_train(folder), cwd=ROOT, check=True, capture_output=True, timeout=600)
-    middle = checkpoint.list_checkpoints(folder / "run")[0]
+def test_phase2_from_a_checkpoint(tmp_path, trained):
+    middle = checkpoint.list_checkpoints(trained / "run")[0]
+    assert int(middle.name.split("-")[1]) < 600
     out = tmp_path / "phase2"
     _run(str(SCRIPTS / "phase2.py"), "--from", str(middle), "--out", str(out), "--attempts", "10")
     table = pd.read_parquet(out / "phase2.parquet")
@@ -290,11 +319,11 @@ def test_phase2_from_a_checkpoint(tmp_path, uninterrupted):
 )
 def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):
     extra = ["--out", str(tmp_path / "out")] if script == "reproduce_paper.py" else []
-    result = _run(str(SCRIPTS / script), *args, *extra, check=False, timeout=120)
-    assert result.returncode == 2, result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and message in lines[0], result.stderr
-    assert "Traceback" not in result.stderr
+    status, _, stderr = run_main(script.removesuffix(".py"), *args, *extra)
+    assert status == 2, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], stderr
+    assert "Traceback" not in stderr
 
 
 SCRIPT_NAMES = sorted(path.stem for path in SCRIPTS.glob("*.py") if not path.name.startswith("_"))
@@ -324,11 +353,33 @@ def test_every_script_is_checked():
     assert {"reproduce_paper", "train", "phase2", "bench", "bench_env", "demo", "sweep"} <= set(SCRIPT_NAMES)
 
 
+AS_SCRIPTS = """
+import runpy, sys
+from pathlib import Path
+for path in sys.argv[1:]:
+    sys.argv, sys.path[0] = [path, "--help"], str(Path(path).parent)  # as `python path --help` sets them
+    print(f"#### {Path(path).stem}", flush=True)
+    try:
+        runpy.run_path(path, run_name="__main__")
+    except SystemExit as stop:
+        print(f"#### exit {stop.code}", flush=True)
+"""
+
+
+def test_every_script_runs_as_a_script_and_prints_its_help():
+    """Each script as ``python experiments/X.py --help`` would run it (one interpreter for all: one torch import)."""
+    result = _run("-c", AS_SCRIPTS, *(str(SCRIPTS / f"{name}.py") for name in SCRIPT_NAMES), timeout=300)
+    blocks = result.stdout.split("#### ")[1:]
+    assert [block.split("\n", 1)[0] for block in blocks[::2]] == SCRIPT_NAMES, result.stdout
+    for name, (head, tail) in zip(SCRIPT_NAMES, zip(blocks[::2], blocks[1::2], strict=True), strict=True):
+        assert head.split("\n", 1)[1].startswith("usage:"), name
+        assert tail.strip() == "exit 0", name
+
+
 @pytest.mark.parametrize("script", SCRIPT_NAMES)
 def test_help_documents_every_option_with_its_default(script, monkeypatch):
-    result = _run(str(SCRIPTS / f"{script}.py"), "--help", timeout=120)
-    assert result.stdout.startswith("usage:")
-    monkeypatch.syspath_prepend(str(SCRIPTS))
+    status, stdout, _ = run_main(script, "--help")
+    assert status == 0 and stdout.startswith("usage:")
     parser = _parser_of(importlib.import_module(script), monkeypatch)
     assert isinstance(parser, argparse.ArgumentParser), script
     options = [a for a in parser._actions if a.dest != "help" and a.nargs != 0 and not a.required]

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from test_experiments import run_main
 
 from torchtool import shard, sweep, sweep_plan
 from torchtool.protocol import ProtocolRun, condition_seeds
@@ -233,20 +234,14 @@ def test_a_folder_holds_one_sweep(tmp_path):
 def test_cli_dry_run_prints_the_cost_and_a_bad_file_names_line_and_field(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(SWEEP.format(agents=4, shard_agents=2, low=15, high=30, attempts=4))
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / "sweep.py"), str(path), "--dry-run"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr
-    assert "4 shards" in result.stdout and "240 phase-1 agent-iterations" in result.stdout
-    assert "core-hours" in result.stdout
+    status, stdout, stderr = run_main("sweep", str(path), "--dry-run")
+    assert status == 0, stderr
+    assert "4 shards" in stdout and "240 phase-1 agent-iterations" in stdout
+    assert "core-hours" in stdout
     path.write_text(path.read_text().replace('"protocol.attempts" = 4', '"protocol.attempts" = -4'))
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / "sweep.py"), str(path)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert result.returncode == 2
-    assert f"{path}, line 13: protocol.attempts: value -4" in result.stderr
+    status, _, stderr = run_main("sweep", str(path))
+    assert status == 2
+    assert f"{path}, line 13: protocol.attempts: value -4" in stderr
 
 
 def test_dask_backend_without_dask_says_how_to_install_it(tmp_path, monkeypatch):
