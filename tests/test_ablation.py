@@ -124,6 +124,16 @@ def test_tool_use_takes_the_end_of_phase_1():
     assert table["stick_grasped"].tolist() == pytest.approx([0.3]) and table["block_moved_by_hand"].tolist() == [0.1]
 
 
+def test_ablation_dry_run_prints_the_plan_and_its_cost(tmp_path):
+    out = tmp_path / "ablation"
+    args = ["--quick", "--conditions", "GC", "MI", "--agents", "2", "--experience", "20", "40", "--out", str(out)]
+    status, stdout, stderr = run_main("ablation", *args, "--dry-run")
+    assert status == 0, stderr
+    assert "core-hours" in stdout.splitlines()[0] and f"{len(ablation.variants()) * 2} shards" in stdout
+    assert not out.exists()  # nothing run, nothing written
+
+
+@pytest.mark.slow  # ~50 shards; the fast suite has the dry run (above), the analysis (above) and the sweeps
 def test_ablation_script_end_to_end(tmp_path):
     out = tmp_path / "ablation"
     args = ["--quick", "--conditions", "GC", "MI", "--agents", "2", "--experience", "20", "40", "--out", str(out)]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -35,6 +36,7 @@ interests_every = 10
 
 [set]
 "protocol.attempts" = {attempts}
+"protocol.bootstrap" = 10
 """
 
 
@@ -81,6 +83,13 @@ def reference() -> dict[str, pd.DataFrame]:
     return in_one_process(_spec())
 
 
+@pytest.fixture(scope="module")
+def executed(tmp_path_factory) -> tuple[Path, sweep.SweepReport]:
+    """The small grid run once by the local backend (two workers): its output folder and report."""
+    out = tmp_path_factory.mktemp("executed") / "local"
+    return out, sweep.execute(_spec(), out, workers=2, progress=False)
+
+
 def test_the_reference_covers_every_agent_and_the_swept_column(reference):
     phase2 = reference["phase2"]
     assert sorted(phase2["agent"].unique()) == list(range(8))
@@ -91,13 +100,13 @@ def test_the_reference_covers_every_agent_and_the_swept_column(reference):
     assert detailed.tolist() == [True, True, False, False] * 2  # the first two agents of each condition
 
 
-def test_local_backend_and_other_shard_sizes_give_the_one_process_tables(tmp_path, reference):
+def test_local_backend_and_other_shard_sizes_give_the_one_process_tables(tmp_path, reference, executed):
     spec = _spec()
     assert len(sweep_plan.shards(spec)) == 4
-    report = sweep.execute(spec, tmp_path / "local", workers=2, progress=False)
+    local, report = executed
     assert report.merged and len(report.ran) == 4 and not report.failed
-    _assert_same(_merged(tmp_path / "local"), reference)
-    summary = pd.read_csv(tmp_path / "local" / "summary.csv")
+    _assert_same(_merged(local), reference)
+    summary = pd.read_csv(local / "summary.csv")
     assert {"cell", "variant", "agent.space_epsilon", "measure", "value"} <= set(summary.columns)
     # uneven shards of 3 agents, one worker: the same tables
     uneven = _spec(shard_agents=3)
@@ -105,7 +114,7 @@ def test_local_backend_and_other_shard_sizes_give_the_one_process_tables(tmp_pat
     assert len(report.ran) == 4 and report.merged
     _assert_same(_merged(tmp_path / "uneven"), reference)
     # a second run finds everything complete and runs nothing
-    again = sweep.execute(spec, tmp_path / "local", workers=2, progress=False)
+    again = sweep.execute(spec, local, workers=2, progress=False)
     assert again.skipped == 4 and again.ran == [] and again.merged
 
 
@@ -135,6 +144,7 @@ def _kill_when_running(out: Path, done: threading.Event, killed: list[int], pids
         time.sleep(0.01)
 
 
+@pytest.mark.slow  # the fast suite has the Dask backend (above) and a killed local worker (below)
 def test_dask_worker_killed_mid_shard_is_rerun_elsewhere(tmp_path):
     distributed = pytest.importorskip("distributed")
     spec = _spec(low=60, high=120, attempts=10)
@@ -173,7 +183,7 @@ def _cli(*args: str, timeout: float = 300) -> subprocess.Popen:
 
 
 def test_killing_a_worker_mid_sweep_then_rerunning_runs_only_the_missing_shards(tmp_path):
-    text = SWEEP.format(agents=4, shard_agents=2, low=60, high=120, attempts=10)
+    text = SWEEP.format(agents=4, shard_agents=2, low=30, high=60, attempts=10)
     path = tmp_path / "kill.toml"
     path.write_text(text)
     spec = sweep_plan.load(path)
@@ -205,10 +215,10 @@ def test_killing_a_worker_mid_sweep_then_rerunning_runs_only_the_missing_shards(
     _assert_same(_merged(out), in_one_process(spec))
 
 
-def test_partial_or_damaged_outputs_are_never_taken_as_complete(tmp_path, reference):
+def test_partial_or_damaged_outputs_are_never_taken_as_complete(tmp_path, reference, executed):
     spec = _spec()
     out = tmp_path / "out"
-    sweep.execute(spec, out, workers=1, progress=False)
+    shutil.copytree(executed[0], out)  # a complete sweep, damaged below
     first, second, third, _ = (t.key for t in sweep.tasks(spec))
     table = shard.folder(out, first) / "phase2.parquet"
     table.write_bytes(table.read_bytes()[:-10])  # truncated
