@@ -74,18 +74,22 @@ def test_matches_reference_icdl2016_every_condition():
     assert int((chosen == 0).sum()) > 0 and int((chosen == 1).sum()) > 0  # both strategies were tried
 
 
-def test_matches_reference_with_successes_caps_and_lowest_index_ties():
+@pytest.mark.parametrize(
+    "tie_rule",
+    [TieRule.LOWEST_INDEX, pytest.param(TieRule.RANDOM, marks=pytest.mark.slow)],
+    ids=["lowest_index", "random"],
+)  # random ties (the icdl2016 default) are in the fast suite through the other reference tests
+def test_matches_reference_with_successes_caps_and_both_tie_rules(tie_rule):
     """Reachable problems (successes stop problems early), small caps (the capped sets are exercised)."""
     base = Config.for_profile(
         "icdl2016", phase1_iterations=500, experience=(0, 200, 500), attempts=30, problems=REACHABLE
     )
-    for tie_rule in TieRule:
-        agent = dataclasses.replace(
-            base.agent, tie_rule=tie_rule, interest_cap=4, known_context_cap=3, im_identical_goal_cap=2
-        )
-        config = dataclasses.replace(base, agent=agent)
-        result = _against_reference(config, derive_seeds(5, len(CONDITIONS)), CONDITIONS)
-        assert bool(torch.stack([level.success for level in result.phase2]).any())
+    agent = dataclasses.replace(
+        base.agent, tie_rule=tie_rule, interest_cap=4, known_context_cap=3, im_identical_goal_cap=2
+    )
+    config = dataclasses.replace(base, agent=agent)
+    result = _against_reference(config, derive_seeds(5, len(CONDITIONS)), CONDITIONS)
+    assert bool(torch.stack([level.success for level in result.phase2]).any())
 
 
 def test_matches_reference_paper_profile_every_condition():

@@ -170,6 +170,7 @@ def test_results_depend_only_on_config_and_seed(quick, tmp_path):
     pd.testing.assert_frame_equal(left, right)
 
 
+@pytest.mark.slow  # a whole --quick run and more; the fast suite resumes train.py after signals and checkpoints
 def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
     out = tmp_path / "killed"
     command = [

@@ -67,8 +67,14 @@ def _linear(sign: float):
 STEPS, SMOOTHING = 1500, 200
 
 
-def test_learnable_mapping_error_falls_interest_rises_then_decays():
-    errors, interest = _drive(_linear(1.0), STEPS, num=8, smoothing=SMOOTHING)
+@pytest.fixture(scope="module")
+def learnable() -> tuple[torch.Tensor, torch.Tensor]:
+    """The learnable mapping's errors and interest, shared by the tests that compare against it."""
+    return _drive(_linear(1.0), STEPS, num=8, smoothing=SMOOTHING)
+
+
+def test_learnable_mapping_error_falls_interest_rises_then_decays(learnable):
+    errors, interest = learnable
     assert errors[:, -200:].mean() < 0.3 * errors[:, :50].mean()
     mean = interest.mean(0)
     peak = int(mean.argmax())
@@ -76,10 +82,10 @@ def test_learnable_mapping_error_falls_interest_rises_then_decays():
     assert mean[-1] < 0.4 * mean[peak]
 
 
-def test_pure_noise_error_stays_high_interest_stays_near_zero():
+def test_pure_noise_error_stays_high_interest_stays_near_zero(learnable):
     # Outputs uniform in [-0.5, 0.5]^6 whatever the input: the scale of the learnable mapping's outputs.
     errors, interest = _drive(lambda t, x, noise: noise / 3, STEPS, num=8, smoothing=SMOOTHING)
-    learnable_errors, learnable_interest = _drive(_linear(1.0), STEPS, num=8, smoothing=SMOOTHING)
+    learnable_errors, learnable_interest = learnable
     assert errors[:, -300:].mean() > 0.9 * errors[:, 200:500].mean()  # nothing left to learn once it knows the mean
     assert errors[:, -300:].mean() > 3 * learnable_errors[:, -300:].mean()
     assert interest[:, 300:].mean() < 0.25 * learnable_interest.mean(0).max()
