@@ -10,6 +10,7 @@ import torch
 from reference_agent import run_reference
 
 from torchtool.config import PAPER_CONDITIONS, Condition, Config, ProblemSpec, TieRule
+from torchtool.models import kd_index
 from torchtool.models.neighbours import use_backend
 from torchtool.protocol import ProtocolResult, run
 from torchtool.rng import derive_seeds
@@ -148,6 +149,21 @@ def test_torch_backend_equals_kernels():
         plain = run(config, seeds, CONDITIONS * 2, dtype=torch.float64)
     for i in range(10):
         _records_equal(kernels, i, plain, i, atol=1e-12)
+
+
+@pytest.mark.parametrize("profile", ["paper", "icdl2016"])
+def test_kd_trees_give_identical_histories(profile, monkeypatch):
+    """The k-d-tree searches and the brute-force kernels give bit-identical histories (float32), through phase-2
+    rollbacks (``paper``: restored snapshots) and replays (``icdl2016``: cleared and regrown memories)."""
+    monkeypatch.setattr(kd_index, "MIN_BUILD", 32)  # trees from small memories on, so that they do the work here
+    config = Config.for_profile(profile, phase1_iterations=300, experience=(150, 300), attempts=15, problems=REACHABLE)
+    seeds = derive_seeds(8, 10)
+    with use_backend("kernels"):
+        brute = run(config, seeds, CONDITIONS * 2)
+    with use_backend("kd_tree"):
+        trees = run(config, seeds, CONDITIONS * 2)
+    for i in range(10):
+        _records_equal(brute, i, trees, i, atol=0.0)
 
 
 def test_records_are_consistent():

@@ -1,4 +1,4 @@
-"""Nearest-neighbour searches: kernels == torch == a brute-force reference, with ties and caps (spec §2.2)."""
+"""Nearest-neighbour searches: kernels == torch == k-d trees == a brute-force reference, with ties and caps (§2.2)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from torchtool.config import AgentConfig, KnownContextChoice, TieRule
-from torchtool.memory import ContextMemory
-from torchtool.models import neighbours
+from torchtool.memory import ContextMemory, truncate_
+from torchtool.models import kd_index, neighbours
 from torchtool.models.neighbours import use_backend
 
 
@@ -203,3 +203,147 @@ def test_unknown_backend_is_rejected():
     with pytest.raises(ValueError, match="backend: unknown backend 'gpu'; allowed: auto, torch, kernels"):
         with use_backend("gpu"):
             pass
+
+
+# -- k-d trees: bit-identical to the brute force, through appends, rebuilds and truncations ---------------------------
+
+
+@pytest.fixture
+def small_trees(monkeypatch):
+    """Trees from 16 points on, so that small memories exercise them (tree, tail and rebuilds)."""
+    monkeypatch.setattr(kd_index, "MIN_BUILD", 16)
+
+
+def _grid_points(generator, num_agents, dim, num, dtype):
+    """Points with many exact duplicates and exactly tied distances: a coarse lattice, some repeats, some noise."""
+    points = torch.round(torch.rand(num_agents, dim, num, dtype=dtype, generator=generator) * 8) / 8
+    repeats = torch.randint(0, 5, (num_agents, num), generator=generator)
+    points[:, :, ::2] = torch.gather(points[:, :, :5], 2, repeats[:, None, ::2].expand(-1, dim, -1))
+    noisy = torch.rand(num_agents, dim, num, dtype=dtype, generator=generator)
+    return torch.where(torch.rand(num_agents, 1, num, generator=generator) < 0.2, noisy, points)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("dim", [2, 6, 9])
+def test_kd_tree_nearest_equals_brute_force(small_trees, dtype, dim):
+    """Growing memories (appends, rebuilds, truncations), exact hits, lattice queries, both tie rules, both scales."""
+    generator = torch.Generator().manual_seed(dim)
+    num_agents, capacity = 12, 400
+    source = _grid_points(generator, num_agents, dim, capacity, dtype)
+    memory = torch.full_like(source, neighbours.SENTINEL)
+    count = torch.zeros(num_agents, dtype=torch.int64)
+    for step in range(40):
+        new = (count + torch.randint(0, 25, (num_agents,), generator=generator)).clamp(max=capacity)
+        for a in range(num_agents):
+            memory[a, :, count[a] : new[a]] = source[a, :, count[a] : new[a]]
+        count = new
+        if step % 9 == 8:  # forget some items; later appends reuse the slots
+            truncate_((memory,), (neighbours.SENTINEL,), count, (count - torch.randint(0, 60, (num_agents,))).clamp(0))
+        query = source[torch.arange(num_agents), :, torch.randint(0, capacity, (num_agents,), generator=generator)]
+        query[::3] = torch.round(torch.rand(num_agents, dim, dtype=dtype, generator=generator)[::3] * 8) / 8
+        query[1::3] = torch.rand(num_agents, dim, dtype=dtype, generator=generator)[1::3] * 2 - 0.5
+        rows = torch.nonzero(torch.rand(num_agents, generator=generator) < 0.8).flatten()
+        draw = torch.rand(num_agents, dtype=torch.float64, generator=generator)
+        for tie_rule in TieRule:
+            for scale in (1.0, 2.0):
+                with use_backend("kernels"):
+                    expected = neighbours.nearest(memory, count, query, rows, tie_rule, draw, scale)
+                with use_backend("kd_tree"):
+                    got = neighbours.nearest(memory, count, query, rows, tie_rule, draw, scale)
+                assert torch.equal(got[0], expected[0]), f"step {step}, {tie_rule}, scale {scale}: slots"
+                assert torch.equal(got[1], expected[1]), f"step {step}, {tie_rule}, scale {scale}: distances"
+    assert int(kd_index.index_for(memory).built.max()) > 0  # the trees were used
+
+
+def test_kd_tree_random_ties_follow_the_draw(small_trees):
+    """Many identical points: the tied slots are ranked by slot, and the draw picks among all of them."""
+    memory = torch.zeros(1, 3, 200)
+    memory[:, :, 50:] = 1.0
+    count = torch.tensor([200])
+    picks = set()
+    for u in np.linspace(0, 0.999, 40):
+        with use_backend("kd_tree"):
+            draw = torch.tensor([u], dtype=torch.float64)
+            slot, sq = neighbours.nearest(memory, count, torch.zeros(1, 3), torch.tensor([0]), TieRule.RANDOM, draw)
+        assert int(slot[0]) == min(int(u * 50), 49) and float(sq[0]) == 0.0
+        picks.add(int(slot[0]))
+    assert len(picks) == 40
+
+
+def test_kd_tree_forgets_what_truncation_forgets(small_trees):
+    """Rolled back then regrown past the tree (as a replayed level does), the search sees the new points."""
+    state = ContextMemory.empty(4, 300, torch.float32, "cpu")
+    generator = torch.Generator().manual_seed(3)
+    points = torch.rand(4, 2, 300, generator=generator)
+    state.context[:, :, :200] = points[:, :, :200]
+    state.count[:] = 200
+    query = torch.rand(4, 2, generator=generator)
+    rows, draw = torch.arange(4), torch.zeros(4, dtype=torch.float64)
+    with use_backend("kd_tree"):
+        neighbours.nearest(state.context, state.count, query, rows, TieRule.LOWEST_INDEX, draw)
+    assert int(kd_index.index_for(state.context).built.min()) == 200
+    view = ContextMemory(**{name: getattr(state, name)[1:3] for name in state.__dataclass_fields__})
+    truncate_((view.context,), (neighbours.SENTINEL,), view.count, torch.tensor([10, 10]))  # through a view
+    truncate_((state.context,), (neighbours.SENTINEL,), state.count, torch.tensor([5, 10, 10, 200]))
+    regrown = torch.arange(300) >= state.count[:, None, None]  # new, different points in the forgotten slots
+    state.context[:, :, :250] = torch.where(regrown[..., :250], points[:, :, :250] * 0.5, state.context[:, :, :250])
+    state.count[:] = 250
+    for tie_rule in TieRule:
+        with use_backend("kernels"):
+            expected = neighbours.nearest(state.context, state.count, query, rows, tie_rule, draw)
+        with use_backend("kd_tree"):
+            got = neighbours.nearest(state.context, state.count, query, rows, tie_rule, draw)
+        assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
+
+
+def test_auto_uses_the_trees_from_their_size():
+    memory = torch.rand(2, 6, kd_index.MIN_BUILD + 10, dtype=torch.float64)
+    query, rows, draw = torch.rand(2, 6, dtype=torch.float64), torch.arange(2), torch.zeros(2, dtype=torch.float64)
+    neighbours.nearest(memory, torch.tensor([10, 10]), query, rows, TieRule.RANDOM, draw)
+    assert not kd_index.has_index(memory)
+    neighbours.nearest(memory, torch.tensor([10, kd_index.MIN_BUILD]), query, rows, TieRule.RANDOM, draw)
+    assert kd_index.has_index(memory) and kd_index.index_for(memory).built.tolist() == [0, kd_index.MIN_BUILD]
+
+
+# -- the torch backend follows its inputs' device ---------------------------------------------------------------------
+
+
+def test_torch_backend_allocates_on_the_inputs_device():
+    """Every search with inputs on one device and the default device elsewhere ("meta"): an allocation that does not
+    follow its inputs would land on "meta" and fail when mixed with them (or show in the outputs' device)."""
+    memory = _context_memory(4)
+    points, count = _points(30, 6, 300, seed=1)
+    generator = torch.Generator().manual_seed(2)
+    query = torch.rand(30, 6, dtype=torch.float64, generator=generator)
+    context = memory.context[torch.arange(30), :, 0].clone()
+    draws = [torch.rand(30, dtype=torch.float64, generator=generator) for _ in range(2)]
+    rows = torch.arange(1, 30)
+    config = AgentConfig(interest_cap=3, known_context_cap=3)
+    everything = torch.ones(30, 300, dtype=torch.bool)
+
+    def searches():
+        slot, sq = neighbours.nearest(points, count, query, rows, TieRule.RANDOM, draws[0])
+        measures = neighbours.context_measures(memory, context, rows, config, *draws)
+        choice = neighbours.contextual_choice(memory, context, rows, config, *draws)
+        lowest = neighbours.identical_min(
+            memory.context,
+            memory.competence,
+            memory.count,
+            measures.good_slot.clamp(min=0),
+            rows,
+            0.01,
+            2,
+            TieRule.RANDOM,
+            draws[1],
+        )
+        gathered = neighbours.gather_rows(points, slot)
+        capped = neighbours.keep_capped(everything, points[:, 0], 5, True, draws[0])
+        return [slot, sq, *vars(measures).values(), *choice, lowest, gathered, capped]
+
+    with use_backend("torch"):
+        expected = searches()
+        with torch.device("meta"):
+            got = searches()
+    for a, b in zip(got, expected, strict=True):
+        assert a.device.type == "cpu"
+        torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)

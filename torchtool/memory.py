@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import torch
 
 from torchtool import spaces
+from torchtool.models import neighbours
 from torchtool.models.neighbours import SENTINEL
 
 
@@ -75,6 +76,8 @@ def truncate_(
         for buffer, fill in zip(buffers, fills, strict=True):
             head = buffer[..., :high]
             head.masked_fill_(forget[:, None, :] if buffer.dim() == 3 else forget, fill)
+    for buffer in buffers:
+        neighbours.forget(buffer, new_count)
     count.copy_(new_count)
 
 

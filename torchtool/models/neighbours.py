@@ -16,15 +16,18 @@ boundary distance (or, for the contextual inverse, tied on score and distance):
 Capped sets ("at most ``cap`` nearest points within a radius") keep every point strictly closer than the cap-th
 nearest one, and choose among the points at exactly that distance by the tie rule.
 
-Two implementations give the same results: numba kernels (``_kernels.py``: one pass per agent, no intermediate
-arrays) on CPU, and torch operations (any device). :func:`use_backend` picks one; ``"auto"`` (the default) uses the
-kernels for CPU tensors.
+Three implementations give the same results, bit for bit: torch operations (any device); numba kernels
+(``_kernels.py``: one brute-force pass per agent, no intermediate arrays) on CPU; and, for :func:`nearest`, per-agent
+k-d trees over the append-only buffers (``kd_index.py``: a tree descent plus a scan of the points appended since the
+tree was built) on CPU. :func:`use_backend` picks one; ``"auto"`` (the default) uses the k-d trees for CPU buffers
+that hold at least ``kd_index.MIN_BUILD`` points for some searched agent, else the kernels for CPU tensors.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -37,12 +40,14 @@ SENTINEL = 1.0e15
 """Coordinate value of an unfilled slot (far from everything; squared distances stay finite in float32)."""
 
 _BACKEND = "auto"
-_BACKENDS = ("auto", "torch", "kernels")
+_BACKENDS = ("auto", "torch", "kernels", "kd_tree")
 
 
 @contextlib.contextmanager
 def use_backend(name: str) -> Iterator[None]:
-    """Run the enclosed searches with the named backend: ``auto``, ``torch`` or ``kernels``.
+    """Run the enclosed searches with the named backend: ``auto``, ``torch``, ``kernels`` or ``kd_tree``.
+
+    ``kd_tree`` applies to :func:`nearest`; the other searches then use the kernels.
 
     Raises:
         ValueError: for an unknown name.
@@ -60,12 +65,21 @@ def use_backend(name: str) -> Iterator[None]:
 def _kernels_for(tensor: torch.Tensor):
     """The kernel module if the kernels should run on this tensor, else None."""
     if _BACKEND == "torch" or tensor.device.type != "cpu":
-        if _BACKEND == "kernels":
+        if _BACKEND in ("kernels", "kd_tree"):
             raise ValueError(f"backend: the numba kernels run on CPU tensors only, got device {tensor.device}")
         return None
     from torchtool.models import _kernels
 
     return _kernels
+
+
+def _tree_for(points: torch.Tensor, count: torch.Tensor, rows: torch.Tensor):
+    """The k-d index module if :func:`nearest` should search ``points`` through trees, else None."""
+    from torchtool.models import kd_index
+
+    if _BACKEND == "kd_tree" or (_BACKEND == "auto" and _head(points, count, rows) >= kd_index.MIN_BUILD):
+        return kd_index
+    return None
 
 
 def _np(tensor: torch.Tensor) -> np.ndarray:
@@ -160,11 +174,32 @@ def nearest(
     Returns:
         ``(index, sq)``: (A,) int64 the nearest slot (-1 if empty or not listed) and its squared distance (+inf).
     """
-    num = points.shape[0]
-    index = torch.full((num,), -1, dtype=torch.int64)
-    sq = torch.full((num,), float("inf"), dtype=points.dtype)
+    num, device = points.shape[0], points.device
+    index = torch.full((num,), -1, dtype=torch.int64, device=device)
+    sq = torch.full((num,), float("inf"), dtype=points.dtype, device=device)
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(points)
+    tree = _tree_for(points, count, rows) if kernels is not None else None
+    if tree is not None:
+        index_of = tree.index_for(points)
+        tree.nearest(
+            _np(points),
+            _np(count),
+            _np(query.contiguous()),
+            _np(rows),
+            random,
+            _np(draw),
+            _params([scale], points),
+            tree.MIN_BUILD,
+            index_of.built,
+            index_of.order,
+            index_of.points,
+            index_of.box,
+            index_of.kind,
+            _np(index),
+            _np(sq),
+        )
+        return index, sq
     if kernels is not None:
         kernels.nearest(
             _np(points),
@@ -182,7 +217,7 @@ def nearest(
     if rows.numel() == 0 or head == 0:
         return index, sq
     dist = squared_distances(points[rows, :, :head], query[rows], scale)  # (R, n)
-    dist = torch.where(torch.arange(head) < count[rows, None], dist, float("inf"))
+    dist = torch.where(torch.arange(head, device=device) < count[rows, None], dist, float("inf"))
     best = dist.amin(dim=1)
     found = torch.isfinite(best)
     slot = _pick(dist == best[:, None], random, draw[rows])
@@ -223,11 +258,11 @@ def context_measures(
     otherwise 1 / (distance to the nearest good context / normaliser), ``interest_new_value_at_zero`` at distance
     0, ``interest_empty_value`` without a good context or for an empty model.
     """
-    num, dtype = context.shape[0], context.dtype
-    good_slot = torch.full((num,), -1, dtype=torch.int64)
-    good_distance = torch.full((num,), float("inf"), dtype=dtype)
-    competence = torch.full((num,), float("nan"), dtype=dtype)
-    interest = torch.full((num,), float("nan"), dtype=dtype)
+    num, dtype, device = context.shape[0], context.dtype, context.device
+    good_slot = torch.full((num,), -1, dtype=torch.int64, device=device)
+    good_distance = torch.full((num,), float("inf"), dtype=dtype, device=device)
+    competence = torch.full((num,), float("nan"), dtype=dtype, device=device)
+    interest = torch.full((num,), float("nan"), dtype=dtype, device=device)
     random = config.tie_rule is TieRule.RANDOM
     cap = -1 if config.interest_cap is None else config.interest_cap
     params = [
@@ -265,7 +300,7 @@ def context_measures(
     count = memory.count[rows]
     head = max(_head(memory.context, memory.count, rows), 1)
     sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
-    valid = torch.arange(head) < count[:, None]
+    valid = torch.arange(head, device=device) < count[:, None]
     same = keep_capped(valid & (sq < config.interest_radius**2), sq, config.interest_cap, random, draw_interest[rows])
     num_same = same.sum(dim=1)
     half = num_same // 2
@@ -309,9 +344,9 @@ def contextual_choice(
     """
     from torchtool.config import KnownContextChoice
 
-    num = context.shape[0]
-    slot = torch.full((num,), -1, dtype=torch.int64)
-    new = torch.ones(num, dtype=torch.bool)
+    num, device = context.shape[0], context.device
+    slot = torch.full((num,), -1, dtype=torch.int64, device=device)
+    new = torch.ones(num, dtype=torch.bool, device=device)
     penalised = config.known_context_choice is KnownContextChoice.PENALISED_NEAREST
     cap = config.known_context_cap if penalised and config.known_context_cap is not None else -1
     random = config.tie_rule is TieRule.RANDOM
@@ -336,7 +371,7 @@ def contextual_choice(
         return slot, new
     head = max(_head(memory.context, memory.count, rows), 1)
     sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
-    valid = torch.arange(head) < memory.count[rows, None]
+    valid = torch.arange(head, device=device) < memory.count[rows, None]
     candidates = valid & (sq <= config.known_context_radius**2)
     known = candidates.any(dim=1)
     candidates = keep_capped(candidates, sq, None if cap < 0 else cap, random, draw_cap[rows])
@@ -368,7 +403,7 @@ def identical_min(
     contexts' (spec §2.5, the original's c_old). Returns (A,) (+inf for agents not listed).
     """
     num = goals.shape[0]
-    out = torch.full((num,), float("inf"), dtype=goals.dtype)
+    out = torch.full((num,), float("inf"), dtype=goals.dtype, device=goals.device)
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(goals)
     if kernels is not None:
@@ -388,15 +423,25 @@ def identical_min(
     head = max(_head(goals, count, rows), 1)
     centre = goals[rows, :, nearest_slot[rows]]  # (R, 2)
     sq = squared_distances(goals[rows, :, :head], centre) * 2.0
-    valid = torch.arange(head) < count[rows, None]
+    valid = torch.arange(head, device=goals.device) < count[rows, None]
     keep = keep_capped(valid & (sq < radius**2), sq, cap, random, draw[rows])
     lowest = torch.where(keep, competence[rows, :head], float("inf")).amin(dim=1)
     return _scatter(out, rows, lowest)
 
 
+def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
+    """Tell the search indexes that ``buffer`` (A, D, N) was truncated to ``new_count`` (A,) (``memory.truncate_``).
+
+    Appends need no notice; forgetting items does, since later appends reuse the slots.
+    """
+    kd_index = sys.modules.get("torchtool.models.kd_index")  # no index exists before the module is loaded
+    if kd_index is not None and buffer.dim() == 3:
+        kd_index.forget(buffer, new_count)
+
+
 def gather_rows(buffer: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
     """Items at per-agent slots: (A, D, N) and (A,) -> (A, D); a slot of -1 gives slot 0's (to be ignored) item."""
-    return buffer[torch.arange(buffer.shape[0]), :, slot.clamp(min=0)]
+    return buffer[torch.arange(buffer.shape[0], device=buffer.device), :, slot.clamp(min=0)]
 
 
 __all__ = [
@@ -404,6 +449,7 @@ __all__ = [
     "ContextMeasures",
     "context_measures",
     "contextual_choice",
+    "forget",
     "gather_rows",
     "identical_min",
     "math",
