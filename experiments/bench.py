@@ -1,13 +1,16 @@
 """Benchmark the learner: bootstrap plus a phase-1 run for A agents, in agent-iterations per second.
 
     python experiments/bench.py [--agents 500] [--iterations 10000] [--profile paper] [--dtype float32]
-                                [--forward-models]
+                                [--forward-models] [--reference] [--backend auto]
 
 The agents are split evenly over the five conditions (GC, MC, GI, MI, RANDOM), in one batch. With
 --forward-models the agents also train the four online forward models (default settings; the paper's interest
 still drives behaviour, so the work done is the same apart from the forward models). Progress is printed
-every --report iterations. The last line is one JSON object with agents, iterations, seconds,
-agent_iterations_per_second and peak_rss_mb (and the per-segment rates).
+every --report iterations. With --reference, the plain per-agent reference learner (tests/reference_agent.py: one
+agent, condition GC, Python loops and numpy) then runs the same bootstrap and phase 1 in the same process, and the
+speed-up is the ratio of the rates. --backend picks the nearest-neighbour searches (models/neighbours.py). The last
+line is one JSON object with agents, iterations, seconds, agent_iterations_per_second and peak_rss_mb (and the
+per-segment rates, and the reference's figures).
 """
 
 from __future__ import annotations
@@ -20,15 +23,33 @@ import sys
 import time
 
 import torch
-from _common import Parser
+from _common import ROOT, Parser
 
 from torchtool.config import PAPER_CONDITIONS, Config, ForwardModelConfig
+from torchtool.models.neighbours import use_backend
 from torchtool.protocol import bootstrap_, init_agents, phase1_
 from torchtool.rng import derive_seeds
 
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+
+
+def _reference(config: Config, seed: int) -> dict:
+    """Bootstrap and phase 1 of the plain reference learner, one agent (condition GC), timed."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from reference_agent import ReferenceAgent
+
+    print("reference learner (one agent)...", flush=True)
+    start = time.perf_counter()
+    agent = ReferenceAgent(config, int(derive_seeds(seed, 1)[0]), PAPER_CONDITIONS[0])
+    agent.bootstrap()
+    for t in range(1, config.protocol.phase1_iterations + 1):
+        agent.phase1_iteration(t)
+    seconds = time.perf_counter() - start
+    rate = config.protocol.phase1_iterations / seconds
+    print(f"  reference: {seconds:.1f} s, {rate:,.0f} iterations/s", flush=True)
+    return {"seconds": round(seconds, 2), "iterations_per_second": round(rate, 1)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,6 +62,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
     parser.add_argument(
         "--forward-models", action="store_true", help="also train the online forward models (default: off)"
+    )
+    parser.add_argument(
+        "--reference", action="store_true", help="also time the plain reference learner (one agent) in this run"
+    )
+    parser.add_argument(
+        "--backend", choices=["auto", "kernels", "kd_tree", "torch"], default="auto", help="searches (default: auto)"
     )
     args = parser.parse_args(argv)
     if args.agents < 1 or args.iterations < 1 or args.report < 1:
@@ -55,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.machine()}; "
         f"A = {args.agents}, {args.iterations} iterations, profile {args.profile}, {args.dtype}, "
-        f"forward models {'on' if args.forward_models else 'off'}",
+        f"forward models {'on' if args.forward_models else 'off'}, searches {args.backend}",
         flush=True,
     )
     start = time.perf_counter()
@@ -72,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}", flush=True)
             last[0], last[1] = now, t
 
-    phase1_(state, config, on_iteration=report)
+    with use_backend(args.backend):
+        phase1_(state, config, on_iteration=report)
     seconds = time.perf_counter() - start
     result = {
         "agents": args.agents,
@@ -84,7 +112,13 @@ def main(argv: list[str] | None = None) -> int:
         "agent_iterations_per_second": round(args.agents * args.iterations / seconds),
         "peak_rss_mb": round(_peak_rss_mb(), 1),
         "segments": segments,
+        "backend": args.backend,
     }
+    if args.reference:
+        result["reference"] = _reference(config, args.seed)
+        result["speedup_vs_reference"] = round(
+            result["agent_iterations_per_second"] / result["reference"]["iterations_per_second"], 1
+        )
     print(json.dumps(result))
     return 0
 
