@@ -60,7 +60,7 @@ class KdIndex:
 
     Attributes:
         built: (A,) int64 the number of points in each agent's tree (0: none).
-        order: (A, N) int64 the slots of the tree's points, in tree order.
+        order: (A, N) int32 the slots of the tree's points, in tree order.
         points: (A, D, N) the tree's points in tree order (a copy, contiguous per leaf).
         box: (A, nodes, 2, D) each node's bounding box (low corner, high corner).
         kind: (A, nodes) int8 each node's kind (SPLIT, LEAF or DUPLICATES).
@@ -78,7 +78,7 @@ class KdIndex:
         nodes = 2 ** (_depth(capacity) + 1) - 1
         return KdIndex(
             built=np.zeros(num_agents, np.int64),
-            order=np.zeros((num_agents, capacity), np.int64),
+            order=np.zeros((num_agents, capacity), np.int32),
             points=np.zeros((num_agents, dim, capacity), dtype),
             box=np.zeros((num_agents, nodes, 2, dim), dtype),
             kind=np.zeros((num_agents, nodes), np.int8),
