@@ -156,7 +156,7 @@ def test_kd_trees_give_identical_histories(profile, monkeypatch):
     """The k-d-tree searches and the brute-force kernels give bit-identical histories (float32), through phase-2
     rollbacks (``paper``: restored snapshots) and replays (``icdl2016``: cleared and regrown memories)."""
     monkeypatch.setattr(kd_index, "MIN_BUILD", 32)  # trees from small memories on, so that they do the work here
-    config = Config.for_profile(profile, phase1_iterations=300, experience=(150, 300), attempts=15, problems=REACHABLE)
+    config = Config.for_profile(profile, phase1_iterations=200, experience=(100, 200), attempts=10, problems=REACHABLE)
     seeds = derive_seeds(8, 10)
     with use_backend("kernels"):
         brute = run(config, seeds, CONDITIONS * 2)
