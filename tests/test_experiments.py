@@ -91,6 +91,7 @@ ATTEMPT_COLUMNS = {
     "chosen": "object",
     "outcome": "object",
     "p_hand": "float64",
+    "repeated": "bool",
     "success": "bool",
 }
 
@@ -139,9 +140,18 @@ def test_quick_reproduction_writes_every_output(quick):
         "waves_after_hand",
         "chen_siegler_non_tool_chosen",
         "chen_siegler_non_tool_outcome",
+        "repeated_motor",
     } == set(summary["measure"])
     success = summary[summary["measure"] == "success"]
     assert ((success["low"] <= success["value"]) & (success["value"] <= success["high"])).all()
+    claims_table = pd.read_csv(quick / "claims.csv")
+    assert len(claims_table) == 2 * 11 and set(claims_table["group"]) == {"paper", "icdl2016"}
+    assert set(claims_table["verdict"]) <= {"holds", "partly", "does not hold", "not testable at this size"}
+    assert (
+        claims_table.loc[claims_table["claim"].isin(["C3", "C4", "C5"]), "verdict"] == "not testable at this size"
+    ).all()
+    text = (quick / "claims.md").read_text()
+    assert "| C1 |" in text and "| C11 |" in text and "Verdict rule" in text
     manifest = __import__("json").loads((quick / "manifest.json").read_text())
     assert manifest["root_seed"] == 0 and len(manifest["agents"]) == 40 and "torch" in manifest["versions"]
     assert not (quick / "checkpoints" / "paper").exists()  # removed once a profile's tables are written
