@@ -50,12 +50,13 @@ def test_every_config_field_has_a_docstring_citing_the_spec():
         module.AgentConfig,
         module.ProtocolConfig,
         module.ForwardModelConfig,
+        module.SocialConfig,
     ):
         for field in dataclasses.fields(cls):
             marker = f"    {field.name}: "
             start = source.index(marker, source.index(f"class {cls.__name__}"))
             docstring = source[start : source.index('"""', source.index('"""', start) + 3)]
-            cited = any(mark in docstring for mark in ("spec", "Eq.", "forward-model-lp.md"))
+            cited = any(mark in docstring for mark in ("spec", "Eq.", "forward-model-lp.md", "paper §IV"))
             assert cited, f"{cls.__name__}.{field.name} cites no spec section"
 
 

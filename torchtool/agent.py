@@ -47,6 +47,7 @@ from torchtool.models.forward_mlp import (
 from torchtool.models.neighbours import context_measures
 from torchtool.models.nn_inverse import contextual_inverse, motor_inverse, stick_inverse
 from torchtool.rng import Purpose, RandomStreams
+from torchtool.social import apply_hint
 from torchtool.spaces import Space
 
 NO_MODEL = -1
@@ -447,6 +448,7 @@ def step(
     *,
     forced_space: Space | None = None,
     active: torch.Tensor | None = None,
+    hint: torch.Tensor | None = None,
 ) -> StepRecord:
     """One iteration for every agent (spec §2.12 steps 2–7; the caller does the resets of step 1).
 
@@ -456,6 +458,9 @@ def step(
         counter: (A,) int64 each agent's draw counter for this iteration.
         forced_space: explore this space instead of choosing one (phase 2 forces S_Block; spec §3.3).
         active: (A,) bool the agents that act; the others are left unchanged. Default: all.
+        hint: (A,) float64 the hint strength h of each agent (phase 2's hint setting,
+            :func:`torchtool.social.apply_hint`): the toy strategy is the tool with probability h, else the
+            condition's rule. None: no hint (control).
 
     Returns:
         The :class:`StepRecord`.
@@ -504,6 +509,8 @@ def step(
         chosen, chosen_p, chosen_measure = choose_strategy(
             state.condition, competence, interest, forward_interest, agent.strategy_epsilon, draws.strategy
         )
+        if hint is not None:  # the hint setting: a mixture of "take the tool" with the rule (docs/model.md)
+            chosen, chosen_p = apply_hint(chosen, chosen_p, hint, state.streams, counter, on_toy & active)
         strategy = torch.where(on_toy, chosen, strategy)
         p_hand = torch.where(on_toy, chosen_p, p_hand)
         measure = torch.where(on_toy[:, None], chosen_measure, measure)

@@ -31,6 +31,7 @@ from torchtool.agent import AgentState, Snapshot, is_buffer
 from torchtool.config import Config, from_dict, to_dict
 from torchtool.files import sha256
 from torchtool.protocol import Phase1Record, Phase2Record, ProtocolRun
+from torchtool.social import SocialSettings
 
 FORMAT_VERSION = 1
 """Bumped whenever the layout of a checkpoint changes; loading another version is refused."""
@@ -61,6 +62,11 @@ def _state_tensors(state: AgentState) -> dict[str, torch.Tensor]:
         for item in dataclasses.fields(part):
             value = getattr(part, item.name)
             tensors[f"state.{name}.{item.name}"] = value[..., :head] if is_buffer(part, item.name) else value
+    shown = int(state.samples.demonstrated.max()) if state.num_agents else 0
+    for item in dataclasses.fields(state.samples) if shown else ():  # demonstrations live at the buffers' end
+        if is_buffer(state.samples, item.name):
+            value = getattr(state.samples, item.name)
+            tensors[f"state.samples.{item.name}.demonstrations"] = value[..., value.shape[-1] - shown :]
     return tensors
 
 
@@ -102,6 +108,8 @@ def save(run: ProtocolRun, folder: str | os.PathLike, *, keep: int | None = None
         for item in dataclasses.fields(result):
             if item.name != "level":
                 tensors[f"phase2.{index}.{item.name}"] = getattr(result, item.name)
+    if run.social is not None:
+        tensors.update({f"social.{f.name}": getattr(run.social, f.name) for f in dataclasses.fields(run.social)})
     save_file(_contiguous(tensors), temporary / TENSORS)
     meta = {
         "format_version": FORMAT_VERSION,
@@ -221,8 +229,14 @@ def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], devic
             continue
         for item in dataclasses.fields(part):
             value = getattr(part, item.name)
-            saved = tensors[f"state.{name}.{item.name}"]
+            key = f"state.{name}.{item.name}"
+            if key == "state.samples.demonstrated" and key not in tensors:
+                continue  # written before the modeling setting existed: no demonstrations
+            saved = tensors[key]
             value[..., : saved.shape[-1]].copy_(saved)
+            tail = tensors.get(f"{key}.demonstrations")
+            if tail is not None:
+                value[..., value.shape[-1] - tail.shape[-1] :].copy_(tail)
     iteration = int(meta["iteration"])
     record = Phase1Record.empty(
         state.num_agents, config.protocol.phase1_iterations, dtype, device, config.agent.forward.enabled
@@ -232,14 +246,23 @@ def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], devic
             getattr(record, item.name)[:, :iteration].copy_(tensors[f"record.{item.name}"])
     record.iterations = iteration
     small_names = set(state.snapshot().tensors)
+    none_shown = torch.zeros(state.num_agents, dtype=torch.int64, device=device)  # for checkpoints that predate it
+
+    def saved(level: str, name: str) -> torch.Tensor:
+        key = f"snapshot.{level}.{name}"
+        return tensors.get(key, none_shown) if name == "samples.demonstrated" else tensors[key]
+
     snapshots = {
-        int(level): Snapshot({name: tensors[f"snapshot.{level}.{name}"] for name in small_names})
-        for level in meta["snapshot_levels"]
+        int(level): Snapshot({name: saved(level, name) for name in small_names}) for level in meta["snapshot_levels"]
     }
     phase2 = {}
     for index in meta["phase2_levels_done"]:
         fields = {f.name for f in dataclasses.fields(Phase2Record)} - {"level"}
-        phase2[int(index)] = Phase2Record(
-            level=config.protocol.experience[int(index)], **{name: tensors[f"phase2.{index}.{name}"] for name in fields}
-        )
-    return ProtocolRun(config, state, record, iteration, snapshots, phase2)
+        values = {name: tensors[f"phase2.{index}.{name}"] for name in fields - {"social"}}
+        control = torch.zeros(state.num_agents, dtype=torch.int64, device=device)  # before the social settings
+        values["social"] = tensors.get(f"phase2.{index}.social", control)
+        phase2[int(index)] = Phase2Record(level=config.protocol.experience[int(index)], **values)
+    social = None
+    if "social.setting" in tensors:
+        social = SocialSettings(**{f.name: tensors[f"social.{f.name}"] for f in dataclasses.fields(SocialSettings)})
+    return ProtocolRun(config, state, record, iteration, snapshots, phase2, social)

@@ -546,6 +546,70 @@ PAPER_PROBLEMS = (ProblemSpec("A", (-0.1, 1.2)), ProblemSpec("B", (0.0, 1.25)), 
 """Problems A, B, C, solved in this order by the same agent (spec §3.3)."""
 
 
+class SocialSetting(enum.Enum):
+    """What the adult does in phase 2: Chen & Siegler's three conditions (paper §IV; docs/model.md).
+
+    Orthogonal to the :class:`Condition`, which is how the agent itself chooses.
+    """
+
+    CONTROL = "control"
+    """The mother only asks for the toy: phase 2 as in the paper (the default)."""
+    HINT = "hint"
+    """A social bias toward the tool in the method choice: with probability ``hint_strength`` the agent takes the
+    tool, otherwise its condition's rule decides."""
+    MODELING = "modeling"
+    """Before a problem, an experimenter demonstrates a successful retrieval with the stick; the agent adds what it
+    saw to models 2 and 4 (never the demonstrator's motor command)."""
+
+
+class ModelingSchedule(enum.Enum):
+    """When the experimenter demonstrates in the modeling setting."""
+
+    FIRST = "first"
+    """Before the first problem only (Chen & Siegler demonstrated once, before the first problem)."""
+    EACH = "each"
+    """Before every problem, at that problem's toy position."""
+
+
+@dataclass(frozen=True)
+class SocialConfig:
+    """The phase-2 social setting of every agent of a run (docs/model.md "Social scaffolding").
+
+    Not in the original model: the paper's Discussion (§IV) proposes it. A batch can mix settings per agent
+    (:class:`torchtool.social.SocialSettings`); this is the default of each agent.
+    """
+
+    setting: SocialSetting = SocialSetting.CONTROL
+    """control (the paper's phase 2), hint or modeling (paper §IV, Chen & Siegler's three conditions)."""
+    hint_strength: float = 0.5
+    """h in [0, 1] of the hint setting, "a social bias to select the tool strategy" (paper §IV): P(tool) = h +
+    (1 - h) P_rule(tool). h = 0 is the control setting, h = 1 always takes the tool. 0.5 is our choice (a hint is a
+    suggestion, not an order); the paper gives no value."""
+    modeling_schedule: ModelingSchedule = ModelingSchedule.FIRST
+    """Demonstrate before the first problem only, or before each (the modeling setting, paper §IV; Chen & Siegler
+    demonstrated before the first problem)."""
+    demonstrator_starts: int = 64
+    """Random starts of the experimenter's search for a demonstration (the modeling setting, paper §IV; 64 is our
+    choice: 8 to 13 of them pass at problems A, B, C)."""
+    demonstrator_seed: int = 0
+    """Seed of the experimenter's starts (paper §IV's demonstration): the demonstration depends only on it, the
+    environment and the toy position, never on an agent."""
+
+    def __post_init__(self) -> None:
+        for name, kind in (
+            ("setting", SocialSetting),
+            ("modeling_schedule", ModelingSchedule),
+        ):
+            if not isinstance(getattr(self, name), kind):
+                allowed = ", ".join(repr(m.value) for m in kind)
+                raise ValueError(f"social.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
+        h = self.hint_strength
+        if isinstance(h, bool) or not isinstance(h, int | float) or not 0.0 <= h <= 1.0:
+            raise ValueError(f"social.hint_strength: expected a probability in [0, 1], got {h!r}")
+        if self.demonstrator_starts < 1:
+            raise ValueError(f"social.demonstrator_starts: expected a positive count, got {self.demonstrator_starts}")
+
+
 @dataclass(frozen=True)
 class ProtocolConfig:
     """Bootstrap, phase 1 and phase 2 (spec §2.11, §3)."""
@@ -566,6 +630,9 @@ class ProtocolConfig:
     """The phase-2 problems, in order (spec §3.3)."""
     phase2_start: Phase2Start = Phase2Start.CONTINUE
     """The agent phase 2 starts from (spec §3.3, §5 rows 22-23)."""
+    social: SocialConfig = field(default_factory=SocialConfig)
+    """The phase-2 social setting (Chen & Siegler's control, hint and modeling conditions, paper §IV; default control,
+    the paper's phase 2, spec §3.3)."""
 
     def __post_init__(self) -> None:
         if self.bootstrap < 0:
@@ -588,8 +655,11 @@ class ProtocolConfig:
 
     @property
     def capacity(self) -> int:
-        """Memory capacity per agent: bootstrap + phase 1 + every phase-2 attempt (spec §3)."""
-        return self.bootstrap + self.phase1_iterations + self.attempts * len(self.problems)
+        """Memory capacity per agent: bootstrap + phase 1 + every phase-2 attempt (spec §3), and demonstrations.
+
+        One slot per problem is kept for the demonstrations of the modeling setting (at the end of the sample memory).
+        """
+        return self.bootstrap + self.phase1_iterations + (self.attempts + 1) * len(self.problems)
 
 
 @dataclass(frozen=True)
@@ -678,6 +748,7 @@ def _from_value(kind: object, value: object) -> object:
         "ProtocolConfig": ProtocolConfig,
         "ProblemSpec": ProblemSpec,
         "ForwardModelConfig": ForwardModelConfig,
+        "SocialConfig": SocialConfig,
     }
     enums = {
         cls.__name__: cls
@@ -694,6 +765,8 @@ def _from_value(kind: object, value: object) -> object:
             ProgressSign,
             ProgressUpdate,
             InterestSource,
+            SocialSetting,
+            ModelingSchedule,
         )
     }
     kind = str(kind)
@@ -702,7 +775,11 @@ def _from_value(kind: object, value: object) -> object:
             return _from_dict(cls, value)
     for name, cls in enums.items():
         if kind == name:
-            return cls(value)
+            try:
+                return cls(value)
+            except ValueError:
+                allowed = ", ".join(repr(m.value) for m in cls)
+                raise ValueError(f"{value!r} is not a valid {name}; allowed: {allowed}") from None
     if kind.startswith("tuple[ProblemSpec"):
         return tuple(_from_dict(ProblemSpec, item) for item in value)
     if kind.startswith("tuple"):

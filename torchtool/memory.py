@@ -10,6 +10,11 @@ Models 1 and 2 receive every movement (spec §2.10), so they share one :class:`S
 (motor -> S_Hand) and model 2 is (S_Hand -> S_Stick) over the same samples. Models 3 and 4 each own a
 :class:`ContextMemory` of the movements routed to them; it refers to the shared samples by index for the trajectory
 (its "motor" part).
+
+Demonstrations (the modeling setting, docs/model.md "Social scaffolding") are rows of the sample memory without a
+motor command: (S_Hand, S_Stick) pairs that model 2 searches and model 4 refers to, which model 1 never sees. They
+are kept at the end of the buffers, the k-th at slot N - 1 - k, counted by ``SampleMemory.demonstrated``; every
+search of model 1 scans only the filled head ``[0, count)``, so it cannot return one.
 """
 
 from __future__ import annotations
@@ -94,6 +99,7 @@ class SampleMemory:
         count: (A,) int64 filled slots.
         hand_bootstrapped: (A,) bool, model 1 has seen two different S_Hand outcomes (spec §2.3).
         stick_bootstrapped: (A,) bool, model 2 has seen two different S_Stick outcomes.
+        demonstrated: (A,) int64 demonstrated rows, at slots N - 1, N - 2, ... (motor left at the fill value).
     """
 
     motor: torch.Tensor
@@ -102,6 +108,7 @@ class SampleMemory:
     count: torch.Tensor
     hand_bootstrapped: torch.Tensor
     stick_bootstrapped: torch.Tensor
+    demonstrated: torch.Tensor
 
     @staticmethod
     def empty(num_agents: int, capacity: int, dtype: torch.dtype, device: torch.device | str) -> SampleMemory:
@@ -113,6 +120,7 @@ class SampleMemory:
             count=torch.zeros(num_agents, dtype=torch.int64, device=device),
             hand_bootstrapped=torch.zeros(num_agents, dtype=torch.bool, device=device),
             stick_bootstrapped=torch.zeros(num_agents, dtype=torch.bool, device=device),
+            demonstrated=torch.zeros(num_agents, dtype=torch.int64, device=device),
         )
 
     def _buffers(self) -> tuple[torch.Tensor, ...]:
@@ -129,7 +137,41 @@ class SampleMemory:
         changed_stick = has_previous & (stick.to(self.stick.dtype) != last(self.stick, self.count)).any(dim=1)
         self.hand_bootstrapped |= mask & changed_hand
         self.stick_bootstrapped |= mask & changed_stick
+        self._check_room(mask)
         return append_(self._buffers(), (motor, hand, stick), self.count, mask)
+
+    def _check_room(self, mask: torch.Tensor) -> None:
+        if bool((mask & (self.count + self.demonstrated >= self.motor.shape[-1])).any()):
+            raise ValueError(
+                f"memory: a buffer of capacity {self.motor.shape[-1]} is full; increase the protocol's capacity"
+            )
+
+    def demonstrate_(self, sensory: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Store a demonstrated (S_Hand, S_Stick) of sensory (A, 17) for the masked agents, without a motor command.
+
+        The row goes to slot N - 1 - demonstrated (the end of the buffers, outside model 1's head). Model 2 becomes
+        bootstrapped if the demonstrated S_Stick differs from the last stored one (spec §2.3); model 1's flag is
+        unchanged. Returns the (A,) slots (meaningless where not masked).
+        """
+        hand, stick = spaces.hand(sensory), spaces.stick(sensory)
+        self._check_room(mask)
+        changed_stick = (self.count > 0) & (stick.to(self.stick.dtype) != last(self.stick, self.count)).any(dim=1)
+        self.stick_bootstrapped |= mask & changed_stick
+        slot = self.motor.shape[-1] - 1 - self.demonstrated
+        rows = torch.nonzero(mask).flatten()
+        self.hand[rows, :, slot[rows]] = hand[rows].to(self.hand.dtype)
+        self.stick[rows, :, slot[rows]] = stick[rows].to(self.stick.dtype)
+        self.demonstrated.add_(mask.to(self.demonstrated.dtype))
+        return slot
+
+    def demonstration_view(self, buffer: torch.Tensor) -> tuple[torch.Tensor, int]:
+        """The demonstrated rows of ``buffer`` (A, D, N) as a buffer (A, D, K) in demonstration order, and N.
+
+        K is the most demonstrations of any agent; slot k of the view is slot N - 1 - k of the buffer.
+        """
+        most = int(self.demonstrated.max()) if self.demonstrated.numel() else 0
+        capacity = buffer.shape[-1]
+        return buffer[..., capacity - most :].flip(-1), capacity
 
     def truncate_(self, new_count: torch.Tensor) -> None:
         """Forget the items beyond ``new_count`` (the bootstrapped flags are restored by the caller)."""

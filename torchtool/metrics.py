@@ -31,6 +31,7 @@ from torchtool.config import AgentConfig, Condition, Config
 from torchtool.models.forward_mlp import local_interest
 from torchtool.models.neighbours import context_measures
 from torchtool.protocol import Phase2Record, ProtocolResult
+from torchtool.social import SETTINGS
 
 STRATEGIES = ("hand", "tool")
 """Strategy labels, by the :class:`~torchtool.config.Strategy` value."""
@@ -71,9 +72,15 @@ def _agent_columns(labels: RunLabels, repeat: int) -> dict[str, np.ndarray]:
     }
 
 
+def _social_names(level: Phase2Record) -> np.ndarray:
+    """(A,) the social setting name of each agent of a level."""
+    return np.asarray([s.value for s in SETTINGS])[level.social.cpu().numpy()]
+
+
 def phase2_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
     """One row per (agent, experience level, problem): success, attempts used and strategy counts.
 
+    ``social`` is the agent's phase-2 social setting (control, hint, modeling; docs/model.md "Social scaffolding").
     ``attempts`` is the 0-based index of the successful attempt, or the budget if unsolved (spec §3.3);
     ``hand_attempts``/``tool_attempts`` count the chosen strategies, ``hand_outcomes``/``tool_outcomes`` the outcome
     labels (tool = the original's tool-path heuristic), ``first_strategy``/``first_outcome`` those of attempt 0.
@@ -87,6 +94,7 @@ def phase2_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
         tool_outcome = level.tool_outcome.numpy() & made
         columns = _agent_columns(labels, num_problems)
         columns.update(
+            social=np.repeat(_social_names(level), num_problems),
             experience=np.full(num * num_problems, level.level),
             problem=np.tile(np.asarray(names), num),
             success=level.success.numpy().reshape(-1),
@@ -117,6 +125,7 @@ def attempts_table(result: ProtocolResult, labels: RunLabels, config: Config) ->
                     "condition": np.asarray(labels.conditions)[agent],
                     "seed": np.asarray(labels.seeds, dtype=np.int64)[agent],
                     "agent": agent,
+                    "social": _social_names(level)[agent],
                     "experience": level.level,
                     "problem": names[problem],
                     "attempt": attempt,
@@ -193,6 +202,13 @@ def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
 
 
 GROUP = ["profile", "condition", "experience"]
+"""The columns that identify a group of agents in the summaries; tables with a ``social`` column also group by it
+(:func:`groups`)."""
+
+
+def groups(frame: pd.DataFrame) -> list[str]:
+    """The grouping columns of a table: :data:`GROUP`, with ``social`` after the condition when the table has it."""
+    return ["profile", "condition", "social", "experience"] if "social" in frame.columns else list(GROUP)
 
 
 def success_rates(phase2: pd.DataFrame) -> pd.DataFrame:
@@ -200,7 +216,7 @@ def success_rates(phase2: pd.DataFrame) -> pd.DataFrame:
 
     Per (profile, condition, experience, problem): the number of agents, successes, rate, low and high.
     """
-    grouped = phase2.groupby([*GROUP, "problem"], sort=False)["success"]
+    grouped = phase2.groupby([*groups(phase2), "problem"], sort=False)["success"]
     table = grouped.agg(agents="size", successes="sum").reset_index()
     table["rate"] = table["successes"] / table["agents"]
     table["low"], table["high"] = wilson_interval(table["successes"].to_numpy(), table["agents"].to_numpy())
@@ -211,7 +227,7 @@ def _first_solved(phase2: pd.DataFrame, problems: list[str]) -> pd.Series:
     """Per (profile, condition, seed, experience): the index of the first solved problem in order, or len."""
     order = {name: i for i, name in enumerate(problems)}
     solved = phase2[phase2["success"]].assign(order=lambda d: d["problem"].map(order))
-    return solved.groupby([*GROUP, "seed"])["order"].min().astype("float64")  # float even when nothing is solved
+    return solved.groupby([*groups(phase2), "seed"])["order"].min().astype("float64")  # float even if none solved
 
 
 def waves(attempts: pd.DataFrame, phase2: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
@@ -224,16 +240,17 @@ def waves(attempts: pd.DataFrame, phase2: pd.DataFrame, problems: list[str]) -> 
     attempts on the problems following it. The first solved problem's own attempts are in neither pool.
     """
     order = {name: i for i, name in enumerate(problems)}
+    group_by = groups(attempts)
     first = _first_solved(phase2, problems).rename("first")
-    data = attempts.assign(order=attempts["problem"].map(order)).join(first, on=[*GROUP, "seed"])
+    data = attempts.assign(order=attempts["problem"].map(order)).join(first, on=[*group_by, "seed"])
     data["first"] = data["first"].fillna(len(problems))
     data["pool"] = np.where(
         data["order"] < data["first"], "before", np.where(data["order"] > data["first"], "after", "solved")
     )
     data["hand"] = data["outcome"] == "hand"
     rows = []
-    for key, group in data.groupby(GROUP, sort=False):
-        row = dict(zip(GROUP, key, strict=True))
+    for key, group in data.groupby(group_by, sort=False):
+        row = dict(zip(group_by, key, strict=True))
         for pool in ("before", "after"):
             part = group[group["pool"] == pool]
             row[f"{pool}_attempts"] = len(part)
@@ -250,11 +267,12 @@ def chen_siegler(attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
     Agents without a tool attempt contribute nothing.
     """
     order = {name: i for i, name in enumerate(problems)}
-    data = attempts.assign(order=attempts["problem"].map(order)).sort_values([*GROUP, "seed", "order", "attempt"])
-    data["position"] = data.groupby([*GROUP, "seed"]).cumcount()
+    group_by = groups(attempts)
+    data = attempts.assign(order=attempts["problem"].map(order)).sort_values([*group_by, "seed", "order", "attempt"])
+    data["position"] = data.groupby([*group_by, "seed"]).cumcount()
     rows = []
-    for key, group in data.groupby(GROUP, sort=False):
-        row = dict(zip(GROUP, key, strict=True))
+    for key, group in data.groupby(group_by, sort=False):
+        row = dict(zip(group_by, key, strict=True))
         for label in ("chosen", "outcome"):
             tool = group[label] == "tool"
             first_tool = group[tool].groupby("seed")["position"].min()
@@ -265,6 +283,59 @@ def chen_siegler(attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
             row[f"{label}_non_tool"] = float((after[label] != "tool").mean()) if len(after) else math.nan
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def chen_siegler_per_agent(attempts: pd.DataFrame, problems: list[str], label: str = "chosen") -> pd.DataFrame:
+    """Chen & Siegler's counts per agent, for intervals that resample agents.
+
+    The attempts after the agent's first tool attempt (``after``) and how many of them did not use the tool
+    (``non_tool``), on the chosen strategy or the outcome label (``label``); agents without a tool attempt are left
+    out. :func:`chen_siegler`'s pooled proportion is sum(non_tool) / sum(after) over a group.
+    """
+    order = {name: i for i, name in enumerate(problems)}
+    group_by = groups(attempts)
+    data = attempts.assign(order=attempts["problem"].map(order)).sort_values([*group_by, "seed", "order", "attempt"])
+    data["position"] = data.groupby([*group_by, "seed"]).cumcount()
+    data["tool"] = data[label] == "tool"
+    first = data[data["tool"]].groupby([*group_by, "seed"])["position"].min().rename("first_tool")
+    data = data.join(first, on=[*group_by, "seed"], how="inner")
+    data["after"] = data["position"] > data["first_tool"]
+    data["non_tool"] = data["after"] & ~data["tool"]
+    return data.groupby([*group_by, "seed"], sort=False)[["after", "non_tool"]].sum().reset_index()
+
+
+def ratio_interval(
+    numerators: np.ndarray, denominators: np.ndarray, resamples: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
+    """A pooled ratio sum(num) / sum(den) over agents and its 95 % agent-level (cluster) bootstrap interval.
+
+    The agents are resampled with replacement, so the interval accounts for attempts of one agent being correlated.
+    Returns (value, low, high); NaN where the denominators sum to 0.
+    """
+    num = np.asarray(numerators, dtype=np.float64)
+    den = np.asarray(denominators, dtype=np.float64)
+    if den.sum() == 0:
+        return math.nan, math.nan, math.nan
+    weights = np.random.default_rng(seed).multinomial(len(num), np.full(len(num), 1.0 / len(num)), size=resamples)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratios = (weights @ num) / (weights @ den)
+    ratios = ratios[np.isfinite(ratios)]
+    low, high = np.quantile(ratios, [0.025, 0.975]) if len(ratios) else (math.nan, math.nan)
+    return float(num.sum() / den.sum()), float(low), float(high)
+
+
+def first_success_attempts(phase2: pd.DataFrame) -> pd.DataFrame:
+    """Attempts to the first success, per group and problem.
+
+    Among the agents that solved the problem, the mean number of attempts it took (1 = the first attempt
+    succeeded), with a normal 95 % interval (1.96 standard errors); ``solved`` counts them.
+    """
+    solved = phase2[phase2["success"]].assign(taken=lambda d: d["attempts"] + 1)
+    table = solved.groupby([*groups(phase2), "problem"], sort=False)["taken"].agg(["size", "mean", "std"])
+    table = table.reset_index().rename(columns={"size": "solved", "mean": "attempts"})
+    half = 1.959964 * table["std"].fillna(0.0) / np.sqrt(table["solved"])
+    table["low"], table["high"] = table["attempts"] - half, table["attempts"] + half
+    return table.drop(columns="std")
 
 
 def markdown(frame: pd.DataFrame) -> str:
@@ -283,7 +354,7 @@ def markdown(frame: pd.DataFrame) -> str:
 
 
 SUMMARY_COLUMNS = ["measure", *GROUP, "problem", "value", "low", "high", "count", "n"]
-"""Columns of :func:`summary_tables`' tidy table."""
+"""Columns of :func:`summary_tables`' tidy table (with ``social`` after ``condition`` when the tables have it)."""
 
 CHEN_SIEGLER_TODDLERS = {"1.5-year-olds": 0.84, "2.5-year-olds": 0.48}
 """Chen & Siegler (2000), control condition: proportion of toddlers who used other strategies after their first use
@@ -325,13 +396,14 @@ def summary_tables(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[
                 n=siegler[f"{label}_attempts"],
             )
         )
-    summary = pd.concat([part[SUMMARY_COLUMNS] for part in tidy], ignore_index=True)
+    columns = ["measure", *groups(phase2), "problem", "value", "low", "high", "count", "n"]
+    summary = pd.concat([part[columns] for part in tidy], ignore_index=True)
     toddlers = ", ".join(f"{share:.0%} of {age}" for age, share in CHEN_SIEGLER_TODDLERS.items())
     text = "\n".join(
         [
             "# Summary\n",
             "## Success rate (Fig. 3), 95 % Wilson intervals\n",
-            markdown(rates[[*GROUP, "problem", "agents", "successes", "rate", "low", "high"]]),
+            markdown(rates[[*groups(phase2), "problem", "agents", "successes", "rate", "low", "high"]]),
             "\n## Overlapping waves (spec §4.2): fraction of hand outcomes before / after the first solved problem\n",
             markdown(wave),
             "\n## Chen & Siegler: proportion of attempts not using the tool after the first tool attempt\n",
@@ -358,13 +430,16 @@ def agent_at(state: AgentState, agent: int, snapshot: Snapshot | None = None) ->
     return view
 
 
-def preference_map(view: AgentState, config: AgentConfig, size: int = 100, bound: float = 1.5) -> np.ndarray:
+def preference_map(
+    view: AgentState, config: AgentConfig, size: int = 100, bound: float = 1.5, hint_strength: float = 0.0
+) -> np.ndarray:
     """P(choose the hand) (size, size) of a one-agent view on a grid of contexts over [-bound, bound]^2.
 
     Row i is y = linspace(-bound, bound)[i], column j is x: index ``[iy, ix]``, so that an image shows x
     horizontally. Computed exactly from the agent's condition and the measures of models 3 and 4 at each grid
     context (spec §4.4), without changing the agent; the tie-break draws are 0 (capped sets take the oldest tied
-    points, which changes the value only where more samples than the cap share one context).
+    points, which changes the value only where more samples than the cap share one context). With
+    ``hint_strength`` h (the hint setting), the mixture's P(hand) = (1 - h) P_rule(hand).
     """
     axis = torch.linspace(-bound, bound, size, dtype=view.dtype)
     grid_y, grid_x = torch.meshgrid(axis, axis, indexing="ij")
@@ -383,7 +458,7 @@ def preference_map(view: AgentState, config: AgentConfig, size: int = 100, bound
         measures.append(context_measures(expanded, contexts, rows, config, zeros, zeros))
     condition = CONDITIONS[int(view.condition[0])]
     if condition is Condition.RANDOM:
-        return np.full((size, size), 0.5)
+        return np.full((size, size), 0.5 * (1.0 - hint_strength))
     on_competence = condition in (Condition.GC, Condition.MC)
     values = torch.stack([m.competence if on_competence else m.interest for m in measures], dim=1)
     if condition.uses_forward_models:  # GFI, MFI: the forward models' local interest of models 3 and 4
@@ -395,12 +470,16 @@ def preference_map(view: AgentState, config: AgentConfig, size: int = 100, bound
             dim=1,
         )
     greedy = torch.full((num,), condition in (Condition.GC, Condition.GI, Condition.GFI))
-    p = probability_of_first(values, config.strategy_epsilon, greedy)
+    p = (1.0 - hint_strength) * probability_of_first(values, config.strategy_epsilon, greedy)
     return p.reshape(size, size).numpy()
 
 
 def save_preference_maps(entries: list[dict], path: str | os.PathLike) -> None:
-    """Write preference maps (entries with profile, condition, agent, seed, solved, maps (4, G, G)) atomically."""
+    """Write preference maps atomically.
+
+    Entries have profile, condition, agent, seed, solved, maps (4, G, G) and optionally social (the phase-2
+    setting, default control).
+    """
     path = Path(path)
     temporary = path.with_name(f".{path.stem}.tmp-{os.getpid()}.npz")
     np.savez_compressed(
@@ -410,6 +489,7 @@ def save_preference_maps(entries: list[dict], path: str | os.PathLike) -> None:
         agent=np.array([e["agent"] for e in entries], dtype=np.int64),
         seed=np.array([e["seed"] for e in entries], dtype=np.int64),
         solved=np.array([e["solved"] for e in entries], dtype=np.int64),
+        social=np.array([e.get("social", "control") for e in entries], dtype=str),
         maps=np.stack([e["maps"] for e in entries]) if entries else np.zeros((0, 4, 100, 100)),
     )
     os.replace(temporary, path)
@@ -418,7 +498,10 @@ def save_preference_maps(entries: list[dict], path: str | os.PathLike) -> None:
 def load_preference_maps(path: str | os.PathLike) -> list[dict]:
     """The entries written by :func:`save_preference_maps`."""
     data = np.load(path, allow_pickle=False)
-    return [{name: data[name][i] for name in data.files} for i in range(len(data["profile"]))]
+    entries = [{name: data[name][i] for name in data.files} for i in range(len(data["profile"]))]
+    for entry in entries:
+        entry.setdefault("social", "control")  # files written before the social settings
+    return entries
 
 
 def solved_counts(level: Phase2Record) -> torch.Tensor:

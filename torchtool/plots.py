@@ -245,7 +245,9 @@ def fig5_preference_maps(
             if row == 0:
                 ax.set_title(moment, fontsize=9)
             if column == 0:
-                ax.set_ylabel(f"{entry['profile']}\n{entry['condition']} ({entry['solved']}/3 solved)", fontsize=8)
+                social = str(entry.get("social", "control"))
+                label = entry["condition"] if social == "control" else f"{entry['condition']}, {social}"
+                ax.set_ylabel(f"{entry['profile']}\n{label} ({entry['solved']}/3 solved)", fontsize=8)
     if image is not None:
         figure.colorbar(image, ax=axes, shrink=0.6, label="P(hand): green tool, white 0.5, blue hand")
     return figure
@@ -380,5 +382,80 @@ def ablation_figure(changes, experience: int) -> Figure:
     axes[0].invert_yaxis()
     axes[-1].legend(fontsize=7, loc="lower right")
     figure.suptitle(f"Ablation: change in success against the profile's reference at experience {experience}")
+    figure.tight_layout()
+    return figure
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Social scaffolding (docs/model.md "Social scaffolding"): the model beside Chen & Siegler's toddlers
+
+TODDLER_NON_TOOL = {
+    "control": {"1.5 y": 0.84, "2.5 y": 0.48},
+    "hint": {"1.5 y": 0.20, "2.5 y": 0.04},
+    "modeling": {"1.5 y": 0.20, "2.5 y": 0.04},
+}
+"""Chen & Siegler (2000) as the paper cites them: proportion of trials on which toddlers used non-tool strategies
+after their first tool use ("about 20 % and 4 %" in the hint and modeling conditions)."""
+TODDLER_SUCCESS = {
+    "control": {"1.5 y": (0.0, 0.10, "< 10 %"), "2.5 y": (0.0, 0.20, "< 20 %")},
+    "hint": {"2.5 y": (0.5, 1.0, "most")},
+    "modeling": {"2.5 y": (0.5, 1.0, "most")},
+}
+"""Chen & Siegler's success statements, as ranges: in the control condition fewer than 10 % (1.5 y) and 20 %
+(2.5 y) succeeded with the tool even after three problems; in the hint and modeling conditions "a large proportion" of
+the 1.5-year-olds (not a number, so not drawn) and "most" of the 2.5-year-olds (drawn as more than half) did."""
+_AGE_STYLES = {"1.5 y": "--", "2.5 y": ":"}
+
+
+def social_figure(table) -> Figure:
+    """The model beside the toddlers, one column per social setting.
+
+    ``table`` is experiments/social.py's social_summary (one row per condition, setting and experience level, with
+    ``non_tool``, ``non_tool_low``, ``non_tool_high``, ``success_last``, ``success_last_low`` and
+    ``success_last_high``). Top row: Chen & Siegler's proportion of non-tool attempts after the first tool attempt
+    (chosen strategy; agent-level bootstrap 95 % intervals) against experience, with the toddlers' proportions as
+    horizontal lines. Bottom row: the success rate on the last problem (Wilson 95 % intervals) with the toddlers'
+    success statements as shaded ranges.
+    """
+    settings = [s for s in ("control", "hint", "modeling") if s in set(table["social"])]
+    figure, axes = _grid(2, max(len(settings), 1), width=4.2, height=3.3)
+    for column, setting in enumerate(settings):
+        part = table[table["social"] == setting]
+        for row, (value, low, high, title) in enumerate(
+            (
+                ("non_tool", "non_tool_low", "non_tool_high", "non-tool attempts after the first tool attempt"),
+                ("success_last", "success_last_low", "success_last_high", "success on the last problem"),
+            )
+        ):
+            ax = axes[row, column]
+            for condition, line in part.groupby("condition", sort=False):
+                line = line.sort_values("experience")
+                x = line["experience"].to_numpy()
+                y = line[value].to_numpy(dtype=np.float64)
+                error = np.stack([y - line[low].to_numpy(dtype=np.float64), line[high].to_numpy(dtype=np.float64) - y])
+                ax.errorbar(
+                    x,
+                    y,
+                    yerr=np.nan_to_num(error),
+                    marker="o",
+                    capsize=3,
+                    label=condition,
+                    color=CONDITION_COLOURS.get(condition),
+                )
+            if row == 0:
+                for age, share in TODDLER_NON_TOOL[setting].items():
+                    ax.axhline(share, color="black", linestyle=_AGE_STYLES[age], linewidth=1, label=f"toddlers {age}")
+            else:
+                for age, (bottom, top, text) in TODDLER_SUCCESS[setting].items():
+                    ax.axhspan(bottom, top, color="grey", alpha=0.15 if age == "2.5 y" else 0.25)
+                    ax.text(0.02, top - 0.06, f"toddlers {age}: {text}", transform=ax.get_yaxis_transform(), fontsize=7)
+            ax.set_xscale("log")
+            ax.set_ylim(-0.02, 1.02)
+            ax.set_title(f"{setting}: {title}", fontsize=9)
+            ax.set_xlabel("phase-1 iterations (experience)")
+            ax.grid(alpha=0.3)
+        axes[0, column].set_ylabel("proportion of attempts")
+        axes[1, column].set_ylabel("fraction of agents")
+    axes[0, -1].legend(fontsize=7)
     figure.tight_layout()
     return figure

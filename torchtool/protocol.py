@@ -13,16 +13,17 @@ phase-2 movement of an agent at the i-th experience level uses ``PHASE2_COUNTER 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import torch
 
 from torchtool.agent import AgentState, Snapshot, StepRecord, babble_, learn_sensorimotor_, step
 from torchtool.choice import condition_codes
-from torchtool.config import Condition, Config, Phase2Start, parse_condition
+from torchtool.config import Condition, Config, Phase2Start, SocialConfig, parse_condition
 from torchtool.env import reset_context
 from torchtool.rng import derive_seeds
+from torchtool.social import SocialSettings, demonstrate_
 from torchtool.spaces import Space
 
 PHASE2_COUNTER = 1 << 40
@@ -215,6 +216,7 @@ class Phase2Record:
         tool_outcome: (A, P, M) bool the original's outcome label "tool" (tool_path), as it labels attempts.
         p_hand: (A, P, M) float64 the probability that the rule chose the hand.
         measure: (A, P, M, 2) the measures of models 3 and 4 behind the choice.
+        social: (A,) int64 the social setting of each agent (codes into :data:`torchtool.social.SETTINGS`).
     """
 
     level: int
@@ -224,6 +226,7 @@ class Phase2Record:
     tool_outcome: torch.Tensor
     p_hand: torch.Tensor
     measure: torch.Tensor
+    social: torch.Tensor
 
     @property
     def first_success(self) -> torch.Tensor:
@@ -237,6 +240,7 @@ def phase2(
     level_index: int,
     *,
     on_boundary: Callable[[int, AgentState, torch.Tensor], None] | None = None,
+    social: SocialSettings | None = None,
 ) -> Phase2Record:
     """The phase-2 problems on the given agents, in place; learning goes on (spec §3.3).
 
@@ -248,10 +252,24 @@ def phase2(
         config: the configuration.
         level_index: the level's index in ``config.protocol.experience`` (it keys the draw counters).
         on_boundary: called as ``on_boundary(p, state, agents)`` just before agents start problem p (for p = 0..P),
-            with ``agents`` the (A,) mask of the agents at that boundary (p = P: the agents that just finished).
+            with ``agents`` the (A,) mask of the agents at that boundary (p = P: the agents that just finished);
+            after the demonstration of the modeling setting, if there is one.
+        social: each agent's social setting (default: ``config.protocol.social`` for all): the hint biases the
+            strategy choice; in the modeling setting a demonstration is shown before the problems its schedule
+            names (docs/model.md "Social scaffolding").
     """
     protocol = config.protocol
     num, device = state.num_agents, state.context.device
+    social = SocialSettings.uniform(protocol.social, num, device) if social is None else social
+    if social.num_agents != num:
+        raise ValueError(f"social: expected the settings of {num} agents, got {social.num_agents}")
+    hint = social.hint_strength.to(device) if social.hints else None
+
+    def demonstrate(p: int, agents: torch.Tensor) -> None:
+        shown = agents & social.demonstrates_before(p).to(device)
+        if bool(shown.any()):
+            demonstrate_(state, config, protocol.problems[p].position, shown)
+
     num_problems, budget = len(protocol.problems), protocol.attempts
     positions = torch.tensor([p.position for p in protocol.problems], dtype=state.dtype, device=device)
     problem = torch.zeros(num, dtype=torch.int64, device=device)
@@ -264,12 +282,13 @@ def phase2(
     p_hand = torch.full((num, num_problems, budget), float("nan"), dtype=torch.float64, device=device)
     measure = torch.full((num, num_problems, budget, 2), float("nan"), dtype=torch.float64, device=device)
     state.context = positions[problem].clone()  # the block at problem A, the stick at rest
+    demonstrate(0, torch.ones(num, dtype=torch.bool, device=device))
     if on_boundary is not None:
         on_boundary(0, state, torch.ones(num, dtype=torch.bool, device=device))
     base = PHASE2_COUNTER + level_index * _LEVEL_STRIDE
     while bool((problem < num_problems).any()):
         active = problem < num_problems
-        result = step(state, config, base + moves, forced_space=Space.BLOCK, active=active)
+        result = step(state, config, base + moves, forced_space=Space.BLOCK, active=active, hint=hint)
         rows = torch.nonzero(active).flatten()
         at = (rows, problem[rows], attempt[rows])
         chosen[at] = (result.controller[rows] - 2).to(torch.int8)
@@ -287,6 +306,8 @@ def phase2(
             starting = finished & (problem < num_problems)
             next_position = positions[problem.clamp(max=num_problems - 1)]
             state.context = torch.where(starting[:, None], next_position, state.context)
+            for p in range(1, num_problems):
+                demonstrate(p, starting & (problem == p))
             if on_boundary is not None:
                 for p in range(1, num_problems + 1):
                     at_boundary = finished & (problem == p)
@@ -300,6 +321,7 @@ def phase2(
         tool_outcome=tool_outcome,
         p_hand=p_hand,
         measure=measure,
+        social=social.setting.clone(),
     )
 
 
@@ -344,6 +366,7 @@ class ProtocolRun:
         iteration: phase-1 iterations done (the bootstrap is done when the run is created).
         snapshots: the states at the experience levels reached so far (``CONTINUE`` only), by level.
         phase2: the finished phase-2 levels, by level index.
+        social: each agent's phase-2 social setting, or None for ``config.protocol.social`` for all.
     """
 
     config: Config
@@ -352,6 +375,7 @@ class ProtocolRun:
     iteration: int = 0
     snapshots: dict[int, Snapshot] = field(default_factory=dict)
     phase2: dict[int, Phase2Record] = field(default_factory=dict)
+    social: SocialSettings | None = None
 
     @staticmethod
     def start(
@@ -361,14 +385,24 @@ class ProtocolRun:
         *,
         dtype: torch.dtype = torch.float32,
         device: torch.device | str = "cpu",
+        social: Sequence[SocialConfig] | None = None,
     ) -> ProtocolRun:
-        """New agents after the bootstrap, ready for phase 1."""
+        """New agents after the bootstrap, ready for phase 1.
+
+        ``social`` gives each agent its own phase-2 social setting (a batch may mix them); default
+        ``config.protocol.social`` for all.
+        """
         state = init_agents(config, seeds, conditions, dtype=dtype, device=device)
+        settings = None
+        if social is not None:
+            if len(social) != state.num_agents:
+                raise ValueError(f"social: expected one SocialConfig per agent ({state.num_agents}), got {len(social)}")
+            settings = SocialSettings.of(list(social), device)
         bootstrap_(state, config)
         record = Phase1Record.empty(
             state.num_agents, config.protocol.phase1_iterations, dtype, device, config.agent.forward.enabled
         )
-        run = ProtocolRun(config, state, record)
+        run = ProtocolRun(config, state, record, social=settings)
         run._snapshot_if_level(0)
         return run
 
@@ -413,9 +447,16 @@ class ProtocolRun:
         return sorted(range(len(levels)), key=lambda i: levels[i], reverse=self.continuing)
 
     def run_level(
-        self, index: int, on_boundary: Callable[[int, AgentState, torch.Tensor], None] | None = None
+        self,
+        index: int,
+        on_boundary: Callable[[int, AgentState, torch.Tensor], None] | None = None,
+        social: SocialSettings | None = None,
     ) -> Phase2Record:
-        """Phase 2 at one level (an index into ``experience``), from the agent the profile prescribes."""
+        """Phase 2 at one level (an index into ``experience``), from the agent the profile prescribes.
+
+        ``social`` overrides the run's settings for this call: phase 2 can be run again at the same level under
+        another setting, from the same agents (the state is rolled back or rebuilt at every call).
+        """
         if not self.phase1_done:
             raise ValueError(
                 f"phase 2: phase 1 is at iteration {self.iteration} of "
@@ -427,7 +468,8 @@ class ProtocolRun:
         else:
             self.state.clear_()
             replay_(self.state, self.record, level, self.config)
-        result = phase2(self.state, self.config, index, on_boundary=on_boundary)
+        settings = self.social if social is None else social
+        result = phase2(self.state, self.config, index, on_boundary=on_boundary, social=settings)
         self.phase2[index] = result
         return result
 
@@ -469,6 +511,7 @@ def run(
     device: torch.device | str = "cpu",
     on_iteration: Callable[[int], None] | None = None,
     on_boundary: Callable[[int, int, AgentState, torch.Tensor], None] | None = None,
+    social: Sequence[SocialConfig] | None = None,
 ) -> ProtocolResult:
     """Bootstrap, phase 1, and phase 2 at every experience level, for a batch of agents (spec §3).
 
@@ -480,8 +523,9 @@ def run(
         device: torch device.
         on_iteration: called with t after each phase-1 iteration (a progress bar).
         on_boundary: called as ``on_boundary(level_index, p, state, agents)`` at phase-2 problem boundaries.
+        social: one phase-2 social setting per agent (a batch may mix them); default ``config.protocol.social``.
     """
-    protocol_run = ProtocolRun.start(config, seeds, conditions, dtype=dtype, device=device)
+    protocol_run = ProtocolRun.start(config, seeds, conditions, dtype=dtype, device=device, social=social)
     protocol_run.run_phase1(on_iteration=on_iteration)
     protocol_run.run_phase2(on_boundary=on_boundary)
     return protocol_run.result()

@@ -62,6 +62,8 @@ class Purpose(enum.IntEnum):
     """Noise on a held stick's angle (spec §1.4)."""
     FORWARD_MODEL = 6
     """Reservoir sampling and initialisation of the optional forward models."""
+    SOCIAL_HINT = 7
+    """The hint setting's draw of a phase-2 attempt: take the tool when it is below the hint strength."""
 
 
 def derive_seeds(root_seed: int, num: int, *, salt: int = 0) -> torch.Tensor:

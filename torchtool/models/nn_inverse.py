@@ -60,9 +60,18 @@ def stick_inverse(
     """Model 2's inverse, always in exploit mode: the S_Hand trajectory (A, 6) for an S_Stick goal (A, 6).
 
     Searched for the agents ``rows`` (R,) only. ``random_hand`` (A, 6), uniform in [-1.5, 1.5]^6, is returned while
-    model 2 cannot infer (spec §2.3, §2.9).
+    model 2 cannot infer (spec §2.3, §2.9). Demonstrated rows (:meth:`SampleMemory.demonstrate_`) are searched too;
+    one is returned when it is strictly nearer than every own movement (exact ties go to the agent's own movement).
     """
-    index, _ = neighbours.nearest(samples.stick, samples.count, stick_goal, rows, config.tie_rule, draw)
+    index, sq = neighbours.nearest(samples.stick, samples.count, stick_goal, rows, config.tie_rule, draw)
+    shown = rows[samples.demonstrated[rows] > 0]
+    if shown.numel():  # demonstrated rows (the modeling setting): taken when strictly nearer than every own movement
+        view, capacity = samples.demonstration_view(samples.stick)
+        demo, demo_sq = neighbours.nearest(
+            view.contiguous(), samples.demonstrated, stick_goal, shown, config.tie_rule, draw
+        )
+        nearer = (demo >= 0) & (demo_sq < sq)
+        index = torch.where(nearer, capacity - 1 - demo, index)
     hand = neighbours.gather_rows(samples.hand, index)
     ready = (samples.count > 0) & samples.stick_bootstrapped
     hand = torch.where(ready[:, None], hand, random_hand)

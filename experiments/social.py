@@ -1,0 +1,406 @@
+"""Social scaffolding: phase 2 under Chen & Siegler's control, hint and modeling settings, beside the toddlers.
+
+    python experiments/social.py [--profile paper] [--agents 100] [--settings control hint modeling] [--quick] ...
+
+Phase 1 does not depend on the social setting, so it runs once, all conditions in one batch; then at every
+experience level phase 2 runs under each setting from the same agents (the state is rolled back to the level's
+snapshot, or rebuilt from the log under icdl2016, before each setting). Writes into --out: phase2.parquet and
+attempts.parquet (with a ``social`` column), social_summary.csv and social_summary.md (per condition, setting and
+level: success per problem, Chen & Siegler's non-tool proportion with agent-level bootstrap intervals, the mixing
+index, attempts to the first success), summary.csv and summary.md (the standard summary, per setting),
+preference_maps.npz and fig_social_maps.png (P(hand) maps of one agent per condition and setting at the highest
+level), fig_social.png (the model's non-tool proportions and success beside the toddlers') and manifest.json.
+An interrupted run continues with --resume (phase-1 checkpoints in <out>/checkpoints/, finished (level, setting)
+tables in <out>/parts/).
+"""
+
+from __future__ import annotations
+
+import inspect
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from _common import (
+    Parser,
+    atomic_path,
+    condition,
+    git_commit,
+    positive_int,
+    prepare_output,
+    versions,
+    write_json,
+    write_parquet,
+    write_text,
+)
+
+from torchtool import checkpoint, metrics, plots
+from torchtool.agent import Snapshot
+from torchtool.config import (
+    PAPER_CONDITIONS,
+    Condition,
+    Config,
+    ModelingSchedule,
+    Profile,
+    SocialConfig,
+    SocialSetting,
+    parse_profile,
+    to_dict,
+)
+from torchtool.protocol import ProtocolResult, ProtocolRun, condition_seeds
+from torchtool.social import SocialSettings
+
+OUTPUTS = (
+    "phase2.parquet",
+    "attempts.parquet",
+    "social_summary.csv",
+    "social_summary.md",
+    "summary.csv",
+    "summary.md",
+    "preference_maps.npz",
+    "fig_social.png",
+    "fig_social_maps.png",
+    "manifest.json",
+    "parts",
+    "checkpoints",
+)
+QUICK = {"agents": 4, "experience": [100, 200], "attempts": 20}
+DEFAULT_PROFILE = parse_profile(inspect.signature(Config.for_profile).parameters["profile"].default).value
+"""The project's default profile (whatever Config.for_profile defaults to)."""
+
+
+def probability(text: str) -> float:
+    """An argparse type: a number in [0, 1]."""
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value}")
+    return value
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="social.py", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--profile",
+        choices=[p.value for p in Profile],
+        default=DEFAULT_PROFILE,
+        help=f"profile (default: the project's default, {DEFAULT_PROFILE})",
+    )
+    parser.add_argument(
+        "--conditions",
+        nargs="+",
+        type=condition,
+        default=list(PAPER_CONDITIONS),
+        help="conditions (default: GC MC GI MI RANDOM)",
+    )
+    parser.add_argument(
+        "--settings",
+        nargs="+",
+        choices=[s.value for s in SocialSetting],
+        default=[s.value for s in SocialSetting],
+        help="social settings of phase 2 (default: control hint modeling)",
+    )
+    parser.add_argument(
+        "--hint-strength",
+        type=probability,
+        default=SocialConfig().hint_strength,
+        help=f"h of the hint setting, in [0, 1] (default: {SocialConfig().hint_strength})",
+    )
+    parser.add_argument(
+        "--schedule",
+        choices=[s.value for s in ModelingSchedule],
+        default=SocialConfig().modeling_schedule.value,
+        help="modeling: demonstrate before the first problem only, or before each (default: first)",
+    )
+    parser.add_argument(
+        "--agents",
+        type=positive_int,
+        default=None,
+        help=f"agents per condition (default: 100; {QUICK['agents']} with --quick)",
+    )
+    parser.add_argument(
+        "--experience",
+        nargs="+",
+        type=positive_int,
+        default=[1000, 2000, 5000, 10000],
+        help="phase-1 experience levels at which phase 2 runs; phase 1 lasts as long as the largest "
+        "(default: 1000 2000 5000 10000)",
+    )
+    parser.add_argument(
+        "--attempts", type=positive_int, default=None, help="attempts per problem (default: 200; 20 with --quick)"
+    )
+    parser.add_argument("--map-size", type=positive_int, default=50, help="preference-map grid size (default: 50)")
+    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    parser.add_argument("--out", type=Path, default=Path("results/social"), help="default: results/social")
+    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    parser.add_argument(
+        "--checkpoint-every",
+        type=positive_int,
+        default=2000,
+        help="phase-1 iterations between checkpoints (default: 2000)",
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"a small run for tests and a first look: {QUICK['agents']} agents per condition, experience "
+        f"{QUICK['experience']}, {QUICK['attempts']} attempts per problem",
+    )
+    return parser
+
+
+class BoundaryStates:
+    """The small state of every agent at each phase-2 problem boundary of one run of a level (for the maps)."""
+
+    def __init__(self) -> None:
+        self.merged: dict[int, dict[str, torch.Tensor]] = {}
+
+    def __call__(self, problem: int, state, agents: torch.Tensor) -> None:
+        small = state._small_tensors()
+        if problem not in self.merged:
+            self.merged[problem] = {name: value.clone() for name, value in small.items()}
+        for name, value in small.items():
+            self.merged[problem][name][agents] = value[agents]
+
+
+def _maps(run: ProtocolRun, record, boundaries: BoundaryStates, social: SocialConfig, args) -> list[dict]:
+    """P(hand) maps of one agent per condition (the one that solved most problems) at each problem boundary."""
+    solved = metrics.solved_counts(record)
+    hint = social.hint_strength if social.setting is SocialSetting.HINT else 0.0
+    entries = []
+    for code in sorted(set(run.state.condition.tolist())):
+        agents = torch.nonzero(run.state.condition == code).flatten()
+        agent = int(agents[torch.argmax(solved[agents])])
+        maps = np.stack(
+            [
+                metrics.preference_map(
+                    metrics.agent_at(run.state, agent, Snapshot(boundaries.merged[p])),
+                    run.config.agent,
+                    size=args.map_size,
+                    hint_strength=hint,
+                )
+                for p in range(len(run.config.protocol.problems) + 1)
+            ]
+        )
+        entries.append(
+            {
+                "profile": args.profile,
+                "condition": list(Condition)[code].value,
+                "social": social.setting.value,
+                "agent": agent,
+                "seed": int(run.state.seeds[agent]),
+                "solved": int(solved[agent]),
+                "maps": maps,
+            }
+        )
+    return entries
+
+
+def social_summary(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
+    """One row per (profile, condition, social, experience): the measures the findings compare."""
+    group = metrics.groups(phase2)
+    rates = metrics.success_rates(phase2)
+    per_agent = metrics.chen_siegler_per_agent(attempts, problems, "chosen")
+    per_agent_outcome = metrics.chen_siegler_per_agent(attempts, problems, "outcome")
+    first = metrics.first_success_attempts(phase2)
+    rows = []
+    for key, part in phase2.groupby(group, sort=False):
+        row = dict(zip(group, key, strict=True))
+        select = np.logical_and.reduce([rates[c] == v for c, v in row.items()])
+        for _, rate in rates[select].iterrows():
+            name = rate["problem"]
+            row.update({f"success_{name}": rate["rate"], f"success_{name}_low": rate["low"]})
+            row[f"success_{name}_high"] = rate["high"]
+        last = rates[select & (rates["problem"] == problems[-1])].iloc[0]
+        row.update(success_last=last["rate"], success_last_low=last["low"], success_last_high=last["high"])
+        agents = part.groupby("seed")["success"].any()
+        row["solved_any"] = float(agents.mean())
+        for label, table in (("", per_agent), ("_outcome", per_agent_outcome)):
+            mine = table[np.logical_and.reduce([table[c] == v for c, v in row.items() if c in group])]
+            value, low, high = metrics.ratio_interval(mine["non_tool"].to_numpy(), mine["after"].to_numpy())
+            row.update({f"non_tool{label}": value, f"non_tool{label}_low": low, f"non_tool{label}_high": high})
+            row[f"tool_users{label}"] = len(mine)
+        row["mixing"] = min(row["non_tool"], 1 - row["non_tool"]) if np.isfinite(row["non_tool"]) else np.nan
+        mine = first[np.logical_and.reduce([first[c] == v for c, v in row.items() if c in group])]
+        at_first = mine[mine["problem"] == problems[0]]
+        row["attempts_to_success_A"] = float(at_first["attempts"].iloc[0]) if len(at_first) else np.nan
+        row["attempts_to_success_A_low"] = float(at_first["low"].iloc[0]) if len(at_first) else np.nan
+        row["attempts_to_success_A_high"] = float(at_first["high"].iloc[0]) if len(at_first) else np.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _social_configs(args) -> dict[str, SocialConfig]:
+    return {
+        name: SocialConfig(
+            setting=SocialSetting(name),
+            hint_strength=args.hint_strength,
+            modeling_schedule=ModelingSchedule(args.schedule),
+        )
+        for name in dict.fromkeys(args.settings)
+    }
+
+
+def run_all(args, config: Config, seeds: torch.Tensor, labels: list[Condition]) -> dict:
+    """Phase 1 once, then phase 2 at every level under every setting; resumable; tables into out/parts/."""
+    out = args.out
+    parts = out / "parts"
+    parts.mkdir(parents=True, exist_ok=True)
+    settings = _social_configs(args)
+    levels = config.protocol.experience
+    done = {(i, name) for i in range(len(levels)) for name in settings if (parts / f"{i}-{name}.DONE").exists()}
+    highest = max(range(len(levels)), key=lambda i: levels[i])
+    needs_maps = any(not (parts / f"maps-{name}.npz").exists() for name in settings)
+    if len(done) == len(levels) * len(settings) and not needs_maps:
+        return {"resumed": "already complete"}
+    folder = out / "checkpoints"
+    found = checkpoint.latest(folder) if args.resume else None
+    run = checkpoint.load(found, expected=config) if found else ProtocolRun.start(config, seeds, labels)
+    start = time.perf_counter()
+    total = config.protocol.phase1_iterations
+    start_iteration = run.iteration
+
+    def progress(t: int) -> None:
+        if t % args.checkpoint_every == 0 and t < total:
+            checkpoint.save(run, folder, keep=1)
+        if t % max(total // 10, 1) == 0:
+            print(f"phase 1: iteration {t} of {total} ({time.perf_counter() - start:.0f} s)", flush=True)
+
+    run.run_phase1(on_iteration=progress)
+    if run.iteration > start_iteration:
+        checkpoint.save(run, folder, keep=1)
+    phase1_seconds = time.perf_counter() - start
+    start2 = time.perf_counter()
+    for index in run.level_order():
+        for name, social in settings.items():
+            maps_needed = index == highest and not (parts / f"maps-{name}.npz").exists()
+            if (index, name) in done and not maps_needed:
+                continue
+            boundaries = BoundaryStates()
+            settings_of = SocialSettings.uniform(social, run.state.num_agents)
+            record = run.run_level(index, boundaries if maps_needed else None, social=settings_of)
+            result = ProtocolResult(phase1=run.record, phase2=[record], state=run.state)
+            run_labels = metrics.RunLabels.of(args.profile, run.state)
+            write_parquet(metrics.phase2_table(result, run_labels, config), parts / f"{index}-{name}-phase2.parquet")
+            write_parquet(
+                metrics.attempts_table(result, run_labels, config), parts / f"{index}-{name}-attempts.parquet"
+            )
+            if maps_needed:
+                metrics.save_preference_maps(_maps(run, record, boundaries, social, args), parts / f"maps-{name}.npz")
+            (parts / f"{index}-{name}.DONE").write_text("complete\n")
+            print(
+                f"phase 2 at {levels[index]} ({name}): solved A/B/C "
+                f"{[round(v, 2) for v in record.success.double().mean(dim=0).tolist()]}",
+                flush=True,
+            )
+    return {
+        "phase1_seconds_this_session": round(phase1_seconds, 1),
+        "phase2_seconds_this_session": round(time.perf_counter() - start2, 1),
+    }
+
+
+def summarise(args, config: Config) -> None:
+    """Merge the parts into the final tables, summaries and figures."""
+    out, parts = args.out, args.out / "parts"
+    settings = list(dict.fromkeys(args.settings))
+    keys = [(i, name) for i in range(len(config.protocol.experience)) for name in settings]
+    phase2 = pd.concat([pd.read_parquet(parts / f"{i}-{n}-phase2.parquet") for i, n in keys], ignore_index=True)
+    attempts = pd.concat([pd.read_parquet(parts / f"{i}-{n}-attempts.parquet") for i, n in keys], ignore_index=True)
+    maps = [entry for name in settings for entry in metrics.load_preference_maps(parts / f"maps-{name}.npz")]
+    write_parquet(phase2, out / "phase2.parquet")
+    write_parquet(attempts, out / "attempts.parquet")
+    metrics.save_preference_maps(maps, out / "preference_maps.npz")
+    problems = [p.name for p in config.protocol.problems]
+    table = social_summary(phase2, attempts, problems)
+    temporary = atomic_path(out / "social_summary.csv")
+    table.to_csv(temporary, index=False)
+    temporary.replace(out / "social_summary.csv")
+    shown = ["condition", "social", "experience", "success_A", "success_B", "success_C", "solved_any"]
+    shown += ["non_tool", "non_tool_low", "non_tool_high", "mixing", "tool_users", "attempts_to_success_A"]
+    toddlers = "; ".join(
+        f"{setting}: " + ", ".join(f"{share:.0%} ({age})" for age, share in ages.items())
+        for setting, ages in plots.TODDLER_NON_TOOL.items()
+    )
+    text = "\n".join(
+        [
+            f"# Social scaffolding ({args.profile})\n",
+            "Per condition, social setting and experience level: success per problem, the fraction of agents that "
+            "solved any problem, Chen & Siegler's proportion of non-tool attempts (chosen strategy) after the first "
+            "tool attempt with its agent-level bootstrap 95 % interval, the mixing index min(q, 1 - q), the agents "
+            "with a tool attempt, and the mean attempts to the first success on problem A (solvers only).\n",
+            f"Toddlers (Chen & Siegler, non-tool after the first tool use): {toddlers}.\n",
+            metrics.markdown(table[shown]),
+        ]
+    )
+    write_text(text + "\n", out / "social_summary.md")
+    summary, summary_text = metrics.summary_tables(phase2, attempts, problems)
+    temporary = atomic_path(out / "summary.csv")
+    summary.to_csv(temporary, index=False)
+    temporary.replace(out / "summary.csv")
+    write_text(summary_text, out / "summary.md")
+    plots.save_figure(plots.social_figure(table), out / "fig_social.png")
+    positions = [(p.name, p.position) for p in config.protocol.problems]
+    plots.save_figure(plots.fig5_preference_maps(maps, positions), out / "fig_social_maps.png")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.agents is None:
+        args.agents = QUICK["agents"] if args.quick else 100
+    if args.quick:
+        args.experience = QUICK["experience"]
+    if args.attempts is None:
+        args.attempts = QUICK["attempts"] if args.quick else 200
+    prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)
+    levels = sorted(set(args.experience))
+    config = Config.for_profile(
+        args.profile, phase1_iterations=max(levels), experience=tuple(levels), attempts=args.attempts
+    )
+    conditions = list(dict.fromkeys(args.conditions))
+    seeds, labels = condition_seeds(args.seed, conditions, args.agents)
+    print(
+        f"torchtool social ({args.profile}): {len(conditions)} conditions x {args.agents} agents, phase 1 of "
+        f"{max(levels)} iterations once, phase 2 at {levels} under {list(dict.fromkeys(args.settings))} "
+        f"(hint h = {args.hint_strength}, modeling schedule {args.schedule}); output {args.out}",
+        flush=True,
+    )
+    start = time.perf_counter()
+    timing = run_all(args, config, seeds, labels)
+    summarise(args, config)
+    shutil.rmtree(args.out / "checkpoints", ignore_errors=True)
+    wall = time.perf_counter() - start
+    write_json(
+        {
+            "command": ["python", "experiments/social.py", *(argv if argv is not None else sys.argv[1:])],
+            "config": to_dict(config),
+            "social": {name: to_dict(social) for name, social in _social_configs(args).items()},
+            "root_seed": args.seed,
+            "agents_per_condition": args.agents,
+            "quick": args.quick,
+            "agents": [
+                {"index": i, "condition": c.value, "seed": int(s)}
+                for i, (c, s) in enumerate(zip(labels, seeds.tolist(), strict=True))
+            ],
+            "versions": versions(),
+            "git_commit": git_commit(),
+            "wall_seconds_this_session": round(wall, 1),
+            "timing": timing,
+            "outputs": [name for name in OUTPUTS if name not in ("parts", "checkpoints")],
+        },
+        args.out / "manifest.json",
+    )
+    print(f"done in {wall / 60:.1f} min; results in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

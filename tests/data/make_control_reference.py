@@ -1,0 +1,42 @@
+"""Record phase-2 results of a small protocol run, as the code before the social settings gave them.
+
+    PYTHONPATH=<checkout of commit b3b34f9> python tests/data/make_control_reference.py
+
+Writes control_reference.npz next to this file: for both profiles, 5 conditions x 2 agents (root seed 3), phase 1 of
+200 iterations, phase 2 at 100 and 200 with 10 attempts, the phase-2 records and the phase-1 motor commands.
+``tests/test_social.py`` checks that the control setting reproduces them bit for bit. It was made at commit b3b34f9,
+the last commit before the social settings; run it on that commit to rebuild it.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torchtool.config import Config
+from torchtool.protocol import condition_seeds, run
+
+FIELDS = ("success", "attempts", "chosen", "tool_outcome", "p_hand", "measure")
+
+
+def reference_run(profile: str):
+    config = Config.for_profile(profile, phase1_iterations=200, experience=(100, 200), attempts=10)
+    seeds, labels = condition_seeds(3, ["GC", "MC", "GI", "MI", "RANDOM"], 2)
+    return config, seeds, labels
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    arrays = {}
+    for profile in ("paper", "icdl2016"):
+        config, seeds, labels = reference_run(profile)
+        result = run(config, seeds, labels)
+        arrays[f"{profile}.phase1.motor"] = result.phase1.motor.numpy()
+        for index, level in enumerate(result.phase2):
+            for name in FIELDS:
+                arrays[f"{profile}.{index}.{name}"] = getattr(level, name).numpy()
+    np.savez_compressed(Path(__file__).with_name("control_reference.npz"), **arrays)
+
+
+if __name__ == "__main__":
+    main()
