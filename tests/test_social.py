@@ -1,0 +1,217 @@
+"""Social scaffolding: the control setting is today's phase 2, the hint's mixture, the experimenter's demonstration
+and the memories it changes, mixed settings in one batch, configuration errors, checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchtool import checkpoint, demonstrator, social, spaces
+from torchtool.config import (
+    Config,
+    ModelingSchedule,
+    SocialConfig,
+    SocialSetting,
+    field_value,
+    from_dict,
+    to_dict,
+)
+from torchtool.env import rollout
+from torchtool.models.neighbours import SENTINEL
+from torchtool.models.nn_inverse import motor_inverse, stick_inverse
+from torchtool.protocol import ProtocolRun, condition_seeds, run
+from torchtool.social import SocialSettings
+from torchtool.sweep_plan import SweepError, cells, parse
+
+DATA = Path(__file__).resolve().parent / "data"
+RECORD_FIELDS = ("success", "attempts", "chosen", "tool_outcome", "p_hand", "measure")
+HINT = SocialConfig(SocialSetting.HINT, hint_strength=0.5)
+MODELING = SocialConfig(SocialSetting.MODELING)
+
+
+@pytest.mark.parametrize("profile", ["paper", pytest.param("icdl2016", marks=pytest.mark.slow)])
+def test_control_setting_reproduces_the_code_before_the_social_settings(profile):
+    """Bit for bit the phase-2 records of the same run made before the social settings existed."""
+    from data.make_control_reference import FIELDS, reference_run
+
+    reference = np.load(DATA / "control_reference.npz")
+    config, seeds, labels = reference_run(profile)
+    result = run(config, seeds, labels)
+    assert np.array_equal(result.phase1.motor.numpy(), reference[f"{profile}.phase1.motor"])
+    for index, level in enumerate(result.phase2):
+        assert (level.social == 0).all()
+        for name in FIELDS:
+            assert np.array_equal(getattr(level, name).numpy(), reference[f"{profile}.{index}.{name}"], equal_nan=True)
+
+
+@pytest.fixture(scope="module")
+def trained() -> ProtocolRun:
+    config = Config.for_profile("paper", phase1_iterations=150, experience=(150,), attempts=8)
+    seeds, labels = condition_seeds(5, ["GC", "MC", "GI", "MI", "RANDOM"], 2)
+    protocol_run = ProtocolRun.start(config, seeds, labels)
+    protocol_run.run_phase1()
+    return protocol_run
+
+
+def _level(trained: ProtocolRun, config: SocialConfig):
+    return trained.run_level(0, social=SocialSettings.uniform(config, trained.state.num_agents))
+
+
+def test_hint_of_strength_zero_is_control_and_of_one_always_takes_the_tool(trained):
+    control = _level(trained, SocialConfig())
+    zero = _level(trained, SocialConfig(SocialSetting.HINT, hint_strength=0.0))
+    for name in RECORD_FIELDS:
+        assert torch.equal(getattr(zero, name).nan_to_num(7.0), getattr(control, name).nan_to_num(7.0)), name
+    one = _level(trained, SocialConfig(SocialSetting.HINT, hint_strength=1.0))
+    made = one.chosen >= 0
+    assert bool(made.any()) and bool((one.chosen[made] == 1).all())
+    assert bool((one.p_hand[made] == 0.0).all())
+    half = _level(trained, HINT)
+    first_control, first_half = control.p_hand[:, 0, 0], half.p_hand[:, 0, 0]  # the same agent before attempt 0
+    assert torch.equal(first_half, 0.5 * first_control)
+    assert bool(
+        (half.chosen[half.chosen >= 0] == 1).float().mean() > (control.chosen[control.chosen >= 0] == 1).float().mean()
+    )
+
+
+@pytest.mark.parametrize("profile", ["paper", "icdl2016"])
+def test_the_demonstration_captures_the_toy_in_the_playground(profile):
+    config = Config.for_profile(profile)
+    for problem in config.protocol.problems:
+        shown = demonstrator.find(config.env, problem.position)
+        position = torch.tensor([problem.position], dtype=torch.float32)
+        outcome = rollout(shown.motor[None], position, config.env)
+        assert bool(outcome.stick_grasped[0]) and bool(outcome.block_captured_by_magnet[0])
+        assert not bool(outcome.block_grasped_by_hand[0])
+        assert bool(spaces.path_flags(outcome.sensory, 1e-4).block_moved[0])
+        assert torch.equal(outcome.sensory[0], shown.sensory)
+        assert tuple(spaces.context(shown.sensory[None])[0].tolist()) == pytest.approx(problem.position)
+
+
+def _all_tensors(state) -> dict[str, torch.Tensor]:
+    found = {"context": state.context.clone()}
+    for owner, part in state.parts().items():
+        for item in dataclasses.fields(part):
+            found[f"{owner}.{item.name}"] = getattr(part, item.name).clone()
+    return found
+
+
+def test_a_demonstration_lands_in_exactly_the_documented_memories(trained):
+    state, config = trained.state, trained.config
+    state.restore_(trained.snapshots[150])
+    position = config.protocol.problems[0].position
+    state.context = torch.tensor([position] * state.num_agents, dtype=state.dtype)
+    before = _all_tensors(state)
+    shown = torch.zeros(state.num_agents, dtype=torch.bool)
+    shown[::2] = True
+    sensory = social.demonstrate_(state, config, position, shown)
+    after = _all_tensors(state)
+    changed = {name for name in before if not torch.equal(before[name], after[name])}
+    expected = {"samples.hand", "samples.stick", "samples.demonstrated"}
+    expected |= {f"tool_toy.{name}" for name in ("context", "competence", "sample", "count", "good_context")}
+    expected |= {"tool_toy.good_sample", "tool_toy.good_count", "tool_toy.last_outcome"}
+    optional = {"samples.stick_bootstrapped", "tool_toy.bootstrapped"}  # flags that may already be set
+    assert expected <= changed <= expected | optional, changed
+    for name in changed:  # the agents not shown anything are unchanged
+        assert torch.equal(before[name][1::2], after[name][1::2]), name
+    capacity = state.samples.motor.shape[-1]
+    tail = capacity - 1
+    assert (state.samples.demonstrated == shown.long()).all()
+    assert torch.equal(state.samples.hand[0, :, tail], spaces.hand(sensory[None])[0])
+    assert torch.equal(state.samples.stick[0, :, tail], spaces.stick(sensory[None])[0])
+    assert (state.samples.motor[:, :, tail] == SENTINEL).all()  # no motor command: model 1's part is empty
+    count = state.tool_toy.count[0] - 1
+    assert int(state.tool_toy.sample[0, count]) == tail and float(state.tool_toy.competence[0, count]) < 0
+    # Model 2 returns the demonstrated hand trajectory for the demonstrated stick trajectory; model 1 never returns
+    # the demonstrated row (it has no motor command), only its own movements' commands.
+    rows = torch.arange(state.num_agents)
+    goal = spaces.stick(sensory[None]).expand(state.num_agents, 6)
+    zeros = torch.zeros(state.num_agents, dtype=torch.float64)
+    hand = stick_inverse(state.samples, goal, rows, torch.zeros(state.num_agents, 6), config.agent, zeros)
+    assert torch.equal(hand[0], spaces.hand(sensory[None])[0])
+    explore = torch.zeros(state.num_agents, dtype=torch.bool)
+    noise, fallback = torch.zeros(state.num_agents, 9), torch.full((state.num_agents, 9), 0.5)
+    motor = motor_inverse(state.samples, hand, rows, explore, noise, fallback, config.agent, zeros)
+    own = state.samples.motor[0, :, : state.samples.count[0]]
+    assert bool(((own - motor[0][:, None]).abs().sum(dim=0) == 0).any())
+    state.restore_(trained.snapshots[150])
+    assert (state.samples.demonstrated == 0).all() and torch.equal(state.tool_toy.count, before["tool_toy.count"])
+
+
+def test_modeling_makes_the_tool_known_at_the_problem(trained):
+    control = _level(trained, SocialConfig())
+    modeling = _level(trained, MODELING)
+    # At problem A's first attempt the demonstration is the tool's good context at distance 0: competence 0 (GC,
+    # MC: agents 0-3) and interest 100, the value of a new context at a good context (GI, MI: agents 4-7).
+    assert bool((modeling.measure[0:4, 0, 0, 1] == 0).all())
+    assert bool((modeling.measure[4:8, 0, 0, 1] == 100).all())
+    tool_rate = [(r.chosen[r.chosen >= 0] == 1).double().mean() for r in (control, modeling)]
+    assert tool_rate[1] > tool_rate[0]
+
+
+def test_mixed_settings_in_one_batch_equal_separate_runs():
+    config = Config.for_profile("paper", phase1_iterations=80, experience=(40, 80), attempts=5)
+    seeds, labels = condition_seeds(2, ["GC", "MI"], 3)
+    each = SocialConfig(SocialSetting.MODELING, modeling_schedule=ModelingSchedule.EACH)
+    settings = [SocialConfig(), HINT, each] * 2
+    mixed = run(config, seeds, labels, social=settings)
+    for setting in (SocialConfig(), HINT, each):
+        rows = [i for i, s in enumerate(settings) if s == setting]
+        alone = run(config, seeds[rows], [labels[i] for i in rows], social=[setting] * len(rows))
+        for level_mixed, level_alone in zip(mixed.phase2, alone.phase2, strict=True):
+            for name in (*RECORD_FIELDS, "social"):
+                got, want = getattr(level_mixed, name)[rows], getattr(level_alone, name)
+                assert torch.equal(got.nan_to_num(7.0), want.nan_to_num(7.0)), (setting, name)
+
+
+def test_bad_social_values_name_the_field_and_the_allowed_values():
+    with pytest.raises(ValueError, match=r"social\.setting: expected one of 'control', 'hint', 'modeling'"):
+        SocialConfig(setting="hint")
+    with pytest.raises(ValueError, match=r"social\.hint_strength: expected a probability in \[0, 1\], got 1.5"):
+        SocialConfig(SocialSetting.HINT, hint_strength=1.5)
+    with pytest.raises(ValueError, match=r"social\.modeling_schedule: expected one of 'first', 'each'"):
+        SocialConfig(modeling_schedule="twice")
+    data = to_dict(Config())
+    data["protocol"]["social"]["setting"] = "nudge"
+    with pytest.raises(ValueError, match=r"'nudge' is not a valid SocialSetting; allowed: 'control', 'hint'"):
+        from_dict(data)
+    with pytest.raises(SweepError, match=r"protocol\.social\.setting: value 'nudge': .*allowed: 'control', 'hint'"):
+        parse('agents = 2\nexperience = [10]\n[vary]\n"protocol.social.setting" = ["hint", "nudge"]\n')
+    with pytest.raises(SweepError, match=r"protocol\.social\.hint_strength: value 2.*\[0, 1\]"):
+        parse('agents = 2\nexperience = [10]\n[vary]\n"protocol.social.hint_strength" = [2.0]\n')
+    with pytest.raises(ValueError, match="social: expected one SocialConfig per agent"):
+        ProtocolRun.start(
+            Config.for_profile("paper", phase1_iterations=0, experience=(0,)), [1, 2], ["GC", "GC"], social=[HINT]
+        )
+
+
+def test_social_settings_are_sweep_fields():
+    spec = parse(
+        'agents = 2\nexperience = [10]\n[vary]\n"protocol.social.setting" = ["control", "hint", "modeling"]\n'
+        '[set]\n"protocol.social.hint_strength" = 0.8\n"protocol.social.modeling_schedule" = "each"\n'
+    )
+    grid = cells(spec)
+    assert [field_value(c.config, "protocol.social.setting") for c in grid] == ["control", "hint", "modeling"]
+    assert grid[1].config.protocol.social == SocialConfig(SocialSetting.HINT, 0.8, ModelingSchedule.EACH)
+    assert grid[0].columns(spec.swept)["protocol.social.setting"] == "control"
+
+
+def test_the_config_setting_drives_phase_2_and_its_checkpoint_keeps_the_demonstrations(tmp_path):
+    base = Config.for_profile("paper", phase1_iterations=60, experience=(60,), attempts=4)
+    config = dataclasses.replace(base, protocol=dataclasses.replace(base.protocol, social=MODELING))
+    seeds, labels = condition_seeds(1, ["GC", "MC"], 2)
+    protocol_run = ProtocolRun.start(config, seeds, labels)
+    protocol_run.run_phase1()
+    record = protocol_run.run_level(0)
+    assert (record.social == social.SETTINGS.index(SocialSetting.MODELING)).all()
+    assert (protocol_run.state.samples.demonstrated == 1).all()
+    folder = checkpoint.save(protocol_run, tmp_path / "run")
+    loaded = checkpoint.load(folder, expected=config)
+    for name in ("hand", "stick", "motor"):
+        assert torch.equal(getattr(loaded.state.samples, name), getattr(protocol_run.state.samples, name)), name
+    assert torch.equal(loaded.state.samples.demonstrated, protocol_run.state.samples.demonstrated)
+    assert torch.equal(loaded.phase2[0].social, record.social)
