@@ -73,9 +73,8 @@ def test_hint_of_strength_zero_is_control_and_of_one_always_takes_the_tool(train
     half = _level(trained, HINT)
     first_control, first_half = control.p_hand[:, 0, 0], half.p_hand[:, 0, 0]  # the same agent before attempt 0
     assert torch.equal(first_half, 0.5 * first_control)
-    assert bool(
-        (half.chosen[half.chosen >= 0] == 1).float().mean() > (control.chosen[control.chosen >= 0] == 1).float().mean()
-    )
+    tool_rate = [(r.chosen[r.chosen >= 0] == 1).double().mean() for r in (control, half)]
+    assert tool_rate[1] > tool_rate[0]
 
 
 @pytest.mark.parametrize("profile", ["paper", "icdl2016"])
@@ -184,9 +183,8 @@ def test_bad_social_values_name_the_field_and_the_allowed_values():
     with pytest.raises(SweepError, match=r"protocol\.social\.hint_strength: value 2.*\[0, 1\]"):
         parse('agents = 2\nexperience = [10]\n[vary]\n"protocol.social.hint_strength" = [2.0]\n')
     with pytest.raises(ValueError, match="social: expected one SocialConfig per agent"):
-        ProtocolRun.start(
-            Config.for_profile("paper", phase1_iterations=0, experience=(0,)), [1, 2], ["GC", "GC"], social=[HINT]
-        )
+        empty = Config.for_profile("paper", phase1_iterations=0, experience=(0,))
+        ProtocolRun.start(empty, torch.tensor([1, 2]), ["GC", "GC"], social=[HINT])
 
 
 def test_social_settings_are_sweep_fields():
