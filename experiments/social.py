@@ -68,7 +68,7 @@ OUTPUTS = (
     "parts",
     "checkpoints",
 )
-QUICK = {"agents": 4, "experience": [100, 200], "attempts": 20}
+QUICK = {"agents": 3, "experience": [60, 120], "attempts": 10, "map_size": 20}
 DEFAULT_PROFILE = parse_profile(inspect.signature(Config.for_profile).parameters["profile"].default).value
 """The project's default profile (whatever Config.for_profile defaults to)."""
 
@@ -137,7 +137,12 @@ def build_parser() -> Parser:
     parser.add_argument(
         "--attempts", type=positive_int, default=None, help="attempts per problem (default: 200; 20 with --quick)"
     )
-    parser.add_argument("--map-size", type=positive_int, default=50, help="preference-map grid size (default: 50)")
+    parser.add_argument(
+        "--map-size",
+        type=positive_int,
+        default=None,
+        help=f"preference-map grid size (default: 50; {QUICK['map_size']} with --quick)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
     parser.add_argument("--out", type=Path, default=Path("results/social"), help="default: results/social")
     parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
@@ -152,7 +157,7 @@ def build_parser() -> Parser:
         "--quick",
         action="store_true",
         help=f"a small run for tests and a first look: {QUICK['agents']} agents per condition, experience "
-        f"{QUICK['experience']}, {QUICK['attempts']} attempts per problem",
+        f"{QUICK['experience']}, {QUICK['attempts']} attempts per problem (default: off)",
     )
     return parser
 
@@ -360,6 +365,8 @@ def main(argv: list[str] | None = None) -> int:
         args.experience = QUICK["experience"]
     if args.attempts is None:
         args.attempts = QUICK["attempts"] if args.quick else 200
+    if args.map_size is None:
+        args.map_size = QUICK["map_size"] if args.quick else 50
     prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)
     levels = sorted(set(args.experience))
     config = Config.for_profile(

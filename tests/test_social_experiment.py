@@ -1,0 +1,73 @@
+"""experiments/social.py end to end on --quick, its tables and figures, resume, and analysis/04 on its output."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+from test_experiments import PHASE2_COLUMNS, SCRIPTS, _check_columns, _not_blank, _run, execute_notebook
+
+
+@pytest.fixture(scope="module")
+def social_results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("social") / "results"
+    _run(str(SCRIPTS / "social.py"), "--quick", "--conditions", "GC", "MI", "--out", str(out))
+    return out
+
+
+def test_social_writes_every_setting_for_the_same_agents(social_results):
+    manifest = json.loads((social_results / "manifest.json").read_text())
+    assert manifest["quick"] and list(manifest["social"]) == ["control", "hint", "modeling"]
+    assert manifest["config"]["protocol"]["social"]["setting"] == "control"  # the base; each run sets its own
+    phase2 = pd.read_parquet(social_results / "phase2.parquet")
+    _check_columns(phase2, {**PHASE2_COLUMNS, "social": "object"})
+    assert set(phase2["social"]) == {"control", "hint", "modeling"} and set(phase2["condition"]) == {"GC", "MI"}
+    seeds = phase2.groupby("social")["seed"].apply(lambda s: tuple(sorted(set(s))))
+    assert seeds.nunique() == 1  # the same agents under every setting
+    assert len(phase2) == 3 * 2 * 3 * 2 * 3  # settings x conditions x agents x levels x problems
+    attempts = pd.read_parquet(social_results / "attempts.parquet")
+    assert set(attempts["social"]) == {"control", "hint", "modeling"}
+    table = pd.read_csv(social_results / "social_summary.csv")
+    assert len(table) == 3 * 2 * 2
+    assert {"non_tool", "non_tool_low", "non_tool_high", "mixing", "success_A", "attempts_to_success_A"} <= set(table)
+    known = table.dropna(subset=["non_tool"])
+    assert ((known["non_tool_low"] <= known["non_tool"]) & (known["non_tool"] <= known["non_tool_high"])).all()
+    summary = pd.read_csv(social_results / "summary.csv")
+    assert "social" in summary.columns and set(summary["social"]) == {"control", "hint", "modeling"}
+    assert "84%" in (social_results / "social_summary.md").read_text()
+    maps = __import__("numpy").load(social_results / "preference_maps.npz")
+    assert sorted(set(zip(maps["condition"], maps["social"], strict=True))) == sorted(
+        (c, s) for c in ("GC", "MI") for s in ("control", "hint", "modeling")
+    )
+    for name in ("fig_social.png", "fig_social_maps.png"):
+        _not_blank(social_results / name)
+
+
+def test_social_resume_skips_the_finished_parts(social_results):
+    before = pd.read_parquet(social_results / "phase2.parquet")
+    result = _run(
+        str(SCRIPTS / "social.py"), "--quick", "--conditions", "GC", "MI", "--out", str(social_results), "--resume"
+    )
+    assert "phase 2 at" not in result.stdout  # every (level, setting) was already done
+    pd.testing.assert_frame_equal(pd.read_parquet(social_results / "phase2.parquet"), before)
+
+
+def test_social_notebook_executes_on_quick_results(social_results, monkeypatch):
+    shown = execute_notebook("04_social_scaffolding.ipynb", social_results, monkeypatch)
+    assert sum(output.get("output_type") in ("display_data", "execute_result") for output in shown) >= 5
+
+
+def test_social_bad_options_and_help(monkeypatch):
+    result = _run(str(SCRIPTS / "social.py"), "--settings", "nudge", check=False)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "--settings" in result.stderr and "'control', 'hint', 'modeling'" in result.stderr
+    result = _run(str(SCRIPTS / "social.py"), "--hint-strength", "1.5", check=False)
+    assert result.returncode == 2 and "expected a number in [0, 1], got 1.5" in result.stderr
+    result = _run(str(SCRIPTS / "social.py"), "--help")
+    assert result.stdout.startswith("usage:")
+    monkeypatch.syspath_prepend(str(SCRIPTS))
+    parser = __import__("social").build_parser()
+    for action in parser._actions:
+        if action.dest != "help" and action.nargs != 0:
+            assert "default" in (action.help or ""), action.option_strings
