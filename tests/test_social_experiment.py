@@ -44,12 +44,16 @@ def test_social_writes_every_setting_for_the_same_agents(social_results):
         _not_blank(social_results / name)
 
 
-def test_social_resume_skips_the_finished_parts(social_results):
+def test_social_resume_runs_only_the_missing_parts(social_results):
     before = pd.read_parquet(social_results / "phase2.parquet")
-    result = _run(
-        str(SCRIPTS / "social.py"), "--quick", "--conditions", "GC", "MI", "--out", str(social_results), "--resume"
-    )
-    assert "phase 2 at" not in result.stdout  # every (level, setting) was already done
+    parts = social_results / "parts"
+    for name in ("0-hint.DONE", "0-hint-phase2.parquet", "0-hint-attempts.parquet"):
+        (parts / name).unlink()  # as if the run had been killed before this (level, setting) was written
+    command = [str(SCRIPTS / "social.py"), "--quick", "--conditions", "GC", "MI", "--out", str(social_results)]
+    refused = _run(*command, check=False)
+    assert refused.returncode == 2 and "--resume" in refused.stderr
+    result = _run(*command, "--resume")
+    assert result.stdout.count("solved A/B/C") == 1 and "phase 2 at 60 (hint)" in result.stdout
     pd.testing.assert_frame_equal(pd.read_parquet(social_results / "phase2.parquet"), before)
 
 
