@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -25,6 +26,9 @@ from torchtool.config import Config, ModelingSchedule, SocialConfig, SocialSetti
 from torchtool.demonstrator import find
 from torchtool.interest import point_competence
 from torchtool.rng import Purpose, RandomStreams
+
+if TYPE_CHECKING:  # the agent imports this module for the hint
+    from torchtool.agent import AgentState
 
 SETTINGS: tuple[SocialSetting, ...] = tuple(SocialSetting)
 """Settings in the order of their per-agent integer code."""
@@ -118,7 +122,7 @@ def apply_hint(
     return strategy, p_hand
 
 
-def demonstrate_(state, config: Config, position: tuple[float, float], mask: torch.Tensor) -> torch.Tensor:
+def demonstrate_(state: AgentState, config: Config, position: tuple[float, float], mask: torch.Tensor) -> torch.Tensor:
     """Show the masked agents the experimenter's retrieval of the toy at ``position``; returns its sensory (17,).
 
     What changes, per masked agent (docs/model.md "Social scaffolding"): one demonstrated row (S_Hand, S_Stick, no
