@@ -8,12 +8,13 @@ Writes control_reference.npz next to this file: for both profiles, 5 conditions 
 the last commit before the social settings; run it on that commit to rebuild it.
 """
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from torchtool.config import Config
+from torchtool.config import Config, NoisePlacement
 from torchtool.protocol import condition_seeds, run
 
 FIELDS = ("success", "attempts", "chosen", "tool_outcome", "p_hand", "measure")
@@ -21,6 +22,9 @@ FIELDS = ("success", "attempts", "chosen", "tool_outcome", "p_hand", "measure")
 
 def reference_run(profile: str):
     config = Config.for_profile(profile, phase1_iterations=200, experience=(100, 200), attempts=10)
+    if profile == "paper":  # the paper profile as it was at b3b34f9: noise at the contextual output only
+        agent = dataclasses.replace(config.agent, noise_placement=NoisePlacement.CONTEXTUAL_OUTPUT)
+        config = dataclasses.replace(config, agent=agent)
     seeds, labels = condition_seeds(3, ["GC", "MC", "GI", "MI", "RANDOM"], 2)
     return config, seeds, labels
 
