@@ -28,9 +28,10 @@ class Profile(enum.Enum):
     """The original code, row by row of the spec's §5 table."""
 
 
-DEFAULT_PROFILE = Profile.PAPER
+DEFAULT_PROFILE = Profile.ICDL2016
 """The profile every script and :meth:`Config.for_profile` use unless told otherwise: the one whose claims table
-holds more of the paper's claims in the default run (docs/model.md "The default profile")."""
+holds more of the paper's claims (docs/model.md "The default profile"). The dataclass defaults (``Config()``) are the
+``paper`` profile's values."""
 
 
 def parse_profile(profile: Profile | str) -> Profile:

@@ -22,7 +22,7 @@ import torch
 from gymnasium import spaces as gym_spaces
 
 from torchtool import spaces
-from torchtool.config import EnvConfig, Profile
+from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile
 from torchtool.gym.episodes import as_motor, make_episodes, reset_start
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
@@ -69,7 +69,8 @@ class ToolUseEnv(gymnasium.Env):
         start: ``"phase1"`` (default: drawn in the reset box), ``"A"``, ``"B"`` or ``"C"`` (:class:`Start`).
         observation: ``"context"`` (default) or ``"context_and_outcome"`` (:class:`Observation`).
         max_movements: movements per episode before truncation (default 200, phase 2's attempts per problem).
-        profile: ``"paper"`` (default) or ``"icdl2016"``, the playground of that profile.
+        profile: ``"paper"`` or ``"icdl2016"`` (default: :data:`~torchtool.config.DEFAULT_PROFILE`), the playground of
+            that profile.
         config: an explicit playground configuration; overrides ``profile``.
         render_mode: None or ``"rgb_array"`` (the scene after the last movement, 400 x 400).
 
@@ -86,7 +87,7 @@ class ToolUseEnv(gymnasium.Env):
         start: Start | str = Start.PHASE1,
         observation: Observation | str = Observation.CONTEXT,
         max_movements: int = 200,
-        profile: Profile | str = Profile.PAPER,
+        profile: Profile | str = DEFAULT_PROFILE,
         config: EnvConfig | None = None,
         render_mode: str | None = None,
     ) -> None:

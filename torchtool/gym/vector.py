@@ -25,7 +25,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from torchtool import spaces
-from torchtool.config import EnvConfig, Profile
+from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile
 from torchtool.gym._options import parse_option
 from torchtool.gym.env import RENDER_MODES, action_space, check_render_mode
 from torchtool.gym.episodes import as_motor, make_episodes, reset_start
@@ -69,7 +69,7 @@ class ToolUseVectorEnv(VectorEnv):
         observation: Observation | str = Observation.CONTEXT,
         max_movements: int = 200,
         max_episode_steps: int | None = None,
-        profile: Profile | str = Profile.PAPER,
+        profile: Profile | str = DEFAULT_PROFILE,
         config: EnvConfig | None = None,
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
