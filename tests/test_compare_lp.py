@@ -9,6 +9,7 @@ import pytest
 from test_experiments import SCRIPTS, _not_blank, _run, execute_notebook, run_main
 
 from torchtool import lp_signals
+from torchtool.config import DEFAULT_PROFILE
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +35,8 @@ def test_compare_lp_writes_both_signals_for_the_same_agents(compared):
     assert set(traces.loc[traces["on_grid"], "iteration"]) == set(range(10, 201, 10))
     assert traces["detailed"].any() and not traces["detailed"].all()
     phase2 = pd.read_parquet(compared / "phase2.parquet")
-    assert set(phase2["profile"]) == {"paper/goal", "paper/forward"} and phase2["success"].dtype == bool
+    default = DEFAULT_PROFILE.value  # compare_lp's default profile
+    assert set(phase2["profile"]) == {f"{default}/goal", f"{default}/forward"} and phase2["success"].dtype == bool
     assert set(phase2["condition"]) == {"GC", "MI", "MFI"}
     correlations = pd.read_csv(compared / "correlation_summary.csv")
     assert set(correlations["quantity"]) == {*lp_signals.MODELS, *lp_signals.SPACES}

@@ -21,6 +21,7 @@ from nbclient import NotebookClient
 from PIL import Image
 
 from torchtool import checkpoint
+from torchtool.config import DEFAULT_PROFILE, Profile
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = ROOT / "experiments"
@@ -154,7 +155,7 @@ def test_quick_reproduction_writes_every_output(quick):
     assert "| C1 |" in text and "| C11 |" in text and "Verdict rule" in text
     manifest = __import__("json").loads((quick / "manifest.json").read_text())
     assert manifest["root_seed"] == 0 and len(manifest["agents"]) == 40 and "torch" in manifest["versions"]
-    assert not (quick / "checkpoints" / "paper").exists()  # removed once a profile's tables are written
+    assert not (quick / "checkpoints" / DEFAULT_PROFILE.value).exists()  # removed once a profile's tables are written
 
 
 def test_results_depend_only_on_config_and_seed(quick, tmp_path):
@@ -194,9 +195,10 @@ def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
     ]
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
-    while time.time() < deadline and not (out / "parts" / "paper" / "DONE").exists():
+    first, second = (p.value for p in (DEFAULT_PROFILE, *(p for p in Profile if p is not DEFAULT_PROFILE)))
+    while time.time() < deadline and not (out / "parts" / first / "DONE").exists():
         time.sleep(0.2)
-    while time.time() < deadline and not checkpoint.list_checkpoints(out / "checkpoints" / "icdl2016"):
+    while time.time() < deadline and not checkpoint.list_checkpoints(out / "checkpoints" / second):
         time.sleep(0.1)
     process.kill()  # SIGKILL: no chance to clean up
     process.wait()

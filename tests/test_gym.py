@@ -173,7 +173,7 @@ def test_the_rollout_inside_equals_torchtool_rollout():
     obs, _ = envs.reset(seed=0)
     action = _actions(5, 1, 5)[0]
     info = envs.step(action)[4]
-    batch = rollout(torch.from_numpy(action), torch.from_numpy(obs), EnvConfig())
+    batch = rollout(torch.from_numpy(action), torch.from_numpy(obs), EnvConfig.for_profile())  # the default profile
     assert np.array_equal(info["sensory"], batch.sensory.numpy())
 
 
