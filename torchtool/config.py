@@ -8,7 +8,9 @@ give it different values:
 * ``icdl2016`` reproduces what the original code does;
 * ``paper`` follows the paper's text where it is explicit and the code's rule where the paper is silent.
 
-The default profile is ``paper``. Any single field can be flipped with :func:`dataclasses.replace` for an ablation.
+The default profile (:data:`DEFAULT_PROFILE`) is ``icdl2016``, the one that holds more of the paper's claims; the
+dataclass defaults are ``paper``'s values. Any single field can be flipped with :func:`dataclasses.replace` for an
+ablation.
 """
 
 from __future__ import annotations
@@ -23,9 +25,10 @@ class Profile(enum.Enum):
     """The two named readings of the model (spec §5)."""
 
     PAPER = "paper"
-    """The paper's text where it is explicit, the original code's rule where the paper is silent (the default)."""
+    """The paper's text where it is explicit, the original code's rule where the paper is silent (the dataclass
+    defaults)."""
     ICDL2016 = "icdl2016"
-    """The original code, row by row of the spec's §5 table."""
+    """The original code, row by row of the spec's §5 table (the default profile, :data:`DEFAULT_PROFILE`)."""
 
 
 DEFAULT_PROFILE = Profile.ICDL2016
