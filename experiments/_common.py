@@ -165,3 +165,21 @@ def execute_sweep(prog: str, spec, out: Path, args):
         print(f"{prog}: details in {out / sweep.FAILED}; run the same command again to retry them", file=sys.stderr)
         return report, 1
     return report, 0
+
+
+class BoundaryStates:
+    """The small state of every agent at each phase-2 problem boundary of one level (for the preference maps).
+
+    Passed (through a wrapper that picks the level) as a phase-2 ``on_boundary`` callback; ``merged[p]`` holds each
+    agent's small state as it was when that agent started problem p.
+    """
+
+    def __init__(self) -> None:
+        self.merged: dict[int, dict] = {}
+
+    def __call__(self, problem: int, state, agents) -> None:
+        small = state._small_tensors()
+        if problem not in self.merged:
+            self.merged[problem] = {name: value.clone() for name, value in small.items()}
+        for name, value in small.items():
+            self.merged[problem][name][agents] = value[agents]

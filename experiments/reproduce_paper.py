@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 import torch
 from _common import (
+    BoundaryStates,
     Parser,
     atomic_path,
     condition,
@@ -112,20 +113,6 @@ def build_parser() -> Parser:
         help="phase-1 iterations between checkpoints (default: 2000)",
     )
     return parser
-
-
-class BoundaryStates:
-    """The small state of every agent at each phase-2 problem boundary of one level (for the preference maps)."""
-
-    def __init__(self) -> None:
-        self.merged: dict[int, dict[str, torch.Tensor]] = {}
-
-    def __call__(self, problem: int, state, agents: torch.Tensor) -> None:
-        small = state._small_tensors()
-        if problem not in self.merged:
-            self.merged[problem] = {name: value.clone() for name, value in small.items()}
-        for name, value in small.items():
-            self.merged[problem][name][agents] = value[agents]
 
 
 def _preference_maps(run: ProtocolRun, index: int, boundaries: BoundaryStates, profile: str) -> list[dict]:

@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 import torch
 from _common import (
+    BoundaryStates,
     Parser,
     atomic_path,
     condition,
@@ -160,20 +161,6 @@ def build_parser() -> Parser:
         f"{QUICK['experience']}, {QUICK['attempts']} attempts per problem (default: off)",
     )
     return parser
-
-
-class BoundaryStates:
-    """The small state of every agent at each phase-2 problem boundary of one run of a level (for the maps)."""
-
-    def __init__(self) -> None:
-        self.merged: dict[int, dict[str, torch.Tensor]] = {}
-
-    def __call__(self, problem: int, state, agents: torch.Tensor) -> None:
-        small = state._small_tensors()
-        if problem not in self.merged:
-            self.merged[problem] = {name: value.clone() for name, value in small.items()}
-        for name, value in small.items():
-            self.merged[problem][name][agents] = value[agents]
 
 
 def _maps(run: ProtocolRun, record, boundaries: BoundaryStates, social: SocialConfig, args) -> list[dict]:
