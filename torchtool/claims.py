@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from torchtool import metrics
+from torchtool.ablation import newcombe_interval
 
 
 class Verdict(enum.Enum):
@@ -112,8 +113,6 @@ def _agents(tables: Tables, conditions: tuple[str, ...] | None = None) -> int:
 
 def _difference(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float, float]:
     """p1 - p2 and its 95 % Newcombe interval."""
-    from torchtool.ablation import newcombe_interval  # one definition of the interval
-
     low, high = newcombe_interval(k1, n1, k2, n2)
     return k1 / n1 - k2 / n2, float(low), float(high)
 
