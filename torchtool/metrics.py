@@ -370,9 +370,6 @@ def markdown(frame: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-SUMMARY_COLUMNS = ["measure", *GROUP, "problem", "value", "low", "high", "count", "n"]
-"""Columns of :func:`summary_tables`' tidy table (with ``social`` after ``condition`` when the tables have it)."""
-
 CHEN_SIEGLER_TODDLERS = {"1.5-year-olds": 0.84, "2.5-year-olds": 0.48}
 """Chen & Siegler (2000), control condition: proportion of toddlers who used other strategies after their first use
 of the tool."""

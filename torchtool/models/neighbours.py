@@ -21,8 +21,8 @@ Three implementations give the same results, bit for bit: torch operations (any 
 k-d trees over the append-only buffers (``kd_index.py``: a tree descent plus a scan of the points appended since the
 tree was built) on CPU. :func:`use_backend` picks one; ``"auto"`` (the default) uses the kernels for CPU tensors and
 torch elsewhere. The k-d trees are opt-in (``"kd_tree"``): they answer single queries 3–15× faster on full memories,
-but the learner as a whole gained only about 2 % with them (experiments/README.md, "Where the time goes"), which
-does not pay for a second code path on every run.
+but the learner as a whole gained only about 2 % with them (experiments/README.md, "The learner with the k-d
+trees"), which does not pay for a second code path on every run.
 """
 
 from __future__ import annotations
@@ -75,11 +75,10 @@ def _kernels_for(tensor: torch.Tensor):
     return _kernels
 
 
-def _tree_for(points: torch.Tensor, count: torch.Tensor, rows: torch.Tensor):
-    """The k-d index module if :func:`nearest` should search ``points`` through trees, else None."""
+def _tree_for():
+    """The k-d index module if :func:`nearest` should search through trees (opt-in: the ``kd_tree`` backend)."""
     from torchtool.models import kd_index
 
-    del points, count, rows  # the trees are opt-in; see the module docstring
     return kd_index if _BACKEND == "kd_tree" else None
 
 
@@ -180,7 +179,7 @@ def nearest(
     sq = torch.full((num,), float("inf"), dtype=points.dtype, device=device)
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(points)
-    tree = _tree_for(points, count, rows) if kernels is not None else None
+    tree = _tree_for() if kernels is not None else None
     if tree is not None:
         index_of = tree.index_for(points)
         tree.nearest(
