@@ -401,3 +401,40 @@ def test_help_documents_every_option_with_its_default(script, monkeypatch):
         (action.option_strings or [action.dest])[0] for action in options if "default" not in (action.help or "")
     ]
     assert undocumented == UNDOCUMENTED_DEFAULTS.get(script, []), f"{script}: options that do not state their default"
+
+
+def _digests(folder: Path) -> dict[str, str]:
+    status, stdout, stderr = run_main("digest", str(folder))
+    assert status == 0, stderr
+    return {name: digest for digest, name in (line.split("  ") for line in stdout.splitlines())}
+
+
+def test_digest_changes_with_any_value_and_ignores_wall_times(tmp_path):
+    frame = pd.DataFrame(
+        {"agent": [0, 1, 2], "condition": ["GC", "MI", "MC"], "success": [0.0, 1.0, 0.5], "wall_s": [1.0, 2.0, 3.0]}
+    )
+    frame.to_parquet(tmp_path / "phase2.parquet", index=False)
+    frame.to_csv(tmp_path / "summary.csv", index=False)
+    before = _digests(tmp_path)
+    assert set(before) == {"phase2.parquet", "summary.csv"}
+    frame.assign(wall_s=[9.0, 9.0, 9.0]).to_parquet(tmp_path / "phase2.parquet", index=False)
+    assert _digests(tmp_path) == before
+    frame.assign(success=[0.0, 1.0, 0.25]).to_parquet(tmp_path / "phase2.parquet", index=False)
+    changed = _digests(tmp_path)
+    assert changed["phase2.parquet"] != before["phase2.parquet"] and changed["summary.csv"] == before["summary.csv"]
+    frame.rename(columns={"success": "won"}).to_csv(tmp_path / "summary.csv", index=False)
+    assert _digests(tmp_path)["summary.csv"] != before["summary.csv"]
+    frame.assign(condition=["GC", "MI", "MI"]).to_parquet(tmp_path / "phase2.parquet", index=False)
+    assert _digests(tmp_path)["phase2.parquet"] not in (before["phase2.parquet"], changed["phase2.parquet"])
+
+
+def test_digest_of_a_folder_without_tables_says_so(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"no \*.parquet or \*.csv tables"):
+        run_main("digest", str(tmp_path))
+
+
+def test_digest_writes_the_same_lines_to_a_file(tmp_path):
+    pd.DataFrame({"agent": [0, 1]}).to_parquet(tmp_path / "phase2.parquet", index=False)
+    status, stdout, _ = run_main("digest", str(tmp_path))
+    assert status == 0 and run_main("digest", str(tmp_path), "--out", str(tmp_path / "d.txt"))[0] == 0
+    assert (tmp_path / "d.txt").read_text() == stdout and len(stdout.splitlines()) == 1

@@ -1,0 +1,73 @@
+"""The digest of a run's result tables: one SHA-256 per table, of its column names, dtypes and values.
+
+Two runs with the same digests recorded the same histories. Use it to check that a refactoring changed nothing::
+
+    python experiments/reproduce_paper.py --quick --out results/before
+    python experiments/digest.py results/before --out before.txt
+    ...  # change the code
+    python experiments/reproduce_paper.py --quick --out results/after
+    python experiments/digest.py results/after | diff before.txt -
+
+Timing columns (wall times) are left out, since they differ between any two runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from torchtool.files import write_text
+
+TIMING_COLUMNS = frozenset({"wall_s", "seconds", "elapsed_s"})
+"""Columns that hold wall-clock times, not results."""
+
+
+def table_digest(frame: pd.DataFrame) -> str:
+    """The SHA-256 of a table's columns (name, dtype, values in row order), timing columns left out."""
+    digest = hashlib.sha256()
+    for name in frame.columns:
+        if name in TIMING_COLUMNS:
+            continue
+        column = frame[name]
+        digest.update(f"{name}:{column.dtype};".encode())
+        values = column.to_numpy()
+        if values.dtype.kind in "biuf":  # numbers and flags: their bytes
+            digest.update(np.ascontiguousarray(values).tobytes())
+        else:  # strings and mixed objects: their text (an object array's bytes would be its pointers)
+            digest.update("\x1f".join(map(repr, column.tolist())).encode())
+    return digest.hexdigest()
+
+
+def run_digests(folder: Path) -> dict[str, str]:
+    """The digest of every ``*.parquet`` and ``*.csv`` table directly in ``folder``, by file name."""
+    tables = sorted([*folder.glob("*.parquet"), *folder.glob("*.csv")])
+    if not tables:
+        raise FileNotFoundError(f"{folder}: no *.parquet or *.csv tables (is it the --out folder of a finished run?)")
+    read = {".parquet": pd.read_parquet, ".csv": pd.read_csv}
+    return {path.name: table_digest(read[path.suffix](path)) for path in tables}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder", type=Path, help="the output folder of a run (its *.parquet and *.csv tables)")
+    parser.add_argument("--out", type=Path, default=None, help="write the digests to this file (default: stdout)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    text = "".join(f"{digest}  {name}\n" for name, digest in run_digests(args.folder).items())
+    if args.out is None:
+        print(text, end="")
+    else:
+        write_text(text, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
