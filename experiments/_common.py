@@ -178,7 +178,7 @@ class BoundaryStates:
         self.merged: dict[int, dict] = {}
 
     def __call__(self, problem: int, state, agents) -> None:
-        small = state._small_tensors()
+        small = state.small_state()
         if problem not in self.merged:
             self.merged[problem] = {name: value.clone() for name, value in small.items()}
         for name, value in small.items():

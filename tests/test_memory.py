@@ -46,7 +46,7 @@ def test_context_memory_keeps_good_contexts():
         )
     assert int(memory.count[0]) == 4 and int(memory.good_count[0]) == 2
     assert memory.good_sample[0, :2].tolist() == [1, 3]
-    memory.truncate_(torch.tensor([2]), torch.tensor([1]))
+    memory.truncate_to_({"count": torch.tensor([2]), "good_count": torch.tensor([1])})
     assert int(memory.count[0]) == 2 and int(memory.good_count[0]) == 1
     assert float(memory.context[0, 0, 2]) == SENTINEL and int(memory.good_sample[0, 1]) == -1
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import torch
 
 from torchtool import spaces
+from torchtool import state_part as role
 from torchtool.choice import choose_space, choose_strategy, uses_forward_models
 from torchtool.config import (
     AgentConfig,
@@ -34,7 +35,6 @@ from torchtool.env import rollout
 from torchtool.interest import ContextInterest, GoalInterest, point_competence, space_interest
 from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models.forward_mlp import (
-    ForwardModel,
     ForwardModels,
     Head,
     Observation,
@@ -46,9 +46,11 @@ from torchtool.models.forward_mlp import (
 )
 from torchtool.models.neighbours import context_measures
 from torchtool.models.nn_inverse import contextual_inverse, motor_inverse, stick_inverse
+from torchtool.recorded import FORWARD, Stored, recorded
 from torchtool.rng import Purpose, RandomStreams
 from torchtool.social import apply_hint
 from torchtool.spaces import Space
+from torchtool.state_part import StatePart, role_of
 
 NO_MODEL = -1
 """Routing label of a movement that goes to model 3 without moving the block (spec §2.5 "none")."""
@@ -120,18 +122,6 @@ class Draws:
         return self.ties[:, int(which)]
 
 
-def is_buffer(part: object, name: str) -> bool:
-    """Whether field ``name`` of a state part is an append-only buffer rather than small state.
-
-    Buffers are rolled back by truncation and trimmed to their filled head in checkpoints; small state is copied by
-    a snapshot.
-    """
-    if isinstance(part, ForwardModel):
-        return name in ForwardModel.APPEND_ONLY
-    value = getattr(part, name)
-    return value.dim() >= 2 and name != "last_outcome"
-
-
 def _box(uniform: torch.Tensor, bound: float, dtype: torch.dtype) -> torch.Tensor:
     """Uniform draws in [0, 1) mapped to [-bound, bound)."""
     return (bound * (2.0 * uniform - 1.0)).to(dtype)
@@ -139,10 +129,13 @@ def _box(uniform: torch.Tensor, bound: float, dtype: torch.dtype) -> torch.Tenso
 
 @dataclass
 class Snapshot:
-    """The small part of an :class:`AgentState`: fill counts, flags, progress.
+    """The small state of an :class:`AgentState` (:meth:`AgentState.small_state`): fill counts, flags, progress.
 
     The buffers are append-only, so this is enough to roll them back to an earlier iteration with
     :meth:`AgentState.restore_`.
+
+    Attributes:
+        tensors: copies of the small-state tensors, by dotted path (``"hand_toy.good_count"``, ``"context"``).
     """
 
     tensors: dict[str, torch.Tensor]
@@ -151,6 +144,10 @@ class Snapshot:
 @dataclass
 class AgentState:
     """A agents: memories, interest models, the block's position, conditions and seeds.
+
+    Every part (memory, interest model, forward model) declares the role of each of its tensors
+    (:mod:`torchtool.state_part`); snapshots, roll-backs, selections and checkpoints are loops over those
+    declarations and the state's own declared tensors.
 
     Attributes:
         samples: every movement (models 1 and 2).
@@ -173,9 +170,9 @@ class AgentState:
     stick_interest: GoalInterest
     hand_toy_interest: ContextInterest
     tool_toy_interest: ContextInterest
-    context: torch.Tensor
-    condition: torch.Tensor
-    seeds: torch.Tensor
+    context: torch.Tensor = role.small()
+    condition: torch.Tensor = role.fixed()
+    seeds: torch.Tensor = role.fixed()
     forward: ForwardModels | None = None
 
     @staticmethod
@@ -236,31 +233,38 @@ class AgentState:
     def _interests(self) -> tuple[GoalInterest | ContextInterest, ...]:
         return (self.hand_interest, self.stick_interest, self.hand_toy_interest, self.tool_toy_interest)
 
-    def parts(self) -> dict[str, SampleMemory | ContextMemory | GoalInterest | ContextInterest | ForwardModel]:
-        """The memories, interest models and forward models (if on), each a dataclass of tensors.
+    def parts(self) -> dict[str, StatePart]:
+        """The memories, interest models and forward models (if on), each a declared :class:`StatePart`.
 
-        Keyed by dotted attribute path, in declaration order.
+        Keyed by dotted attribute path (``"forward.hand_toy"`` for a forward model), in declaration order.
         """
-        parts = {
-            "samples": self.samples,
-            "hand_toy": self.hand_toy,
-            "tool_toy": self.tool_toy,
-            "hand_interest": self.hand_interest,
-            "stick_interest": self.stick_interest,
-            "hand_toy_interest": self.hand_toy_interest,
-            "tool_toy_interest": self.tool_toy_interest,
-        }
-        if self.forward is not None:
-            parts.update({f"forward.{name}": model for name, model in self.forward.by_name().items()})
+        parts = {}
+        for item in dataclasses.fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, StatePart):
+                parts[item.name] = value
+            elif isinstance(value, ForwardModels):
+                parts.update({f"{item.name}.{name}": model for name, model in value.by_name().items()})
         return parts
 
-    def _small_tensors(self) -> dict[str, torch.Tensor]:
+    def tensors(self) -> dict[str, torch.Tensor]:
+        """The state's own tensors (outside its parts) by name: the block's position, the conditions, the seeds."""
+        return {item.name: getattr(self, item.name) for item in dataclasses.fields(self) if role_of(item) is not None}
+
+    def small_state(self) -> dict[str, torch.Tensor]:
+        """Every tensor a :class:`Snapshot` copies (the tensors themselves, not copies), by dotted path.
+
+        The small state of each part (:meth:`~torchtool.state_part.StatePart.small_state`: fill counts, flags,
+        progress, forward-model weights) as ``"<part>.<field>"``, and the state's own small tensors (``"context"``).
+        With the append-only buffers it is the whole state: :meth:`with_small_state` shows an agent as it was at a
+        snapshot without copying any buffer.
+        """
         small = {}
         for owner, part in self.parts().items():
-            for item in dataclasses.fields(part):
-                if not is_buffer(part, item.name):
-                    small[f"{owner}.{item.name}"] = getattr(part, item.name)
-        small["context"] = self.context
+            small.update({f"{owner}.{name}": value for name, value in part.small_state().items()})
+        for item in dataclasses.fields(self):
+            if role_of(item) is not None and role_of(item).in_snapshot:
+                small[item.name] = getattr(self, item.name)
         return small
 
     def resolve(self, path: str) -> object:
@@ -272,56 +276,53 @@ class AgentState:
 
     def select(self, index: slice) -> AgentState:
         """A view of the agents ``index`` (a slice): every tensor is a view of this state's."""
-        view = dataclasses.replace(
-            self, context=self.context[index], condition=self.condition[index], seeds=self.seeds[index]
-        )
-        for name, part in self.parts().items():
-            if not name.startswith("forward."):
-                fields = {f.name: getattr(part, f.name)[index] for f in dataclasses.fields(part)}
-                setattr(view, name, type(part)(**fields))
-        if self.forward is not None:
-            view.forward = self.forward.select(index)
+        changes = {}
+        for item in dataclasses.fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, torch.Tensor):
+                changes[item.name] = value[index]
+            elif value is not None:  # a state part, or the forward models
+                changes[item.name] = value.select(index)
+        return dataclasses.replace(self, **changes)
+
+    def with_small_state(self, small: dict[str, torch.Tensor]) -> AgentState:
+        """A view of these agents whose small state is ``small`` (keyed as :meth:`small_state`); buffers shared.
+
+        The given tensors are used as they are (not copied). Since every search reads only the filled head of the
+        append-only buffers, the view shows the agents as they were at the snapshot ``small`` comes from, as long as
+        nothing was forgotten since.
+        """
+        view = self.select(slice(None))
+        for name in self.small_state():
+            owner, _, attribute = name.rpartition(".")
+            setattr(view.resolve(owner), attribute, small[name])
         return view
 
     def snapshot(self) -> Snapshot:
         """Copy the small state; buffers are append-only, so this plus the counts is the whole state."""
-        return Snapshot({name: value.clone() for name, value in self._small_tensors().items()})
+        return Snapshot({name: value.clone() for name, value in self.small_state().items()})
 
     def restore_(self, snapshot: Snapshot) -> None:
         """Roll back to a :meth:`snapshot` taken earlier on this state, in place (later items are forgotten)."""
         saved = snapshot.tensors
-        self.samples.truncate_(saved["samples.count"])
-        self.hand_toy.truncate_(saved["hand_toy.count"], saved["hand_toy.good_count"])
-        self.tool_toy.truncate_(saved["tool_toy.count"], saved["tool_toy.good_count"])
-        parts = self.parts()
-        for name in ("hand_interest", "stick_interest", "hand_toy_interest", "tool_toy_interest"):
-            parts[name].truncate_(saved[f"{name}.count"])
-        if self.forward is not None:
-            for name, model in self.forward.by_name().items():
-                model.truncate_(saved[f"forward.{name}.count"])
-        for name, value in self._small_tensors().items():
+        for owner, part in self.parts().items():
+            part.restore_({name: saved[f"{owner}.{name}"] for name in part.small_state()})
+        for name, value in self.small_state().items():
             value.copy_(saved[name])
 
     def clear_(self) -> None:
         """Forget everything, in place: empty memories, fresh interest models (spec §3.3, REPLAY_LOG)."""
         forward = self.forward.config if self.forward is not None else None
         fresh = AgentState.empty(self.condition, self.seeds, 1, self.dtype, self.context.device, forward)
-        zeros = torch.zeros_like(self.samples.count)
-        self.samples.truncate_(zeros)
-        self.hand_toy.truncate_(zeros, zeros)
-        self.tool_toy.truncate_(zeros, zeros)
-        for im in self._interests():
-            im.truncate_(zeros)
-        if self.forward is not None:
-            for model in self.forward.by_name().values():
-                model.truncate_(zeros)
-        for name, value in self._small_tensors().items():
-            value.copy_(fresh._small_tensors()[name])
+        self.restore_(fresh.snapshot())
 
 
 @dataclass(frozen=True)
 class StepRecord:
     """What happened in one iteration, per agent.
+
+    Each field declares, once, how the phase-1 record stores it (:func:`torchtool.recorded.recorded`: kind,
+    trailing shape, whether every phase-1 iteration keeps it, table columns).
 
     Attributes:
         space: (A,) int64 the goal space (:class:`~torchtool.spaces.Space` value).
@@ -343,23 +344,23 @@ class StepRecord:
         forward_progress: (A, 4) their per-sample progress P_t (NaN where not received; (A, 0) when off).
     """
 
-    space: torch.Tensor
-    controller: torch.Tensor
-    goal: torch.Tensor
-    motor: torch.Tensor
-    sensory: torch.Tensor
-    label: torch.Tensor
-    tool_outcome: torch.Tensor
-    stick_grasped: torch.Tensor
-    block_moved: torch.Tensor
-    space_interest: torch.Tensor
-    model_interest: torch.Tensor
-    measure: torch.Tensor
-    p_hand: torch.Tensor
-    context_was_new: torch.Tensor
-    forward_interest: torch.Tensor
-    forward_error: torch.Tensor
-    forward_progress: torch.Tensor
+    space: torch.Tensor = recorded(Stored.CODE)
+    controller: torch.Tensor = recorded(Stored.CODE)
+    goal: torch.Tensor = recorded(Stored.REAL, 6)
+    motor: torch.Tensor = recorded(Stored.REAL, spaces.MOTOR_DIM)
+    sensory: torch.Tensor = recorded(Stored.REAL, spaces.SENSORY_DIM)
+    label: torch.Tensor = recorded(Stored.CODE)
+    tool_outcome: torch.Tensor = recorded(Stored.FLAG, logged=False)
+    stick_grasped: torch.Tensor = recorded(Stored.FLAG)
+    block_moved: torch.Tensor = recorded(Stored.FLAG, logged=False)
+    space_interest: torch.Tensor = recorded(Stored.REAL, 3, columns=("hand", "stick", "block"))
+    model_interest: torch.Tensor = recorded(Stored.REAL, 4, columns=("model_1", "model_2", "model_3", "model_4"))
+    measure: torch.Tensor = recorded(Stored.REAL, 2)
+    p_hand: torch.Tensor = recorded(Stored.REAL)
+    context_was_new: torch.Tensor = recorded(Stored.FLAG, logged=False)
+    forward_interest: torch.Tensor = recorded(Stored.REAL, FORWARD)
+    forward_error: torch.Tensor = recorded(Stored.REAL, FORWARD)
+    forward_progress: torch.Tensor = recorded(Stored.REAL, FORWARD, logged=False)
 
 
 def learn_sensorimotor_(

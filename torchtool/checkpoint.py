@@ -27,11 +27,12 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 import torchtool
-from torchtool.agent import AgentState, Snapshot, is_buffer
+from torchtool.agent import AgentState, Snapshot
 from torchtool.config import Config, from_dict, to_dict
 from torchtool.files import sha256
 from torchtool.protocol import Phase1Record, Phase2Record, ProtocolRun
 from torchtool.social import SocialSettings
+from torchtool.state_part import Role, layout
 
 FORMAT_VERSION = 1
 """Bumped whenever the layout of a checkpoint changes; loading another version is refused."""
@@ -45,37 +46,56 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be loaded: missing, truncated, corrupted, of another format or configuration."""
 
 
-def _parts(state: AgentState) -> dict[str, object]:
-    """The state's tensors and parts (memories, interest and forward models) by name."""
-    return {"context": state.context, "condition": state.condition, "seeds": state.seeds, **state.parts()}
+TAIL = ".demonstrations"
+"""Key suffix of a buffer's tail (:attr:`~torchtool.state_part.Role.TAIL_COUNT`; the one tail holds the
+demonstrations)."""
+
+
+def _most(count: torch.Tensor | None) -> int:
+    return int(count.max()) if count is not None and count.numel() else 0
 
 
 def _state_tensors(state: AgentState) -> dict[str, torch.Tensor]:
-    """Every tensor of the state, buffers trimmed to their filled head (slots beyond it hold fill values)."""
-    tensors = {}
-    for name, part in _parts(state).items():
-        if isinstance(part, torch.Tensor):
-            tensors[f"state.{name}"] = part
-            continue
-        counts = [getattr(part, f.name) for f in dataclasses.fields(part) if f.name.endswith("count")]
-        head = max((int(c.max()) for c in counts if c.numel()), default=0)
-        for item in dataclasses.fields(part):
-            value = getattr(part, item.name)
-            tensors[f"state.{name}.{item.name}"] = value[..., :head] if is_buffer(part, item.name) else value
-    shown = int(state.samples.demonstrated.max()) if state.num_agents else 0
-    for item in dataclasses.fields(state.samples) if shown else ():  # demonstrations live at the buffers' end
-        if is_buffer(state.samples, item.name):
-            value = getattr(state.samples, item.name)
-            tensors[f"state.samples.{item.name}.demonstrations"] = value[..., value.shape[-1] - shown :]
+    """Every tensor of the state, each buffer trimmed to its filled head and tail (other slots hold fill values)."""
+    tensors = {f"state.{name}": value for name, value in state.tensors().items()}
+    for owner, part in state.parts().items():
+        tensors.update({f"state.{owner}.{name}": value for name, value in part.small_state().items()})
+        for name, (buffer, count, tail) in part.filled().items():
+            key = f"state.{owner}.{name}"
+            tensors[key] = buffer[..., : _most(count)]
+            if _most(tail):
+                tensors[key + TAIL] = buffer[..., buffer.shape[-1] - _most(tail) :]
     return tensors
 
 
+def _load_state_(state: AgentState, tensors: dict[str, torch.Tensor]) -> None:
+    """Copy the saved tensors into a fresh state of the same shape, part by part as declared."""
+    for name, value in state.tensors().items():
+        _copy_(value, tensors[f"state.{name}"], f"state.{name}")
+    for owner, part in state.parts().items():
+        for name, declared in layout(type(part)):
+            key = f"state.{owner}.{name}"
+            value = getattr(part, name)
+            if declared.role is Role.TAIL_COUNT and key not in tensors:
+                continue  # written before its tail existed: none (the fresh value)
+            if declared.role is not Role.BUFFER:
+                _copy_(value, tensors[key], key)
+                continue
+            head = tensors[key]
+            _copy_(value[..., : head.shape[-1]], head, key)
+            tail = tensors.get(key + TAIL)
+            if tail is not None:
+                _copy_(value[..., value.shape[-1] - tail.shape[-1] :], tail, key + TAIL)
+
+
+def _copy_(target: torch.Tensor, saved: torch.Tensor, key: str) -> None:
+    if saved.shape != target.shape:
+        raise ValueError(f"{key} has shape {tuple(saved.shape)}, expected {tuple(target.shape)}")
+    target.copy_(saved)
+
+
 def _record_tensors(record: Phase1Record, iterations: int) -> dict[str, torch.Tensor]:
-    return {
-        f"record.{f.name}": getattr(record, f.name)[:, :iterations]
-        for f in dataclasses.fields(record)
-        if f.name != "iterations"
-    }
+    return {f"record.{name}": column[:, :iterations] for name, column in record.columns.items()}
 
 
 def _contiguous(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -213,6 +233,21 @@ def load(path: str | os.PathLike, *, expected: Config | None = None, device: tor
         raise _fail(tensors_path, f"inconsistent contents ({error})") from error
 
 
+def _snapshot(state: AgentState, tensors: dict[str, torch.Tensor], prefix: str) -> Snapshot:
+    """The snapshot saved under ``prefix``, with the small-state names of ``state``."""
+    saved = {}
+    for owner, part in state.parts().items():
+        for name, declared in layout(type(part)):
+            key = f"{owner}.{name}"
+            if declared.role is Role.TAIL_COUNT and prefix + key not in tensors:
+                saved[key] = torch.zeros_like(getattr(part, name))  # written before its tail existed: none
+            elif declared.role.in_snapshot:
+                saved[key] = tensors[prefix + key]
+    for name in state.small_state().keys() - saved.keys():  # the state's own small tensors
+        saved[name] = tensors[prefix + name]
+    return Snapshot({name: saved[name] for name in state.small_state()})
+
+
 def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], device: torch.device | str) -> ProtocolRun:
     dtype = getattr(torch, meta["dtype"])
     state = AgentState.empty(
@@ -223,38 +258,15 @@ def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], devic
         device,
         config.agent.forward,
     )
-    for name, part in _parts(state).items():
-        if isinstance(part, torch.Tensor):
-            part.copy_(tensors[f"state.{name}"])
-            continue
-        for item in dataclasses.fields(part):
-            value = getattr(part, item.name)
-            key = f"state.{name}.{item.name}"
-            if key == "state.samples.demonstrated" and key not in tensors:
-                continue  # written before the modeling setting existed: no demonstrations
-            saved = tensors[key]
-            value[..., : saved.shape[-1]].copy_(saved)
-            tail = tensors.get(f"{key}.demonstrations")
-            if tail is not None:
-                value[..., value.shape[-1] - tail.shape[-1] :].copy_(tail)
+    _load_state_(state, tensors)
     iteration = int(meta["iteration"])
     record = Phase1Record.empty(
         state.num_agents, config.protocol.phase1_iterations, dtype, device, config.agent.forward.enabled
     )
-    for item in dataclasses.fields(record):
-        if item.name != "iterations":
-            getattr(record, item.name)[:, :iteration].copy_(tensors[f"record.{item.name}"])
+    for name, column in record.columns.items():
+        _copy_(column[:, :iteration], tensors[f"record.{name}"], f"record.{name}")
     record.iterations = iteration
-    small_names = set(state.snapshot().tensors)
-    none_shown = torch.zeros(state.num_agents, dtype=torch.int64, device=device)  # for checkpoints that predate it
-
-    def saved(level: str, name: str) -> torch.Tensor:
-        key = f"snapshot.{level}.{name}"
-        return tensors.get(key, none_shown) if name == "samples.demonstrated" else tensors[key]
-
-    snapshots = {
-        int(level): Snapshot({name: saved(level, name) for name in small_names}) for level in meta["snapshot_levels"]
-    }
+    snapshots = {int(level): _snapshot(state, tensors, f"snapshot.{level}.") for level in meta["snapshot_levels"]}
     phase2 = {}
     for index in meta["phase2_levels_done"]:
         fields = {f.name for f in dataclasses.fields(Phase2Record)} - {"level"}

@@ -11,14 +11,14 @@ in a contextual model's memory: :func:`torchtool.models.neighbours.context_measu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
+from torchtool import state_part as role
 from torchtool.config import AgentConfig, ContextualProgress
-from torchtool.memory import allocate, append_, truncate_
+from torchtool.memory import allocate, append_
 from torchtool.models import neighbours
 from torchtool.models.neighbours import SENTINEL
+from torchtool.state_part import StatePart, state_part
 
 
 def point_competence(outcome: torch.Tensor, normaliser: float, tolerance: float) -> torch.Tensor:
@@ -50,8 +50,8 @@ def _smooth_(progress: torch.Tensor, interest: torch.Tensor, step: torch.Tensor,
     interest.copy_(progress.abs())
 
 
-@dataclass
-class GoalInterest:
+@state_part
+class GoalInterest(StatePart):
     """Interest model of model 1 or 2 (explauto MiscRandomInterest, mode "sg", progress "local"; spec §2.5).
 
     Attributes:
@@ -63,11 +63,11 @@ class GoalInterest:
         interest: (A,) |P| (Eq. 5).
     """
 
-    goals: torch.Tensor
-    sample: torch.Tensor
-    count: torch.Tensor
-    progress: torch.Tensor
-    interest: torch.Tensor
+    goals: torch.Tensor = role.buffer(count="count", fill=SENTINEL)
+    sample: torch.Tensor = role.buffer(count="count", fill=-1)
+    count: torch.Tensor = role.count()
+    progress: torch.Tensor = role.small()
+    interest: torch.Tensor = role.small()
 
     @staticmethod
     def empty(num_agents: int, capacity: int, dtype: torch.dtype, device: torch.device | str) -> GoalInterest:
@@ -114,13 +114,9 @@ class GoalInterest:
         _smooth_(self.progress, self.interest, step, mask, config.im_window)
         append_((self.goals, self.sample), (goal, sample), self.count, mask)
 
-    def truncate_(self, new_count: torch.Tensor) -> None:
-        """Forget the goals beyond ``new_count`` (progress and interest are restored by the caller)."""
-        truncate_((self.goals, self.sample), (SENTINEL, -1), self.count, new_count)
 
-
-@dataclass
-class ContextInterest:
+@state_part
+class ContextInterest(StatePart):
     """Interest model of model 3 or 4 (explauto ContextRandomInterest; spec §2.5).
 
     The goal is always (c, 0, -c) for the current context c, so only contexts are stored; the 5-D distance between
@@ -134,11 +130,11 @@ class ContextInterest:
         interest: (A,) |P| (Eq. 5).
     """
 
-    goals: torch.Tensor
-    competence: torch.Tensor
-    count: torch.Tensor
-    progress: torch.Tensor
-    interest: torch.Tensor
+    goals: torch.Tensor = role.buffer(count="count", fill=SENTINEL)
+    competence: torch.Tensor = role.buffer(count="count", fill=0.0)
+    count: torch.Tensor = role.count()
+    progress: torch.Tensor = role.small()
+    interest: torch.Tensor = role.small()
 
     @staticmethod
     def empty(num_agents: int, capacity: int, dtype: torch.dtype, device: torch.device | str) -> ContextInterest:
@@ -191,7 +187,3 @@ class ContextInterest:
         step = torch.where(self.count > 0, step, 0.0)
         _smooth_(self.progress, self.interest, step, mask, config.im_window)
         append_((self.goals, self.competence), (context, competence), self.count, mask)
-
-    def truncate_(self, new_count: torch.Tensor) -> None:
-        """Forget the goals beyond ``new_count`` (progress and interest are restored by the caller)."""
-        truncate_((self.goals, self.competence), (SENTINEL, 0.0), self.count, new_count)

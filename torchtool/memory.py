@@ -20,13 +20,14 @@ search of model 1 scans only the filled head ``[0, count)``, so it cannot return
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import torch
 
 from torchtool import spaces
-from torchtool.models import neighbours
+from torchtool import state_part as role
 from torchtool.models.neighbours import SENTINEL
+from torchtool.state_part import StatePart, state_part
+from torchtool.state_part import truncate_ as truncate_
 
 
 def allocate(
@@ -71,28 +72,13 @@ def append_(
     return slot
 
 
-def truncate_(
-    buffers: Sequence[torch.Tensor], fills: Sequence[float], count: torch.Tensor, new_count: torch.Tensor
-) -> None:
-    """Forget every item at or beyond ``new_count`` (A,), in place: refill those slots and set ``count``."""
-    high = int(count.max()) if count.numel() else 0
-    if high > 0:
-        forget = torch.arange(high, device=count.device)[None, :] >= new_count[:, None]  # (A, high)
-        for buffer, fill in zip(buffers, fills, strict=True):
-            head = buffer[..., :high]
-            head.masked_fill_(forget[:, None, :] if buffer.dim() == 3 else forget, fill)
-    for buffer in buffers:
-        neighbours.forget(buffer, new_count)
-    count.copy_(new_count)
-
-
 def last(buffer: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
     """The most recent item (A, D) of a buffer (A, D, N) (slot 0's fill where empty)."""
     return buffer[torch.arange(buffer.shape[0], device=buffer.device), :, (count - 1).clamp(min=0)]
 
 
-@dataclass
-class SampleMemory:
+@state_part
+class SampleMemory(StatePart):
     """Every executed movement: the data of models 1 and 2 (spec §2.2–§2.3, §2.10).
 
     Attributes:
@@ -105,13 +91,13 @@ class SampleMemory:
         demonstrated: (A,) int64 demonstrated rows, at slots N - 1, N - 2, ... (motor left at the fill value).
     """
 
-    motor: torch.Tensor
-    hand: torch.Tensor
-    stick: torch.Tensor
-    count: torch.Tensor
-    hand_bootstrapped: torch.Tensor
-    stick_bootstrapped: torch.Tensor
-    demonstrated: torch.Tensor
+    motor: torch.Tensor = role.buffer(count="count", fill=SENTINEL, tail="demonstrated")
+    hand: torch.Tensor = role.buffer(count="count", fill=SENTINEL, tail="demonstrated")
+    stick: torch.Tensor = role.buffer(count="count", fill=SENTINEL, tail="demonstrated")
+    count: torch.Tensor = role.count()
+    hand_bootstrapped: torch.Tensor = role.small()
+    stick_bootstrapped: torch.Tensor = role.small()
+    demonstrated: torch.Tensor = role.tail_count()
 
     @staticmethod
     def empty(num_agents: int, capacity: int, dtype: torch.dtype, device: torch.device | str) -> SampleMemory:
@@ -126,9 +112,6 @@ class SampleMemory:
             demonstrated=torch.zeros(num_agents, dtype=torch.int64, device=device),
         )
 
-    def _buffers(self) -> tuple[torch.Tensor, ...]:
-        return (self.motor, self.hand, self.stick)
-
     def append_(self, motor: torch.Tensor, sensory: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Store (motor (A, 9), S_Hand, S_Stick of sensory (A, 17)) for the masked agents; returns their slots.
 
@@ -141,7 +124,7 @@ class SampleMemory:
         self.hand_bootstrapped |= mask & changed_hand
         self.stick_bootstrapped |= mask & changed_stick
         self._check_room(mask)
-        return append_(self._buffers(), (motor, hand, stick), self.count, mask)
+        return append_((self.motor, self.hand, self.stick), (motor, hand, stick), self.count, mask)
 
     def _check_room(self, mask: torch.Tensor) -> None:
         if bool((mask & (self.count + self.demonstrated >= self.motor.shape[-1])).any()):
@@ -176,13 +159,9 @@ class SampleMemory:
         capacity = buffer.shape[-1]
         return buffer[..., capacity - most :].flip(-1), capacity
 
-    def truncate_(self, new_count: torch.Tensor) -> None:
-        """Forget the items beyond ``new_count`` (the bootstrapped flags are restored by the caller)."""
-        truncate_(self._buffers(), (SENTINEL,) * 3, self.count, new_count)
 
-
-@dataclass
-class ContextMemory:
+@state_part
+class ContextMemory(StatePart):
     """The samples of a contextual model, model 3 (hand) or 4 (tool) (spec §2.4).
 
     Attributes:
@@ -198,16 +177,16 @@ class ContextMemory:
         context_was_new: (A,) bool, the flag of the last inverse call; starts True (spec §2.4).
     """
 
-    context: torch.Tensor
-    competence: torch.Tensor
-    sample: torch.Tensor
-    count: torch.Tensor
-    good_context: torch.Tensor
-    good_sample: torch.Tensor
-    good_count: torch.Tensor
-    last_outcome: torch.Tensor
-    bootstrapped: torch.Tensor
-    context_was_new: torch.Tensor
+    context: torch.Tensor = role.buffer(count="count", fill=SENTINEL)
+    competence: torch.Tensor = role.buffer(count="count", fill=0.0)
+    sample: torch.Tensor = role.buffer(count="count", fill=-1)
+    count: torch.Tensor = role.count()
+    good_context: torch.Tensor = role.buffer(count="good_count", fill=SENTINEL)
+    good_sample: torch.Tensor = role.buffer(count="good_count", fill=-1)
+    good_count: torch.Tensor = role.count()
+    last_outcome: torch.Tensor = role.small()
+    bootstrapped: torch.Tensor = role.small()
+    context_was_new: torch.Tensor = role.small()
 
     @staticmethod
     def empty(num_agents: int, capacity: int, dtype: torch.dtype, device: torch.device | str) -> ContextMemory:
@@ -248,8 +227,3 @@ class ContextMemory:
         context = outcome[:, :2]
         append_((self.context, self.competence, self.sample), (context, competence, sample), self.count, mask)
         append_((self.good_context, self.good_sample), (context, sample), self.good_count, mask & moved)
-
-    def truncate_(self, new_count: torch.Tensor, new_good_count: torch.Tensor) -> None:
-        """Forget the samples beyond the given counts (flags are restored by the caller)."""
-        truncate_((self.context, self.competence, self.sample), (SENTINEL, 0.0, -1), self.count, new_count)
-        truncate_((self.good_context, self.good_sample), (SENTINEL, -1), self.good_count, new_good_count)

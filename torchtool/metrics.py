@@ -24,8 +24,8 @@ import numpy as np
 import pandas as pd
 import torch
 
-from torchtool import spaces
-from torchtool.agent import AgentState, Snapshot
+from torchtool import recorded, spaces
+from torchtool.agent import AgentState, Snapshot, StepRecord
 from torchtool.choice import CONDITIONS, probability_of_first
 from torchtool.config import AgentConfig, Condition, Config
 from torchtool.models.forward_mlp import local_interest
@@ -164,8 +164,6 @@ def interests_table(
     t = np.arange(1, iterations + 1)
     keep = (t[None, :] % every == 0) | detailed_agents[:, None]  # (A, T)
     agent, index = np.nonzero(keep)
-    space = record.space_interest[:, :iterations].double().numpy()
-    model = record.model_interest[:, :iterations].double().numpy()
     columns = {
         "profile": labels.profile,
         "condition": conditions[agent],
@@ -173,11 +171,11 @@ def interests_table(
         "agent": agent,
         "detailed": detailed_agents[agent],
         "iteration": t[index],
-        "hand": space[agent, index, 0],
-        "stick": space[agent, index, 1],
-        "block": space[agent, index, 2],
     }
-    columns.update({f"model_{m + 1}": model[agent, index, m] for m in range(4)})
+    for name in ("space_interest", "model_interest"):  # one column per component, named by StepRecord
+        values = getattr(record, name)[:, :iterations].double().numpy()
+        for component, column in enumerate(recorded.declared(StepRecord)[name].columns):
+            columns[column] = values[agent, index, component]
     return pd.DataFrame(columns)
 
 
@@ -442,10 +440,9 @@ def agent_at(state: AgentState, agent: int, snapshot: Snapshot | None = None) ->
     """
     view = state.select(slice(agent, agent + 1))
     if snapshot is not None:
-        for name in view._small_tensors():
-            saved = snapshot.tensors[name][agent : agent + 1]
-            owner, _, attribute = name.rpartition(".")
-            setattr(view.resolve(owner), attribute, saved.clone())
+        view = view.with_small_state(
+            {name: value[agent : agent + 1].clone() for name, value in snapshot.tensors.items()}
+        )
     return view
 
 

@@ -22,6 +22,7 @@ from torchtool.agent import AgentState, Snapshot, StepRecord, babble_, learn_sen
 from torchtool.choice import condition_codes
 from torchtool.config import Condition, Config, Phase2Start, SocialConfig, parse_condition
 from torchtool.env import reset_context
+from torchtool.recorded import logged
 from torchtool.rng import derive_seeds
 from torchtool.social import SocialSettings, demonstrate_
 from torchtool.spaces import Space
@@ -108,70 +109,40 @@ def bootstrap_(state: AgentState, config: Config) -> None:
 class Phase1Record:
     """Per phase-1 iteration and agent, preallocated (A, T, ...) (spec §3.4). Filled by :func:`phase1_`.
 
-    Attributes mirror :class:`~torchtool.agent.StepRecord`; ``iterations`` counts the filled iterations.
+    One column per quantity of :class:`~torchtool.agent.StepRecord` that its declaration logs
+    (:func:`torchtool.recorded.logged`), read as an attribute: ``record.motor`` is (A, T, 9). Codes are int8 (-1
+    before the iteration ran), flags bool, reals in the state's dtype (NaN before).
+
+    Attributes:
+        columns: the columns by field name, in the order of ``StepRecord``.
+        iterations: the filled iterations.
     """
 
-    space: torch.Tensor
-    controller: torch.Tensor
-    goal: torch.Tensor
-    motor: torch.Tensor
-    sensory: torch.Tensor
-    label: torch.Tensor
-    stick_grasped: torch.Tensor
-    space_interest: torch.Tensor
-    model_interest: torch.Tensor
-    measure: torch.Tensor
-    p_hand: torch.Tensor
-    forward_interest: torch.Tensor
-    forward_error: torch.Tensor
+    columns: dict[str, torch.Tensor]
     iterations: int = 0
+
+    def __getattr__(self, name: str) -> torch.Tensor:
+        columns = self.__dict__.get("columns")
+        if columns is None or name not in columns:
+            raise AttributeError(f"{type(self).__name__} has no column {name!r}")
+        return columns[name]
 
     @staticmethod
     def empty(
         num_agents: int, iterations: int, dtype: torch.dtype, device: torch.device | str, forward: bool = False
     ) -> Phase1Record:
         """A record for ``iterations`` iterations; the forward models' columns are (A, T, 0) unless ``forward``."""
-
-        def floats(*shape: int) -> torch.Tensor:
-            return torch.full((num_agents, iterations, *shape), float("nan"), dtype=dtype, device=device)
-
-        def codes() -> torch.Tensor:
-            return torch.full((num_agents, iterations), -1, dtype=torch.int8, device=device)
-
         return Phase1Record(
-            space=codes(),
-            controller=codes(),
-            goal=floats(6),
-            motor=floats(9),
-            sensory=floats(17),
-            label=codes(),
-            stick_grasped=torch.zeros(num_agents, iterations, dtype=torch.bool, device=device),
-            space_interest=floats(3),
-            model_interest=floats(4),
-            measure=floats(2),
-            p_hand=floats(),
-            forward_interest=floats(4 if forward else 0),
-            forward_error=floats(4 if forward else 0),
+            {
+                name: declared.stored.empty((num_agents, iterations, *declared.trailing(forward)), dtype, device)
+                for name, declared in logged(StepRecord).items()
+            }
         )
 
     def write_(self, index: int, record: StepRecord) -> None:
         """Store iteration ``index`` (0-based)."""
-        for name in ("space", "controller", "label"):
-            getattr(self, name)[:, index] = getattr(record, name).to(torch.int8)
-        for name in (
-            "goal",
-            "motor",
-            "sensory",
-            "stick_grasped",
-            "space_interest",
-            "model_interest",
-            "measure",
-            "p_hand",
-            "forward_interest",
-            "forward_error",
-        ):
-            target = getattr(self, name)
-            target[:, index] = getattr(record, name).to(target.dtype)
+        for name, column in self.columns.items():
+            column[:, index] = getattr(record, name).to(column.dtype)
         self.iterations = max(self.iterations, index + 1)
 
 

@@ -33,17 +33,18 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, fields
-from typing import ClassVar
 
 import torch
 
 from torchtool import spaces
+from torchtool import state_part as role
 from torchtool.config import ForwardModelConfig, ProgressSign, ProgressSignal, TieRule
 from torchtool.interest import space_interest
-from torchtool.memory import allocate, append_, truncate_
+from torchtool.memory import allocate, append_
 from torchtool.models import neighbours
 from torchtool.models.neighbours import SENTINEL
 from torchtool.rng import Purpose, RandomStreams
+from torchtool.state_part import StatePart, state_part
 
 INIT_COUNTER = -1
 """Draw counter of the initial weights (no movement uses a negative counter)."""
@@ -209,8 +210,8 @@ def interest_of(progress: torch.Tensor, sign: ProgressSign) -> torch.Tensor:
 # The state of one forward model for A agents
 
 
-@dataclass
-class ForwardModel:
+@state_part
+class ForwardModel(StatePart):
     """One sensorimotor model's forward MLP, optimiser, reservoir, error history and progress, for A agents.
 
     Attributes:
@@ -228,21 +229,18 @@ class ForwardModel:
         interest: (A,) its interest (Eq. 5, or its positive part).
     """
 
-    APPEND_ONLY: ClassVar[tuple[str, ...]] = ("inputs", "error", "step_progress")
-    """The buffers aligned with ``count``: rolled back by truncation; every other field is copied by a snapshot."""
-
-    params: torch.Tensor
-    moment1: torch.Tensor
-    moment2: torch.Tensor
-    adam_steps: torch.Tensor
-    reservoir: torch.Tensor
-    seen: torch.Tensor
-    inputs: torch.Tensor
-    error: torch.Tensor
-    step_progress: torch.Tensor
-    count: torch.Tensor
-    progress: torch.Tensor
-    interest: torch.Tensor
+    params: torch.Tensor = role.small()
+    moment1: torch.Tensor = role.small()
+    moment2: torch.Tensor = role.small()
+    adam_steps: torch.Tensor = role.small()
+    reservoir: torch.Tensor = role.small()  # overwritten at random slots, so copied whole by a snapshot
+    seen: torch.Tensor = role.small()
+    inputs: torch.Tensor = role.buffer(count="count", fill=SENTINEL)
+    error: torch.Tensor = role.buffer(count="count", fill=float("nan"))
+    step_progress: torch.Tensor = role.buffer(count="count", fill=float("nan"))
+    count: torch.Tensor = role.count()
+    progress: torch.Tensor = role.small()
+    interest: torch.Tensor = role.small()
 
     @staticmethod
     def empty(
@@ -270,18 +268,6 @@ class ForwardModel:
             progress=torch.zeros(num, dtype=dtype, device=device),
             interest=torch.zeros(num, dtype=dtype, device=device),
         )
-
-    def truncate_(self, new_count: torch.Tensor) -> None:
-        """Forget the history beyond ``new_count`` (the other fields are restored by the caller)."""
-        buffers, fills = [self.error, self.step_progress], [float("nan"), float("nan")]
-        if self.inputs.shape[-1]:
-            buffers.append(self.inputs)
-            fills.append(SENTINEL)
-        truncate_(buffers, fills, self.count, new_count)
-
-    def select(self, index: torch.Tensor | slice) -> ForwardModel:
-        """The model of a subset of the agents (views where possible)."""
-        return ForwardModel(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
     def expand(self, num: int) -> ForwardModel:
         """A one-agent model repeated ``num`` times (views, read only): to query it at ``num`` contexts at once."""
