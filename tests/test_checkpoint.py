@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
 from torchtool import checkpoint
 from torchtool.config import Config
+from torchtool.files import sha256
 from torchtool.protocol import ProtocolRun
 from torchtool.rng import derive_seeds
 
@@ -27,10 +31,17 @@ def _same(a: ProtocolRun, b: ProtocolRun) -> None:
         assert torch.equal(value, b.state.snapshot().tensors[name]), name
     for part_name, part in a.state.parts().items():
         for name in part.__dataclass_fields__:
-            assert torch.equal(getattr(part, name), getattr(b.state.parts()[part_name], name)), f"{part_name}.{name}"
-    assert a.record.iterations == b.record.iterations
-    for name in ("motor", "sensory", "space", "controller", "model_interest", "p_hand"):
-        torch.testing.assert_close(getattr(a.record, name), getattr(b.record, name), rtol=0, atol=0, equal_nan=True)
+            other = getattr(b.state.parts()[part_name], name)
+            where = f"{part_name}.{name}"
+            torch.testing.assert_close(getattr(part, name), other, rtol=0, atol=0, equal_nan=True, msg=where)
+    assert a.record.iterations == b.record.iterations and a.record.columns.keys() == b.record.columns.keys()
+    for name, column in a.record.columns.items():
+        torch.testing.assert_close(column, b.record.columns[name], rtol=0, atol=0, equal_nan=True, msg=name)
+    assert a.snapshots.keys() == b.snapshots.keys()
+    for level, snapshot in a.snapshots.items():
+        assert snapshot.tensors.keys() == b.snapshots[level].tensors.keys()
+        for name, value in snapshot.tensors.items():
+            assert torch.equal(value, b.snapshots[level].tensors[name]), f"snapshot {level}: {name}"
 
 
 def test_round_trip_and_exact_continuation(tmp_path):
@@ -104,3 +115,58 @@ def test_corrupted_truncated_and_foreign_checkpoints_are_refused(tmp_path):
         checkpoint.load(path, expected=other)
     with pytest.raises(checkpoint.CheckpointError, match="no checkpoint found"):
         checkpoint.load(tmp_path / "empty")
+
+
+def test_each_buffer_is_saved_up_to_its_own_count(tmp_path):
+    run = _run(70)
+    tensors = load_file(checkpoint.save(run, tmp_path) / checkpoint.TENSORS)
+    state = run.state
+    for owner, part in state.parts().items():
+        for name, (buffer, count, _) in part.filled().items():
+            assert tensors[f"state.{owner}.{name}"].shape == (*buffer.shape[:-1], int(count.max())), f"{owner}.{name}"
+        for name, value in part.small_state().items():
+            assert tensors[f"state.{owner}.{name}"].shape == value.shape, f"{owner}.{name}"
+    assert int(state.hand_toy.good_count.max()) < int(state.hand_toy.count.max())  # two counts, two heads
+    assert "state.samples.motor.demonstrations" not in tensors  # no demonstration yet
+
+
+def _rewrite(path: Path, tensors: dict) -> None:
+    save_file(tensors, path / checkpoint.TENSORS)
+    meta = json.loads((path / checkpoint.META).read_text())
+    (path / checkpoint.META).write_text(json.dumps({**meta, "tensors_sha256": sha256(path / checkpoint.TENSORS)}))
+
+
+def test_a_checkpoint_without_the_tail_count_has_no_demonstrations_and_a_bad_shape_is_refused(tmp_path):
+    run = _run(70)
+    path = checkpoint.save(run, tmp_path)
+    tensors = load_file(path / checkpoint.TENSORS)
+    _rewrite(path, {k: v for k, v in tensors.items() if not k.endswith("samples.demonstrated")})
+    loaded = checkpoint.load(path)
+    _same(run, loaded)
+    assert int(loaded.state.samples.demonstrated.sum()) == 0
+    cut = tensors["state.hand_toy.last_outcome"][:, :4].contiguous()
+    _rewrite(path, {**tensors, "state.hand_toy.last_outcome": cut})
+    with pytest.raises(checkpoint.CheckpointError, match=r"state\.hand_toy\.last_outcome has shape \(5, 4\), expected"):
+        checkpoint.load(path)
+
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_a_format_1_checkpoint_of_the_previous_layout_resumes_exactly():
+    sys.path.insert(0, str(DATA))
+    try:
+        import make_format1_checkpoint as fixture
+    finally:
+        sys.path.remove(str(DATA))
+    loaded = checkpoint.load(fixture.FOLDER, expected=fixture.config())
+    straight = fixture.start()
+    straight.run_phase1()
+    straight.run_level(straight.level_order()[0])
+    assert int(loaded.state.samples.demonstrated.sum()) == 1  # its demonstration, at the end of the buffers
+    _same(straight, loaded)
+    for r in (straight, loaded):
+        r.run_phase2()
+    _same(straight, loaded)
+    for x, y in zip(straight.result().phase2, loaded.result().phase2, strict=True):
+        assert torch.equal(x.chosen, y.chosen) and torch.equal(x.success, y.success) and torch.equal(x.social, y.social)

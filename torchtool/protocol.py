@@ -20,7 +20,7 @@ import torch
 
 from torchtool.agent import AgentState, Snapshot, StepRecord, babble_, learn_sensorimotor_, step
 from torchtool.choice import condition_codes
-from torchtool.config import Condition, Config, Phase2Start, SocialConfig, parse_condition
+from torchtool.config import Condition, Config, Model, Phase2Start, SocialConfig, parse_condition
 from torchtool.env import reset_context
 from torchtool.recorded import logged
 from torchtool.rng import derive_seeds
@@ -202,6 +202,48 @@ class Phase2Record:
     repeated: torch.Tensor
     social: torch.Tensor
 
+    @staticmethod
+    def empty(
+        level: int, social: torch.Tensor, num_problems: int, budget: int, device: torch.device | str
+    ) -> Phase2Record:
+        """A record of no attempt yet for the agents of ``social`` (A,): every problem unsolved, all its budget used."""
+        num = social.shape[0]
+
+        def per_attempt(fill: object, dtype: torch.dtype, *trailing: int) -> torch.Tensor:
+            return torch.full((num, num_problems, budget, *trailing), fill, dtype=dtype, device=device)
+
+        return Phase2Record(
+            level=level,
+            success=torch.zeros(num, num_problems, dtype=torch.bool, device=device),
+            attempts=torch.full((num, num_problems), budget, dtype=torch.int64, device=device),
+            chosen=per_attempt(-1, torch.int8),
+            tool_outcome=per_attempt(False, torch.bool),
+            p_hand=per_attempt(float("nan"), torch.float64),
+            measure=per_attempt(float("nan"), torch.float64, 2),
+            repeated=per_attempt(False, torch.bool),
+            social=social,
+        )
+
+    def write_attempt_(
+        self, result: StepRecord, state: AgentState, active: torch.Tensor, problem: torch.Tensor, attempt: torch.Tensor
+    ) -> torch.Tensor:
+        """Store the attempt ``attempt`` (A,) at problem ``problem`` (A,) of the ``active`` agents; returns the solved.
+
+        ``state`` is the agents just after the attempt (its movement is the last of their sample memory).
+        """
+        rows = torch.nonzero(active).flatten()
+        at = (rows, problem[rows], attempt[rows])
+        self.chosen[at] = (result.controller[rows] - int(Model.HAND_TO_TOY)).to(torch.int8)
+        self.tool_outcome[at] = result.tool_outcome[rows]
+        self.p_hand[at] = result.p_hand[rows]
+        self.measure[at] = result.measure[rows]
+        self.repeated[at] = stored_before(state.samples.motor, state.samples.count - 1, result.motor, rows)
+        solved = active & result.block_moved
+        where = (rows, problem[rows])
+        self.success[where] = solved[rows]
+        self.attempts[where] = torch.where(solved[rows], attempt[rows], self.attempts[where])
+        return solved
+
     @property
     def first_success(self) -> torch.Tensor:
         """(A, P) int64 the 0-based index of the successful attempt, -1 where unsolved (spec §3.3 results_niter)."""
@@ -238,42 +280,18 @@ def phase2(
     if social.num_agents != num:
         raise ValueError(f"social: expected the settings of {num} agents, got {social.num_agents}")
     hint = social.hint_strength.to(device) if social.hints else None
-
-    def demonstrate(p: int, agents: torch.Tensor) -> None:
-        shown = agents & social.demonstrates_before(p).to(device)
-        if bool(shown.any()):
-            demonstrate_(state, config, protocol.problems[p].position, shown)
-
     num_problems, budget = len(protocol.problems), protocol.attempts
     positions = torch.tensor([p.position for p in protocol.problems], dtype=state.dtype, device=device)
-    problem = torch.zeros(num, dtype=torch.int64, device=device)
-    attempt = torch.zeros(num, dtype=torch.int64, device=device)
-    moves = torch.zeros(num, dtype=torch.int64, device=device)
-    success = torch.zeros(num, num_problems, dtype=torch.bool, device=device)
-    attempts = torch.full((num, num_problems), budget, dtype=torch.int64, device=device)
-    chosen = torch.full((num, num_problems, budget), -1, dtype=torch.int8, device=device)
-    tool_outcome = torch.zeros(num, num_problems, budget, dtype=torch.bool, device=device)
-    p_hand = torch.full((num, num_problems, budget), float("nan"), dtype=torch.float64, device=device)
-    measure = torch.full((num, num_problems, budget, 2), float("nan"), dtype=torch.float64, device=device)
-    repeated = torch.zeros(num, num_problems, budget, dtype=torch.bool, device=device)
+    level = protocol.experience[level_index]
+    record = Phase2Record.empty(level, social.setting.clone(), num_problems, budget, device)
+    problem, attempt, moves = (torch.zeros(num, dtype=torch.int64, device=device) for _ in range(3))
     state.context = positions[problem].clone()  # the block at problem A, the stick at rest
-    demonstrate(0, torch.ones(num, dtype=torch.bool, device=device))
-    if on_boundary is not None:
-        on_boundary(0, state, torch.ones(num, dtype=torch.bool, device=device))
+    _begin_problems(state, config, social, torch.ones(num, dtype=torch.bool, device=device), problem, on_boundary)
     base = PHASE2_COUNTER + level_index * _LEVEL_STRIDE
     while bool((problem < num_problems).any()):
         active = problem < num_problems
         result = step(state, config, base + moves, forced_space=Space.BLOCK, active=active, hint=hint)
-        rows = torch.nonzero(active).flatten()
-        at = (rows, problem[rows], attempt[rows])
-        chosen[at] = (result.controller[rows] - 2).to(torch.int8)
-        tool_outcome[at] = result.tool_outcome[rows]
-        p_hand[at] = result.p_hand[rows]
-        measure[at] = result.measure[rows]
-        repeated[at] = stored_before(state.samples.motor, state.samples.count - 1, result.motor, rows)
-        solved = active & result.block_moved
-        success[rows, problem[rows]] = solved[rows]
-        attempts[rows, problem[rows]] = torch.where(solved[rows], attempt[rows], attempts[rows, problem[rows]])
+        solved = record.write_attempt_(result, state, active, problem, attempt)
         finished = active & (solved | (attempt + 1 >= budget))
         moves += active.to(torch.int64)
         attempt = torch.where(finished, 0, attempt + active.to(torch.int64))
@@ -282,24 +300,33 @@ def phase2(
             starting = finished & (problem < num_problems)
             next_position = positions[problem.clamp(max=num_problems - 1)]
             state.context = torch.where(starting[:, None], next_position, state.context)
-            for p in range(1, num_problems):
-                demonstrate(p, starting & (problem == p))
-            if on_boundary is not None:
-                for p in range(1, num_problems + 1):
-                    at_boundary = finished & (problem == p)
-                    if bool(at_boundary.any()):
-                        on_boundary(p, state, at_boundary)
-    return Phase2Record(
-        level=protocol.experience[level_index],
-        success=success,
-        attempts=attempts,
-        chosen=chosen,
-        tool_outcome=tool_outcome,
-        p_hand=p_hand,
-        measure=measure,
-        repeated=repeated,
-        social=social.setting.clone(),
-    )
+            _begin_problems(state, config, social, finished, problem, on_boundary)
+    return record
+
+
+def _begin_problems(
+    state: AgentState,
+    config: Config,
+    social: SocialSettings,
+    arrived: torch.Tensor,
+    problem: torch.Tensor,
+    on_boundary: Callable[[int, AgentState, torch.Tensor], None] | None,
+) -> None:
+    """The boundary before problem ``problem`` (A,) of the ``arrived`` agents: demonstrations, then the callback.
+
+    Problem P (one past the last) is the boundary of the agents that just finished: no demonstration.
+    """
+    num_problems = len(config.protocol.problems)
+    for p in range(num_problems):
+        shown = arrived & (problem == p) & social.demonstrates_before(p).to(arrived.device)
+        if bool(shown.any()):
+            demonstrate_(state, config, config.protocol.problems[p].position, shown)
+    if on_boundary is None:
+        return
+    for p in range(num_problems + 1):
+        at_boundary = arrived & (problem == p)
+        if bool(at_boundary.any()):
+            on_boundary(p, state, at_boundary)
 
 
 def stored_before(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
