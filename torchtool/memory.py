@@ -4,7 +4,9 @@ Every buffer has a leading agent dimension and a fixed capacity N (from the prot
 buffers are feature-major, ``(A, D, N)`` (each coordinate's values contiguous, which is what the searches stream
 through); scalar ones are ``(A, N)``.
 Unfilled slots hold a fill value: :data:`~torchtool.models.neighbours.SENTINEL` for coordinates (so they are never
-near anything), -1 for indices. Functions that write end in ``_``.
+near anything), -1 for indices. Functions that write end in ``_``. Each memory declares which of its fields are
+buffers, which count them and which are small state (:mod:`torchtool.state_part`); rolling back, selecting agents and
+checkpointing follow from that declaration.
 
 Models 1 and 2 receive every movement (spec §2.10), so they share one :class:`SampleMemory`: model 1 is
 (motor -> S_Hand) and model 2 is (S_Hand -> S_Stick) over the same samples. Models 3 and 4 each own a

@@ -30,6 +30,7 @@ weights at counter :data:`INIT_COUNTER`, the reservoir and mini-batch draws at t
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, fields
@@ -485,12 +486,13 @@ class ForwardModels:
         return dict(zip(Head, (self.motor_hand, self.hand_stick, self.hand_toy, self.tool_toy), strict=True))
 
     def by_name(self) -> dict[str, ForwardModel]:
-        """The models by attribute name."""
-        return {name: getattr(self, name) for name in ("motor_hand", "hand_stick", "hand_toy", "tool_toy")}
+        """The models by attribute name, in the order of :class:`Head` (each a declared state part)."""
+        models = {item.name: getattr(self, item.name) for item in fields(self)}
+        return {name: model for name, model in models.items() if isinstance(model, ForwardModel)}
 
     def select(self, index: slice) -> ForwardModels:
         """The models of the agents ``index`` (views)."""
-        return ForwardModels(self.config, *(model.select(index) for model in self.by_name().values()))
+        return dataclasses.replace(self, **{name: model.select(index) for name, model in self.by_name().items()})
 
     def interest(self) -> torch.Tensor:
         """(A, 4) the four models' prediction-progress interests."""
