@@ -158,6 +158,7 @@ def test_quick_reproduction_writes_every_output(quick):
     assert not (quick / "checkpoints" / DEFAULT_PROFILE.value).exists()  # removed once a profile's tables are written
 
 
+@pytest.mark.slow  # a second --quick run; the fast suite has the batch-independence tests of test_agent and test_social
 def test_results_depend_only_on_config_and_seed(quick, tmp_path):
     """A second run, and a run with fewer conditions (other batch composition), give the same rows."""
     again = tmp_path / "again"
@@ -279,9 +280,13 @@ def uninterrupted(trained) -> checkpoint.ProtocolRun:
 
 @pytest.mark.parametrize(
     "signal_number",
-    [pytest.param(signal.SIGINT, marks=pytest.mark.slow), signal.SIGTERM, signal.SIGKILL],
+    [
+        pytest.param(signal.SIGINT, marks=pytest.mark.slow),
+        signal.SIGTERM,
+        pytest.param(signal.SIGKILL, marks=pytest.mark.slow),
+    ],
     ids=["SIGINT", "SIGTERM", "SIGKILL"],
-)  # SIGINT takes SIGTERM's handler: the fast suite has the handled and the unhandled signal
+)  # SIGINT takes SIGTERM's handler; the fast suite resumes after the handled signal, CI after all three
 def test_train_resumes_exactly_after_a_signal(tmp_path, uninterrupted, signal_number):
     process = subprocess.Popen(_train(tmp_path), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300

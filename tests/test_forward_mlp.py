@@ -82,6 +82,7 @@ def test_learnable_mapping_error_falls_interest_rises_then_decays(learnable):
     assert mean[-1] < 0.4 * mean[peak]
 
 
+@pytest.mark.slow  # 1500 more training steps; the fast suite has the learnable mapping's rise and decay
 def test_pure_noise_error_stays_high_interest_stays_near_zero(learnable):
     # Outputs uniform in [-0.5, 0.5]^6 whatever the input: the scale of the learnable mapping's outputs.
     errors, interest = _drive(lambda t, x, noise: noise / 3, STEPS, num=8, smoothing=SMOOTHING)
@@ -91,6 +92,7 @@ def test_pure_noise_error_stays_high_interest_stays_near_zero(learnable):
     assert interest[:, 300:].mean() < 0.25 * learnable_interest.mean(0).max()
 
 
+@pytest.mark.slow  # 2000 training steps; the fast suite has the learnable mapping's rise and decay
 def test_mapping_switch_makes_interest_rise_again():
     switch = 1000
     errors, interest = _drive(

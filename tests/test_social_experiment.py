@@ -6,7 +6,7 @@ import json
 
 import pandas as pd
 import pytest
-from test_experiments import PHASE2_COLUMNS, SCRIPTS, _check_columns, _not_blank, _run, execute_notebook
+from test_experiments import PHASE2_COLUMNS, SCRIPTS, _check_columns, _not_blank, _run, execute_notebook, run_main
 
 
 @pytest.fixture(scope="module")
@@ -62,16 +62,10 @@ def test_social_notebook_executes_on_quick_results(social_results, monkeypatch):
     assert sum(output.get("output_type") in ("display_data", "execute_result") for output in shown) >= 5
 
 
-def test_social_bad_options_and_help(monkeypatch):
-    result = _run(str(SCRIPTS / "social.py"), "--settings", "nudge", check=False)
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert "--settings" in result.stderr and "'control', 'hint', 'modeling'" in result.stderr
-    result = _run(str(SCRIPTS / "social.py"), "--hint-strength", "1.5", check=False)
-    assert result.returncode == 2 and "expected a number in [0, 1], got 1.5" in result.stderr
-    result = _run(str(SCRIPTS / "social.py"), "--help")
-    assert result.stdout.startswith("usage:")
-    monkeypatch.syspath_prepend(str(SCRIPTS))
-    parser = __import__("social").build_parser()
-    for action in parser._actions:
-        if action.dest != "help" and action.nargs != 0:
-            assert "default" in (action.help or ""), action.option_strings
+def test_social_bad_options_exit_2_with_the_allowed_values():
+    """In process (test_experiments runs every script's --help as a script and checks its defaults)."""
+    status, _, stderr = run_main("social", "--settings", "nudge")
+    assert status == 2 and "Traceback" not in stderr
+    assert "--settings" in stderr and "'control', 'hint', 'modeling'" in stderr
+    status, _, stderr = run_main("social", "--hint-strength", "1.5")
+    assert status == 2 and "expected a number in [0, 1], got 1.5" in stderr

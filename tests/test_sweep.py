@@ -144,7 +144,7 @@ def _kill_when_running(out: Path, done: threading.Event, killed: list[int], pids
         time.sleep(0.01)
 
 
-@pytest.mark.slow  # the fast suite has the Dask backend (above) and a killed local worker (below)
+@pytest.mark.slow  # the fast suite has the Dask backend (above)
 def test_dask_worker_killed_mid_shard_is_rerun_elsewhere(tmp_path):
     distributed = pytest.importorskip("distributed")
     spec = _spec(low=60, high=120, attempts=10)
@@ -182,6 +182,7 @@ def _cli(*args: str, timeout: float = 300) -> subprocess.Popen:
     )
 
 
+@pytest.mark.slow  # a sweep killed and rerun; the fast suite has damaged outputs never taken as complete
 def test_killing_a_worker_mid_sweep_then_rerunning_runs_only_the_missing_shards(tmp_path):
     text = SWEEP.format(agents=4, shard_agents=2, low=30, high=60, attempts=10)
     path = tmp_path / "kill.toml"
