@@ -41,7 +41,6 @@ from torchtool import lp_signals, metrics, plots
 from torchtool.config import (
     DEFAULT_PROFILE,
     PAPER_CONDITIONS,
-    Condition,
     Config,
     ForwardModelConfig,
     InterestSource,
@@ -66,8 +65,6 @@ OUTPUTS = (
     "manifest.json",
 )
 QUICK = {"agents": 4, "experience": [100, 200], "attempts": 20}
-FORWARD_VERSION = {Condition.GI: Condition.GFI, Condition.MI: Condition.MFI}
-"""The forward-model counterpart of each interest-driven condition."""
 
 
 def build_parser() -> Parser:
@@ -140,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     configs = arm_configs(args)
     conditions = list(dict.fromkeys(args.conditions))
     seeds, goal_labels = condition_seeds(args.seed, conditions, args.agents)
-    labels = {"goal": goal_labels, "forward": [FORWARD_VERSION.get(c, c) for c in goal_labels]}
+    labels = {"goal": goal_labels, "forward": [c.with_forward_models() for c in goal_labels]}
     iterations = configs["goal"].protocol.phase1_iterations
     print(
         f"torchtool compare_lp ({args.profile}, forward signal {args.signal}): {len(seeds)} agents x 2 runs, phase 1 "

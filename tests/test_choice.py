@@ -5,8 +5,17 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchtool.choice import CONDITIONS, choose_strategy, condition_codes, greedy, probability_of_first, proportional
-from torchtool.config import Condition
+from torchtool.choice import (
+    CONDITIONS,
+    choose_strategy,
+    condition_codes,
+    greedy,
+    probability_of_first,
+    proportional,
+    uses_forward_models,
+    where_condition,
+)
+from torchtool.config import Condition, Measure, Rule
 
 
 def _draws(u0: float, u1: float, u2: float, rows: int = 1) -> torch.Tensor:
@@ -107,3 +116,12 @@ def test_choose_strategy_per_condition():
     assert int(strategy[by[Condition.GFI]]) == 0 and float(p_hand[by[Condition.GFI]]) == pytest.approx(0.975)
     assert float(p_hand[by[Condition.MFI]]) == pytest.approx(0.95 * 0.75 + 0.025)
     torch.testing.assert_close(measure[by[Condition.MFI]], forward[0])
+
+
+def test_condition_masks_follow_each_conditions_measure_and_rule():
+    codes = condition_codes([Condition.MI, Condition.GC, Condition.RANDOM, Condition.GFI, Condition.MI])
+    greedy_agents = where_condition(lambda c: c.rule is Rule.GREEDY, codes)
+    assert greedy_agents.tolist() == [False, True, False, True, False]
+    on_competence = where_condition(lambda c: c.measure is Measure.COMPETENCE, codes)
+    assert on_competence.tolist() == [False, True, False, False, False]
+    assert uses_forward_models(codes).tolist() == [False, False, False, True, False]

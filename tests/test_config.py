@@ -3,17 +3,29 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import pytest
 
 from torchtool.config import (
     DEFAULT_PROFILE,
     PROFILE_DIFFERENCES,
+    PROFILE_OVERRIDES,
     AgentConfig,
+    Condition,
     Config,
+    EnvConfig,
+    Measure,
     NoisePlacement,
+    Profile,
+    Routing,
+    Rule,
+    from_dict,
     parse_condition,
+    parse_enum,
     parse_profile,
+    to_dict,
+    with_values,
 )
 
 
@@ -87,5 +99,82 @@ def test_bad_agent_values(kwargs, match):
 
 def test_names():
     assert parse_condition("mi").value == "MI" and parse_profile("icdl2016").value == "icdl2016"
-    with pytest.raises(ValueError, match="allowed: GC, MC, GI, MI, RANDOM"):
+    message = "condition: unknown condition 'GX'; allowed: 'GC', 'MC', 'GI', 'MI', 'RANDOM', 'GFI', 'MFI'"
+    with pytest.raises(ValueError, match=re.escape(message)):
         parse_condition("GX")
+    with pytest.raises(ValueError, match=re.escape("profile: unknown profile 'icdl'; allowed: 'paper', 'icdl2016'")):
+        parse_profile("icdl")
+
+
+def test_parse_enum_reads_a_member_or_its_value_and_names_the_allowed_values():
+    assert parse_enum(Routing, Routing.TOOL_PATH, "routing") is Routing.TOOL_PATH
+    assert parse_enum(Routing, "stick_grasped", "routing") is Routing.STICK_GRASPED
+    with pytest.raises(ValueError, match=re.escape("routing: unknown value 'magic'; allowed: 'tool_path', 'stick_gr")):
+        parse_enum(Routing, "magic", "routing")
+    with pytest.raises(ValueError, match=re.escape("routing: unknown value [1]; allowed:")):
+        parse_enum(Routing, [1], "routing")  # unhashable: still the one error
+
+
+def test_each_condition_knows_its_measure_and_rule():
+    table = {c: (c.measure, c.rule) for c in Condition}
+    assert table == {
+        Condition.GC: (Measure.COMPETENCE, Rule.GREEDY),
+        Condition.MC: (Measure.COMPETENCE, Rule.MATCHING),
+        Condition.GI: (Measure.INTEREST, Rule.GREEDY),
+        Condition.MI: (Measure.INTEREST, Rule.MATCHING),
+        Condition.RANDOM: (Measure.NONE, Rule.RANDOM),
+        Condition.GFI: (Measure.FORWARD_INTEREST, Rule.GREEDY),
+        Condition.MFI: (Measure.FORWARD_INTEREST, Rule.MATCHING),
+    }
+    assert [c for c in Condition if c.uses_forward_models] == [Condition.GFI, Condition.MFI]
+    forward = {c: c.with_forward_models() for c in Condition}
+    assert forward[Condition.GI] is Condition.GFI and forward[Condition.MI] is Condition.MFI
+    assert all(forward[c] is c for c in Condition if c not in (Condition.GI, Condition.MI))
+    assert Condition("gfi") is Condition.GFI
+
+
+def test_each_profile_is_its_overrides_on_the_dataclass_defaults():
+    assert PROFILE_OVERRIDES[Profile.PAPER] == {}
+    assert set(PROFILE_OVERRIDES) == set(Profile)
+    for profile in Profile:
+        config = Config.for_profile(profile)
+        for path, override in PROFILE_OVERRIDES[profile].items():
+            node = config
+            for part in path.split("."):
+                node = getattr(node, part)
+            assert node == override.value, path
+        assert EnvConfig.for_profile(profile) == config.env
+    assert PROFILE_DIFFERENCES == tuple((p, o.source) for p, o in PROFILE_OVERRIDES[Profile.ICDL2016].items())
+    short = Config.for_profile("icdl2016", phase1_iterations=50, experience=(10, 50))
+    assert (short.protocol.phase1_iterations, short.protocol.reset_period) == (50, 10)
+    with pytest.raises(ValueError, match=r"protocol: unknown fields \['lenght'\]"):
+        Config.for_profile("paper", lenght=3)
+
+
+def test_with_values_sets_dotted_paths_and_refuses_unknown_ones():
+    config = with_values(
+        Config(), {"agent.space_epsilon": 0.3, "env.sensory.clip": 2.0, "agent.routing": Routing.TOOL_PATH}
+    )
+    assert (config.agent.space_epsilon, config.env.sensory.clip, config.agent.routing) == (0.3, 2.0, Routing.TOOL_PATH)
+    assert config.agent.strategy_epsilon == Config().agent.strategy_epsilon
+    with pytest.raises(ValueError, match=r"agent\.spaceepsilon: unknown field 'spaceepsilon' of AgentConfig"):
+        with_values(Config(), {"agent.spaceepsilon": 0.3})
+
+
+def test_enum_fields_decode_from_type_hints_with_the_allowed_values():
+    for profile in Profile:
+        config = Config.for_profile(profile)
+        assert from_dict(to_dict(config)) == config
+    data = to_dict(Config())
+    data["agent"]["routing"] = "by_magic"
+    message = "agent.routing: unknown Routing 'by_magic'; allowed: 'tool_path', 'stick_grasped'"
+    with pytest.raises(ValueError, match=re.escape(message)):
+        from_dict(data)
+    data = to_dict(Config())
+    data["agent"]["forward"]["signal"] = "window"
+    data["agent"]["interest_cap"] = None
+    decoded = from_dict(data)
+    assert decoded.agent.forward.signal.value == "window" and decoded.agent.interest_cap is None
+    data["protocol"]["problems"] = [{"name": "Z", "position": [0.0, 1.0]}]
+    problem = from_dict(data).protocol.problems[0]
+    assert (problem.name, problem.position) == ("Z", (0.0, 1.0))

@@ -176,7 +176,9 @@ def test_bad_social_values_name_the_field_and_the_allowed_values():
         SocialConfig(modeling_schedule="twice")
     data = to_dict(Config())
     data["protocol"]["social"]["setting"] = "nudge"
-    with pytest.raises(ValueError, match=r"'nudge' is not a valid SocialSetting; allowed: 'control', 'hint'"):
+    with pytest.raises(
+        ValueError, match=r"protocol\.social\.setting: unknown SocialSetting 'nudge'; allowed: 'control', 'hint'"
+    ):
         from_dict(data)
     with pytest.raises(SweepError, match=r"protocol\.social\.setting: value 'nudge': .*allowed: 'control', 'hint'"):
         parse('agents = 2\nexperience = [10]\n[vary]\n"protocol.social.setting" = ["hint", "nudge"]\n')

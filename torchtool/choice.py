@@ -1,6 +1,7 @@
 """Choices: the goal space (Active Space Babbling, spec §2.6) and the toy strategy (the conditions, spec §2.8).
 
-The experimental conditions live here and nowhere else. Two primitives over K options with measures v (A, K) and
+Each condition's measure and rule are written on :class:`~torchtool.config.Condition`; this module applies them,
+per agent, with masks. Two primitives over K options with measures v (A, K) and
 per-agent uniform draws ``u`` (A, 3) = (epsilon test, uniform pick, proportional pick):
 
 * :func:`greedy`: uniform if sum(v) == 0 or u0 < epsilon, else argmax (the first index on ties).
@@ -14,9 +15,11 @@ Fig. 5 maps show.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
-from torchtool.config import Condition
+from torchtool.config import Condition, Measure, Rule
 
 CONDITIONS: tuple[Condition, ...] = tuple(Condition)
 """Conditions in the order of their per-agent integer code."""
@@ -27,10 +30,18 @@ def condition_codes(conditions: list[Condition] | tuple[Condition, ...]) -> torc
     return torch.tensor([CONDITIONS.index(c) for c in conditions], dtype=torch.int64)
 
 
+def where_condition(test: Callable[[Condition], bool], codes: torch.Tensor) -> torch.Tensor:
+    """(A,) bool: the agents whose condition passes ``test``, from condition codes (A,) into :data:`CONDITIONS`.
+
+    A lookup table over the conditions' codes, so that a rule written on :class:`Condition` becomes a per-agent mask.
+    """
+    table = torch.tensor([test(c) for c in CONDITIONS], dtype=torch.bool, device=codes.device)  # (num conditions,)
+    return table[codes]
+
+
 def uses_forward_models(codes: torch.Tensor) -> torch.Tensor:
     """(A,) bool: the agents whose condition reads the forward models (GFI, MFI), from condition codes (A,)."""
-    forward = [CONDITIONS.index(c) for c in CONDITIONS if c.uses_forward_models]
-    return torch.isin(codes, torch.tensor(forward, device=codes.device))
+    return where_condition(lambda c: c.uses_forward_models, codes)
 
 
 def _uniform_pick(draw: torch.Tensor, num: int) -> torch.Tensor:
@@ -119,17 +130,13 @@ def choose_strategy(
 
     Returns:
         ``(strategy, p_hand, measure)``: (A,) int64 the choice, (A,) float64 the probability that the rule chooses
-        the hand, and (A, 2) the measure the rule used (competence for GC/MC, interest for GI/MI, forward-model
-        interest for GFI/MFI; NaN for RANDOM).
+        the hand, and (A, 2) the measure the rule used (:attr:`Condition.measure`: competence, interest or
+        forward-model interest; NaN for :attr:`Measure.NONE`). The rule is :attr:`Condition.rule`.
     """
-
-    def member(*conditions: Condition) -> torch.Tensor:
-        return torch.isin(condition, torch.tensor([CONDITIONS.index(c) for c in conditions], device=condition.device))
-
-    on_competence = member(Condition.GC, Condition.MC)
-    on_forward = member(Condition.GFI, Condition.MFI)
-    is_greedy = member(Condition.GC, Condition.GI, Condition.GFI)
-    is_random = member(Condition.RANDOM)
+    on_competence = where_condition(lambda c: c.measure is Measure.COMPETENCE, condition)
+    on_forward = where_condition(lambda c: c.measure is Measure.FORWARD_INTEREST, condition)
+    is_greedy = where_condition(lambda c: c.rule is Rule.GREEDY, condition)
+    is_random = where_condition(lambda c: c.rule is Rule.RANDOM, condition)
     measure = torch.where(on_competence[:, None], competence.to(torch.float64), interest.to(torch.float64))
     measure = torch.where(on_forward[:, None], forward_interest.to(torch.float64), measure)
     chosen = torch.where(is_greedy, greedy(measure, epsilon, draws), proportional(measure, epsilon, draws))

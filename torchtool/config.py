@@ -18,7 +18,10 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import types
+import typing
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 
 class Profile(enum.Enum):
@@ -37,19 +40,39 @@ holds more of the paper's claims (docs/model.md "The default profile"). The data
 ``paper`` profile's values."""
 
 
+E = TypeVar("E", bound=enum.Enum)
+
+
+def parse_enum(kind: type[E], value: object, name: str, noun: str = "value") -> E:
+    """The member of the enum ``kind`` that ``value`` is or names (by its value, as ``kind(value)`` reads it).
+
+    The one rule for reading an option, a field or a command-line word into an enum.
+
+    Args:
+        kind: the enum.
+        value: a member of ``kind`` or a member's value.
+        name: what is being read, the first word of the error (an argument or field name).
+        noun: what a value is called in the error ("value", "profile", "condition", ...).
+
+    Raises:
+        ValueError: ``"{name}: unknown {noun} {value!r}; allowed: ..."``, listing every member's value.
+    """
+    if isinstance(value, kind):
+        return value
+    try:
+        return kind(value)
+    except (ValueError, TypeError):
+        allowed = ", ".join(repr(member.value) for member in kind)
+        raise ValueError(f"{name}: unknown {noun} {value!r}; allowed: {allowed}") from None
+
+
 def parse_profile(profile: Profile | str) -> Profile:
     """Return the :class:`Profile` named by ``profile``.
 
     Raises:
         ValueError: if the name is not one of the profiles.
     """
-    if isinstance(profile, Profile):
-        return profile
-    for member in Profile:
-        if profile == member.value:
-            return member
-    allowed = ", ".join(repr(p.value) for p in Profile)
-    raise ValueError(f"profile: unknown profile {profile!r}; allowed: {allowed}")
+    return parse_enum(Profile, profile, "profile", "profile")
 
 
 class BasisLayout(enum.Enum):
@@ -216,18 +239,40 @@ class EnvConfig:
 
     @staticmethod
     def for_profile(profile: Profile | str = DEFAULT_PROFILE) -> EnvConfig:
-        """The environment of a named profile.
+        """The environment of a named profile: the dataclass defaults with its ``env.`` :data:`PROFILE_OVERRIDES`.
 
         The only environment difference is the trajectory sample rows (spec §5 row 4): ``icdl2016`` samples rows
         (15, 32, 49), ``paper`` rows (16, 32, 49).
         """
-        if parse_profile(profile) is Profile.ICDL2016:
-            return EnvConfig(sensory=SensoryConfig(sample_rows=(15, 32, 49)))
-        return EnvConfig()
+        return Config.for_profile(profile).env
 
 
 # ---------------------------------------------------------------------------------------------------------------------
 # The learner (spec §2) and the protocol (spec §3)
+
+
+class Measure(enum.Enum):
+    """What a condition's strategy choice reads, per strategy (spec §2.8)."""
+
+    COMPETENCE = "competence"
+    """competence_for_context of models 3 and 4 at the current context (spec §2.4)."""
+    INTEREST = "interest"
+    """interest_pt of models 3 and 4 at the current context (spec §2.4)."""
+    FORWARD_INTEREST = "forward_interest"
+    """The forward models' local prediction progress of models 3 and 4 near the context (forward-model-lp.md)."""
+    NONE = "none"
+    """Nothing: the choice is uniform."""
+
+
+class Rule(enum.Enum):
+    """How a condition turns its measure into a choice of strategy (spec §2.8; torchtool.choice)."""
+
+    GREEDY = "greedy"
+    """Epsilon-greedy: argmax of the measure (:func:`torchtool.choice.greedy`)."""
+    MATCHING = "matching"
+    """The matching law: probability proportional to the measure (:func:`torchtool.choice.proportional`)."""
+    RANDOM = "random"
+    """Uniform between the strategies."""
 
 
 class Condition(enum.Enum):
@@ -249,10 +294,51 @@ class Condition(enum.Enum):
     MFI = "MFI"
     """Matching law on forward-model interest (as GFI, with the proportional rule). Needs forward models on."""
 
+    @classmethod
+    def _missing_(cls, value: object) -> Condition | None:
+        """Names are case-insensitive: ``Condition("gc")`` is ``Condition.GC``."""
+        if isinstance(value, str):
+            for member in cls:
+                if value.upper() == member.value:
+                    return member
+        return None
+
+    @property
+    def measure(self) -> Measure:
+        """The values the condition's rule reads (spec §2.8)."""
+        return _CONDITION_RULES[self][0]
+
+    @property
+    def rule(self) -> Rule:
+        """How the condition turns its measure into a choice (spec §2.8)."""
+        return _CONDITION_RULES[self][1]
+
     @property
     def uses_forward_models(self) -> bool:
         """Whether the condition reads the forward models' progress (GFI, MFI)."""
-        return self in (Condition.GFI, Condition.MFI)
+        return self.measure is Measure.FORWARD_INTEREST
+
+    def with_forward_models(self) -> Condition:
+        """The condition with the same rule on the forward models' interest in place of the goal interest.
+
+        GI -> GFI and MI -> MFI; a condition that does not read the goal interest (GC, MC, RANDOM, GFI, MFI) is
+        itself.
+        """
+        if self.measure is not Measure.INTEREST:
+            return self
+        return next(c for c in Condition if c.measure is Measure.FORWARD_INTEREST and c.rule is self.rule)
+
+
+_CONDITION_RULES: dict[Condition, tuple[Measure, Rule]] = {
+    Condition.GC: (Measure.COMPETENCE, Rule.GREEDY),
+    Condition.MC: (Measure.COMPETENCE, Rule.MATCHING),
+    Condition.GI: (Measure.INTEREST, Rule.GREEDY),
+    Condition.MI: (Measure.INTEREST, Rule.MATCHING),
+    Condition.RANDOM: (Measure.NONE, Rule.RANDOM),
+    Condition.GFI: (Measure.FORWARD_INTEREST, Rule.GREEDY),
+    Condition.MFI: (Measure.FORWARD_INTEREST, Rule.MATCHING),
+}
+"""Each condition's measure and rule: what :attr:`Condition.measure` and :attr:`Condition.rule` read."""
 
 
 PAPER_CONDITIONS: tuple[Condition, ...] = (Condition.GC, Condition.MC, Condition.GI, Condition.MI, Condition.RANDOM)
@@ -265,13 +351,7 @@ def parse_condition(condition: Condition | str) -> Condition:
     Raises:
         ValueError: if the name is not a condition.
     """
-    if isinstance(condition, Condition):
-        return condition
-    for member in Condition:
-        if isinstance(condition, str) and condition.upper() == member.value:
-            return member
-    allowed = ", ".join(c.value for c in Condition)
-    raise ValueError(f"condition: unknown condition {condition!r}; allowed: {allowed}")
+    return parse_enum(Condition, condition, "condition", "condition")
 
 
 class Model(enum.IntEnum):
@@ -696,7 +776,8 @@ class Config:
     def for_profile(profile: Profile | str = DEFAULT_PROFILE, **protocol: object) -> Config:
         """The configuration of a named profile (default :data:`DEFAULT_PROFILE`).
 
-        Keyword arguments override protocol fields (e.g. lengths).
+        The dataclass defaults with the profile's :data:`PROFILE_OVERRIDES`. Keyword arguments override protocol
+        fields (e.g. lengths).
 
         Raises:
             ValueError: for an unknown profile or protocol field.
@@ -706,38 +787,77 @@ class Config:
         unknown = sorted(set(protocol) - known)
         if unknown:
             raise ValueError(f"protocol: unknown fields {unknown}; allowed: {sorted(known)}")
-        if profile is Profile.ICDL2016:
-            agent = AgentConfig(
-                space_epsilon=0.2,
-                exploration_noise=0.02,
-                noise_placement=NoisePlacement.MOTOR_IF_KNOWN,
-                normalisation=Normalisation.CODE,
-                contextual_progress=ContextualProgress.ABSOLUTE_MIN_OLD,
-                known_context_choice=KnownContextChoice.PENALISED_NEAREST,
-                routing=Routing.TOOL_PATH,
-                interest_cap=100,
-            )
-            base = ProtocolConfig(reset_period=10, phase2_start=Phase2Start.REPLAY_LOG)
-        else:
-            agent = AgentConfig()
-            base = ProtocolConfig()
-        return Config(env=EnvConfig.for_profile(profile), agent=agent, protocol=dataclasses.replace(base, **protocol))
+        values = {path: override.value for path, override in PROFILE_OVERRIDES[profile].items()}
+        values.update({f"protocol.{name}": value for name, value in protocol.items()})
+        return with_values(Config(), values)
 
 
-PROFILE_DIFFERENCES: tuple[tuple[str, str], ...] = (
-    ("agent.space_epsilon", "§5 row 1"),
-    ("protocol.reset_period", "§5 row 2"),
-    ("env.sensory.sample_rows", "§5 row 4"),
-    ("agent.exploration_noise", "§5 row 10"),
-    ("agent.noise_placement", "§5 row 11"),
-    ("agent.known_context_choice", "§5 row 12"),
-    ("agent.normalisation", "§5 row 13"),
-    ("agent.interest_cap", "§5 row 17"),
-    ("agent.contextual_progress", "§5 row 18"),
-    ("agent.routing", "§5 row 20"),
-    ("protocol.phase2_start", "§5 rows 22-23"),
+@dataclass(frozen=True)
+class Override:
+    """One field of a profile whose value differs from the dataclass default."""
+
+    value: object
+    """The profile's value of the field."""
+    source: str
+    """Where the difference is documented: the row of the spec's §5 table."""
+
+
+PROFILE_OVERRIDES: dict[Profile, dict[str, Override]] = {
+    Profile.PAPER: {},
+    Profile.ICDL2016: {
+        "agent.space_epsilon": Override(0.2, "§5 row 1"),
+        "protocol.reset_period": Override(10, "§5 row 2"),
+        "env.sensory.sample_rows": Override((15, 32, 49), "§5 row 4"),
+        "agent.exploration_noise": Override(0.02, "§5 row 10"),
+        "agent.noise_placement": Override(NoisePlacement.MOTOR_IF_KNOWN, "§5 row 11"),
+        "agent.known_context_choice": Override(KnownContextChoice.PENALISED_NEAREST, "§5 row 12"),
+        "agent.normalisation": Override(Normalisation.CODE, "§5 row 13"),
+        "agent.interest_cap": Override(100, "§5 row 17"),
+        "agent.contextual_progress": Override(ContextualProgress.ABSOLUTE_MIN_OLD, "§5 row 18"),
+        "agent.routing": Override(Routing.TOOL_PATH, "§5 row 20"),
+        "protocol.phase2_start": Override(Phase2Start.REPLAY_LOG, "§5 rows 22-23"),
+    },
+}
+"""Each profile, declared once: the fields (dotted paths into :class:`Config`) where it differs from the dataclass
+defaults, with their values and sources. ``paper`` is the dataclass defaults themselves. :meth:`Config.for_profile`,
+:meth:`EnvConfig.for_profile` and :data:`PROFILE_DIFFERENCES` are derived from this table."""
+
+
+PROFILE_DIFFERENCES: tuple[tuple[str, str], ...] = tuple(
+    {path: override.source for overrides in PROFILE_OVERRIDES.values() for path, override in overrides.items()}.items()
 )
-"""Every field whose value differs between the ``paper`` and ``icdl2016`` profiles, with its spec row."""
+"""Every field whose value differs between the ``paper`` and ``icdl2016`` profiles, with its spec row (derived from
+:data:`PROFILE_OVERRIDES`)."""
+
+
+def with_values(config: object, values: dict[str, object]) -> object:
+    """``config`` (a dataclass) with the fields at dotted paths (e.g. ``"env.sensory.sample_rows"``) set to ``values``.
+
+    Each nested dataclass is rebuilt once, with all its new values together, so that its checks see the final values.
+
+    Raises:
+        ValueError: for a path that names no field.
+    """
+    return _with_values(config, values, "")
+
+
+def _with_values(config: object, values: dict[str, object], prefix: str) -> object:
+    fields = {f.name for f in dataclasses.fields(config)}
+    direct: dict[str, object] = {}
+    nested: dict[str, dict[str, object]] = {}
+    for path, value in values.items():
+        head, _, rest = path.partition(".")
+        if head not in fields:
+            raise ValueError(
+                f"{prefix}{path}: unknown field {head!r} of {type(config).__name__}; allowed: {sorted(fields)}"
+            )
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            direct[head] = value
+    for head, inner in nested.items():
+        direct[head] = _with_values(getattr(config, head), inner, f"{prefix}{head}.")
+    return dataclasses.replace(config, **direct)
 
 
 def field_value(config: object, path: str) -> object:
@@ -759,66 +879,42 @@ def to_dict(config: object) -> object:
     return config
 
 
-def _from_value(kind: object, value: object) -> object:
-    """Rebuild one field's value from its JSON form, given the field's type annotation (a string)."""
-    names = {
-        "DmpConfig": DmpConfig,
-        "ArmConfig": ArmConfig,
-        "StickConfig": StickConfig,
-        "ToyConfig": ToyConfig,
-        "SensoryConfig": SensoryConfig,
-        "EnvConfig": EnvConfig,
-        "AgentConfig": AgentConfig,
-        "ProtocolConfig": ProtocolConfig,
-        "ProblemSpec": ProblemSpec,
-        "ForwardModelConfig": ForwardModelConfig,
-        "SocialConfig": SocialConfig,
-    }
-    enums = {
-        cls.__name__: cls
-        for cls in (
-            BasisLayout,
-            TieRule,
-            NoisePlacement,
-            Normalisation,
-            ContextualProgress,
-            KnownContextChoice,
-            Routing,
-            Phase2Start,
-            ProgressSignal,
-            ProgressSign,
-            ProgressUpdate,
-            InterestSource,
-            SocialSetting,
-            ModelingSchedule,
+def _from_value(hint: object, value: object, path: str) -> object:
+    """Rebuild one field's value from its JSON form, given the field's resolved type hint.
+
+    Dataclasses are rebuilt from objects, enums from their values (any Enum-typed field, read from the type hints),
+    tuples from lists (element by element), ``X | None`` as X or None; anything else is taken as it is.
+    """
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        return _from_dict(hint, value, f"{path}.")
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        return parse_enum(hint, value, path, hint.__name__)
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is tuple:
+        items = tuple(value)
+        if len(args) == 2 and args[1] is Ellipsis:
+            args = (args[0],) * len(items)
+        if len(args) != len(items):
+            return items
+        return tuple(
+            _from_value(arg, item, f"{path}[{i}]") for i, (arg, item) in enumerate(zip(args, items, strict=True))
         )
-    }
-    kind = str(kind)
-    for name, cls in names.items():
-        if kind == name:
-            return _from_dict(cls, value)
-    for name, cls in enums.items():
-        if kind == name:
-            try:
-                return cls(value)
-            except ValueError:
-                allowed = ", ".join(repr(m.value) for m in cls)
-                raise ValueError(f"{value!r} is not a valid {name}; allowed: {allowed}") from None
-    if kind.startswith("tuple[ProblemSpec"):
-        return tuple(_from_dict(ProblemSpec, item) for item in value)
-    if kind.startswith("tuple"):
-        return tuple(value)
+    if origin in (typing.Union, types.UnionType) and value is not None:
+        kinds = [arg for arg in args if arg is not type(None)]
+        if len(kinds) == 1:
+            return _from_value(kinds[0], value, path)
     return value
 
 
-def _from_dict(cls: type, data: object) -> object:
+def _from_dict(cls: type, data: object, path: str = "") -> object:
     if not isinstance(data, dict):
         raise ValueError(f"config: expected an object for {cls.__name__}, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - fields)
     if unknown:
         raise ValueError(f"config: unknown fields {unknown} in {cls.__name__}; allowed: {sorted(fields)}")
-    return cls(**{name: _from_value(fields[name].type, value) for name, value in data.items()})
+    hints = typing.get_type_hints(cls)
+    return cls(**{name: _from_value(hints[name], value, f"{path}{name}") for name, value in data.items()})
 
 
 def from_dict(data: dict) -> Config:

@@ -27,7 +27,7 @@ import torch
 from torchtool import spaces
 from torchtool.agent import AgentState, Snapshot
 from torchtool.choice import CONDITIONS, probability_of_first
-from torchtool.config import AgentConfig, Condition, Config
+from torchtool.config import AgentConfig, Config, Measure, Rule
 from torchtool.models.forward_mlp import local_interest
 from torchtool.models.neighbours import context_measures
 from torchtool.protocol import Phase2Record, ProtocolResult
@@ -476,11 +476,11 @@ def preference_map(
         )
         measures.append(context_measures(expanded, contexts, rows, config, zeros, zeros))
     condition = CONDITIONS[int(view.condition[0])]
-    if condition is Condition.RANDOM:
+    if condition.rule is Rule.RANDOM:
         return np.full((size, size), 0.5 * (1.0 - hint_strength))
-    on_competence = condition in (Condition.GC, Condition.MC)
+    on_competence = condition.measure is Measure.COMPETENCE
     values = torch.stack([m.competence if on_competence else m.interest for m in measures], dim=1)
-    if condition.uses_forward_models:  # GFI, MFI: the forward models' local interest of models 3 and 4
+    if condition.measure is Measure.FORWARD_INTEREST:  # the forward models' local interest of models 3 and 4
         values = torch.stack(
             [
                 local_interest(model.select(slice(0, 1)).expand(num), contexts, rows, config.forward)
@@ -488,7 +488,7 @@ def preference_map(
             ],
             dim=1,
         )
-    greedy = torch.full((num,), condition in (Condition.GC, Condition.GI, Condition.GFI))
+    greedy = torch.full((num,), condition.rule is Rule.GREEDY)
     p = (1.0 - hint_strength) * probability_of_first(values, config.strategy_epsilon, greedy)
     return p.reshape(size, size).numpy()
 
