@@ -58,7 +58,7 @@ def test_no_vary_table_is_one_cell_of_the_base_profile():
     [
         ('profile = "paper"\nagents = 3 3\n', r"sweep file s\.toml: not valid TOML \(.*at line 2"),
         ('profile = "paper"\nagentz = 3\n', r"s\.toml, line 2: agentz: unknown key; allowed: agents, conditions"),
-        ('profile = "papr"\n', r"line 1: profile: unknown profile 'papr'; allowed: paper, icdl2016"),
+        ('profile = "papr"\n', r"line 1: profile: unknown profile 'papr'; allowed: 'paper', 'icdl2016'"),
         ('conditions = ["GC", "XX"]\n', r"line 1: conditions: condition: unknown condition 'XX'"),
         ("agents = 0\n", r"line 1: agents: expected a positive integer, got 0"),
         ("experience = []\n", r"line 1: experience: expected a non-empty list of positive integers"),
@@ -73,7 +73,8 @@ def test_no_vary_table_is_one_cell_of_the_base_profile():
         ),
         (
             '[vary]\n"agent.routing" = ["by_magic"]\n',
-            r"line 2: agent\.routing: value 'by_magic': 'by_magic' is not a valid",
+            r"line 2: agent\.routing: value 'by_magic': agent\.routing: unknown Routing 'by_magic'; allowed: "
+            r"'tool_path'",
         ),
         ('[vary]\n"agent.forward" = [1]\n', r"line 2: agent\.forward: value 1: agent\.forward is a group of fields"),
         ('[vary]\n"protocol.reset_period" = 10\n', r"line 2: protocol\.reset_period: expected a non-empty list"),
@@ -136,7 +137,7 @@ def test_the_ablation_preset_flips_each_difference_alone_from_both_profiles():
     assert columns["env.sensory.sample_rows"] == "[15, 32, 49]"  # lists as JSON text: one type per column
     with pytest.raises(sweep_plan.SweepError, match=r"line 2: vary: not used with preset = 'ablation'"):
         sweep_plan.parse('preset = "ablation"\n[vary]\n"agent.space_epsilon" = [0.1]\n', "s.toml")
-    with pytest.raises(sweep_plan.SweepError, match=r"line 1: preset: unknown preset 'abl'; allowed: ablation"):
+    with pytest.raises(sweep_plan.SweepError, match=r"line 1: preset: unknown preset 'abl'; allowed: 'ablation'"):
         sweep_plan.parse('preset = "abl"\n', "s.toml")
 
 

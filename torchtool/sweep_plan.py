@@ -55,6 +55,7 @@ from torchtool.config import (
     field_value,
     from_dict,
     parse_condition,
+    parse_enum,
     to_dict,
 )
 from torchtool.protocol import condition_seeds
@@ -178,10 +179,15 @@ def _line_of(text: str, key: str) -> int | None:
     return None
 
 
-def _fail(path: str, text: str, key: str, problem: str) -> SweepError:
+def _located(path: str, text: str, key: str, message: str) -> SweepError:
+    """A :class:`SweepError` naming the file and the line of ``key``; ``message`` names the key itself."""
     line = _line_of(text, key)
     where = f"{path}, line {line}" if line is not None else path
-    return SweepError(f"sweep file {where}: {key}: {problem}")
+    return SweepError(f"sweep file {where}: {message}")
+
+
+def _fail(path: str, text: str, key: str, problem: str) -> SweepError:
+    return _located(path, text, key, f"{key}: {problem}")
 
 
 def _positive(value: object) -> bool:
@@ -207,12 +213,8 @@ def _set_path(data: dict, path: str, value: object) -> None:
             target = target[name]
 
 
-def parse(text: str, path: str = "<sweep>") -> SweepSpec:
-    """Parse a sweep description (TOML text).
-
-    Raises:
-        SweepError: naming the line and the field, for invalid TOML, unknown keys or fields, or bad values.
-    """
+def _read_toml(text: str, path: str) -> dict:
+    """The TOML table of a sweep file, its keys checked against :data:`_KEYS`."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -220,27 +222,41 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
     for key in data:
         if key not in _KEYS:
             raise _fail(path, text, key, f"unknown key; allowed: {', '.join(sorted(_KEYS))}")
-    preset = None
-    if "preset" in data:
-        try:
-            preset = Preset(data["preset"])
-        except ValueError:
-            allowed = ", ".join(p.value for p in Preset)
-            raise _fail(path, text, "preset", f"unknown preset {data['preset']!r}; allowed: {allowed}") from None
-        for other in ("vary", "profile"):
-            if other in data:
-                raise _fail(path, text, other, f"not used with preset = {preset.value!r} (the preset names its cells)")
+    return data
+
+
+def _read_enum(data: dict, text: str, path: str, kind: type[enum.Enum], key: str, default: object) -> enum.Enum:
+    """The member of ``kind`` named by ``data[key]`` (``default`` when absent)."""
     try:
-        profile = Profile(data.get("profile", DEFAULT_PROFILE.value))
-    except ValueError:
-        allowed = ", ".join(p.value for p in Profile)
-        raise _fail(path, text, "profile", f"unknown profile {data.get('profile')!r}; allowed: {allowed}") from None
+        return parse_enum(kind, data.get(key, default), key, key)
+    except ValueError as error:
+        raise _located(path, text, key, str(error)) from None
+
+
+def _read_preset(data: dict, text: str, path: str) -> Preset | None:
+    """The preset, if any; a preset names its own cells, so ``vary`` and ``profile`` are refused with it."""
+    if "preset" not in data:
+        return None
+    preset = _read_enum(data, text, path, Preset, "preset", None)
+    for other in ("vary", "profile"):
+        if other in data:
+            raise _fail(path, text, other, f"not used with preset = {preset.value!r} (the preset names its cells)")
+    return preset
+
+
+def _read_conditions(data: dict, text: str, path: str) -> tuple[Condition, ...]:
+    """The conditions (default the paper's), at least one."""
     try:
         conditions = tuple(parse_condition(c) for c in data.get("conditions", [c.value for c in PAPER_CONDITIONS]))
     except (ValueError, AttributeError) as error:
         raise _fail(path, text, "conditions", str(error)) from None
     if not conditions:
         raise _fail(path, text, "conditions", "expected at least one condition")
+    return conditions
+
+
+def _read_counts(data: dict, text: str, path: str) -> tuple[int, ...]:
+    """Check the counts (positive), the experience levels and the seed; return the levels, sorted and distinct."""
     for key, default in (("agents", 100), ("shard_agents", 50), ("interests_every", 100)):
         if not _positive(data.get(key, default)):
             raise _fail(path, text, key, f"expected a positive integer, got {data.get(key)!r}")
@@ -250,6 +266,11 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
     seed = data.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise _fail(path, text, "seed", f"expected an integer, got {seed!r}")
+    return tuple(sorted(set(experience)))
+
+
+def _read_fields(data: dict, text: str, path: str) -> tuple[tuple, tuple]:
+    """The ``[vary]`` (field path, values) and ``[set]`` (field path, value) items; no field in both."""
     vary = data.get("vary", {})
     if not isinstance(vary, dict):
         raise _fail(path, text, "vary", "expected a table of field paths and lists of values")
@@ -264,26 +285,46 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
     for field_path in fixed:
         if field_path in vary:
             raise _fail(path, text, field_path, "both varied and set: give it in one of [vary] and [set]")
-    spec = SweepSpec(
-        profile=profile,
-        conditions=conditions,
-        agents=data.get("agents", 100),
-        experience=tuple(sorted(set(experience))),
-        shard_agents=data.get("shard_agents", 50),
-        seed=seed,
-        vary=tuple(items),
-        fixed=tuple(fixed.items()),
-        preset=preset,
-        interests_every=data.get("interests_every", 100),
-    )
+    return tuple(items), tuple(fixed.items())
+
+
+def _check_values(spec: SweepSpec, text: str, path: str) -> None:
+    """Every set and varied value must make a valid configuration (with the set values)."""
     checks = [(name, value, ()) for name, value in spec.fixed]
     checks += [(name, value, spec.fixed) for name, values in spec.vary for value in values]
-    for field_path, value, others in checks:  # every value must make a valid configuration
+    for field_path, value, others in checks:
         try:
             _config(spec, spec.profile, (*others, (field_path, value)))
         except (KeyError, ValueError, TypeError) as error:
             message = error.args[0] if error.args else str(error)
             raise _fail(path, text, field_path, f"value {value!r}: {message}") from None
+
+
+def parse(text: str, path: str = "<sweep>") -> SweepSpec:
+    """Parse a sweep description (TOML text).
+
+    Raises:
+        SweepError: naming the line and the field, for invalid TOML, unknown keys or fields, or bad values.
+    """
+    data = _read_toml(text, path)
+    preset = _read_preset(data, text, path)
+    profile = _read_enum(data, text, path, Profile, "profile", DEFAULT_PROFILE.value)
+    conditions = _read_conditions(data, text, path)
+    experience = _read_counts(data, text, path)
+    vary, fixed = _read_fields(data, text, path)
+    spec = SweepSpec(
+        profile=profile,
+        conditions=conditions,
+        agents=data.get("agents", 100),
+        experience=experience,
+        shard_agents=data.get("shard_agents", 50),
+        seed=data.get("seed", 0),
+        vary=vary,
+        fixed=fixed,
+        preset=preset,
+        interests_every=data.get("interests_every", 100),
+    )
+    _check_values(spec, text, path)
     return spec
 
 

@@ -23,7 +23,7 @@ from gymnasium import spaces as gym_spaces
 
 from torchtool import spaces
 from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile
-from torchtool.gym.episodes import as_motor, make_episodes, reset_start
+from torchtool.gym.episodes import Episodes, as_motor, make_episodes, reset_start
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import Task
@@ -61,7 +61,52 @@ def step_info(info: dict[str, np.ndarray], row: int) -> dict[str, Any]:
     return single
 
 
-class ToolUseEnv(gymnasium.Env):
+class Playgrounds:
+    """What the single and the vector environment share: the episodes, the options that made them, the render mode.
+
+    Both :class:`ToolUseEnv` and :class:`~torchtool.gym.vector.ToolUseVectorEnv` read their options with
+    :meth:`_set_up` and expose the same :attr:`task` and :attr:`config`.
+    """
+
+    episodes: Episodes
+    render_mode: str | None
+
+    def _set_up(
+        self,
+        num: int,
+        task: Task | str,
+        start: Start | str,
+        observation: Observation | str,
+        max_movements: int,
+        profile: Profile | str,
+        config: EnvConfig | None,
+        render_mode: str | None,
+    ) -> None:
+        """Read and check the options (see :class:`ToolUseEnv`) and make the ``num`` episodes."""
+        self.episodes = make_episodes(num, task, start, observation, max_movements, profile, config)
+        self.render_mode = check_render_mode(render_mode)
+
+    @property
+    def task(self) -> Task:
+        """The task."""
+        return self.episodes.task
+
+    @property
+    def config(self) -> EnvConfig:
+        """The playground's configuration."""
+        return self.episodes.config
+
+    def _can_render(self) -> bool:
+        """Whether a render mode was given; warns when not."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "render: no render_mode was given; create the environment with render_mode='rgb_array'"
+            )
+            return False
+        return True
+
+
+class ToolUseEnv(Playgrounds, gymnasium.Env):
     """One environment of the playground (see the module docstring).
 
     Args:
@@ -91,21 +136,10 @@ class ToolUseEnv(gymnasium.Env):
         config: EnvConfig | None = None,
         render_mode: str | None = None,
     ) -> None:
-        self.episodes = make_episodes(1, task, start, observation, max_movements, profile, config)
-        self.render_mode = check_render_mode(render_mode)
+        self._set_up(1, task, start, observation, max_movements, profile, config, render_mode)
         self.observation_space = self.episodes.observation.space
         self.action_space = action_space()
         self._everyone = torch.zeros(1, dtype=torch.int64)
-
-    @property
-    def task(self) -> Task:
-        """The task."""
-        return self.episodes.task
-
-    @property
-    def config(self) -> EnvConfig:
-        """The playground's configuration."""
-        return self.episodes.config
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         """Start an episode; ``seed`` reseeds the stream, ``options={"start": ...}`` places the toy this once."""
@@ -134,9 +168,6 @@ class ToolUseEnv(gymnasium.Env):
 
     def render(self) -> np.ndarray | None:
         """The scene after the last movement (the arm at rest after a reset), (400, 400, 3) uint8."""
-        if self.render_mode is None:
-            gymnasium.logger.warn(
-                "render: no render_mode was given; create the environment with render_mode='rgb_array'"
-            )
+        if not self._can_render():
             return None
         return self.episodes.render(0)

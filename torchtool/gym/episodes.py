@@ -16,9 +16,8 @@ import numpy as np
 import torch
 
 from torchtool import spaces
-from torchtool.config import EnvConfig, Profile, parse_profile
+from torchtool.config import EnvConfig, Profile, parse_enum, parse_profile
 from torchtool.env import Outcome, handle_noise, rollout
-from torchtool.gym._options import parse_option
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import Task
@@ -233,9 +232,9 @@ def make_episodes(
     return Episodes.create(
         num,
         config,
-        parse_option(Task, task, "task"),
-        parse_option(Start, start, "start"),
-        parse_option(Observation, observation, "observation"),
+        parse_enum(Task, task, "task"),
+        parse_enum(Start, start, "start"),
+        parse_enum(Observation, observation, "observation"),
         int(max_movements),
     )
 
@@ -259,4 +258,4 @@ def reset_start(options: dict | None) -> Start | None:
         raise ValueError(f"options: unknown keys {unknown}; allowed: {list(RESET_OPTIONS)}")
     if "start" not in options:
         return None
-    return parse_option(Start, options["start"], "options['start']")
+    return parse_enum(Start, options["start"], "options['start']")

@@ -20,15 +20,13 @@ from typing import Any
 
 import numpy as np
 import torch
-from gymnasium import logger
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from torchtool import spaces
-from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile
-from torchtool.gym._options import parse_option
-from torchtool.gym.env import RENDER_MODES, action_space, check_render_mode
-from torchtool.gym.episodes import as_motor, make_episodes, reset_start
+from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile, parse_enum
+from torchtool.gym.env import RENDER_MODES, Playgrounds, action_space
+from torchtool.gym.episodes import as_motor, reset_start
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import Task
@@ -46,7 +44,7 @@ def _masked(info: dict[str, np.ndarray], rows: np.ndarray, num: int) -> dict[str
     return batched
 
 
-class ToolUseVectorEnv(VectorEnv):
+class ToolUseVectorEnv(Playgrounds, VectorEnv):
     """``num_envs`` playgrounds stepped as one batch (see the module docstring).
 
     Args:
@@ -82,9 +80,8 @@ class ToolUseVectorEnv(VectorEnv):
             if isinstance(max_movements, int) and not isinstance(max_movements, bool):
                 max_movements = min(max_movements, max_episode_steps)
         self.num_envs = int(num_envs)
-        self.episodes = make_episodes(self.num_envs, task, start, observation, max_movements, profile, config)
-        self.autoreset_mode = parse_option(AutoresetMode, autoreset_mode, "autoreset_mode")
-        self.render_mode = check_render_mode(render_mode)
+        self._set_up(self.num_envs, task, start, observation, max_movements, profile, config, render_mode)
+        self.autoreset_mode = parse_enum(AutoresetMode, autoreset_mode, "autoreset_mode")
         self.metadata = {"render_modes": list(RENDER_MODES), "render_fps": 4, "autoreset_mode": self.autoreset_mode}
         self.single_observation_space = self.episodes.observation.space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -92,16 +89,6 @@ class ToolUseVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._ended = np.zeros(self.num_envs, dtype=np.bool_)
         self._all = torch.arange(self.num_envs)
-
-    @property
-    def task(self) -> Task:
-        """The task."""
-        return self.episodes.task
-
-    @property
-    def config(self) -> EnvConfig:
-        """The playground's configuration."""
-        return self.episodes.config
 
     def _seeds(self, seed: int | list[int | None] | None) -> list[int | None]:
         if seed is None:
@@ -194,7 +181,6 @@ class ToolUseVectorEnv(VectorEnv):
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         """The scene of every sub-environment after its last movement, (400, 400, 3) uint8 each."""
-        if self.render_mode is None:
-            logger.warn("render: no render_mode was given; create the environment with render_mode='rgb_array'")
+        if not self._can_render():
             return None
         return tuple(self.episodes.render(i) for i in range(self.num_envs))
