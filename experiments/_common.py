@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torchtool
 from torchtool.config import PAPER_CONDITIONS, Condition, parse_condition
-from torchtool.files import atomic_path, write_csv, write_json, write_parquet, write_text  # noqa: F401 (re-exported)
+from torchtool.files import write_csv, write_json, write_parquet, write_text  # noqa: F401 (re-exported)
 
 ROOT = Path(__file__).resolve().parents[1]
 

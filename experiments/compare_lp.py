@@ -26,12 +26,12 @@ from pathlib import Path
 import pandas as pd
 from _common import (
     Parser,
-    atomic_path,
     condition,
     git_commit,
     positive_int,
     prepare_output,
     versions,
+    write_csv,
     write_json,
     write_parquet,
     write_text,
@@ -171,9 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         (correlation_summary, "correlation_summary.csv"),
         (onsets, "onsets.csv"),
     ):
-        temporary = atomic_path(args.out / name)
-        frame.to_csv(temporary, index=False)
-        temporary.replace(args.out / name)
+        write_csv(frame, args.out / name)
     problems = [p.name for p in configs["goal"].protocol.problems]
     summary, text = metrics.summary_tables(phase2.drop(columns="signal"), attempts.drop(columns="signal"), problems)
     mean_onsets = onsets.groupby(["signal", "kind", "space"], sort=False)["onset"].mean().reset_index()
@@ -184,9 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         + metrics.markdown(mean_onsets)
         + "\n"
     )
-    temporary = atomic_path(args.out / "summary.csv")
-    summary.to_csv(temporary, index=False)
-    temporary.replace(args.out / "summary.csv")
+    write_csv(summary, args.out / "summary.csv")
     write_text(text, args.out / "summary.md")
     plots.save_figure(plots.lp_traces_figure(traces), args.out / "fig_lp_traces.png")
     plots.save_figure(plots.lp_correlation_figure(correlation_summary), args.out / "fig_lp_correlation.png")

@@ -16,11 +16,11 @@ from pathlib import Path
 
 from _common import (
     Parser,
-    atomic_path,
     git_commit,
     positive_int,
     prepare_output,
     versions,
+    write_csv,
     write_json,
     write_parquet,
     write_text,
@@ -87,9 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     write_parquet(table, out / "phase2.parquet")
     write_parquet(attempts, out / "attempts.parquet")
     summary, text = metrics.summary_tables(table, attempts, [p.name for p in protocol.problems])
-    temporary = atomic_path(out / "summary.csv")
-    summary.to_csv(temporary, index=False)
-    temporary.replace(out / "summary.csv")
+    write_csv(summary, out / "summary.csv")
     write_text(text, out / "summary.md")
     write_json(
         {

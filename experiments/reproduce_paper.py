@@ -22,12 +22,12 @@ import torch
 from _common import (
     BoundaryStates,
     Parser,
-    atomic_path,
     condition,
     git_commit,
     positive_int,
     prepare_output,
     versions,
+    write_csv,
     write_json,
     write_parquet,
     write_text,
@@ -224,9 +224,7 @@ def summarise(out: Path, config_by_profile: dict[str, Config]) -> None:
     problems = [p.name for p in first.protocol.problems]
     rates = metrics.success_rates(phase2)
     summary, text = metrics.summary_tables(phase2, attempts, problems)
-    temporary = atomic_path(out / "summary.csv")
-    summary.to_csv(temporary, index=False)
-    temporary.replace(out / "summary.csv")
+    write_csv(summary, out / "summary.csv")
     write_text(text, out / "summary.md")
     table = claims.report(phase2, attempts, interests, problems, by="profile")
     levels = sorted(phase2["experience"].unique())

@@ -28,12 +28,12 @@ import torch
 from _common import (
     BoundaryStates,
     Parser,
-    atomic_path,
     condition,
     git_commit,
     positive_int,
     prepare_output,
     versions,
+    write_csv,
     write_json,
     write_parquet,
     write_text,
@@ -312,9 +312,7 @@ def summarise(args, config: Config) -> None:
     metrics.save_preference_maps(maps, out / "preference_maps.npz")
     problems = [p.name for p in config.protocol.problems]
     table = social_summary(phase2, attempts, problems)
-    temporary = atomic_path(out / "social_summary.csv")
-    table.to_csv(temporary, index=False)
-    temporary.replace(out / "social_summary.csv")
+    write_csv(table, out / "social_summary.csv")
     shown = ["condition", "social", "experience", "success_A", "success_B", "success_C", "solved_any"]
     shown += ["non_tool", "non_tool_low", "non_tool_high", "mixing", "tool_users", "attempts_to_success_A"]
     toddlers = "; ".join(
@@ -334,9 +332,7 @@ def summarise(args, config: Config) -> None:
     )
     write_text(text + "\n", out / "social_summary.md")
     summary, summary_text = metrics.summary_tables(phase2, attempts, problems)
-    temporary = atomic_path(out / "summary.csv")
-    summary.to_csv(temporary, index=False)
-    temporary.replace(out / "summary.csv")
+    write_csv(summary, out / "summary.csv")
     write_text(summary_text, out / "summary.md")
     plots.save_figure(plots.social_figure(table), out / "fig_social.png")
     positions = [(p.name, p.position) for p in config.protocol.problems]

@@ -29,7 +29,7 @@ from safetensors.torch import load_file, save_file
 import torchtool
 from torchtool.agent import AgentState, Snapshot, is_buffer
 from torchtool.config import Config, from_dict, to_dict
-from torchtool.files import sha256
+from torchtool.files import replace_folder, sha256, temporary_folder
 from torchtool.protocol import Phase1Record, Phase2Record, ProtocolRun
 from torchtool.social import SocialSettings
 
@@ -96,10 +96,7 @@ def save(run: ProtocolRun, folder: str | os.PathLike, *, keep: int | None = None
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / checkpoint_name(run)
-    temporary = folder / f".tmp-{target.name}-{os.getpid()}"
-    if temporary.exists():
-        shutil.rmtree(temporary)
-    temporary.mkdir()
+    temporary = temporary_folder(target)
     tensors = _state_tensors(run.state)
     tensors.update(_record_tensors(run.record, run.iteration))
     for level, snapshot in run.snapshots.items():
@@ -123,9 +120,7 @@ def save(run: ProtocolRun, folder: str | os.PathLike, *, keep: int | None = None
         "tensors_sha256": sha256(temporary / TENSORS),
     }
     (temporary / META).write_text(json.dumps(meta, indent=1))
-    if target.exists():
-        shutil.rmtree(target)
-    os.replace(temporary, target)
+    replace_folder(temporary, target)
     if keep is not None:
         for old in list_checkpoints(folder)[:-keep]:
             shutil.rmtree(old, ignore_errors=True)

@@ -1,46 +1,96 @@
-"""Files written so that nothing is lost: atomic writes (a temporary sibling, then a rename) and content digests."""
+"""Files written so that nothing is lost: atomic writes (a temporary sibling, then a rename) and content digests.
+
+Every file and folder the project writes goes through here. A write goes to a temporary sibling in the same folder
+(so that the rename stays on one file system) and is renamed over the target only when complete: a reader sees the
+old file or the new one, never a half-written one, and an interrupted write leaves the old file as it was (and no
+temporary behind, unless the process itself is killed).
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
 
 
-def atomic_path(path: Path) -> Path:
-    """A temporary sibling of ``path`` to write into before :func:`os.replace`."""
+def atomic_path(path: Path, suffix: str = "") -> Path:
+    """A temporary sibling of ``path`` to write into before :func:`os.replace`, its folder created.
+
+    ``suffix`` is appended for writers that choose the format by the file's extension (``".png"``) or add one
+    (``".npz"``).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}{suffix}")
+
+
+def write_atomic(path: str | os.PathLike, write: Callable[[Path], object], suffix: str = "") -> Path:
+    """Write a file atomically: ``write(temporary)`` writes it, then it is renamed to ``path``; returns ``path``.
+
+    If ``write`` raises, the temporary is removed and ``path`` is left as it was.
+    """
+    path = Path(path)
+    temporary = atomic_path(path, suffix)
+    try:
+        write(temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+    return path
 
 
 def write_parquet(frame: pd.DataFrame, path: Path) -> None:
     """Write a table atomically."""
-    temporary = atomic_path(path)
-    frame.to_parquet(temporary, index=False)
-    os.replace(temporary, path)
+    write_atomic(path, lambda temporary: frame.to_parquet(temporary, index=False))
 
 
 def write_csv(frame: pd.DataFrame, path: Path) -> None:
     """Write a table as CSV atomically."""
-    temporary = atomic_path(path)
-    frame.to_csv(temporary, index=False)
-    os.replace(temporary, path)
+    write_atomic(path, lambda temporary: frame.to_csv(temporary, index=False))
 
 
 def write_text(text: str, path: Path) -> None:
     """Write a text file atomically."""
-    temporary = atomic_path(path)
-    temporary.write_text(text)
-    os.replace(temporary, path)
+    write_atomic(path, lambda temporary: temporary.write_text(text))
 
 
 def write_json(data: object, path: Path) -> None:
     """Write JSON atomically."""
     write_text(json.dumps(data, indent=1, default=str) + "\n", path)
+
+
+def temporary_folder(target: str | os.PathLike) -> Path:
+    """A fresh, empty temporary sibling folder of ``target`` to fill before :func:`replace_folder`."""
+    target = Path(target)
+    temporary = atomic_path(target)
+    if temporary.exists():
+        shutil.rmtree(temporary)
+    temporary.mkdir()
+    return temporary
+
+
+def replace_folder(temporary: str | os.PathLike, target: str | os.PathLike) -> None:
+    """Put the complete folder ``temporary`` in place of ``target`` (which may exist).
+
+    An existing target is first renamed aside and removed only once the new folder is in place, so that at every
+    moment one complete folder (the old or the new) exists, apart from the instant between the two renames.
+    """
+    temporary, target = Path(temporary), Path(target)
+    if not target.exists():
+        os.replace(temporary, target)
+        return
+    old = target.with_name(f".{target.name}.old-{os.getpid()}")
+    if old.exists():
+        shutil.rmtree(old)
+    os.replace(target, old)
+    os.replace(temporary, target)
+    shutil.rmtree(old)
 
 
 def sha256(path: Path) -> str:

@@ -28,6 +28,7 @@ from torchtool import spaces
 from torchtool.agent import AgentState, Snapshot
 from torchtool.choice import CONDITIONS, probability_of_first
 from torchtool.config import AgentConfig, Config, Measure, Rule
+from torchtool.files import write_atomic
 from torchtool.models.forward_mlp import local_interest
 from torchtool.models.neighbours import context_measures
 from torchtool.protocol import Phase2Record, ProtocolResult
@@ -499,10 +500,12 @@ def save_preference_maps(entries: list[dict], path: str | os.PathLike) -> None:
     Entries have profile, condition, agent, seed, solved, maps (4, G, G) and optionally social (the phase-2
     setting, default control).
     """
-    path = Path(path)
-    temporary = path.with_name(f".{path.stem}.tmp-{os.getpid()}.npz")
+    write_atomic(path, lambda temporary: _save_maps(entries, temporary), suffix=".npz")
+
+
+def _save_maps(entries: list[dict], path: Path) -> None:
     np.savez_compressed(
-        temporary,
+        path,
         profile=np.array([e["profile"] for e in entries], dtype=str),
         condition=np.array([e["condition"] for e in entries], dtype=str),
         agent=np.array([e["agent"] for e in entries], dtype=np.int64),
@@ -511,7 +514,6 @@ def save_preference_maps(entries: list[dict], path: str | os.PathLike) -> None:
         social=np.array([e.get("social", "control") for e in entries], dtype=str),
         maps=np.stack([e["maps"] for e in entries]) if entries else np.zeros((0, 4, 100, 100)),
     )
-    os.replace(temporary, path)
 
 
 def load_preference_maps(path: str | os.PathLike) -> list[dict]:

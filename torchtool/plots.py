@@ -18,6 +18,7 @@ from matplotlib.patches import Circle, Rectangle
 
 from torchtool.config import EnvConfig
 from torchtool.env import Outcome, arm
+from torchtool.files import write_atomic
 
 _ARM_COLOUR = "#333333"
 _STICK_COLOUR = "#8c564b"
@@ -33,12 +34,7 @@ def _new_figure(size: float = 5.0) -> tuple[Figure, Axes]:
 
 def _atomic_save(figure: Figure, path: str | os.PathLike, **kwargs: object) -> Path:
     """Write a figure to ``path`` through a temporary file and a rename, so no half-written image is left."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp{path.suffix}")
-    figure.savefig(temporary, **kwargs)
-    os.replace(temporary, path)
-    return path
+    return write_atomic(path, lambda temporary: figure.savefig(temporary, **kwargs), suffix=Path(path).suffix)
 
 
 def draw_scene(ax: Axes, outcome: Outcome, agent: int = 0, step: int = -1, config: EnvConfig | None = None) -> Axes:
@@ -103,12 +99,8 @@ def save_movement_gif(
         ax.plot(hand[: step + 1, 0], hand[: step + 1, 1], color="grey", linewidth=1, alpha=0.7)
 
     animation = matplotlib.animation.FuncAnimation(figure, frame, frames=num_steps)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp.gif")
-    animation.save(temporary, writer=matplotlib.animation.PillowWriter(fps=fps))
-    os.replace(temporary, path)
-    return path
+    writer = matplotlib.animation.PillowWriter(fps=fps)
+    return write_atomic(path, lambda temporary: animation.save(temporary, writer=writer), suffix=".gif")
 
 
 def scene_image(

@@ -27,7 +27,7 @@ import torch
 
 from torchtool import metrics
 from torchtool.config import Config, from_dict, parse_condition, to_dict
-from torchtool.files import sha256
+from torchtool.files import replace_folder, sha256
 from torchtool.protocol import ProtocolRun
 from torchtool.sweep_plan import Shard, SweepSpec
 
@@ -197,5 +197,5 @@ def run_shard(task: ShardTask, root: str | os.PathLike) -> dict:
             shutil.rmtree(partial, ignore_errors=True)
             return {"key": task.key, "status": "skipped"}
         shutil.rmtree(target)  # an incomplete leftover
-    os.replace(partial, target)
+    replace_folder(partial, target)
     return {"key": task.key, "status": "ran", "seconds": round(seconds, 2), "host": marker["host"]}

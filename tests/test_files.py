@@ -1,0 +1,86 @@
+"""Atomic writes: a complete write replaces the target; an interrupted one leaves the old file and no temporary."""
+
+from __future__ import annotations
+
+import os
+
+import pandas as pd
+import pytest
+
+from torchtool import files
+
+
+class Interrupted(Exception):
+    pass
+
+
+def _siblings(path):
+    return sorted(p.name for p in path.parent.iterdir())
+
+
+def test_write_atomic_replaces_the_file_and_leaves_no_temporary(tmp_path):
+    path = tmp_path / "deep" / "out.txt"
+    assert files.write_atomic(path, lambda temporary: temporary.write_text("new")) == path
+    assert path.read_text() == "new" and _siblings(path) == ["out.txt"]
+
+
+def test_an_interrupted_write_leaves_the_old_file_intact(tmp_path):
+    path = tmp_path / "out.txt"
+    path.write_text("old")
+
+    def half_written(temporary):
+        temporary.write_text("ne")  # part of the new contents, then the process is interrupted
+        raise Interrupted
+
+    with pytest.raises(Interrupted):
+        files.write_atomic(path, half_written)
+    assert path.read_text() == "old" and _siblings(path) == ["out.txt"]
+    with pytest.raises(Interrupted):
+        files.write_atomic(tmp_path / "absent.txt", half_written)
+    assert _siblings(path) == ["out.txt"]  # no new file, no temporary
+
+
+def test_the_suffix_is_kept_for_writers_that_read_it(tmp_path):
+    seen = []
+    files.write_atomic(
+        tmp_path / "f.png", lambda temporary: (seen.append(temporary), temporary.write_bytes(b"x")), ".png"
+    )
+    assert seen[0].suffix == ".png" and seen[0].name.startswith(".f.png.tmp-")
+
+
+def test_table_and_text_writers(tmp_path):
+    frame = pd.DataFrame({"a": [1, 2], "b": ["x", "y"]})
+    files.write_csv(frame, tmp_path / "t.csv")
+    files.write_parquet(frame, tmp_path / "t.parquet")
+    files.write_json({"k": [1, 2]}, tmp_path / "t.json")
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "t.csv"), frame)
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "t.parquet"), frame)
+    assert (tmp_path / "t.json").read_text() == '{\n "k": [\n  1,\n  2\n ]\n}\n'
+    assert sorted(os.listdir(tmp_path)) == ["t.csv", "t.json", "t.parquet"]
+
+
+def test_replace_folder_puts_the_new_folder_in_place_of_the_old(tmp_path):
+    target = tmp_path / "run"
+    first = files.temporary_folder(target)
+    (first / "a.txt").write_text("1")
+    files.replace_folder(first, target)
+    assert (target / "a.txt").read_text() == "1"
+    second = files.temporary_folder(target)
+    assert second.exists() and list(second.iterdir()) == []
+    (second / "b.txt").write_text("2")
+    files.replace_folder(second, target)
+    assert sorted(p.name for p in target.iterdir()) == ["b.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # neither the temporary nor the old copy is left
+
+
+def test_temporary_folder_is_fresh_even_after_a_killed_write(tmp_path):
+    target = tmp_path / "run"
+    leftover = files.temporary_folder(target)
+    (leftover / "stale.txt").write_text("from a killed process")
+    assert list(files.temporary_folder(target).iterdir()) == []
+
+
+def test_sha256(tmp_path):
+    path = tmp_path / "x"
+    path.write_bytes(b"abc")
+    assert files.sha256(path) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
