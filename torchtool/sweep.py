@@ -322,6 +322,36 @@ def _fail(report: SweepReport, progress: Progress, task: ShardTask, error: BaseE
     progress.failure(entry)
 
 
+def _check_backend(backend: Backend, scheduler: str | None) -> None:
+    """A scheduler address needs the dask backend, and the dask backend needs Dask installed."""
+    if scheduler is not None and backend is not Backend.DASK:
+        raise SweepError("a scheduler address is only used with --backend dask")
+    if backend is Backend.DASK:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise SweepError(DASK_MISSING) from None
+
+
+def _prepare_folder(spec: SweepSpec, out: Path) -> None:
+    """Create the output folder, check it holds this sweep, and clear the partial folders of killed shards."""
+    out.mkdir(parents=True, exist_ok=True)
+    _check_plan(spec, out)
+    for stale in partial_folders(out):  # left by shards killed part-way in an earlier run: never complete
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+def _workers_and_threads(
+    num_tasks: int, workers: int | None, threads: int | None, scheduler: str | None
+) -> tuple[int, int]:
+    """Workers (default the cores, at most the tasks) and torch threads per shard (0: the remote worker's default)."""
+    cores = os.cpu_count() or 1
+    workers = max(1, min(workers or cores, num_tasks or 1))
+    if threads is None:
+        threads = 0 if scheduler is not None else max(1, cores // workers)
+    return workers, threads
+
+
 def execute(
     spec: SweepSpec,
     out: str | os.PathLike,
@@ -349,23 +379,11 @@ def execute(
             dask backend without Dask installed.
     """
     out = Path(out)
-    if scheduler is not None and backend is not Backend.DASK:
-        raise SweepError("a scheduler address is only used with --backend dask")
-    if backend is Backend.DASK:
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            raise SweepError(DASK_MISSING) from None
-    out.mkdir(parents=True, exist_ok=True)
-    _check_plan(spec, out)
-    for stale in partial_folders(out):  # left by shards killed part-way in an earlier run: never complete
-        shutil.rmtree(stale, ignore_errors=True)
-    cores = os.cpu_count() or 1
+    _check_backend(backend, scheduler)
+    _prepare_folder(spec, out)
     all_tasks = tasks(spec)
     todo = [task for task in all_tasks if not is_complete(out, task.key)]
-    workers = max(1, min(workers or cores, len(todo) or 1))
-    if threads is None:
-        threads = 0 if scheduler is not None else max(1, cores // workers)
+    workers, threads = _workers_and_threads(len(todo), workers, threads, scheduler)
     todo = [dataclasses.replace(task, threads=threads) for task in todo]
     report = SweepReport(total=len(all_tasks), skipped=len(all_tasks) - len(todo))
     display = Progress(len(all_tasks), report.skipped, enabled=progress)
