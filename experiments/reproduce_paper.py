@@ -34,7 +34,7 @@ from _common import (
 )
 from tqdm import tqdm
 
-from torchtool import checkpoint, claims, metrics, plots
+from torchtool import checkpoint, claims, metrics, plots, speed
 from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Condition, Config, Profile, to_dict
 from torchtool.protocol import ProtocolRun, condition_seeds
 
@@ -55,10 +55,6 @@ OUTPUTS = (
     "parts",
     "checkpoints",
 )
-RATE_ESTIMATE = 20000.0
-"""Phase-1 agent-iterations per second assumed for the time estimate (experiments/bench.py on the 2-core machine)."""
-PHASE2_RATE_ESTIMATE = 15000.0
-"""Phase-2 attempt budget (agents x levels x problems x attempts) per second, measured on the default run."""
 PROFILE_ORDER = (DEFAULT_PROFILE, *(p for p in Profile if p is not DEFAULT_PROFILE))
 """Both profiles, the default first."""
 QUICK = {"agents": 8, "experience": [100, 200, 400], "attempts": 30}
@@ -264,7 +260,8 @@ def main(argv: list[str] | None = None) -> int:
         f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "
         f"profile; phase 1 {max(levels)} iterations; phase 2 at {levels}; {phase1:,} phase-1 agent-iterations "
         f"(+ at most {phase2:,} phase-2 attempts); estimated "
-        f"{(phase1 / RATE_ESTIMATE + phase2 / PHASE2_RATE_ESTIMATE) / 60:.1f} min on a 2-core machine; "
+        f"{speed.estimate_seconds(phase1, phase2, torch.get_num_threads()) / 60:.1f} min on "
+        f"{torch.get_num_threads()} threads; "
         f"output {args.out}",
         flush=True,
     )

@@ -34,7 +34,7 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
-from torchtool import metrics
+from torchtool import metrics, speed
 from torchtool.config import to_dict
 from torchtool.files import write_csv, write_json, write_parquet, write_text
 from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
@@ -103,18 +103,11 @@ def plan(spec: SweepSpec) -> dict:
     }
 
 
-RATE_PER_CORE = 8000.0
-"""Phase-1 agent-iterations per second and core assumed for the cost estimate (shards of 50-100 agents, one
-thread each, on this project's 2-core machine; experiments/bench.py measures the batched rate)."""
-PHASE2_RATE_PER_CORE = 7000.0
-"""Phase-2 attempt budget per second and core assumed for the estimate (most of the budget is never used)."""
-
-
 def cost(spec: SweepSpec) -> dict[str, float]:
     """The sweep's size and expected cost.
 
     Cells, shards, agents, phase-1 agent-iterations, the most phase-2 attempts, and the core-hours they take at
-    :data:`RATE_PER_CORE` and :data:`PHASE2_RATE_PER_CORE`.
+    the measured rates of :mod:`torchtool.speed`.
     """
     grid = cells(spec)
     agents = len(grid) * len(spec.conditions) * spec.agents
@@ -133,7 +126,7 @@ def cost(spec: SweepSpec) -> dict[str, float]:
         "agents": agents,
         "phase1_agent_iterations": iterations,
         "phase2_attempts_at_most": attempts,
-        "core_hours_estimate": round((iterations / RATE_PER_CORE + attempts / PHASE2_RATE_PER_CORE) / 3600, 2),
+        "core_hours_estimate": round(speed.estimate_seconds(iterations, attempts) / 3600, 2),
     }
 
 
@@ -144,7 +137,7 @@ def describe_cost(spec: SweepSpec) -> str:
         f"{size['cells']} cells x {len(spec.conditions)} conditions x {spec.agents} agents = {size['agents']:,} "
         f"agents in {size['shards']} shards; {size['phase1_agent_iterations']:,} phase-1 agent-iterations "
         f"(+ at most {size['phase2_attempts_at_most']:,} phase-2 attempts); estimated "
-        f"{size['core_hours_estimate']:,.2f} core-hours ({RATE_PER_CORE:,.0f} agent-it/s per core assumed)"
+        f"{size['core_hours_estimate']:,.2f} core-hours ({speed.PHASE1_RATE_PER_CORE:,.0f} agent-it/s per core assumed)"
     )
 
 
