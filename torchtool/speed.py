@@ -8,9 +8,12 @@ iterations, phase 2 at 1000, 2000, 5000 and 10 000 with 200 attempts per problem
 machine, as experiments/README.md reports it: phase 1 of 5 000 000 agent-iterations in 233 s (paper) and 253 s
 (icdl2016), i.e. 10 700 and 9 900 agent-iterations per second and core; phase 2, an attempt budget of 500 x 4 x 3 x
 200 = 1 200 000, in 87 s and 79 s, i.e. 6 900 and 7 600 per second and core. The smaller of each pair, rounded, is
-below. On a loaded machine the rates are lower: ``experiments/bench.py --agents 500 --iterations 1000`` with one
-thread, run on the same machine at a load average of 9-11 (five other jobs), took 800 s of wall time and 179 s of CPU
-time, 2 800 agent-iterations per CPU-second.
+below.
+
+On a loaded machine the rates are much lower. ``experiments/bench.py --agents 500 --iterations 1000`` on the same
+machine at a load average of 9-11 (five other jobs): with one thread 801 s of wall time and 179 s of CPU time (2 800
+agent-iterations per CPU-second); with two threads 627 s of wall time and 169 s of CPU time (2 950 per CPU-second).
+Those runs got about a quarter of the machine, so they say nothing about an idle machine's rate.
 """
 
 from __future__ import annotations
