@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
+import torch
 from _common import (
     Parser,
     condition,
@@ -41,6 +42,7 @@ from torchtool import lp_signals, metrics, plots
 from torchtool.config import (
     DEFAULT_PROFILE,
     PAPER_CONDITIONS,
+    Condition,
     Config,
     ForwardModelConfig,
     InterestSource,
@@ -128,6 +130,62 @@ def arm_configs(args) -> dict[str, Config]:
     return configs
 
 
+def _run_arms(
+    profile: str, configs: dict[str, Config], seeds: torch.Tensor, labels: dict[str, list[Condition]]
+) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, dict[str, float]]:
+    """Run both arms; their traces, phase-2 and attempts tables (a ``signal`` column each) and seconds per arm."""
+    traces, phase2, attempts, timing = [], [], [], {}
+    for arm, config in configs.items():
+        arm_start = time.perf_counter()
+        print(f"{arm}: running", flush=True)
+        result = run(config, seeds, labels[arm])
+        run_labels = metrics.RunLabels.of(f"{profile}/{arm}", result.state)
+        trace_labels = dataclasses.replace(run_labels, profile=profile)
+        traces.append(lp_signals.traces_table(result, trace_labels, arm))
+        phase2.append(metrics.phase2_table(result, run_labels, config).assign(signal=arm))
+        attempts.append(metrics.attempts_table(result, run_labels, config).assign(signal=arm))
+        timing[arm] = round(time.perf_counter() - arm_start, 1)
+    return (
+        pd.concat(traces, ignore_index=True),
+        pd.concat(phase2, ignore_index=True),
+        pd.concat(attempts, ignore_index=True),
+        timing,
+    )
+
+
+def _write_results(
+    out: Path, configs: dict[str, Config], traces: pd.DataFrame, phase2: pd.DataFrame, attempts: pd.DataFrame
+) -> None:
+    """The tables, the per-agent measures of the two signals, the summary and the figures."""
+    per_agent = lp_signals.correlations(traces)
+    correlation_summary = lp_signals.correlation_summary(per_agent)
+    onsets = lp_signals.onsets(traces)
+    write_parquet(traces, out / "traces.parquet")
+    write_parquet(phase2, out / "phase2.parquet")
+    write_parquet(attempts, out / "attempts.parquet")
+    for frame, name in (
+        (per_agent, "correlations.csv"),
+        (correlation_summary, "correlation_summary.csv"),
+        (onsets, "onsets.csv"),
+    ):
+        write_csv(frame, out / name)
+    problems = [p.name for p in configs["goal"].protocol.problems]
+    summary, text = metrics.summary_tables(phase2.drop(columns="signal"), attempts.drop(columns="signal"), problems)
+    mean_onsets = onsets.groupby(["signal", "kind", "space"], sort=False)["onset"].mean().reset_index()
+    text += (
+        "\n## Learning-progress signals\n\nMean per-agent correlation over phase 1 of the two signals' interests:\n\n"
+        + metrics.markdown(correlation_summary)
+        + "\n\nMean onset (first iteration at half the maximum interest), per driving signal and measured signal:\n\n"
+        + metrics.markdown(mean_onsets)
+        + "\n"
+    )
+    write_csv(summary, out / "summary.csv")
+    write_text(text, out / "summary.md")
+    plots.save_figure(plots.lp_traces_figure(traces), out / "fig_lp_traces.png")
+    plots.save_figure(plots.lp_correlation_figure(correlation_summary), out / "fig_lp_correlation.png")
+    plots.save_figure(plots.fig3_success(metrics.success_rates(phase2)), out / "fig_lp_success.png")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -146,47 +204,8 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
     start = time.perf_counter()
-    traces, phase2, attempts, timing = [], [], [], {}
-    for arm, config in configs.items():
-        arm_start = time.perf_counter()
-        print(f"{arm}: running", flush=True)
-        result = run(config, seeds, labels[arm])
-        run_labels = metrics.RunLabels.of(f"{args.profile}/{arm}", result.state)
-        trace_labels = dataclasses.replace(run_labels, profile=args.profile)
-        traces.append(lp_signals.traces_table(result, trace_labels, arm))
-        phase2.append(metrics.phase2_table(result, run_labels, config).assign(signal=arm))
-        attempts.append(metrics.attempts_table(result, run_labels, config).assign(signal=arm))
-        timing[arm] = round(time.perf_counter() - arm_start, 1)
-    traces = pd.concat(traces, ignore_index=True)
-    phase2 = pd.concat(phase2, ignore_index=True)
-    attempts = pd.concat(attempts, ignore_index=True)
-    per_agent = lp_signals.correlations(traces)
-    correlation_summary = lp_signals.correlation_summary(per_agent)
-    onsets = lp_signals.onsets(traces)
-    write_parquet(traces, args.out / "traces.parquet")
-    write_parquet(phase2, args.out / "phase2.parquet")
-    write_parquet(attempts, args.out / "attempts.parquet")
-    for frame, name in (
-        (per_agent, "correlations.csv"),
-        (correlation_summary, "correlation_summary.csv"),
-        (onsets, "onsets.csv"),
-    ):
-        write_csv(frame, args.out / name)
-    problems = [p.name for p in configs["goal"].protocol.problems]
-    summary, text = metrics.summary_tables(phase2.drop(columns="signal"), attempts.drop(columns="signal"), problems)
-    mean_onsets = onsets.groupby(["signal", "kind", "space"], sort=False)["onset"].mean().reset_index()
-    text += (
-        "\n## Learning-progress signals\n\nMean per-agent correlation over phase 1 of the two signals' interests:\n\n"
-        + metrics.markdown(correlation_summary)
-        + "\n\nMean onset (first iteration at half the maximum interest), per driving signal and measured signal:\n\n"
-        + metrics.markdown(mean_onsets)
-        + "\n"
-    )
-    write_csv(summary, args.out / "summary.csv")
-    write_text(text, args.out / "summary.md")
-    plots.save_figure(plots.lp_traces_figure(traces), args.out / "fig_lp_traces.png")
-    plots.save_figure(plots.lp_correlation_figure(correlation_summary), args.out / "fig_lp_correlation.png")
-    plots.save_figure(plots.fig3_success(metrics.success_rates(phase2)), args.out / "fig_lp_success.png")
+    traces, phase2, attempts, timing = _run_arms(args.profile, configs, seeds, labels)
+    _write_results(args.out, configs, traces, phase2, attempts)
     wall = time.perf_counter() - start
     write_json(
         {

@@ -252,12 +252,13 @@ class EnvConfig:
 
 
 class Measure(enum.Enum):
-    """What a condition's strategy choice reads, per strategy (spec §2.8)."""
+    """What a condition's strategy choice reads, per strategy (docs/model.md "The five conditions")."""
 
     COMPETENCE = "competence"
-    """competence_for_context of models 3 and 4 at the current context (spec §2.4)."""
+    """competence_for_context of models 3 and 4 at the current context (docs/model.md "The measures of the method
+    choice")."""
     INTEREST = "interest"
-    """interest_pt of models 3 and 4 at the current context (spec §2.4)."""
+    """interest_pt of models 3 and 4 at the current context (docs/model.md "The measures of the method choice")."""
     FORWARD_INTEREST = "forward_interest"
     """The forward models' local prediction progress of models 3 and 4 near the context (forward-model-lp.md)."""
     NONE = "none"
@@ -265,7 +266,7 @@ class Measure(enum.Enum):
 
 
 class Rule(enum.Enum):
-    """How a condition turns its measure into a choice of strategy (spec §2.8; torchtool.choice)."""
+    """How a condition turns its measure into a choice of strategy (docs/model.md "The five conditions")."""
 
     GREEDY = "greedy"
     """Epsilon-greedy: argmax of the measure (:func:`torchtool.choice.greedy`)."""
@@ -305,12 +306,12 @@ class Condition(enum.Enum):
 
     @property
     def measure(self) -> Measure:
-        """The values the condition's rule reads (spec §2.8)."""
+        """The values the condition's rule reads (docs/model.md "The five conditions")."""
         return _CONDITION_RULES[self][0]
 
     @property
     def rule(self) -> Rule:
-        """How the condition turns its measure into a choice (spec §2.8)."""
+        """How the condition turns its measure into a choice (docs/model.md "The five conditions")."""
         return _CONDITION_RULES[self][1]
 
     @property
