@@ -29,7 +29,9 @@ def test_condition_seeds_depend_only_on_root_condition_and_index():
 
 def test_unknown_names_and_impossible_configs_are_rejected():
     config = Config.for_profile("paper", phase1_iterations=10, experience=(10,))
-    with pytest.raises(ValueError, match="condition: unknown condition 'XY'; allowed: 'GC', 'MC', 'GI', 'MI', 'RANDOM'"):
+    with pytest.raises(
+        ValueError, match="condition: unknown condition 'XY'; allowed: 'GC', 'MC', 'GI', 'MI', 'RANDOM'"
+    ):
         init_agents(config, derive_seeds(0, 1), ["XY"])
     with pytest.raises(ValueError, match="profile: unknown profile 'icdl'"):
         Config.for_profile("icdl")
