@@ -256,12 +256,13 @@ def main(argv: list[str] | None = None) -> int:
     num = len(labels)
     phase1 = num * max(levels) * len(configs)
     phase2 = num * len(levels) * len(configs) * next(iter(configs.values())).protocol.attempts * 3
+    threads = torch.get_num_threads()
     print(
         f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "
         f"profile; phase 1 {max(levels)} iterations; phase 2 at {levels}; {phase1:,} phase-1 agent-iterations "
         f"(+ at most {phase2:,} phase-2 attempts); estimated "
-        f"{speed.estimate_seconds(phase1, phase2, torch.get_num_threads()) / 60:.1f} min on "
-        f"{torch.get_num_threads()} threads; "
+        f"{speed.estimate_seconds(phase1, phase2, threads) / 60:.1f} min on {threads} thread{'s' * (threads != 1)} "
+        "of an idle machine; "
         f"output {args.out}",
         flush=True,
     )
