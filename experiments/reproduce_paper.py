@@ -22,19 +22,19 @@ import torch
 from _common import (
     BoundaryStates,
     Parser,
-    atomic_path,
     condition,
     git_commit,
     positive_int,
     prepare_output,
     versions,
+    write_csv,
     write_json,
     write_parquet,
     write_text,
 )
 from tqdm import tqdm
 
-from torchtool import checkpoint, claims, metrics, plots
+from torchtool import checkpoint, claims, metrics, plots, speed
 from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Condition, Config, Profile, to_dict
 from torchtool.protocol import ProtocolRun, condition_seeds
 
@@ -55,10 +55,6 @@ OUTPUTS = (
     "parts",
     "checkpoints",
 )
-RATE_ESTIMATE = 20000.0
-"""Phase-1 agent-iterations per second assumed for the time estimate (experiments/bench.py on the 2-core machine)."""
-PHASE2_RATE_ESTIMATE = 15000.0
-"""Phase-2 attempt budget (agents x levels x problems x attempts) per second, measured on the default run."""
 PROFILE_ORDER = (DEFAULT_PROFILE, *(p for p in Profile if p is not DEFAULT_PROFILE))
 """Both profiles, the default first."""
 QUICK = {"agents": 8, "experience": [100, 200, 400], "attempts": 30}
@@ -224,9 +220,7 @@ def summarise(out: Path, config_by_profile: dict[str, Config]) -> None:
     problems = [p.name for p in first.protocol.problems]
     rates = metrics.success_rates(phase2)
     summary, text = metrics.summary_tables(phase2, attempts, problems)
-    temporary = atomic_path(out / "summary.csv")
-    summary.to_csv(temporary, index=False)
-    temporary.replace(out / "summary.csv")
+    write_csv(summary, out / "summary.csv")
     write_text(text, out / "summary.md")
     table = claims.report(phase2, attempts, interests, problems, by="profile")
     levels = sorted(phase2["experience"].unique())
@@ -262,11 +256,13 @@ def main(argv: list[str] | None = None) -> int:
     num = len(labels)
     phase1 = num * max(levels) * len(configs)
     phase2 = num * len(levels) * len(configs) * next(iter(configs.values())).protocol.attempts * 3
+    threads = torch.get_num_threads()
     print(
         f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "
         f"profile; phase 1 {max(levels)} iterations; phase 2 at {levels}; {phase1:,} phase-1 agent-iterations "
         f"(+ at most {phase2:,} phase-2 attempts); estimated "
-        f"{(phase1 / RATE_ESTIMATE + phase2 / PHASE2_RATE_ESTIMATE) / 60:.1f} min on a 2-core machine; "
+        f"{speed.estimate_seconds(phase1, phase2, threads) / 60:.1f} min on {threads} thread{'s' * (threads != 1)} "
+        "of an idle machine; "
         f"output {args.out}",
         flush=True,
     )

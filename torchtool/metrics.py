@@ -27,7 +27,8 @@ import torch
 from torchtool import recorded, spaces
 from torchtool.agent import AgentState, Snapshot, StepRecord
 from torchtool.choice import CONDITIONS, probability_of_first
-from torchtool.config import AgentConfig, Condition, Config
+from torchtool.config import AgentConfig, Config, Measure, Rule
+from torchtool.files import write_atomic
 from torchtool.models.forward_mlp import local_interest
 from torchtool.models.neighbours import context_measures
 from torchtool.protocol import Phase2Record, ProtocolResult
@@ -473,11 +474,11 @@ def preference_map(
         )
         measures.append(context_measures(expanded, contexts, rows, config, zeros, zeros))
     condition = CONDITIONS[int(view.condition[0])]
-    if condition is Condition.RANDOM:
+    if condition.rule is Rule.RANDOM:
         return np.full((size, size), 0.5 * (1.0 - hint_strength))
-    on_competence = condition in (Condition.GC, Condition.MC)
+    on_competence = condition.measure is Measure.COMPETENCE
     values = torch.stack([m.competence if on_competence else m.interest for m in measures], dim=1)
-    if condition.uses_forward_models:  # GFI, MFI: the forward models' local interest of models 3 and 4
+    if condition.measure is Measure.FORWARD_INTEREST:  # the forward models' local interest of models 3 and 4
         values = torch.stack(
             [
                 local_interest(model.select(slice(0, 1)).expand(num), contexts, rows, config.forward)
@@ -485,7 +486,7 @@ def preference_map(
             ],
             dim=1,
         )
-    greedy = torch.full((num,), condition in (Condition.GC, Condition.GI, Condition.GFI))
+    greedy = torch.full((num,), condition.rule is Rule.GREEDY)
     p = (1.0 - hint_strength) * probability_of_first(values, config.strategy_epsilon, greedy)
     return p.reshape(size, size).numpy()
 
@@ -496,10 +497,12 @@ def save_preference_maps(entries: list[dict], path: str | os.PathLike) -> None:
     Entries have profile, condition, agent, seed, solved, maps (4, G, G) and optionally social (the phase-2
     setting, default control).
     """
-    path = Path(path)
-    temporary = path.with_name(f".{path.stem}.tmp-{os.getpid()}.npz")
+    write_atomic(path, lambda temporary: _save_maps(entries, temporary), suffix=".npz")
+
+
+def _save_maps(entries: list[dict], path: Path) -> None:
     np.savez_compressed(
-        temporary,
+        path,
         profile=np.array([e["profile"] for e in entries], dtype=str),
         condition=np.array([e["condition"] for e in entries], dtype=str),
         agent=np.array([e["agent"] for e in entries], dtype=np.int64),
@@ -508,7 +511,6 @@ def save_preference_maps(entries: list[dict], path: str | os.PathLike) -> None:
         social=np.array([e.get("social", "control") for e in entries], dtype=str),
         maps=np.stack([e["maps"] for e in entries]) if entries else np.zeros((0, 4, 100, 100)),
     )
-    os.replace(temporary, path)
 
 
 def load_preference_maps(path: str | os.PathLike) -> list[dict]:

@@ -34,7 +34,7 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
-from torchtool import metrics
+from torchtool import metrics, speed
 from torchtool.config import to_dict
 from torchtool.files import write_csv, write_json, write_parquet, write_text
 from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
@@ -103,18 +103,11 @@ def plan(spec: SweepSpec) -> dict:
     }
 
 
-RATE_PER_CORE = 8000.0
-"""Phase-1 agent-iterations per second and core assumed for the cost estimate (shards of 50-100 agents, one
-thread each, on this project's 2-core machine; experiments/bench.py measures the batched rate)."""
-PHASE2_RATE_PER_CORE = 7000.0
-"""Phase-2 attempt budget per second and core assumed for the estimate (most of the budget is never used)."""
-
-
 def cost(spec: SweepSpec) -> dict[str, float]:
     """The sweep's size and expected cost.
 
     Cells, shards, agents, phase-1 agent-iterations, the most phase-2 attempts, and the core-hours they take at
-    :data:`RATE_PER_CORE` and :data:`PHASE2_RATE_PER_CORE`.
+    the measured rates of :mod:`torchtool.speed`.
     """
     grid = cells(spec)
     agents = len(grid) * len(spec.conditions) * spec.agents
@@ -133,7 +126,7 @@ def cost(spec: SweepSpec) -> dict[str, float]:
         "agents": agents,
         "phase1_agent_iterations": iterations,
         "phase2_attempts_at_most": attempts,
-        "core_hours_estimate": round((iterations / RATE_PER_CORE + attempts / PHASE2_RATE_PER_CORE) / 3600, 2),
+        "core_hours_estimate": round(speed.estimate_seconds(iterations, attempts) / 3600, 2),
     }
 
 
@@ -144,7 +137,7 @@ def describe_cost(spec: SweepSpec) -> str:
         f"{size['cells']} cells x {len(spec.conditions)} conditions x {spec.agents} agents = {size['agents']:,} "
         f"agents in {size['shards']} shards; {size['phase1_agent_iterations']:,} phase-1 agent-iterations "
         f"(+ at most {size['phase2_attempts_at_most']:,} phase-2 attempts); estimated "
-        f"{size['core_hours_estimate']:,.2f} core-hours ({RATE_PER_CORE:,.0f} agent-it/s per core assumed)"
+        f"{size['core_hours_estimate']:,.2f} core-hours ({speed.PHASE1_RATE_PER_CORE:,.0f} agent-it/s per core assumed)"
     )
 
 
@@ -322,6 +315,36 @@ def _fail(report: SweepReport, progress: Progress, task: ShardTask, error: BaseE
     progress.failure(entry)
 
 
+def _check_backend(backend: Backend, scheduler: str | None) -> None:
+    """A scheduler address needs the dask backend, and the dask backend needs Dask installed."""
+    if scheduler is not None and backend is not Backend.DASK:
+        raise SweepError("a scheduler address is only used with --backend dask")
+    if backend is Backend.DASK:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise SweepError(DASK_MISSING) from None
+
+
+def _prepare_folder(spec: SweepSpec, out: Path) -> None:
+    """Create the output folder, check it holds this sweep, and clear the partial folders of killed shards."""
+    out.mkdir(parents=True, exist_ok=True)
+    _check_plan(spec, out)
+    for stale in partial_folders(out):  # left by shards killed part-way in an earlier run: never complete
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+def _workers_and_threads(
+    num_tasks: int, workers: int | None, threads: int | None, scheduler: str | None
+) -> tuple[int, int]:
+    """Workers (default the cores, at most the tasks) and torch threads per shard (0: the remote worker's default)."""
+    cores = os.cpu_count() or 1
+    workers = max(1, min(workers or cores, num_tasks or 1))
+    if threads is None:
+        threads = 0 if scheduler is not None else max(1, cores // workers)
+    return workers, threads
+
+
 def execute(
     spec: SweepSpec,
     out: str | os.PathLike,
@@ -349,23 +372,11 @@ def execute(
             dask backend without Dask installed.
     """
     out = Path(out)
-    if scheduler is not None and backend is not Backend.DASK:
-        raise SweepError("a scheduler address is only used with --backend dask")
-    if backend is Backend.DASK:
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            raise SweepError(DASK_MISSING) from None
-    out.mkdir(parents=True, exist_ok=True)
-    _check_plan(spec, out)
-    for stale in partial_folders(out):  # left by shards killed part-way in an earlier run: never complete
-        shutil.rmtree(stale, ignore_errors=True)
-    cores = os.cpu_count() or 1
+    _check_backend(backend, scheduler)
+    _prepare_folder(spec, out)
     all_tasks = tasks(spec)
     todo = [task for task in all_tasks if not is_complete(out, task.key)]
-    workers = max(1, min(workers or cores, len(todo) or 1))
-    if threads is None:
-        threads = 0 if scheduler is not None else max(1, cores // workers)
+    workers, threads = _workers_and_threads(len(todo), workers, threads, scheduler)
     todo = [dataclasses.replace(task, threads=threads) for task in todo]
     report = SweepReport(total=len(all_tasks), skipped=len(all_tasks) - len(todo))
     display = Progress(len(all_tasks), report.skipped, enabled=progress)
