@@ -1,9 +1,17 @@
 """The agent: its state and one iteration of the loop, for A agents in lockstep (spec §2.12).
 
-:func:`step` reads top to bottom in the order the data flows::
+:func:`step` reads top to bottom in the order the data flows, one stage per function, each returning a small
+record::
 
-    interest -> choose goal space -> goal -> choose strategy (hand / tool) -> inverse chain -> motor (A, 9)
-    -> playground rollout -> sensory outcome (A, 17) -> credit outcome to a model -> update interest
+    interest -> choose goal space -> goal                          choose_goal -> GoalChoice
+    -> choose strategy (hand / tool), hence the controller         choose_toy_strategy -> StrategyChoice
+    -> inverse chain -> motor (A, 9)                               infer_motor -> Inference
+    -> playground rollout -> sensory outcome (A, 17)               rollout -> Outcome
+    -> credit outcome to a model -> update interest                credit_ -> Learned
+
+The first three stages read the state and write nothing; only :func:`credit_` writes. The hand and the tool
+strategies share one code path through :data:`TOY_ROUTES`; which model infers from which goal is
+:func:`controller_of`.
 
 Every random number of an iteration comes from the agent's own counter-based stream (:class:`Draws`), so an agent's
 history depends only on its seed, its condition and the configuration, never on the other agents of its batch.
@@ -13,6 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -30,7 +40,7 @@ from torchtool.config import (
     Routing,
     Strategy,
 )
-from torchtool.env import rollout
+from torchtool.env import Outcome, rollout
 from torchtool.interest import ContextInterest, GoalInterest, point_competence, space_interest
 from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models.forward_mlp import (
@@ -44,7 +54,7 @@ from torchtool.models.forward_mlp import (
     observe_,
     smooth_,
 )
-from torchtool.models.neighbours import context_measures
+from torchtool.models.neighbours import ContextMeasures, context_measures
 from torchtool.models.nn_inverse import contextual_inverse, motor_inverse, stick_inverse
 from torchtool.rng import Purpose, RandomStreams
 from torchtool.social import apply_hint
@@ -362,6 +372,379 @@ class StepRecord:
     forward_progress: torch.Tensor
 
 
+@dataclass(frozen=True)
+class ToyRoute:
+    """What one toy strategy uses, from the choice to the credit (spec §2.1, §2.4, §2.8).
+
+    :data:`TOY_ROUTES` holds one per :class:`~torchtool.config.Strategy`, in its order, so the hand and the tool
+    strategies run through the same code.
+
+    Attributes:
+        strategy: the strategy.
+        model: its contextual sensorimotor model (model 3 for the hand, 4 for the tool).
+        memory: the agents' memory of that model.
+        interest: the agents' interest model of that model.
+        trajectories: the sample memory's (A, 6, N) buffer of the model's input space (S_Hand or S_Stick).
+        forward: the forward model of that model.
+        tie_good: the tie draw of the nearest good context.
+        tie_interest: the tie draw of the capped set of interest_pt.
+    """
+
+    strategy: Strategy
+    model: Model
+    memory: Callable[[AgentState], ContextMemory]
+    interest: Callable[[AgentState], ContextInterest]
+    trajectories: Callable[[SampleMemory], torch.Tensor]
+    forward: Callable[[ForwardModels], ForwardModel]
+    tie_good: Tie
+    tie_interest: Tie
+
+
+TOY_ROUTES = (
+    ToyRoute(
+        Strategy.HAND,
+        Model.HAND_TO_TOY,
+        lambda state: state.hand_toy,
+        lambda state: state.hand_toy_interest,
+        lambda samples: samples.hand,
+        lambda forward: forward.hand_toy,
+        Tie.HAND_TOY_GOOD,
+        Tie.HAND_TOY_INTEREST,
+    ),
+    ToyRoute(
+        Strategy.TOOL,
+        Model.STICK_TO_TOY,
+        lambda state: state.tool_toy,
+        lambda state: state.tool_toy_interest,
+        lambda samples: samples.stick,
+        lambda forward: forward.tool_toy,
+        Tie.TOOL_TOY_GOOD,
+        Tie.TOOL_TOY_INTEREST,
+    ),
+)
+"""The toy strategies' routes, indexed by :class:`~torchtool.config.Strategy` value."""
+
+
+@dataclass(frozen=True)
+class GoalRoute:
+    """What the goals of S_Hand or S_Stick use: the interest model and the outcomes it compares (spec §2.5).
+
+    Attributes:
+        space: the goal space.
+        interest: the agents' interest model of the space's controller (model 1 or 2).
+        reached: the outcome in the space (A, 6) from a sensory vector (A, 17).
+        outcomes: the sample memory's (A, 6, N) buffer of the space.
+    """
+
+    space: Space
+    interest: Callable[[AgentState], GoalInterest]
+    reached: Callable[[torch.Tensor], torch.Tensor]
+    outcomes: Callable[[SampleMemory], torch.Tensor]
+
+
+GOAL_ROUTES = (
+    GoalRoute(Space.HAND, lambda state: state.hand_interest, spaces.hand, lambda samples: samples.hand),
+    GoalRoute(Space.STICK, lambda state: state.stick_interest, spaces.stick, lambda samples: samples.stick),
+)
+"""The goal spaces whose goals are drawn uniformly, with their interest models."""
+
+
+def controller_of(space: Space, strategy: Strategy) -> Model:
+    """The sensorimotor model that infers from a goal of ``space`` (spec §2.1, §2.9).
+
+    Model 1 for S_Hand, model 2 for S_Stick; for S_Block the strategy's contextual model (3 for the hand, 4 for
+    the tool).
+    """
+    if space is Space.HAND:
+        return Model.MOTOR_TO_HAND
+    if space is Space.STICK:
+        return Model.HAND_TO_STICK
+    return TOY_ROUTES[strategy].model
+
+
+@functools.cache
+def _controller_table(device: torch.device) -> torch.Tensor:
+    """(3, 2) int64 :func:`controller_of` by space value and strategy value."""
+    table = torch.empty(len(Space), len(Strategy), dtype=torch.int64)
+    for space in Space:
+        for strategy in Strategy:
+            table[space.value, int(strategy)] = int(controller_of(space, strategy))
+    return table.to(device)
+
+
+def controllers(space: torch.Tensor, strategy: torch.Tensor) -> torch.Tensor:
+    """(A,) int64 :func:`controller_of` each agent's goal space (A,) and strategy (A,) (any strategy off S_Block)."""
+    return _controller_table(space.device)[space, strategy]
+
+
+@dataclass(frozen=True)
+class GoalChoice:
+    """Stage 1: the goal space and the goal (spec §2.6, §2.7).
+
+    Attributes:
+        space: (A,) int64 the goal space (:class:`~torchtool.spaces.Space` value).
+        random_goal: (A, 6) a uniform goal in the box of S_Hand or S_Stick (drawn for every agent).
+        toy_goal: (A, 5) "bring the block at c to the origin": (c_x, c_y, 0, -c_x, -c_y).
+    """
+
+    space: torch.Tensor
+    random_goal: torch.Tensor
+    toy_goal: torch.Tensor
+
+    def on(self, space: Space) -> torch.Tensor:
+        """(A,) bool the agents whose goal is in ``space``."""
+        return self.space == space.value
+
+    def recorded(self) -> torch.Tensor:
+        """(A, 6) the goal as :class:`StepRecord` keeps it; for S_Block (c_x, c_y, 0, -c_x, -c_y, NaN)."""
+        padded = torch.cat([self.toy_goal, torch.full_like(self.toy_goal[:, :1], float("nan"))], 1)
+        return torch.where(self.on(Space.BLOCK)[:, None], padded, self.random_goal)
+
+
+def choose_goal(
+    space_interest: torch.Tensor, context: torch.Tensor, epsilon: float, draws: Draws, forced_space: Space | None
+) -> GoalChoice:
+    """Stage 1: Active Space Babbling on the space interests (A, 3), or ``forced_space``; then the goal.
+
+    S_Hand and S_Stick goals are uniform in the box; the S_Block goal brings the block at ``context`` (A, 2) to the
+    origin (spec §2.7).
+    """
+    if forced_space is None:
+        space = choose_space(space_interest, epsilon, draws.space)
+    else:
+        space = torch.full((context.shape[0],), forced_space.value, dtype=torch.int64, device=context.device)
+    random_goal = _box(draws.goal, spaces.SENSORY_BOUND, context.dtype)  # (A, 6)
+    toy_goal = torch.cat([context, torch.zeros_like(context[:, :1]), -context], dim=1)  # (A, 5)
+    return GoalChoice(space, random_goal, toy_goal)
+
+
+@dataclass(frozen=True)
+class StrategyChoice:
+    """Stage 2: the toy strategy and the model that infers from the goal (spec §2.8).
+
+    Attributes:
+        on_toy: (A,) bool the goal is in S_Block.
+        strategy: (A,) int64 the :class:`~torchtool.config.Strategy` value (hand where not S_Block).
+        controller: (A,) int64 the :class:`~torchtool.config.Model` value that infers from the goal.
+        p_hand: (A,) float64 the probability that the rule chose the hand (NaN where not S_Block).
+        measure: (A, 2) the measures the rule used (NaN where not S_Block, and for RANDOM).
+        measures: models 3 and 4's measures at the context (one per :data:`TOY_ROUTES`), or None if no agent
+            chose S_Block.
+    """
+
+    on_toy: torch.Tensor
+    strategy: torch.Tensor
+    controller: torch.Tensor
+    p_hand: torch.Tensor
+    measure: torch.Tensor
+    measures: tuple[ContextMeasures, ...] | None
+
+    def uses(self, route: ToyRoute) -> torch.Tensor:
+        """(A,) bool the agents that take ``route``'s strategy for an S_Block goal."""
+        return self.on_toy & (self.strategy == route.strategy)
+
+
+def _toy_measures(
+    state: AgentState, rows: torch.Tensor, agent: AgentConfig, draws: Draws
+) -> tuple[tuple[ContextMeasures, ...], torch.Tensor]:
+    """Models 3 and 4's measures at the context for the agents ``rows``, and their forward models' interest (A, 2).
+
+    The forward models' local interest is computed for the GFI and MFI agents only (NaN elsewhere).
+    """
+    measures = tuple(
+        context_measures(
+            route.memory(state), state.context, rows, agent, draws.tie(route.tie_good), draws.tie(route.tie_interest)
+        )
+        for route in TOY_ROUTES
+    )
+    forward_interest = torch.full((state.num_agents, len(TOY_ROUTES)), float("nan"), dtype=torch.float64)
+    forward_interest = forward_interest.to(state.context.device)
+    forward_rows = rows[uses_forward_models(state.condition[rows])]
+    if forward_rows.numel():  # GFI, MFI: the local prediction progress of models 3 and 4
+        forward_interest = torch.stack(
+            [
+                local_interest(route.forward(state.forward), state.context, forward_rows, agent.forward)
+                for route in TOY_ROUTES
+            ],
+            dim=1,
+        )
+    return measures, forward_interest
+
+
+def choose_toy_strategy(
+    state: AgentState,
+    agent: AgentConfig,
+    goal: GoalChoice,
+    draws: Draws,
+    counter: torch.Tensor,
+    hint: torch.Tensor | None,
+    active: torch.Tensor,
+) -> StrategyChoice:
+    """Stage 2: for an S_Block goal, the strategy by the agent's condition, mixed with the hint if any (spec §2.8).
+
+    Reads the state, writes nothing. ``hint`` (A,) float64 is the hint strength of each agent (the hint setting,
+    :func:`torchtool.social.apply_hint`), or None.
+    """
+    num, device = state.num_agents, state.context.device
+    on_toy = goal.on(Space.BLOCK)
+    strategy = torch.zeros(num, dtype=torch.int64, device=device)
+    p_hand = torch.full((num,), float("nan"), dtype=torch.float64, device=device)
+    measure = torch.full((num, len(TOY_ROUTES)), float("nan"), dtype=torch.float64, device=device)
+    measures = None
+    toy_rows = torch.nonzero(on_toy & active).flatten()
+    if toy_rows.numel():
+        measures, forward_interest = _toy_measures(state, toy_rows, agent, draws)
+        competence = torch.stack([m.competence for m in measures], dim=1)
+        interest = torch.stack([m.interest for m in measures], dim=1)
+        chosen, chosen_p, chosen_measure = choose_strategy(
+            state.condition, competence, interest, forward_interest, agent.strategy_epsilon, draws.strategy
+        )
+        if hint is not None:  # the hint setting: a mixture of "take the tool" with the rule (docs/model.md)
+            chosen, chosen_p = apply_hint(chosen, chosen_p, hint, state.streams, counter, on_toy & active)
+        strategy = torch.where(on_toy, chosen, strategy)
+        p_hand = torch.where(on_toy, chosen_p, p_hand)
+        measure = torch.where(on_toy[:, None], chosen_measure, measure)
+    return StrategyChoice(on_toy, strategy, controllers(goal.space, strategy), p_hand, measure, measures)
+
+
+@dataclass(frozen=True)
+class Inference:
+    """Stage 3: the motor command and what the contextual models saw (spec §2.9).
+
+    Attributes:
+        motor: (A, 9) the motor command.
+        context_was_new: (A,) bool the chosen contextual model saw a new context (False where not S_Block).
+        was_new: per :data:`TOY_ROUTES`, that model's ``context_was_new`` flag after this inference (A,) bool, or
+            None where no agent used it.
+    """
+
+    motor: torch.Tensor
+    context_was_new: torch.Tensor
+    was_new: tuple[torch.Tensor | None, ...]
+
+
+def _contextual_chain(
+    state: AgentState, agent: AgentConfig, choice: StrategyChoice, draws: Draws, active: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor | None, ...]]:
+    """Models 3 and 4's inverses: the (A, 6) trajectory each toy agent passes down, (A,) bool new context, flags.
+
+    Agents not on S_Block get a uniform trajectory (unused). The flags are each model's ``context_was_new`` after
+    the call (None where no agent used the model).
+    """
+    random_trajectory = _box(draws.random_trajectory, spaces.SENSORY_BOUND, state.dtype)
+    trajectory = random_trajectory
+    chain_new = torch.zeros_like(choice.on_toy)
+    flags = []
+    for route in TOY_ROUTES:
+        uses = choice.uses(route) & active
+        rows = torch.nonzero(uses).flatten()
+        if rows.numel() == 0:
+            flags.append(None)
+            continue
+        memory = route.memory(state)
+        found, was_new = contextual_inverse(
+            memory,
+            state.context,
+            choice.measures[route.strategy].good_slot,
+            rows,
+            route.trajectories(state.samples),
+            random_trajectory,
+            agent,
+            draws.tie(Tie.INVERSE_CAP),
+            draws.tie(Tie.INVERSE_PICK),
+        )
+        trajectory = torch.where(uses[:, None], found, trajectory)
+        flags.append(torch.where(uses, was_new, memory.context_was_new))
+        chain_new |= uses & was_new
+    return trajectory, chain_new, tuple(flags)
+
+
+def place_noise(
+    placement: NoisePlacement,
+    trajectory: torch.Tensor,
+    chain_new: torch.Tensor,
+    on_toy: torch.Tensor,
+    noise_std: float,
+    noise: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where the exploration noise enters the toy chain (spec §2.9): ``(trajectory, explore)``.
+
+    Args:
+        placement: the rule.
+        trajectory: (A, 6) the contextual model's output.
+        chain_new: (A,) bool the contextual model saw a new context.
+        on_toy: (A,) bool the goal is in S_Block.
+        noise_std: the exploration noise's standard deviation.
+        noise: (A, 6) standard normals, in the trajectory's dtype.
+
+    Returns:
+        The trajectory passed down (noisy and clipped to the box where the contextual level explores) and (A,) bool
+        whether model 1 explores.
+    """
+    if placement is NoisePlacement.MOTOR_IF_KNOWN:
+        return trajectory, ~chain_new
+    noisy = (trajectory + noise_std * noise).clamp(-spaces.SENSORY_BOUND, spaces.SENSORY_BOUND)
+    explore = ~on_toy if placement is NoisePlacement.CONTEXTUAL_OUTPUT else torch.ones_like(on_toy)
+    return noisy, explore
+
+
+def infer_motor(
+    state: AgentState,
+    agent: AgentConfig,
+    goal: GoalChoice,
+    choice: StrategyChoice,
+    draws: Draws,
+    active: torch.Tensor,
+) -> Inference:
+    """Stage 3: the inverse chain from the goal down to a motor command (spec §2.3, §2.4, §2.9).
+
+    S_Block: model 3 or 4, then (tool) model 2, then model 1; S_Stick: model 2, then model 1; S_Hand: model 1.
+    Reads the state, writes nothing.
+    """
+    on_hand, on_stick = goal.on(Space.HAND), goal.on(Space.STICK)
+    toy_trajectory, chain_new, was_new = _contextual_chain(state, agent, choice, draws, active)
+    noise = draws.trajectory_noise.to(state.dtype)
+    toy_trajectory, explore = place_noise(
+        agent.noise_placement, toy_trajectory, chain_new, choice.on_toy, agent.exploration_noise, noise
+    )
+    hand_goal = torch.where(on_hand[:, None], goal.random_goal, toy_trajectory)
+    via_stick = on_stick | choice.uses(TOY_ROUTES[Strategy.TOOL])
+    stick_rows = torch.nonzero(via_stick & active).flatten()
+    if stick_rows.numel():
+        stick_goal = torch.where(on_stick[:, None], goal.random_goal, toy_trajectory)
+        random_hand = _box(draws.random_hand, spaces.SENSORY_BOUND, state.dtype)
+        hand_from_stick = stick_inverse(state.samples, stick_goal, stick_rows, random_hand, agent, draws.tie(Tie.STICK))
+        hand_goal = torch.where(via_stick[:, None], hand_from_stick, hand_goal)
+    motor = motor_inverse(
+        state.samples,
+        hand_goal,
+        torch.nonzero(active).flatten(),
+        explore,
+        draws.motor_noise.to(state.dtype),
+        _box(draws.random_motor, spaces.MOTOR_BOUND, state.dtype),
+        agent,
+        draws.tie(Tie.MOTOR),
+    )
+    return Inference(motor, choice.on_toy & chain_new, was_new)
+
+
+@dataclass(frozen=True)
+class Learned:
+    """What storing one movement did (spec §2.10).
+
+    Attributes:
+        slot: (A,) int64 the movement's sample-memory slot.
+        label: (A,) int64 the routing label: model 4, model 3 (the block moved) or :data:`NO_MODEL`.
+        flags: the path flags of the sensory vector.
+        observations: what the movement did to each forward model (empty when they are off).
+    """
+
+    slot: torch.Tensor
+    label: torch.Tensor
+    flags: spaces.PathFlags
+    observations: dict[Head, Observation]
+
+
 def learn_sensorimotor_(
     state: AgentState,
     motor: torch.Tensor,
@@ -370,32 +753,32 @@ def learn_sensorimotor_(
     active: torch.Tensor,
     config: Config,
     counter: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor, dict[Head, Observation]]:
+) -> Learned:
     """Store a movement in the sensorimotor models, routed by outcome (spec §2.10), and train the forward models.
 
     Models 1 and 2 always get it; model 4 if the routing rule says the tool was used, else model 3. The forward
     models (if on) measure their prequential error and train first, while the memories still hold only the earlier
     movements (their nn-delta search looks at those); they draw at ``counter`` (A,), required when they are on.
-
-    Returns:
-        ``(slot, label, observations)``: (A,) the movement's sample-memory slot, (A,) int64 the routing label, and
-        what the movement did to each forward model (empty when they are off).
     """
     agent = config.agent
     flags = spaces.path_flags(sensory, agent.moved_tolerance)
     by_tool = flags.tool_path if agent.routing is Routing.TOOL_PATH else stick_grasped
+    routed = {Strategy.HAND: active & ~by_tool, Strategy.TOOL: active & by_tool}
     observations = {}
     if state.forward is not None:
         if counter is None:
             raise ValueError("counter: the forward models need the movement's draw counter")
-        observations = _learn_forward_(state, motor, sensory, active & ~by_tool, active & by_tool, counter, config)
+        observations = _learn_forward_(
+            state, motor, sensory, routed[Strategy.HAND], routed[Strategy.TOOL], counter, config
+        )
     slot = state.samples.append_(motor, sensory, active)
     outcome = spaces.block(sensory)  # (A, 5)
     competence = point_competence(outcome, agent.block_normaliser, agent.moved_tolerance)
-    state.hand_toy.append_(outcome, competence, slot, flags.block_moved, active & ~by_tool)
-    state.tool_toy.append_(outcome, competence, slot, flags.block_moved, active & by_tool)
-    label = torch.where(by_tool, int(Model.STICK_TO_TOY), torch.where(flags.block_moved, int(Model.HAND_TO_TOY), -1))
-    return slot, label, observations
+    for route in TOY_ROUTES:
+        route.memory(state).append_(outcome, competence, slot, flags.block_moved, routed[route.strategy])
+    label = torch.where(flags.block_moved, int(Model.HAND_TO_TOY), NO_MODEL)
+    label = torch.where(by_tool, int(Model.STICK_TO_TOY), label)
+    return Learned(slot, label, flags, observations)
 
 
 def _learn_forward_(
@@ -441,6 +824,63 @@ def _learn_forward_(
     return observations
 
 
+def interest_gate(on_toy: torch.Tensor, controller: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+    """(A,) bool whether the controller's interest model learns from the movement (spec §2.5).
+
+    Models 1 and 2 always do; model 3 or 4 unless the movement was routed to the other contextual model.
+    """
+    return ~on_toy | (label == controller) | (label == NO_MODEL)
+
+
+def credit_(
+    state: AgentState,
+    config: Config,
+    goal: GoalChoice,
+    choice: StrategyChoice,
+    inference: Inference,
+    outcome: Outcome,
+    draws: Draws,
+    counter: torch.Tensor,
+    active: torch.Tensor,
+) -> Learned:
+    """Stage 5: credit the outcome to the sensorimotor models, then to the controller's interest model, in place.
+
+    The contextual models keep the flag of their inference; the forward models (if on, updated by the controller)
+    smooth their progress under the same gate as the interest models (spec §2.5, §2.10).
+    """
+    agent = config.agent
+    for route, was_new in zip(TOY_ROUTES, inference.was_new, strict=True):
+        if was_new is not None:
+            route.memory(state).context_was_new = was_new
+    sensory = outcome.sensory
+    learned = learn_sensorimotor_(state, inference.motor, sensory, outcome.stick_grasped, active, config, counter)
+    gate = active & interest_gate(choice.on_toy, choice.controller, learned.label)
+    for route in GOAL_ROUTES:
+        mask = gate & goal.on(route.space)
+        if bool(mask.any()):
+            route.interest(state).update_(
+                goal.random_goal,
+                route.reached(sensory),
+                learned.slot,
+                route.outcomes(state.samples),
+                mask,
+                agent,
+                draws.tie(Tie.IM_NEAREST),
+            )
+    for route in TOY_ROUTES:
+        mask = gate & choice.uses(route)
+        if bool(mask.any()):
+            route.interest(state).update_(
+                spaces.block(sensory), mask, agent, draws.tie(Tie.IM_NEAREST), draws.tie(Tie.IM_IDENTICAL)
+            )
+    if state.forward is not None and agent.forward.update is ProgressUpdate.CONTROLLER:
+        for head, model in state.forward.by_head().items():
+            observed = learned.observations[head]
+            chosen_model = gate & (choice.controller == int(head)) & observed.received
+            smooth_(model, observed.step_progress, chosen_model, agent.forward)
+    return learned
+
+
 def step(
     state: AgentState,
     config: Config,
@@ -466,178 +906,39 @@ def step(
         The :class:`StepRecord`.
     """
     agent = config.agent
-    num, dtype, device = state.num_agents, state.dtype, state.context.device
-    active = torch.ones(num, dtype=torch.bool, device=device) if active is None else active
+    active = torch.ones(state.num_agents, dtype=torch.bool, device=state.context.device) if active is None else active
     draws = Draws.at(state.streams, counter)
     context = state.context
-
-    # 1. Choose a goal space (Active Space Babbling, spec §2.6).
-    if forced_space is None:
-        space = choose_space(_driving_space_interest(state, agent), agent.space_epsilon, draws.space)
-    else:
-        space = torch.full((num,), forced_space.value, dtype=torch.int64, device=device)
-    on_hand, on_stick, on_toy = (space == s.value for s in (Space.HAND, Space.STICK, Space.BLOCK))
-
-    # 2. The goal (spec §2.7): uniform in the box for S_Hand / S_Stick; "bring the block at c to the origin".
-    random_goal = _box(draws.goal, spaces.SENSORY_BOUND, dtype)  # (A, 6)
-    toy_goal = torch.cat([context, torch.zeros_like(context[:, :1]), -context], dim=1)  # (A, 5)
-
-    # 3. For the toy, choose the strategy by the agent's condition (spec §2.8).
-    strategy = torch.zeros(num, dtype=torch.int64, device=device)
-    p_hand = torch.full((num,), float("nan"), dtype=torch.float64, device=device)
-    measure = torch.full((num, 2), float("nan"), dtype=torch.float64, device=device)
-    toy_rows = torch.nonzero(on_toy & active).flatten()
-    if toy_rows.numel():
-        hand_measures = context_measures(
-            state.hand_toy, context, toy_rows, agent, draws.tie(Tie.HAND_TOY_GOOD), draws.tie(Tie.HAND_TOY_INTEREST)
-        )
-        tool_measures = context_measures(
-            state.tool_toy, context, toy_rows, agent, draws.tie(Tie.TOOL_TOY_GOOD), draws.tie(Tie.TOOL_TOY_INTEREST)
-        )
-        competence = torch.stack([hand_measures.competence, tool_measures.competence], dim=1)
-        interest = torch.stack([hand_measures.interest, tool_measures.interest], dim=1)
-        forward_interest = torch.full_like(interest, float("nan"), dtype=torch.float64)
-        forward_rows = toy_rows[uses_forward_models(state.condition[toy_rows])]
-        if forward_rows.numel():  # GFI, MFI: the local prediction progress of models 3 and 4
-            forward_interest = torch.stack(
-                [
-                    local_interest(m, context, forward_rows, agent.forward)
-                    for m in (state.forward.hand_toy, state.forward.tool_toy)
-                ],
-                dim=1,
-            )
-        chosen, chosen_p, chosen_measure = choose_strategy(
-            state.condition, competence, interest, forward_interest, agent.strategy_epsilon, draws.strategy
-        )
-        if hint is not None:  # the hint setting: a mixture of "take the tool" with the rule (docs/model.md)
-            chosen, chosen_p = apply_hint(chosen, chosen_p, hint, state.streams, counter, on_toy & active)
-        strategy = torch.where(on_toy, chosen, strategy)
-        p_hand = torch.where(on_toy, chosen_p, p_hand)
-        measure = torch.where(on_toy[:, None], chosen_measure, measure)
-    by_hand_toy = on_toy & (strategy == Strategy.HAND)
-    by_tool_toy = on_toy & (strategy == Strategy.TOOL)
-    controller = torch.where(on_toy, int(Model.HAND_TO_TOY) + strategy, space)
-
-    # 4. The inference chain down to a motor command, and where the exploration noise enters (spec §2.9).
-    random_trajectory = _box(draws.random_trajectory, spaces.SENSORY_BOUND, dtype)
-    toy_trajectory = random_trajectory
-    chain_new = torch.zeros(num, dtype=torch.bool, device=device)
-    for uses, memory, trajectories, measures in (
-        (by_hand_toy & active, state.hand_toy, state.samples.hand, hand_measures if toy_rows.numel() else None),
-        (by_tool_toy & active, state.tool_toy, state.samples.stick, tool_measures if toy_rows.numel() else None),
-    ):
-        rows = torch.nonzero(uses).flatten()
-        if rows.numel() == 0:
-            continue
-        trajectory, was_new = contextual_inverse(
-            memory,
-            context,
-            measures.good_slot,
-            rows,
-            trajectories,
-            random_trajectory,
-            agent,
-            draws.tie(Tie.INVERSE_CAP),
-            draws.tie(Tie.INVERSE_PICK),
-        )
-        toy_trajectory = torch.where(uses[:, None], trajectory, toy_trajectory)
-        memory.context_was_new = torch.where(uses, was_new, memory.context_was_new)
-        chain_new |= uses & was_new
-    if agent.noise_placement is NoisePlacement.MOTOR_IF_KNOWN:
-        explore = ~chain_new
-    else:  # the contextual model explores around its output
-        noisy = toy_trajectory + agent.exploration_noise * draws.trajectory_noise.to(dtype)
-        toy_trajectory = noisy.clamp(-spaces.SENSORY_BOUND, spaces.SENSORY_BOUND)
-        explore = ~on_toy if agent.noise_placement is NoisePlacement.CONTEXTUAL_OUTPUT else torch.ones_like(on_toy)
-    hand_goal = torch.where(on_hand[:, None], random_goal, toy_trajectory)
-    stick_rows = torch.nonzero((on_stick | by_tool_toy) & active).flatten()
-    if stick_rows.numel():
-        stick_goal = torch.where(on_stick[:, None], random_goal, toy_trajectory)
-        hand_from_stick = stick_inverse(
-            state.samples,
-            stick_goal,
-            stick_rows,
-            _box(draws.random_hand, spaces.SENSORY_BOUND, dtype),
-            agent,
-            draws.tie(Tie.STICK),
-        )
-        hand_goal = torch.where((on_stick | by_tool_toy)[:, None], hand_from_stick, hand_goal)
-    motor = motor_inverse(
-        state.samples,
-        hand_goal,
-        torch.nonzero(active).flatten(),
-        explore,
-        draws.motor_noise.to(dtype),
-        _box(draws.random_motor, spaces.MOTOR_BOUND, dtype),
-        agent,
-        draws.tie(Tie.MOTOR),
-    )
-
-    # 5. Execute (spec §1).
-    outcome = rollout(motor, context, config.env)
-    sensory = outcome.sensory
-
-    # 6. Credit the outcome to the sensorimotor models, then the controller's interest model (spec §2.10, §2.5).
-    slot, label, observations = learn_sensorimotor_(
-        state, motor, sensory, outcome.stick_grasped, active, config, counter
-    )
-    gate = active & ((controller <= int(Model.HAND_TO_STICK)) | (label == controller) | (label == NO_MODEL))
-    if bool((gate & on_hand).any()):
-        state.hand_interest.update_(
-            random_goal,
-            spaces.hand(sensory),
-            slot,
-            state.samples.hand,
-            gate & on_hand,
-            agent,
-            draws.tie(Tie.IM_NEAREST),
-        )
-    if bool((gate & on_stick).any()):
-        state.stick_interest.update_(
-            random_goal,
-            spaces.stick(sensory),
-            slot,
-            state.samples.stick,
-            gate & on_stick,
-            agent,
-            draws.tie(Tie.IM_NEAREST),
-        )
-    for uses, im in ((by_hand_toy, state.hand_toy_interest), (by_tool_toy, state.tool_toy_interest)):
-        if bool((gate & uses).any()):
-            im.update_(
-                spaces.block(sensory), gate & uses, agent, draws.tie(Tie.IM_NEAREST), draws.tie(Tie.IM_IDENTICAL)
-            )
-
-    if state.forward is not None and agent.forward.update is ProgressUpdate.CONTROLLER:
-        for head, model in state.forward.by_head().items():  # the same gating as the interest models (spec §2.5)
-            chosen_model = gate & (controller == int(head)) & observations[head].received
-            smooth_(model, observations[head].step_progress, chosen_model, agent.forward)
-
-    # 7. The block stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
-    state.context = torch.where(active[:, None], outcome.final_block.to(dtype), context)
-
-    goal = torch.where(
-        on_toy[:, None], torch.cat([toy_goal, torch.full_like(context[:, :1], float("nan"))], 1), random_goal
-    )
-    flags = spaces.path_flags(sensory, agent.moved_tolerance)
+    # 1. The goal space (Active Space Babbling) and the goal.
+    goal = choose_goal(_driving_space_interest(state, agent), context, agent.space_epsilon, draws, forced_space)
+    # 2. For S_Block, the strategy (hand or tool), hence the controller.
+    choice = choose_toy_strategy(state, agent, goal, draws, counter, hint, active)
+    # 3. The inverse chain down to a motor command, with the exploration noise.
+    inference = infer_motor(state, agent, goal, choice, draws, active)
+    # 4. Execute (spec §1).
+    outcome = rollout(inference.motor, context, config.env)
+    # 5. Credit the sensorimotor models, then the interest models.
+    learned = credit_(state, config, goal, choice, inference, outcome, draws, counter, active)
+    # The block stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
+    state.context = torch.where(active[:, None], outcome.final_block.to(state.dtype), context)
     return StepRecord(
-        space=space,
-        controller=controller,
-        goal=goal,
-        motor=motor,
-        sensory=sensory,
-        label=label,
-        tool_outcome=flags.tool_path,
+        space=goal.space,
+        controller=choice.controller,
+        goal=goal.recorded(),
+        motor=inference.motor,
+        sensory=outcome.sensory,
+        label=learned.label,
+        tool_outcome=learned.flags.tool_path,
         stick_grasped=outcome.stick_grasped,
-        block_moved=flags.block_moved,
+        block_moved=learned.flags.block_moved,
         space_interest=state.space_interest(),
         model_interest=state.model_interest(),
-        measure=measure,
-        p_hand=p_hand,
-        context_was_new=on_toy & chain_new,
+        measure=choice.measure,
+        p_hand=choice.p_hand,
+        context_was_new=inference.context_was_new,
         forward_interest=_forward_interest(state),
-        forward_error=_observed(observations, "error", state),
-        forward_progress=_observed(observations, "step_progress", state),
+        forward_error=_observed(learned.observations, "error", state),
+        forward_progress=_observed(learned.observations, "step_progress", state),
     )
 
 
