@@ -243,6 +243,29 @@ def _sensory(
     return sensory, tool_path
 
 
+def _checked_inputs(
+    motor: torch.Tensor, context: torch.Tensor, config: EnvConfig, noise: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """:func:`rollout`'s inputs checked and cast to the motor's dtype and device: ``(motor, context, noise)``.
+
+    ``noise`` comes back None when the configuration has no handle noise.
+    """
+    motor = _as_float_tensor("motor", motor, spaces.MOTOR_DIM)
+    context = _as_float_tensor("context", context, 2).to(dtype=motor.dtype, device=motor.device)
+    if context.shape[0] != motor.shape[0]:
+        raise ValueError(
+            f"context: expected one row per motor command ({motor.shape[0]} agents), got {context.shape[0]} rows"
+        )
+    if config.stick.handle_noise <= 0:
+        return motor, context, None
+    num_steps = config.dmp.num_steps
+    if noise is None:
+        raise ValueError("noise: stick.handle_noise > 0 needs (A, T) standard-normal draws, got None")
+    if tuple(noise.shape) != (motor.shape[0], num_steps):
+        raise ValueError(f"noise: expected shape ({motor.shape[0]}, {num_steps}), got {tuple(noise.shape)}")
+    return motor, context, noise.to(dtype=motor.dtype, device=motor.device)
+
+
 def rollout(
     motor: torch.Tensor,
     context: torch.Tensor,
@@ -269,23 +292,10 @@ def rollout(
         ValueError: on a wrong shape, mismatched agent counts, a non-float dtype, non-finite values, an unknown
             profile or missing noise.
     """
-    motor = _as_float_tensor("motor", motor, spaces.MOTOR_DIM)
-    context = _as_float_tensor("context", context, 2).to(dtype=motor.dtype, device=motor.device)
-    if context.shape[0] != motor.shape[0]:
-        raise ValueError(
-            f"context: expected one row per motor command ({motor.shape[0]} agents), got {context.shape[0]} rows"
-        )
     if config is None:
         config = EnvConfig.for_profile(parse_profile(profile))
+    motor, context, noise = _checked_inputs(motor, context, config, noise)
     num_steps = config.dmp.num_steps
-    if config.stick.handle_noise > 0:
-        if noise is None:
-            raise ValueError("noise: stick.handle_noise > 0 needs (A, T) standard-normal draws, got None")
-        if tuple(noise.shape) != (motor.shape[0], num_steps):
-            raise ValueError(f"noise: expected shape ({motor.shape[0]}, {num_steps}), got {tuple(noise.shape)}")
-        noise = noise.to(dtype=motor.dtype, device=motor.device)
-    else:
-        noise = None
     motor = motor.clamp(-spaces.MOTOR_BOUND, spaces.MOTOR_BOUND)
     joints = dmp.trajectory(motor, config.dmp)  # (A, T, 3), a view of joint-major (A, 3, T)
     limit = config.arm.joint_limit

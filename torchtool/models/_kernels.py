@@ -132,6 +132,62 @@ def _keep_capped(sq, num, cap, offset_draw, random, keep):
     return cap
 
 
+@nb.njit(inline="always")
+def _half_difference(competence, a, index, keep, found, kept):
+    """|mean of the second half - mean of the first half| of the kept competences, in time order (interest_pt)."""
+    half = kept // 2
+    first = competence[a, 0] * 0
+    second = competence[a, 0] * 0
+    seen = 0
+    for i in range(found):
+        if keep[i]:
+            if seen < half:
+                first += competence[a, index[i]]
+            else:
+                second += competence[a, index[i]]
+            seen += 1
+    zero = competence[a, 0] * 0  # divide in the buffers' dtype
+    return abs(second / (zero + (kept - half)) - first / (zero + half))
+
+
+@nb.njit(inline="always")
+def _known_score(competence, a, slot, sq, penalised, block_norm):
+    """A known-context candidate's score: point competence, minus distance / normaliser if penalised."""
+    score = competence[a, slot]
+    if penalised:
+        score = score - np.sqrt(sq) / block_norm
+    return score
+
+
+@nb.njit(inline="always")
+def _best_known(competence, a, index, sq, keep, found, penalised, block_norm, random, draw):
+    """The slot of the best kept candidate: best score, then nearest, exact ties on both by the tie rule."""
+    best_score = -np.inf
+    best_sq = np.inf
+    ties = 0
+    for i in range(found):
+        if not keep[i]:
+            continue
+        score = _known_score(competence, a, index[i], sq[i], penalised, block_norm)
+        if score > best_score or (score == best_score and sq[i] < best_sq):
+            best_score = score
+            best_sq = sq[i]
+            ties = 1
+        elif score == best_score and sq[i] == best_sq:
+            ties += 1
+    wanted = _uniform_rank(draw, ties) if random else 0
+    seen = 0
+    for i in range(found):
+        if not keep[i]:
+            continue
+        score = _known_score(competence, a, index[i], sq[i], penalised, block_norm)
+        if score == best_score and sq[i] == best_sq:
+            if seen == wanted:
+                return index[i]
+            seen += 1
+    return -1
+
+
 @nb.njit(parallel=True, cache=True)
 def nearest(points, count, query, rows, random, draw, scale, out_index, out_sq):
     """Nearest point of each listed agent: points (A, D, N), query (A, D); writes out_index (A,), out_sq (A,)."""
@@ -188,19 +244,7 @@ def context_measures(
         keep = np.empty(found, np.bool_)
         kept = _keep_capped(sq, found, cap, draw_interest[a], random, keep)
         if kept >= min_samples:
-            half = kept // 2
-            first = competence[a, 0] * 0
-            second = competence[a, 0] * 0
-            seen = 0
-            for i in range(found):
-                if keep[i]:
-                    if seen < half:
-                        first += competence[a, index[i]]
-                    else:
-                        second += competence[a, index[i]]
-                    seen += 1
-            zero = competence[a, 0] * 0  # divide in the buffers' dtype
-            out_interest[a] = abs(second / (zero + (kept - half)) - first / (zero + half))
+            out_interest[a] = _half_difference(competence, a, index, keep, found, kept)
         elif slot >= 0:
             scaled = distance / interest_norm
             out_interest[a] = at_zero if scaled == 0 else 1 / scaled
@@ -242,34 +286,7 @@ def contextual_choice(
         out_new[a] = False
         keep = np.empty(found, np.bool_)
         _keep_capped(sq, found, cap if penalised else -1, draw_cap[a], random, keep)
-        best_score = -np.inf
-        best_sq = np.inf
-        ties = 0
-        for i in range(found):
-            if not keep[i]:
-                continue
-            score = competence[a, index[i]]
-            if penalised:
-                score = score - np.sqrt(sq[i]) / block_norm
-            if score > best_score or (score == best_score and sq[i] < best_sq):
-                best_score = score
-                best_sq = sq[i]
-                ties = 1
-            elif score == best_score and sq[i] == best_sq:
-                ties += 1
-        wanted = _uniform_rank(draw_pick[a], ties) if random else 0
-        seen = 0
-        for i in range(found):
-            if not keep[i]:
-                continue
-            score = competence[a, index[i]]
-            if penalised:
-                score = score - np.sqrt(sq[i]) / block_norm
-            if score == best_score and sq[i] == best_sq:
-                if seen == wanted:
-                    out_slot[a] = index[i]
-                    break
-                seen += 1
+        out_slot[a] = _best_known(competence, a, index, sq, keep, found, penalised, block_norm, random, draw_pick[a])
 
 
 @nb.njit(parallel=True, cache=True)

@@ -350,6 +350,55 @@ def _window_progress(model: ForwardModel, window: int) -> torch.Tensor:
     return torch.nan_to_num(result, nan=0.0)
 
 
+def _receiving(
+    model: ForwardModel, rows: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(params, moment1, moment2, adam_steps) of the agents ``rows``: views if all receive, else copies."""
+    if rows.numel() == model.params.shape[0]:
+        return model.params, model.moment1, model.moment2, model.adam_steps
+    return model.params[rows], model.moment1[rows], model.moment2[rows], model.adam_steps[rows]
+
+
+def _train_(
+    model: ForwardModel,
+    head: Head,
+    optimiser: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+    pair: torch.Tensor,
+    rows: torch.Tensor,
+    draws: torch.Tensor,
+    config: ForwardModelConfig,
+) -> None:
+    """The optimiser steps of the agents ``rows`` (R,) on their new pair plus reservoir picks, in place.
+
+    Copies of the optimiser state (:func:`_receiving`) are written back into the model.
+
+    Args:
+        model: the model (its reservoir is read).
+        head: which sensorimotor model it is.
+        optimiser: the receiving agents' (params, moment1, moment2, adam_steps) from :func:`_receiving`.
+        pair: (A, I + O) the scaled new pairs.
+        rows: (R,) int64 the receiving agents.
+        draws: (R, 2 + steps * (batch - 1)) their draws (the mini-batch picks from column 2).
+        config: the forward-model configuration.
+    """
+    params, moment1, moment2, adam_steps = optimiser
+    capacity = model.reservoir.shape[1]
+    fill = torch.clamp(model.seen[rows], max=capacity).to(torch.float64)
+    flat = model.reservoir.view(-1, pair.shape[1])  # (A R, I + O)
+    picks = config.batch - 1
+    for s in range(config.steps):
+        u = draws[:, 2 + s * picks : 2 + (s + 1) * picks]
+        chosen = torch.minimum((u * fill[:, None]).long(), (fill.long() - 1).clamp(min=0)[:, None])  # (R, B - 1)
+        drawn = flat.index_select(0, (rows[:, None] * capacity + chosen).flatten()).view(rows.numel(), picks, -1)
+        batch = torch.cat([pair[rows, None, :], drawn], dim=1)  # (R, B, I + O)
+        inputs, outputs = batch[..., : head.input_dim], batch[..., head.input_dim :]
+        _, gradient = loss_and_gradient(params, inputs, outputs, config.hidden)
+        adam_(params, moment1, moment2, adam_steps, gradient, config.learning_rate)
+    if rows.numel() != model.params.shape[0]:  # copies: written back
+        model.params[rows], model.moment1[rows], model.moment2[rows] = params, moment1, moment2
+        model.adam_steps[rows] = adam_steps
+
+
 def observe_(
     model: ForwardModel,
     head: Head,
@@ -387,14 +436,9 @@ def observe_(
     if rows.numel() == 0:
         return Observation(nan, nan, mask)
     hidden = config.hidden
-    everyone = rows.numel() == mask.shape[0]
-    # The receiving agents' weights and optimiser state: views if all receive, else copies written back below.
-    params, moment1, moment2, adam_steps = (
-        (model.params, model.moment1, model.moment2, model.adam_steps)
-        if everyone
-        else (model.params[rows], model.moment1[rows], model.moment2[rows], model.adam_steps[rows])
-    )
-    x_rows, y_rows, draw_rows = x[rows], y[rows], draws[rows]
+    optimiser = _receiving(model, rows)
+    params = optimiser[0]
+    x_rows, y_rows = x[rows], y[rows]
 
     # 1. The prequential error, before any training on the pair.
     error = nan.clone()
@@ -413,20 +457,7 @@ def observe_(
     # 3. Reservoir, then the optimiser steps on (new pair + reservoir picks).
     pair = torch.cat([x / head.input_bound, y / spaces.SENSORY_BOUND], dim=1)  # (A, I + O) scaled
     _reservoir_add_(model, pair, mask, draws[:, 1])
-    capacity = model.reservoir.shape[1]
-    fill = torch.clamp(model.seen[rows], max=capacity).to(torch.float64)
-    flat = model.reservoir.view(-1, pair.shape[1])  # (A R, I + O)
-    picks = config.batch - 1
-    for s in range(config.steps):
-        u = draw_rows[:, 2 + s * picks : 2 + (s + 1) * picks]
-        chosen = torch.minimum((u * fill[:, None]).long(), (fill.long() - 1).clamp(min=0)[:, None])  # (R, B - 1)
-        drawn = flat.index_select(0, (rows[:, None] * capacity + chosen).flatten()).view(rows.numel(), picks, -1)
-        batch = torch.cat([pair[rows, None, :], drawn], dim=1)  # (R, B, I + O)
-        _, gradient = loss_and_gradient(params, batch[..., : head.input_dim], batch[..., head.input_dim :], hidden)
-        adam_(params, moment1, moment2, adam_steps, gradient, config.learning_rate)
-    if not everyone:
-        model.params[rows], model.moment1[rows], model.moment2[rows] = params, moment1, moment2
-        model.adam_steps[rows] = adam_steps
+    _train_(model, head, optimiser, pair, rows, draws[rows], config)
     if config.signal is ProgressSignal.MODEL_GAIN:
         step = nan.clone()
         step[rows] = error[rows] - prediction_error(params, head, hidden, x_rows, y_rows)

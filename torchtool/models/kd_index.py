@@ -286,6 +286,8 @@ def _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, rank):
     return merged[rank]
 
 
+# One piece on purpose: the descent and the scan share six running scalars (best, tie counts, stack top) that helpers
+# would have to hand back as tuples on the innermost search loop.
 @nb.njit(inline="always")
 def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, order, tree_points, box, kind):
     """(slot, squared distance) of agent a's nearest point, as _kernels._nearest_one returns it."""

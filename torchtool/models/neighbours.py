@@ -179,39 +179,8 @@ def nearest(
     sq = torch.full((num,), float("inf"), dtype=points.dtype, device=device)
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(points)
-    tree = _tree_for() if kernels is not None else None
-    if tree is not None:
-        index_of = tree.index_for(points)
-        tree.nearest(
-            _np(points),
-            _np(count),
-            _np(query.contiguous()),
-            _np(rows),
-            random,
-            _np(draw),
-            _params([scale], points),
-            tree.MIN_BUILD,
-            index_of.built,
-            index_of.order,
-            index_of.points,
-            index_of.box,
-            index_of.kind,
-            _np(index),
-            _np(sq),
-        )
-        return index, sq
     if kernels is not None:
-        kernels.nearest(
-            _np(points),
-            _np(count),
-            _np(query.contiguous()),
-            _np(rows),
-            random,
-            _np(draw),
-            _params([scale], points),
-            _np(index),
-            _np(sq),
-        )
+        _compiled_nearest(kernels, points, count, query, rows, random, draw, scale, index, sq)
         return index, sq
     head = _head(points, count, rows)
     if rows.numel() == 0 or head == 0:
@@ -222,6 +191,32 @@ def nearest(
     found = torch.isfinite(best)
     slot = _pick(dist == best[:, None], random, draw[rows])
     return _scatter(index, rows, torch.where(found, slot, -1)), _scatter(sq, rows, best)
+
+
+def _compiled_nearest(
+    kernels,
+    points: torch.Tensor,
+    count: torch.Tensor,
+    query: torch.Tensor,
+    rows: torch.Tensor,
+    random: bool,
+    draw: torch.Tensor,
+    scale: float,
+    index: torch.Tensor,
+    sq: torch.Tensor,
+) -> None:
+    """:func:`nearest` by the numba brute force, or through the per-agent k-d trees (the ``kd_tree`` backend).
+
+    Both take the same search arguments; the trees also take their index. Writes ``index`` and ``sq`` in place.
+    """
+    search = (_np(points), _np(count), _np(query.contiguous()), _np(rows), random, _np(draw), _params([scale], points))
+    outputs = (_np(index), _np(sq))
+    tree = _tree_for()
+    if tree is None:
+        kernels.nearest(*search, *outputs)
+        return
+    trees = tree.index_for(points)
+    tree.nearest(*search, tree.MIN_BUILD, trees.built, trees.order, trees.points, trees.box, trees.kind, *outputs)
 
 
 @dataclass(frozen=True)
@@ -259,12 +254,42 @@ def context_measures(
     0, ``interest_empty_value`` without a good context or for an empty model.
     """
     num, dtype, device = context.shape[0], context.dtype, context.device
-    good_slot = torch.full((num,), -1, dtype=torch.int64, device=device)
-    good_distance = torch.full((num,), float("inf"), dtype=dtype, device=device)
-    competence = torch.full((num,), float("nan"), dtype=dtype, device=device)
-    interest = torch.full((num,), float("nan"), dtype=dtype, device=device)
-    random = config.tie_rule is TieRule.RANDOM
-    cap = -1 if config.interest_cap is None else config.interest_cap
+    measures = ContextMeasures(
+        good_slot=torch.full((num,), -1, dtype=torch.int64, device=device),
+        good_distance=torch.full((num,), float("inf"), dtype=dtype, device=device),
+        competence=torch.full((num,), float("nan"), dtype=dtype, device=device),
+        interest=torch.full((num,), float("nan"), dtype=dtype, device=device),
+    )
+    kernels = _kernels_for(context)
+    if kernels is not None:
+        _compiled_context_measures(kernels, memory, context, rows, config, draw_good, draw_interest, measures)
+        return measures
+    slot, good_sq = nearest(memory.good_context, memory.good_count, context, rows, config.tie_rule, draw_good)
+    distance = torch.where(slot >= 0, good_sq.sqrt(), float("inf"))[rows]
+    count = memory.count[rows]
+    has_good = memory.good_count[rows] > 0
+    value = _interest_pt(memory, context, rows, config, draw_interest, distance, has_good)
+    comp = torch.where(has_good, -distance / config.block_normaliser, config.competence_no_grasp)
+    comp = torch.where(count > 0, comp, float("-inf"))
+    return ContextMeasures(
+        slot,
+        _scatter(measures.good_distance, rows, distance),
+        _scatter(measures.competence, rows, comp),
+        _scatter(measures.interest, rows, value),
+    )
+
+
+def _compiled_context_measures(
+    kernels,
+    memory,
+    context: torch.Tensor,
+    rows: torch.Tensor,
+    config,
+    draw_good: torch.Tensor,
+    draw_interest: torch.Tensor,
+    out: ContextMeasures,
+) -> None:
+    """:func:`context_measures` by the numba kernel, written into ``out``'s tensors in place."""
     params = [
         config.interest_radius**2,
         config.block_normaliser,
@@ -273,30 +298,39 @@ def context_measures(
         config.interest_empty_value,
         config.competence_no_grasp,
     ]
-    kernels = _kernels_for(context)
-    if kernels is not None:
-        kernels.context_measures(
-            _np(memory.context),
-            _np(memory.competence),
-            _np(memory.count),
-            _np(memory.good_context),
-            _np(memory.good_count),
-            _np(context.contiguous()),
-            _np(rows),
-            _params(params, context),
-            cap,
-            config.interest_min_samples,
-            random,
-            _np(draw_good),
-            _np(draw_interest),
-            _np(good_slot),
-            _np(good_distance),
-            _np(competence),
-            _np(interest),
-        )
-        return ContextMeasures(good_slot, good_distance, competence, interest)
-    slot, good_sq = nearest(memory.good_context, memory.good_count, context, rows, config.tie_rule, draw_good)
-    distance = torch.where(slot >= 0, good_sq.sqrt(), float("inf"))[rows]
+    kernels.context_measures(
+        _np(memory.context),
+        _np(memory.competence),
+        _np(memory.count),
+        _np(memory.good_context),
+        _np(memory.good_count),
+        _np(context.contiguous()),
+        _np(rows),
+        _params(params, context),
+        -1 if config.interest_cap is None else config.interest_cap,
+        config.interest_min_samples,
+        config.tie_rule is TieRule.RANDOM,
+        _np(draw_good),
+        _np(draw_interest),
+        _np(out.good_slot),
+        _np(out.good_distance),
+        _np(out.competence),
+        _np(out.interest),
+    )
+
+
+def _interest_pt(
+    memory,
+    context: torch.Tensor,
+    rows: torch.Tensor,
+    config,
+    draw_interest: torch.Tensor,
+    distance: torch.Tensor,
+    has_good: torch.Tensor,
+) -> torch.Tensor:
+    """interest_pt (R,) of the agents ``rows``, given their (R,) distance to the nearest good context (torch)."""
+    dtype, device = context.dtype, context.device
+    random = config.tie_rule is TieRule.RANDOM
     count = memory.count[rows]
     head = max(_head(memory.context, memory.count, rows), 1)
     sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
@@ -311,17 +345,11 @@ def context_measures(
     second = torch.where(same & (rank > half[:, None]), values, 0.0).cumsum(dim=1)[:, -1]
     second = second / (num_same - half).clamp(min=1).to(dtype)
     derivative = (second - first).abs()
-    has_good = memory.good_count[rows] > 0
     scaled = distance / config.interest_distance_normaliser
     inverse = torch.where(scaled == 0, config.interest_new_value_at_zero, 1.0 / scaled)
     new_value = torch.where(has_good, inverse, config.interest_empty_value)
     value = torch.where(num_same >= config.interest_min_samples, derivative, new_value)
-    value = torch.where(count > 0, value, config.interest_empty_value)
-    comp = torch.where(has_good, -distance / config.block_normaliser, config.competence_no_grasp)
-    comp = torch.where(count > 0, comp, float("-inf"))
-    return ContextMeasures(
-        slot, _scatter(good_distance, rows, distance), _scatter(competence, rows, comp), _scatter(interest, rows, value)
-    )
+    return torch.where(count > 0, value, config.interest_empty_value)
 
 
 def contextual_choice(
