@@ -217,3 +217,104 @@ def test_mixed_conditions_choose_by_their_own_rule():
             assert set(torch.round(p * 1000).unique().tolist()) <= {25.0, 975.0, 500.0}
         else:
             assert bool(torch.isfinite(record.measure[agent][toy[agent]]).any())
+
+
+# The stages of a step, one by one.
+
+
+def test_every_space_and_strategy_has_its_controller():
+    from torchtool.agent import controller_of, controllers
+    from torchtool.config import Model, Strategy
+    from torchtool.spaces import Space
+
+    expected = {Space.HAND: Model.MOTOR_TO_HAND, Space.STICK: Model.HAND_TO_STICK}
+    toy = {Strategy.HAND: Model.HAND_TO_TOY, Strategy.TOOL: Model.STICK_TO_TOY}
+    for space in Space:
+        for strategy in Strategy:
+            model = controller_of(space, strategy)
+            assert model is (toy[strategy] if space is Space.BLOCK else expected[space])
+            got = controllers(torch.tensor([space.value]), torch.tensor([int(strategy)]))
+            assert int(got[0]) == int(model)
+    assert {controller_of(s, t) for s in Space for t in Strategy} == set(Model)
+
+
+def test_the_toy_routes_cover_both_strategies_with_their_own_models():
+    from torchtool.agent import GOAL_ROUTES, TOY_ROUTES, Tie
+    from torchtool.config import Strategy
+    from torchtool.protocol import init_agents
+    from torchtool.spaces import Space
+
+    state = init_agents(Config.for_profile("icdl2016"), torch.tensor([1, 2]), [Condition.GC, Condition.MI])
+    assert [route.strategy for route in TOY_ROUTES] == list(Strategy)
+    hand, tool = TOY_ROUTES
+    assert hand.memory(state) is state.hand_toy and tool.memory(state) is state.tool_toy
+    assert hand.interest(state) is state.hand_toy_interest and tool.interest(state) is state.tool_toy_interest
+    assert hand.trajectories(state.samples) is state.samples.hand
+    assert tool.trajectories(state.samples) is state.samples.stick
+    assert (hand.tie_good, hand.tie_interest) == (Tie.HAND_TOY_GOOD, Tie.HAND_TOY_INTEREST)
+    assert (tool.tie_good, tool.tie_interest) == (Tie.TOOL_TOY_GOOD, Tie.TOOL_TOY_INTEREST)
+    assert [route.space for route in GOAL_ROUTES] == [Space.HAND, Space.STICK]
+    assert GOAL_ROUTES[0].interest(state) is state.hand_interest
+    assert GOAL_ROUTES[1].interest(state) is state.stick_interest
+    assert GOAL_ROUTES[1].outcomes(state.samples) is state.samples.stick
+
+
+def test_noise_enters_where_the_placement_says():
+    from torchtool.agent import place_noise
+
+    trajectory = torch.tensor([[0.0] * 6, [1.4] * 6])
+    new = torch.tensor([True, False])
+    on_toy = torch.tensor([True, True])
+    noise = torch.ones(2, 6)
+    same, explore = place_noise(NoisePlacement.MOTOR_IF_KNOWN, trajectory, new, on_toy, 0.1, noise)
+    assert same is trajectory and explore.tolist() == [False, True]
+    for placement, explores in ((NoisePlacement.CONTEXTUAL_OUTPUT, False), (NoisePlacement.BOTH_LEVELS, True)):
+        noisy, explore = place_noise(placement, trajectory, new, on_toy, 0.1, noise)
+        torch.testing.assert_close(noisy[0], torch.full((6,), 0.1))
+        torch.testing.assert_close(noisy[1], torch.full((6,), 1.5))  # clipped to the box
+        assert explore.tolist() == [explores, explores]
+
+
+def test_the_interest_gate_follows_the_routing():
+    from torchtool.agent import NO_MODEL, interest_gate
+    from torchtool.config import Model
+
+    hand, stick, hand_toy, tool_toy = (int(m) for m in Model)
+    on_toy = torch.tensor([False, False, True, True, True, True])
+    controller = torch.tensor([hand, stick, hand_toy, hand_toy, tool_toy, tool_toy])
+    label = torch.tensor([tool_toy, NO_MODEL, tool_toy, NO_MODEL, tool_toy, hand_toy])
+    assert interest_gate(on_toy, controller, label).tolist() == [True, True, False, True, True, False]
+
+
+def test_the_goal_stage_forces_a_space_and_records_the_block_goal():
+    from torchtool.agent import Draws, choose_goal
+    from torchtool.rng import RandomStreams
+    from torchtool.spaces import Space
+
+    streams = RandomStreams(torch.tensor([3, 4]))
+    draws = Draws.at(streams, torch.tensor([7, 7]))
+    context = torch.tensor([[0.1, 0.6], [-0.2, 0.8]])
+    goal = choose_goal(torch.ones(2, 3), context, 0.0, draws, Space.BLOCK)
+    assert goal.on(Space.BLOCK).all() and not goal.on(Space.HAND).any()
+    recorded = goal.recorded()
+    torch.testing.assert_close(recorded[:, :5], torch.cat([context, torch.zeros(2, 1), -context], dim=1))
+    assert torch.isnan(recorded[:, 5]).all()
+    chosen = choose_goal(torch.tensor([[1.0, 0.0, 0.0]] * 2), context, 0.0, draws, None)
+    assert chosen.on(Space.HAND).all()
+    torch.testing.assert_close(chosen.recorded(), chosen.random_goal)
+    assert bool((chosen.random_goal.abs() <= 1.5).all())
+
+
+def test_a_movement_that_moves_nothing_is_routed_to_no_model():
+    from torchtool.agent import NO_MODEL, learn_sensorimotor_
+    from torchtool.env import rollout
+    from torchtool.protocol import init_agents
+
+    config = Config.for_profile("icdl2016")
+    state = init_agents(config, torch.tensor([5]), [Condition.GC])
+    motor = torch.zeros(1, 9)
+    outcome = rollout(motor, state.context, config.env)
+    learned = learn_sensorimotor_(state, motor, outcome.sensory, outcome.stick_grasped, torch.tensor([True]), config)
+    assert not bool(learned.flags.block_moved[0]) and not bool(learned.flags.tool_path[0])
+    assert int(learned.label[0]) == NO_MODEL
+    assert int(learned.slot[0]) == 0 and int(state.hand_toy.count[0]) == 1 and int(state.tool_toy.count[0]) == 0
