@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from torchtool.config import Config
-from torchtool.models.neighbours import use_backend
+from torchtool.models.neighbours import SERIAL_WORK, _threads_for, use_backend
 from torchtool.protocol import condition_seeds, run
 
 HERE = Path(__file__).resolve().parent
@@ -31,7 +31,17 @@ def history() -> dict[str, np.ndarray]:
     }
     arrays["chosen"] = np.stack([level.chosen.numpy() for level in result.phase2])
     arrays["threads"] = np.array(numba.get_num_threads())
+    arrays["threads_small_large"] = np.array([_threads_inside(SERIAL_WORK - 1), _threads_inside(SERIAL_WORK)])
     return arrays
+
+
+def _threads_inside(work: int) -> int:
+    """The number of threads a kernel call over ``work`` stored items (two agents) would run on."""
+    count, rows = torch.tensor([work // 2, work - work // 2]), torch.arange(2)
+    with _threads_for(count, rows):
+        inside = numba.get_num_threads()
+    assert numba.get_num_threads() == int(numba.config.NUMBA_NUM_THREADS)  # restored
+    return inside
 
 
 def test_one_and_two_threads_give_the_same_histories(tmp_path):
@@ -47,6 +57,7 @@ def test_one_and_two_threads_give_the_same_histories(tmp_path):
     with np.load(path) as loaded:
         other = dict(loaded)
     assert int(other["threads"]) == threads
+    assert here["threads_small_large"].tolist() == [1, 1] and other["threads_small_large"].tolist() == [1, 2]
     for name in here:
-        if name != "threads":
+        if not name.startswith("threads"):
             np.testing.assert_array_equal(here[name], other[name], err_msg=name)

@@ -75,6 +75,32 @@ def _kernels_for(tensor: torch.Tensor):
     return _kernels
 
 
+SERIAL_WORK = 1_000_000
+"""A kernel call over fewer (listed agent, stored item) pairs than this runs on one thread.
+
+Waking numba's other threads costs more than it saves on small searches, and far more when the cores are busy.
+Measured on this project's 2-core machine (a shared Intel Xeon, load about 4), one `nearest` call, 6-D float32,
+both thread counts in the same process: 1 thread is 4.8x faster at 8 agents x 400 items, 3.8x at 100 x 1,000, 1.2x
+at 100 x 5,000, 2.5x at 500 x 1,000; 2 threads are 1.35x faster at 500 x 10,000. The kernels' results do not depend
+on the number of threads (tests/test_threads.py)."""
+
+
+@contextlib.contextmanager
+def _threads_for(count: torch.Tensor, rows: torch.Tensor) -> Iterator[None]:
+    """Run the enclosed kernel call on one thread if it searches fewer than :data:`SERIAL_WORK` stored items."""
+    import numba
+
+    threads = numba.get_num_threads()
+    if threads == 1 or (rows.numel() and int(count[rows].sum()) >= SERIAL_WORK):
+        yield
+        return
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(threads)
+
+
 def _tree_for():
     """The k-d index module if :func:`nearest` should search through trees (opt-in: the ``kd_tree`` backend)."""
     from torchtool.models import kd_index
@@ -212,11 +238,12 @@ def _compiled_nearest(
     search = (_np(points), _np(count), _np(query.contiguous()), _np(rows), random, _np(draw), _params([scale], points))
     outputs = (_np(index), _np(sq))
     tree = _tree_for()
-    if tree is None:
-        kernels.nearest(*search, *outputs)
-        return
-    trees = tree.index_for(points)
-    tree.nearest(*search, tree.MIN_BUILD, trees.built, trees.order, trees.points, trees.box, trees.kind, *outputs)
+    with _threads_for(count, rows):
+        if tree is None:
+            kernels.nearest(*search, *outputs)
+            return
+        trees = tree.index_for(points)
+        tree.nearest(*search, tree.MIN_BUILD, trees.built, trees.order, trees.points, trees.box, trees.kind, *outputs)
 
 
 @dataclass(frozen=True)
@@ -298,25 +325,26 @@ def _compiled_context_measures(
         config.interest_empty_value,
         config.competence_no_grasp,
     ]
-    kernels.context_measures(
-        _np(memory.context),
-        _np(memory.competence),
-        _np(memory.count),
-        _np(memory.good_context),
-        _np(memory.good_count),
-        _np(context.contiguous()),
-        _np(rows),
-        _params(params, context),
-        -1 if config.interest_cap is None else config.interest_cap,
-        config.interest_min_samples,
-        config.tie_rule is TieRule.RANDOM,
-        _np(draw_good),
-        _np(draw_interest),
-        _np(out.good_slot),
-        _np(out.good_distance),
-        _np(out.competence),
-        _np(out.interest),
-    )
+    with _threads_for(memory.count, rows):
+        kernels.context_measures(
+            _np(memory.context),
+            _np(memory.competence),
+            _np(memory.count),
+            _np(memory.good_context),
+            _np(memory.good_count),
+            _np(context.contiguous()),
+            _np(rows),
+            _params(params, context),
+            -1 if config.interest_cap is None else config.interest_cap,
+            config.interest_min_samples,
+            config.tie_rule is TieRule.RANDOM,
+            _np(draw_good),
+            _np(draw_interest),
+            _np(out.good_slot),
+            _np(out.good_distance),
+            _np(out.competence),
+            _np(out.interest),
+        )
 
 
 def _interest_pt(
@@ -381,21 +409,22 @@ def contextual_choice(
     kernels = _kernels_for(context)
     if kernels is not None:
         params = _params([config.known_context_radius**2, config.block_normaliser], context)
-        kernels.contextual_choice(
-            _np(memory.context),
-            _np(memory.competence),
-            _np(memory.count),
-            _np(context.contiguous()),
-            _np(rows),
-            params,
-            cap,
-            penalised,
-            random,
-            _np(draw_cap),
-            _np(draw_pick),
-            _np(slot),
-            _np(new),
-        )
+        with _threads_for(memory.count, rows):
+            kernels.contextual_choice(
+                _np(memory.context),
+                _np(memory.competence),
+                _np(memory.count),
+                _np(context.contiguous()),
+                _np(rows),
+                params,
+                cap,
+                penalised,
+                random,
+                _np(draw_cap),
+                _np(draw_pick),
+                _np(slot),
+                _np(new),
+            )
         return slot, new
     head = max(_head(memory.context, memory.count, rows), 1)
     sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
@@ -435,18 +464,19 @@ def identical_min(
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(goals)
     if kernels is not None:
-        kernels.identical_min(
-            _np(goals),
-            _np(competence),
-            _np(count),
-            _np(nearest_slot),
-            _np(rows),
-            _params([radius**2], goals),
-            cap,
-            random,
-            _np(draw),
-            _np(out),
-        )
+        with _threads_for(count, rows):
+            kernels.identical_min(
+                _np(goals),
+                _np(competence),
+                _np(count),
+                _np(nearest_slot),
+                _np(rows),
+                _params([radius**2], goals),
+                cap,
+                random,
+                _np(draw),
+                _np(out),
+            )
         return out
     head = max(_head(goals, count, rows), 1)
     centre = goals[rows, :, nearest_slot[rows]]  # (R, 2)
