@@ -1,7 +1,7 @@
 """Numba kernels for the nearest-neighbour searches on CPU; see :mod:`torchtool.models.neighbours` for the rules.
 
 Each kernel handles one agent per (parallel) loop iteration, in one pass over its feature-major buffer (A, D, N),
-for the listed agents only (``rows``), and writes into preallocated outputs. Distances are computed a block of
+for the listed agents only (``rows``), and writes into preallocated outputs. Distances are computed a chunk of
 slots at a time into a small local buffer (a loop that vectorises), then scanned. Arithmetic stays in the buffers'
 dtype: float parameters come in a ``params`` array of that dtype. The results are exactly those of the torch
 implementation in ``neighbours.py``.
@@ -12,12 +12,12 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-BLOCK = 512
-"""Slots per distance block."""
+CHUNK = 512
+"""Slots per distance chunk."""
 
 
 @nb.njit(inline="always")
-def _block_distances(points, a, start, stop, query, scale, out):
+def _chunk_distances(points, a, start, stop, query, scale, out):
     """out[:stop-start] = squared distances of points[a, :, start:stop] to query (D,), coordinate 0 first."""
     num = stop - start
     row = points[a, 0, start:stop]
@@ -46,17 +46,17 @@ def _uniform_rank(draw, num):
 def _nearest_one(points, count, query, a, random, draw, scale):
     """(slot, squared distance) of agent a's nearest point to query (D,), by the tie rule; (-1, inf) if empty."""
     num = count[a]
-    buffer = np.empty(BLOCK, points.dtype)
+    buffer = np.empty(CHUNK, points.dtype)
     best = np.inf
     first = -1
     ties = 0
-    for start in range(0, num, BLOCK):
-        stop = min(start + BLOCK, num)
-        _block_distances(points, a, start, stop, query, scale, buffer)
-        block_min = buffer[0]
+    for start in range(0, num, CHUNK):
+        stop = min(start + CHUNK, num)
+        _chunk_distances(points, a, start, stop, query, scale, buffer)
+        chunk_min = buffer[0]
         for j in range(1, stop - start):
-            block_min = min(block_min, buffer[j])
-        if block_min > best:
+            chunk_min = min(chunk_min, buffer[j])
+        if chunk_min > best:
             continue
         for j in range(stop - start):
             s = buffer[j]
@@ -69,9 +69,9 @@ def _nearest_one(points, count, query, a, random, draw, scale):
     if random and ties > 1:
         wanted = _uniform_rank(draw, ties)
         seen = 0
-        for start in range(0, num, BLOCK):
-            stop = min(start + BLOCK, num)
-            _block_distances(points, a, start, stop, query, scale, buffer)
+        for start in range(0, num, CHUNK):
+            stop = min(start + CHUNK, num)
+            _chunk_distances(points, a, start, stop, query, scale, buffer)
             done = False
             for j in range(stop - start):
                 if buffer[j] == best:
@@ -89,11 +89,11 @@ def _nearest_one(points, count, query, a, random, draw, scale):
 def _within(points, count, query, a, limit, inclusive, index, sq):
     """Fill index/sq with the slots (in order) whose squared distance is < limit (<= if inclusive); return count."""
     num = count[a]
-    buffer = np.empty(BLOCK, points.dtype)
+    buffer = np.empty(CHUNK, points.dtype)
     found = 0
-    for start in range(0, num, BLOCK):
-        stop = min(start + BLOCK, num)
-        _block_distances(points, a, start, stop, query, 1, buffer)
+    for start in range(0, num, CHUNK):
+        stop = min(start + CHUNK, num)
+        _chunk_distances(points, a, start, stop, query, 1, buffer)
         for j in range(stop - start):
             s = buffer[j]
             if s < limit or (inclusive and s == limit):
@@ -151,16 +151,16 @@ def _half_difference(competence, a, index, keep, found, kept):
 
 
 @nb.njit(inline="always")
-def _known_score(competence, a, slot, sq, penalised, block_norm):
+def _known_score(competence, a, slot, sq, penalised, toy_norm):
     """A known-context candidate's score: point competence, minus distance / normaliser if penalised."""
     score = competence[a, slot]
     if penalised:
-        score = score - np.sqrt(sq) / block_norm
+        score = score - np.sqrt(sq) / toy_norm
     return score
 
 
 @nb.njit(inline="always")
-def _best_known(competence, a, index, sq, keep, found, penalised, block_norm, random, draw):
+def _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, random, draw):
     """The slot of the best kept candidate: best score, then nearest, exact ties on both by the tie rule."""
     best_score = -np.inf
     best_sq = np.inf
@@ -168,7 +168,7 @@ def _best_known(competence, a, index, sq, keep, found, penalised, block_norm, ra
     for i in range(found):
         if not keep[i]:
             continue
-        score = _known_score(competence, a, index[i], sq[i], penalised, block_norm)
+        score = _known_score(competence, a, index[i], sq[i], penalised, toy_norm)
         if score > best_score or (score == best_score and sq[i] < best_sq):
             best_score = score
             best_sq = sq[i]
@@ -180,7 +180,7 @@ def _best_known(competence, a, index, sq, keep, found, penalised, block_norm, ra
     for i in range(found):
         if not keep[i]:
             continue
-        score = _known_score(competence, a, index[i], sq[i], penalised, block_norm)
+        score = _known_score(competence, a, index[i], sq[i], penalised, toy_norm)
         if score == best_score and sq[i] == best_sq:
             if seen == wanted:
                 return index[i]
@@ -220,10 +220,10 @@ def context_measures(
 ):
     """Nearest good context, competence_for_context and interest_pt of one contextual model for listed agents.
 
-    params = (interest radius^2, block normaliser, interest-distance normaliser, value at zero distance,
+    params = (interest radius^2, toy normaliser, interest-distance normaliser, value at zero distance,
     empty value, competence without good context).
     """
-    radius_sq, block_norm, interest_norm = params[0], params[1], params[2]
+    radius_sq, toy_norm, interest_norm = params[0], params[1], params[2]
     at_zero, empty, no_grasp = params[3], params[4], params[5]
     one = params[0] * 0 + 1
     for r in nb.prange(rows.shape[0]):
@@ -237,7 +237,7 @@ def context_measures(
             out_competence[a] = -np.inf
             out_interest[a] = empty
             continue
-        out_competence[a] = -distance / block_norm if slot >= 0 else no_grasp
+        out_competence[a] = -distance / toy_norm if slot >= 0 else no_grasp
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
         found = _within(context, count, query[a], a, radius_sq, False, index, sq)
@@ -270,9 +270,9 @@ def contextual_choice(
 ):
     """The known-context sample a contextual inverse replays, for listed agents; -1 and new=True for a new context.
 
-    params = (known radius^2, block normaliser).
+    params = (known radius^2, toy normaliser).
     """
-    radius_sq, block_norm = params[0], params[1]
+    radius_sq, toy_norm = params[0], params[1]
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         num = count[a]
@@ -286,7 +286,7 @@ def contextual_choice(
         out_new[a] = False
         keep = np.empty(found, np.bool_)
         _keep_capped(sq, found, cap if penalised else -1, draw_cap[a], random, keep)
-        out_slot[a] = _best_known(competence, a, index, sq, keep, found, penalised, block_norm, random, draw_pick[a])
+        out_slot[a] = _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, random, draw_pick[a])
 
 
 @nb.njit(parallel=True, cache=True)
@@ -302,11 +302,11 @@ def identical_min(goals, competence, count, nearest_slot, rows, params, cap, ran
         centre = goals[a, :, nearest_slot[a]].copy()
         index = np.empty(num, np.int64)
         sq = np.empty(num, goals.dtype)
-        buffer = np.empty(BLOCK, goals.dtype)
+        buffer = np.empty(CHUNK, goals.dtype)
         found = 0
-        for start in range(0, num, BLOCK):
-            stop = min(start + BLOCK, num)
-            _block_distances(goals, a, start, stop, centre, 2, buffer)
+        for start in range(0, num, CHUNK):
+            stop = min(start + CHUNK, num)
+            _chunk_distances(goals, a, start, stop, centre, 2, buffer)
             for j in range(stop - start):
                 if buffer[j] < radius_sq:
                     index[found] = start + j

@@ -6,7 +6,7 @@ by brute force) outnumber a fraction of it: the tree's size grows geometrically,
 proportional to N log N, while a query costs a tree descent plus a scan of at most ``built / TAIL_FRACTION`` points.
 
 Exactness. The distances of the candidate points are computed by the brute-force kernels' own routine
-(``_kernels._block_distances``: squared differences summed coordinate 0 first, in the buffer's dtype), so the
+(``_kernels._chunk_distances``: squared differences summed coordinate 0 first, in the buffer's dtype), so the
 nearest point, its distance and the set of exactly tied points are bit-identical to a full scan. A subtree is
 skipped only when its lower bound is *strictly* greater than the best distance so far; the bound (the squared
 distance to the subtree's bounding box) is computed with the same operations in the same order and dtype, and
@@ -29,7 +29,7 @@ import numba as nb
 import numpy as np
 import torch
 
-from torchtool.models._kernels import BLOCK, _block_distances, _uniform_rank
+from torchtool.models._kernels import CHUNK, _chunk_distances, _uniform_rank
 
 LEAF_SIZE = 32
 """Points per leaf (at most), apart from leaves of identical points."""
@@ -147,7 +147,7 @@ def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
 
 @nb.njit(inline="always")
 def _box_bound(box, a, node, query, scale, scratch):
-    """Squared distance from query to node's box, by the operations and in the dtype of _block_distances."""
+    """Squared distance from query to node's box, by the operations and in the dtype of _chunk_distances."""
     for k in range(query.shape[0]):
         q = query[k]
         low = box[a, node, 0, k]
@@ -292,7 +292,7 @@ def _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, rank):
 def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, order, tree_points, box, kind):
     """(slot, squared distance) of agent a's nearest point, as _kernels._nearest_one returns it."""
     num = count[a]
-    buffer = np.empty(max(BLOCK, LEAF_SIZE), points.dtype)
+    buffer = np.empty(max(CHUNK, LEAF_SIZE), points.dtype)
     scratch = np.empty(1, points.dtype)
     tied = np.empty(max(num, 1), np.int64)
     best = np.inf
@@ -316,7 +316,7 @@ def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, or
             lo, hi = ranges[top, 0], ranges[top, 1]
             what = kind[a, node]
             if what == LEAF:
-                _block_distances(tree_points, a, lo, hi, query, scale, buffer)
+                _chunk_distances(tree_points, a, lo, hi, query, scale, buffer)
                 for j in range(hi - lo):
                     d = buffer[j]
                     if d < best:
@@ -329,7 +329,7 @@ def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, or
                         singles += 1
                 continue
             if what == DUPLICATES:
-                _block_distances(tree_points, a, lo, lo + 1, query, scale, buffer)
+                _chunk_distances(tree_points, a, lo, lo + 1, query, scale, buffer)
                 d = buffer[0]
                 if d < best:
                     best = d
@@ -351,9 +351,9 @@ def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, or
                 stack[top + 1], ranges[top + 1, 0], ranges[top + 1, 1], bounds[top + 1] = 2 * node + 2, mid, hi, right
             top += 2
     tree_singles = singles
-    for start in range(have, num, BLOCK):
-        stop = min(start + BLOCK, num)
-        _block_distances(points, a, start, stop, query, scale, buffer)
+    for start in range(have, num, CHUNK):
+        stop = min(start + CHUNK, num)
+        _chunk_distances(points, a, start, stop, query, scale, buffer)
         for j in range(stop - start):
             d = buffer[j]
             if d < best:
