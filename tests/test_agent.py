@@ -199,7 +199,7 @@ def test_records_are_consistent():
     )
     assert set(record.label.unique().tolist()) <= {-1, 2, 3}
     # Models 3 and 4 together hold every movement once; model 1/2 memories hold them all.
-    assert torch.equal(state.hand_toy.count + state.tool_toy.count, state.samples.count)
+    assert torch.equal(state.hand_toy.count + state.stick_toy.count, state.samples.count)
     assert bool((state.samples.count >= 100).all())
 
 
@@ -247,12 +247,12 @@ def test_the_toy_routes_cover_both_strategies_with_their_own_models():
     state = init_agents(Config.for_profile("icdl2016"), torch.tensor([1, 2]), [Condition.GC, Condition.MI])
     assert [route.strategy for route in TOY_ROUTES] == list(Strategy)
     hand, tool = TOY_ROUTES
-    assert hand.memory(state) is state.hand_toy and tool.memory(state) is state.tool_toy
-    assert hand.interest(state) is state.hand_toy_interest and tool.interest(state) is state.tool_toy_interest
+    assert hand.memory(state) is state.hand_toy and tool.memory(state) is state.stick_toy
+    assert hand.interest(state) is state.hand_toy_interest and tool.interest(state) is state.stick_toy_interest
     assert hand.trajectories(state.samples) is state.samples.hand
     assert tool.trajectories(state.samples) is state.samples.stick
     assert (hand.tie_good, hand.tie_interest) == (Tie.HAND_TOY_GOOD, Tie.HAND_TOY_INTEREST)
-    assert (tool.tie_good, tool.tie_interest) == (Tie.TOOL_TOY_GOOD, Tie.TOOL_TOY_INTEREST)
+    assert (tool.tie_good, tool.tie_interest) == (Tie.STICK_TOY_GOOD, Tie.STICK_TOY_INTEREST)
     assert [route.space for route in GOAL_ROUTES] == [Space.HAND, Space.STICK]
     assert GOAL_ROUTES[0].interest(state) is state.hand_interest
     assert GOAL_ROUTES[1].interest(state) is state.stick_interest
@@ -279,10 +279,10 @@ def test_the_interest_gate_follows_the_routing():
     from torchtool.agent import NO_MODEL, interest_gate
     from torchtool.config import Model
 
-    hand, stick, hand_toy, tool_toy = (int(m) for m in Model)
+    hand, stick, hand_toy, stick_toy = (int(m) for m in Model)
     on_toy = torch.tensor([False, False, True, True, True, True])
-    controller = torch.tensor([hand, stick, hand_toy, hand_toy, tool_toy, tool_toy])
-    label = torch.tensor([tool_toy, NO_MODEL, tool_toy, NO_MODEL, tool_toy, hand_toy])
+    controller = torch.tensor([hand, stick, hand_toy, hand_toy, stick_toy, stick_toy])
+    label = torch.tensor([stick_toy, NO_MODEL, stick_toy, NO_MODEL, stick_toy, hand_toy])
     assert interest_gate(on_toy, controller, label).tolist() == [True, True, False, True, True, False]
 
 
@@ -317,4 +317,4 @@ def test_a_movement_that_moves_nothing_is_routed_to_no_model():
     learned = learn_sensorimotor_(state, motor, outcome.sensory, outcome.stick_grasped, torch.tensor([True]), config)
     assert not bool(learned.flags.block_moved[0]) and not bool(learned.flags.tool_path[0])
     assert int(learned.label[0]) == NO_MODEL
-    assert int(learned.slot[0]) == 0 and int(state.hand_toy.count[0]) == 1 and int(state.tool_toy.count[0]) == 0
+    assert int(learned.slot[0]) == 0 and int(state.hand_toy.count[0]) == 1 and int(state.stick_toy.count[0]) == 0

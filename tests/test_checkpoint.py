@@ -170,3 +170,17 @@ def test_a_format_1_checkpoint_of_the_previous_layout_resumes_exactly():
     _same(straight, loaded)
     for x, y in zip(straight.result().phase2, loaded.result().phase2, strict=True):
         assert torch.equal(x.chosen, y.chosen) and torch.equal(x.success, y.success) and torch.equal(x.social, y.social)
+
+
+def test_a_checkpoint_with_the_old_names_of_model_4_loads_under_the_new_ones(tmp_path):
+    saved = load_file(DATA / "checkpoint-format1" / "ckpt-0000030-01" / checkpoint.TENSORS)
+    assert "state.tool_toy.count" in saved and "snapshot.15.forward.tool_toy.params" in saved  # the fixture's names
+    assert "state.tool_toy_interest.goals" in saved
+    run = _run(70)
+    path = checkpoint.save(run, tmp_path)
+    tensors = load_file(path / checkpoint.TENSORS)
+    old = {key.replace("stick_toy", "tool_toy"): value for key, value in tensors.items()}
+    assert "state.tool_toy.count" in old and "state.tool_toy_interest.goals" in old
+    assert checkpoint.renamed_keys(old).keys() == tensors.keys()
+    _rewrite(path, old)
+    _same(run, checkpoint.load(path))

@@ -262,7 +262,7 @@ def _assert_same_run(a, b) -> None:
     for name, value in a.state.snapshot().tensors.items():
         assert torch.equal(value, b.state.snapshot().tensors[name]), name
     assert torch.equal(a.state.samples.motor, b.state.samples.motor)
-    assert torch.equal(a.state.tool_toy_interest.goals, b.state.tool_toy_interest.goals)
+    assert torch.equal(a.state.stick_toy_interest.goals, b.state.stick_toy_interest.goals)
 
 
 @pytest.fixture(scope="module")

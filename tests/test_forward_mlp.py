@@ -292,7 +292,7 @@ def test_preference_map_of_a_forward_condition_uses_the_local_forward_interest()
         values = torch.stack(
             [
                 fm.local_interest(m, context, torch.tensor([0]), config.agent.forward)
-                for m in (view.forward.hand_toy, view.forward.tool_toy)
+                for m in (view.forward.hand_toy, view.forward.stick_toy)
             ],
             dim=1,
         )

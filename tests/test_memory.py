@@ -85,7 +85,7 @@ def test_clear_forgets_everything():
     for ours, theirs in (
         (state.samples, fresh.samples),
         (state.hand_toy, fresh.hand_toy),
-        (state.tool_toy_interest, fresh.tool_toy_interest),
+        (state.stick_toy_interest, fresh.stick_toy_interest),
     ):
         for name in ours.__dataclass_fields__:
             assert torch.equal(getattr(ours, name), getattr(theirs, name)), name

@@ -111,9 +111,9 @@ def test_a_demonstration_lands_in_exactly_the_documented_memories(trained):
     after = _all_tensors(state)
     changed = {name for name in before if not torch.equal(before[name], after[name])}
     expected = {"samples.hand", "samples.stick", "samples.demonstrated"}
-    expected |= {f"tool_toy.{name}" for name in ("context", "competence", "sample", "count", "good_context")}
-    expected |= {"tool_toy.good_sample", "tool_toy.good_count", "tool_toy.last_outcome"}
-    optional = {"samples.stick_bootstrapped", "tool_toy.bootstrapped"}  # flags that may already be set
+    expected |= {f"stick_toy.{name}" for name in ("context", "competence", "sample", "count", "good_context")}
+    expected |= {"stick_toy.good_sample", "stick_toy.good_count", "stick_toy.last_outcome"}
+    optional = {"samples.stick_bootstrapped", "stick_toy.bootstrapped"}  # flags that may already be set
     assert expected <= changed <= expected | optional, changed
     for name in changed:  # the agents not shown anything are unchanged
         assert torch.equal(before[name][1::2], after[name][1::2]), name
@@ -123,8 +123,8 @@ def test_a_demonstration_lands_in_exactly_the_documented_memories(trained):
     assert torch.equal(state.samples.hand[0, :, tail], spaces.hand(sensory[None])[0])
     assert torch.equal(state.samples.stick[0, :, tail], spaces.stick(sensory[None])[0])
     assert (state.samples.motor[:, :, tail] == SENTINEL).all()  # no motor command: model 1's part is empty
-    count = state.tool_toy.count[0] - 1
-    assert int(state.tool_toy.sample[0, count]) == tail and float(state.tool_toy.competence[0, count]) < 0
+    count = state.stick_toy.count[0] - 1
+    assert int(state.stick_toy.sample[0, count]) == tail and float(state.stick_toy.competence[0, count]) < 0
     # Model 2 returns the demonstrated hand trajectory for the demonstrated stick trajectory; model 1 never returns
     # the demonstrated row (it has no motor command), only its own movements' commands.
     rows = torch.arange(state.num_agents)
@@ -138,7 +138,7 @@ def test_a_demonstration_lands_in_exactly_the_documented_memories(trained):
     own = state.samples.motor[0, :, : state.samples.count[0]]
     assert bool(((own - motor[0][:, None]).abs().sum(dim=0) == 0).any())
     state.restore_(trained.snapshots[150])
-    assert (state.samples.demonstrated == 0).all() and torch.equal(state.tool_toy.count, before["tool_toy.count"])
+    assert (state.samples.demonstrated == 0).all() and torch.equal(state.stick_toy.count, before["stick_toy.count"])
 
 
 def test_modeling_makes_the_tool_known_at_the_problem(trained):

@@ -45,6 +45,7 @@ from torchtool.env import Outcome, rollout
 from torchtool.interest import ContextInterest, GoalInterest, point_competence, space_interest
 from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models.forward_mlp import (
+    ForwardModel,
     ForwardModels,
     Head,
     Observation,
@@ -72,9 +73,9 @@ class Tie(enum.IntEnum):
     MOTOR = 0
     STICK = 1
     HAND_TOY_GOOD = 2
-    TOOL_TOY_GOOD = 3
+    STICK_TOY_GOOD = 3
     HAND_TOY_INTEREST = 4
-    TOOL_TOY_INTEREST = 5
+    STICK_TOY_INTEREST = 5
     INVERSE_CAP = 6
     INVERSE_PICK = 7
     IM_NEAREST = 8
@@ -162,11 +163,11 @@ class AgentState:
     Attributes:
         samples: every movement (models 1 and 2).
         hand_toy: model 3's memory (the hand strategy).
-        tool_toy: model 4's memory (the tool strategy).
+        stick_toy: model 4's memory (the tool strategy).
         hand_interest: model 1's interest model (S_Hand goals).
         stick_interest: model 2's interest model (S_Stick goals).
         hand_toy_interest: model 3's interest model.
-        tool_toy_interest: model 4's interest model.
+        stick_toy_interest: model 4's interest model.
         context: (A, 2) the block's current position.
         condition: (A,) int64 codes into :data:`torchtool.choice.CONDITIONS`.
         seeds: (A,) int64 the agents' seeds.
@@ -175,11 +176,11 @@ class AgentState:
 
     samples: SampleMemory
     hand_toy: ContextMemory
-    tool_toy: ContextMemory
+    stick_toy: ContextMemory
     hand_interest: GoalInterest
     stick_interest: GoalInterest
     hand_toy_interest: ContextInterest
-    tool_toy_interest: ContextInterest
+    stick_toy_interest: ContextInterest
     context: torch.Tensor = role.small()
     condition: torch.Tensor = role.fixed()
     seeds: torch.Tensor = role.fixed()
@@ -206,11 +207,11 @@ class AgentState:
         return AgentState(
             samples=SampleMemory.empty(num, capacity, dtype, device),
             hand_toy=ContextMemory.empty(num, capacity, dtype, device),
-            tool_toy=ContextMemory.empty(num, capacity, dtype, device),
+            stick_toy=ContextMemory.empty(num, capacity, dtype, device),
             hand_interest=GoalInterest.empty(num, capacity, dtype, device),
             stick_interest=GoalInterest.empty(num, capacity, dtype, device),
             hand_toy_interest=ContextInterest.empty(num, capacity, dtype, device),
-            tool_toy_interest=ContextInterest.empty(num, capacity, dtype, device),
+            stick_toy_interest=ContextInterest.empty(num, capacity, dtype, device),
             context=torch.zeros(num, 2, dtype=dtype, device=device),
             condition=condition.to(device=device, dtype=torch.int64),
             seeds=seeds,
@@ -241,7 +242,7 @@ class AgentState:
         return torch.stack([im.interest for im in self._interests()], dim=1)
 
     def _interests(self) -> tuple[GoalInterest | ContextInterest, ...]:
-        return (self.hand_interest, self.stick_interest, self.hand_toy_interest, self.tool_toy_interest)
+        return (self.hand_interest, self.stick_interest, self.hand_toy_interest, self.stick_toy_interest)
 
     def parts(self) -> dict[str, StatePart]:
         """The memories, interest models and forward models (if on), each a declared :class:`StatePart`.
@@ -415,12 +416,12 @@ TOY_ROUTES = (
     ToyRoute(
         Strategy.TOOL,
         Model.STICK_TO_TOY,
-        lambda state: state.tool_toy,
-        lambda state: state.tool_toy_interest,
+        lambda state: state.stick_toy,
+        lambda state: state.stick_toy_interest,
         lambda samples: samples.stick,
-        lambda forward: forward.tool_toy,
-        Tie.TOOL_TOY_GOOD,
-        Tie.TOOL_TOY_INTEREST,
+        lambda forward: forward.stick_toy,
+        Tie.STICK_TOY_GOOD,
+        Tie.STICK_TOY_INTEREST,
     ),
 )
 """The toy strategies' routes, indexed by :class:`~torchtool.config.Strategy` value."""
@@ -787,7 +788,7 @@ def _learn_forward_(
     motor: torch.Tensor,
     sensory: torch.Tensor,
     to_hand_toy: torch.Tensor,
-    to_tool_toy: torch.Tensor,
+    to_stick_toy: torch.Tensor,
     counter: torch.Tensor,
     config: Config,
 ) -> dict[Head, Observation]:
@@ -796,16 +797,16 @@ def _learn_forward_(
     per_model = ForwardModels.draws_per_model(forward.config)
     draws = state.streams.uniform(counter, Purpose.FORWARD_MODEL, per_model * len(Head))
     received = {
-        Head.MOTOR_TO_HAND: to_hand_toy | to_tool_toy,
-        Head.HAND_TO_STICK: to_hand_toy | to_tool_toy,
+        Head.MOTOR_TO_HAND: to_hand_toy | to_stick_toy,
+        Head.HAND_TO_STICK: to_hand_toy | to_stick_toy,
         Head.HAND_TO_TOY: to_hand_toy,
-        Head.STICK_TO_TOY: to_tool_toy,
+        Head.STICK_TO_TOY: to_stick_toy,
     }
     stored = {  # the inputs received before this movement, searched by nn-delta
         Head.MOTOR_TO_HAND: (state.samples.motor, state.samples.count),
         Head.HAND_TO_STICK: (state.samples.hand, state.samples.count),
         Head.HAND_TO_TOY: (forward.hand_toy.inputs, forward.hand_toy.count),
-        Head.STICK_TO_TOY: (forward.tool_toy.inputs, forward.tool_toy.count),
+        Head.STICK_TO_TOY: (forward.stick_toy.inputs, forward.stick_toy.count),
     }
     observations = {}
     for head, model in forward.by_head().items():

@@ -37,6 +37,11 @@ from torchtool.state_part import Role, layout
 FORMAT_VERSION = 1
 """Bumped whenever the layout of a checkpoint changes; loading another version is refused."""
 
+RENAMED_PARTS = {"tool_toy": "stick_toy", "tool_toy_interest": "stick_toy_interest"}
+"""Parts of the state renamed since format 1 was first written (old name -> new name). A key's dotted components
+are looked up here on load, so a checkpoint written under the old names (``state.tool_toy.count``,
+``snapshot.15.forward.tool_toy.params``) still loads and resumes."""
+
 TENSORS = "tensors.safetensors"
 META = "meta.json"
 _PREFIX = "ckpt-"
@@ -222,10 +227,16 @@ def load(path: str | os.PathLike, *, expected: Config | None = None, device: tor
         tensors = load_file(tensors_path, device=str(device))
     except (SafetensorError, OSError) as error:
         raise _fail(tensors_path, f"unreadable tensors ({error})") from error
+    tensors = renamed_keys(tensors)
     try:
         return _rebuild(config, meta, tensors, device)
     except (KeyError, RuntimeError, ValueError) as error:
         raise _fail(tensors_path, f"inconsistent contents ({error})") from error
+
+
+def renamed_keys(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``tensors`` with every dotted key component that :data:`RENAMED_PARTS` lists given its new name."""
+    return {".".join(RENAMED_PARTS.get(part, part) for part in key.split(".")): value for key, value in tensors.items()}
 
 
 def _snapshot(state: AgentState, tensors: dict[str, torch.Tensor], prefix: str) -> Snapshot:

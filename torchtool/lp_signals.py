@@ -19,7 +19,7 @@ from torchtool.interest import space_interest
 from torchtool.metrics import RunLabels
 from torchtool.protocol import ProtocolResult
 
-MODELS = ("motor_hand", "hand_stick", "hand_toy", "tool_toy")
+MODELS = ("motor_hand", "hand_stick", "hand_toy", "stick_toy")
 """The four sensorimotor models, in order (spec §2.1)."""
 SPACES = ("hand", "stick", "toy")
 """The three goal spaces; the toy's interest is the sum of models 3 and 4 (spec §2.6)."""

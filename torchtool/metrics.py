@@ -465,7 +465,7 @@ def preference_map(
     rows = torch.arange(num)
     zeros = torch.zeros(num, dtype=torch.float64)
     measures = []
-    for memory in (view.hand_toy, view.tool_toy):
+    for memory in (view.hand_toy, view.stick_toy):
         expanded = type(memory)(
             **{
                 name: getattr(memory, name).expand(num, *getattr(memory, name).shape[1:])
@@ -482,7 +482,7 @@ def preference_map(
         values = torch.stack(
             [
                 local_interest(model.select(slice(0, 1)).expand(num), contexts, rows, config.forward)
-                for model in (view.forward.hand_toy, view.forward.tool_toy)
+                for model in (view.forward.hand_toy, view.forward.stick_toy)
             ],
             dim=1,
         )

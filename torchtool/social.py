@@ -145,5 +145,5 @@ def demonstrate_(state: AgentState, config: Config, position: tuple[float, float
     outcome = spaces.block(sensory)
     competence = point_competence(outcome, config.agent.block_normaliser, config.agent.moved_tolerance)
     moved = spaces.path_flags(sensory, config.agent.moved_tolerance).block_moved
-    state.tool_toy.append_(outcome, competence, slot, moved, mask)
+    state.stick_toy.append_(outcome, competence, slot, moved, mask)
     return shown.sensory

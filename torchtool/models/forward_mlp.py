@@ -499,7 +499,7 @@ class ForwardModels:
     motor_hand: ForwardModel
     hand_stick: ForwardModel
     hand_toy: ForwardModel
-    tool_toy: ForwardModel
+    stick_toy: ForwardModel
 
     @staticmethod
     def empty(
@@ -514,7 +514,7 @@ class ForwardModels:
 
     def by_head(self) -> dict[Head, ForwardModel]:
         """The models by :class:`Head`."""
-        return dict(zip(Head, (self.motor_hand, self.hand_stick, self.hand_toy, self.tool_toy), strict=True))
+        return dict(zip(Head, (self.motor_hand, self.hand_stick, self.hand_toy, self.stick_toy), strict=True))
 
     def by_name(self) -> dict[str, ForwardModel]:
         """The models by attribute name, in the order of :class:`Head` (each a declared state part)."""
