@@ -172,13 +172,11 @@ def report(out: Path) -> str:
         .unstack()
         .round(3)
     )
-    tool = (
-        tools[tools["cell"].isin(dmp_cells["cell"])].groupby("cell")[["stick_grasped", "block_moved_by_stick"]].mean()
-    )
+    tool = tools[tools["cell"].isin(dmp_cells["cell"])].groupby("cell")[["stick_grasped", "toy_moved_by_stick"]].mean()
     summary = dmp_cells[["cell", "variant"]].set_index("cell").join(rates).join(tool.round(4)).reset_index(drop=True)
     lines.append(
         f"Success at experience {top} (pooled over problems A, B, C) per condition, and phase-1 tool use (mean "
-        "fraction of movements with the stick grasped / with the block moved by the stick, all conditions):\n"
+        "fraction of movements with the stick grasped / with the toy moved by the stick, all conditions):\n"
     )
     lines.append(_markdown(summary))
     return "\n".join(lines) + "\n"

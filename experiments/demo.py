@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     context = reset_context(streams, 0, config)
     outcome = rollout(motor, context, config)
 
-    interesting = torch.nonzero(outcome.tool_path | outcome.block_grasped_by_hand).flatten().tolist()
+    interesting = torch.nonzero(outcome.tool_path | outcome.toy_grasped_by_hand).flatten().tolist()
     plain = [i for i in range(args.agents) if i not in set(interesting)]
     shown = (interesting[:3] + plain)[:4]
     plots.save_figure(plots.scene_grid(outcome, shown, config=config), args.out / "scenes.png")
@@ -43,8 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     plots.save_movement_gif(args.out / "movement.gif", outcome, gif_agent, config)
     print(
         f"{args.agents} random movements: stick grasped {outcome.stick_grasped.float().mean():.1%}, "
-        f"toy grasped by hand {outcome.block_grasped_by_hand.float().mean():.1%}, "
-        f"toy captured by the magnet {outcome.block_captured_by_magnet.float().mean():.1%}"
+        f"toy grasped by hand {outcome.toy_grasped_by_hand.float().mean():.1%}, "
+        f"toy captured by the magnet {outcome.toy_captured_by_magnet.float().mean():.1%}"
     )
     print(f"wrote {args.out / 'scenes.png'} and {args.out / 'movement.gif'}")
     return 0

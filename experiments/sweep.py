@@ -5,7 +5,7 @@
 
 The sweep file names a base profile, the fields to vary and their values (or preset = "ablation"), the conditions,
 the agents per cell and the experience levels (format: torchtool/sweep_plan.py; examples in experiments/sweeps/).
-Each shard (a block of agents of one condition in one cell) is one batched process writing its own tables; a shard
+Each shard (a group of agents of one condition in one cell) is one batched process writing its own tables; a shard
 whose complete outputs exist is skipped, so after a crash, a killed worker or a lost node the same command runs only
 what is missing. When every shard is complete, writes into --out: phase1.parquet, phase2.parquet, attempts.parquet,
 interests.parquet, summary.csv, summary.md (cell, name and swept fields as columns), cells.csv and manifest.json.

@@ -17,7 +17,7 @@ Project conventions (the spec leaves them open):
   k = 2**40 + i * 2**24 + j.
 * Per learner iteration: U = 43 uniforms (``Purpose.STEP_UNIFORM``), Z = 15 normals (``Purpose.STEP_NORMAL``), sliced
   as in the module constants below.
-* The block is placed at creation with the reset draw of counter 0 (the same draw as bootstrap movement 0's reset),
+* The toy is placed at creation with the reset draw of counter 0 (the same draw as bootstrap movement 0's reset),
   so that an agent with no bootstrap still has a context.
 """
 
@@ -71,7 +71,7 @@ TIE_IM_IDENTICAL = 9  # contextual interest models: capped identical-goal set
 PHASE2_BASE = 2**40
 PHASE2_LEVEL_STRIDE = 2**24
 
-HAND_SPACE, STICK_SPACE, BLOCK_SPACE = 0, 1, 2
+HAND_SPACE, STICK_SPACE, TOY_SPACE = 0, 1, 2
 MOD1, MOD2, MOD3, MOD4 = 0, 1, 2, 3
 NO_LABEL = -1
 
@@ -80,7 +80,7 @@ SENSORY_BOUND = 1.5
 
 HAND_COLS = list(range(2, 8))
 STICK_COLS = list(range(8, 14))
-BLOCK_COLS = [0, 1, 14, 15, 16]
+TOY_COLS = [0, 1, 14, 15, 16]
 
 
 def box(u: np.ndarray, bound: float) -> np.ndarray:
@@ -291,7 +291,7 @@ class ContextualModel(SensorimotorModel):
         self.tolerance = tolerance
         self.normaliser = normaliser
         self.comp = []  # point competence per sample
-        self.good = []  # sample indices whose block moved (|dy| > tolerance)
+        self.good = []  # sample indices whose toy moved (|dy| > tolerance)
 
     def update(self, x: np.ndarray, y: np.ndarray) -> None:
         super().update(x, y)
@@ -352,7 +352,7 @@ class ContextInterest:
 
     def __init__(self, config: Config) -> None:
         agent = config.agent
-        self.normaliser = agent.im_block_normaliser
+        self.normaliser = agent.im_toy_normaliser
         self.window = agent.im_window
         self.tolerance = agent.moved_tolerance
         self.mode = agent.contextual_progress
@@ -408,7 +408,7 @@ class ReferenceAgent:
         self.condition = condition
         self.streams = RandomStreams.from_seeds([seed])
         self._fresh_state()
-        self.context = self._reset_draw(0)  # the block's initial placement (same draw as bootstrap movement 0)
+        self.context = self._reset_draw(0)  # the toy's initial placement (same draw as bootstrap movement 0)
 
     # -- state ----------------------------------------------------------------------------------------------------
 
@@ -418,8 +418,8 @@ class ReferenceAgent:
         self.sm = [
             SensorimotorModel(9, 6),
             SensorimotorModel(6, 6),
-            ContextualModel(6, tol, agent.block_normaliser),
-            ContextualModel(6, tol, agent.block_normaliser),
+            ContextualModel(6, tol, agent.toy_normaliser),
+            ContextualModel(6, tol, agent.toy_normaliser),
         ]
         self.im = [
             GoalInterest(agent.im_hand_normaliser, agent.im_window),
@@ -463,7 +463,7 @@ class ReferenceAgent:
         return u, z
 
     def _execute(self, k: int, motor: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Run one movement from the current context; the block keeps its final position. Returns (s, stick_grasped)."""
+        """Run one movement from the current context; the toy keeps its final position. Returns (s, stick_grasped)."""
         env = self.config.env
         noise = handle_noise(self.streams, k, env) if env.stick.handle_noise > 0 else None
         outcome = rollout(
@@ -473,7 +473,7 @@ class ReferenceAgent:
             noise=noise,
         )
         sensory = outcome.sensory[0].numpy().copy()
-        self.context = outcome.final_block[0].numpy().copy()
+        self.context = outcome.final_toy[0].numpy().copy()
         return sensory, bool(outcome.stick_grasped[0])
 
     def _flags(self, sensory: np.ndarray) -> spaces.PathFlags:
@@ -485,7 +485,7 @@ class ReferenceAgent:
         """Update the SM models with one movement; return the label (3: model 4; 2: model 3 and moved; -1)."""
         hand = sensory[HAND_COLS]
         stick = sensory[STICK_COLS]
-        block = sensory[BLOCK_COLS]
+        toy = sensory[TOY_COLS]
         self.sm[MOD1].update(motor, hand)
         self.sm[MOD2].update(hand, stick)
         if self.config.agent.routing is Routing.TOOL_PATH:
@@ -493,9 +493,9 @@ class ReferenceAgent:
         else:
             tool = bool(stick_grasped)
         if tool:
-            self.sm[MOD4].update(stick, block)
+            self.sm[MOD4].update(stick, toy)
             return MOD4
-        self.sm[MOD3].update(hand, block)
+        self.sm[MOD3].update(hand, toy)
         return MOD3 if abs(float(sensory[16])) > self.config.agent.moved_tolerance else NO_LABEL
 
     def clear_and_replay(
@@ -533,7 +533,7 @@ class ReferenceAgent:
         if len(self.sm[model]) == 0:
             return -math.inf
         if good is not None:
-            return -math.sqrt(good[1]) / self.config.agent.block_normaliser
+            return -math.sqrt(good[1]) / self.config.agent.toy_normaliser
         return self.config.agent.competence_no_grasp
 
     def interest_pt(self, model: int, c: np.ndarray, good: tuple[int, float] | None, u_set: float) -> float:
@@ -608,7 +608,7 @@ class ReferenceAgent:
         comp = np.asarray(sm.comp, dtype=np.float64)
         if agent.known_context_choice is KnownContextChoice.PENALISED_NEAREST:
             cand = capped_set(d2, within, agent.known_context_cap, tie[TIE_KNOWN_SET], agent.tie_rule)
-            score = comp[cand] - np.sqrt(d2[cand]) / agent.block_normaliser
+            score = comp[cand] - np.sqrt(d2[cand]) / agent.toy_normaliser
         else:
             cand = np.flatnonzero(within)
             score = comp[cand]
@@ -665,7 +665,7 @@ class ReferenceAgent:
                 self.im[MOD2].update(goal, sensory[STICK_COLS], tie[TIE_IM_NEAREST], agent.tie_rule)
             else:
                 self.im[controller].update(
-                    goal, sensory[BLOCK_COLS], tie[TIE_IM_NEAREST], tie[TIE_IM_IDENTICAL], agent.tie_rule
+                    goal, sensory[TOY_COLS], tie[TIE_IM_NEAREST], tie[TIE_IM_IDENTICAL], agent.tie_rule
                 )
         return {
             "k": k,
@@ -711,7 +711,7 @@ class ReferenceAgent:
                 k = PHASE2_BASE + level_index * PHASE2_LEVEL_STRIDE + j
                 j += 1
                 u, z = self._draws(k)
-                record = self._step(k, BLOCK_SPACE, u, z)
+                record = self._step(k, TOY_SPACE, u, z)
                 flags = self._flags(record["sensory"])
                 trials.append(
                     {
@@ -726,7 +726,7 @@ class ReferenceAgent:
                         "label": record["label"],
                     }
                 )
-                if bool(flags.block_moved[0]):
+                if bool(flags.toy_moved[0]):
                     solved_at = a
                     break
             success.append(solved_at is not None)

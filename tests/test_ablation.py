@@ -116,12 +116,12 @@ def test_tool_use_takes_the_end_of_phase_1():
             "condition": ["GC"] * 4,
             "experience": [10, 10, 20, 20],
             "stick_grasped": [0.1, 0.3, 0.2, 0.4],
-            "block_moved_by_stick": [0.0, 0.1, 0.1, 0.1],
-            "block_moved_by_hand": [0.0, 0.0, 0.0, 0.2],
+            "toy_moved_by_stick": [0.0, 0.1, 0.1, 0.1],
+            "toy_moved_by_hand": [0.0, 0.0, 0.0, 0.2],
         }
     )
     table = ablation.tool_use(phase1)
-    assert table["stick_grasped"].tolist() == pytest.approx([0.3]) and table["block_moved_by_hand"].tolist() == [0.1]
+    assert table["stick_grasped"].tolist() == pytest.approx([0.3]) and table["toy_moved_by_hand"].tolist() == [0.1]
 
 
 def test_ablation_dry_run_prints_the_plan_and_its_cost(tmp_path):
@@ -151,7 +151,7 @@ def test_ablation_script_end_to_end(tmp_path):
     changes = pd.read_csv(out / "ablation_success.csv")
     assert set(changes["condition"]) == {"GC", "MI"} and changes["low"].le(changes["change"]).all()
     tools = pd.read_csv(out / "ablation_tool_use.csv")
-    assert (tools["block_moved_by_stick"] <= tools["stick_grasped"] + 1e-12).all()
+    assert (tools["toy_moved_by_stick"] <= tools["stick_grasped"] + 1e-12).all()
     assert np.isfinite(tools["stick_grasped"]).all()
     again = _run(str(SCRIPTS / "ablation.py"), *args)  # resumable: nothing left to run
     assert f"{len(cells) * 2} shards: {len(cells) * 2} already complete, 0 ran, 0 failed" in again.stdout

@@ -232,7 +232,7 @@ def test_every_space_and_strategy_has_its_controller():
     for space in Space:
         for strategy in Strategy:
             model = controller_of(space, strategy)
-            assert model is (toy[strategy] if space is Space.BLOCK else expected[space])
+            assert model is (toy[strategy] if space is Space.TOY else expected[space])
             got = controllers(torch.tensor([space.value]), torch.tensor([int(strategy)]))
             assert int(got[0]) == int(model)
     assert {controller_of(s, t) for s in Space for t in Strategy} == set(Model)
@@ -286,7 +286,7 @@ def test_the_interest_gate_follows_the_routing():
     assert interest_gate(on_toy, controller, label).tolist() == [True, True, False, True, True, False]
 
 
-def test_the_goal_stage_forces_a_space_and_records_the_block_goal():
+def test_the_goal_stage_forces_a_space_and_records_the_toy_goal():
     from torchtool.agent import Draws, choose_goal
     from torchtool.rng import RandomStreams
     from torchtool.spaces import Space
@@ -294,8 +294,8 @@ def test_the_goal_stage_forces_a_space_and_records_the_block_goal():
     streams = RandomStreams(torch.tensor([3, 4]))
     draws = Draws.at(streams, torch.tensor([7, 7]))
     context = torch.tensor([[0.1, 0.6], [-0.2, 0.8]])
-    goal = choose_goal(torch.ones(2, 3), context, 0.0, draws, Space.BLOCK)
-    assert goal.on(Space.BLOCK).all() and not goal.on(Space.HAND).any()
+    goal = choose_goal(torch.ones(2, 3), context, 0.0, draws, Space.TOY)
+    assert goal.on(Space.TOY).all() and not goal.on(Space.HAND).any()
     recorded = goal.recorded()
     torch.testing.assert_close(recorded[:, :5], torch.cat([context, torch.zeros(2, 1), -context], dim=1))
     assert torch.isnan(recorded[:, 5]).all()
@@ -315,6 +315,6 @@ def test_a_movement_that_moves_nothing_is_routed_to_no_model():
     motor = torch.zeros(1, 9)
     outcome = rollout(motor, state.context, config.env)
     learned = learn_sensorimotor_(state, motor, outcome.sensory, outcome.stick_grasped, torch.tensor([True]), config)
-    assert not bool(learned.flags.block_moved[0]) and not bool(learned.flags.tool_path[0])
+    assert not bool(learned.flags.toy_moved[0]) and not bool(learned.flags.tool_path[0])
     assert int(learned.label[0]) == NO_MODEL
     assert int(learned.slot[0]) == 0 and int(state.hand_toy.count[0]) == 1 and int(state.stick_toy.count[0]) == 0

@@ -115,9 +115,9 @@ def test_orderings_of_nothing_solved_are_not_testable():
         assert claims.verdict(measure(nothing)) is Verdict.NOT_TESTABLE
 
 
-def interests_table(block_wins: dict[int, bool], iterations: int = 100) -> pd.DataFrame:
+def interests_table(toy_wins: dict[int, bool], iterations: int = 100) -> pd.DataFrame:
     rows = []
-    for seed, wins in block_wins.items():
+    for seed, wins in toy_wins.items():
         for t in range(10, iterations + 1, 10):
             late = t > iterations / 2
             rows.append(
@@ -127,18 +127,18 @@ def interests_table(block_wins: dict[int, bool], iterations: int = 100) -> pd.Da
                     "iteration": t,
                     "hand": 0.1,
                     "stick": 0.2,
-                    "block": 0.5 if (late and wins) else 0.05,
+                    "toy": 0.5 if (late and wins) else 0.05,
                 }
             )
     return pd.DataFrame(rows)
 
 
-def test_block_interest_dominates_counts_the_mi_agents():
-    most = claims.block_interest_dominates(
+def test_toy_interest_dominates_counts_the_mi_agents():
+    most = claims.toy_interest_dominates(
         tables(phase2_from_rates(paper_like), None, interests_table({s: s < 8 for s in range(10)}))
     )
     assert most.value == pytest.approx(0.8) and claims.verdict(most) is Verdict.HOLDS
-    few = claims.block_interest_dominates(
+    few = claims.toy_interest_dominates(
         tables(phase2_from_rates(paper_like), None, interests_table({s: s < 2 for s in range(10)}))
     )
     assert few.value == pytest.approx(0.2) and claims.verdict(few) is Verdict.DOES_NOT_HOLD

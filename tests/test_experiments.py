@@ -132,7 +132,7 @@ def test_quick_reproduction_writes_every_output(quick):
     assert (made.loc[used.index].to_numpy() == expected).all()
     assert (used["hand_attempts"] + used["tool_attempts"]).to_numpy().tolist() == expected.tolist()
     interests = pd.read_parquet(quick / "interests.parquet")
-    assert {"iteration", "hand", "stick", "block", "detailed"} <= set(interests.columns)
+    assert {"iteration", "hand", "stick", "toy", "detailed"} <= set(interests.columns)
     assert interests[interests["detailed"]].groupby(["profile", "agent"]).size().max() == 400
     summary = pd.read_csv(quick / "summary.csv")
     assert {
@@ -387,9 +387,9 @@ for path in sys.argv[1:]:
 def test_every_script_runs_as_a_script_and_prints_its_help():
     """Each script as ``python experiments/X.py --help`` would run it (one interpreter for all: one torch import)."""
     result = _run("-c", AS_SCRIPTS, *(str(SCRIPTS / f"{name}.py") for name in SCRIPT_NAMES), timeout=300)
-    blocks = result.stdout.split("#### ")[1:]
-    assert [block.split("\n", 1)[0] for block in blocks[::2]] == SCRIPT_NAMES, result.stdout
-    for name, (head, tail) in zip(SCRIPT_NAMES, zip(blocks[::2], blocks[1::2], strict=True), strict=True):
+    sections = result.stdout.split("#### ")[1:]
+    assert [section.split("\n", 1)[0] for section in sections[::2]] == SCRIPT_NAMES, result.stdout
+    for name, (head, tail) in zip(SCRIPT_NAMES, zip(sections[::2], sections[1::2], strict=True), strict=True):
         assert head.split("\n", 1)[1].startswith("usage:"), name
         assert tail.strip() == "exit 0", name
 

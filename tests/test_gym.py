@@ -163,12 +163,12 @@ def test_the_rollout_inside_equals_torchtool_rollout():
         _, reward, _, _, info = env.step(motor)
         outcome = rollout(torch.from_numpy(motor)[None], torch.from_numpy(obs)[None], config)
         assert np.array_equal(info["sensory"], outcome.sensory[0].numpy())
-        assert np.array_equal(info["final_block"], outcome.final_block[0].numpy())
+        assert np.array_equal(info["final_toy"], outcome.final_toy[0].numpy())
         assert np.array_equal(info["context"], obs)
-        for flag in ("stick_grasped", "block_grasped_by_hand", "block_captured_by_magnet", "tool_path"):
+        for flag in ("stick_grasped", "toy_grasped_by_hand", "toy_captured_by_magnet", "tool_path"):
             assert info[flag] == bool(getattr(outcome, flag)[0])
-        assert reward == -float(torch.sqrt((outcome.final_block[0] ** 2).sum()))
-        obs = outcome.final_block[0].numpy()
+        assert reward == -float(torch.sqrt((outcome.final_toy[0] ** 2).sum()))
+        obs = outcome.final_toy[0].numpy()
     envs = ToolUseVectorEnv(5, task="capture")
     obs, _ = envs.reset(seed=0)
     action = _actions(5, 1, 5)[0]
@@ -201,7 +201,7 @@ def test_task_rules(capture_motor):
     obs, reward, terminated, truncated, info = env.step(np.zeros(9, np.float32))
     assert (reward, terminated, truncated, info["success"]) == (0.0, False, False, False)
     obs, reward, terminated, _, info = env.step(capture_motor)
-    assert reward == 1.0 and terminated and info["block_captured_by_magnet"] and abs(info["sensory"][16]) > 1e-4
+    assert reward == 1.0 and terminated and info["toy_captured_by_magnet"] and abs(info["sensory"][16]) > 1e-4
     assert not np.allclose(obs, PROBLEM_A)  # the toy stays where the magnet left it
     shaped = ToolUseEnv(task="capture_shaped", start="A")
     shaped.reset(seed=0)
@@ -224,7 +224,7 @@ def test_toy_to_origin_succeeds_within_the_origin_radius():
     env.reset(seed=1)
     for motor in _actions(6, 400, 1)[:, 0]:
         _, reward, terminated, truncated, info = env.step(motor)
-        assert math.isclose(reward, -float(np.hypot(*info["final_block"])), rel_tol=1e-6)
+        assert math.isclose(reward, -float(np.hypot(*info["final_toy"])), rel_tol=1e-6)
         assert terminated == (-reward < tgym.ORIGIN_RADIUS) == info["success"]
         assert not truncated
         if terminated:

@@ -25,12 +25,12 @@ def _rows(golden: dict[str, np.ndarray], m_index: np.ndarray) -> dict[str, np.nd
         "hand": golden["hand_traj"][m_index],
         "magnet": golden["stick_end_traj"][m_index],
         "held": golden["stick_held_traj"][m_index],
-        "block": golden["block_traj"],
+        "toy": golden["block_traj"],
         "mode": golden["block_move_traj"],
         "s": golden["s"],
         "stick_grasped": golden["stick_grasped"],
         "by_hand": golden["block_moved_by_hand"],
-        "by_tool": golden["block_moved_by_tool"],
+        "by_magnet": golden["block_moved_by_tool"],
         "tool_path": golden["code_tool_touched_obj"]
         | (golden["code_tool_moved"] & ~golden["code_obj_moved_with_hand"]),
     }
@@ -55,13 +55,13 @@ def _check_float64(rows: dict[str, np.ndarray]) -> None:
     np.testing.assert_allclose(out.hand.numpy(), rows["hand"][..., :2], rtol=0, atol=1e-9)
     np.testing.assert_allclose(out.hand_angle.numpy(), rows["hand"][..., 2], rtol=0, atol=1e-9)
     np.testing.assert_allclose(out.magnet.numpy(), rows["magnet"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(out.block.numpy(), rows["block"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out.toy.numpy(), rows["toy"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(out.sensory.numpy(), rows["s"], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(out.stick_held.numpy(), rows["held"])
-    np.testing.assert_array_equal(out.block_mode.numpy(), rows["mode"])
+    np.testing.assert_array_equal(out.toy_mode.numpy(), rows["mode"])
     np.testing.assert_array_equal(out.stick_grasped.numpy(), rows["stick_grasped"])
-    np.testing.assert_array_equal(out.block_grasped_by_hand.numpy(), rows["by_hand"])
-    np.testing.assert_array_equal(out.block_captured_by_magnet.numpy(), rows["by_tool"])
+    np.testing.assert_array_equal(out.toy_grasped_by_hand.numpy(), rows["by_hand"])
+    np.testing.assert_array_equal(out.toy_captured_by_magnet.numpy(), rows["by_magnet"])
     np.testing.assert_array_equal(out.tool_path.numpy(), rows["tool_path"])
     # The agent's reading of s (spec §2.10) agrees with the environment's flag.
     np.testing.assert_array_equal(spaces.path_flags(out.sensory).tool_path.numpy(), rows["tool_path"])
@@ -77,15 +77,15 @@ def _check_float32(rows: dict[str, np.ndarray], record_property) -> int:
     for name, expected in [
         ("hand", rows["hand"][..., :2]),
         ("magnet", rows["magnet"]),
-        ("block", rows["block"]),
+        ("toy", rows["toy"]),
     ]:
         got = getattr(out, name).double().numpy()
         np.testing.assert_allclose(got[keep], expected[keep], rtol=0, atol=1e-5, err_msg=name)
     np.testing.assert_allclose(out.sensory.double().numpy()[keep], rows["s"][keep], rtol=0, atol=1e-5)
     for name, expected in [
         ("stick_grasped", rows["stick_grasped"]),
-        ("block_grasped_by_hand", rows["by_hand"]),
-        ("block_captured_by_magnet", rows["by_tool"]),
+        ("toy_grasped_by_hand", rows["by_hand"]),
+        ("toy_captured_by_magnet", rows["by_magnet"]),
         ("tool_path", rows["tool_path"]),
     ]:
         np.testing.assert_array_equal(getattr(out, name).numpy()[keep], expected[keep], err_msg=name)
@@ -119,7 +119,7 @@ def test_golden_full_float32(golden_full, record_property):
 
 
 def test_self_check_rest_command():
-    """Spec §1.11: m = 0 with the block at (0.2, 0.3)."""
+    """Spec §1.11: m = 0 with the toy at (0.2, 0.3)."""
     out = rollout(torch.zeros(1, 9, dtype=torch.float64), torch.tensor([[0.2, 0.3]], dtype=torch.float64), ICDL)
     rest_x, rest_y = ICDL.stick.magnet_rest
     expected = [0.2, 0.3, 0, 0, 0, 1, 1, 1, rest_x, rest_x, rest_x, rest_y, rest_y, rest_y, 0.7280, 0, 0]
@@ -148,9 +148,9 @@ def test_invariants_over_many_random_commands():
     # The hand never leaves the reach disk.
     assert float(out.hand.norm(dim=-1).max()) <= 1.0 + 1e-12
     # A toy that is never held does not move.
-    untouched = (out.block_mode == 0).all(dim=1)
+    untouched = (out.toy_mode == 0).all(dim=1)
     assert int(untouched.sum()) > 10000
-    torch.testing.assert_close(out.block[untouched], context[untouched, None, :].expand(-1, 50, -1))
+    torch.testing.assert_close(out.toy[untouched], context[untouched, None, :].expand(-1, 50, -1))
     assert float(out.sensory[untouched][:, spaces.DISPLACEMENT].abs().max()) == 0.0
     # A held stick's handle is at the hand: the magnet is one stick length away, along the last link.
     held = out.stick_held
@@ -162,25 +162,25 @@ def test_invariants_over_many_random_commands():
     # An unheld stick is at rest.
     rest = torch.tensor(ICDL.stick.magnet_rest, dtype=torch.float64)
     torch.testing.assert_close(out.magnet[~held], rest.expand(int((~held).sum()), 2))
-    # The block held by the hand is at the hand; min distance is then 0.
-    by_hand = out.block_mode == 1
-    torch.testing.assert_close(out.block[by_hand], out.hand[by_hand])
-    grasped = out.block_grasped_by_hand
+    # The toy held by the hand is at the hand; min distance is then 0.
+    by_hand = out.toy_mode == 1
+    torch.testing.assert_close(out.toy[by_hand], out.hand[by_hand])
+    grasped = out.toy_grasped_by_hand
     assert float(out.sensory[grasped, spaces.MIN_DISTANCE].abs().max()) < 1e-12
     # Rough sanity ranges of spec §1.11 (stick ~7 %, hand ~15 %, magnet ~0.3 %, tool path ~7 %).
     assert 0.05 < float(out.stick_grasped.double().mean()) < 0.09
-    assert 0.12 < float(out.block_grasped_by_hand.double().mean()) < 0.18
-    assert 0.0005 < float(out.block_captured_by_magnet.double().mean()) < 0.006
+    assert 0.12 < float(out.toy_grasped_by_hand.double().mean()) < 0.18
+    assert 0.0005 < float(out.toy_captured_by_magnet.double().mean()) < 0.006
     assert 0.05 < float(out.tool_path.double().mean()) < 0.09
 
 
-def test_hand_cannot_grasp_the_block_once_the_stick_is_held():
+def test_hand_cannot_grasp_the_toy_once_the_stick_is_held():
     streams = RandomStreams(derive_seeds(8, 20000))
     motor = (2 * streams.uniform(0, 2, 9) - 1).double()
     out = rollout(motor, torch.zeros(20000, 2, dtype=torch.float64), ICDL)
-    grasp_step = torch.where(out.block_mode == 1, torch.arange(50), 50).amin(1)
+    grasp_step = torch.where(out.toy_mode == 1, torch.arange(50), 50).amin(1)
     stick_step = torch.where(out.stick_held, torch.arange(50), 50).amin(1)
-    both = out.block_grasped_by_hand & out.stick_grasped
+    both = out.toy_grasped_by_hand & out.stick_grasped
     assert bool((grasp_step[both] < stick_step[both]).all())
 
 
@@ -191,9 +191,9 @@ def test_batched_equals_per_row():
     batch = rollout(motor, context, ICDL)
     for i in range(40):
         single = rollout(motor[i : i + 1], context[i : i + 1], ICDL)
-        for name in ["sensory", "joints", "hand", "magnet", "block"]:
+        for name in ["sensory", "joints", "hand", "magnet", "toy"]:
             torch.testing.assert_close(getattr(single, name)[0], getattr(batch, name)[i], rtol=0, atol=1e-12)
-        for name in ["stick_held", "block_mode", "stick_grasped", "block_grasped_by_hand", "tool_path"]:
+        for name in ["stick_held", "toy_mode", "stick_grasped", "toy_grasped_by_hand", "tool_path"]:
             assert torch.equal(getattr(single, name)[0], getattr(batch, name)[i])
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 from reference_agent import (
-    BLOCK_SPACE,
+    TOY_SPACE,
     U_STRATEGY,
     ReferenceAgent,
     capped_set,
@@ -140,8 +140,8 @@ def test_short_icdl_run_is_well_formed(icdl_runs, condition):
         if bool(flags.tool_path[0]):
             assert r["label"] == 3
         else:
-            assert r["label"] == (2 if bool(flags.block_moved[0]) else -1)
-        if r["space"] == BLOCK_SPACE:
+            assert r["label"] == (2 if bool(flags.toy_moved[0]) else -1)
+        if r["space"] == TOY_SPACE:
             assert r["controller"] in (2, 3)
             c = r["context"]
             np.testing.assert_array_equal(r["goal"][:5], [c[0], c[1], 0.0, -c[0], -c[1]])
@@ -229,18 +229,18 @@ def test_paper_profile_continue_run():
         if r["stick_grasped"]:
             assert r["label"] == 3
         else:
-            assert r["label"] == (2 if bool(flags.block_moved[0]) else -1)
+            assert r["label"] == (2 if bool(flags.toy_moved[0]) else -1)
 
 
 def test_contextual_model_queries_on_a_hand_built_model():
     config = Config.for_profile("icdl2016")
     agent = ReferenceAgent(config, 0, Condition.GC)
     sm = agent.sm[2]
-    norm = config.agent.block_normaliser
+    norm = config.agent.toy_normaliser
     traj = [np.full(6, 0.1), np.full(6, 0.2), np.full(6, 0.3)]
     sm.update(traj[0], np.array([0.0, 0.0, 0.5, 0.0, 0.0]))  # known, poor
     sm.update(traj[1], np.array([0.01, 0.0, 0.1, 0.0, 0.0]))  # known, better even with the distance penalty
-    sm.update(traj[2], np.array([1.0, 1.0, 0.0, -0.5, -0.5]))  # a good context (the block moved)
+    sm.update(traj[2], np.array([1.0, 1.0, 0.0, -0.5, -0.5]))  # a good context (the toy moved)
     assert sm.bootstrapped and sm.good == [2]
     assert sm.comp[0] == pytest.approx(-0.5 / norm) and sm.comp[2] == pytest.approx(-math.sqrt(0.5) / norm)
     u = np.full(43, 0.5)

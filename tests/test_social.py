@@ -84,9 +84,9 @@ def test_the_demonstration_captures_the_toy_in_the_playground(profile):
         shown = demonstrator.find(config.env, problem.position)
         position = torch.tensor([problem.position], dtype=torch.float32)
         outcome = rollout(shown.motor[None], position, config.env)
-        assert bool(outcome.stick_grasped[0]) and bool(outcome.block_captured_by_magnet[0])
-        assert not bool(outcome.block_grasped_by_hand[0])
-        assert bool(spaces.path_flags(outcome.sensory, 1e-4).block_moved[0])
+        assert bool(outcome.stick_grasped[0]) and bool(outcome.toy_captured_by_magnet[0])
+        assert not bool(outcome.toy_grasped_by_hand[0])
+        assert bool(spaces.path_flags(outcome.sensory, 1e-4).toy_moved[0])
         assert torch.equal(outcome.sensory[0], shown.sensory)
         assert tuple(spaces.context(shown.sensory[None])[0].tolist()) == pytest.approx(problem.position)
 

@@ -7,7 +7,7 @@
   experience level and problem, with 95 % Newcombe intervals of the difference.
 * :func:`findings` — whether the paper's qualitative findings hold in each cell.
 * :func:`waves_changes` — each cell's overlapping-waves measures beside its reference's.
-* :func:`tool_use` — phase-1 tool use of each cell (stick grasped; block moved with the stick).
+* :func:`tool_use` — phase-1 tool use of each cell (stick grasped; toy moved with the stick).
 """
 
 from __future__ import annotations
@@ -191,9 +191,9 @@ def waves_changes(attempts: pd.DataFrame, phase2: pd.DataFrame, cells: pd.DataFr
 def tool_use(phase1: pd.DataFrame) -> pd.DataFrame:
     """Phase-1 tool use per (cell, condition) at the end of phase 1.
 
-    The mean fraction of movements with the stick grasped, with the block moved by the stick and by the hand.
+    The mean fraction of movements with the stick grasped, with the toy moved by the stick and by the hand.
     """
     top = phase1["experience"].max()
     last = phase1[phase1["experience"] == top]
-    columns = ["stick_grasped", "block_moved_by_stick", "block_moved_by_hand"]
+    columns = ["stick_grasped", "toy_moved_by_stick", "toy_moved_by_hand"]
     return last.groupby(["cell", "condition"], sort=True)[columns].mean().reset_index()

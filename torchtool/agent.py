@@ -64,7 +64,7 @@ from torchtool.spaces import Space
 from torchtool.state_part import StatePart, role_of
 
 NO_MODEL = -1
-"""Routing label of a movement that goes to model 3 without moving the block (spec §2.5 "none")."""
+"""Routing label of a movement that goes to model 3 without moving the toy (spec §2.5 "none")."""
 
 
 class Tie(enum.IntEnum):
@@ -154,7 +154,7 @@ class Snapshot:
 
 @dataclass
 class AgentState:
-    """A agents: memories, interest models, the block's position, conditions and seeds.
+    """A agents: memories, interest models, the toy's position, conditions and seeds.
 
     Every part (memory, interest model, forward model) declares the role of each of its tensors
     (:mod:`torchtool.state_part`); snapshots, roll-backs, selections and checkpoints are loops over those
@@ -168,7 +168,7 @@ class AgentState:
         stick_interest: model 2's interest model (S_Stick goals).
         hand_toy_interest: model 3's interest model.
         stick_toy_interest: model 4's interest model.
-        context: (A, 2) the block's current position.
+        context: (A, 2) the toy's current position.
         condition: (A,) int64 codes into :data:`torchtool.choice.CONDITIONS`.
         seeds: (A,) int64 the agents' seeds.
         forward: the optional forward models (None when off; forward-model-lp.md).
@@ -195,7 +195,7 @@ class AgentState:
         device: torch.device | str = "cpu",
         forward: ForwardModelConfig | None = None,
     ) -> AgentState:
-        """Fresh agents with empty memories for ``capacity`` movements; the block at the origin.
+        """Fresh agents with empty memories for ``capacity`` movements; the toy at the origin.
 
         With ``forward`` enabled, fresh forward models too (initial weights from the agents' seeds).
         """
@@ -259,7 +259,7 @@ class AgentState:
         return parts
 
     def tensors(self) -> dict[str, torch.Tensor]:
-        """The state's own tensors (outside its parts) by name: the block's position, the conditions, the seeds."""
+        """The state's own tensors (outside its parts) by name: the toy's position, the conditions, the seeds."""
         return {item.name: getattr(self, item.name) for item in dataclasses.fields(self) if role_of(item) is not None}
 
     def small_state(self) -> dict[str, torch.Tensor]:
@@ -341,10 +341,10 @@ class StepRecord:
         goal: (A, 6) the goal; for S_Block (c_x, c_y, 0, -c_x, -c_y, NaN).
         motor: (A, 9) the executed motor command.
         sensory: (A, 17) the sensory outcome.
-        label: (A,) int64 the routing label: model 4, model 3 (the block moved) or :data:`NO_MODEL` (spec §2.5).
+        label: (A,) int64 the routing label: model 4, model 3 (the toy moved) or :data:`NO_MODEL` (spec §2.5).
         tool_outcome: (A,) bool the original's outcome label "tool" (tool_path; spec §3.3).
         stick_grasped: (A,) bool the stick was grasped.
-        block_moved: (A,) bool |dy| > tolerance: a phase-2 success (spec §3.3).
+        toy_moved: (A,) bool |dy| > tolerance: a phase-2 success (spec §3.3).
         space_interest: (A, 3) the space interests after the update.
         model_interest: (A, 4) the model interests after the update.
         measure: (A, 2) the measures of models 3 and 4 that the strategy choice used (NaN if not S_Block or RANDOM).
@@ -363,9 +363,11 @@ class StepRecord:
     label: torch.Tensor = recorded(Stored.CODE)
     tool_outcome: torch.Tensor = recorded(Stored.FLAG, logged=False)
     stick_grasped: torch.Tensor = recorded(Stored.FLAG)
-    block_moved: torch.Tensor = recorded(Stored.FLAG, logged=False)
-    space_interest: torch.Tensor = recorded(Stored.REAL, 3, columns=("hand", "stick", "block"))
-    model_interest: torch.Tensor = recorded(Stored.REAL, 4, columns=("model_1", "model_2", "model_3", "model_4"))
+    toy_moved: torch.Tensor = recorded(Stored.FLAG, logged=False)
+    space_interest: torch.Tensor = recorded(Stored.REAL, 3, columns=("hand", "stick", "toy"))
+    model_interest: torch.Tensor = recorded(
+        Stored.REAL, 4, columns=("motor_hand", "hand_stick", "hand_toy", "stick_toy")
+    )
     measure: torch.Tensor = recorded(Stored.REAL, 2)
     p_hand: torch.Tensor = recorded(Stored.REAL)
     context_was_new: torch.Tensor = recorded(Stored.FLAG, logged=False)
@@ -486,7 +488,7 @@ class GoalChoice:
     Attributes:
         space: (A,) int64 the goal space (:class:`~torchtool.spaces.Space` value).
         random_goal: (A, 6) a uniform goal in the box of S_Hand or S_Stick (drawn for every agent).
-        toy_goal: (A, 5) "bring the block at c to the origin": (c_x, c_y, 0, -c_x, -c_y).
+        toy_goal: (A, 5) "bring the toy at c to the origin": (c_x, c_y, 0, -c_x, -c_y).
     """
 
     space: torch.Tensor
@@ -500,7 +502,7 @@ class GoalChoice:
     def recorded(self) -> torch.Tensor:
         """(A, 6) the goal as :class:`StepRecord` keeps it; for S_Block (c_x, c_y, 0, -c_x, -c_y, NaN)."""
         padded = torch.cat([self.toy_goal, torch.full_like(self.toy_goal[:, :1], float("nan"))], 1)
-        return torch.where(self.on(Space.BLOCK)[:, None], padded, self.random_goal)
+        return torch.where(self.on(Space.TOY)[:, None], padded, self.random_goal)
 
 
 def choose_goal(
@@ -508,7 +510,7 @@ def choose_goal(
 ) -> GoalChoice:
     """Stage 1: Active Space Babbling on the space interests (A, 3), or ``forced_space``; then the goal.
 
-    S_Hand and S_Stick goals are uniform in the box; the S_Block goal brings the block at ``context`` (A, 2) to the
+    S_Hand and S_Stick goals are uniform in the box; the S_Block goal brings the toy at ``context`` (A, 2) to the
     origin (spec §2.7).
     """
     if forced_space is None:
@@ -588,7 +590,7 @@ def choose_toy_strategy(
     :func:`torchtool.social.apply_hint`), or None.
     """
     num, device = state.num_agents, state.context.device
-    on_toy = goal.on(Space.BLOCK)
+    on_toy = goal.on(Space.TOY)
     strategy = torch.zeros(num, dtype=torch.int64, device=device)
     p_hand = torch.full((num,), float("nan"), dtype=torch.float64, device=device)
     measure = torch.full((num, len(TOY_ROUTES)), float("nan"), dtype=torch.float64, device=device)
@@ -736,7 +738,7 @@ class Learned:
 
     Attributes:
         slot: (A,) int64 the movement's sample-memory slot.
-        label: (A,) int64 the routing label: model 4, model 3 (the block moved) or :data:`NO_MODEL`.
+        label: (A,) int64 the routing label: model 4, model 3 (the toy moved) or :data:`NO_MODEL`.
         flags: the path flags of the sensory vector.
         observations: what the movement did to each forward model (empty when they are off).
     """
@@ -774,11 +776,11 @@ def learn_sensorimotor_(
             state, motor, sensory, routed[Strategy.HAND], routed[Strategy.TOOL], counter, config
         )
     slot = state.samples.append_(motor, sensory, active)
-    outcome = spaces.block(sensory)  # (A, 5)
-    competence = point_competence(outcome, agent.block_normaliser, agent.moved_tolerance)
+    outcome = spaces.toy(sensory)  # (A, 5)
+    competence = point_competence(outcome, agent.toy_normaliser, agent.moved_tolerance)
     for route in TOY_ROUTES:
-        route.memory(state).append_(outcome, competence, slot, flags.block_moved, routed[route.strategy])
-    label = torch.where(flags.block_moved, int(Model.HAND_TO_TOY), NO_MODEL)
+        route.memory(state).append_(outcome, competence, slot, flags.toy_moved, routed[route.strategy])
+    label = torch.where(flags.toy_moved, int(Model.HAND_TO_TOY), NO_MODEL)
     label = torch.where(by_tool, int(Model.STICK_TO_TOY), label)
     return Learned(slot, label, flags, observations)
 
@@ -873,7 +875,7 @@ def credit_(
         mask = gate & choice.uses(route)
         if bool(mask.any()):
             route.interest(state).update_(
-                spaces.block(sensory), mask, agent, draws.tie(Tie.IM_NEAREST), draws.tie(Tie.IM_IDENTICAL)
+                spaces.toy(sensory), mask, agent, draws.tie(Tie.IM_NEAREST), draws.tie(Tie.IM_IDENTICAL)
             )
     if state.forward is not None and agent.forward.update is ProgressUpdate.CONTROLLER:
         for head, model in state.forward.by_head().items():
@@ -921,8 +923,8 @@ def step(
     outcome = rollout(inference.motor, context, config.env)
     # 5. Credit the sensorimotor models, then the interest models.
     learned = credit_(state, config, goal, choice, inference, outcome, draws, counter, active)
-    # The block stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
-    state.context = torch.where(active[:, None], outcome.final_block.to(state.dtype), context)
+    # The toy stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
+    state.context = torch.where(active[:, None], outcome.final_toy.to(state.dtype), context)
     return StepRecord(
         space=goal.space,
         controller=choice.controller,
@@ -932,7 +934,7 @@ def step(
         label=learned.label,
         tool_outcome=learned.flags.tool_path,
         stick_grasped=outcome.stick_grasped,
-        block_moved=learned.flags.block_moved,
+        toy_moved=learned.flags.toy_moved,
         space_interest=state.space_interest(),
         model_interest=state.model_interest(),
         measure=choice.measure,
@@ -973,4 +975,4 @@ def babble_(state: AgentState, config: Config, counter: torch.Tensor, active: to
     motor = _box(uniform, spaces.MOTOR_BOUND, state.dtype)
     outcome = rollout(motor, state.context, config.env)
     learn_sensorimotor_(state, motor, outcome.sensory, outcome.stick_grasped, active, config, counter)
-    state.context = torch.where(active[:, None], outcome.final_block.to(state.dtype), state.context)
+    state.context = torch.where(active[:, None], outcome.final_toy.to(state.dtype), state.context)

@@ -268,10 +268,10 @@ def mi_above_mc(tables: Tables) -> Evidence:
     return _ordering(cells, int(data["success"].sum()), _agents(tables, MATCHING), "MI above MC")
 
 
-def block_interest_dominates(tables: Tables) -> Evidence:
+def toy_interest_dominates(tables: Tables) -> Evidence:
     """C8: an MI agent's interest in S_Block comes to exceed its interests in S_Hand and S_Stick.
 
-    Per MI agent (one cell each): over the second half of its phase-1 record, the block interest is above both
+    Per MI agent (one cell each): over the second half of its phase-1 record, the toy interest is above both
     others at most of the recorded iterations. Our figure is the fraction of MI agents for which this holds, with
     its Wilson interval; the claim is about a typical agent, so it holds when most MI agents show it.
     """
@@ -280,7 +280,7 @@ def block_interest_dominates(tables: Tables) -> Evidence:
         return Evidence((), "no MI interests recorded", 0)
     half = data["iteration"].max() / 2
     late = data[data["iteration"] > half]
-    above = (late["block"] > late["hand"]) & (late["block"] > late["stick"])
+    above = (late["toy"] > late["hand"]) & (late["toy"] > late["stick"])
     share = above.groupby(late["seed"]).mean()
     shows = share > 0.5
     k, n = int(shows.sum()), int(shows.size)
@@ -444,7 +444,7 @@ CLAIMS: tuple[Claim, ...] = (
         "C8",
         "Fig. 4: an MI agent's interest in S_Block comes to exceed those in S_Hand and S_Stick",
         "qualitative",
-        block_interest_dominates,
+        toy_interest_dominates,
     ),
     Claim(
         "C9",

@@ -197,19 +197,19 @@ class StickConfig:
 
 @dataclass(frozen=True)
 class ToyConfig:
-    """The toy, a block that the hand can grasp and the magnet can capture (spec §1.5, §1.9)."""
+    """The toy, which the hand can grasp and the magnet can capture (spec §1.5, §1.9)."""
 
     hand_grasp_radius: float = 0.2
-    """The hand grasps the block when strictly within this distance (spec §1.5, §5 row 7)."""
+    """The hand grasps the toy when strictly within this distance (spec §1.5, §5 row 7)."""
     magnet_capture_radius: float = 0.1
-    """The magnet captures a free block when strictly within this distance (spec §1.5)."""
+    """The magnet captures a free toy when strictly within this distance (spec §1.5)."""
     rest_magnet_x: float = -0.96213203
     """The hand rule requires the magnet's x to be within ``rest_magnet_tolerance`` of this value, i.e. the stick not
     picked up; the original tests input index 2, the magnet x (spec §1.5, §5 row 7)."""
     rest_magnet_tolerance: float = 1e-4
     """Tolerance of the rest-magnet test above (spec §1.5)."""
     reset_low: tuple[float, float] = (-0.5, -0.5)
-    """Lower corner of the box where a reset draws the block uniformly (spec §1.9, §5 row 3)."""
+    """Lower corner of the box where a reset draws the toy uniformly (spec §1.9, §5 row 3)."""
     reset_high: tuple[float, float] = (0.5, 0.5)
     """Upper corner of the reset box (spec §1.9)."""
 
@@ -224,7 +224,7 @@ class SensoryConfig:
     clip: float = 1.5
     """The 18 sampled values are clipped to [-clip, clip]; all sensory dims are declared in this box (spec §1.7–1.8)."""
     moved_tolerance: float = 1e-4
-    """A coordinate "moved" when it changed by more than this (tool_moved, tool_touched, block_moved; spec §1.7.5)."""
+    """A coordinate "moved" when it changed by more than this (tool_moved, tool_touched, toy_moved; spec §1.7.5)."""
 
 
 @dataclass(frozen=True)
@@ -443,7 +443,7 @@ class Routing(enum.Enum):
 
     TOOL_PATH = "tool_path"
     """The original's heuristic on the sensory vector (spec §1.7 step 5): model 4 if the magnet's y changed between the
-    first and last samples or the magnet ends on the block, else model 3."""
+    first and last samples or the magnet ends on the toy, else model 3."""
     STICK_GRASPED = "stick_grasped"
     """The paper: model 4 if the agent grasped the tool during the movement, else model 3."""
 
@@ -593,7 +593,7 @@ class AgentConfig:
     im_identical_goal_cap: int = 10
     """... and at most this many nearest are considered (spec §2.5, the contextual IM's k = 10)."""
     moved_tolerance: float = 1e-4
-    """The block moved when |dy| exceeds this; likewise the tool-path tests (spec §1.7.5, §2.4, §3.3)."""
+    """The toy moved when |dy| exceeds this; likewise the tool-path tests (spec §1.7.5, §2.4, §3.3)."""
     forward: ForwardModelConfig = field(default_factory=ForwardModelConfig)
     """Optional forward models and their interest (forward-model-lp.md; not part of the original model)."""
 
@@ -615,7 +615,7 @@ class AgentConfig:
                 raise ValueError(f"{name}: expected a positive radius, got {getattr(self, name)}")
 
     @property
-    def block_normaliser(self) -> float:
+    def toy_normaliser(self) -> float:
         """Normaliser of models 3 and 4's point competences and context penalties (spec §2.1, §2.4)."""
         if self.normalisation is Normalisation.CODE:
             return 3.0 * math.sqrt(11.0)  # the diagonal of the 11-D motor+sensory box [-1.5, 1.5]^11
@@ -632,14 +632,14 @@ class AgentConfig:
         return 3.0 * math.sqrt(6.0)
 
     @property
-    def im_block_normaliser(self) -> float:
+    def im_toy_normaliser(self) -> float:
         """Normaliser of the interest models of models 3 and 4: 3*sqrt(5), the diagonal of S_Block (spec §2.5)."""
         return 3.0 * math.sqrt(5.0)
 
 
 @dataclass(frozen=True)
 class ProblemSpec:
-    """A phase-2 problem: the block placed out of the hand's reach (spec §3.3)."""
+    """A phase-2 problem: the toy placed out of the hand's reach (spec §3.3)."""
 
     name: str
     position: tuple[float, float]
@@ -722,7 +722,7 @@ class ProtocolConfig:
     phase1_iterations: int = 10000
     """Goal-babbling iterations of phase 1, one continuous run per agent (spec §3.2)."""
     reset_period: int = 20
-    """The block is reset (drawn in the reset box) before iterations t (1-based) with t mod period == 0, and in the
+    """The toy is reset (drawn in the reset box) before iterations t (1-based) with t mod period == 0, and in the
     bootstrap at iterations 0, period, 2 period, ... The original's effective period is 10; the paper says 20
     (spec §1.9, §5 row 2)."""
     experience: tuple[int, ...] = (1000, 2000, 5000, 10000)

@@ -83,8 +83,8 @@ def surrogate(motor: torch.Tensor, toy: torch.Tensor, config: EnvConfig) -> torc
 def captures(motor: torch.Tensor, position: torch.Tensor, config: EnvConfig, tolerance: float) -> torch.Tensor:
     """(S,) bool: the commands (S, 9) grasp the stick and retrieve the toy at ``position`` (2,) with the magnet."""
     outcome = rollout(motor, position.expand(motor.shape[0], 2).clone(), config)
-    moved = spaces.path_flags(outcome.sensory, tolerance).block_moved
-    return outcome.stick_grasped & outcome.block_captured_by_magnet & ~outcome.block_grasped_by_hand & moved
+    moved = spaces.path_flags(outcome.sensory, tolerance).toy_moved
+    return outcome.stick_grasped & outcome.toy_captured_by_magnet & ~outcome.toy_grasped_by_hand & moved
 
 
 @functools.lru_cache(maxsize=64)

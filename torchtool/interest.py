@@ -24,8 +24,8 @@ from torchtool.state_part import StatePart, state_part
 def point_competence(outcome: torch.Tensor, normaliser: float, tolerance: float) -> torch.Tensor:
     """Competence of S_Block outcomes (A, 5) = (c_x, c_y, d, dx, dy), ignoring the goal (spec §2.4, §2.5).
 
-    ``-(||c + dx dy|| + [|dy| <= tolerance] d) / normaliser``: the distance of the block's final position to the
-    origin, plus the effector's min distance when the block did not move (Eq. 1; spec §5 row 14).
+    ``-(||c + dx dy|| + [|dy| <= tolerance] d) / normaliser``: the distance of the toy's final position to the
+    origin, plus the effector's min distance when the toy did not move (Eq. 1; spec §5 row 14).
     """
     final = outcome[:, 0:2] + outcome[:, 3:5]
     not_moved = outcome[:, 4].abs() <= tolerance
@@ -165,7 +165,7 @@ class ContextInterest(StatePart):
             draw_identical: (A,) float64 tie-break draw for the capped set of goals identical to it.
         """
         context = outcome[:, 0:2]
-        competence = point_competence(outcome, config.im_block_normaliser, config.moved_tolerance)
+        competence = point_competence(outcome, config.im_toy_normaliser, config.moved_tolerance)
         rows = torch.nonzero(mask & (self.count > 0)).flatten()
         nearest, _ = neighbours.nearest(self.goals, self.count, context, rows, config.tie_rule, draw_nearest, 2.0)
         if config.contextual_progress is ContextualProgress.SIGNED_EQ3:

@@ -15,13 +15,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from torchtool import recorded
+from torchtool.agent import StepRecord
 from torchtool.interest import space_interest
 from torchtool.metrics import RunLabels
 from torchtool.protocol import ProtocolResult
 
-MODELS = ("motor_hand", "hand_stick", "hand_toy", "stick_toy")
-"""The four sensorimotor models, in order (spec §2.1)."""
-SPACES = ("hand", "stick", "toy")
+MODELS = recorded.declared(StepRecord)["model_interest"].columns
+"""The four sensorimotor models, in order (spec §2.1): the interests table's names for them."""
+SPACES = recorded.declared(StepRecord)["space_interest"].columns
 """The three goal spaces; the toy's interest is the sum of models 3 and 4 (spec §2.6)."""
 KINDS = ("goal", "forward")
 """The two signals: ``goal`` the paper's interest models, ``forward`` the forward models' prediction progress."""

@@ -171,7 +171,7 @@ class ContextMemory(StatePart):
         competence: (A, N) its point competence comp_pt (the negative, normalised cost).
         sample: (A, N) int64 its slot in the :class:`SampleMemory` (for the trajectory, the model's motor part).
         count: (A,) int64 filled slots.
-        good_context: (A, 2, N) the contexts of the samples in which the block moved ("good contexts").
+        good_context: (A, 2, N) the contexts of the samples in which the toy moved ("good contexts").
         good_sample: (A, N) int64 their slots in the :class:`SampleMemory`.
         good_count: (A,) int64.
         last_outcome: (A, 5) the S_Block outcome of the most recent sample (for the bootstrapped test).
@@ -220,7 +220,7 @@ class ContextMemory(StatePart):
             outcome: (A, 5) the S_Block outcome (context x, y, min distance, dx, dy).
             competence: (A,) its point competence.
             sample: (A,) int64 its slot in the sample memory.
-            moved: (A,) bool, the block moved: the context is also stored as a good context.
+            moved: (A,) bool, the toy moved: the context is also stored as a good context.
             mask: (A,) bool, the agents whose movement is routed to this model.
         """
         changed = (self.count > 0) & (outcome.to(self.last_outcome.dtype) != self.last_outcome).any(dim=1)

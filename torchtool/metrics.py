@@ -154,7 +154,8 @@ def interests_table(
     Every iteration for the first ``detailed`` agents of each condition (``detailed`` column True). The batch's first
     agent of each condition is that condition's agent number ``first_position`` (a shard of a sweep starts later).
 
-    Columns ``hand``, ``stick``, ``block`` are the space interests (spec §2.6); ``model_1`` .. ``model_4`` the models'.
+    Columns ``hand``, ``stick``, ``toy`` are the space interests (spec §2.6); ``motor_hand``, ``hand_stick``,
+    ``hand_toy``, ``stick_toy`` those of models 1 to 4.
     """
     record = result.phase1
     iterations = record.iterations
@@ -183,12 +184,12 @@ def interests_table(
 def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
     """Phase-1 tool use, one row per (agent, experience level).
 
-    Over the phase-1 movements up to that level: the fraction with the stick grasped, and with the block moved
+    Over the phase-1 movements up to that level: the fraction with the stick grasped, and with the toy moved
     (its y displaced, spec §2.10) while holding the stick and without it.
     """
     record = result.phase1
     grasped = record.stick_grasped.numpy()
-    moved = spaces.path_flags(record.sensory[:, : record.iterations], config.agent.moved_tolerance).block_moved
+    moved = spaces.path_flags(record.sensory[:, : record.iterations], config.agent.moved_tolerance).toy_moved
     moved = moved.numpy()
     levels = [n for n in sorted(config.protocol.experience) if n <= record.iterations]
     frames = []
@@ -197,8 +198,8 @@ def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
         columns.update(
             experience=np.full(len(labels.seeds), level),
             stick_grasped=grasped[:, :level].mean(axis=1),
-            block_moved_by_stick=(moved[:, :level] & grasped[:, :level]).mean(axis=1),
-            block_moved_by_hand=(moved[:, :level] & ~grasped[:, :level]).mean(axis=1),
+            toy_moved_by_stick=(moved[:, :level] & grasped[:, :level]).mean(axis=1),
+            toy_moved_by_hand=(moved[:, :level] & ~grasped[:, :level]).mean(axis=1),
         )
         frames.append(pd.DataFrame(columns))
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()

@@ -54,14 +54,14 @@ def draw_scene(ax: Axes, outcome: Outcome, agent: int = 0, step: int = -1, confi
     magnet = outcome.magnet[agent, step].detach().cpu().numpy()
     held = bool(outcome.stick_held[agent, step])
     handle = hand if held else np.asarray(config.stick.handle_rest)
-    block = outcome.block[agent, step].detach().cpu().numpy()
+    toy = outcome.toy[agent, step].detach().cpu().numpy()
     ax.add_patch(Circle((0.0, 0.0), sum(config.arm.link_lengths), fill=False, linestyle=":", color="grey"))
     ax.plot([handle[0], magnet[0]], [handle[1], magnet[1]], color=_STICK_COLOUR, linewidth=4, solid_capstyle="round")
     ax.plot(*magnet, marker="o", color=_MAGNET_COLOUR, markersize=7)
     ax.plot(points[:, 0], points[:, 1], color=_ARM_COLOUR, linewidth=3, marker="o", markersize=4)
     ax.plot(*hand, marker="o", color="black", markersize=6)
     side = 0.1
-    ax.add_patch(Rectangle((block[0] - side / 2, block[1] - side / 2), side, side, color=_TOY_COLOUR))
+    ax.add_patch(Rectangle((toy[0] - side / 2, toy[1] - side / 2), side, side, color=_TOY_COLOUR))
     num_steps = outcome.joints.shape[1]
     ax.set_title(f"agent {agent}, step {step % num_steps + 1}/{num_steps}")
     ax.set_xlim(-1.5, 1.5)
@@ -197,7 +197,7 @@ def fig3_success(rates, stated=()) -> Figure:
 
 
 def fig4_interests(interests) -> Figure:
-    """Fig. 4: one MI agent's space interests (hand, stick, block) over phase 1, one panel per profile."""
+    """Fig. 4: one MI agent's space interests (hand, stick, toy) over phase 1, one panel per profile."""
     detailed = interests[interests["detailed"]]
     profiles = list(dict.fromkeys(detailed["profile"]))
     figure, axes = _grid(1, max(len(profiles), 1), width=6.0, height=3.4)
@@ -207,7 +207,7 @@ def fig4_interests(interests) -> Figure:
         chosen = mi if len(mi) else part
         agent = int(chosen["agent"].iloc[0])
         trace = chosen[chosen["agent"] == agent].sort_values("iteration")
-        for space, colour in (("hand", HAND_COLOUR), ("stick", _STICK_COLOUR), ("block", TOOL_COLOUR)):
+        for space, colour in (("hand", HAND_COLOUR), ("stick", _STICK_COLOUR), ("toy", TOOL_COLOUR)):
             ax.plot(trace["iteration"], trace[space], label=f"I_{space}", color=colour, linewidth=1.2)
         condition = trace["condition"].iloc[0]
         ax.set_title(f"{profile}: interests of one {condition} agent (seed {int(trace['seed'].iloc[0])})")

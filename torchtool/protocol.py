@@ -1,7 +1,7 @@
 """The experiment protocol: bootstrap, phase 1, and phase 2 at several experience levels (spec §2.11, §3).
 
 * :func:`bootstrap_` — random motor babbling, sensorimotor models only (spec §2.11).
-* :func:`phase1_` — goal babbling with periodic block resets (spec §3.2), recorded in a :class:`Phase1Record`.
+* :func:`phase1_` — goal babbling with periodic toy resets (spec §3.2), recorded in a :class:`Phase1Record`.
 * :func:`phase2` — the three out-of-reach problems, attempted in order until the first success (spec §3.3),
   recorded in a :class:`Phase2Record`.
 * :func:`run` — the whole protocol for a batch of agents, phase 2 evaluated at every experience level, from the agent
@@ -64,7 +64,7 @@ def init_agents(
 ) -> AgentState:
     """Fresh agents, one per (seed, condition), with memories sized for the whole protocol.
 
-    The block is placed by a reset (draw counter 0) as the world is created (spec §1.9).
+    The toy is placed by a reset (draw counter 0) as the world is created (spec §1.9).
 
     Raises:
         ValueError: for no agents, mismatched lengths, an unknown condition, or GFI / MFI without forward models.
@@ -84,12 +84,12 @@ def init_agents(
     codes = condition_codes(parsed)
     state = AgentState.empty(codes, seeds, config.protocol.capacity, dtype, device, config.agent.forward)
     everyone = torch.ones(state.num_agents, dtype=torch.bool, device=device)
-    _reset_(state, config, torch.zeros_like(state.seeds), everyone)  # the block is placed when the world is made
+    _reset_(state, config, torch.zeros_like(state.seeds), everyone)  # the toy is placed when the world is made
     return state
 
 
 def _reset_(state: AgentState, config: Config, counter: torch.Tensor, mask: torch.Tensor) -> None:
-    """Draw a new block position for the masked agents (spec §1.9)."""
+    """Draw a new toy position for the masked agents (spec §1.9)."""
     drawn = reset_context(state.streams, counter, config.env, state.dtype)
     state.context = torch.where(mask[:, None], drawn, state.context)
 
@@ -157,7 +157,7 @@ def phase1_(
 ) -> None:
     """Phase-1 iterations ``start + 1 .. stop`` (1-based t; default all), in place (spec §2.12, §3.2).
 
-    Before iteration t with t mod reset_period == 0 the block is reset. ``on_iteration(t)`` is called after each.
+    Before iteration t with t mod reset_period == 0 the toy is reset. ``on_iteration(t)`` is called after each.
     """
     protocol = config.protocol
     stop = protocol.phase1_iterations if stop is None else stop
@@ -238,7 +238,7 @@ class Phase2Record:
         self.p_hand[at] = result.p_hand[rows]
         self.measure[at] = result.measure[rows]
         self.repeated[at] = stored_before(state.samples.motor, state.samples.count - 1, result.motor, rows)
-        solved = active & result.block_moved
+        solved = active & result.toy_moved
         where = (rows, problem[rows])
         self.success[where] = solved[rows]
         self.attempts[where] = torch.where(solved[rows], attempt[rows], self.attempts[where])
@@ -260,7 +260,7 @@ def phase2(
 ) -> Phase2Record:
     """The phase-2 problems on the given agents, in place; learning goes on (spec §3.3).
 
-    Problems are solved in order by each agent; a problem ends at its first success (the block moved) or after
+    Problems are solved in order by each agent; a problem ends at its first success (the toy moved) or after
     ``attempts`` attempts; agents advance independently (an agent that is done waits, unchanged).
 
     Args:
@@ -285,12 +285,12 @@ def phase2(
     level = protocol.experience[level_index]
     record = Phase2Record.empty(level, social.setting.clone(), num_problems, budget, device)
     problem, attempt, moves = (torch.zeros(num, dtype=torch.int64, device=device) for _ in range(3))
-    state.context = positions[problem].clone()  # the block at problem A, the stick at rest
+    state.context = positions[problem].clone()  # the toy at problem A, the stick at rest
     _begin_problems(state, config, social, torch.ones(num, dtype=torch.bool, device=device), problem, on_boundary)
     base = PHASE2_COUNTER + level_index * _LEVEL_STRIDE
     while bool((problem < num_problems).any()):
         active = problem < num_problems
-        result = step(state, config, base + moves, forced_space=Space.BLOCK, active=active, hint=hint)
+        result = step(state, config, base + moves, forced_space=Space.TOY, active=active, hint=hint)
         solved = record.write_attempt_(result, state, active, problem, attempt)
         finished = active & (solved | (attempt + 1 >= budget))
         moves += active.to(torch.int64)

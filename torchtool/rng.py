@@ -51,7 +51,7 @@ class Purpose(enum.IntEnum):
     """What a draw is for; each purpose gets its own numbers at a given counter."""
 
     RESET = 1
-    """Block position at a reset (spec §1.9)."""
+    """Toy position at a reset (spec §1.9)."""
     BOOTSTRAP_MOTOR = 2
     """Random motor command of the bootstrap (spec §2.11)."""
     STEP_UNIFORM = 3

@@ -1,4 +1,4 @@
-"""One shard of a sweep: one batched protocol run over a block of agents of one configuration, written atomically.
+"""One shard of a sweep: one batched protocol run over a group of agents of one configuration, written atomically.
 
 A shard's outputs live in ``<root>/shards/<key>/``: ``phase1.parquet``, ``phase2.parquet``, ``attempts.parquet``,
 ``interests.parquet`` (the tables of :mod:`torchtool.metrics`, with the cell's columns and the agents numbered as in

@@ -128,7 +128,7 @@ def demonstrate_(state: AgentState, config: Config, position: tuple[float, float
     What changes, per masked agent (docs/model.md "Social scaffolding"): one demonstrated row (S_Hand, S_Stick, no
     motor command) at the end of the sample memory (model 2), and one sample of model 4's memory (context, point
     competence, that row's slot, and a good context, since the toy moved). Model 1, model 3, the interest models,
-    the forward models and the block's position are unchanged.
+    the forward models and the toy's position are unchanged.
     """
     social = config.protocol.social
     shown = find(
@@ -142,8 +142,8 @@ def demonstrate_(state: AgentState, config: Config, position: tuple[float, float
     num = state.num_agents
     sensory = shown.sensory.to(device=state.context.device).expand(num, spaces.SENSORY_DIM)
     slot = state.samples.demonstrate_(sensory, mask)
-    outcome = spaces.block(sensory)
-    competence = point_competence(outcome, config.agent.block_normaliser, config.agent.moved_tolerance)
-    moved = spaces.path_flags(sensory, config.agent.moved_tolerance).block_moved
+    outcome = spaces.toy(sensory)
+    competence = point_competence(outcome, config.agent.toy_normaliser, config.agent.moved_tolerance)
+    moved = spaces.path_flags(sensory, config.agent.moved_tolerance).toy_moved
     state.stick_toy.append_(outcome, competence, slot, moved, mask)
     return shown.sensory

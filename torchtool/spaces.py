@@ -5,13 +5,13 @@ The sensory vector s (A, 17) is laid out as
 =======  ===============================================  ======================
 s index  content                                          space
 =======  ===============================================  ======================
-0, 1     context: block (x, y) before the movement        S_Block (and context)
+0, 1     context: toy (x, y) before the movement          S_Block (and context)
 2..4     hand x at the three sample times                 S_Hand
 5..7     hand y at the three sample times                 S_Hand
 8..10    magnet x at the three sample times               S_Stick
 11..13   magnet y at the three sample times               S_Stick
-14       min distance effector-to-final-block (§1.7.6)    S_Block
-15, 16   block displacement (dx, dy) = final - initial    S_Block
+14       min distance effector-to-final-toy (§1.7.6)      S_Block
+15, 16   toy displacement (dx, dy) = final - initial      S_Block
 =======  ===============================================  ======================
 
 Every dimension is declared in [-1.5, 1.5]; the motor space is [-1, 1]^9 (spec §1.8).
@@ -41,7 +41,7 @@ MAGNET_X = slice(8, 11)
 MAGNET_Y = slice(11, 14)
 MIN_DISTANCE = 14
 DISPLACEMENT = slice(15, 17)
-BLOCK_COLUMNS = (0, 1, 14, 15, 16)
+TOY_COLUMNS = (0, 1, 14, 15, 16)
 """S_Block = (context x, context y, min distance, dx, dy) (spec §1.8)."""
 
 MOTOR_BOUND = 1.0
@@ -54,13 +54,16 @@ class Space(enum.Enum):
     """The goal spaces of Active Space Babbling (spec §1.8, §2.6)."""
 
     HAND = 0
+    """The paper's S_Hand."""
     STICK = 1
-    BLOCK = 2
+    """The paper's S_Stick."""
+    TOY = 2
+    """The paper's S_Block: where the toy goes."""
 
     @property
     def dim(self) -> int:
         """Dimension of the space: 6, 6 and 5."""
-        return 5 if self is Space.BLOCK else 6
+        return 5 if self is Space.TOY else 6
 
     @property
     def diameter(self) -> float:
@@ -78,19 +81,19 @@ def stick(sensory: torch.Tensor) -> torch.Tensor:
     return sensory[..., STICK]
 
 
-def block(sensory: torch.Tensor) -> torch.Tensor:
+def toy(sensory: torch.Tensor) -> torch.Tensor:
     """S_Block (..., 5): context x, context y, min distance, dx, dy."""
     min_distance = sensory[..., MIN_DISTANCE : MIN_DISTANCE + 1]
     return torch.cat([sensory[..., CONTEXT], min_distance, sensory[..., DISPLACEMENT]], dim=-1)
 
 
 def context(sensory: torch.Tensor) -> torch.Tensor:
-    """The context (..., 2): the block position before the movement."""
+    """The context (..., 2): the toy position before the movement."""
     return sensory[..., CONTEXT]
 
 
 def displacement(sensory: torch.Tensor) -> torch.Tensor:
-    """The block displacement (..., 2)."""
+    """The toy displacement (..., 2)."""
     return sensory[..., DISPLACEMENT]
 
 
@@ -113,32 +116,32 @@ class PathFlags:
     """
 
     tool_moved: torch.Tensor
-    """|magnet y(first sample) - magnet y(last sample)| > tolerance."""
-    tool_touched_block: torch.Tensor
-    """tool_moved and |magnet y(last) - final block y| < tolerance, the final block y being c_y + dy."""
-    block_moved: torch.Tensor
+    """|magnet y(first sample) - magnet y(last sample)| > tolerance: the stick moved (the original's label
+    ``tool_moved``)."""
+    tool_touched_toy: torch.Tensor
+    """tool_moved and |magnet y(last) - final toy y| < tolerance, the final toy y being c_y + dy: the stick touched
+    the toy (the original's label ``tool_touched_obj``)."""
+    toy_moved: torch.Tensor
     """|dy| > tolerance; also the phase-2 success criterion (spec §3.3)."""
     moved_by_hand: torch.Tensor
-    """block_moved and not tool_touched_block."""
+    """toy_moved and not tool_touched_toy."""
     tool_path: torch.Tensor
-    """tool_touched_block or (tool_moved and not moved_by_hand): routes the sample to model 4 (spec §2.10) and is the
+    """tool_touched_toy or (tool_moved and not moved_by_hand): routes the sample to model 4 (spec §2.10) and is the
     phase-2 "tool" outcome label (spec §3.3)."""
 
 
-def path_flags(
-    sensory: torch.Tensor, tolerance: float = 1e-4, *, final_block_y: torch.Tensor | None = None
-) -> PathFlags:
+def path_flags(sensory: torch.Tensor, tolerance: float = 1e-4, *, final_toy_y: torch.Tensor | None = None) -> PathFlags:
     """Compute :class:`PathFlags` from s (A, 17), as the original agent does (spec §1.7.5, §2.10).
 
-    The agent rebuilds the final block y as c_y + dy (spec §2.10); the environment passes its sampled value as
-    ``final_block_y`` (spec §1.7.5). The two differ only by rounding.
+    The agent rebuilds the final toy y as c_y + dy (spec §2.10); the environment passes its sampled value as
+    ``final_toy_y`` (spec §1.7.5). The two differ only by rounding.
     """
     magnet_y = sensory[..., MAGNET_Y]
-    if final_block_y is None:
-        final_block_y = sensory[..., CONTEXT][..., 1] + sensory[..., DISPLACEMENT][..., 1]
+    if final_toy_y is None:
+        final_toy_y = sensory[..., CONTEXT][..., 1] + sensory[..., DISPLACEMENT][..., 1]
     tool_moved = (magnet_y[..., 0] - magnet_y[..., -1]).abs() > tolerance
-    tool_touched = tool_moved & ((magnet_y[..., -1] - final_block_y).abs() < tolerance)
-    block_moved = sensory[..., DISPLACEMENT][..., 1].abs() > tolerance
-    moved_by_hand = block_moved & ~tool_touched
+    tool_touched = tool_moved & ((magnet_y[..., -1] - final_toy_y).abs() < tolerance)
+    toy_moved = sensory[..., DISPLACEMENT][..., 1].abs() > tolerance
+    moved_by_hand = toy_moved & ~tool_touched
     tool_path = tool_touched | (tool_moved & ~moved_by_hand)
-    return PathFlags(tool_moved, tool_touched, block_moved, moved_by_hand, tool_path)
+    return PathFlags(tool_moved, tool_touched, toy_moved, moved_by_hand, tool_path)

@@ -1,14 +1,14 @@
 """The playground: arm + stick + toy over one movement, batched over agents (spec §1).
 
 :func:`rollout` runs A movements at once. Within each of the T = 50 steps the order is arm, then stick (using this
-step's hand), then block (using this step's hand and magnet) (spec §1.6); since the grasps are "the first step at
+step's hand), then toy (using this step's hand and magnet) (spec §1.6); since the grasps are "the first step at
 which a condition holds", they are computed for all steps at once as masks, with no loop over time.
 
 Differentiability. The DMP (linear), the arm (smooth) and a held stick (a rigid extension of the last link) are
 differentiable in the motor parameters; ``torch.autograd`` gives exact gradients of ``Outcome.hand`` and, while the
 stick is held, of ``Outcome.magnet``, wherever no joint is clipped. These outputs are piecewise and have no useful
-gradient: the grasp steps and every flag (``stick_grasped``, ``block_grasped_by_hand``,
-``block_captured_by_magnet``, ``tool_path``), the switch of the magnet and block trajectories at a grasp, the
+gradient: the grasp steps and every flag (``stick_grasped``, ``toy_grasped_by_hand``,
+``toy_captured_by_magnet``, ``tool_path``), the switch of the magnet and toy trajectories at a grasp, the
 clipping of joints to [-1, 1] and of samples to [-1.5, 1.5], and the min-distance dimension (a minimum over steps,
 with an effector chosen by a flag).
 """
@@ -34,8 +34,8 @@ _FLOAT_DTYPES = (torch.float32, torch.float64)
 class Outcome:
     """What happened in A movements. T = 50 steps.
 
-    The per-step trajectories that the sensory vector does not need (``hand``, ``magnet``, ``block``,
-    ``block_mode``, ``hand_angle``) are assembled on first access, so a learner that reads only ``sensory`` and the
+    The per-step trajectories that the sensory vector does not need (``hand``, ``magnet``, ``toy``,
+    ``toy_mode``, ``hand_angle``) are assembled on first access, so a learner that reads only ``sensory`` and the
     flags does not pay for them.
 
     Attributes:
@@ -43,25 +43,25 @@ class Outcome:
         joints: (A, T, 3) DMP output, before clipping (units of pi).
         stick_held: (A, T) bool, the stick is held at the end of the step.
         stick_grasped: (A,) bool, the stick was grasped during the movement.
-        block_grasped_by_hand: (A,) bool, the block was held by the hand at some step.
-        block_captured_by_magnet: (A,) bool, the block was held by the magnet at some step.
+        toy_grasped_by_hand: (A,) bool, the toy was held by the hand at some step.
+        toy_captured_by_magnet: (A,) bool, the toy was held by the magnet at some step.
         tool_path: (A,) bool, the original's tool-path heuristic (spec §1.7 step 5).
-        final_block: (A, 2) the block's position after the last step, not clipped: where it stays (spec §1.7 step 7).
-        context: (A, 2) the block position before the movement.
+        final_toy: (A, 2) the toy's position after the last step, not clipped: where it stays (spec §1.7 step 7).
+        context: (A, 2) the toy position before the movement.
         hand_x, hand_y, magnet_x, magnet_y: (A, T) coordinate planes of the hand and magnet trajectories.
         last_link_angle: (A, T) the last link's cumulative angle, units of pi, not wrapped.
-        hand_from: (A,) first step at which the hand holds the block (T if never).
-        magnet_from: (A,) first step at which the magnet holds the block (T if never).
+        hand_from: (A,) first step at which the hand holds the toy (T if never).
+        magnet_from: (A,) first step at which the magnet holds the toy (T if never).
     """
 
     sensory: torch.Tensor
     joints: torch.Tensor
     stick_held: torch.Tensor
     stick_grasped: torch.Tensor
-    block_grasped_by_hand: torch.Tensor
-    block_captured_by_magnet: torch.Tensor
+    toy_grasped_by_hand: torch.Tensor
+    toy_captured_by_magnet: torch.Tensor
     tool_path: torch.Tensor
-    final_block: torch.Tensor
+    final_toy: torch.Tensor
     context: torch.Tensor
     hand_x: torch.Tensor
     hand_y: torch.Tensor
@@ -87,24 +87,24 @@ class Outcome:
         return torch.stack([self.magnet_x, self.magnet_y], dim=-1)
 
     @functools.cached_property
-    def block(self) -> torch.Tensor:
-        """(A, T, 2) block position per step."""
+    def toy(self) -> torch.Tensor:
+        """(A, T, 2) toy position per step."""
         steps = torch.arange(self.hand_x.shape[1], device=self.hand_x.device)
         by_hand, by_magnet = _holders(steps, self.hand_from, self.magnet_from)
-        block_x = torch.where(by_hand, self.hand_x, torch.where(by_magnet, self.magnet_x, self.context[:, 0:1]))
-        block_y = torch.where(by_hand, self.hand_y, torch.where(by_magnet, self.magnet_y, self.context[:, 1:2]))
-        return torch.stack([block_x, block_y], dim=-1)
+        toy_x = torch.where(by_hand, self.hand_x, torch.where(by_magnet, self.magnet_x, self.context[:, 0:1]))
+        toy_y = torch.where(by_hand, self.hand_y, torch.where(by_magnet, self.magnet_y, self.context[:, 1:2]))
+        return torch.stack([toy_x, toy_y], dim=-1)
 
     @functools.cached_property
-    def block_mode(self) -> torch.Tensor:
-        """(A, T) int8 block state per step: 0 free, 1 held by the hand, 2 held by the magnet (spec §1.5)."""
+    def toy_mode(self) -> torch.Tensor:
+        """(A, T) int8 toy state per step: 0 free, 1 held by the hand, 2 held by the magnet (spec §1.5)."""
         steps = torch.arange(self.hand_x.shape[1], device=self.hand_x.device)
         by_hand, by_magnet = _holders(steps, self.hand_from, self.magnet_from)
         return by_hand.to(torch.int8) + 2 * by_magnet.to(torch.int8)
 
 
 def _holders(steps: torch.Tensor, hand_from: torch.Tensor, magnet_from: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """Masks (..., T) of the steps at which the hand, respectively the magnet, holds the block."""
+    """Masks (..., T) of the steps at which the hand, respectively the magnet, holds the toy."""
     by_hand = steps >= hand_from[..., None]
     by_magnet = (steps >= magnet_from[..., None]) & ~by_hand
     return by_hand, by_magnet
@@ -164,15 +164,15 @@ def _stick(pose: arm.ArmPose, config: EnvConfig, noise: torch.Tensor | None) -> 
     return magnet_x, magnet_y, held
 
 
-def _block_grasps(
+def _toy_grasps(
     pose: arm.ArmPose, magnet_x: torch.Tensor, magnet_y: torch.Tensor, context: torch.Tensor, config: EnvConfig
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The first steps (A,) at which the hand, and the magnet, hold the block; T where never (spec §1.5).
+    """The first steps (A,) at which the hand, and the magnet, hold the toy; T where never (spec §1.5).
 
     Per step the hand rule is checked first (magnet x at rest and hand strictly within ``hand_grasp_radius``: the
-    block snaps to the hand for good), then the magnet rule (a free block strictly within ``magnet_capture_radius``
-    of the magnet: the block follows the magnet). A block held by the magnet switches to the hand if the hand rule
-    becomes true later, tested against the block's previous position, which is then the magnet's.
+    toy snaps to the hand for good), then the magnet rule (a free toy strictly within ``magnet_capture_radius``
+    of the magnet: the toy follows the magnet). A toy held by the magnet switches to the hand if the hand rule
+    becomes true later, tested against the toy's previous position, which is then the magnet's.
     """
     toy = config.toy
     hand_x, hand_y = pose.hand_x, pose.hand_y
@@ -185,7 +185,7 @@ def _block_grasps(
     captured = magnet_step < hand_step  # on the same step the hand rule wins
     if not bool(captured.any()):
         return hand_step, torch.full_like(magnet_step, num_steps)
-    previous_x = torch.cat([magnet_x[:, :1], magnet_x[:, :-1]], dim=1)  # held by the magnet: block = last magnet
+    previous_x = torch.cat([magnet_x[:, :1], magnet_x[:, :-1]], dim=1)  # held by the magnet: toy = last magnet
     previous_y = torch.cat([magnet_y[:, :1], magnet_y[:, :-1]], dim=1)
     switch = magnet_at_rest & _within(hand_x, hand_y, previous_x, previous_y, toy.hand_grasp_radius)
     steps = torch.arange(num_steps, device=hand_x.device)
@@ -195,20 +195,20 @@ def _block_grasps(
     return hand_from, magnet_from
 
 
-def _block_at(
+def _toy_at(
     step: int,
     planes: tuple[torch.Tensor, ...],
     hand_from: torch.Tensor,
     magnet_from: torch.Tensor,
     context: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The block's (x, y) (A,) at one step, from the hand and magnet planes (A, T) and the grasp steps."""
+    """The toy's (x, y) (A,) at one step, from the hand and magnet planes (A, T) and the grasp steps."""
     hand_x, hand_y, magnet_x, magnet_y = planes
     by_hand = hand_from <= step  # (A,)
     by_magnet = (magnet_from <= step) & ~by_hand
-    block_x = torch.where(by_hand, hand_x[:, step], torch.where(by_magnet, magnet_x[:, step], context[:, 0]))
-    block_y = torch.where(by_hand, hand_y[:, step], torch.where(by_magnet, magnet_y[:, step], context[:, 1]))
-    return block_x, block_y
+    toy_x = torch.where(by_hand, hand_x[:, step], torch.where(by_magnet, magnet_x[:, step], context[:, 0]))
+    toy_y = torch.where(by_hand, hand_y[:, step], torch.where(by_magnet, magnet_y[:, step], context[:, 1]))
+    return toy_x, toy_y
 
 
 def _sensory(
@@ -221,8 +221,8 @@ def _sensory(
     """The sensory vector (A, 17) and the tool-path flag (A,) (spec §1.7).
 
     ``planes`` are the (A, T) hand x, hand y, magnet x, magnet y. Each is sampled at ``sample_rows`` and clipped to
-    [-clip, clip], as is the block at the last sample, its final position. The min distance is taken over all steps
-    (unclipped) from the effector that the tool-path flag selects to the final block position.
+    [-clip, clip], as is the toy at the last sample, its final position. The min distance is taken over all steps
+    (unclipped) from the effector that the tool-path flag selects to the final toy position.
     """
     sensory_config = config.sensory
     rows = list(sensory_config.sample_rows)
@@ -230,12 +230,12 @@ def _sensory(
     clip = sensory_config.clip
     hand_samples = torch.cat([hand_x[:, rows], hand_y[:, rows]], dim=1).clamp_(-clip, clip)  # (A, 6): x then y
     magnet_samples = torch.cat([magnet_x[:, rows], magnet_y[:, rows]], dim=1).clamp_(-clip, clip)
-    final_x, final_y = _block_at(rows[-1], planes, hand_from, magnet_from, context)
+    final_x, final_y = _toy_at(rows[-1], planes, hand_from, magnet_from, context)
     final_x, final_y = final_x.clamp(-clip, clip), final_y.clamp(-clip, clip)  # (A,)
     displacement = torch.stack([final_x, final_y], dim=1) - context  # (A, 2)
     placeholder = torch.zeros_like(final_x)
     partial = spaces.assemble(context, hand_samples, magnet_samples, placeholder, displacement)
-    tool_path = spaces.path_flags(partial, sensory_config.moved_tolerance, final_block_y=final_y).tool_path
+    tool_path = spaces.path_flags(partial, sensory_config.moved_tolerance, final_toy_y=final_y).tool_path
     effector_x = torch.where(tool_path[:, None], magnet_x, hand_x)  # (A, T)
     effector_y = torch.where(tool_path[:, None], magnet_y, hand_y)
     min_distance = torch.hypot(effector_x - final_x[:, None], effector_y - final_y[:, None]).amin(dim=1)
@@ -279,7 +279,7 @@ def rollout(
     Args:
         motor: (A, 9) float32 or float64 motor commands; its dtype is the computation's dtype. Values outside
             [-1, 1] are clipped to [-1, 1], as the original does (spec §1.1).
-        context: (A, 2) block position before the movement; cast to the motor's dtype. The stick starts at rest.
+        context: (A, 2) toy position before the movement; cast to the motor's dtype. The stick starts at rest.
         config: an explicit environment configuration; overrides ``profile``.
         profile: the named profile whose environment to use when ``config`` is None (default ``paper``).
         noise: (A, T) standard-normal draws for the held stick's angle noise (spec §1.4); required when
@@ -301,7 +301,7 @@ def rollout(
     limit = config.arm.joint_limit
     pose = arm.arm_pose(joints.clamp(-limit, limit), config.arm)  # planes (A, T)
     magnet_x, magnet_y, stick_held = _stick(pose, config, noise)
-    hand_from, magnet_from = _block_grasps(pose, magnet_x, magnet_y, context, config)
+    hand_from, magnet_from = _toy_grasps(pose, magnet_x, magnet_y, context, config)
     planes = (pose.hand_x, pose.hand_y, magnet_x, magnet_y)
     sensory, tool_path = _sensory(planes, hand_from, magnet_from, context, config)
     return Outcome(
@@ -309,10 +309,10 @@ def rollout(
         joints=joints,
         stick_held=stick_held,
         stick_grasped=stick_held[:, -1],
-        block_grasped_by_hand=hand_from < num_steps,
-        block_captured_by_magnet=magnet_from < num_steps,
+        toy_grasped_by_hand=hand_from < num_steps,
+        toy_captured_by_magnet=magnet_from < num_steps,
         tool_path=tool_path,
-        final_block=torch.stack(_block_at(num_steps - 1, planes, hand_from, magnet_from, context), dim=1),
+        final_toy=torch.stack(_toy_at(num_steps - 1, planes, hand_from, magnet_from, context), dim=1),
         context=context,
         hand_x=pose.hand_x,
         hand_y=pose.hand_y,
@@ -335,9 +335,9 @@ def reset_context(
     config: EnvConfig | None = None,
     dtype: torch.dtype = torch.float32,
 ) -> torch.Tensor:
-    """A reset: the block drawn uniformly in the reset box, (A, 2) in ``dtype`` (spec §1.9).
+    """A reset: the toy drawn uniformly in the reset box, (A, 2) in ``dtype`` (spec §1.9).
 
-    The stick is at rest and the arm at rest before every movement anyway, so only the block needs drawing. Agent
+    The stick is at rest and the arm at rest before every movement anyway, so only the toy needs drawing. Agent
     k's position depends only on its own stream and ``counter``.
     """
     toy = (config or EnvConfig()).toy

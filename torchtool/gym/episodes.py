@@ -157,8 +157,8 @@ class Episodes:
         """One movement of the environments ``rows`` (M,) int64 (None: all), with commands ``motor`` (M, 9).
 
         The info arrays, M rows each: ``sensory`` (17,) float32, the sensory vector (:mod:`torchtool.spaces`);
-        ``context`` and ``final_block`` (2,) float32, the toy before and after the movement; the bool flags
-        ``stick_grasped``, ``block_grasped_by_hand``, ``block_captured_by_magnet``, ``tool_path`` (the original's
+        ``context`` and ``final_toy`` (2,) float32, the toy before and after the movement; the bool flags
+        ``stick_grasped``, ``toy_grasped_by_hand``, ``toy_captured_by_magnet``, ``tool_path`` (the original's
         tool-path heuristic) and ``success``; ``movement`` int64, the movements of the episode so far.
         """
         index = slice(None) if rows is None else rows
@@ -175,16 +175,16 @@ class Episodes:
         self.last_counter[index] = counter
         self.movements[index] += 1
         self.steps[index] += 1
-        self.context[index] = outcome.final_block
+        self.context[index] = outcome.final_toy
         self.sensory[index] = outcome.sensory
         truncated = self.steps[index] >= self.max_movements
         info = {
             "sensory": outcome.sensory.numpy().copy(),
             "context": context.numpy().copy(),
-            "final_block": outcome.final_block.numpy().copy(),
+            "final_toy": outcome.final_toy.numpy().copy(),
             "stick_grasped": outcome.stick_grasped.numpy().copy(),
-            "block_grasped_by_hand": outcome.block_grasped_by_hand.numpy().copy(),
-            "block_captured_by_magnet": outcome.block_captured_by_magnet.numpy().copy(),
+            "toy_grasped_by_hand": outcome.toy_grasped_by_hand.numpy().copy(),
+            "toy_captured_by_magnet": outcome.toy_captured_by_magnet.numpy().copy(),
             "tool_path": outcome.tool_path.numpy().copy(),
             "success": success.numpy().copy(),
             "movement": self.steps[index].numpy().copy(),

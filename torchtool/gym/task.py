@@ -4,7 +4,7 @@ Every task reads only the movement's :class:`~torchtool.env.Outcome`; rewards ar
 (no reductions across agents), so an environment's reward never depends on the batch it is stepped in.
 
 * ``toy_to_origin`` — reward ``-|toy|``, minus the Euclidean distance of the toy's final position (where it stays,
-  ``Outcome.final_block``) to the origin, the arm's base. Success: that distance is below :data:`ORIGIN_RADIUS`.
+  ``Outcome.final_toy``) to the origin, the arm's base. Success: that distance is below :data:`ORIGIN_RADIUS`.
 * ``capture`` — reward 1 on success, else 0. Success: the toy was captured by the stick's magnet during the movement
   and moved (``|dy| > moved_tolerance``, the sensory vector's displacement; docs/model.md "Bootstrap, phase 1,
   phase 2"). For the phase-2 problems, which the hand cannot reach, this is exactly the learner's phase-2 success.
@@ -45,15 +45,15 @@ class Task(enum.Enum):
     def success(self, outcome: Outcome, config: EnvConfig) -> torch.Tensor:
         """(A,) bool: the movement achieved the task."""
         if self is Task.TOY_TO_ORIGIN:
-            return _distance(outcome.final_block[:, 0], outcome.final_block[:, 1], 0.0, 0.0) < ORIGIN_RADIUS
+            return _distance(outcome.final_toy[:, 0], outcome.final_toy[:, 1], 0.0, 0.0) < ORIGIN_RADIUS
         moved = outcome.sensory[:, spaces.DISPLACEMENT][:, 1].abs() > config.sensory.moved_tolerance
-        return outcome.block_captured_by_magnet & moved
+        return outcome.toy_captured_by_magnet & moved
 
     def reward(self, outcome: Outcome, config: EnvConfig) -> torch.Tensor:
         """(A,) float32 reward of each movement."""
         success = self.success(outcome, config)
         if self is Task.TOY_TO_ORIGIN:
-            reward = -_distance(outcome.final_block[:, 0], outcome.final_block[:, 1], 0.0, 0.0)
+            reward = -_distance(outcome.final_toy[:, 0], outcome.final_toy[:, 1], 0.0, 0.0)
         elif self is Task.CAPTURE:
             reward = success.to(outcome.sensory.dtype)
         else:

@@ -107,7 +107,7 @@ def head_outputs(head: Head, sensory: torch.Tensor) -> torch.Tensor:
         return spaces.hand(sensory)
     if head is Head.HAND_TO_STICK:
         return spaces.stick(sensory)
-    return spaces.block(sensory)[..., 2:]  # (min distance, dx, dy): S_Block without its context
+    return spaces.toy(sensory)[..., 2:]  # (min distance, dx, dy): S_Block without its context
 
 
 # ---------------------------------------------------------------------------------------------------------------------

@@ -246,7 +246,7 @@ def context_measures(
 ) -> ContextMeasures:
     """Nearest good context, competence_for_context and interest_pt at ``context`` (A, 2) (spec §2.4).
 
-    competence_for_context: -inf for an empty model; -distance to the nearest good context / block normaliser if
+    competence_for_context: -inf for an empty model; -distance to the nearest good context / toy normaliser if
     there is one; else ``competence_no_grasp``. interest_pt: with at least ``interest_min_samples`` stored samples
     strictly within ``interest_radius`` of c (at most ``interest_cap``, the nearest), in time order, the absolute
     difference between the mean point competence of the second half and of the first half (split at floor(n/2));
@@ -269,7 +269,7 @@ def context_measures(
     count = memory.count[rows]
     has_good = memory.good_count[rows] > 0
     value = _interest_pt(memory, context, rows, config, draw_interest, distance, has_good)
-    comp = torch.where(has_good, -distance / config.block_normaliser, config.competence_no_grasp)
+    comp = torch.where(has_good, -distance / config.toy_normaliser, config.competence_no_grasp)
     comp = torch.where(count > 0, comp, float("-inf"))
     return ContextMeasures(
         slot,
@@ -292,7 +292,7 @@ def _compiled_context_measures(
     """:func:`context_measures` by the numba kernel, written into ``out``'s tensors in place."""
     params = [
         config.interest_radius**2,
-        config.block_normaliser,
+        config.toy_normaliser,
         config.interest_distance_normaliser,
         config.interest_new_value_at_zero,
         config.interest_empty_value,
@@ -364,7 +364,7 @@ def contextual_choice(
 
     The context is known when a stored context lies within ``known_context_radius`` (inclusive). Candidates: the
     samples within that radius, capped at ``known_context_cap`` (the nearest) for ``PENALISED_NEAREST``, all of them
-    for ``SMALLEST_COST``. Score: point competence minus distance / block normaliser (``PENALISED_NEAREST``), or the
+    for ``SMALLEST_COST``. Score: point competence minus distance / toy normaliser (``PENALISED_NEAREST``), or the
     point competence. The best score wins; ties go to the nearest; exact ties on both by the tie rule.
 
     Returns:
@@ -380,7 +380,7 @@ def contextual_choice(
     random = config.tie_rule is TieRule.RANDOM
     kernels = _kernels_for(context)
     if kernels is not None:
-        params = _params([config.known_context_radius**2, config.block_normaliser], context)
+        params = _params([config.known_context_radius**2, config.toy_normaliser], context)
         kernels.contextual_choice(
             _np(memory.context),
             _np(memory.competence),
@@ -405,7 +405,7 @@ def contextual_choice(
     candidates = keep_capped(candidates, sq, None if cap < 0 else cap, random, draw_cap[rows])
     score = memory.competence[rows, :head]
     if penalised:
-        score = score - sq.sqrt() / config.block_normaliser
+        score = score - sq.sqrt() / config.toy_normaliser
     score = torch.where(candidates, score, float("-inf"))
     best = candidates & (score == score.amax(dim=1, keepdim=True))
     best_sq = torch.where(best, sq, float("inf"))

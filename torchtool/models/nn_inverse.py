@@ -89,7 +89,7 @@ def contextual_inverse(
     draw_cap: torch.Tensor,
     draw_pick: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Model 3's or 4's inverse for the goal "bring the block at c to the origin" (spec §2.4, steps 1–3).
+    """Model 3's or 4's inverse for the goal "bring the toy at c to the origin" (spec §2.4, steps 1–3).
 
     A new context (no stored context within the radius) replays the trajectory of the sample at the nearest good
     context, without noise, or a random trajectory if there is no good context. A known context replays the best
