@@ -445,7 +445,7 @@ class Routing(enum.Enum):
     """The original's heuristic on the sensory vector (spec §1.7 step 5): model 4 if the magnet's y changed between the
     first and last samples or the magnet ends on the toy, else model 3."""
     STICK_GRASPED = "stick_grasped"
-    """The paper: model 4 if the agent grasped the tool during the movement, else model 3."""
+    """The paper: model 4 if the agent grasped the stick during the movement, else model 3."""
 
 
 class Phase2Start(enum.Enum):
