@@ -24,7 +24,7 @@ def select_rows(golden: dict[str, np.ndarray]) -> np.ndarray:
     stick_only = np.flatnonzero(golden["stick_grasped"] & ~moved)
     plain = np.flatnonzero(~golden["stick_grasped"] & ~golden["block_moved_by_hand"])
     chosen = np.concatenate([tool[::9], hand[::12], stick_only[::60], plain[::120]])
-    # Add the other fixed block positions of the chosen real-run commands: same trajectories, new contexts.
+    # Add the other fixed toy positions of the chosen real-run commands: same trajectories, new contexts.
     shared_m = np.isin(golden["row_m_index"], golden["row_m_index"][chosen]) & (golden["row_source"] == 4)
     return np.unique(np.concatenate([chosen, np.flatnonzero(shared_m)[::4]]))
 
