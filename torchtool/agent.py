@@ -45,6 +45,7 @@ from torchtool.env import Outcome, rollout
 from torchtool.interest import ContextInterest, GoalInterest, point_competence, space_interest
 from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models.forward_mlp import (
+    ForwardModel,
     ForwardModels,
     Head,
     Observation,
@@ -63,7 +64,7 @@ from torchtool.spaces import Space
 from torchtool.state_part import StatePart, role_of
 
 NO_MODEL = -1
-"""Routing label of a movement that goes to model 3 without moving the block (spec §2.5 "none")."""
+"""Routing label of a movement that goes to model 3 without moving the toy (spec §2.5 "none")."""
 
 
 class Tie(enum.IntEnum):
@@ -72,9 +73,9 @@ class Tie(enum.IntEnum):
     MOTOR = 0
     STICK = 1
     HAND_TOY_GOOD = 2
-    TOOL_TOY_GOOD = 3
+    STICK_TOY_GOOD = 3
     HAND_TOY_INTEREST = 4
-    TOOL_TOY_INTEREST = 5
+    STICK_TOY_INTEREST = 5
     INVERSE_CAP = 6
     INVERSE_PICK = 7
     IM_NEAREST = 8
@@ -153,7 +154,7 @@ class Snapshot:
 
 @dataclass
 class AgentState:
-    """A agents: memories, interest models, the block's position, conditions and seeds.
+    """A agents: memories, interest models, the toy's position, conditions and seeds.
 
     Every part (memory, interest model, forward model) declares the role of each of its tensors
     (:mod:`torchtool.state_part`); snapshots, roll-backs, selections and checkpoints are loops over those
@@ -162,12 +163,12 @@ class AgentState:
     Attributes:
         samples: every movement (models 1 and 2).
         hand_toy: model 3's memory (the hand strategy).
-        tool_toy: model 4's memory (the tool strategy).
+        stick_toy: model 4's memory (the tool strategy).
         hand_interest: model 1's interest model (S_Hand goals).
         stick_interest: model 2's interest model (S_Stick goals).
         hand_toy_interest: model 3's interest model.
-        tool_toy_interest: model 4's interest model.
-        context: (A, 2) the block's current position.
+        stick_toy_interest: model 4's interest model.
+        context: (A, 2) the toy's current position.
         condition: (A,) int64 codes into :data:`torchtool.choice.CONDITIONS`.
         seeds: (A,) int64 the agents' seeds.
         forward: the optional forward models (None when off; forward-model-lp.md).
@@ -175,11 +176,11 @@ class AgentState:
 
     samples: SampleMemory
     hand_toy: ContextMemory
-    tool_toy: ContextMemory
+    stick_toy: ContextMemory
     hand_interest: GoalInterest
     stick_interest: GoalInterest
     hand_toy_interest: ContextInterest
-    tool_toy_interest: ContextInterest
+    stick_toy_interest: ContextInterest
     context: torch.Tensor = role.small()
     condition: torch.Tensor = role.fixed()
     seeds: torch.Tensor = role.fixed()
@@ -194,7 +195,7 @@ class AgentState:
         device: torch.device | str = "cpu",
         forward: ForwardModelConfig | None = None,
     ) -> AgentState:
-        """Fresh agents with empty memories for ``capacity`` movements; the block at the origin.
+        """Fresh agents with empty memories for ``capacity`` movements; the toy at the origin.
 
         With ``forward`` enabled, fresh forward models too (initial weights from the agents' seeds).
         """
@@ -206,11 +207,11 @@ class AgentState:
         return AgentState(
             samples=SampleMemory.empty(num, capacity, dtype, device),
             hand_toy=ContextMemory.empty(num, capacity, dtype, device),
-            tool_toy=ContextMemory.empty(num, capacity, dtype, device),
+            stick_toy=ContextMemory.empty(num, capacity, dtype, device),
             hand_interest=GoalInterest.empty(num, capacity, dtype, device),
             stick_interest=GoalInterest.empty(num, capacity, dtype, device),
             hand_toy_interest=ContextInterest.empty(num, capacity, dtype, device),
-            tool_toy_interest=ContextInterest.empty(num, capacity, dtype, device),
+            stick_toy_interest=ContextInterest.empty(num, capacity, dtype, device),
             context=torch.zeros(num, 2, dtype=dtype, device=device),
             condition=condition.to(device=device, dtype=torch.int64),
             seeds=seeds,
@@ -241,7 +242,7 @@ class AgentState:
         return torch.stack([im.interest for im in self._interests()], dim=1)
 
     def _interests(self) -> tuple[GoalInterest | ContextInterest, ...]:
-        return (self.hand_interest, self.stick_interest, self.hand_toy_interest, self.tool_toy_interest)
+        return (self.hand_interest, self.stick_interest, self.hand_toy_interest, self.stick_toy_interest)
 
     def parts(self) -> dict[str, StatePart]:
         """The memories, interest models and forward models (if on), each a declared :class:`StatePart`.
@@ -258,7 +259,7 @@ class AgentState:
         return parts
 
     def tensors(self) -> dict[str, torch.Tensor]:
-        """The state's own tensors (outside its parts) by name: the block's position, the conditions, the seeds."""
+        """The state's own tensors (outside its parts) by name: the toy's position, the conditions, the seeds."""
         return {item.name: getattr(self, item.name) for item in dataclasses.fields(self) if role_of(item) is not None}
 
     def small_state(self) -> dict[str, torch.Tensor]:
@@ -340,10 +341,10 @@ class StepRecord:
         goal: (A, 6) the goal; for S_Block (c_x, c_y, 0, -c_x, -c_y, NaN).
         motor: (A, 9) the executed motor command.
         sensory: (A, 17) the sensory outcome.
-        label: (A,) int64 the routing label: model 4, model 3 (the block moved) or :data:`NO_MODEL` (spec §2.5).
+        label: (A,) int64 the routing label: model 4, model 3 (the toy moved) or :data:`NO_MODEL` (spec §2.5).
         tool_outcome: (A,) bool the original's outcome label "tool" (tool_path; spec §3.3).
         stick_grasped: (A,) bool the stick was grasped.
-        block_moved: (A,) bool |dy| > tolerance: a phase-2 success (spec §3.3).
+        toy_moved: (A,) bool |dy| > tolerance: a phase-2 success (spec §3.3).
         space_interest: (A, 3) the space interests after the update.
         model_interest: (A, 4) the model interests after the update.
         measure: (A, 2) the measures of models 3 and 4 that the strategy choice used (NaN if not S_Block or RANDOM).
@@ -362,9 +363,11 @@ class StepRecord:
     label: torch.Tensor = recorded(Stored.CODE)
     tool_outcome: torch.Tensor = recorded(Stored.FLAG, logged=False)
     stick_grasped: torch.Tensor = recorded(Stored.FLAG)
-    block_moved: torch.Tensor = recorded(Stored.FLAG, logged=False)
-    space_interest: torch.Tensor = recorded(Stored.REAL, 3, columns=("hand", "stick", "block"))
-    model_interest: torch.Tensor = recorded(Stored.REAL, 4, columns=("model_1", "model_2", "model_3", "model_4"))
+    toy_moved: torch.Tensor = recorded(Stored.FLAG, logged=False)
+    space_interest: torch.Tensor = recorded(Stored.REAL, 3, columns=("hand", "stick", "toy"))
+    model_interest: torch.Tensor = recorded(
+        Stored.REAL, 4, columns=("motor_hand", "hand_stick", "hand_toy", "stick_toy")
+    )
     measure: torch.Tensor = recorded(Stored.REAL, 2)
     p_hand: torch.Tensor = recorded(Stored.REAL)
     context_was_new: torch.Tensor = recorded(Stored.FLAG, logged=False)
@@ -415,12 +418,12 @@ TOY_ROUTES = (
     ToyRoute(
         Strategy.TOOL,
         Model.STICK_TO_TOY,
-        lambda state: state.tool_toy,
-        lambda state: state.tool_toy_interest,
+        lambda state: state.stick_toy,
+        lambda state: state.stick_toy_interest,
         lambda samples: samples.stick,
-        lambda forward: forward.tool_toy,
-        Tie.TOOL_TOY_GOOD,
-        Tie.TOOL_TOY_INTEREST,
+        lambda forward: forward.stick_toy,
+        Tie.STICK_TOY_GOOD,
+        Tie.STICK_TOY_INTEREST,
     ),
 )
 """The toy strategies' routes, indexed by :class:`~torchtool.config.Strategy` value."""
@@ -485,7 +488,7 @@ class GoalChoice:
     Attributes:
         space: (A,) int64 the goal space (:class:`~torchtool.spaces.Space` value).
         random_goal: (A, 6) a uniform goal in the box of S_Hand or S_Stick (drawn for every agent).
-        toy_goal: (A, 5) "bring the block at c to the origin": (c_x, c_y, 0, -c_x, -c_y).
+        toy_goal: (A, 5) "bring the toy at c to the origin": (c_x, c_y, 0, -c_x, -c_y).
     """
 
     space: torch.Tensor
@@ -499,7 +502,7 @@ class GoalChoice:
     def recorded(self) -> torch.Tensor:
         """(A, 6) the goal as :class:`StepRecord` keeps it; for S_Block (c_x, c_y, 0, -c_x, -c_y, NaN)."""
         padded = torch.cat([self.toy_goal, torch.full_like(self.toy_goal[:, :1], float("nan"))], 1)
-        return torch.where(self.on(Space.BLOCK)[:, None], padded, self.random_goal)
+        return torch.where(self.on(Space.TOY)[:, None], padded, self.random_goal)
 
 
 def choose_goal(
@@ -507,7 +510,7 @@ def choose_goal(
 ) -> GoalChoice:
     """Stage 1: Active Space Babbling on the space interests (A, 3), or ``forced_space``; then the goal.
 
-    S_Hand and S_Stick goals are uniform in the box; the S_Block goal brings the block at ``context`` (A, 2) to the
+    S_Hand and S_Stick goals are uniform in the box; the S_Block goal brings the toy at ``context`` (A, 2) to the
     origin (spec §2.7).
     """
     if forced_space is None:
@@ -587,7 +590,7 @@ def choose_toy_strategy(
     :func:`torchtool.social.apply_hint`), or None.
     """
     num, device = state.num_agents, state.context.device
-    on_toy = goal.on(Space.BLOCK)
+    on_toy = goal.on(Space.TOY)
     strategy = torch.zeros(num, dtype=torch.int64, device=device)
     p_hand = torch.full((num,), float("nan"), dtype=torch.float64, device=device)
     measure = torch.full((num, len(TOY_ROUTES)), float("nan"), dtype=torch.float64, device=device)
@@ -735,7 +738,7 @@ class Learned:
 
     Attributes:
         slot: (A,) int64 the movement's sample-memory slot.
-        label: (A,) int64 the routing label: model 4, model 3 (the block moved) or :data:`NO_MODEL`.
+        label: (A,) int64 the routing label: model 4, model 3 (the toy moved) or :data:`NO_MODEL`.
         flags: the path flags of the sensory vector.
         observations: what the movement did to each forward model (empty when they are off).
     """
@@ -773,11 +776,11 @@ def learn_sensorimotor_(
             state, motor, sensory, routed[Strategy.HAND], routed[Strategy.TOOL], counter, config
         )
     slot = state.samples.append_(motor, sensory, active)
-    outcome = spaces.block(sensory)  # (A, 5)
-    competence = point_competence(outcome, agent.block_normaliser, agent.moved_tolerance)
+    outcome = spaces.toy(sensory)  # (A, 5)
+    competence = point_competence(outcome, agent.toy_normaliser, agent.moved_tolerance)
     for route in TOY_ROUTES:
-        route.memory(state).append_(outcome, competence, slot, flags.block_moved, routed[route.strategy])
-    label = torch.where(flags.block_moved, int(Model.HAND_TO_TOY), NO_MODEL)
+        route.memory(state).append_(outcome, competence, slot, flags.toy_moved, routed[route.strategy])
+    label = torch.where(flags.toy_moved, int(Model.HAND_TO_TOY), NO_MODEL)
     label = torch.where(by_tool, int(Model.STICK_TO_TOY), label)
     return Learned(slot, label, flags, observations)
 
@@ -787,7 +790,7 @@ def _learn_forward_(
     motor: torch.Tensor,
     sensory: torch.Tensor,
     to_hand_toy: torch.Tensor,
-    to_tool_toy: torch.Tensor,
+    to_stick_toy: torch.Tensor,
     counter: torch.Tensor,
     config: Config,
 ) -> dict[Head, Observation]:
@@ -796,16 +799,16 @@ def _learn_forward_(
     per_model = ForwardModels.draws_per_model(forward.config)
     draws = state.streams.uniform(counter, Purpose.FORWARD_MODEL, per_model * len(Head))
     received = {
-        Head.MOTOR_TO_HAND: to_hand_toy | to_tool_toy,
-        Head.HAND_TO_STICK: to_hand_toy | to_tool_toy,
+        Head.MOTOR_TO_HAND: to_hand_toy | to_stick_toy,
+        Head.HAND_TO_STICK: to_hand_toy | to_stick_toy,
         Head.HAND_TO_TOY: to_hand_toy,
-        Head.STICK_TO_TOY: to_tool_toy,
+        Head.STICK_TO_TOY: to_stick_toy,
     }
     stored = {  # the inputs received before this movement, searched by nn-delta
         Head.MOTOR_TO_HAND: (state.samples.motor, state.samples.count),
         Head.HAND_TO_STICK: (state.samples.hand, state.samples.count),
         Head.HAND_TO_TOY: (forward.hand_toy.inputs, forward.hand_toy.count),
-        Head.STICK_TO_TOY: (forward.tool_toy.inputs, forward.tool_toy.count),
+        Head.STICK_TO_TOY: (forward.stick_toy.inputs, forward.stick_toy.count),
     }
     observations = {}
     for head, model in forward.by_head().items():
@@ -872,7 +875,7 @@ def credit_(
         mask = gate & choice.uses(route)
         if bool(mask.any()):
             route.interest(state).update_(
-                spaces.block(sensory), mask, agent, draws.tie(Tie.IM_NEAREST), draws.tie(Tie.IM_IDENTICAL)
+                spaces.toy(sensory), mask, agent, draws.tie(Tie.IM_NEAREST), draws.tie(Tie.IM_IDENTICAL)
             )
     if state.forward is not None and agent.forward.update is ProgressUpdate.CONTROLLER:
         for head, model in state.forward.by_head().items():
@@ -920,8 +923,8 @@ def step(
     outcome = rollout(inference.motor, context, config.env)
     # 5. Credit the sensorimotor models, then the interest models.
     learned = credit_(state, config, goal, choice, inference, outcome, draws, counter, active)
-    # The block stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
-    state.context = torch.where(active[:, None], outcome.final_block.to(state.dtype), context)
+    # The toy stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
+    state.context = torch.where(active[:, None], outcome.final_toy.to(state.dtype), context)
     return StepRecord(
         space=goal.space,
         controller=choice.controller,
@@ -931,7 +934,7 @@ def step(
         label=learned.label,
         tool_outcome=learned.flags.tool_path,
         stick_grasped=outcome.stick_grasped,
-        block_moved=learned.flags.block_moved,
+        toy_moved=learned.flags.toy_moved,
         space_interest=state.space_interest(),
         model_interest=state.model_interest(),
         measure=choice.measure,
@@ -972,4 +975,4 @@ def babble_(state: AgentState, config: Config, counter: torch.Tensor, active: to
     motor = _box(uniform, spaces.MOTOR_BOUND, state.dtype)
     outcome = rollout(motor, state.context, config.env)
     learn_sensorimotor_(state, motor, outcome.sensory, outcome.stick_grasped, active, config, counter)
-    state.context = torch.where(active[:, None], outcome.final_block.to(state.dtype), state.context)
+    state.context = torch.where(active[:, None], outcome.final_toy.to(state.dtype), state.context)
