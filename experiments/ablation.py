@@ -3,7 +3,7 @@
     python experiments/ablation.py [--quick] [--agents 100] [--backend local|dask] [--scheduler ADDRESS] ...
 
 A sweep preset (torchtool/ablation.py): from the icdl2016 profile, each field of the profile table flipped one at a
-time to its paper value, and the reverse from the paper profile; plus the DMP variants of spec §7 on icdl2016; all
+time to its paper value, and the reverse from the paper profile; plus the DMP variants of model.md §7 on icdl2016; all
 five conditions at the paper's experience levels. The sweep is resumable like experiments/sweep.py (the same
 command runs only what is missing). Writes into --out, beside the sweep's merged tables: ablation_success.csv
 (change in success per cell, condition, level and problem with 95 % intervals), ablation_findings.csv (the paper's

@@ -1,16 +1,15 @@
 """A plain, single-agent reference implementation of the ICDL 2016 learner and protocol (the test oracle).
 
-Written straight from the behavioural specification (``shared/reference/icdl2016-model-spec.md``, "spec §x"),
-sections 2 (agent) and 3 (protocol), and from the project's own conventions for what the spec leaves open (random
-draw layout, tie rules, counters). It deliberately does not import or read the batched learner (``torchtool.agent``,
-``interest``, ``choice``, ``memory``, ``models``, ``protocol``): comparing the two implementations finds bugs in
-either. It uses only the configuration (:mod:`torchtool.config`), the random streams (:mod:`torchtool.rng`), the
-environment (:mod:`torchtool.env`, verified against recordings of the original) and the sensory layout
-(:mod:`torchtool.spaces`).
+Written straight from docs/model.md ("model.md §x"), sections 2 (the learner) and 3 (the protocol), and from the
+project's own conventions where the original's behaviour fixes nothing (random draw layout, tie rules, counters). It
+deliberately does not import or read the batched learner (``torchtool.agent``, ``interest``, ``choice``, ``memory``,
+``models``, ``protocol``): comparing the two implementations finds bugs in either. It uses only the configuration
+(:mod:`torchtool.config`), the random streams (:mod:`torchtool.rng`), the environment (:mod:`torchtool.env`, verified
+against recordings of the original) and the sensory layout (:mod:`torchtool.spaces`).
 
 Everything is one agent, Python loops and numpy float64; the code favours the obvious over the fast.
 
-Project conventions (the spec leaves them open):
+Project conventions (the original's behaviour does not fix them):
 
 * Movement counter k: bootstrap movement b has k = b; phase-1 iteration t (1-based) has k = bootstrap + t - 1; the
   j-th phase-2 movement (0-based, across the problems of one level) at experience level index i has
@@ -102,7 +101,7 @@ def mean_in_order(values: Sequence[float]) -> float:
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# Choice rules (spec §2.6, §2.8)
+# Choice rules (model.md §2.6, §2.8)
 
 
 def uniform_index(u: float, k: int) -> int:
@@ -143,7 +142,7 @@ def greedy(v: Sequence[float], eps: float, u: Sequence[float]) -> int:
 
 
 def prop(v: Sequence[float], eps: float, u: Sequence[float]) -> int:
-    """The proportional rule (matching law) of the original, with negative values handled as in spec §2.8.
+    """The proportional rule (matching law) of the original, with negative values handled as in model.md §2.8.
 
     A NaN sum (impossible with the measures used: interests are finite and >= 0, competences in [-inf, 0]) is
     treated as uniform, consistently with :func:`prop_p0`.
@@ -182,7 +181,7 @@ def prop_p0(v: Sequence[float], eps: float) -> float:
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# Nearest neighbours with the project's tie rule (spec §2.2)
+# Nearest neighbours with the project's tie rule (model.md §2.2)
 
 
 def squared_distances(points: np.ndarray, query: np.ndarray) -> np.ndarray:
@@ -260,7 +259,7 @@ class Rows:
 
 
 class SensorimotorModel:
-    """A non-parametric (nearest-neighbour) sensorimotor model: stored (x, y) pairs (spec §2.2-§2.3)."""
+    """A non-parametric (nearest-neighbour) sensorimotor model: stored (x, y) pairs (model.md §2.2-§2.3)."""
 
     def __init__(self, in_dim: int, out_dim: int) -> None:
         self.x = Rows(in_dim)
@@ -271,7 +270,7 @@ class SensorimotorModel:
         return len(self.x)
 
     def update(self, x: np.ndarray, y: np.ndarray) -> None:
-        """Store a sample; bootstrapped once a new outcome differs exactly from the previous one (spec §2.3)."""
+        """Store a sample; bootstrapped once a new outcome differs exactly from the previous one (model.md §2.3)."""
         if len(self.y) > 0 and not self.bootstrapped and not np.array_equal(y, self.y.values[-1]):
             self.bootstrapped = True
         self.x.append(x)
@@ -284,7 +283,7 @@ class SensorimotorModel:
 
 
 class ContextualModel(SensorimotorModel):
-    """Models 3 and 4: outputs (cx, cy, d, dx, dy), with point competences and good contexts (spec §2.4)."""
+    """Models 3 and 4: outputs (cx, cy, d, dx, dy), with point competences and good contexts (model.md §2.4)."""
 
     def __init__(self, in_dim: int, tolerance: float, normaliser: float) -> None:
         super().__init__(in_dim, 5)
@@ -318,7 +317,7 @@ class ContextualModel(SensorimotorModel):
 
 
 class GoalInterest:
-    """Interest model of models 1 and 2 (spec §2.5): goal memory, running progress P, interest |P|."""
+    """Interest model of models 1 and 2 (model.md §2.5): goal memory, running progress P, interest |P|."""
 
     def __init__(self, normaliser: float, window: int) -> None:
         self.normaliser = normaliser
@@ -348,7 +347,7 @@ class GoalInterest:
 
 
 class ContextInterest:
-    """Interest model of models 3 and 4 (spec §2.5, contextual progress switch)."""
+    """Interest model of models 3 and 4 (model.md §2.5, contextual progress switch)."""
 
     def __init__(self, config: Config) -> None:
         agent = config.agent
@@ -448,7 +447,7 @@ class ReferenceAgent:
         return np.array([im.interest for im in self.im], dtype=np.float64)
 
     def space_interests(self) -> np.ndarray:
-        """(I1, I2, I3 + I4) (spec §2.6)."""
+        """(I1, I2, I3 + I4) (model.md §2.6)."""
         i = [im.interest for im in self.im]
         return np.array([i[0], i[1], i[2] + i[3]], dtype=np.float64)
 
@@ -479,7 +478,7 @@ class ReferenceAgent:
     def _flags(self, sensory: np.ndarray) -> spaces.PathFlags:
         return spaces.path_flags(torch.tensor(sensory, dtype=torch.float64)[None, :], self.config.agent.moved_tolerance)
 
-    # -- sensorimotor updates (spec §2.10) ------------------------------------------------------------------------
+    # -- sensorimotor updates (model.md §2.10) ------------------------------------------------------------------------
 
     def _route(self, motor: np.ndarray, sensory: np.ndarray, stick_grasped: bool) -> int:
         """Update the SM models with one movement; return the label (3: model 4; 2: model 3 and moved; -1)."""
@@ -505,7 +504,7 @@ class ReferenceAgent:
         stick_grasped: Sequence[bool],
         n: int,
     ) -> None:
-        """Forget everything, then feed the first n logged phase-1 movements to the SM models (spec §3.3 step 2)."""
+        """Forget everything, then feed the first n logged phase-1 movements to the SM models (model.md §3.3 step 2)."""
         self._fresh_state()
         n = min(int(n), len(motors))
         for i in range(n):
@@ -513,7 +512,7 @@ class ReferenceAgent:
             sensory = np.asarray(sensories[i], dtype=np.float64)
             self._route(motor, sensory, bool(stick_grasped[i]))
 
-    # -- bootstrap (spec §2.11) -----------------------------------------------------------------------------------
+    # -- bootstrap (model.md §2.11) -----------------------------------------------------------------------------------
 
     def bootstrap(self) -> None:
         """Random motor babbling; SM updates only."""
@@ -526,7 +525,7 @@ class ReferenceAgent:
             sensory, grasped = self._execute(k, motor)
             self._route(motor, sensory, grasped)
 
-    # -- measures for the strategy choice (spec §2.4, §2.8) -------------------------------------------------------
+    # -- measures for the strategy choice (model.md §2.4, §2.8) -------------------------------------------------------
 
     def competence_for_context(self, model: int, good: tuple[int, float] | None) -> float:
         """competence_for_context of model 3 or 4, given its nearest good context query."""
@@ -571,7 +570,7 @@ class ReferenceAgent:
             return greedy(v, eps, triple), np.array(v, dtype=np.float64), greedy_p0(v, eps)
         return prop(v, eps, triple), np.array(v, dtype=np.float64), prop_p0(v, eps)
 
-    # -- inference chain (spec §2.3, §2.4, §2.9) ------------------------------------------------------------------
+    # -- inference chain (model.md §2.3, §2.4, §2.9) ------------------------------------------------------------------
 
     def _mod1_inverse(self, hand_goal: np.ndarray, explore: bool, u: np.ndarray, z: np.ndarray) -> np.ndarray:
         sm = self.sm[MOD1]
@@ -638,7 +637,7 @@ class ReferenceAgent:
     # -- one learner iteration -------------------------------------------------------------------------------------
 
     def _step(self, k: int, space: int, u: np.ndarray, z: np.ndarray) -> dict:
-        """Goal, controller, inference, movement, SM and IM updates for a given space (spec §2.12 steps 2, 4-7)."""
+        """Goal, controller, inference, movement, SM and IM updates for a given space (model.md §2.12 steps 2, 4-7)."""
         agent = self.config.agent
         tie = u[U_TIE:]
         c = self.context.copy()
@@ -694,7 +693,7 @@ class ReferenceAgent:
         record["t"] = t
         return record
 
-    # -- phase 2 (spec §3.3) --------------------------------------------------------------------------------------
+    # -- phase 2 (model.md §3.3) --------------------------------------------------------------------------------------
 
     def phase2(self, level_index: int) -> dict:
         """The problems in order on the current agent, space forced to S_Block, learning on."""

@@ -21,7 +21,7 @@ REACHABLE = (
     ProblemSpec("near", (0.0, 0.7)),
     ProblemSpec("near right", (0.2, 0.7)),
 )
-"""The spec's commented-out "reachable" problems (§3.3): solvable by hand, so phase-2 successes happen early."""
+"""The original's commented-out "reachable" problems (model.md §3.3): solvable by hand: early phase-2 successes."""
 
 DISCRETE = ("space", "controller", "label")
 CONTINUOUS = ("goal", "motor", "sensory", "space_interest", "model_interest", "measure", "p_hand")
@@ -68,7 +68,7 @@ def _against_reference(config: Config, seeds: torch.Tensor, conditions: list[Con
 
 
 def test_matches_reference_icdl2016_every_condition():
-    """500 phase-1 iterations per condition, then phase 2 at two levels (replayed agents, spec §3.3)."""
+    """500 phase-1 iterations per condition, then phase 2 at two levels (replayed agents, model.md §3.3)."""
     config = Config.for_profile("icdl2016", phase1_iterations=500, experience=(250, 500), attempts=40)
     result = _against_reference(config, derive_seeds(11, len(CONDITIONS)), CONDITIONS)
     chosen = torch.stack([level.chosen for level in result.phase2])

@@ -1,4 +1,4 @@
-"""The choice rules: greedy and proportional, their behaviour on negative, zero and -inf values (spec §2.6, §2.8)."""
+"""The choice rules: greedy and proportional, and how they treat negative, zero, -inf values (model.md §2.6, §2.8)."""
 
 from __future__ import annotations
 

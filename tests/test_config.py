@@ -67,8 +67,8 @@ def test_every_config_field_has_a_docstring_citing_the_spec():
             marker = f"    {field.name}: "
             start = source.index(marker, source.index(f"class {cls.__name__}"))
             docstring = source[start : source.index('"""', source.index('"""', start) + 3)]
-            cited = any(mark in docstring for mark in ("spec", "Eq.", "forward-model-lp.md", "paper §IV"))
-            assert cited, f"{cls.__name__}.{field.name} cites no spec section"
+            cited = any(mark in docstring for mark in ("model.md", "Eq.", "paper §IV"))
+            assert cited, f"{cls.__name__}.{field.name} cites no model.md section or equation"
 
 
 @pytest.mark.parametrize(

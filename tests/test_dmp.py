@@ -13,7 +13,7 @@ from torchtool.env import dmp
 
 
 def _recursive(motor: np.ndarray, config: DmpConfig) -> np.ndarray:
-    """The DMP integrated step by step, straight from spec §1.2 (one command, float64)."""
+    """The DMP integrated step by step, straight from model.md §1.2 (one command, float64)."""
     centres, widths = (np.asarray(v) for v in config.basis())
     weights = motor[:6].reshape(3, 2) * config.weight_scale
     goal = motor[6:] * config.goal_scale

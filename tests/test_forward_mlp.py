@@ -1,4 +1,4 @@
-"""Online forward models and prediction-progress interest: the oracles of forward-model-lp.md, gradients, invariance."""
+"""Online forward models and prediction-progress interest: the oracles of model.md §9.7, gradients, invariance."""
 
 from __future__ import annotations
 
@@ -299,7 +299,7 @@ def test_preference_map_of_a_forward_condition_uses_the_local_forward_interest()
 
 
 def test_replayed_phase2_agents_get_fresh_forward_models_trained_on_the_log():
-    # icdl2016: phase 2 starts from fresh agents fed the first N logged movements, no bootstrap (spec §3.3).
+    # icdl2016: phase 2 starts from fresh agents fed the first N logged movements, no bootstrap (model.md §3.3).
     base = Config.for_profile("icdl2016", phase1_iterations=40, experience=(20, 40), attempts=3)
     forward = ForwardModelConfig(enabled=True)
     config = dataclasses.replace(base, agent=dataclasses.replace(base.agent, forward=forward))

@@ -1,4 +1,4 @@
-"""Nearest-neighbour searches: kernels == torch == k-d trees == a brute-force reference, with ties and caps (§2.2)."""
+"""Nearest-neighbour searches: kernels == torch == k-d trees == brute force, ties and caps (model.md §2.2)."""
 
 from __future__ import annotations
 

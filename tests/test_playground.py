@@ -63,7 +63,7 @@ def _check_float64(rows: dict[str, np.ndarray]) -> None:
     np.testing.assert_array_equal(out.block_grasped_by_hand.numpy(), rows["by_hand"])
     np.testing.assert_array_equal(out.block_captured_by_magnet.numpy(), rows["by_tool"])
     np.testing.assert_array_equal(out.tool_path.numpy(), rows["tool_path"])
-    # The agent's reading of s (spec §2.10) agrees with the environment's flag.
+    # The agent's reading of s (model.md §2.10) agrees with the environment's flag.
     np.testing.assert_array_equal(spaces.path_flags(out.sensory).tool_path.numpy(), rows["tool_path"])
 
 
@@ -119,7 +119,7 @@ def test_golden_full_float32(golden_full, record_property):
 
 
 def test_self_check_rest_command():
-    """Spec §1.11: m = 0 with the block at (0.2, 0.3)."""
+    """model.md §1.11: m = 0 with the block at (0.2, 0.3)."""
     out = rollout(torch.zeros(1, 9, dtype=torch.float64), torch.tensor([[0.2, 0.3]], dtype=torch.float64), ICDL)
     rest_x, rest_y = ICDL.stick.magnet_rest
     expected = [0.2, 0.3, 0, 0, 0, 1, 1, 1, rest_x, rest_x, rest_x, rest_y, rest_y, rest_y, 0.7280, 0, 0]
@@ -167,7 +167,7 @@ def test_invariants_over_many_random_commands():
     torch.testing.assert_close(out.block[by_hand], out.hand[by_hand])
     grasped = out.block_grasped_by_hand
     assert float(out.sensory[grasped, spaces.MIN_DISTANCE].abs().max()) < 1e-12
-    # Rough sanity ranges of spec §1.11 (stick ~7 %, hand ~15 %, magnet ~0.3 %, tool path ~7 %).
+    # Rough sanity ranges of model.md §1.11 (stick ~7 %, hand ~15 %, magnet ~0.3 %, tool path ~7 %).
     assert 0.05 < float(out.stick_grasped.double().mean()) < 0.09
     assert 0.12 < float(out.block_grasped_by_hand.double().mean()) < 0.18
     assert 0.0005 < float(out.block_captured_by_magnet.double().mean()) < 0.006

@@ -144,4 +144,5 @@ def test_the_cell_equal_to_its_base_profile_is_the_reference():
     spec = sweep_plan.parse(
         'profile = "icdl2016"\nagents = 2\nexperience = [5]\n[vary]\n"agent.space_epsilon" = [0.05, 0.2]\n'
     )
-    assert [c.is_reference for c in sweep_plan.cells(spec)] == [False, True]  # icdl2016's epsilon is 0.2 (§5 row 1)
+    # icdl2016's epsilon is 0.2 (model.md §5 row 1)
+    assert [c.is_reference for c in sweep_plan.cells(spec)] == [False, True]

@@ -1,8 +1,8 @@
-"""The ablation study of the differences between the paper's text and the original code (spec §5, §7).
+"""The ablation study of the differences between the paper's text and the original code (model.md §5, §7).
 
 * :func:`variants` — the grid: both profiles' references; every field of
   :data:`~torchtool.config.PROFILE_DIFFERENCES` flipped one at a time to the other profile's value, from both
-  profiles; and the DMP variants of spec §7 (:data:`DMP_VARIANTS`) on the ``icdl2016`` profile.
+  profiles; and the DMP variants of model.md §7 (:data:`DMP_VARIANTS`) on the ``icdl2016`` profile.
 * :func:`success_changes` — each cell's change in success rate against its profile's reference, per condition,
   experience level and problem, with 95 % Newcombe intervals of the difference.
 * :func:`findings` — whether the paper's qualitative findings hold in each cell.
@@ -41,7 +41,7 @@ DMP_VARIANTS: tuple[tuple[str, tuple[tuple[str, object], ...]], ...] = (
     ),
     ("DMP: 2014 basis layout, no goal scaling", (("env.dmp.goal_scaled_forcing", False),)),
 )
-"""The motor-primitive variants of spec §7, beside the 2014 layout the reference profiles use (the author's modified
+"""The motor-primitive variants of model.md §7, beside the 2014 layout the reference profiles use (the author's modified
 DMP library is lost; these are the documented candidates)."""
 
 DMP_BASE = Profile.ICDL2016
@@ -167,7 +167,7 @@ def findings(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[str]) 
 def waves_changes(attempts: pd.DataFrame, phase2: pd.DataFrame, cells: pd.DataFrame, problems: list[str]):
     """The overlapping-waves measures per (cell, condition) at the highest level, and their change.
 
-    ``before_hand`` / ``after_hand``: the fraction of hand outcomes before / after the first solved problem (spec
+    ``before_hand`` / ``after_hand``: the fraction of hand outcomes before / after the first solved problem (model.md
     §4.2); ``before_change`` / ``after_change``: the difference from the reference cell.
     """
     top = phase2["experience"].max()

@@ -1,4 +1,4 @@
-"""The agent: its state and one iteration of the loop, for A agents in lockstep (spec §2.12).
+"""The agent: its state and one iteration of the loop, for A agents in lockstep (model.md §2.12).
 
 :func:`step` reads top to bottom in the order the data flows::
 
@@ -51,7 +51,7 @@ from torchtool.social import apply_hint
 from torchtool.spaces import Space
 
 NO_MODEL = -1
-"""Routing label of a movement that goes to model 3 without moving the block (spec §2.5 "none")."""
+"""Routing label of a movement that goes to model 3 without moving the block (model.md §2.5 "none")."""
 
 
 class Tie(enum.IntEnum):
@@ -85,7 +85,7 @@ _NORMAL_LAYOUT = (("motor_noise", 9), ("trajectory_noise", 6))
 class Draws:
     """Every random number one agent may use in one iteration, (A, k) float64 each.
 
-    ``space`` and ``strategy`` are (epsilon test, uniform pick, proportional pick) triples (spec §2.6, §2.8);
+    ``space`` and ``strategy`` are (epsilon test, uniform pick, proportional pick) triples (model.md §2.6, §2.8);
     ``goal`` a uniform S_Hand / S_Stick goal; ``random_*`` the uniform fallbacks of the inverse models; the
     ``*_noise`` standard normals for exploration; ``ties`` one tie-break draw per :class:`Tie`.
     """
@@ -163,7 +163,7 @@ class AgentState:
         context: (A, 2) the block's current position.
         condition: (A,) int64 codes into :data:`torchtool.choice.CONDITIONS`.
         seeds: (A,) int64 the agents' seeds.
-        forward: the optional forward models (None when off; forward-model-lp.md).
+        forward: the optional forward models (None when off; model.md §9).
     """
 
     samples: SampleMemory
@@ -226,7 +226,7 @@ class AgentState:
         return RandomStreams(self.seeds)
 
     def space_interest(self) -> torch.Tensor:
-        """(A, 3) I_Hand = I(model 1), I_Stick = I(model 2), I_Block = I(model 3) + I(model 4) (spec §2.6)."""
+        """(A, 3) I_Hand = I(model 1), I_Stick = I(model 2), I_Block = I(model 3) + I(model 4) (model.md §2.6)."""
         return space_interest(self.model_interest())
 
     def model_interest(self) -> torch.Tensor:
@@ -303,7 +303,7 @@ class AgentState:
             value.copy_(saved[name])
 
     def clear_(self) -> None:
-        """Forget everything, in place: empty memories, fresh interest models (spec §3.3, REPLAY_LOG)."""
+        """Forget everything, in place: empty memories, fresh interest models (model.md §3.3, REPLAY_LOG)."""
         forward = self.forward.config if self.forward is not None else None
         fresh = AgentState.empty(self.condition, self.seeds, 1, self.dtype, self.context.device, forward)
         zeros = torch.zeros_like(self.samples.count)
@@ -329,10 +329,10 @@ class StepRecord:
         goal: (A, 6) the goal; for S_Block (c_x, c_y, 0, -c_x, -c_y, NaN).
         motor: (A, 9) the executed motor command.
         sensory: (A, 17) the sensory outcome.
-        label: (A,) int64 the routing label: model 4, model 3 (the block moved) or :data:`NO_MODEL` (spec §2.5).
-        tool_outcome: (A,) bool the original's outcome label "tool" (tool_path; spec §3.3).
+        label: (A,) int64 the routing label: model 4, model 3 (the block moved) or :data:`NO_MODEL` (model.md §2.5).
+        tool_outcome: (A,) bool the original's outcome label "tool" (tool_path; model.md §3.3).
         stick_grasped: (A,) bool the stick was grasped.
-        block_moved: (A,) bool |dy| > tolerance: a phase-2 success (spec §3.3).
+        block_moved: (A,) bool |dy| > tolerance: a phase-2 success (model.md §3.3).
         space_interest: (A, 3) the space interests after the update.
         model_interest: (A, 4) the model interests after the update.
         measure: (A, 2) the measures of models 3 and 4 that the strategy choice used (NaN if not S_Block or RANDOM).
@@ -371,7 +371,7 @@ def learn_sensorimotor_(
     config: Config,
     counter: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, dict[Head, Observation]]:
-    """Store a movement in the sensorimotor models, routed by outcome (spec §2.10), and train the forward models.
+    """Store a movement in the sensorimotor models, routed by outcome (model.md §2.10), and train the forward models.
 
     Models 1 and 2 always get it; model 4 if the routing rule says the tool was used, else model 3. The forward
     models (if on) measure their prequential error and train first, while the memories still hold only the earlier
@@ -407,7 +407,7 @@ def _learn_forward_(
     counter: torch.Tensor,
     config: Config,
 ) -> dict[Head, Observation]:
-    """Each forward model measures and learns the movement if it receives it (forward-model-lp.md)."""
+    """Each forward model measures and learns the movement if it receives it (model.md §9)."""
     forward = state.forward
     per_model = ForwardModels.draws_per_model(forward.config)
     draws = state.streams.uniform(counter, Purpose.FORWARD_MODEL, per_model * len(Head))
@@ -450,13 +450,13 @@ def step(
     active: torch.Tensor | None = None,
     hint: torch.Tensor | None = None,
 ) -> StepRecord:
-    """One iteration for every agent (spec §2.12 steps 2–7; the caller does the resets of step 1).
+    """One iteration for every agent (model.md §2.12 steps 2–7; the caller does the resets of step 1).
 
     Args:
         state: the agents, updated in place.
         config: the configuration.
         counter: (A,) int64 each agent's draw counter for this iteration.
-        forced_space: explore this space instead of choosing one (phase 2 forces S_Block; spec §3.3).
+        forced_space: explore this space instead of choosing one (phase 2 forces S_Block; model.md §3.3).
         active: (A,) bool the agents that act; the others are left unchanged. Default: all.
         hint: (A,) float64 the hint strength h of each agent (phase 2's hint setting,
             :func:`torchtool.social.apply_hint`): the toy strategy is the tool with probability h, else the
@@ -471,18 +471,18 @@ def step(
     draws = Draws.at(state.streams, counter)
     context = state.context
 
-    # 1. Choose a goal space (Active Space Babbling, spec §2.6).
+    # 1. Choose a goal space (Active Space Babbling, model.md §2.6).
     if forced_space is None:
         space = choose_space(_driving_space_interest(state, agent), agent.space_epsilon, draws.space)
     else:
         space = torch.full((num,), forced_space.value, dtype=torch.int64, device=device)
     on_hand, on_stick, on_toy = (space == s.value for s in (Space.HAND, Space.STICK, Space.BLOCK))
 
-    # 2. The goal (spec §2.7): uniform in the box for S_Hand / S_Stick; "bring the block at c to the origin".
+    # 2. The goal (model.md §2.7): uniform in the box for S_Hand / S_Stick; "bring the block at c to the origin".
     random_goal = _box(draws.goal, spaces.SENSORY_BOUND, dtype)  # (A, 6)
     toy_goal = torch.cat([context, torch.zeros_like(context[:, :1]), -context], dim=1)  # (A, 5)
 
-    # 3. For the toy, choose the strategy by the agent's condition (spec §2.8).
+    # 3. For the toy, choose the strategy by the agent's condition (model.md §2.8).
     strategy = torch.zeros(num, dtype=torch.int64, device=device)
     p_hand = torch.full((num,), float("nan"), dtype=torch.float64, device=device)
     measure = torch.full((num, 2), float("nan"), dtype=torch.float64, device=device)
@@ -518,7 +518,7 @@ def step(
     by_tool_toy = on_toy & (strategy == Strategy.TOOL)
     controller = torch.where(on_toy, int(Model.HAND_TO_TOY) + strategy, space)
 
-    # 4. The inference chain down to a motor command, and where the exploration noise enters (spec §2.9).
+    # 4. The inference chain down to a motor command, and where the exploration noise enters (model.md §2.9).
     random_trajectory = _box(draws.random_trajectory, spaces.SENSORY_BOUND, dtype)
     toy_trajectory = random_trajectory
     chain_new = torch.zeros(num, dtype=torch.bool, device=device)
@@ -573,11 +573,11 @@ def step(
         draws.tie(Tie.MOTOR),
     )
 
-    # 5. Execute (spec §1).
+    # 5. Execute (model.md §1).
     outcome = rollout(motor, context, config.env)
     sensory = outcome.sensory
 
-    # 6. Credit the outcome to the sensorimotor models, then the controller's interest model (spec §2.10, §2.5).
+    # 6. Credit the outcome to the sensorimotor models, then the controller's interest model (model.md §2.10, §2.5).
     slot, label, observations = learn_sensorimotor_(
         state, motor, sensory, outcome.stick_grasped, active, config, counter
     )
@@ -609,11 +609,11 @@ def step(
             )
 
     if state.forward is not None and agent.forward.update is ProgressUpdate.CONTROLLER:
-        for head, model in state.forward.by_head().items():  # the same gating as the interest models (spec §2.5)
+        for head, model in state.forward.by_head().items():  # the same gating as the interest models (model.md §2.5)
             chosen_model = gate & (controller == int(head)) & observations[head].received
             smooth_(model, observations[head].step_progress, chosen_model, agent.forward)
 
-    # 7. The block stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
+    # 7. The block stays where the movement left it; the arm and the stick return to rest (model.md §1.7 step 7).
     state.context = torch.where(active[:, None], outcome.final_block.to(dtype), context)
 
     goal = torch.where(
@@ -642,7 +642,7 @@ def step(
 
 
 def _driving_space_interest(state: AgentState, agent: AgentConfig) -> torch.Tensor:
-    """(A, 3) the interests that Active Space Babbling reads: the paper's, or the forward models' (spec §2.6)."""
+    """(A, 3) the interests that Active Space Babbling reads: the paper's, or the forward models' (model.md §2.6)."""
     if agent.forward.space_interest is InterestSource.FORWARD_MODEL:
         return state.forward.space_interest()
     return state.space_interest()
@@ -663,7 +663,7 @@ def _observed(observations: dict[Head, Observation], name: str, state: AgentStat
 
 
 def babble_(state: AgentState, config: Config, counter: torch.Tensor, active: torch.Tensor | None = None) -> None:
-    """One bootstrap movement: a uniformly random command, sensorimotor models only (spec §2.11)."""
+    """One bootstrap movement: a uniformly random command, sensorimotor models only (model.md §2.11)."""
     num = state.num_agents
     active = torch.ones(num, dtype=torch.bool, device=state.context.device) if active is None else active
     uniform = state.streams.uniform(counter, Purpose.BOOTSTRAP_MOTOR, spaces.MOTOR_DIM)

@@ -1,4 +1,4 @@
-"""Choices: the goal space (Active Space Babbling, spec §2.6) and the toy strategy (the conditions, spec §2.8).
+"""Choices: the goal space (Active Space Babbling, model.md §2.6) and the toy strategy (the conditions, model.md §2.8).
 
 The experimental conditions live here and nowhere else. Two primitives over K options with measures v (A, K) and
 per-agent uniform draws ``u`` (A, 3) = (epsilon test, uniform pick, proportional pick):
@@ -44,7 +44,7 @@ def _sample(weights: torch.Tensor, draw: torch.Tensor) -> torch.Tensor:
 
 
 def greedy(values: torch.Tensor, epsilon: float, draws: torch.Tensor) -> torch.Tensor:
-    """Epsilon-greedy choice (A,) int64 of values (A, K) with draws (A, 3) float64 (spec §2.8)."""
+    """Epsilon-greedy choice (A,) int64 of values (A, K) with draws (A, 3) float64 (model.md §2.8)."""
     values = values.to(torch.float64)
     uniform = (values.sum(dim=1) == 0) | (draws[:, 0] < epsilon)
     return torch.where(uniform, _uniform_pick(draws[:, 1], values.shape[1]), values.argmax(dim=1))
@@ -59,7 +59,7 @@ def _inverse_weights(values: torch.Tensor) -> torch.Tensor:
 
 
 def proportional(values: torch.Tensor, epsilon: float, draws: torch.Tensor) -> torch.Tensor:
-    """Epsilon-proportional choice (A,) int64 of values (A, K) with draws (A, 3) float64 (spec §2.8)."""
+    """Epsilon-proportional choice (A,) int64 of values (A, K) with draws (A, 3) float64 (model.md §2.8)."""
     values = values.to(torch.float64)
     total = values.sum(dim=1)
     uniform = (total == 0) | (draws[:, 0] < epsilon) | torch.isnan(total)
@@ -75,7 +75,7 @@ def probability_of_first(values: torch.Tensor, epsilon: float, rule_is_greedy: t
     """The exact probability (A,) float64 that the rule picks index 0, for values (A, K).
 
     ``rule_is_greedy`` (A,) bool selects :func:`greedy` or :func:`proportional` per agent. Unlike the original's
-    analytic map mode (spec §4.4), sums of 0 and zero competences are handled as the choice rule handles them.
+    analytic map mode (model.md §4.4), sums of 0 and zero competences are handled as the choice rule handles them.
     """
     values = values.to(torch.float64)
     num = values.shape[1]
@@ -95,7 +95,7 @@ def probability_of_first(values: torch.Tensor, epsilon: float, rule_is_greedy: t
 
 
 def choose_space(interests: torch.Tensor, epsilon: float, draws: torch.Tensor) -> torch.Tensor:
-    """Active Space Babbling: proportional choice (A,) of a goal space from the space interests (A, 3) (spec §2.6)."""
+    """Active Space Babbling: the proportional choice (A,) of a space from its interests (A, 3) (model.md §2.6)."""
     return proportional(interests, epsilon, draws)
 
 
@@ -107,7 +107,7 @@ def choose_strategy(
     epsilon: float,
     draws: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Choose the toy strategy (hand = 0, tool = 1) by each agent's condition (spec §2.8).
+    """Choose the toy strategy (hand = 0, tool = 1) by each agent's condition (model.md §2.8).
 
     Args:
         condition: (A,) int64 codes into :data:`CONDITIONS`.

@@ -1,9 +1,8 @@
 """Every knob of the model, as frozen dataclasses, and the two named profiles.
 
-Each constant is a field whose docstring cites the section of the behavioural specification
-(``shared/reference/icdl2016-model-spec.md``, "spec §x") or the paper's equation it comes from. Where the paper's text
-and the original code disagree (spec §5), the field's docstring names the row of the §5 table, and the two profiles
-give it different values:
+Each constant is a field whose docstring cites the section of docs/model.md ("model.md §x") or the paper's equation it
+comes from. Where the paper's text and the original code disagree (model.md §5), the field's docstring names the row of
+the §5 table, and the two profiles give it different values:
 
 * ``icdl2016`` reproduces what the original code does;
 * ``paper`` follows the paper's text where it is explicit and the code's rule where the paper is silent.
@@ -22,13 +21,13 @@ from dataclasses import dataclass, field
 
 
 class Profile(enum.Enum):
-    """The two named readings of the model (spec §5)."""
+    """The two named readings of the model (model.md §5)."""
 
     PAPER = "paper"
     """The paper's text where it is explicit, the original code's rule where the paper is silent (the dataclass
     defaults)."""
     ICDL2016 = "icdl2016"
-    """The original code, row by row of the spec's §5 table (the default profile, :data:`DEFAULT_PROFILE`)."""
+    """The original code, row by row of the table of model.md §5 (the default profile, :data:`DEFAULT_PROFILE`)."""
 
 
 DEFAULT_PROFILE = Profile.ICDL2016
@@ -53,18 +52,19 @@ def parse_profile(profile: Profile | str) -> Profile:
 
 
 class BasisLayout(enum.Enum):
-    """Where the DMP basis functions sit on the canonical variable x (spec §1.2, §7)."""
+    """Where the DMP basis functions sit on the canonical variable x (model.md §1.2, §7)."""
 
     PYDMPS_2014 = "pydmps_2014"
     """Upstream pydmps as of 2014 (the one the original used): centres ``-ln(linspace(e^-a, 1.05 - e^-a, n))``
-    with ``a = alpha_x * run_time``, widths ``n^1.5 / c`` (spec §1.2). For n = 2: c = (1, 0.3825), h = (2.83, 7.39)."""
+    with ``a = alpha_x * run_time``, widths ``n^1.5 / c`` (model.md §1.2). For n = 2: c = (1, 0.3825),
+    h = (2.83, 7.39)."""
     PYDMPS_CURRENT = "pydmps_current"
     """Current pydmps releases (2017 and later): centres ``exp(-alpha_x * linspace(0, run_time, n))``, widths
-    ``n^1.5 / c / alpha_x`` (spec §7). For n = 2: c = (1, 0.368)."""
+    ``n^1.5 / c / alpha_x`` (model.md §7). For n = 2: c = (1, 0.368)."""
     EXPLAUTO_LATE_2016 = "explauto_late_2016"
-    """The author's later copy in explauto (a June 2016 patch, after the paper; spec §7): centres
+    """The author's later copy in explauto (a June 2016 patch, after the paper; model.md §7): centres
     ``linspace(0.4, 0.8, n)``; that patch also removed the goal scaling (set ``goal_scaled_forcing = False`` with
-    it). The spec does not give its widths: the 2014 rule ``n^1.5 / c`` is used (an assumption). No profile uses it;
+    it). Its widths are not known: the 2014 rule ``n^1.5 / c`` is used (an assumption). No profile uses it;
     it exists for the published-vs-code ablation."""
     EXPLAUTO_2017 = "explauto_2017"
     """The author's 2017 copy (after the paper): centres ``exp(-alpha_x * t_i)`` for ``t_i = linspace(0.9, 0, n)``
@@ -75,45 +75,45 @@ class BasisLayout(enum.Enum):
 
 @dataclass(frozen=True)
 class DmpConfig:
-    """The motor primitive: one discrete DMP per joint (spec §1.1–§1.2)."""
+    """The motor primitive: one discrete DMP per joint (model.md §1.1–§1.2)."""
 
     num_joints: int = 3
-    """Number of joints, hence of DMPs (spec §1.2: ``DMPs_discrete(dmps=3, ...)``)."""
+    """Number of joints, hence of DMPs (model.md §1.2: ``DMPs_discrete(dmps=3, ...)``)."""
     num_basis: int = 2
-    """Basis functions per joint (spec §1.2: ``bfs=2``)."""
+    """Basis functions per joint (model.md §1.2: ``bfs=2``)."""
     dt: float = 0.04
-    """Integration step, 2/50 (spec §1.2)."""
+    """Integration step, 2/50 (model.md §1.2)."""
     num_steps: int = 50
-    """Recorded integration steps; the initial state is not recorded (spec §1.2: ``rollout(timesteps=50)``)."""
+    """Recorded integration steps; the initial state is not recorded (model.md §1.2: ``rollout(timesteps=50)``)."""
     run_time: float = 1.0
-    """The canonical system's run time, used only to lay out the basis functions (spec §1.2)."""
+    """The canonical system's run time, used only to lay out the basis functions (model.md §1.2)."""
     alpha_x: float = 1.0
-    """Canonical-system decay rate: ``x <- x - alpha_x * x * dt``, x starting at 1 (spec §1.2)."""
+    """Canonical-system decay rate: ``x <- x - alpha_x * x * dt``, x starting at 1 (model.md §1.2)."""
     alpha_y: float = 25.0
-    """Transformation-system gain alpha_y (spec §1.2)."""
+    """Transformation-system gain alpha_y (model.md §1.2)."""
     beta_y: float = 25.0 / 4.0
-    """Transformation-system gain beta_y = alpha_y / 4 (spec §1.2)."""
+    """Transformation-system gain beta_y = alpha_y / 4 (model.md §1.2)."""
     weight_scale: float = 300.0
-    """Motor parameters 0..5 are multiplied by this before use as basis weights (spec §1.1, §5 row 9)."""
+    """Motor parameters 0..5 are multiplied by this before use as basis weights (model.md §1.1, §5 row 9)."""
     goal_scale: float = 1.0
-    """Motor parameters 6..8 are multiplied by this before use as goals (spec §1.1)."""
+    """Motor parameters 6..8 are multiplied by this before use as goals (model.md §1.1)."""
     start: float = 0.0
-    """Start position y0 of every joint, not a parameter (spec §1.1)."""
+    """Start position y0 of every joint, not a parameter (model.md §1.1)."""
     basis_layout: BasisLayout = BasisLayout.PYDMPS_2014
-    """Centres and widths of the basis functions (spec §1.2; variants in §7)."""
+    """Centres and widths of the basis functions (model.md §1.2; variants in §7)."""
     goal_scaled_forcing: bool = True
-    """Whether the forcing term is multiplied by ``goal - y0`` (spec §1.2: it is, in the 2014 library)."""
+    """Whether the forcing term is multiplied by ``goal - y0`` (model.md §1.2: it is, in the 2014 library)."""
     zero_goal_front_term: bool = False
     """If true, the forcing term's front factor is x instead of ``x * (goal - y0)`` when the goal equals y0 exactly,
-    as in the copy of the author's pydmps fork vendored in explauto (spec §1.2 "Fork difference", §7)."""
+    as in the copy of the author's pydmps fork vendored in explauto (model.md §1.2 "Fork difference", §7)."""
 
     @property
     def num_params(self) -> int:
-        """Length of the motor command: weights then goals (spec §1.1)."""
+        """Length of the motor command: weights then goals (model.md §1.1)."""
         return self.num_joints * (self.num_basis + 1)
 
     def basis(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """Centres c and widths h of the basis functions (spec §1.2, §7)."""
+        """Centres c and widths h of the basis functions (model.md §1.2, §7)."""
         n = self.num_basis
         if self.basis_layout is BasisLayout.PYDMPS_2014:
             low = math.exp(-self.alpha_x * self.run_time)
@@ -137,35 +137,35 @@ class DmpConfig:
 
 @dataclass(frozen=True)
 class ArmConfig:
-    """The planar 3-link arm (spec §1.3)."""
+    """The planar 3-link arm (model.md §1.3)."""
 
     link_lengths: tuple[float, float, float] = (0.5, 0.3, 0.2)
-    """Link lengths L, base at the origin; they sum to 1, so the hand stays in the unit disk (spec §1.3)."""
+    """Link lengths L, base at the origin; they sum to 1, so the hand stays in the unit disk (model.md §1.3)."""
     angle_shift: float = 0.5
-    """Added to every cumulative joint angle, in units of pi: at rest the arm points up (spec §1.3)."""
+    """Added to every cumulative joint angle, in units of pi: at rest the arm points up (model.md §1.3)."""
     joint_limit: float = 1.0
-    """DMP outputs are clipped to [-joint_limit, joint_limit] (units of pi) before the arm uses them (spec §1.2)."""
+    """DMP outputs are clipped to [-joint_limit, joint_limit] (units of pi) before the arm uses them (model.md §1.2)."""
 
 
 @dataclass(frozen=True)
 class StickConfig:
-    """The stick, the tool (spec §1.4)."""
+    """The stick, the tool (model.md §1.4)."""
 
     length: float = 0.3
-    """Stick length (spec §1.4)."""
+    """Stick length (model.md §1.4)."""
     handle_rest: tuple[float, float] = (-0.75, 0.25)
-    """Handle position at rest (spec §1.4)."""
+    """Handle position at rest (model.md §1.4)."""
     angle_rest: float = 0.75
-    """Stick angle at rest, units of pi: 135 degrees (spec §1.4, §5 row 8)."""
+    """Stick angle at rest, units of pi: 135 degrees (model.md §1.4, §5 row 8)."""
     grasp_radius: float = 0.1
-    """The stick is grasped when the hand is strictly within this distance of the handle (spec §1.4)."""
+    """The stick is grasped when the hand is strictly within this distance of the handle (model.md §1.4)."""
     handle_noise: float = 0.0
     """Std of the Gaussian noise on a held stick's angle, units of pi: 0.1 in environment noise mode 1, 0 in the
-    ICDL runs (spec §1.4, §1.10). When positive, :func:`torchtool.env.rollout` needs a random stream."""
+    ICDL runs (model.md §1.4, §1.10). When positive, :func:`torchtool.env.rollout` needs a random stream."""
 
     @property
     def magnet_rest(self) -> tuple[float, float]:
-        """The magnet (free end) at rest, (-0.96213203, 0.46213203) (spec §1.4)."""
+        """The magnet (free end) at rest, (-0.96213203, 0.46213203) (model.md §1.4)."""
         return (
             self.handle_rest[0] + self.length * math.cos(math.pi * self.angle_rest),
             self.handle_rest[1] + self.length * math.sin(math.pi * self.angle_rest),
@@ -174,39 +174,39 @@ class StickConfig:
 
 @dataclass(frozen=True)
 class ToyConfig:
-    """The toy, a block that the hand can grasp and the magnet can capture (spec §1.5, §1.9)."""
+    """The toy, a block that the hand can grasp and the magnet can capture (model.md §1.5, §1.9)."""
 
     hand_grasp_radius: float = 0.2
-    """The hand grasps the block when strictly within this distance (spec §1.5, §5 row 7)."""
+    """The hand grasps the block when strictly within this distance (model.md §1.5, §5 row 7)."""
     magnet_capture_radius: float = 0.1
-    """The magnet captures a free block when strictly within this distance (spec §1.5)."""
+    """The magnet captures a free block when strictly within this distance (model.md §1.5)."""
     rest_magnet_x: float = -0.96213203
     """The hand rule requires the magnet's x to be within ``rest_magnet_tolerance`` of this value, i.e. the stick not
-    picked up; the original tests input index 2, the magnet x (spec §1.5, §5 row 7)."""
+    picked up; the original tests input index 2, the magnet x (model.md §1.5, §5 row 7)."""
     rest_magnet_tolerance: float = 1e-4
-    """Tolerance of the rest-magnet test above (spec §1.5)."""
+    """Tolerance of the rest-magnet test above (model.md §1.5)."""
     reset_low: tuple[float, float] = (-0.5, -0.5)
-    """Lower corner of the box where a reset draws the block uniformly (spec §1.9, §5 row 3)."""
+    """Lower corner of the box where a reset draws the block uniformly (model.md §1.9, §5 row 3)."""
     reset_high: tuple[float, float] = (0.5, 0.5)
-    """Upper corner of the reset box (spec §1.9)."""
+    """Upper corner of the reset box (model.md §1.9)."""
 
 
 @dataclass(frozen=True)
 class SensoryConfig:
-    """How the per-step record becomes the 17-D sensory vector (spec §1.7–§1.8)."""
+    """How the per-step record becomes the 17-D sensory vector (model.md §1.7–§1.8)."""
 
     sample_rows: tuple[int, int, int] = (16, 32, 49)
     """0-based rows of the 50-step record that are sampled. The original code samples rows 15, 32, 49 (steps 16, 33,
-    50); the paper says steps 17, 33, 50, i.e. rows 16, 32, 49 (spec §1.7 step 1, §5 row 4)."""
+    50); the paper says steps 17, 33, 50, i.e. rows 16, 32, 49 (model.md §1.7 step 1, §5 row 4)."""
     clip: float = 1.5
-    """The 18 sampled values are clipped to [-clip, clip]; all sensory dims are declared in this box (spec §1.7–1.8)."""
+    """The 18 sampled values are clipped to [-clip, clip]; the sensory dims' declared box (model.md §1.7–1.8)."""
     moved_tolerance: float = 1e-4
-    """A coordinate "moved" when it changed by more than this (tool_moved, tool_touched, block_moved; spec §1.7.5)."""
+    """A coordinate "moved" if it changed by more than this (tool_moved, tool_touched, block_moved: model.md §1.7.5)."""
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """The whole playground: DMP, arm, stick, toy and sensory vector (spec §1)."""
+    """The whole playground: DMP, arm, stick, toy and sensory vector (model.md §1)."""
 
     dmp: DmpConfig = field(default_factory=DmpConfig)
     arm: ArmConfig = field(default_factory=ArmConfig)
@@ -218,7 +218,7 @@ class EnvConfig:
     def for_profile(profile: Profile | str = DEFAULT_PROFILE) -> EnvConfig:
         """The environment of a named profile.
 
-        The only environment difference is the trajectory sample rows (spec §5 row 4): ``icdl2016`` samples rows
+        The only environment difference is the trajectory sample rows (model.md §5 row 4): ``icdl2016`` samples rows
         (15, 32, 49), ``paper`` rows (16, 32, 49).
         """
         if parse_profile(profile) is Profile.ICDL2016:
@@ -227,11 +227,11 @@ class EnvConfig:
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# The learner (spec §2) and the protocol (spec §3)
+# The learner (model.md §2) and the protocol (model.md §3)
 
 
 class Condition(enum.Enum):
-    """The experimental conditions: how the agent chooses between the hand and the tool strategy (spec §2.8, §3.1)."""
+    """The experimental conditions: the agent's choice between the hand and the tool strategy (model.md §2.8, §3.1)."""
 
     GC = "GC"
     """Greedy on competence (H-AMB-GC): argmax of competence_for_context, epsilon-greedy."""
@@ -242,9 +242,9 @@ class Condition(enum.Enum):
     MI = "MI"
     """Matching law on interest (H-AMB-MI): proportional rule on interest_pt."""
     RANDOM = "RANDOM"
-    """Uniform random choice (H-AMB-RDM, not in the paper; spec §5 row 27)."""
+    """Uniform random choice (H-AMB-RDM, not in the paper; model.md §5 row 27)."""
     GFI = "GFI"
-    """Greedy on forward-model interest (not in the paper; forward-model-lp.md "Using it" (b)): argmax of the local
+    """Greedy on forward-model interest (not in the paper; model.md §9.5 (b)): argmax of the local
     prediction progress of models 3 and 4 near the current context, epsilon-greedy. Needs forward models on."""
     MFI = "MFI"
     """Matching law on forward-model interest (as GFI, with the proportional rule). Needs forward models on."""
@@ -256,7 +256,7 @@ class Condition(enum.Enum):
 
 
 PAPER_CONDITIONS: tuple[Condition, ...] = (Condition.GC, Condition.MC, Condition.GI, Condition.MI, Condition.RANDOM)
-"""The conditions of the original experiment (spec §3.1): the paper's four and the original's random choice."""
+"""The conditions of the original experiment (model.md §3.1): the paper's four and the original's random choice."""
 
 
 def parse_condition(condition: Condition | str) -> Condition:
@@ -275,7 +275,7 @@ def parse_condition(condition: Condition | str) -> Condition:
 
 
 class Model(enum.IntEnum):
-    """The four sensorimotor models (spec §2.1); the value is the per-agent code used in records."""
+    """The four sensorimotor models (model.md §2.1); the value is the per-agent code used in records."""
 
     MOTOR_TO_HAND = 0
     """Model 1: motor command -> S_Hand (controller for S_Hand goals)."""
@@ -288,14 +288,14 @@ class Model(enum.IntEnum):
 
 
 class Strategy(enum.IntEnum):
-    """The two strategies for the toy, in the original's child order [model 3, model 4] (spec §2.1)."""
+    """The two strategies for the toy, in the original's child order [model 3, model 4] (model.md §2.1)."""
 
     HAND = 0
     TOOL = 1
 
 
 class TieRule(enum.Enum):
-    """How a nearest-neighbour query chooses among exactly tied points (spec §2.2).
+    """How a nearest-neighbour query chooses among exactly tied points (model.md §2.2).
 
     The original returns a KD-tree-dependent choice. Ties are common: identical stick-at-rest outcomes in model 2,
     repeated contexts, all phase-2 attempts at one context beyond the caps of 100 and 10.
@@ -309,7 +309,7 @@ class TieRule(enum.Enum):
 
 
 class NoisePlacement(enum.Enum):
-    """Where exploration noise enters the inference chain of the toy space (spec §2.9, §5 row 11)."""
+    """Where exploration noise enters the inference chain of the toy space (model.md §2.9, §5 row 11)."""
 
     MOTOR_IF_KNOWN = "motor_if_known"
     """The original: no noise at the contextual level; model 1 adds noise to the motor command, except when the
@@ -324,7 +324,7 @@ class NoisePlacement(enum.Enum):
 
 
 class Normalisation(enum.Enum):
-    """The normalisers of distances in the toy space (spec §2.1, §5 row 13)."""
+    """The normalisers of distances in the toy space (model.md §2.1, §5 row 13)."""
 
     CODE = "code"
     """The original: models 3 and 4 divide competences and context penalties by the diagonal of their whole 11-D
@@ -336,7 +336,7 @@ class Normalisation(enum.Enum):
 
 
 class ContextualProgress(enum.Enum):
-    """The learning progress of models 3 and 4 (spec §2.5, §5 row 18)."""
+    """The learning progress of models 3 and 4 (model.md §2.5, §5 row 18)."""
 
     ABSOLUTE_MIN_OLD = "absolute_min_old"
     """The original (explauto 11307b7): p = |c - c_old| per update, c_old the minimum competence among the (at most
@@ -347,7 +347,7 @@ class ContextualProgress(enum.Enum):
 
 
 class KnownContextChoice(enum.Enum):
-    """Which stored trajectory the contextual inverse replays for a known context (spec §2.4, §5 row 12)."""
+    """Which stored trajectory the contextual inverse replays for a known context (model.md §2.4, §5 row 12)."""
 
     PENALISED_NEAREST = "penalised_nearest"
     """The original: among the (at most ``known_context_cap``) nearest samples within the known-context radius, the
@@ -358,17 +358,17 @@ class KnownContextChoice(enum.Enum):
 
 
 class Routing(enum.Enum):
-    """Which contextual model a movement's outcome is stored in (spec §2.10, §5 row 20)."""
+    """Which contextual model a movement's outcome is stored in (model.md §2.10, §5 row 20)."""
 
     TOOL_PATH = "tool_path"
-    """The original's heuristic on the sensory vector (spec §1.7 step 5): model 4 if the magnet's y changed between the
-    first and last samples or the magnet ends on the block, else model 3."""
+    """The original's heuristic on the sensory vector (model.md §1.7 step 5): model 4 if the magnet's y changed between
+    the first and last samples or the magnet ends on the block, else model 3."""
     STICK_GRASPED = "stick_grasped"
     """The paper: model 4 if the agent grasped the tool during the movement, else model 3."""
 
 
 class Phase2Start(enum.Enum):
-    """The agent that phase 2 starts from, at each experience level N (spec §3.3, §5 rows 22-23)."""
+    """The agent that phase 2 starts from, at each experience level N (model.md §3.3, §5 rows 22-23)."""
 
     REPLAY_LOG = "replay_log"
     """The original: a fresh agent whose sensorimotor models get the first N logged phase-1 movements (no bootstrap
@@ -378,7 +378,7 @@ class Phase2Start(enum.Enum):
 
 
 class ProgressSignal(enum.Enum):
-    """How a forward model's learning progress is measured from its prequential errors (forward-model-lp.md)."""
+    """How a forward model's learning progress is measured from its prequential errors (model.md §9)."""
 
     NN_DELTA = "nn_delta"
     """P_t = e_old - e_t, e_old the prequential error recorded for the stored input nearest to x_t (Eq. 3 with the
@@ -390,7 +390,7 @@ class ProgressSignal(enum.Enum):
 
 
 class ProgressSign(enum.Enum):
-    """How the smoothed progress becomes an interest (forward-model-lp.md, Eq. 5)."""
+    """How the smoothed progress becomes an interest (model.md §9.4, Eq. 5)."""
 
     ABSOLUTE = "absolute"
     """I = |P| as in Eq. 5."""
@@ -399,17 +399,17 @@ class ProgressSign(enum.Enum):
 
 
 class ProgressUpdate(enum.Enum):
-    """When a forward model's smoothed progress is updated (forward-model-lp.md)."""
+    """When a forward model's smoothed progress is updated (model.md §9)."""
 
     CONTROLLER = "controller"
     """On the iterations where the model was the controller and received the movement, like the paper's interest
-    models (spec §2.5 gating)."""
+    models (model.md §2.5 gating)."""
     EVERY_SAMPLE = "every_sample"
     """On every movement the model receives, the bootstrap's included."""
 
 
 class InterestSource(enum.Enum):
-    """Which interest drives Active Space Babbling (spec §2.6; forward-model-lp.md "Using it" (a))."""
+    """Which interest drives Active Space Babbling (model.md §2.6; model.md §9.5 (a))."""
 
     GOAL_PROGRESS = "goal_progress"
     """The paper's interest models: Eq. 3-5 on goals (and the contextual version for models 3 and 4)."""
@@ -419,39 +419,39 @@ class InterestSource(enum.Enum):
 
 @dataclass(frozen=True)
 class ForwardModelConfig:
-    """Optional online MLP forward models and their prediction-progress interest (forward-model-lp.md).
+    """Optional online MLP forward models and their prediction-progress interest (model.md §9).
 
     Off by default: then nothing is allocated, trained or recorded, and the agent is exactly the paper's.
     """
 
     enabled: bool = False
-    """Train one forward MLP per (agent, sensorimotor model) online (forward-model-lp.md "Forward models")."""
+    """Train one forward MLP per (agent, sensorimotor model) online (model.md §9.1)."""
     hidden: int = 32
-    """Width of the single tanh hidden layer (a "small MLP", forward-model-lp.md; our choice)."""
+    """Width of the single tanh hidden layer (a "small MLP", model.md §9; our choice)."""
     learning_rate: float = 3e-3
-    """Adam's step size; moments and step counts are per agent (forward-model-lp.md: no coupling; our choice)."""
+    """Adam's step size; moments and step counts are per agent (model.md §9: no coupling; our choice)."""
     steps: int = 2
-    """Optimiser steps after each movement the model receives ("a fixed number", forward-model-lp.md)."""
+    """Optimiser steps after each movement the model receives ("a fixed number", model.md §9)."""
     batch: int = 16
-    """Mini-batch: the new pair and ``batch - 1`` pairs drawn uniformly from the reservoir (forward-model-lp.md)."""
+    """Mini-batch: the new pair and ``batch - 1`` pairs drawn uniformly from the reservoir (model.md §9)."""
     reservoir: int = 500
-    """Capacity of each model's reservoir: Algorithm R over every pair received (forward-model-lp.md)."""
+    """Capacity of each model's reservoir: Algorithm R over every pair received (model.md §9)."""
     signal: ProgressSignal = ProgressSignal.NN_DELTA
-    """The progress measure (forward-model-lp.md "Progress signals")."""
+    """The progress measure (model.md §9.3)."""
     window: int = 50
-    """w of :attr:`ProgressSignal.WINDOW` (forward-model-lp.md: 50 by default)."""
+    """w of :attr:`ProgressSignal.WINDOW` (model.md §9: 50 by default)."""
     smoothing: int = 1000
-    """n of Eq. 4: P <- (1 - 1/n) P + P_t / n (forward-model-lp.md: 1000, as the paper's interest models)."""
+    """n of Eq. 4: P <- (1 - 1/n) P + P_t / n (model.md §9: 1000, as the paper's interest models)."""
     sign: ProgressSign = ProgressSign.ABSOLUTE
     """Interest from the smoothed progress: |P| (Eq. 5) or max(P, 0)."""
     update: ProgressUpdate = ProgressUpdate.CONTROLLER
-    """When the smoothed progress is updated (forward-model-lp.md; default as spec §2.5's gating)."""
+    """When the smoothed progress is updated (model.md §9; default as model.md §2.5's gating)."""
     local_neighbours: int = 20
     """GFI / MFI: the local progress of models 3 and 4 at a context is the mean per-sample progress of the model's
     ``local_neighbours`` stored samples nearest in context, made an interest by :attr:`sign`; 1 for an empty model
-    (as interest_pt, spec §2.4)."""
+    (as interest_pt, model.md §2.4)."""
     space_interest: InterestSource = InterestSource.GOAL_PROGRESS
-    """Which interest the choice of goal space reads (spec §2.6; forward-model-lp.md "Using it")."""
+    """Which interest the choice of goal space reads (model.md §2.6; model.md §9.5)."""
 
     def __post_init__(self) -> None:
         for name in ("hidden", "steps", "batch", "reservoir", "window", "smoothing", "local_neighbours"):
@@ -465,56 +465,56 @@ class ForwardModelConfig:
 
 @dataclass(frozen=True)
 class AgentConfig:
-    """The learning agent: models, interest, choices and the inference chain (spec §2)."""
+    """The learning agent: models, interest, choices and the inference chain (model.md §2)."""
 
     space_epsilon: float = 0.05
     """Probability of a uniform choice of goal space in Active Space Babbling. The original uses 0.2; the paper says
-    5 % (spec §2.6, §5 row 1)."""
+    5 % (model.md §2.6, §5 row 1)."""
     strategy_epsilon: float = 0.05
-    """Probability of a uniform choice between the hand and the tool strategy (spec §2.8)."""
+    """Probability of a uniform choice between the hand and the tool strategy (model.md §2.8)."""
     exploration_noise: float = 0.01
     """Std of the Gaussian exploration noise. The original uses 0.01 times the motor range, 0.02 per normalised
-    motor dim; the paper says sigma = 0.01 (spec §2.1, §5 row 10)."""
+    motor dim; the paper says sigma = 0.01 (model.md §2.1, §5 row 10)."""
     noise_placement: NoisePlacement = NoisePlacement.BOTH_LEVELS
-    """Where the noise enters for the toy space (spec §2.9, §5 row 11); the paper's most literal reading."""
+    """Where the noise enters for the toy space (model.md §2.9, §5 row 11); the paper's most literal reading."""
     normalisation: Normalisation = Normalisation.EQ2
-    """Distance normalisers (spec §2.1, §5 row 13)."""
+    """Distance normalisers (model.md §2.1, §5 row 13)."""
     contextual_progress: ContextualProgress = ContextualProgress.SIGNED_EQ3
-    """Learning progress of models 3 and 4 (spec §2.5, §5 row 18)."""
+    """Learning progress of models 3 and 4 (model.md §2.5, §5 row 18)."""
     known_context_choice: KnownContextChoice = KnownContextChoice.SMALLEST_COST
-    """The contextual inverse's rule for a known context (spec §2.4, §5 row 12)."""
+    """The contextual inverse's rule for a known context (model.md §2.4, §5 row 12)."""
     routing: Routing = Routing.STICK_GRASPED
-    """Routing of outcomes to models 3 and 4, and the interest gating label (spec §2.10, §5 row 20)."""
+    """Routing of outcomes to models 3 and 4, and the interest gating label (model.md §2.10, §5 row 20)."""
     tie_rule: TieRule = TieRule.RANDOM
-    """Choice among exactly tied nearest neighbours (spec §2.2)."""
+    """Choice among exactly tied nearest neighbours (model.md §2.2)."""
     known_context_radius: float = 0.05
-    """A context is known when a stored context lies within this distance (inclusive) (spec §2.4)."""
+    """A context is known when a stored context lies within this distance (inclusive) (model.md §2.4)."""
     known_context_cap: int | None = 100
-    """At most this many nearest samples within the radius are scored for a known context (spec §2.4)."""
+    """At most this many nearest samples within the radius are scored for a known context (model.md §2.4)."""
     interest_radius: float = 0.001
-    """interest_pt uses the stored samples strictly within this distance of the context (spec §2.4, §5 row 17)."""
+    """interest_pt uses the stored samples strictly within this distance of the context (model.md §2.4, §5 row 17)."""
     interest_min_samples: int = 2
-    """interest_pt's derivative branch needs at least this many samples at the context (spec §2.4, §5 row 17)."""
+    """interest_pt's derivative branch needs at least this many samples at the context (model.md §2.4, §5 row 17)."""
     interest_cap: int | None = None
     """interest_pt uses at most this many of those samples (the nearest). The original caps at 100 (kd-tree k);
-    the paper's Eq. 6 uses all previous attempts at the context, None (spec §2.4, §2.2, §5 row 17)."""
+    the paper's Eq. 6 uses all previous attempts at the context, None (model.md §2.4, §2.2, §5 row 17)."""
     interest_new_value_at_zero: float = 100.0
-    """interest_pt's value when the nearest good context is at distance exactly 0 and the context is new (spec §2.4)."""
+    """interest_pt's value if the nearest good context is at distance exactly 0 at a new context (model.md §2.4)."""
     interest_empty_value: float = 1.0
-    """interest_pt of a model with no sample, or with no good context and a new context (spec §2.4)."""
+    """interest_pt of a model with no sample, or with no good context and a new context (model.md §2.4)."""
     competence_no_grasp: float = -1.0
-    """competence_for_context when the model has samples but no good context (spec §2.4, §5 row 15)."""
+    """competence_for_context when the model has samples but no good context (model.md §2.4, §5 row 15)."""
     im_window: int = 1000
-    """n of the running mean of progress, Eq. 4: P <- P + (p - P) / n (spec §2.5, the IM's ``win_size``)."""
+    """n of the running mean of progress, Eq. 4: P <- P + (p - P) / n (model.md §2.5, the IM's ``win_size``)."""
     im_identical_goal_radius: float = 0.001
     """Models 3 and 4, ABSOLUTE_MIN_OLD progress: past goals within this distance of the nearest one are identical
-    (spec §2.5)."""
+    (model.md §2.5)."""
     im_identical_goal_cap: int = 10
-    """... and at most this many nearest are considered (spec §2.5, the contextual IM's k = 10)."""
+    """... and at most this many nearest are considered (model.md §2.5, the contextual IM's k = 10)."""
     moved_tolerance: float = 1e-4
-    """The block moved when |dy| exceeds this; likewise the tool-path tests (spec §1.7.5, §2.4, §3.3)."""
+    """The block moved when |dy| exceeds this; likewise the tool-path tests (model.md §1.7.5, §2.4, §3.3)."""
     forward: ForwardModelConfig = field(default_factory=ForwardModelConfig)
-    """Optional forward models and their interest (forward-model-lp.md; not part of the original model)."""
+    """Optional forward models and their interest (model.md §9; not part of the original model)."""
 
     def __post_init__(self) -> None:
         for name in ("space_epsilon", "strategy_epsilon"):
@@ -535,37 +535,37 @@ class AgentConfig:
 
     @property
     def block_normaliser(self) -> float:
-        """Normaliser of models 3 and 4's point competences and context penalties (spec §2.1, §2.4)."""
+        """Normaliser of models 3 and 4's point competences and context penalties (model.md §2.1, §2.4)."""
         if self.normalisation is Normalisation.CODE:
             return 3.0 * math.sqrt(11.0)  # the diagonal of the 11-D motor+sensory box [-1.5, 1.5]^11
         return 3.0 * math.sqrt(5.0)  # Eq. 2: the diagonal of S_Block
 
     @property
     def interest_distance_normaliser(self) -> float:
-        """Normaliser of interest_pt's distance to the nearest good context (spec §2.4)."""
+        """Normaliser of interest_pt's distance to the nearest good context (model.md §2.4)."""
         return 1.0 if self.normalisation is Normalisation.CODE else 3.0 * math.sqrt(5.0)
 
     @property
     def im_hand_normaliser(self) -> float:
-        """Normaliser of the interest models of models 1 and 2: 3*sqrt(6), the diagonal of S_Hand (spec §2.1, §2.5)."""
+        """Normaliser of the interest models of models 1 and 2: 3*sqrt(6), S_Hand's diagonal (model.md §2.1, §2.5)."""
         return 3.0 * math.sqrt(6.0)
 
     @property
     def im_block_normaliser(self) -> float:
-        """Normaliser of the interest models of models 3 and 4: 3*sqrt(5), the diagonal of S_Block (spec §2.5)."""
+        """Normaliser of the interest models of models 3 and 4: 3*sqrt(5), the diagonal of S_Block (model.md §2.5)."""
         return 3.0 * math.sqrt(5.0)
 
 
 @dataclass(frozen=True)
 class ProblemSpec:
-    """A phase-2 problem: the block placed out of the hand's reach (spec §3.3)."""
+    """A phase-2 problem: the block placed out of the hand's reach (model.md §3.3)."""
 
     name: str
     position: tuple[float, float]
 
 
 PAPER_PROBLEMS = (ProblemSpec("A", (-0.1, 1.2)), ProblemSpec("B", (0.0, 1.25)), ProblemSpec("C", (0.1, 1.2)))
-"""Problems A, B, C, solved in this order by the same agent (spec §3.3)."""
+"""Problems A, B, C, solved in this order by the same agent (model.md §3.3)."""
 
 
 class SocialSetting(enum.Enum):
@@ -634,27 +634,27 @@ class SocialConfig:
 
 @dataclass(frozen=True)
 class ProtocolConfig:
-    """Bootstrap, phase 1 and phase 2 (spec §2.11, §3)."""
+    """Bootstrap, phase 1 and phase 2 (model.md §2.11, §3)."""
 
     bootstrap: int = 100
-    """Random motor movements before phase 1; they update the sensorimotor models only (spec §2.11, §5 row 22)."""
+    """Random motor movements before phase 1; they update the sensorimotor models only (model.md §2.11, §5 row 22)."""
     phase1_iterations: int = 10000
-    """Goal-babbling iterations of phase 1, one continuous run per agent (spec §3.2)."""
+    """Goal-babbling iterations of phase 1, one continuous run per agent (model.md §3.2)."""
     reset_period: int = 20
     """The block is reset (drawn in the reset box) before iterations t (1-based) with t mod period == 0, and in the
     bootstrap at iterations 0, period, 2 period, ... The original's effective period is 10; the paper says 20
-    (spec §1.9, §5 row 2)."""
+    (model.md §1.9, §5 row 2)."""
     experience: tuple[int, ...] = (1000, 2000, 5000, 10000)
-    """Phase-1 experience levels N at which phase 2 is evaluated (spec §3.3, §3.7)."""
+    """Phase-1 experience levels N at which phase 2 is evaluated (model.md §3.3, §3.7)."""
     attempts: int = 200
-    """Attempts per phase-2 problem, stopping at the first success (spec §3.3, §5 row 24)."""
+    """Attempts per phase-2 problem, stopping at the first success (model.md §3.3, §5 row 24)."""
     problems: tuple[ProblemSpec, ...] = PAPER_PROBLEMS
-    """The phase-2 problems, in order (spec §3.3)."""
+    """The phase-2 problems, in order (model.md §3.3)."""
     phase2_start: Phase2Start = Phase2Start.CONTINUE
-    """The agent phase 2 starts from (spec §3.3, §5 rows 22-23)."""
+    """The agent phase 2 starts from (model.md §3.3, §5 rows 22-23)."""
     social: SocialConfig = field(default_factory=SocialConfig)
     """The phase-2 social setting (Chen & Siegler's control, hint and modeling conditions, paper §IV; default control,
-    the paper's phase 2, spec §3.3)."""
+    the paper's phase 2, model.md §3.3)."""
 
     def __post_init__(self) -> None:
         if self.bootstrap < 0:
@@ -677,7 +677,7 @@ class ProtocolConfig:
 
     @property
     def capacity(self) -> int:
-        """Memory capacity per agent: bootstrap + phase 1 + every phase-2 attempt (spec §3), and demonstrations.
+        """Memory capacity per agent: bootstrap + phase 1 + every phase-2 attempt (model.md §3), and demonstrations.
 
         One slot per problem is kept for the demonstrations of the modeling setting (at the end of the sample memory).
         """
@@ -737,7 +737,7 @@ PROFILE_DIFFERENCES: tuple[tuple[str, str], ...] = (
     ("agent.routing", "§5 row 20"),
     ("protocol.phase2_start", "§5 rows 22-23"),
 )
-"""Every field whose value differs between the ``paper`` and ``icdl2016`` profiles, with its spec row."""
+"""Every field whose value differs between the ``paper`` and ``icdl2016`` profiles, with its row of model.md §5."""
 
 
 def field_value(config: object, path: str) -> object:

@@ -1,11 +1,11 @@
-"""Competence, learning progress and interest (paper Eq. 1–6; spec §2.4–§2.5).
+"""Competence, learning progress and interest (paper Eq. 1–6; model.md §2.4–§2.5).
 
-* :func:`point_competence` — the negative, normalised cost of a toy outcome (Eq. 1, spec §2.4 comp_pt).
+* :func:`point_competence` — the negative, normalised cost of a toy outcome (Eq. 1, model.md §2.4 comp_pt).
 * :class:`GoalInterest` — the interest model of models 1 and 2: Eq. 3 progress against the nearest previous goal,
   smoothed by Eq. 4 and made absolute by Eq. 5.
-* :class:`ContextInterest` — the interest model of models 3 and 4 (spec §2.5), with the original's per-update absolute
-  progress or the paper's signed Eq. 3.
-The local measures of the method choice, competence_for_context and interest_pt (Eq. 6; spec §2.4), are searches
+* :class:`ContextInterest` — the interest model of models 3 and 4 (model.md §2.5), with the original's per-update
+  absolute progress or the paper's signed Eq. 3.
+The local measures of the method choice, competence_for_context and interest_pt (Eq. 6; model.md §2.4), are searches
 in a contextual model's memory: :func:`torchtool.models.neighbours.context_measures`.
 """
 
@@ -22,10 +22,10 @@ from torchtool.models.neighbours import SENTINEL
 
 
 def point_competence(outcome: torch.Tensor, normaliser: float, tolerance: float) -> torch.Tensor:
-    """Competence of S_Block outcomes (A, 5) = (c_x, c_y, d, dx, dy), ignoring the goal (spec §2.4, §2.5).
+    """Competence of S_Block outcomes (A, 5) = (c_x, c_y, d, dx, dy), ignoring the goal (model.md §2.4, §2.5).
 
     ``-(||c + dx dy|| + [|dy| <= tolerance] d) / normaliser``: the distance of the block's final position to the
-    origin, plus the effector's min distance when the block did not move (Eq. 1; spec §5 row 14).
+    origin, plus the effector's min distance when the block did not move (Eq. 1; model.md §5 row 14).
     """
     final = outcome[:, 0:2] + outcome[:, 3:5]
     not_moved = outcome[:, 4].abs() <= tolerance
@@ -34,7 +34,7 @@ def point_competence(outcome: torch.Tensor, normaliser: float, tolerance: float)
 
 
 def space_interest(model_interest: torch.Tensor) -> torch.Tensor:
-    """Space interests (..., 3) from the four models' interests (..., 4) (spec §2.6).
+    """Space interests (..., 3) from the four models' interests (..., 4) (model.md §2.6).
 
     I_Hand = I(model 1), I_Stick = I(model 2), I_Block = I(model 3) + I(model 4).
     """
@@ -52,7 +52,7 @@ def _smooth_(progress: torch.Tensor, interest: torch.Tensor, step: torch.Tensor,
 
 @dataclass
 class GoalInterest:
-    """Interest model of model 1 or 2 (explauto MiscRandomInterest, mode "sg", progress "local"; spec §2.5).
+    """Interest model of model 1 or 2 (explauto MiscRandomInterest, mode "sg", progress "local"; model.md §2.5).
 
     Attributes:
         goals: (A, 6, N) the goals it was updated with.
@@ -121,7 +121,7 @@ class GoalInterest:
 
 @dataclass
 class ContextInterest:
-    """Interest model of model 3 or 4 (explauto ContextRandomInterest; spec §2.5).
+    """Interest model of model 3 or 4 (explauto ContextRandomInterest; model.md §2.5).
 
     The goal is always (c, 0, -c) for the current context c, so only contexts are stored; the 5-D distance between
     two goals is sqrt(2) times the distance between their contexts.
@@ -175,7 +175,7 @@ class ContextInterest:
         if config.contextual_progress is ContextualProgress.SIGNED_EQ3:
             step = competence - self.competence.gather(1, nearest.clamp(min=0)[:, None])[:, 0]  # Eq. 3
         else:
-            # c_old: the minimum competence among the (<= cap) goals identical to the nearest goal (spec §2.5).
+            # c_old: the minimum competence among the (<= cap) goals identical to the nearest goal (model.md §2.5).
             oldest_min = neighbours.identical_min(
                 self.goals,
                 self.competence,

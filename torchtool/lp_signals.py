@@ -20,9 +20,9 @@ from torchtool.metrics import RunLabels
 from torchtool.protocol import ProtocolResult
 
 MODELS = ("motor_hand", "hand_stick", "hand_toy", "tool_toy")
-"""The four sensorimotor models, in order (spec §2.1)."""
+"""The four sensorimotor models, in order (model.md §2.1)."""
 SPACES = ("hand", "stick", "toy")
-"""The three goal spaces; the toy's interest is the sum of models 3 and 4 (spec §2.6)."""
+"""The three goal spaces; the toy's interest is the sum of models 3 and 4 (model.md §2.6)."""
 KINDS = ("goal", "forward")
 """The two signals: ``goal`` the paper's interest models, ``forward`` the forward models' prediction progress."""
 QUANTITIES = tuple(f"{kind}_{name}" for kind in KINDS for name in (*MODELS, *SPACES))

@@ -1,4 +1,4 @@
-"""Preallocated per-agent experience buffers with fill counts, written in place (spec §2.2, §2.4).
+"""Preallocated per-agent experience buffers with fill counts, written in place (model.md §2.2, §2.4).
 
 Every buffer has a leading agent dimension and a fixed capacity N (from the protocol's length). Vector-valued
 buffers are feature-major, ``(A, D, N)`` (each coordinate's values contiguous, which is what the searches stream
@@ -6,7 +6,7 @@ through); scalar ones are ``(A, N)``.
 Unfilled slots hold a fill value: :data:`~torchtool.models.neighbours.SENTINEL` for coordinates (so they are never
 near anything), -1 for indices. Functions that write end in ``_``.
 
-Models 1 and 2 receive every movement (spec §2.10), so they share one :class:`SampleMemory`: model 1 is
+Models 1 and 2 receive every movement (model.md §2.10), so they share one :class:`SampleMemory`: model 1 is
 (motor -> S_Hand) and model 2 is (S_Hand -> S_Stick) over the same samples. Models 3 and 4 each own a
 :class:`ContextMemory` of the movements routed to them; it refers to the shared samples by index for the trajectory
 (its "motor" part).
@@ -93,14 +93,14 @@ def last(buffer: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
 
 @dataclass
 class SampleMemory:
-    """Every executed movement: the data of models 1 and 2 (spec §2.2–§2.3, §2.10).
+    """Every executed movement: the data of models 1 and 2 (model.md §2.2–§2.3, §2.10).
 
     Attributes:
         motor: (A, 9, N) the executed motor commands.
         hand: (A, 6, N) their S_Hand outcomes.
         stick: (A, 6, N) their S_Stick outcomes.
         count: (A,) int64 filled slots.
-        hand_bootstrapped: (A,) bool, model 1 has seen two different S_Hand outcomes (spec §2.3).
+        hand_bootstrapped: (A,) bool, model 1 has seen two different S_Hand outcomes (model.md §2.3).
         stick_bootstrapped: (A,) bool, model 2 has seen two different S_Stick outcomes.
         demonstrated: (A,) int64 demonstrated rows, at slots N - 1, N - 2, ... (motor left at the fill value).
     """
@@ -132,7 +132,7 @@ class SampleMemory:
     def append_(self, motor: torch.Tensor, sensory: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Store (motor (A, 9), S_Hand, S_Stick of sensory (A, 17)) for the masked agents; returns their slots.
 
-        A model becomes bootstrapped the first time a new outcome differs exactly from the previous one (spec §2.3).
+        A model becomes bootstrapped the first time a new outcome differs exactly from the previous one (model.md §2.3).
         """
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
         has_previous = self.count > 0
@@ -153,7 +153,7 @@ class SampleMemory:
         """Store a demonstrated (S_Hand, S_Stick) of sensory (A, 17) for the masked agents, without a motor command.
 
         The row goes to slot N - 1 - demonstrated (the end of the buffers, outside model 1's head). Model 2 becomes
-        bootstrapped if the demonstrated S_Stick differs from the last stored one (spec §2.3); model 1's flag is
+        bootstrapped if the demonstrated S_Stick differs from the last stored one (model.md §2.3); model 1's flag is
         unchanged. Returns the (A,) slots (meaningless where not masked).
         """
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
@@ -183,7 +183,7 @@ class SampleMemory:
 
 @dataclass
 class ContextMemory:
-    """The samples of a contextual model, model 3 (hand) or 4 (tool) (spec §2.4).
+    """The samples of a contextual model, model 3 (hand) or 4 (tool) (model.md §2.4).
 
     Attributes:
         context: (A, 2, N) the context of each sample.
@@ -194,8 +194,8 @@ class ContextMemory:
         good_sample: (A, N) int64 their slots in the :class:`SampleMemory`.
         good_count: (A,) int64.
         last_outcome: (A, 5) the S_Block outcome of the most recent sample (for the bootstrapped test).
-        bootstrapped: (A,) bool, two different outcomes have been seen (spec §2.3–§2.4).
-        context_was_new: (A,) bool, the flag of the last inverse call; starts True (spec §2.4).
+        bootstrapped: (A,) bool, two different outcomes have been seen (model.md §2.3–§2.4).
+        context_was_new: (A,) bool, the flag of the last inverse call; starts True (model.md §2.4).
     """
 
     context: torch.Tensor

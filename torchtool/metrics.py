@@ -1,16 +1,16 @@
-"""Measures of the paper's results, shared by the experiment scripts and the notebooks (spec §4).
+"""Measures of the paper's results, shared by the experiment scripts and the notebooks (model.md §4).
 
 * :func:`phase2_table`, :func:`attempts_table`, :func:`interests_table` — the records of a protocol run as tidy
   pandas tables (one row per (agent, level, problem), per attempt, per kept phase-1 iteration).
 * :func:`phase1_table` — phase-1 tool use per agent and experience level.
 * :func:`wilson_interval`, :func:`success_rates` — Fig. 3: the fraction of agents that solved each problem, with
-  95 % Wilson score intervals (spec §4.1).
-* :func:`waves` — the overlapping-waves measure of the original analysis (spec §4.2 mode "waves"): the pooled
+  95 % Wilson score intervals (model.md §4.1).
+* :func:`waves` — the overlapping-waves measure of the original analysis (model.md §4.2 mode "waves"): the pooled
   fraction of "hand" outcomes before and after an agent's first solved problem.
 * :func:`chen_siegler` — Chen & Siegler's measure: the proportion of attempts not using the tool after an agent's
   first tool attempt, on the chosen strategy and on the outcome label.
 * :func:`preference_map` — Fig. 5: P(choose the hand) on a grid of contexts, computed exactly from the choice rule
-  (spec §4.4), for one agent at one moment.
+  (model.md §4.4), for one agent at one moment.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def phase2_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
     """One row per (agent, experience level, problem): success, attempts used and strategy counts.
 
     ``social`` is the agent's phase-2 social setting (control, hint, modeling; docs/model.md "Social scaffolding").
-    ``attempts`` is the 0-based index of the successful attempt, or the budget if unsolved (spec §3.3);
+    ``attempts`` is the 0-based index of the successful attempt, or the budget if unsolved (model.md §3.3);
     ``hand_attempts``/``tool_attempts`` count the chosen strategies, ``hand_outcomes``/``tool_outcomes`` the outcome
     labels (tool = the original's tool-path heuristic), ``first_strategy``/``first_outcome`` those of attempt 0.
     """
@@ -153,7 +153,8 @@ def interests_table(
     Every iteration for the first ``detailed`` agents of each condition (``detailed`` column True). The batch's first
     agent of each condition is that condition's agent number ``first_position`` (a shard of a sweep starts later).
 
-    Columns ``hand``, ``stick``, ``block`` are the space interests (spec §2.6); ``model_1`` .. ``model_4`` the models'.
+    Columns ``hand``, ``stick``, ``block`` are the space interests (model.md §2.6); ``model_1`` .. ``model_4`` the
+    models'.
     """
     record = result.phase1
     iterations = record.iterations
@@ -185,7 +186,7 @@ def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
     """Phase-1 tool use, one row per (agent, experience level).
 
     Over the phase-1 movements up to that level: the fraction with the stick grasped, and with the block moved
-    (its y displaced, spec §2.10) while holding the stick and without it.
+    (its y displaced, model.md §2.10) while holding the stick and without it.
     """
     record = result.phase1
     grasped = record.stick_grasped.numpy()
@@ -216,7 +217,7 @@ def groups(frame: pd.DataFrame) -> list[str]:
 
 
 def success_rates(phase2: pd.DataFrame) -> pd.DataFrame:
-    """Fig. 3: success rates with 95 % Wilson intervals (spec §4.1).
+    """Fig. 3: success rates with 95 % Wilson intervals (model.md §4.1).
 
     Per (profile, condition, experience, problem): the number of agents, successes, rate, low and high.
     """
@@ -235,7 +236,7 @@ def _first_solved(phase2: pd.DataFrame, problems: list[str]) -> pd.Series:
 
 
 def waves(attempts: pd.DataFrame, phase2: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
-    """The original's "waves" measure (spec §4.2), per (profile, condition, experience).
+    """The original's "waves" measure (model.md §4.2), per (profile, condition, experience).
 
     The pooled fraction of "hand" outcomes before and after an agent's first solved problem; NaN where a pool is
     empty (the original prints -1).
@@ -379,7 +380,7 @@ def summary_tables(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[
     """The summary of a results folder: a tidy table and its Markdown rendering.
 
     Measures: ``success`` (Fig. 3, value = rate, low/high = 95 % Wilson interval, count = successes, n = agents),
-    ``waves_before_hand`` and ``waves_after_hand`` (spec §4.2; n = attempts pooled), and
+    ``waves_before_hand`` and ``waves_after_hand`` (model.md §4.2; n = attempts pooled), and
     ``chen_siegler_non_tool_chosen`` / ``..._outcome`` (count = agents with a tool attempt, n = attempts after it),
     and ``repeated_motor`` (:func:`repeat_rates`; count = repeated attempts, n = attempts).
     """
@@ -421,7 +422,8 @@ def summary_tables(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[
             "# Summary\n",
             "## Success rate (Fig. 3), 95 % Wilson intervals\n",
             markdown(rates[[*groups(phase2), "problem", "agents", "successes", "rate", "low", "high"]]),
-            "\n## Overlapping waves (spec §4.2): fraction of hand outcomes before / after the first solved problem\n",
+            "\n## Overlapping waves (model.md §4.2): "
+            "fraction of hand outcomes before / after the first solved problem\n",
             markdown(wave),
             "\n## Chen & Siegler: proportion of attempts not using the tool after the first tool attempt\n",
             "By the chosen strategy and by the outcome label. Toddlers in Chen & Siegler's control condition: "
@@ -456,7 +458,7 @@ def preference_map(
 
     Row i is y = linspace(-bound, bound)[i], column j is x: index ``[iy, ix]``, so that an image shows x
     horizontally. Computed exactly from the agent's condition and the measures of models 3 and 4 at each grid
-    context (spec §4.4), without changing the agent; the tie-break draws are 0 (capped sets take the oldest tied
+    context (model.md §4.4), without changing the agent; the tie-break draws are 0 (capped sets take the oldest tied
     points, which changes the value only where more samples than the cap share one context). With
     ``hint_strength`` h (the hint setting), the mixture's P(hand) = (1 - h) P_rule(hand).
     """

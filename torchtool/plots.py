@@ -139,7 +139,7 @@ def save_figure(figure: Figure, path: str | os.PathLike) -> Path:
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# The paper's figures (spec §4), drawn from the tables of torchtool.metrics
+# The paper's figures (model.md §4), drawn from the tables of torchtool.metrics
 
 CONDITION_COLOURS = {
     "GC": "#1b9e77",

@@ -1,8 +1,8 @@
-"""The experiment protocol: bootstrap, phase 1, and phase 2 at several experience levels (spec §2.11, §3).
+"""The experiment protocol: bootstrap, phase 1, and phase 2 at several experience levels (model.md §2.11, §3).
 
-* :func:`bootstrap_` — random motor babbling, sensorimotor models only (spec §2.11).
-* :func:`phase1_` — goal babbling with periodic block resets (spec §3.2), recorded in a :class:`Phase1Record`.
-* :func:`phase2` — the three out-of-reach problems, attempted in order until the first success (spec §3.3),
+* :func:`bootstrap_` — random motor babbling, sensorimotor models only (model.md §2.11).
+* :func:`phase1_` — goal babbling with periodic block resets (model.md §3.2), recorded in a :class:`Phase1Record`.
+* :func:`phase2` — the three out-of-reach problems, attempted in order until the first success (model.md §3.3),
   recorded in a :class:`Phase2Record`.
 * :func:`run` — the whole protocol for a batch of agents, phase 2 evaluated at every experience level, from the agent
   the profile prescribes (:class:`~torchtool.config.Phase2Start`).
@@ -63,7 +63,7 @@ def init_agents(
 ) -> AgentState:
     """Fresh agents, one per (seed, condition), with memories sized for the whole protocol.
 
-    The block is placed by a reset (draw counter 0) as the world is created (spec §1.9).
+    The block is placed by a reset (draw counter 0) as the world is created (model.md §1.9).
 
     Raises:
         ValueError: for no agents, mismatched lengths, an unknown condition, or GFI / MFI without forward models.
@@ -88,13 +88,13 @@ def init_agents(
 
 
 def _reset_(state: AgentState, config: Config, counter: torch.Tensor, mask: torch.Tensor) -> None:
-    """Draw a new block position for the masked agents (spec §1.9)."""
+    """Draw a new block position for the masked agents (model.md §1.9)."""
     drawn = reset_context(state.streams, counter, config.env, state.dtype)
     state.context = torch.where(mask[:, None], drawn, state.context)
 
 
 def bootstrap_(state: AgentState, config: Config) -> None:
-    """The bootstrap: ``bootstrap`` random movements, resets at 0, period, 2 period, ... (spec §2.11, §1.9)."""
+    """The bootstrap: ``bootstrap`` random movements, resets at 0, period, 2 period, ... (model.md §2.11, §1.9)."""
     num = state.num_agents
     everyone = torch.ones(num, dtype=torch.bool, device=state.context.device)
     for movement in range(config.protocol.bootstrap):
@@ -106,7 +106,7 @@ def bootstrap_(state: AgentState, config: Config) -> None:
 
 @dataclass
 class Phase1Record:
-    """Per phase-1 iteration and agent, preallocated (A, T, ...) (spec §3.4). Filled by :func:`phase1_`.
+    """Per phase-1 iteration and agent, preallocated (A, T, ...) (model.md §3.4). Filled by :func:`phase1_`.
 
     Attributes mirror :class:`~torchtool.agent.StepRecord`; ``iterations`` counts the filled iterations.
     """
@@ -184,7 +184,7 @@ def phase1_(
     stop: int | None = None,
     on_iteration: Callable[[int], None] | None = None,
 ) -> None:
-    """Phase-1 iterations ``start + 1 .. stop`` (1-based t; default all), in place (spec §2.12, §3.2).
+    """Phase-1 iterations ``start + 1 .. stop`` (1-based t; default all), in place (model.md §2.12, §3.2).
 
     Before iteration t with t mod reset_period == 0 the block is reset. ``on_iteration(t)`` is called after each.
     """
@@ -206,7 +206,7 @@ def phase1_(
 
 @dataclass
 class Phase2Record:
-    """The phase-2 attempts of A agents at one experience level (spec §3.3).
+    """The phase-2 attempts of A agents at one experience level (model.md §3.3).
 
     Attributes:
         level: the experience level N.
@@ -233,7 +233,7 @@ class Phase2Record:
 
     @property
     def first_success(self) -> torch.Tensor:
-        """(A, P) int64 the 0-based index of the successful attempt, -1 where unsolved (spec §3.3 results_niter)."""
+        """(A, P) int64 the 0-based index of the successful attempt, -1 where unsolved (model.md §3.3 results_niter)."""
         return torch.where(self.success, self.attempts, -1)
 
 
@@ -245,7 +245,7 @@ def phase2(
     on_boundary: Callable[[int, AgentState, torch.Tensor], None] | None = None,
     social: SocialSettings | None = None,
 ) -> Phase2Record:
-    """The phase-2 problems on the given agents, in place; learning goes on (spec §3.3).
+    """The phase-2 problems on the given agents, in place; learning goes on (model.md §3.3).
 
     Problems are solved in order by each agent; a problem ends at its first success (the block moved) or after
     ``attempts`` attempts; agents advance independently (an agent that is done waits, unchanged).
@@ -354,7 +354,7 @@ def stored_before(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tensor
 
 
 def replay_(state: AgentState, record: Phase1Record, iterations: int, config: Config) -> None:
-    """Give fresh agents the first ``iterations`` logged phase-1 movements, sensorimotor models only (spec §3.3)."""
+    """Give fresh agents the first ``iterations`` logged phase-1 movements, sensorimotor models only (model.md §3.3)."""
     everyone = torch.ones(state.num_agents, dtype=torch.bool, device=state.context.device)
     for t in range(iterations):
         counter = torch.full_like(state.seeds, config.protocol.bootstrap + t)  # the movement's phase-1 counter
@@ -541,7 +541,7 @@ def run(
     on_boundary: Callable[[int, int, AgentState, torch.Tensor], None] | None = None,
     social: Sequence[SocialConfig] | None = None,
 ) -> ProtocolResult:
-    """Bootstrap, phase 1, and phase 2 at every experience level, for a batch of agents (spec §3).
+    """Bootstrap, phase 1, and phase 2 at every experience level, for a batch of agents (model.md §3).
 
     Args:
         config: the configuration.

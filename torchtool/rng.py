@@ -51,15 +51,15 @@ class Purpose(enum.IntEnum):
     """What a draw is for; each purpose gets its own numbers at a given counter."""
 
     RESET = 1
-    """Block position at a reset (spec §1.9)."""
+    """Block position at a reset (model.md §1.9)."""
     BOOTSTRAP_MOTOR = 2
-    """Random motor command of the bootstrap (spec §2.11)."""
+    """Random motor command of the bootstrap (model.md §2.11)."""
     STEP_UNIFORM = 3
     """The uniform draws of one iteration of the learner (laid out by :class:`torchtool.agent.Draws`)."""
     STEP_NORMAL = 4
     """The normal draws of one iteration of the learner (exploration noise)."""
     HANDLE_NOISE = 5
-    """Noise on a held stick's angle (spec §1.4)."""
+    """Noise on a held stick's angle (model.md §1.4)."""
     FORWARD_MODEL = 6
     """Reservoir sampling and initialisation of the optional forward models."""
     SOCIAL_HINT = 7

@@ -1,4 +1,4 @@
-"""The named sensory spaces and the layout of the 17-D sensory vector (spec §1.8): the only place that knows columns.
+"""The named sensory spaces and the layout of the 17-D sensory vector (model.md §1.8), the only place that knows it.
 
 The sensory vector s (A, 17) is laid out as
 
@@ -10,11 +10,11 @@ s index  content                                          space
 5..7     hand y at the three sample times                 S_Hand
 8..10    magnet x at the three sample times               S_Stick
 11..13   magnet y at the three sample times               S_Stick
-14       min distance effector-to-final-block (§1.7.6)    S_Block
+14       min distance to final block (model.md §1.7.6)    S_Block
 15, 16   block displacement (dx, dy) = final - initial    S_Block
 =======  ===============================================  ======================
 
-Every dimension is declared in [-1.5, 1.5]; the motor space is [-1, 1]^9 (spec §1.8).
+Every dimension is declared in [-1.5, 1.5]; the motor space is [-1, 1]^9 (model.md §1.8).
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ from dataclasses import dataclass
 import torch
 
 MOTOR_DIM = 9
-"""Motor command size (spec §1.1)."""
+"""Motor command size (model.md §1.1)."""
 SENSORY_DIM = 17
-"""Sensory vector size (spec §1.8)."""
+"""Sensory vector size (model.md §1.8)."""
 NUM_SAMPLES = 3
-"""Trajectory samples per coordinate (spec §1.7 step 1)."""
+"""Trajectory samples per coordinate (model.md §1.7 step 1)."""
 
 CONTEXT = slice(0, 2)
 HAND = slice(2, 8)
@@ -42,16 +42,16 @@ MAGNET_Y = slice(11, 14)
 MIN_DISTANCE = 14
 DISPLACEMENT = slice(15, 17)
 BLOCK_COLUMNS = (0, 1, 14, 15, 16)
-"""S_Block = (context x, context y, min distance, dx, dy) (spec §1.8)."""
+"""S_Block = (context x, context y, min distance, dx, dy) (model.md §1.8)."""
 
 MOTOR_BOUND = 1.0
-"""Motor dims are declared in [-1, 1] (spec §1.8)."""
+"""Motor dims are declared in [-1, 1] (model.md §1.8)."""
 SENSORY_BOUND = 1.5
-"""Every sensory dim is declared in [-1.5, 1.5] (spec §1.8)."""
+"""Every sensory dim is declared in [-1.5, 1.5] (model.md §1.8)."""
 
 
 class Space(enum.Enum):
-    """The goal spaces of Active Space Babbling (spec §1.8, §2.6)."""
+    """The goal spaces of Active Space Babbling (model.md §1.8, §2.6)."""
 
     HAND = 0
     STICK = 1
@@ -64,7 +64,7 @@ class Space(enum.Enum):
 
     @property
     def diameter(self) -> float:
-        """Diagonal of the declared box [-1.5, 1.5]^dim: 3*sqrt(6) or 3*sqrt(5) (spec §2.1, Eq. 2)."""
+        """Diagonal of the declared box [-1.5, 1.5]^dim: 3*sqrt(6) or 3*sqrt(5) (model.md §2.1, Eq. 2)."""
         return 2 * SENSORY_BOUND * math.sqrt(self.dim)
 
 
@@ -107,7 +107,7 @@ def assemble(
 
 @dataclass(frozen=True)
 class PathFlags:
-    """The original agent's heuristic reading of a sensory vector (spec §1.7 step 5, §2.10).
+    """The original agent's heuristic reading of a sensory vector (model.md §1.7 step 5, §2.10).
 
     All fields are (A,) bool. Only y coordinates are tested, and the magnet only at the first and last samples.
     """
@@ -117,21 +117,21 @@ class PathFlags:
     tool_touched_block: torch.Tensor
     """tool_moved and |magnet y(last) - final block y| < tolerance, the final block y being c_y + dy."""
     block_moved: torch.Tensor
-    """|dy| > tolerance; also the phase-2 success criterion (spec §3.3)."""
+    """|dy| > tolerance; also the phase-2 success criterion (model.md §3.3)."""
     moved_by_hand: torch.Tensor
     """block_moved and not tool_touched_block."""
     tool_path: torch.Tensor
-    """tool_touched_block or (tool_moved and not moved_by_hand): routes the sample to model 4 (spec §2.10) and is the
-    phase-2 "tool" outcome label (spec §3.3)."""
+    """tool_touched_block or (tool_moved and not moved_by_hand): routes the sample to model 4 (model.md §2.10) and is
+    the phase-2 "tool" outcome label (model.md §3.3)."""
 
 
 def path_flags(
     sensory: torch.Tensor, tolerance: float = 1e-4, *, final_block_y: torch.Tensor | None = None
 ) -> PathFlags:
-    """Compute :class:`PathFlags` from s (A, 17), as the original agent does (spec §1.7.5, §2.10).
+    """Compute :class:`PathFlags` from s (A, 17), as the original agent does (model.md §1.7.5, §2.10).
 
-    The agent rebuilds the final block y as c_y + dy (spec §2.10); the environment passes its sampled value as
-    ``final_block_y`` (spec §1.7.5). The two differ only by rounding.
+    The agent rebuilds the final block y as c_y + dy (model.md §2.10); the environment passes its sampled value as
+    ``final_block_y`` (model.md §1.7.5). The two differ only by rounding.
     """
     magnet_y = sensory[..., MAGNET_Y]
     if final_block_y is None:

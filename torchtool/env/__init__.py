@@ -1,4 +1,4 @@
-"""The simulated 2-D world of Forestier & Oudeyer (ICDL 2016): DMP-driven arm, stick and toy (spec §1)."""
+"""The simulated 2-D world of Forestier & Oudeyer (ICDL 2016): DMP-driven arm, stick and toy (model.md §1)."""
 
 from torchtool.env.playground import Outcome, handle_noise, reset_context, rollout
 

@@ -1,4 +1,4 @@
-"""Forward kinematics of the planar 3-link arm (spec §1.3).
+"""Forward kinematics of the planar 3-link arm (model.md §1.3).
 
 Joint values q are in units of pi, already clipped to [-1, 1]. The cumulative absolute angles are
 ``a_j = 0.5 + sum_{k<=j} q_k``; the hand is at ``sum_j L_j (cos(pi a_j), sin(pi a_j))`` and the hand angle, the
@@ -17,7 +17,7 @@ from torchtool.config import ArmConfig
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
-    """Wrap an angle in units of pi to [-1, 1): ``((a + 1) mod 2) - 1`` (spec §1.3, §1.4)."""
+    """Wrap an angle in units of pi to [-1, 1): ``((a + 1) mod 2) - 1`` (model.md §1.3, §1.4)."""
     return torch.remainder(angle + 1.0, 2.0) - 1.0
 
 
@@ -43,7 +43,7 @@ class ArmPose(NamedTuple):
     last_angle: torch.Tensor
     """The last link's cumulative angle a_3, units of pi, not wrapped (the hand angle is its wrap)."""
     direction_x: torch.Tensor
-    """cos(pi * a_3): the unit vector along the last link, which a held stick extends (spec §1.4)."""
+    """cos(pi * a_3): the unit vector along the last link, which a held stick extends (model.md §1.4)."""
     direction_y: torch.Tensor
     """sin(pi * a_3)."""
 

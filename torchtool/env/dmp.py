@@ -1,4 +1,4 @@
-"""Dynamic Movement Primitives: motor parameters (A, 9) -> joint trajectories (A, T, 3) (spec §1.1–§1.2).
+"""Dynamic Movement Primitives: motor parameters (A, 9) -> joint trajectories (A, T, 3) (model.md §1.1–§1.2).
 
 Each joint follows one discrete DMP (upstream pydmps, 2014): starting at y = y0 = 0, dy = 0 and x = 1, each of the
 T = 50 steps does, in this order,
@@ -61,7 +61,7 @@ def coefficients(config: DmpConfig, dtype: torch.dtype, device: torch.device | s
 
 
 def front_factor(goal: torch.Tensor, config: DmpConfig) -> torch.Tensor:
-    """The factor in front of the forcing term, per joint, shaped like ``goal`` (spec §1.2, §7).
+    """The factor in front of the forcing term, per joint, shaped like ``goal`` (model.md §1.2, §7).
 
     It is ``goal - y0`` (2014 pydmps), ``1`` without goal scaling, or, with the fork's rule, ``1`` where
     ``goal == y0`` exactly.
@@ -78,7 +78,7 @@ def trajectory(motor: torch.Tensor, config: DmpConfig) -> torch.Tensor:
     """Joint trajectories of a batch of DMP commands.
 
     Args:
-        motor: (A, 9) motor parameters in [-1, 1] (spec §1.1): ``motor[:, 2j + b]`` is joint j's weight for basis b
+        motor: (A, 9) motor parameters in [-1, 1] (model.md §1.1): ``motor[:, 2j + b]`` is joint j's weight for basis b
             (scaled by ``weight_scale``), ``motor[:, 6 + j]`` joint j's goal (scaled by ``goal_scale``).
         config: the DMP configuration.
 

@@ -1,7 +1,7 @@
-"""The playground: arm + stick + toy over one movement, batched over agents (spec §1).
+"""The playground: arm + stick + toy over one movement, batched over agents (model.md §1).
 
 :func:`rollout` runs A movements at once. Within each of the T = 50 steps the order is arm, then stick (using this
-step's hand), then block (using this step's hand and magnet) (spec §1.6); since the grasps are "the first step at
+step's hand), then block (using this step's hand and magnet) (model.md §1.6); since the grasps are "the first step at
 which a condition holds", they are computed for all steps at once as masks, with no loop over time.
 
 Differentiability. The DMP (linear), the arm (smooth) and a held stick (a rigid extension of the last link) are
@@ -39,14 +39,14 @@ class Outcome:
     flags does not pay for them.
 
     Attributes:
-        sensory: (A, 17) the sensory vector, laid out as in :mod:`torchtool.spaces` (spec §1.8).
+        sensory: (A, 17) the sensory vector, laid out as in :mod:`torchtool.spaces` (model.md §1.8).
         joints: (A, T, 3) DMP output, before clipping (units of pi).
         stick_held: (A, T) bool, the stick is held at the end of the step.
         stick_grasped: (A,) bool, the stick was grasped during the movement.
         block_grasped_by_hand: (A,) bool, the block was held by the hand at some step.
         block_captured_by_magnet: (A,) bool, the block was held by the magnet at some step.
-        tool_path: (A,) bool, the original's tool-path heuristic (spec §1.7 step 5).
-        final_block: (A, 2) the block's position after the last step, not clipped: where it stays (spec §1.7 step 7).
+        tool_path: (A,) bool, the original's tool-path heuristic (model.md §1.7 step 5).
+        final_block: (A, 2) the block's position after the last step, unclipped: where it stays (model.md §1.7 step 7).
         context: (A, 2) the block position before the movement.
         hand_x, hand_y, magnet_x, magnet_y: (A, T) coordinate planes of the hand and magnet trajectories.
         last_link_angle: (A, T) the last link's cumulative angle, units of pi, not wrapped.
@@ -78,7 +78,7 @@ class Outcome:
 
     @functools.cached_property
     def hand_angle(self) -> torch.Tensor:
-        """(A, T) last-link angle per step, units of pi wrapped to [-1, 1) (spec §1.3)."""
+        """(A, T) last-link angle per step, units of pi wrapped to [-1, 1) (model.md §1.3)."""
         return arm.wrap_angle(self.last_link_angle)
 
     @functools.cached_property
@@ -97,7 +97,7 @@ class Outcome:
 
     @functools.cached_property
     def block_mode(self) -> torch.Tensor:
-        """(A, T) int8 block state per step: 0 free, 1 held by the hand, 2 held by the magnet (spec §1.5)."""
+        """(A, T) int8 block state per step: 0 free, 1 held by the hand, 2 held by the magnet (model.md §1.5)."""
         steps = torch.arange(self.hand_x.shape[1], device=self.hand_x.device)
         by_hand, by_magnet = _holders(steps, self.hand_from, self.magnet_from)
         return by_hand.to(torch.int8) + 2 * by_magnet.to(torch.int8)
@@ -143,7 +143,7 @@ def _within(
 
 
 def _stick(pose: arm.ArmPose, config: EnvConfig, noise: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
-    """Magnet planes (A, T) x, y and the held mask (A, T) (spec §1.4).
+    """Magnet planes (A, T) x, y and the held mask (A, T) (model.md §1.4).
 
     The stick is grasped at the first step where the hand is strictly within ``grasp_radius`` of the resting handle,
     and never released; while held, the handle is at the hand and the stick points along the last link (plus the
@@ -167,7 +167,7 @@ def _stick(pose: arm.ArmPose, config: EnvConfig, noise: torch.Tensor | None) -> 
 def _block_grasps(
     pose: arm.ArmPose, magnet_x: torch.Tensor, magnet_y: torch.Tensor, context: torch.Tensor, config: EnvConfig
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The first steps (A,) at which the hand, and the magnet, hold the block; T where never (spec §1.5).
+    """The first steps (A,) at which the hand, and the magnet, hold the block; T where never (model.md §1.5).
 
     Per step the hand rule is checked first (magnet x at rest and hand strictly within ``hand_grasp_radius``: the
     block snaps to the hand for good), then the magnet rule (a free block strictly within ``magnet_capture_radius``
@@ -218,7 +218,7 @@ def _sensory(
     context: torch.Tensor,
     config: EnvConfig,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The sensory vector (A, 17) and the tool-path flag (A,) (spec §1.7).
+    """The sensory vector (A, 17) and the tool-path flag (A,) (model.md §1.7).
 
     ``planes`` are the (A, T) hand x, hand y, magnet x, magnet y. Each is sampled at ``sample_rows`` and clipped to
     [-clip, clip], as is the block at the last sample, its final position. The min distance is taken over all steps
@@ -255,11 +255,11 @@ def rollout(
 
     Args:
         motor: (A, 9) float32 or float64 motor commands; its dtype is the computation's dtype. Values outside
-            [-1, 1] are clipped to [-1, 1], as the original does (spec §1.1).
+            [-1, 1] are clipped to [-1, 1], as the original does (model.md §1.1).
         context: (A, 2) block position before the movement; cast to the motor's dtype. The stick starts at rest.
         config: an explicit environment configuration; overrides ``profile``.
         profile: the named profile whose environment to use when ``config`` is None (default ``paper``).
-        noise: (A, T) standard-normal draws for the held stick's angle noise (spec §1.4); required when
+        noise: (A, T) standard-normal draws for the held stick's angle noise (model.md §1.4); required when
             ``config.stick.handle_noise > 0``, ignored otherwise. See :func:`handle_noise`.
 
     Returns:
@@ -325,7 +325,7 @@ def reset_context(
     config: EnvConfig | None = None,
     dtype: torch.dtype = torch.float32,
 ) -> torch.Tensor:
-    """A reset: the block drawn uniformly in the reset box, (A, 2) in ``dtype`` (spec §1.9).
+    """A reset: the block drawn uniformly in the reset box, (A, 2) in ``dtype`` (model.md §1.9).
 
     The stick is at rest and the arm at rest before every movement anyway, so only the block needs drawing. Agent
     k's position depends only on its own stream and ``counter``.

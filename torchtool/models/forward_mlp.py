@@ -1,4 +1,4 @@
-"""Online MLP forward models and their prediction-progress interest (``shared/reference/forward-model-lp.md``).
+"""Online MLP forward models and their prediction-progress interest (docs/model.md §9).
 
 One small MLP per (agent, sensorimotor model) predicts the model's outcome from its input:
 
@@ -52,11 +52,11 @@ ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-8
 """Adam's denominator guard."""
 EMPTY_LOCAL_INTEREST = 1.0
-"""The local interest of a contextual model with no sample (as interest_pt's empty value, spec §2.4)."""
+"""The local interest of a contextual model with no sample (as interest_pt's empty value, model.md §2.4)."""
 
 
 class Head(enum.IntEnum):
-    """The four forward models, in the order of the sensorimotor models (spec §2.1)."""
+    """The four forward models, in the order of the sensorimotor models (model.md §2.1)."""
 
     MOTOR_TO_HAND = 0
     HAND_TO_STICK = 1
@@ -75,7 +75,7 @@ class Head(enum.IntEnum):
 
     @property
     def input_bound(self) -> float:
-        """Declared bound of every input dimension (spec §1.8): 1 for motor commands, 1.5 for sensory dims."""
+        """Declared bound of every input dimension (model.md §1.8): 1 for motor commands, 1.5 for sensory dims."""
         return spaces.MOTOR_BOUND if self is Head.MOTOR_TO_HAND else spaces.SENSORY_BOUND
 
     @property
@@ -326,7 +326,7 @@ def nn_delta(
     tie_rule: TieRule,
     draw: torch.Tensor,
 ) -> torch.Tensor:
-    """Nearest-neighbour progress P_t = e_old - e_t (A,), 0 where nothing is stored (forward-model-lp.md signal 1).
+    """Nearest-neighbour progress P_t = e_old - e_t (A,), 0 where nothing is stored (model.md §9.3 signal 1).
 
     e_old is ``stored_error`` (A, N) at the stored input (A, I, N) nearest to x (A, I). With e the distance from a
     goal to the outcome reached for it and x the goal, this is Eq. 3 whenever the nearest previous goal is the goal

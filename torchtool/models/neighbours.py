@@ -1,4 +1,4 @@
-"""Exact, batched nearest-neighbour searches with a defined tie rule (spec §2.2).
+"""Exact, batched nearest-neighbour searches with a defined tie rule (model.md §2.2).
 
 Buffers are per agent and feature-major, ``(A, D, N)``: N slots of which the first ``count[a]`` are filled.
 Distances are exact squared Euclidean distances summed coordinate 0 first, so identical points have identical
@@ -226,7 +226,7 @@ def nearest(
 
 @dataclass(frozen=True)
 class ContextMeasures:
-    """A contextual model's measures at the current context (spec §2.4), for the listed agents.
+    """A contextual model's measures at the current context (model.md §2.4), for the listed agents.
 
     Attributes:
         good_slot: (A,) int64 the nearest good context's slot (-1 if none).
@@ -249,7 +249,7 @@ def context_measures(
     draw_good: torch.Tensor,
     draw_interest: torch.Tensor,
 ) -> ContextMeasures:
-    """Nearest good context, competence_for_context and interest_pt at ``context`` (A, 2) (spec §2.4).
+    """Nearest good context, competence_for_context and interest_pt at ``context`` (A, 2) (model.md §2.4).
 
     competence_for_context: -inf for an empty model; -distance to the nearest good context / block normaliser if
     there is one; else ``competence_no_grasp``. interest_pt: with at least ``interest_min_samples`` stored samples
@@ -332,7 +332,7 @@ def contextual_choice(
     draw_cap: torch.Tensor,
     draw_pick: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The stored sample a contextual inverse replays at a known context (spec §2.4 step 3, §5 row 12).
+    """The stored sample a contextual inverse replays at a known context (model.md §2.4 step 3, §5 row 12).
 
     The context is known when a stored context lies within ``known_context_radius`` (inclusive). Candidates: the
     samples within that radius, capped at ``known_context_cap`` (the nearest) for ``PENALISED_NEAREST``, all of them
@@ -400,7 +400,7 @@ def identical_min(
     """The minimum competence among the (<= ``cap`` nearest) goals strictly within ``radius`` of the nearest goal.
 
     Goals are S_Block goals (c, 0, -c) stored as contexts (A, 2, N): their 5-D distances are sqrt(2) times the
-    contexts' (spec §2.5, the original's c_old). Returns (A,) (+inf for agents not listed).
+    contexts' (model.md §2.5, the original's c_old). Returns (A,) (+inf for agents not listed).
     """
     num = goals.shape[0]
     out = torch.full((num,), float("inf"), dtype=goals.dtype, device=goals.device)

@@ -1,4 +1,4 @@
-"""Nearest-neighbour inverse models, batched over agents (spec §2.3–§2.4, §2.9).
+"""Nearest-neighbour inverse models, batched over agents (model.md §2.3–§2.4, §2.9).
 
 * Model 1 (motor -> S_Hand) and model 2 (S_Hand -> S_Stick), explauto's NonParametric: the stored sample whose
   outcome is nearest to the query gives its input ("motor" part), with Gaussian exploration noise in explore mode.
@@ -29,7 +29,7 @@ def motor_inverse(
     config: AgentConfig,
     draw: torch.Tensor,
 ) -> torch.Tensor:
-    """Model 1's inverse: the motor command (A, 9) for an S_Hand goal (A, 6) (spec §2.3).
+    """Model 1's inverse: the motor command (A, 9) for an S_Hand goal (A, 6) (model.md §2.3).
 
     Args:
         samples: the shared sample memory.
@@ -60,7 +60,7 @@ def stick_inverse(
     """Model 2's inverse, always in exploit mode: the S_Hand trajectory (A, 6) for an S_Stick goal (A, 6).
 
     Searched for the agents ``rows`` (R,) only. ``random_hand`` (A, 6), uniform in [-1.5, 1.5]^6, is returned while
-    model 2 cannot infer (spec §2.3, §2.9). Demonstrated rows (:meth:`SampleMemory.demonstrate_`) are searched too;
+    model 2 cannot infer (model.md §2.3, §2.9). Demonstrated rows (:meth:`SampleMemory.demonstrate_`) are searched too;
     one is returned when it is strictly nearer than every own movement (exact ties go to the agent's own movement).
     """
     index, sq = neighbours.nearest(samples.stick, samples.count, stick_goal, rows, config.tie_rule, draw)
@@ -89,7 +89,7 @@ def contextual_inverse(
     draw_cap: torch.Tensor,
     draw_pick: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Model 3's or 4's inverse for the goal "bring the block at c to the origin" (spec §2.4, steps 1–3).
+    """Model 3's or 4's inverse for the goal "bring the block at c to the origin" (model.md §2.4, steps 1–3).
 
     A new context (no stored context within the radius) replays the trajectory of the sample at the nearest good
     context, without noise, or a random trajectory if there is no good context. A known context replays the best
