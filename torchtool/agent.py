@@ -1,4 +1,4 @@
-"""The agent: its state and one iteration of the loop, for A agents in lockstep (spec §2.12).
+"""The agent: its state and one iteration of the loop, for A agents in lockstep (model.md §2.12).
 
 :func:`step` reads top to bottom in the order the data flows, one stage per function, each returning a small
 record::
@@ -64,7 +64,7 @@ from torchtool.spaces import Space
 from torchtool.state_part import StatePart, role_of
 
 NO_MODEL = -1
-"""Routing label of a movement that goes to model 3 without moving the toy (spec §2.5 "none")."""
+"""Routing label of a movement that goes to model 3 without moving the toy (model.md §2.5 "none")."""
 
 
 class Tie(enum.IntEnum):
@@ -98,7 +98,7 @@ _NORMAL_LAYOUT = (("motor_noise", 9), ("trajectory_noise", 6))
 class Draws:
     """Every random number one agent may use in one iteration, (A, k) float64 each.
 
-    ``space`` and ``strategy`` are (epsilon test, uniform pick, proportional pick) triples (spec §2.6, §2.8);
+    ``space`` and ``strategy`` are (epsilon test, uniform pick, proportional pick) triples (model.md §2.6, §2.8);
     ``goal`` a uniform S_Hand / S_Stick goal; ``random_*`` the uniform fallbacks of the inverse models; the
     ``*_noise`` standard normals for exploration; ``ties`` one tie-break draw per :class:`Tie`.
     """
@@ -171,7 +171,7 @@ class AgentState:
         context: (A, 2) the toy's current position.
         condition: (A,) int64 codes into :data:`torchtool.choice.CONDITIONS`.
         seeds: (A,) int64 the agents' seeds.
-        forward: the optional forward models (None when off; forward-model-lp.md).
+        forward: the optional forward models (None when off; model.md §9).
     """
 
     samples: SampleMemory
@@ -234,7 +234,7 @@ class AgentState:
         return RandomStreams(self.seeds)
 
     def space_interest(self) -> torch.Tensor:
-        """(A, 3) I_Hand = I(model 1), I_Stick = I(model 2), I_Block = I(model 3) + I(model 4) (spec §2.6)."""
+        """(A, 3) I_Hand = I(model 1), I_Stick = I(model 2), I_Block = I(model 3) + I(model 4) (model.md §2.6)."""
         return space_interest(self.model_interest())
 
     def model_interest(self) -> torch.Tensor:
@@ -322,7 +322,7 @@ class AgentState:
             value.copy_(saved[name])
 
     def clear_(self) -> None:
-        """Forget everything, in place: empty memories, fresh interest models (spec §3.3, REPLAY_LOG)."""
+        """Forget everything, in place: empty memories, fresh interest models (model.md §3.3, REPLAY_LOG)."""
         forward = self.forward.config if self.forward is not None else None
         fresh = AgentState.empty(self.condition, self.seeds, 1, self.dtype, self.context.device, forward)
         self.restore_(fresh.snapshot())
@@ -341,10 +341,10 @@ class StepRecord:
         goal: (A, 6) the goal; for S_Block (c_x, c_y, 0, -c_x, -c_y, NaN).
         motor: (A, 9) the executed motor command.
         sensory: (A, 17) the sensory outcome.
-        label: (A,) int64 the routing label: model 4, model 3 (the toy moved) or :data:`NO_MODEL` (spec §2.5).
-        tool_outcome: (A,) bool the original's outcome label "tool" (tool_path; spec §3.3).
+        label: (A,) int64 the routing label: model 4, model 3 (the toy moved) or :data:`NO_MODEL` (model.md §2.5).
+        tool_outcome: (A,) bool the original's outcome label "tool" (tool_path; model.md §3.3).
         stick_grasped: (A,) bool the stick was grasped.
-        toy_moved: (A,) bool |dy| > tolerance: a phase-2 success (spec §3.3).
+        toy_moved: (A,) bool |dy| > tolerance: a phase-2 success (model.md §3.3).
         space_interest: (A, 3) the space interests after the update.
         model_interest: (A, 4) the model interests after the update.
         measure: (A, 2) the measures of models 3 and 4 that the strategy choice used (NaN if not S_Block or RANDOM).
@@ -378,7 +378,7 @@ class StepRecord:
 
 @dataclass(frozen=True)
 class ToyRoute:
-    """What one toy strategy uses, from the choice to the credit (spec §2.1, §2.4, §2.8).
+    """What one toy strategy uses, from the choice to the credit (model.md §2.1, §2.4, §2.8).
 
     :data:`TOY_ROUTES` holds one per :class:`~torchtool.config.Strategy`, in its order, so the hand and the tool
     strategies run through the same code.
@@ -431,7 +431,7 @@ TOY_ROUTES = (
 
 @dataclass(frozen=True)
 class GoalRoute:
-    """What the goals of S_Hand or S_Stick use: the interest model and the outcomes it compares (spec §2.5).
+    """What the goals of S_Hand or S_Stick use: the interest model and the outcomes it compares (model.md §2.5).
 
     Attributes:
         space: the goal space.
@@ -454,7 +454,7 @@ GOAL_ROUTES = (
 
 
 def controller_of(space: Space, strategy: Strategy) -> Model:
-    """The sensorimotor model that infers from a goal of ``space`` (spec §2.1, §2.9).
+    """The sensorimotor model that infers from a goal of ``space`` (model.md §2.1, §2.9).
 
     Model 1 for S_Hand, model 2 for S_Stick; for S_Block the strategy's contextual model (3 for the hand, 4 for
     the tool).
@@ -483,7 +483,7 @@ def controllers(space: torch.Tensor, strategy: torch.Tensor) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class GoalChoice:
-    """Stage 1: the goal space and the goal (spec §2.6, §2.7).
+    """Stage 1: the goal space and the goal (model.md §2.6, §2.7).
 
     Attributes:
         space: (A,) int64 the goal space (:class:`~torchtool.spaces.Space` value).
@@ -511,7 +511,7 @@ def choose_goal(
     """Stage 1: Active Space Babbling on the space interests (A, 3), or ``forced_space``; then the goal.
 
     S_Hand and S_Stick goals are uniform in the box; the S_Block goal brings the toy at ``context`` (A, 2) to the
-    origin (spec §2.7).
+    origin (model.md §2.7).
     """
     if forced_space is None:
         space = choose_space(space_interest, epsilon, draws.space)
@@ -524,7 +524,7 @@ def choose_goal(
 
 @dataclass(frozen=True)
 class StrategyChoice:
-    """Stage 2: the toy strategy and the model that infers from the goal (spec §2.8).
+    """Stage 2: the toy strategy and the model that infers from the goal (model.md §2.8).
 
     Attributes:
         on_toy: (A,) bool the goal is in S_Block.
@@ -584,7 +584,7 @@ def choose_toy_strategy(
     hint: torch.Tensor | None,
     active: torch.Tensor,
 ) -> StrategyChoice:
-    """Stage 2: for an S_Block goal, the strategy by the agent's condition, mixed with the hint if any (spec §2.8).
+    """Stage 2: for an S_Block goal, the strategy by the agent's condition, mixed with the hint if any (model.md §2.8).
 
     Reads the state, writes nothing. ``hint`` (A,) float64 is the hint strength of each agent (the hint setting,
     :func:`torchtool.social.apply_hint`), or None.
@@ -613,7 +613,7 @@ def choose_toy_strategy(
 
 @dataclass(frozen=True)
 class Inference:
-    """Stage 3: the motor command and what the contextual models saw (spec §2.9).
+    """Stage 3: the motor command and what the contextual models saw (model.md §2.9).
 
     Attributes:
         motor: (A, 9) the motor command.
@@ -671,7 +671,7 @@ def place_noise(
     noise_std: float,
     noise: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Where the exploration noise enters the toy chain (spec §2.9): ``(trajectory, explore)``.
+    """Where the exploration noise enters the toy chain (model.md §2.9): ``(trajectory, explore)``.
 
     Args:
         placement: the rule.
@@ -700,7 +700,7 @@ def infer_motor(
     draws: Draws,
     active: torch.Tensor,
 ) -> Inference:
-    """Stage 3: the inverse chain from the goal down to a motor command (spec §2.3, §2.4, §2.9).
+    """Stage 3: the inverse chain from the goal down to a motor command (model.md §2.3, §2.4, §2.9).
 
     S_Block: model 3 or 4, then (tool) model 2, then model 1; S_Stick: model 2, then model 1; S_Hand: model 1.
     Reads the state, writes nothing.
@@ -734,7 +734,7 @@ def infer_motor(
 
 @dataclass(frozen=True)
 class Learned:
-    """What storing one movement did (spec §2.10).
+    """What storing one movement did (model.md §2.10).
 
     Attributes:
         slot: (A,) int64 the movement's sample-memory slot.
@@ -758,7 +758,7 @@ def learn_sensorimotor_(
     config: Config,
     counter: torch.Tensor | None = None,
 ) -> Learned:
-    """Store a movement in the sensorimotor models, routed by outcome (spec §2.10), and train the forward models.
+    """Store a movement in the sensorimotor models, routed by outcome (model.md §2.10), and train the forward models.
 
     Models 1 and 2 always get it; model 4 if the routing rule says the tool was used, else model 3. The forward
     models (if on) measure their prequential error and train first, while the memories still hold only the earlier
@@ -794,7 +794,7 @@ def _learn_forward_(
     counter: torch.Tensor,
     config: Config,
 ) -> dict[Head, Observation]:
-    """Each forward model measures and learns the movement if it receives it (forward-model-lp.md)."""
+    """Each forward model measures and learns the movement if it receives it (model.md §9)."""
     forward = state.forward
     per_model = ForwardModels.draws_per_model(forward.config)
     draws = state.streams.uniform(counter, Purpose.FORWARD_MODEL, per_model * len(Head))
@@ -829,7 +829,7 @@ def _learn_forward_(
 
 
 def interest_gate(on_toy: torch.Tensor, controller: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
-    """(A,) bool whether the controller's interest model learns from the movement (spec §2.5).
+    """(A,) bool whether the controller's interest model learns from the movement (model.md §2.5).
 
     Models 1 and 2 always do; model 3 or 4 unless the movement was routed to the other contextual model.
     """
@@ -850,7 +850,7 @@ def credit_(
     """Stage 5: credit the outcome to the sensorimotor models, then to the controller's interest model, in place.
 
     The contextual models keep the flag of their inference; the forward models (if on, updated by the controller)
-    smooth their progress under the same gate as the interest models (spec §2.5, §2.10).
+    smooth their progress under the same gate as the interest models (model.md §2.5, §2.10).
     """
     agent = config.agent
     for route, was_new in zip(TOY_ROUTES, inference.was_new, strict=True):
@@ -894,13 +894,13 @@ def step(
     active: torch.Tensor | None = None,
     hint: torch.Tensor | None = None,
 ) -> StepRecord:
-    """One iteration for every agent (spec §2.12 steps 2–7; the caller does the resets of step 1).
+    """One iteration for every agent (model.md §2.12 steps 2–7; the caller does the resets of step 1).
 
     Args:
         state: the agents, updated in place.
         config: the configuration.
         counter: (A,) int64 each agent's draw counter for this iteration.
-        forced_space: explore this space instead of choosing one (phase 2 forces S_Block; spec §3.3).
+        forced_space: explore this space instead of choosing one (phase 2 forces S_Block; model.md §3.3).
         active: (A,) bool the agents that act; the others are left unchanged. Default: all.
         hint: (A,) float64 the hint strength h of each agent (phase 2's hint setting,
             :func:`torchtool.social.apply_hint`): the toy strategy is the tool with probability h, else the
@@ -919,11 +919,11 @@ def step(
     choice = choose_toy_strategy(state, agent, goal, draws, counter, hint, active)
     # 3. The inverse chain down to a motor command, with the exploration noise.
     inference = infer_motor(state, agent, goal, choice, draws, active)
-    # 4. Execute (spec §1).
+    # 4. Execute (model.md §1).
     outcome = rollout(inference.motor, context, config.env)
     # 5. Credit the sensorimotor models, then the interest models.
     learned = credit_(state, config, goal, choice, inference, outcome, draws, counter, active)
-    # The toy stays where the movement left it; the arm and the stick return to rest (spec §1.7 step 7).
+    # The toy stays where the movement left it; the arm and the stick return to rest (model.md §1.7 step 7).
     state.context = torch.where(active[:, None], outcome.final_toy.to(state.dtype), context)
     return StepRecord(
         space=goal.space,
@@ -947,7 +947,7 @@ def step(
 
 
 def _driving_space_interest(state: AgentState, agent: AgentConfig) -> torch.Tensor:
-    """(A, 3) the interests that Active Space Babbling reads: the paper's, or the forward models' (spec §2.6)."""
+    """(A, 3) the interests that Active Space Babbling reads: the paper's, or the forward models' (model.md §2.6)."""
     if agent.forward.space_interest is InterestSource.FORWARD_MODEL:
         return state.forward.space_interest()
     return state.space_interest()
@@ -968,7 +968,7 @@ def _observed(observations: dict[Head, Observation], name: str, state: AgentStat
 
 
 def babble_(state: AgentState, config: Config, counter: torch.Tensor, active: torch.Tensor | None = None) -> None:
-    """One bootstrap movement: a uniformly random command, sensorimotor models only (spec §2.11)."""
+    """One bootstrap movement: a uniformly random command, sensorimotor models only (model.md §2.11)."""
     num = state.num_agents
     active = torch.ones(num, dtype=torch.bool, device=state.context.device) if active is None else active
     uniform = state.streams.uniform(counter, Purpose.BOOTSTRAP_MOTOR, spaces.MOTOR_DIM)

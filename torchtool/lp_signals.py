@@ -22,9 +22,9 @@ from torchtool.metrics import RunLabels
 from torchtool.protocol import ProtocolResult
 
 MODELS = recorded.declared(StepRecord)["model_interest"].columns
-"""The four sensorimotor models, in order (spec §2.1): the interests table's names for them."""
+"""The four sensorimotor models, in order (model.md §2.1): the interests table's names for them."""
 SPACES = recorded.declared(StepRecord)["space_interest"].columns
-"""The three goal spaces; the toy's interest is the sum of models 3 and 4 (spec §2.6)."""
+"""The three goal spaces; the toy's interest is the sum of models 3 and 4 (model.md §2.6)."""
 KINDS = ("goal", "forward")
 """The two signals: ``goal`` the paper's interest models, ``forward`` the forward models' prediction progress."""
 QUANTITIES = tuple(f"{kind}_{name}" for kind in KINDS for name in (*MODELS, *SPACES))

@@ -1,4 +1,4 @@
-"""The named sensory spaces and the layout of the 17-D sensory vector (spec §1.8): the only place that knows columns.
+"""The named sensory spaces and the 17-D sensory vector's layout (model.md §1.8), the only place that knows columns.
 
 The sensory vector s (A, 17) is laid out as
 
@@ -14,7 +14,7 @@ s index  content                                          space
 15, 16   toy displacement (dx, dy) = final - initial      S_Block
 =======  ===============================================  ======================
 
-Every dimension is declared in [-1.5, 1.5]; the motor space is [-1, 1]^9 (spec §1.8).
+Every dimension is declared in [-1.5, 1.5]; the motor space is [-1, 1]^9 (model.md §1.8).
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ from dataclasses import dataclass
 import torch
 
 MOTOR_DIM = 9
-"""Motor command size (spec §1.1)."""
+"""Motor command size (model.md §1.1)."""
 SENSORY_DIM = 17
-"""Sensory vector size (spec §1.8)."""
+"""Sensory vector size (model.md §1.8)."""
 NUM_SAMPLES = 3
-"""Trajectory samples per coordinate (spec §1.7 step 1)."""
+"""Trajectory samples per coordinate (model.md §1.7 step 1)."""
 
 CONTEXT = slice(0, 2)
 HAND = slice(2, 8)
@@ -42,16 +42,16 @@ MAGNET_Y = slice(11, 14)
 MIN_DISTANCE = 14
 DISPLACEMENT = slice(15, 17)
 TOY_COLUMNS = (0, 1, 14, 15, 16)
-"""S_Block = (context x, context y, min distance, dx, dy) (spec §1.8)."""
+"""S_Block = (context x, context y, min distance, dx, dy) (model.md §1.8)."""
 
 MOTOR_BOUND = 1.0
-"""Motor dims are declared in [-1, 1] (spec §1.8)."""
+"""Motor dims are declared in [-1, 1] (model.md §1.8)."""
 SENSORY_BOUND = 1.5
-"""Every sensory dim is declared in [-1.5, 1.5] (spec §1.8)."""
+"""Every sensory dim is declared in [-1.5, 1.5] (model.md §1.8)."""
 
 
 class Space(enum.Enum):
-    """The goal spaces of Active Space Babbling (spec §1.8, §2.6)."""
+    """The goal spaces of Active Space Babbling (model.md §1.8, §2.6)."""
 
     HAND = 0
     """The paper's S_Hand."""
@@ -67,7 +67,7 @@ class Space(enum.Enum):
 
     @property
     def diameter(self) -> float:
-        """Diagonal of the declared box [-1.5, 1.5]^dim: 3*sqrt(6) or 3*sqrt(5) (spec §2.1, Eq. 2)."""
+        """Diagonal of the declared box [-1.5, 1.5]^dim: 3*sqrt(6) or 3*sqrt(5) (model.md §2.1, Eq. 2)."""
         return 2 * SENSORY_BOUND * math.sqrt(self.dim)
 
 
@@ -110,7 +110,7 @@ def assemble(
 
 @dataclass(frozen=True)
 class PathFlags:
-    """The original agent's heuristic reading of a sensory vector (spec §1.7 step 5, §2.10).
+    """The original agent's heuristic reading of a sensory vector (model.md §1.7 step 5, §2.10).
 
     All fields are (A,) bool. Only y coordinates are tested, and the magnet only at the first and last samples.
     """
@@ -122,19 +122,19 @@ class PathFlags:
     """tool_moved and |magnet y(last) - final toy y| < tolerance, the final toy y being c_y + dy: the stick touched
     the toy (the original's label ``tool_touched_obj``)."""
     toy_moved: torch.Tensor
-    """|dy| > tolerance; also the phase-2 success criterion (spec §3.3)."""
+    """|dy| > tolerance; also the phase-2 success criterion (model.md §3.3)."""
     moved_by_hand: torch.Tensor
     """toy_moved and not tool_touched_toy."""
     tool_path: torch.Tensor
-    """tool_touched_toy or (tool_moved and not moved_by_hand): routes the sample to model 4 (spec §2.10) and is the
-    phase-2 "tool" outcome label (spec §3.3)."""
+    """tool_touched_toy or (tool_moved and not moved_by_hand): routes the sample to model 4 (model.md §2.10) and is the
+    phase-2 "tool" outcome label (model.md §3.3)."""
 
 
 def path_flags(sensory: torch.Tensor, tolerance: float = 1e-4, *, final_toy_y: torch.Tensor | None = None) -> PathFlags:
-    """Compute :class:`PathFlags` from s (A, 17), as the original agent does (spec §1.7.5, §2.10).
+    """Compute :class:`PathFlags` from s (A, 17), as the original agent does (model.md §1.7.5, §2.10).
 
-    The agent rebuilds the final toy y as c_y + dy (spec §2.10); the environment passes its sampled value as
-    ``final_toy_y`` (spec §1.7.5). The two differ only by rounding.
+    The agent rebuilds the final toy y as c_y + dy (model.md §2.10); the environment passes its sampled value as
+    ``final_toy_y`` (model.md §1.7.5). The two differ only by rounding.
     """
     magnet_y = sensory[..., MAGNET_Y]
     if final_toy_y is None:
