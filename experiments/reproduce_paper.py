@@ -225,8 +225,9 @@ def summarise(out: Path, config_by_profile: dict[str, Config]) -> None:
     table = claims.report(phase2, attempts, interests, problems, by="profile")
     levels = sorted(phase2["experience"].unique())
     agents = phase2.drop_duplicates(["profile", "condition", "seed"]).groupby(["profile", "condition"]).size()
+    sizes = f"{int(agents.min())}" if agents.min() == agents.max() else f"{int(agents.min())}–{int(agents.max())}"
     intro = (
-        f"{int(agents.min())}–{int(agents.max())} agents per condition and profile, experience levels "
+        f"{sizes} agents per condition and profile, experience levels "
         f"{[int(n) for n in levels]}, {first.protocol.attempts} attempts per problem (the paper: 100 agents, levels "
         "1000, 2000, 5000, 10 000, 200 attempts). Figures: fig3_success.png (stars: the paper's stated rates)."
     )

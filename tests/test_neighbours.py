@@ -223,7 +223,8 @@ def _grid_points(generator, num_agents, dim, num, dtype):
     return torch.where(torch.rand(num_agents, 1, num, generator=generator) < 0.2, noisy, points)
 
 
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+# float64 in the slow suite: each dtype compiles the trees' kernels anew (tens of seconds in a fresh clone)
+@pytest.mark.parametrize("dtype", [torch.float32, pytest.param(torch.float64, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("dim", [2, 6, 9])
 def test_kd_tree_nearest_equals_brute_force(small_trees, dtype, dim):
     """Growing memories (appends, rebuilds, truncations), exact hits, lattice queries, both tie rules, both scales."""
