@@ -4,16 +4,16 @@ One rate per phase, per core: an estimate for ``c`` cores (threads of one batch,
 divides the work by ``c`` times the rate.
 
 Source: the default run of ``experiments/reproduce_paper.py`` (5 conditions x 100 agents, phase 1 of 10 000
-iterations, phase 2 at 1000, 2000, 5000 and 10 000 with 200 attempts per problem, 2 threads) on this project's 2-core
+iterations, phase 2 at 1000, 2000, 5000 and 10 000 with 200 attempts per problem, 2 threads) on an idle 2-core
 machine, as experiments/README.md reports it: phase 1 of 5 000 000 agent-iterations in 233 s (paper) and 253 s
 (icdl2016), i.e. 10 700 and 9 900 agent-iterations per second and core; phase 2, an attempt budget of 500 x 4 x 3 x
 200 = 1 200 000, in 87 s and 79 s, i.e. 6 900 and 7 600 per second and core. The smaller of each pair, rounded, is
-below.
+below. On this project's 2-core machine, idle, ``experiments/bench.py --agents 500 --iterations 2000`` (2 threads)
+gave 24 000 to 31 000 agent-iterations per second (2026-12-16), about 12 000 to 15 000 per core: the phase-1 rate is
+on the safe side there too.
 
-On a loaded machine the rates are much lower. ``experiments/bench.py --agents 500 --iterations 1000`` on the same
-machine at a load average of 9-11 (five other jobs): with one thread 801 s of wall time and 179 s of CPU time (2 800
-agent-iterations per CPU-second); with two threads 627 s of wall time and 169 s of CPU time (2 950 per CPU-second).
-Those runs got about a quarter of the machine, so they say nothing about an idle machine's rate.
+On a loaded machine the rates are much lower. The same default run on this project's machine at a load average of
+4-11 (four other jobs) took 96 min: phase 1 at 5 600 (icdl2016) and 2 800 (paper) agent-iterations per second.
 """
 
 from __future__ import annotations
