@@ -13,6 +13,7 @@ from torchtool.config import (
     Config,
     ForwardModelConfig,
     InterestSource,
+    Model,
     ProgressSignal,
     ProgressUpdate,
     TieRule,
@@ -20,12 +21,13 @@ from torchtool.config import (
 from torchtool.interest import GoalInterest
 from torchtool.memory import allocate, append_
 from torchtool.models import forward_mlp as fm
-from torchtool.models.forward_mlp import ForwardModel, Head
+from torchtool.models.forward_mlp import LAYOUTS, ForwardModel
 from torchtool.models.neighbours import SENTINEL
 from torchtool.protocol import ProtocolRun, condition_seeds, init_agents, run
 from torchtool.rng import Purpose, RandomStreams, derive_seeds
 
-HEAD = Head.MOTOR_TO_HAND
+HEAD = Model.MOTOR_TO_HAND
+LAYOUT = LAYOUTS[HEAD]
 
 
 def _same(a: torch.Tensor, b: torch.Tensor) -> bool:
@@ -41,15 +43,15 @@ def _drive(outputs, steps: int, num: int = 4, **options) -> tuple[torch.Tensor, 
     config = ForwardModelConfig(enabled=True, update=ProgressUpdate.EVERY_SAMPLE, **options)
     streams = RandomStreams(derive_seeds(5, num))
     model = ForwardModel.empty(HEAD, streams, steps, config, torch.float64, "cpu")
-    stored = allocate(num, HEAD.input_dim, steps, torch.float64, SENTINEL, "cpu")
+    stored = allocate(num, LAYOUT.input_dim, steps, torch.float64, SENTINEL, "cpu")
     count = torch.zeros(num, dtype=torch.int64)
     everyone = torch.ones(num, dtype=torch.bool)
     errors, interest = [], []
     per_model = fm.ForwardModels.draws_per_model(config)
     for t in range(steps):
-        u = streams.uniform(t, Purpose.STEP_UNIFORM, HEAD.input_dim + HEAD.output_dim).to(torch.float64)
-        x = 2 * u[:, : HEAD.input_dim] - 1
-        y = outputs(t, x, 3 * u[:, HEAD.input_dim :] - 1.5)
+        u = streams.uniform(t, Purpose.STEP_UNIFORM, LAYOUT.input_dim + LAYOUT.output_dim).to(torch.float64)
+        x = 2 * u[:, : LAYOUT.input_dim] - 1
+        y = outputs(t, x, 3 * u[:, LAYOUT.input_dim :] - 1.5)
         draws = streams.uniform(t, Purpose.FORWARD_MODEL, per_model)
         seen = fm.observe_(model, HEAD, x, y, everyone, stored, count, draws, config, TieRule.RANDOM)
         fm.smooth_(model, seen.step_progress, everyone, config)
@@ -60,7 +62,7 @@ def _drive(outputs, steps: int, num: int = 4, **options) -> tuple[torch.Tensor, 
 
 
 def _linear(sign: float):
-    weights = torch.linspace(-0.6, 0.6, HEAD.input_dim * HEAD.output_dim, dtype=torch.float64).view(9, 6)
+    weights = torch.linspace(-0.6, 0.6, LAYOUT.input_dim * LAYOUT.output_dim, dtype=torch.float64).view(9, 6)
     return lambda t, x, noise: sign * (x @ weights) / 3
 
 

@@ -47,7 +47,6 @@ from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models.forward_mlp import (
     ForwardModel,
     ForwardModels,
-    Head,
     Observation,
     head_inputs,
     head_outputs,
@@ -746,7 +745,7 @@ class Learned:
     slot: torch.Tensor
     label: torch.Tensor
     flags: spaces.PathFlags
-    observations: dict[Head, Observation]
+    observations: dict[Model, Observation]
 
 
 def learn_sensorimotor_(
@@ -793,22 +792,22 @@ def _learn_forward_(
     to_stick_toy: torch.Tensor,
     counter: torch.Tensor,
     config: Config,
-) -> dict[Head, Observation]:
+) -> dict[Model, Observation]:
     """Each forward model measures and learns the movement if it receives it (model.md §9)."""
     forward = state.forward
     per_model = ForwardModels.draws_per_model(forward.config)
-    draws = state.streams.uniform(counter, Purpose.FORWARD_MODEL, per_model * len(Head))
+    draws = state.streams.uniform(counter, Purpose.FORWARD_MODEL, per_model * len(Model))
     received = {
-        Head.MOTOR_TO_HAND: to_hand_toy | to_stick_toy,
-        Head.HAND_TO_STICK: to_hand_toy | to_stick_toy,
-        Head.HAND_TO_TOY: to_hand_toy,
-        Head.STICK_TO_TOY: to_stick_toy,
+        Model.MOTOR_TO_HAND: to_hand_toy | to_stick_toy,
+        Model.HAND_TO_STICK: to_hand_toy | to_stick_toy,
+        Model.HAND_TO_TOY: to_hand_toy,
+        Model.STICK_TO_TOY: to_stick_toy,
     }
     stored = {  # the inputs received before this movement, searched by nn-delta
-        Head.MOTOR_TO_HAND: (state.samples.motor, state.samples.count),
-        Head.HAND_TO_STICK: (state.samples.hand, state.samples.count),
-        Head.HAND_TO_TOY: (forward.hand_toy.inputs, forward.hand_toy.count),
-        Head.STICK_TO_TOY: (forward.stick_toy.inputs, forward.stick_toy.count),
+        Model.MOTOR_TO_HAND: (state.samples.motor, state.samples.count),
+        Model.HAND_TO_STICK: (state.samples.hand, state.samples.count),
+        Model.HAND_TO_TOY: (forward.hand_toy.inputs, forward.hand_toy.count),
+        Model.STICK_TO_TOY: (forward.stick_toy.inputs, forward.stick_toy.count),
     }
     observations = {}
     for head, model in forward.by_head().items():
@@ -960,11 +959,11 @@ def _forward_interest(state: AgentState) -> torch.Tensor:
     return state.forward.interest()
 
 
-def _observed(observations: dict[Head, Observation], name: str, state: AgentState) -> torch.Tensor:
+def _observed(observations: dict[Model, Observation], name: str, state: AgentState) -> torch.Tensor:
     """(A, 4) one field of the forward models' observations (NaN where not received), or (A, 0) when off."""
     if not observations:
         return state.context.new_empty((state.num_agents, 0))
-    return torch.stack([getattr(observations[head], name) for head in Head], dim=1)
+    return torch.stack([getattr(observations[head], name) for head in Model], dim=1)
 
 
 def babble_(state: AgentState, config: Config, counter: torch.Tensor, active: torch.Tensor | None = None) -> None:

@@ -31,7 +31,6 @@ weights at counter :data:`INIT_COUNTER`, the reservoir and mini-batch draws at t
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 from dataclasses import dataclass, fields
 
@@ -39,7 +38,7 @@ import torch
 
 from torchtool import spaces
 from torchtool import state_part as role
-from torchtool.config import ForwardModelConfig, ProgressSign, ProgressSignal, TieRule
+from torchtool.config import ForwardModelConfig, Model, ProgressSign, ProgressSignal, TieRule
 from torchtool.interest import space_interest
 from torchtool.memory import allocate, append_
 from torchtool.models import neighbours
@@ -57,55 +56,53 @@ EMPTY_LOCAL_INTEREST = 1.0
 """The local interest of a contextual model with no sample (as interest_pt's empty value, model.md §2.4)."""
 
 
-class Head(enum.IntEnum):
-    """The four forward models, in the order of the sensorimotor models (model.md §2.1)."""
+@dataclass(frozen=True)
+class Layout:
+    """The data of one forward model: its input x and output y, for one of the four sensorimotor models.
 
-    MOTOR_TO_HAND = 0
-    HAND_TO_STICK = 1
-    HAND_TO_TOY = 2
-    STICK_TO_TOY = 3
+    Attributes:
+        input_dim: size of x: 9, 6, 8, 8 (model 3 and 4's inputs start with the 2-D context).
+        output_dim: size of y: 6, 6, 3, 3 (models 3 and 4 predict the toy's final position and the min distance).
+        input_bound: declared bound of every input dimension (model.md §1.8): 1 for motor commands, 1.5 for sensory
+            dimensions.
+        contextual: models 3 and 4: the input starts with the context, and the inputs are stored in the model.
+    """
 
-    @property
-    def input_dim(self) -> int:
-        """Size of x: 9, 6, 8, 8."""
-        return (spaces.MOTOR_DIM, 6, 8, 8)[self]
-
-    @property
-    def output_dim(self) -> int:
-        """Size of y: 6, 6, 3, 3."""
-        return (6, 6, 3, 3)[self]
-
-    @property
-    def input_bound(self) -> float:
-        """Declared bound of every input dimension (model.md §1.8): 1 for motor commands, 1.5 for sensory dims."""
-        return spaces.MOTOR_BOUND if self is Head.MOTOR_TO_HAND else spaces.SENSORY_BOUND
+    input_dim: int
+    output_dim: int
+    input_bound: float
+    contextual: bool
 
     @property
     def diameter(self) -> float:
         """Diagonal of the output's declared box, the normaliser of the prediction error (Eq. 2)."""
         return 2 * spaces.SENSORY_BOUND * math.sqrt(self.output_dim)
 
-    @property
-    def contextual(self) -> bool:
-        """Models 3 and 4: the input starts with the context, and the inputs are stored here."""
-        return self in (Head.HAND_TO_TOY, Head.STICK_TO_TOY)
+
+LAYOUTS: dict[Model, Layout] = {
+    Model.MOTOR_TO_HAND: Layout(spaces.MOTOR_DIM, 6, spaces.MOTOR_BOUND, contextual=False),
+    Model.HAND_TO_STICK: Layout(6, 6, spaces.SENSORY_BOUND, contextual=False),
+    Model.HAND_TO_TOY: Layout(8, 3, spaces.SENSORY_BOUND, contextual=True),
+    Model.STICK_TO_TOY: Layout(8, 3, spaces.SENSORY_BOUND, contextual=True),
+}
+"""Each sensorimotor model's forward model (one per :class:`~torchtool.config.Model`, in its order)."""
 
 
-def head_inputs(head: Head, motor: torch.Tensor, sensory: torch.Tensor) -> torch.Tensor:
+def head_inputs(head: Model, motor: torch.Tensor, sensory: torch.Tensor) -> torch.Tensor:
     """The model's input x (A, I) of a movement: motor (A, 9) and sensory (A, 17) vectors."""
-    if head is Head.MOTOR_TO_HAND:
+    if head is Model.MOTOR_TO_HAND:
         return motor
-    if head is Head.HAND_TO_STICK:
+    if head is Model.HAND_TO_STICK:
         return spaces.hand(sensory)
-    trajectory = spaces.hand(sensory) if head is Head.HAND_TO_TOY else spaces.stick(sensory)
+    trajectory = spaces.hand(sensory) if head is Model.HAND_TO_TOY else spaces.stick(sensory)
     return torch.cat([spaces.context(sensory), trajectory], dim=-1)
 
 
-def head_outputs(head: Head, sensory: torch.Tensor) -> torch.Tensor:
+def head_outputs(head: Model, sensory: torch.Tensor) -> torch.Tensor:
     """The model's outcome y (A, O) of a sensory vector (A, 17)."""
-    if head is Head.MOTOR_TO_HAND:
+    if head is Model.MOTOR_TO_HAND:
         return spaces.hand(sensory)
-    if head is Head.HAND_TO_STICK:
+    if head is Model.HAND_TO_STICK:
         return spaces.stick(sensory)
     return spaces.toy(sensory)[..., 2:]  # (min distance, dx, dy): S_Block without its context
 
@@ -196,10 +193,10 @@ def adam_(
     params.addcdiv_(moment1, denominator * (1.0 - beta1**t), value=-learning_rate)
 
 
-def prediction_error(params: torch.Tensor, head: Head, hidden: int, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+def prediction_error(params: torch.Tensor, head: Model, hidden: int, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """D(f(x), y) (A,) for raw x (A, I) and y (A, O): the distance in the output's units over its diameter (Eq. 2)."""
-    scaled = predict(params, (x / head.input_bound)[:, None, :], hidden, head.output_dim)[:, 0]
-    return torch.linalg.vector_norm(scaled * spaces.SENSORY_BOUND - y, dim=1) / head.diameter
+    scaled = predict(params, (x / LAYOUTS[head].input_bound)[:, None, :], hidden, LAYOUTS[head].output_dim)[:, 0]
+    return torch.linalg.vector_norm(scaled * spaces.SENSORY_BOUND - y, dim=1) / LAYOUTS[head].diameter
 
 
 def interest_of(progress: torch.Tensor, sign: ProgressSign) -> torch.Tensor:
@@ -245,7 +242,7 @@ class ForwardModel(StatePart):
 
     @staticmethod
     def empty(
-        head: Head,
+        head: Model,
         streams: RandomStreams,
         capacity: int,
         config: ForwardModelConfig,
@@ -254,15 +251,21 @@ class ForwardModel(StatePart):
     ) -> ForwardModel:
         """A fresh model: initial weights from the agents' streams, empty reservoir and history."""
         num = streams.num_agents
-        params = init_params(streams, head.input_dim, config.hidden, head.output_dim, int(head), dtype).to(device)
+        params = init_params(
+            streams, LAYOUTS[head].input_dim, config.hidden, LAYOUTS[head].output_dim, int(head), dtype
+        ).to(device)
         return ForwardModel(
             params=params,
             moment1=torch.zeros_like(params),
             moment2=torch.zeros_like(params),
             adam_steps=torch.zeros(num, dtype=torch.int64, device=device),
-            reservoir=torch.zeros(num, config.reservoir, head.input_dim + head.output_dim, dtype=dtype, device=device),
+            reservoir=torch.zeros(
+                num, config.reservoir, LAYOUTS[head].input_dim + LAYOUTS[head].output_dim, dtype=dtype, device=device
+            ),
             seen=torch.zeros(num, dtype=torch.int64, device=device),
-            inputs=allocate(num, head.input_dim, capacity if head.contextual else 0, dtype, SENTINEL, device),
+            inputs=allocate(
+                num, LAYOUTS[head].input_dim, capacity if LAYOUTS[head].contextual else 0, dtype, SENTINEL, device
+            ),
             error=allocate(num, None, capacity, dtype, float("nan"), device),
             step_progress=allocate(num, None, capacity, dtype, float("nan"), device),
             count=torch.zeros(num, dtype=torch.int64, device=device),
@@ -348,7 +351,7 @@ def _receiving(
 
 def _train_(
     model: ForwardModel,
-    head: Head,
+    head: Model,
     optimiser: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
     pair: torch.Tensor,
     rows: torch.Tensor,
@@ -378,7 +381,7 @@ def _train_(
         chosen = torch.minimum((u * fill[:, None]).long(), (fill.long() - 1).clamp(min=0)[:, None])  # (R, B - 1)
         drawn = flat.index_select(0, (rows[:, None] * capacity + chosen).flatten()).view(rows.numel(), picks, -1)
         batch = torch.cat([pair[rows, None, :], drawn], dim=1)  # (R, B, I + O)
-        inputs, outputs = batch[..., : head.input_dim], batch[..., head.input_dim :]
+        inputs, outputs = batch[..., : LAYOUTS[head].input_dim], batch[..., LAYOUTS[head].input_dim :]
         _, gradient = loss_and_gradient(params, inputs, outputs, config.hidden)
         adam_(params, moment1, moment2, adam_steps, gradient, config.learning_rate)
     if rows.numel() != model.params.shape[0]:  # copies: written back
@@ -388,7 +391,7 @@ def _train_(
 
 def observe_(
     model: ForwardModel,
-    head: Head,
+    head: Model,
     x: torch.Tensor,
     y: torch.Tensor,
     mask: torch.Tensor,
@@ -434,7 +437,7 @@ def observe_(
     # 2. The per-sample progress P_t.
     if config.signal is ProgressSignal.NN_DELTA:
         step = nn_delta(stored_inputs, stored_count, model.error, x, error, mask, tie_rule, draws[:, 0])
-    if head.contextual:
+    if LAYOUTS[head].contextual:
         append_((model.inputs,), (x,), model.count.clone(), mask)
     slot = model.count[rows]
     model.error[rows, slot] = error[rows]
@@ -442,7 +445,7 @@ def observe_(
         step = _window_progress(model, config.window)
 
     # 3. Reservoir, then the optimiser steps on (new pair + reservoir picks).
-    pair = torch.cat([x / head.input_bound, y / spaces.SENSORY_BOUND], dim=1)  # (A, I + O) scaled
+    pair = torch.cat([x / LAYOUTS[head].input_bound, y / spaces.SENSORY_BOUND], dim=1)  # (A, I + O) scaled
     _reservoir_add_(model, pair, mask, draws[:, 1])
     _train_(model, head, optimiser, pair, rows, draws[rows], config)
     if config.signal is ProgressSignal.MODEL_GAIN:
@@ -510,14 +513,14 @@ class ForwardModels:
         device: torch.device | str,
     ) -> ForwardModels:
         """Fresh models for the agents of ``streams``."""
-        return ForwardModels(config, *(ForwardModel.empty(h, streams, capacity, config, dtype, device) for h in Head))
+        return ForwardModels(config, *(ForwardModel.empty(h, streams, capacity, config, dtype, device) for h in Model))
 
-    def by_head(self) -> dict[Head, ForwardModel]:
-        """The models by :class:`Head`."""
-        return dict(zip(Head, (self.motor_hand, self.hand_stick, self.hand_toy, self.stick_toy), strict=True))
+    def by_head(self) -> dict[Model, ForwardModel]:
+        """The models by :class:`Model`."""
+        return dict(zip(Model, (self.motor_hand, self.hand_stick, self.hand_toy, self.stick_toy), strict=True))
 
     def by_name(self) -> dict[str, ForwardModel]:
-        """The models by attribute name, in the order of :class:`Head` (each a declared state part)."""
+        """The models by attribute name, in the order of :class:`Model` (each a declared state part)."""
         models = {item.name: getattr(self, item.name) for item in fields(self)}
         return {name: model for name, model in models.items() if isinstance(model, ForwardModel)}
 
