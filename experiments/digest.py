@@ -8,7 +8,7 @@ Two runs with the same digests recorded the same histories. Use it to check that
     python experiments/reproduce_paper.py --quick --out results/after
     python experiments/digest.py results/after | diff before.txt -
 
-Timing columns (wall times) are left out, since they differ between any two runs.
+No result table holds a wall time (those go to the manifests and shard markers), so every column counts.
 """
 
 from __future__ import annotations
@@ -23,16 +23,11 @@ import pandas as pd
 
 from torchtool.files import write_text
 
-TIMING_COLUMNS = frozenset({"wall_s", "seconds", "elapsed_s"})
-"""Columns that hold wall-clock times, not results."""
-
 
 def table_digest(frame: pd.DataFrame) -> str:
-    """The SHA-256 of a table's columns (name, dtype, values in row order), timing columns left out."""
+    """The SHA-256 of a table's columns (name, dtype, values in row order)."""
     digest = hashlib.sha256()
     for name in frame.columns:
-        if name in TIMING_COLUMNS:
-            continue
         column = frame[name]
         digest.update(f"{name}:{column.dtype};".encode())
         values = column.to_numpy()

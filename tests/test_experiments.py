@@ -414,15 +414,13 @@ def _digests(folder: Path) -> dict[str, str]:
     return {name: digest for digest, name in (line.split("  ") for line in stdout.splitlines())}
 
 
-def test_digest_changes_with_any_value_and_ignores_wall_times(tmp_path):
-    frame = pd.DataFrame(
-        {"agent": [0, 1, 2], "condition": ["GC", "MI", "MC"], "success": [0.0, 1.0, 0.5], "wall_s": [1.0, 2.0, 3.0]}
-    )
+def test_digest_changes_with_any_value_and_only_then(tmp_path):
+    frame = pd.DataFrame({"agent": [0, 1, 2], "condition": ["GC", "MI", "MC"], "success": [0.0, 1.0, 0.5]})
     frame.to_parquet(tmp_path / "phase2.parquet", index=False)
     frame.to_csv(tmp_path / "summary.csv", index=False)
     before = _digests(tmp_path)
     assert set(before) == {"phase2.parquet", "summary.csv"}
-    frame.assign(wall_s=[9.0, 9.0, 9.0]).to_parquet(tmp_path / "phase2.parquet", index=False)
+    frame.copy().to_parquet(tmp_path / "phase2.parquet", index=False)  # rewritten, same values: same digest
     assert _digests(tmp_path) == before
     frame.assign(success=[0.0, 1.0, 0.25]).to_parquet(tmp_path / "phase2.parquet", index=False)
     changed = _digests(tmp_path)
