@@ -260,7 +260,7 @@ class Measure(enum.Enum):
     """competence_for_context of models 3 and 4 at the current context (docs/model.md "The measures of the method
     choice")."""
     INTEREST = "interest"
-    """interest_pt of models 3 and 4 at the current context (docs/model.md "The measures of the method choice")."""
+    """interest_pt of models 3 and 4 at the current context (model.md §2.4)."""
     FORWARD_INTEREST = "forward_interest"
     """The forward models' local prediction progress of models 3 and 4 near the context (model.md §9)."""
     NONE = "none"
