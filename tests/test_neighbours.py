@@ -199,6 +199,40 @@ def test_identical_min_backends_agree():
     assert bool(torch.isfinite(out["kernels"][rows]).all())
 
 
+@pytest.mark.parametrize("backend", ["kernels", "torch"])
+def test_stored_exactly_finds_exact_copies_only(backend):
+    buffer = torch.full((2, 3, 5), 9.0)
+    buffer[0, :, 0] = torch.tensor([0.1, 0.2, 0.3])
+    buffer[0, :, 1] = torch.tensor([0.1, 0.2, 0.4])  # shares the first coordinate only
+    buffer[1, :, 2] = torch.tensor([0.5, 0.5, 0.5])
+    value = torch.tensor([[0.1, 0.2, 0.3], [0.5, 0.5, 0.5]])
+    rows = torch.tensor([0, 1])
+    near = value + torch.tensor([[0.0, 0.0, 1e-6], [0.0, 0.0, 0.0]])
+    with use_backend(backend):
+        assert neighbours.stored_exactly(buffer, torch.tensor([2, 3]), value, rows).tolist() == [True, True]
+        beyond = neighbours.stored_exactly(buffer, torch.tensor([0, 2]), value, rows)
+        assert beyond.tolist() == [False, False]  # the copies lie beyond the counts
+        assert neighbours.stored_exactly(buffer, torch.tensor([2, 3]), near, rows).tolist() == [False, True]
+        assert neighbours.stored_exactly(buffer, torch.tensor([2, 3]), value, rows[:0]).shape == (0,)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_stored_exactly_backends_match_a_plain_scan(dtype):
+    """Memories of a few distinct values (many exact copies, many first-coordinate matches), queries half copies."""
+    points, count = _points(12, 9, 60, seed=5, dtype=dtype)
+    generator = torch.Generator().manual_seed(6)
+    slot = torch.randint(0, 60, (12,), generator=generator)
+    value = points[torch.arange(12), :, slot].clone()
+    value[::2, 4] += 0.25  # half of them no longer equal their source
+    value[1, 0] = float("nan")  # NaN equals nothing
+    rows = torch.tensor([0, 1, 2, 3, 5, 8, 9, 11])
+    expected = [any(torch.equal(points[a, :, j], value[a]) for j in range(int(count[a]))) for a in rows.tolist()]
+    assert any(expected) and not all(expected)
+    for backend in ("kernels", "torch"):
+        with use_backend(backend):
+            assert neighbours.stored_exactly(points, count, value, rows).tolist() == expected, backend
+
+
 def test_unknown_backend_is_rejected():
     with pytest.raises(ValueError, match="backend: unknown backend 'gpu'; allowed: auto, torch, kernels"):
         with use_backend("gpu"):

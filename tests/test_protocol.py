@@ -105,21 +105,6 @@ def test_levels_in_any_order_and_level_zero():
     assert seen[1][1] == 0 and seen[0][1] > seen[2][1] > 0  # interest models as they were at that point
 
 
-def test_stored_before_finds_exact_copies_only():
-    from torchtool.protocol import stored_before
-
-    buffer = torch.full((2, 3, 5), 9.0)
-    buffer[0, :, 0] = torch.tensor([0.1, 0.2, 0.3])
-    buffer[0, :, 1] = torch.tensor([0.1, 0.2, 0.4])  # shares the first coordinate only
-    buffer[1, :, 2] = torch.tensor([0.5, 0.5, 0.5])
-    value = torch.tensor([[0.1, 0.2, 0.3], [0.5, 0.5, 0.5]])
-    rows = torch.tensor([0, 1])
-    assert stored_before(buffer, torch.tensor([2, 3]), value, rows).tolist() == [True, True]
-    assert stored_before(buffer, torch.tensor([0, 2]), value, rows).tolist() == [False, False]  # beyond the count
-    near = value + torch.tensor([[0.0, 0.0, 1e-6], [0.0, 0.0, 0.0]])
-    assert stored_before(buffer, torch.tensor([2, 3]), near, rows).tolist() == [False, True]
-
-
 @pytest.mark.parametrize("placement, replays", [("contextual_output", True), ("both_levels", False)])
 def test_phase2_repeats_are_the_replayed_commands(placement, replays):
     """``repeated`` equals a brute-force check over the agent's memory; with noise at the motor level nothing repeats

@@ -22,6 +22,7 @@ from torchtool.agent import AgentState, Snapshot, StepRecord, babble_, learn_sen
 from torchtool.choice import condition_codes
 from torchtool.config import Condition, Config, Model, Phase2Start, SocialConfig, parse_condition
 from torchtool.env import reset_context
+from torchtool.models.neighbours import stored_exactly
 from torchtool.recorded import logged
 from torchtool.rng import derive_seeds
 from torchtool.social import SocialSettings, demonstrate_
@@ -237,7 +238,7 @@ class Phase2Record:
         self.tool_outcome[at] = result.tool_outcome[rows]
         self.p_hand[at] = result.p_hand[rows]
         self.measure[at] = result.measure[rows]
-        self.repeated[at] = stored_before(state.samples.motor, state.samples.count - 1, result.motor, rows)
+        self.repeated[at] = stored_exactly(state.samples.motor, state.samples.count - 1, result.motor, rows)
         solved = active & result.toy_moved
         where = (rows, problem[rows])
         self.success[where] = solved[rows]
@@ -327,28 +328,6 @@ def _begin_problems(
         at_boundary = arrived & (problem == p)
         if bool(at_boundary.any()):
             on_boundary(p, state, at_boundary)
-
-
-def stored_before(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-    """(R,) bool whether ``value[rows]`` equals, exactly, one of the first ``count`` items of ``buffer[rows]``.
-
-    Args:
-        buffer: (A, D, N) a memory buffer.
-        count: (A,) int64 how many of its items to search.
-        value: (A, D) the items to look for.
-        rows: (R,) int64 the agents to answer for.
-    """
-    head = int(count[rows].max()) if rows.numel() else 0
-    found = torch.zeros(rows.numel(), dtype=torch.bool, device=buffer.device)
-    if head <= 0:
-        return found
-    first = buffer[rows, 0, :head] == value[rows, 0, None].to(buffer.dtype)  # (R, head): a cheap first filter
-    first &= torch.arange(head, device=buffer.device)[None, :] < count[rows, None]
-    row, item = torch.nonzero(first, as_tuple=True)
-    if row.numel():
-        same = (buffer[rows[row], :, item] == value[rows[row]].to(buffer.dtype)).all(dim=1)
-        found[row[same]] = True
-    return found
 
 
 def replay_(state: AgentState, record: Phase1Record, iterations: int, config: Config) -> None:

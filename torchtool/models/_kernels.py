@@ -9,11 +9,41 @@ implementation in ``neighbours.py``.
 
 from __future__ import annotations
 
+import types
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numba as nb
 import numpy as np
 
 CHUNK = 512
 """Slots per distance chunk."""
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """One kernel compiled twice: its agents spread over numba's threads, and all on the calling thread.
+
+    ``neighbours`` calls the one-thread compilation for small calls (``neighbours.SERIAL_WORK``): it has no thread
+    pool to wake, and it compiles about three times faster, which is all a small run (the tests) ever compiles.
+    """
+
+    parallel: Callable
+    serial: Callable
+
+
+def kernel(function: Callable) -> Kernel:
+    """Decorator: compile ``function`` (whose agent loop is an ``nb.prange``) both ways, each cached on disk.
+
+    The one-thread compilation is of a copy named ``<name>_serial``, so that numba's cache, which is keyed by the
+    function's name, keeps the two apart.
+    """
+    copy = types.FunctionType(
+        function.__code__, function.__globals__, f"{function.__name__}_serial", function.__defaults__
+    )
+    copy.__qualname__ = f"{function.__qualname__}_serial"
+    copy.__doc__ = function.__doc__
+    return Kernel(parallel=nb.njit(parallel=True, cache=True)(function), serial=nb.njit(cache=True)(copy))
 
 
 @nb.njit(inline="always")
@@ -188,7 +218,7 @@ def _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, rand
     return -1
 
 
-@nb.njit(parallel=True, cache=True)
+@kernel
 def nearest(points, count, query, rows, random, draw, scale, out_index, out_sq):
     """Nearest point of each listed agent: points (A, D, N), query (A, D); writes out_index (A,), out_sq (A,)."""
     for r in nb.prange(rows.shape[0]):
@@ -198,7 +228,7 @@ def nearest(points, count, query, rows, random, draw, scale, out_index, out_sq):
         out_sq[a] = best
 
 
-@nb.njit(parallel=True, cache=True)
+@kernel
 def context_measures(
     context,
     competence,
@@ -252,7 +282,7 @@ def context_measures(
             out_interest[a] = empty
 
 
-@nb.njit(parallel=True, cache=True)
+@kernel
 def contextual_choice(
     context,
     competence,
@@ -289,7 +319,7 @@ def contextual_choice(
         out_slot[a] = _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, random, draw_pick[a])
 
 
-@nb.njit(parallel=True, cache=True)
+@kernel
 def identical_min(goals, competence, count, nearest_slot, rows, params, cap, random, draw, out_min):
     """Minimum competence among the (<= cap) goals within a radius of the nearest goal, 5-D (scale 2) distances.
 
@@ -319,3 +349,26 @@ def identical_min(goals, competence, count, nearest_slot, rows, params, cap, ran
             if keep[i] and competence[a, index[i]] < lowest:
                 lowest = competence[a, index[i]]
         out_min[a] = lowest
+
+
+@kernel
+def stored_exactly(buffer, count, value, rows, out):
+    """out[r] = whether value[a] (D,) equals, coordinate by coordinate, one of buffer[a, :, :count[a]], a = rows[r].
+
+    buffer (A, D, N); coordinate 0 is compared first and the others only where it matches.
+    """
+    dims = buffer.shape[1]
+    for r in nb.prange(rows.shape[0]):
+        a = rows[r]
+        first = value[a, 0]
+        for j in range(count[a]):
+            if buffer[a, 0, j] != first:
+                continue
+            same = True
+            for k in range(1, dims):
+                if buffer[a, k, j] != value[a, k]:
+                    same = False
+                    break
+            if same:
+                out[r] = True
+                break

@@ -29,7 +29,7 @@ import numba as nb
 import numpy as np
 import torch
 
-from torchtool.models._kernels import CHUNK, _chunk_distances, _uniform_rank
+from torchtool.models._kernels import CHUNK, _chunk_distances, _uniform_rank, kernel
 
 LEAF_SIZE = 32
 """Points per leaf (at most), apart from leaves of identical points."""
@@ -377,7 +377,7 @@ def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, or
     return _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, 0), best
 
 
-@nb.njit(parallel=True, cache=True)
+@kernel
 def nearest(
     points, count, query, rows, random, draw, scale, min_build, built, order, tree_points, box, kind, out_index, out_sq
 ):

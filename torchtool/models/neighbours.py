@@ -76,7 +76,7 @@ def _kernels_for(tensor: torch.Tensor):
 
 
 SERIAL_WORK = 1_000_000
-"""A kernel call over fewer (listed agent, stored item) pairs than this runs on one thread.
+"""A kernel call over fewer (listed agent, stored item) pairs than this runs the kernel's one-thread compilation.
 
 Waking numba's other threads costs more than it saves on small searches, and far more when the cores are busy.
 Measured on this project's 2-core machine (a shared Intel Xeon, load about 4), one `nearest` call, 6-D float32,
@@ -85,20 +85,17 @@ at 100 x 5,000, 2.5x at 500 x 1,000; 2 threads are 1.35x faster at 500 x 10,000.
 on the number of threads (tests/test_threads.py)."""
 
 
-@contextlib.contextmanager
-def _threads_for(count: torch.Tensor, rows: torch.Tensor) -> Iterator[None]:
-    """Run the enclosed kernel call on one thread if it searches fewer than :data:`SERIAL_WORK` stored items."""
+def _compiled_for(kernel, count: torch.Tensor, rows: torch.Tensor):
+    """The compilation of ``kernel`` (a ``_kernels.Kernel``) to call for a search of ``rows`` over ``count`` items.
+
+    The one-thread compilation if numba has one thread or the call searches fewer than :data:`SERIAL_WORK` stored
+    items, else the parallel one.
+    """
     import numba
 
-    threads = numba.get_num_threads()
-    if threads == 1 or (rows.numel() and int(count[rows].sum()) >= SERIAL_WORK):
-        yield
-        return
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(threads)
+    if numba.get_num_threads() == 1 or not rows.numel() or int(count[rows].sum()) < SERIAL_WORK:
+        return kernel.serial
+    return kernel.parallel
 
 
 def _tree_for():
@@ -238,12 +235,12 @@ def _compiled_nearest(
     search = (_np(points), _np(count), _np(query.contiguous()), _np(rows), random, _np(draw), _params([scale], points))
     outputs = (_np(index), _np(sq))
     tree = _tree_for()
-    with _threads_for(count, rows):
-        if tree is None:
-            kernels.nearest(*search, *outputs)
-            return
-        trees = tree.index_for(points)
-        tree.nearest(*search, tree.MIN_BUILD, trees.built, trees.order, trees.points, trees.box, trees.kind, *outputs)
+    if tree is None:
+        _compiled_for(kernels.nearest, count, rows)(*search, *outputs)
+        return
+    trees = tree.index_for(points)
+    indexed = (tree.MIN_BUILD, trees.built, trees.order, trees.points, trees.box, trees.kind)
+    _compiled_for(tree.nearest, count, rows)(*search, *indexed, *outputs)
 
 
 @dataclass(frozen=True)
@@ -325,26 +322,25 @@ def _compiled_context_measures(
         config.interest_empty_value,
         config.competence_no_grasp,
     ]
-    with _threads_for(memory.count, rows):
-        kernels.context_measures(
-            _np(memory.context),
-            _np(memory.competence),
-            _np(memory.count),
-            _np(memory.good_context),
-            _np(memory.good_count),
-            _np(context.contiguous()),
-            _np(rows),
-            _params(params, context),
-            -1 if config.interest_cap is None else config.interest_cap,
-            config.interest_min_samples,
-            config.tie_rule is TieRule.RANDOM,
-            _np(draw_good),
-            _np(draw_interest),
-            _np(out.good_slot),
-            _np(out.good_distance),
-            _np(out.competence),
-            _np(out.interest),
-        )
+    _compiled_for(kernels.context_measures, memory.count, rows)(
+        _np(memory.context),
+        _np(memory.competence),
+        _np(memory.count),
+        _np(memory.good_context),
+        _np(memory.good_count),
+        _np(context.contiguous()),
+        _np(rows),
+        _params(params, context),
+        -1 if config.interest_cap is None else config.interest_cap,
+        config.interest_min_samples,
+        config.tie_rule is TieRule.RANDOM,
+        _np(draw_good),
+        _np(draw_interest),
+        _np(out.good_slot),
+        _np(out.good_distance),
+        _np(out.competence),
+        _np(out.interest),
+    )
 
 
 def _interest_pt(
@@ -409,22 +405,21 @@ def contextual_choice(
     kernels = _kernels_for(context)
     if kernels is not None:
         params = _params([config.known_context_radius**2, config.toy_normaliser], context)
-        with _threads_for(memory.count, rows):
-            kernels.contextual_choice(
-                _np(memory.context),
-                _np(memory.competence),
-                _np(memory.count),
-                _np(context.contiguous()),
-                _np(rows),
-                params,
-                cap,
-                penalised,
-                random,
-                _np(draw_cap),
-                _np(draw_pick),
-                _np(slot),
-                _np(new),
-            )
+        _compiled_for(kernels.contextual_choice, memory.count, rows)(
+            _np(memory.context),
+            _np(memory.competence),
+            _np(memory.count),
+            _np(context.contiguous()),
+            _np(rows),
+            params,
+            cap,
+            penalised,
+            random,
+            _np(draw_cap),
+            _np(draw_pick),
+            _np(slot),
+            _np(new),
+        )
         return slot, new
     head = max(_head(memory.context, memory.count, rows), 1)
     sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
@@ -464,19 +459,18 @@ def identical_min(
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(goals)
     if kernels is not None:
-        with _threads_for(count, rows):
-            kernels.identical_min(
-                _np(goals),
-                _np(competence),
-                _np(count),
-                _np(nearest_slot),
-                _np(rows),
-                _params([radius**2], goals),
-                cap,
-                random,
-                _np(draw),
-                _np(out),
-            )
+        _compiled_for(kernels.identical_min, count, rows)(
+            _np(goals),
+            _np(competence),
+            _np(count),
+            _np(nearest_slot),
+            _np(rows),
+            _params([radius**2], goals),
+            cap,
+            random,
+            _np(draw),
+            _np(out),
+        )
         return out
     head = max(_head(goals, count, rows), 1)
     centre = goals[rows, :, nearest_slot[rows]]  # (R, 2)
@@ -485,6 +479,35 @@ def identical_min(
     keep = keep_capped(valid & (sq < radius**2), sq, cap, random, draw[rows])
     lowest = torch.where(keep, competence[rows, :head], float("inf")).amin(dim=1)
     return _scatter(out, rows, lowest)
+
+
+def stored_exactly(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """(R,) bool whether ``value[rows]`` equals, exactly, one of the first ``count`` items of ``buffer[rows]``.
+
+    Args:
+        buffer: (A, D, N) a memory buffer.
+        count: (A,) int64 how many of its items to search.
+        value: (A, D) the items to look for (compared in the buffer's dtype).
+        rows: (R,) int64 the agents to answer for.
+    """
+    found = torch.zeros(rows.numel(), dtype=torch.bool, device=buffer.device)
+    value = value.to(buffer.dtype)
+    kernels = _kernels_for(buffer)
+    if kernels is not None:
+        _compiled_for(kernels.stored_exactly, count, rows)(
+            _np(buffer), _np(count), _np(value.contiguous()), _np(rows), _np(found)
+        )
+        return found
+    head = _head(buffer, count, rows)
+    if head <= 0:
+        return found
+    first = buffer[rows, 0, :head] == value[rows, 0, None]  # (R, head): a cheap first filter
+    first &= torch.arange(head, device=buffer.device)[None, :] < count[rows, None]
+    row, item = torch.nonzero(first, as_tuple=True)
+    if row.numel():
+        same = (buffer[rows[row], :, item] == value[rows[row]]).all(dim=1)
+        found[row[same]] = True
+    return found
 
 
 def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
@@ -513,5 +536,6 @@ __all__ = [
     "math",
     "nearest",
     "squared_distances",
+    "stored_exactly",
     "use_backend",
 ]
