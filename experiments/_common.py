@@ -25,6 +25,24 @@ class Parser(argparse.ArgumentParser):
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         sys.exit(2)
 
+    def add_seed(self) -> None:
+        """``--seed``: the root seed from which every agent's seed is derived."""
+        self.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+
+    def add_output(self, default: Path | str | None, *, shown: str | None = None, overwrite: bool = True) -> None:
+        """``--out`` (the output folder) and, with ``overwrite``, ``--overwrite``.
+
+        Args:
+            default: the default folder; None where the script derives it (then ``shown`` says how).
+            shown: the default as the help text states it (default: ``default`` itself).
+            overwrite: also add ``--overwrite`` (replace the outputs of an existing folder; see
+                :func:`prepare_output`).
+        """
+        folder = None if default is None else Path(default)
+        self.add_argument("--out", type=Path, default=folder, help=f"output folder (default: {shown or default})")
+        if overwrite:
+            self.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+
 
 def positive_int(text: str) -> int:
     """An argparse type: a positive integer."""

@@ -55,10 +55,8 @@ def build_parser() -> Parser:
         "--conditions", nargs="+", type=condition, default=list(PAPER_CONDITIONS), help="conditions (default: all 5)"
     )
     parser.add_argument("--shard-agents", type=positive_int, default=None, help="agents per shard (default: 50)")
-    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
-    parser.add_argument(
-        "--out", type=Path, default=None, help="output folder (default: results/ablation, results/ablation-quick)"
-    )
+    parser.add_seed()
+    parser.add_output(None, shown="results/ablation, results/ablation-quick", overwrite=False)
     parser.add_argument(
         "--quick",
         action="store_true",

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -84,9 +83,8 @@ def build_parser() -> Parser:
     parser.add_argument(
         "--cma-sigma", type=float, default=0.5, help="CMA-ES initial step size, in [-1, 1] units (default: 0.5)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
-    parser.add_argument("--out", type=Path, default=Path("results/baselines"), help="default: results/baselines")
-    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    parser.add_seed()
+    parser.add_output("results/baselines")
     parser.add_argument(
         "--quick",
         action="store_true",

@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
     parser.add_argument("--report", type=int, default=1000, help="print progress every N iterations (default: 1000)")
-    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    parser.add_seed()
     parser.add_argument(
         "--forward-models", action="store_true", help="also train the online forward models (default: off)"
     )

@@ -104,9 +104,8 @@ def build_parser() -> Parser:
         default=ProgressSignal.NN_DELTA.value,
         help="the forward models' progress measure (default: nn_delta)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
-    parser.add_argument("--out", type=Path, default=Path("results/compare_lp"), help="default: results/compare_lp")
-    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    parser.add_seed()
+    parser.add_output("results/compare_lp")
     parser.add_argument(
         "--quick",
         action="store_true",

@@ -9,7 +9,6 @@ Writes ``scenes.png`` (the final step of a few movements, preferring ones that g
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import torch
 from _common import Parser
@@ -23,8 +22,8 @@ from torchtool.rng import Purpose, RandomStreams, derive_seeds
 def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="demo.py", description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=2000, help="number of random movements (default: 2000)")
-    parser.add_argument("--seed", type=int, default=0, help="root random seed (default: 0)")
-    parser.add_argument("--out", type=Path, default=Path("results/demo"), help="output folder (default: results/demo)")
+    parser.add_seed()
+    parser.add_output("results/demo", overwrite=False)
     args = parser.parse_args(argv)
     if args.agents < 1:
         parser.error(f"--agents: expected a positive count, got {args.agents}")

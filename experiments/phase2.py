@@ -42,16 +42,13 @@ def build_parser() -> Parser:
         required=True,
         help="a checkpoint folder, or a run folder (its latest checkpoint)",
     )
-    parser.add_argument(
-        "--out", type=Path, default=None, help="output folder (default: results/phase2/<run folder name>-<iteration>)"
-    )
+    parser.add_output(None, shown="results/phase2/<run folder name>-<iteration>")
     parser.add_argument(
         "--attempts",
         type=positive_int,
         default=None,
         help="attempts per problem (default: the checkpoint's configuration, 200)",
     )
-    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
     return parser
 
 

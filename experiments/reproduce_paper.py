@@ -90,11 +90,8 @@ def build_parser() -> Parser:
         help="phase-1 experience levels at which phase 2 is run; phase 1 lasts as long as the "
         "largest (default: 1000 2000 5000 10000)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
-    parser.add_argument(
-        "--out", type=Path, default=Path("results/reproduce"), help="output folder (default: results/reproduce)"
-    )
-    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    parser.add_seed()
+    parser.add_output("results/reproduce")
     parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     parser.add_argument(
         "--quick",

@@ -20,7 +20,6 @@ import inspect
 import shutil
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -144,9 +143,8 @@ def build_parser() -> Parser:
         default=None,
         help=f"preference-map grid size (default: 50; {QUICK['map_size']} with --quick)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
-    parser.add_argument("--out", type=Path, default=Path("results/social"), help="default: results/social")
-    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    parser.add_seed()
+    parser.add_output("results/social")
     parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     parser.add_argument(
         "--checkpoint-every",

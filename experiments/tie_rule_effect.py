@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
-from pathlib import Path
 
 import pandas as pd
 from _common import Parser, git_commit, positive_int, prepare_output, versions, write_json, write_text
@@ -40,9 +39,8 @@ def build_parser() -> Parser:
         default=[1000, 2000, 5000, 10000],
         help="experience levels (default: 1000 2000 5000 10000)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
-    parser.add_argument("--out", type=Path, default=Path("results/tie_rule"), help="default: results/tie_rule")
-    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+    parser.add_seed()
+    parser.add_output("results/tie_rule")
     return parser
 
 

@@ -44,7 +44,7 @@ def build_parser() -> Parser:
         default=DEFAULT_PROFILE.value,
         help=f"default: {DEFAULT_PROFILE.value}",
     )
-    parser.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    parser.add_seed()
     parser.add_argument(
         "--checkpoint-every", type=positive_int, default=1000, help="iterations between checkpoints (default: 1000)"
     )
