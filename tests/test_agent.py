@@ -10,7 +10,7 @@ import torch
 from reference_agent import run_reference
 
 from torchtool.config import PAPER_CONDITIONS, Condition, Config, NoisePlacement, ProblemSpec, TieRule
-from torchtool.models import kd_index
+from torchtool.models import kd_index, neighbours
 from torchtool.models.neighbours import use_backend
 from torchtool.protocol import ProtocolResult, run
 from torchtool.rng import derive_seeds
@@ -178,6 +178,22 @@ def test_kd_trees_give_identical_histories(profile, monkeypatch):
         trees = run(config, seeds, CONDITIONS * 2)
     for i in range(10):
         _records_equal(brute, i, trees, i, atol=0.0)
+
+
+def test_auto_switching_to_the_trees_by_size_gives_identical_histories(monkeypatch):
+    """``auto`` moves each search to the trees once its calls are big enough (here from 400 stored items, trees from
+    32 points), so a run mixes brute-force and tree calls on the same buffers, through phase-2 replays."""
+    monkeypatch.setattr(kd_index, "MIN_BUILD", 32)
+    config = Config.for_profile("icdl2016", phase1_iterations=150, experience=(80, 150), attempts=8, problems=REACHABLE)
+    seeds = derive_seeds(12, 5)
+    with use_backend("kernels"):
+        brute = run(config, seeds, CONDITIONS)
+    monkeypatch.setattr(neighbours, "TREE_WORK", 400)
+    with use_backend("auto"):
+        mixed = run(config, seeds, CONDITIONS)
+    assert kd_index.has_index(mixed.state.samples.hand)
+    for i in range(5):
+        _records_equal(brute, i, mixed, i, atol=0.0)
 
 
 def test_records_are_consistent():

@@ -331,15 +331,25 @@ def test_kd_tree_forgets_what_truncation_forgets(small_trees):
         assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
 
 
-def test_trees_are_opt_in_and_built_from_their_size():
+def test_auto_uses_the_trees_from_their_work_size_on(monkeypatch):
     memory = torch.rand(2, 6, kd_index.MIN_BUILD + 10, dtype=torch.float64)
     query, rows, draw = torch.rand(2, 6, dtype=torch.float64), torch.arange(2), torch.zeros(2, dtype=torch.float64)
     counts = torch.tensor([10, kd_index.MIN_BUILD])
-    neighbours.nearest(memory, counts, query, rows, TieRule.RANDOM, draw)
-    assert not kd_index.has_index(memory)  # "auto" searches by brute force
-    with use_backend("kd_tree"):
+    expected = neighbours.nearest(memory, counts, query, rows, TieRule.RANDOM, draw)
+    assert not kd_index.has_index(memory)  # "auto" below TREE_WORK: the brute force
+    with use_backend("kernels"):
+        monkeypatch.setattr(neighbours, "TREE_WORK", 1)
         neighbours.nearest(memory, counts, query, rows, TieRule.RANDOM, draw)
+    assert not kd_index.has_index(memory)  # "kernels": never the trees
+    monkeypatch.setattr(neighbours, "TREE_WORK", int(counts.sum()))
+    got = neighbours.nearest(memory, counts, query, rows, TieRule.RANDOM, draw)
     assert kd_index.has_index(memory) and kd_index.index_for(memory).built.tolist() == [0, kd_index.MIN_BUILD]
+    assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
+    fresh = memory.clone()
+    with use_backend("kd_tree"):
+        monkeypatch.setattr(neighbours, "TREE_WORK", 10**9)
+        neighbours.nearest(fresh, counts, query, rows, TieRule.RANDOM, draw)
+    assert kd_index.has_index(fresh)  # "kd_tree": always the trees
 
 
 # -- the torch backend follows its inputs' device ---------------------------------------------------------------------

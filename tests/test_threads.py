@@ -58,9 +58,8 @@ def _serial_work(work: int):
 
 
 def _is_parallel(work: int) -> bool:
-    """Whether a kernel call over ``work`` stored items (two agents) takes the parallel compilation."""
-    count, rows = torch.tensor([work // 2, work - work // 2]), torch.arange(2)
-    chosen = neighbours._compiled_for(_kernels.nearest, count, rows)
+    """Whether a kernel call over ``work`` stored items takes the parallel compilation."""
+    chosen = neighbours._compiled_for(_kernels.nearest, work)
     assert chosen in (_kernels.nearest.serial, _kernels.nearest.parallel)
     return chosen is _kernels.nearest.parallel
 

@@ -19,10 +19,11 @@ nearest one, and choose among the points at exactly that distance by the tie rul
 Three implementations give the same results, bit for bit: torch operations (any device); numba kernels
 (``_kernels.py``: one brute-force pass per agent, no intermediate arrays) on CPU; and, for :func:`nearest`, per-agent
 k-d trees over the append-only buffers (``kd_index.py``: a tree descent plus a scan of the points appended since the
-tree was built) on CPU. :func:`use_backend` picks one; ``"auto"`` (the default) uses the kernels for CPU tensors and
-torch elsewhere. The k-d trees are opt-in (``"kd_tree"``): they answer single queries 3–15× faster on full memories,
-but the learner as a whole gained only about 2 % with them (experiments/README.md, "The learner with the k-d
-trees"), which does not pay for a second code path on every run.
+tree was built) on CPU. :func:`use_backend` picks one; ``"auto"`` (the default) uses torch for tensors off the CPU,
+and on the CPU the kernels, except that a :func:`nearest` call over at least :data:`TREE_WORK` stored items goes
+through the trees (by size: the brute force is faster on small memories, the trees on large ones;
+experiments/README.md, "The learner with the k-d trees"). ``"kernels"`` never uses the trees, ``"kd_tree"``
+always (from ``kd_index.MIN_BUILD`` points per agent).
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ _BACKENDS = ("auto", "torch", "kernels", "kd_tree")
 def use_backend(name: str) -> Iterator[None]:
     """Run the enclosed searches with the named backend: ``auto``, ``torch``, ``kernels`` or ``kd_tree``.
 
-    ``kd_tree`` applies to :func:`nearest`; the other searches then use the kernels.
+    ``kd_tree`` applies to :func:`nearest`; the other searches then use the kernels. ``kernels`` is the brute
+    force everywhere; ``auto`` picks by device and size (module docstring).
 
     Raises:
         ValueError: for an unknown name.
@@ -85,24 +87,42 @@ at 100 x 5,000, 2.5x at 500 x 1,000; 2 threads are 1.35x faster at 500 x 10,000.
 on the number of threads (tests/test_threads.py)."""
 
 
-def _compiled_for(kernel, count: torch.Tensor, rows: torch.Tensor):
-    """The compilation of ``kernel`` (a ``_kernels.Kernel``) to call for a search of ``rows`` over ``count`` items.
+TREE_WORK = 1_000_000
+"""``auto``: a :func:`nearest` call over at least this many stored items searches through the k-d trees.
 
-    The one-thread compilation if numba has one thread or the call searches fewer than :data:`SERIAL_WORK` stored
-    items, else the parallel one.
+Measured with ``experiments/bench.py --agents 500 --iterations 10000`` (icdl2016, float32, 2 threads) on this
+project's 2-core machine, idle, 2026-12-16, the trees (from 256 points) against the brute force, per 1,000
+iterations: the brute force is faster over the first 1,000 iterations (36,612 against 29,373 agent-iterations/s;
+calls over at most 0.55 M items), the trees from the second 1,000 on (24,905 against 22,994; 0.55 to 1.05 M items)
+to the last (16,031 against 11,698; 5 M items)."""
+
+
+def _work(count: torch.Tensor, rows: torch.Tensor) -> int:
+    """The (listed agent, stored item) pairs a search scans by brute force: the listed agents' counts, summed."""
+    return int(count[rows].sum()) if rows.numel() else 0
+
+
+def _compiled_for(kernel, work: int):
+    """The compilation of ``kernel`` (a ``_kernels.Kernel``) to call for a search over ``work`` stored items.
+
+    The one-thread compilation if numba has one thread or ``work`` is below :data:`SERIAL_WORK`, else the parallel
+    one.
     """
     import numba
 
-    if numba.get_num_threads() == 1 or not rows.numel() or int(count[rows].sum()) < SERIAL_WORK:
-        return kernel.serial
-    return kernel.parallel
+    return kernel.serial if work < SERIAL_WORK or numba.get_num_threads() == 1 else kernel.parallel
 
 
-def _tree_for():
-    """The k-d index module if :func:`nearest` should search through trees (opt-in: the ``kd_tree`` backend)."""
-    from torchtool.models import kd_index
+def _tree_for(work: int):
+    """The k-d index module if :func:`nearest` should search through trees, else None.
 
-    return kd_index if _BACKEND == "kd_tree" else None
+    Always with the ``kd_tree`` backend; with ``auto`` for calls over at least :data:`TREE_WORK` stored items.
+    """
+    if _BACKEND == "kd_tree" or (_BACKEND == "auto" and work >= TREE_WORK):
+        from torchtool.models import kd_index
+
+        return kd_index
+    return None
 
 
 def _np(tensor: torch.Tensor) -> np.ndarray:
@@ -234,13 +254,14 @@ def _compiled_nearest(
     """
     search = (_np(points), _np(count), _np(query.contiguous()), _np(rows), random, _np(draw), _params([scale], points))
     outputs = (_np(index), _np(sq))
-    tree = _tree_for()
+    work = _work(count, rows)
+    tree = _tree_for(work)
     if tree is None:
-        _compiled_for(kernels.nearest, count, rows)(*search, *outputs)
+        _compiled_for(kernels.nearest, work)(*search, *outputs)
         return
     trees = tree.index_for(points)
     indexed = (tree.MIN_BUILD, trees.built, trees.order, trees.points, trees.box, trees.kind)
-    _compiled_for(tree.nearest, count, rows)(*search, *indexed, *outputs)
+    _compiled_for(tree.nearest, work)(*search, *indexed, *outputs)
 
 
 @dataclass(frozen=True)
@@ -322,7 +343,7 @@ def _compiled_context_measures(
         config.interest_empty_value,
         config.competence_no_grasp,
     ]
-    _compiled_for(kernels.context_measures, memory.count, rows)(
+    _compiled_for(kernels.context_measures, _work(memory.count, rows))(
         _np(memory.context),
         _np(memory.competence),
         _np(memory.count),
@@ -405,7 +426,7 @@ def contextual_choice(
     kernels = _kernels_for(context)
     if kernels is not None:
         params = _params([config.known_context_radius**2, config.toy_normaliser], context)
-        _compiled_for(kernels.contextual_choice, memory.count, rows)(
+        _compiled_for(kernels.contextual_choice, _work(memory.count, rows))(
             _np(memory.context),
             _np(memory.competence),
             _np(memory.count),
@@ -459,7 +480,7 @@ def identical_min(
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(goals)
     if kernels is not None:
-        _compiled_for(kernels.identical_min, count, rows)(
+        _compiled_for(kernels.identical_min, _work(count, rows))(
             _np(goals),
             _np(competence),
             _np(count),
@@ -494,7 +515,7 @@ def stored_exactly(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tenso
     value = value.to(buffer.dtype)
     kernels = _kernels_for(buffer)
     if kernels is not None:
-        _compiled_for(kernels.stored_exactly, count, rows)(
+        _compiled_for(kernels.stored_exactly, _work(count, rows))(
             _np(buffer), _np(count), _np(value.contiguous()), _np(rows), _np(found)
         )
         return found
