@@ -196,6 +196,21 @@ def test_auto_switching_to_the_trees_by_size_gives_identical_histories(monkeypat
         _records_equal(brute, i, mixed, i, atol=0.0)
 
 
+@pytest.mark.parametrize("profile", ["paper", "icdl2016"])
+def test_the_learner_follows_its_tensors_device(profile):
+    """A whole protocol (bootstrap, phase 1, phase-2 rollbacks or replays) on the torch searches with the default
+    device elsewhere ("meta"): an allocation that does not follow the agents' device lands there and fails."""
+    config = Config.for_profile(profile, phase1_iterations=40, experience=(20, 40), attempts=4, problems=REACHABLE)
+    seeds = derive_seeds(13, 5)
+    with use_backend("torch"):
+        expected = run(config, seeds, CONDITIONS)
+        with torch.device("meta"):
+            got = run(config, seeds, CONDITIONS)
+    assert got.state.samples.motor.device.type == "cpu" and got.phase2[0].chosen.device.type == "cpu"
+    for i in range(5):
+        _records_equal(expected, i, got, i, atol=0.0)
+
+
 def test_records_are_consistent():
     config = Config.for_profile("icdl2016", phase1_iterations=400, experience=(400,), attempts=10)
     result = run(config, derive_seeds(2, 10), CONDITIONS * 2)

@@ -385,7 +385,8 @@ def test_torch_backend_allocates_on_the_inputs_device():
         )
         gathered = neighbours.gather_rows(points, slot)
         capped = neighbours.keep_capped(everything, points[:, 0], 5, True, draws[0])
-        return [slot, sq, *vars(measures).values(), *choice, lowest, gathered, capped]
+        stored = neighbours.stored_exactly(points, count, query, rows)
+        return [slot, sq, *vars(measures).values(), *choice, lowest, gathered, capped, stored]
 
     with use_backend("torch"):
         expected = searches()

@@ -468,7 +468,7 @@ def controller_of(space: Space, strategy: Strategy) -> Model:
 @functools.cache
 def _controller_table(device: torch.device) -> torch.Tensor:
     """(3, 2) int64 :func:`controller_of` by space value and strategy value."""
-    table = torch.empty(len(Space), len(Strategy), dtype=torch.int64)
+    table = torch.empty(len(Space), len(Strategy), dtype=torch.int64, device="cpu")  # filled here, then moved
     for space in Space:
         for strategy in Strategy:
             table[space.value, int(strategy)] = int(controller_of(space, strategy))
@@ -560,8 +560,9 @@ def _toy_measures(
         )
         for route in TOY_ROUTES
     )
-    forward_interest = torch.full((state.num_agents, len(TOY_ROUTES)), float("nan"), dtype=torch.float64)
-    forward_interest = forward_interest.to(state.context.device)
+    forward_interest = torch.full(
+        (state.num_agents, len(TOY_ROUTES)), float("nan"), dtype=torch.float64, device=state.context.device
+    )
     forward_rows = rows[uses_forward_models(state.condition[rows])]
     if forward_rows.numel():  # GFI, MFI: the local prediction progress of models 3 and 4
         forward_interest = torch.stack(

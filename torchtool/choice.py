@@ -25,9 +25,11 @@ CONDITIONS: tuple[Condition, ...] = tuple(Condition)
 """Conditions in the order of their per-agent integer code."""
 
 
-def condition_codes(conditions: list[Condition] | tuple[Condition, ...]) -> torch.Tensor:
-    """Per-agent integer codes (A,) int64 of a list of conditions."""
-    return torch.tensor([CONDITIONS.index(c) for c in conditions], dtype=torch.int64)
+def condition_codes(
+    conditions: list[Condition] | tuple[Condition, ...], device: torch.device | str = "cpu"
+) -> torch.Tensor:
+    """Per-agent integer codes (A,) int64 of a list of conditions, on ``device``."""
+    return torch.tensor([CONDITIONS.index(c) for c in conditions], dtype=torch.int64, device=device)
 
 
 def where_condition(test: Callable[[Condition], bool], codes: torch.Tensor) -> torch.Tensor:

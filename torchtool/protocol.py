@@ -70,7 +70,7 @@ def init_agents(
     Raises:
         ValueError: for no agents, mismatched lengths, an unknown condition, or GFI / MFI without forward models.
     """
-    seeds = torch.as_tensor(seeds, dtype=torch.int64)
+    seeds = torch.as_tensor(seeds, dtype=torch.int64, device=device)
     if seeds.dim() != 1 or seeds.numel() < 1:
         raise ValueError(f"seeds: expected a non-empty 1-D tensor of per-agent seeds, got shape {tuple(seeds.shape)}")
     if len(conditions) != seeds.numel():
@@ -82,7 +82,7 @@ def init_agents(
             f"conditions: {', '.join(needing)} choose by forward-model interest; turn the forward models on "
             "(agent.forward.enabled = True) or use GC, MC, GI, MI, RANDOM"
         )
-    codes = condition_codes(parsed)
+    codes = condition_codes(parsed, device)
     state = AgentState.empty(codes, seeds, config.protocol.capacity, dtype, device, config.agent.forward)
     everyone = torch.ones(state.num_agents, dtype=torch.bool, device=device)
     _reset_(state, config, torch.zeros_like(state.seeds), everyone)  # the toy is placed when the world is made
