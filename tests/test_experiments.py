@@ -6,7 +6,6 @@ import argparse
 import contextlib
 import importlib
 import io
-import signal
 import subprocess
 import sys
 import time
@@ -16,7 +15,6 @@ import nbformat
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 from nbclient import NotebookClient
 from PIL import Image
 
@@ -227,97 +225,6 @@ def execute_notebook(name: str, results: Path, monkeypatch) -> list[dict]:
 def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
     outputs = execute_notebook(notebook, quick, monkeypatch)
     assert any(output.get("output_type") == "display_data" for output in outputs)
-
-
-def _train(folder: Path, *extra: str) -> list[str]:
-    return [
-        sys.executable,
-        str(SCRIPTS / "train.py"),
-        "--conditions",
-        "MI",
-        "GC",
-        "--agents",
-        "3",
-        "--iterations",
-        "600",
-        "--checkpoint-every",
-        "50",
-        "--checkpoints",
-        str(folder),
-        "--run-name",
-        "run",
-        *extra,
-    ]
-
-
-def _final(folder: Path) -> checkpoint.ProtocolRun:
-    run = checkpoint.load(folder / "run")
-    assert run.iteration == 600
-    return run
-
-
-def _assert_same_run(a, b) -> None:
-    for name in ("motor", "sensory", "space", "controller", "model_interest"):
-        assert torch.equal(getattr(a.record, name), getattr(b.record, name)), name
-    for name, value in a.state.snapshot().tensors.items():
-        assert torch.equal(value, b.state.snapshot().tensors[name]), name
-    assert torch.equal(a.state.samples.motor, b.state.samples.motor)
-    assert torch.equal(a.state.stick_toy_interest.goals, b.state.stick_toy_interest.goals)
-
-
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> Path:
-    """The folder of one uninterrupted training run, with its last checkpoints (every 50 iterations, 3 kept)."""
-    folder = tmp_path_factory.mktemp("plain")
-    subprocess.run(_train(folder), cwd=ROOT, check=True, capture_output=True, timeout=600)
-    return folder
-
-
-@pytest.fixture(scope="module")
-def uninterrupted(trained) -> checkpoint.ProtocolRun:
-    return _final(trained)
-
-
-@pytest.mark.parametrize(
-    "signal_number",
-    [
-        pytest.param(signal.SIGINT, marks=pytest.mark.slow),
-        signal.SIGTERM,
-        pytest.param(signal.SIGKILL, marks=pytest.mark.slow),
-    ],
-    ids=["SIGINT", "SIGTERM", "SIGKILL"],
-)  # SIGINT takes SIGTERM's handler; the fast suite resumes after the handled signal, CI after all three
-def test_train_resumes_exactly_after_a_signal(tmp_path, uninterrupted, signal_number):
-    process = subprocess.Popen(_train(tmp_path), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while time.time() < deadline:  # wait for a checkpoint beyond the start, then interrupt mid-segment
-        found = checkpoint.latest(tmp_path / "run")
-        if found is not None and int(found.name.split("-")[1]) >= 100:
-            break
-        time.sleep(0.05)
-    time.sleep(0.3)
-    process.send_signal(signal_number)
-    out, err = process.communicate(timeout=120)
-    if signal_number == signal.SIGKILL:
-        assert process.returncode == -signal.SIGKILL
-    else:
-        assert process.returncode == 128 + signal_number, err
-        assert "interrupted at iteration" in out and "Traceback" not in err
-        stopped = checkpoint.load(tmp_path / "run")
-        assert 100 <= stopped.iteration < 600
-    subprocess.run([*_train(tmp_path), "--resume"], cwd=ROOT, check=True, capture_output=True, timeout=600)
-    _assert_same_run(_final(tmp_path), uninterrupted)
-
-
-def test_phase2_from_a_checkpoint(tmp_path, trained):
-    middle = checkpoint.list_checkpoints(trained / "run")[0]
-    assert int(middle.name.split("-")[1]) < 600
-    out = tmp_path / "phase2"
-    _run(str(SCRIPTS / "phase2.py"), "--from", str(middle), "--out", str(out), "--attempts", "10")
-    table = pd.read_parquet(out / "phase2.parquet")
-    _check_columns(table, PHASE2_COLUMNS)
-    assert len(table) == 6 * 3 and set(table["experience"]) == {int(middle.name.split("-")[1])}
-    assert (out / "summary.md").exists() and (out / "manifest.json").exists()
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,103 @@
+"""The batched learner against the plain per-agent reference learner (tests/reference_agent.py), iteration by
+iteration and attempt by attempt, in every condition and both profiles."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from reference_agent import run_reference
+from test_agent import CONDITIONS, CONTINUOUS, DISCRETE, REACHABLE
+
+from torchtool.config import Condition, Config, NoisePlacement, TieRule
+from torchtool.protocol import ProtocolResult, run
+from torchtool.rng import derive_seeds
+
+
+def _compare(result: ProtocolResult, agent: int, reference: dict, atol: float) -> None:
+    """Agent ``agent`` of a batched run equals the reference run, iteration by iteration and attempt by attempt."""
+    record = result.phase1
+    for t, expected in enumerate(reference["phase1"]):
+        for name in DISCRETE:
+            got = int(getattr(record, name)[agent, t])
+            assert got == expected[name], f"phase-1 iteration {t + 1}: {name} {got} != reference {expected[name]}"
+        for name in CONTINUOUS:
+            got = getattr(record, name)[agent, t].double().numpy()
+            np.testing.assert_allclose(
+                got,
+                np.asarray(expected[name], dtype=np.float64),
+                rtol=0,
+                atol=atol,
+                equal_nan=True,
+                err_msg=f"phase-1 iteration {t + 1}: {name}",
+            )
+    for level, expected in zip(result.phase2, reference["phase2"], strict=True):
+        assert level.level == expected["level"]
+        assert level.success[agent].tolist() == expected["success"], f"level {level.level}: success"
+        assert level.attempts[agent].tolist() == expected["attempts"], f"level {level.level}: attempts"
+        for p, trials in enumerate(expected["problems"]):
+            for i, trial in enumerate(trials):
+                where = f"level {level.level}, problem {p}, attempt {i}"
+                assert int(level.chosen[agent, p, i]) == trial["chosen"], where
+                assert bool(level.tool_outcome[agent, p, i]) == trial["tool_outcome"], where
+                np.testing.assert_allclose(float(level.p_hand[agent, p, i]), trial["p_hand"], atol=atol, err_msg=where)
+                np.testing.assert_allclose(
+                    level.measure[agent, p, i].numpy(), trial["measure"], atol=atol, equal_nan=True, err_msg=where
+                )
+            assert int((level.chosen[agent, p] >= 0).sum()) == len(trials), f"level {level.level}: problem {p} length"
+
+
+def _against_reference(config: Config, seeds: torch.Tensor, conditions: list[Condition]) -> ProtocolResult:
+    result = run(config, seeds, conditions, dtype=torch.float64)
+    for agent, (seed, condition) in enumerate(zip(seeds.tolist(), conditions, strict=True)):
+        _compare(result, agent, run_reference(config, seed, condition), atol=1e-9)
+    return result
+
+
+def test_matches_reference_icdl2016_every_condition():
+    """500 phase-1 iterations per condition, then phase 2 at two levels (replayed agents, model.md §3.3)."""
+    config = Config.for_profile("icdl2016", phase1_iterations=500, experience=(250, 500), attempts=40)
+    result = _against_reference(config, derive_seeds(11, len(CONDITIONS)), CONDITIONS)
+    chosen = torch.stack([level.chosen for level in result.phase2])
+    assert int((chosen == 0).sum()) > 0 and int((chosen == 1).sum()) > 0  # both strategies were tried
+
+
+@pytest.mark.parametrize(
+    "tie_rule",
+    [TieRule.LOWEST_INDEX, pytest.param(TieRule.RANDOM, marks=pytest.mark.slow)],
+    ids=["lowest_index", "random"],
+)  # random ties (the icdl2016 default) are in the fast suite through the other reference tests
+def test_matches_reference_with_successes_caps_and_both_tie_rules(tie_rule):
+    """Reachable problems (successes stop problems early), small caps (the capped sets are exercised)."""
+    base = Config.for_profile(
+        "icdl2016", phase1_iterations=500, experience=(0, 200, 500), attempts=30, problems=REACHABLE
+    )
+    agent = dataclasses.replace(
+        base.agent, tie_rule=tie_rule, interest_cap=4, known_context_cap=3, im_identical_goal_cap=2
+    )
+    config = dataclasses.replace(base, agent=agent)
+    result = _against_reference(config, derive_seeds(5, len(CONDITIONS)), CONDITIONS)
+    assert bool(torch.stack([level.success for level in result.phase2]).any())
+
+
+def test_matches_reference_paper_profile_every_condition():
+    """The paper profile: phase 2 continues from the phase-1 agent (snapshots, rolled back level by level)."""
+    config = Config.for_profile(
+        "paper",
+        phase1_iterations=500,
+        experience=(0, 300, 500),
+        attempts=30,
+        problems=(REACHABLE[0], *Config().protocol.problems[1:]),
+    )
+    _against_reference(config, derive_seeds(21, len(CONDITIONS)), CONDITIONS)
+
+
+def test_matches_reference_paper_profile_with_noise_at_the_contextual_output_only():
+    """The other reading of the paper's noise placement: the contextual output is perturbed, model 1 exploits."""
+    base = Config.for_profile("paper", phase1_iterations=200, experience=(100, 200), attempts=20, problems=REACHABLE)
+    config = dataclasses.replace(
+        base, agent=dataclasses.replace(base.agent, noise_placement=NoisePlacement.CONTEXTUAL_OUTPUT)
+    )
+    _against_reference(config, derive_seeds(23, len(CONDITIONS)), CONDITIONS)
