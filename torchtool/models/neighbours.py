@@ -126,7 +126,13 @@ def _tree_for(work: int):
 
 
 def _np(tensor: torch.Tensor) -> np.ndarray:
-    return tensor.detach().numpy()
+    """A C-contiguous numpy array of a CPU tensor: its own memory, or a copy where the tensor is not contiguous.
+
+    Every kernel argument is contiguous, so numba compiles one specialisation per dtype rather than one per memory
+    layout as well (a strided draw column would otherwise compile a second). Outputs, written in place, are always
+    allocated contiguous, so they are never copied.
+    """
+    return tensor.detach().contiguous().numpy()
 
 
 def _params(values: list[float], like: torch.Tensor) -> np.ndarray:
@@ -252,7 +258,7 @@ def _compiled_nearest(
 
     Both take the same search arguments; the trees also take their index. Writes ``index`` and ``sq`` in place.
     """
-    search = (_np(points), _np(count), _np(query.contiguous()), _np(rows), random, _np(draw), _params([scale], points))
+    search = (_np(points), _np(count), _np(query), _np(rows), random, _np(draw), _params([scale], points))
     outputs = (_np(index), _np(sq))
     work = _work(count, rows)
     tree = _tree_for(work)
@@ -349,7 +355,7 @@ def _compiled_context_measures(
         _np(memory.count),
         _np(memory.good_context),
         _np(memory.good_count),
-        _np(context.contiguous()),
+        _np(context),
         _np(rows),
         _params(params, context),
         -1 if config.interest_cap is None else config.interest_cap,
@@ -430,7 +436,7 @@ def contextual_choice(
             _np(memory.context),
             _np(memory.competence),
             _np(memory.count),
-            _np(context.contiguous()),
+            _np(context),
             _np(rows),
             params,
             cap,
@@ -516,7 +522,7 @@ def stored_exactly(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tenso
     kernels = _kernels_for(buffer)
     if kernels is not None:
         _compiled_for(kernels.stored_exactly, _work(count, rows))(
-            _np(buffer), _np(count), _np(value.contiguous()), _np(rows), _np(found)
+            _np(buffer), _np(count), _np(value), _np(rows), _np(found)
         )
         return found
     head = _head(buffer, count, rows)
