@@ -332,8 +332,8 @@ def test_kd_tree_forgets_what_truncation_forgets(small_trees):
 
 
 def test_auto_uses_the_trees_from_their_work_size_on(monkeypatch):
-    memory = torch.rand(2, 6, kd_index.MIN_BUILD + 10, dtype=torch.float64)
-    query, rows, draw = torch.rand(2, 6, dtype=torch.float64), torch.arange(2), torch.zeros(2, dtype=torch.float64)
+    memory = torch.rand(2, 6, kd_index.MIN_BUILD + 10)  # float32, like the other fast k-d tree tests (one compilation)
+    query, rows, draw = torch.rand(2, 6), torch.arange(2), torch.zeros(2, dtype=torch.float64)
     counts = torch.tensor([10, kd_index.MIN_BUILD])
     expected = neighbours.nearest(memory, counts, query, rows, TieRule.RANDOM, draw)
     assert not kd_index.has_index(memory)  # "auto" below TREE_WORK: the brute force

@@ -1,5 +1,5 @@
 """The kernels' results do not depend on their number of threads: the suite runs them on one (conftest.py), the
-library's users on all the cores."""
+library's users on all the cores; and each call takes the compilation its size and the threads call for."""
 
 from __future__ import annotations
 
@@ -64,6 +64,15 @@ def _is_parallel(work: int) -> bool:
     return chosen is _kernels.nearest.parallel
 
 
+def test_the_compilation_follows_the_threads_and_the_work_size(monkeypatch):
+    """One thread: always the one-thread compilation; several: the parallel one from SERIAL_WORK stored items on."""
+    monkeypatch.setattr(numba, "get_num_threads", lambda: 1)
+    assert [_is_parallel(0), _is_parallel(SERIAL_WORK), _is_parallel(10**9)] == [False, False, False]
+    monkeypatch.setattr(numba, "get_num_threads", lambda: 2)
+    assert [_is_parallel(0), _is_parallel(SERIAL_WORK - 1), _is_parallel(SERIAL_WORK)] == [False, False, True]
+
+
+@pytest.mark.slow  # numba compiles every parallel kernel afresh in a new checkout; the test above checks the choice
 def test_one_and_two_threads_give_the_same_histories(tmp_path):
     """This process's kernels on one thread against another's on two, every call through the parallel kernels."""
     here = history()
