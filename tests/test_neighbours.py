@@ -395,3 +395,12 @@ def test_torch_backend_allocates_on_the_inputs_device():
     for a, b in zip(got, expected, strict=True):
         assert a.device.type == "cpu"
         torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)
+
+
+def test_kernel_outputs_are_never_copies():
+    """Kernels write their outputs in place: a strided output would be copied and the writes lost, so it is refused."""
+    with pytest.raises(RuntimeError, match="must be contiguous"):
+        neighbours._out(torch.zeros(4, 2)[:, 0])
+    whole = torch.zeros(4)
+    neighbours._out(whole)[1] = 7.0
+    assert whole.tolist() == [0.0, 7.0, 0.0, 0.0]

@@ -23,7 +23,7 @@ HERE = Path(__file__).resolve().parent
 
 
 KERNELS = ("nearest", "context_measures", "contextual_choice", "identical_min", "stored_exactly")
-"""The kernels a protocol run calls (the k-d trees are opt-in)."""
+"""The kernels a protocol run calls under the ``kernels`` backend (no k-d trees)."""
 
 
 def history(parallel: bool = False) -> dict[str, np.ndarray]:

@@ -25,7 +25,8 @@ class Kernel:
     """One kernel compiled twice: its agents spread over numba's threads, and all on the calling thread.
 
     ``neighbours`` calls the one-thread compilation for small calls (``neighbours.SERIAL_WORK``): it has no thread
-    pool to wake, and it compiles about three times faster, which is all a small run (the tests) ever compiles.
+    pool to wake, and it compiles about 2.4 times faster (experiments/README.md, "Phase 2's time"), which is all a
+    small run (the tests) ever compiles.
     """
 
     parallel: Callable

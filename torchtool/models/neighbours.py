@@ -22,8 +22,8 @@ k-d trees over the append-only buffers (``kd_index.py``: a tree descent plus a s
 tree was built) on CPU. :func:`use_backend` picks one; ``"auto"`` (the default) uses torch for tensors off the CPU,
 and on the CPU the kernels, except that a :func:`nearest` call over at least :data:`TREE_WORK` stored items goes
 through the trees (by size: the brute force is faster on small memories, the trees on large ones;
-experiments/README.md, "The learner with the k-d trees"). ``"kernels"`` never uses the trees, ``"kd_tree"``
-always (from ``kd_index.MIN_BUILD`` points per agent).
+experiments/README.md, "The full-size benchmark on the idle machine, and `auto` by size"). ``"kernels"`` never
+uses the trees, ``"kd_tree"`` always (from ``kd_index.MIN_BUILD`` points per agent).
 """
 
 from __future__ import annotations
@@ -91,10 +91,10 @@ TREE_WORK = 1_000_000
 """``auto``: a :func:`nearest` call over at least this many stored items searches through the k-d trees.
 
 Measured with ``experiments/bench.py --agents 500 --iterations 10000`` (icdl2016, float32, 2 threads) on this
-project's 2-core machine, idle, 2026-12-16, the trees (from 256 points) against the brute force, per 1,000
-iterations: the brute force is faster over the first 1,000 iterations (36,612 against 29,373 agent-iterations/s;
-calls over at most 0.55 M items), the trees from the second 1,000 on (24,905 against 22,994; 0.55 to 1.05 M items)
-to the last (16,031 against 11,698; 5 M items)."""
+project's 2-core machine, idle, 2026-12-16, the trees (from 256 points) against the brute force (two runs, one after
+the other), per 1,000 iterations: the brute force is faster over the first 1,000 iterations (36,612 against 29,373
+agent-iterations/s; calls over at most 0.55 M items), the trees from the second 1,000 on (24,905 against 22,994;
+0.55 to 1.05 M items) to the last (16,031 against 11,698; 5 M items)."""
 
 
 def _work(count: torch.Tensor, rows: torch.Tensor) -> int:
@@ -126,13 +126,23 @@ def _tree_for(work: int):
 
 
 def _np(tensor: torch.Tensor) -> np.ndarray:
-    """A C-contiguous numpy array of a CPU tensor: its own memory, or a copy where the tensor is not contiguous.
+    """A kernel input as a C-contiguous numpy array: the tensor's own memory, or a copy where it is not contiguous.
 
     Every kernel argument is contiguous, so numba compiles one specialisation per dtype rather than one per memory
-    layout as well (a strided draw column would otherwise compile a second). Outputs, written in place, are always
-    allocated contiguous, so they are never copied.
+    layout as well (a strided draw column would otherwise compile a second).
     """
     return tensor.detach().contiguous().numpy()
+
+
+def _out(tensor: torch.Tensor) -> np.ndarray:
+    """A kernel output, written in place, as a numpy view of the tensor's own memory (never a copy).
+
+    Raises:
+        RuntimeError: if the tensor is not contiguous (a copy would silently lose the kernel's writes).
+    """
+    if not tensor.is_contiguous():
+        raise RuntimeError(f"a kernel output must be contiguous, got strides {tensor.stride()}")
+    return tensor.detach().numpy()
 
 
 def _params(values: list[float], like: torch.Tensor) -> np.ndarray:
@@ -259,7 +269,7 @@ def _compiled_nearest(
     Both take the same search arguments; the trees also take their index. Writes ``index`` and ``sq`` in place.
     """
     search = (_np(points), _np(count), _np(query), _np(rows), random, _np(draw), _params([scale], points))
-    outputs = (_np(index), _np(sq))
+    outputs = (_out(index), _out(sq))
     work = _work(count, rows)
     tree = _tree_for(work)
     if tree is None:
@@ -363,10 +373,10 @@ def _compiled_context_measures(
         config.tie_rule is TieRule.RANDOM,
         _np(draw_good),
         _np(draw_interest),
-        _np(out.good_slot),
-        _np(out.good_distance),
-        _np(out.competence),
-        _np(out.interest),
+        _out(out.good_slot),
+        _out(out.good_distance),
+        _out(out.competence),
+        _out(out.interest),
     )
 
 
@@ -444,8 +454,8 @@ def contextual_choice(
             random,
             _np(draw_cap),
             _np(draw_pick),
-            _np(slot),
-            _np(new),
+            _out(slot),
+            _out(new),
         )
         return slot, new
     head = max(_head(memory.context, memory.count, rows), 1)
@@ -496,7 +506,7 @@ def identical_min(
             cap,
             random,
             _np(draw),
-            _np(out),
+            _out(out),
         )
         return out
     head = max(_head(goals, count, rows), 1)
@@ -522,7 +532,7 @@ def stored_exactly(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tenso
     kernels = _kernels_for(buffer)
     if kernels is not None:
         _compiled_for(kernels.stored_exactly, _work(count, rows))(
-            _np(buffer), _np(count), _np(value), _np(rows), _np(found)
+            _np(buffer), _np(count), _np(value), _np(rows), _out(found)
         )
         return found
     head = _head(buffer, count, rows)
