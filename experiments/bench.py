@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         "--reference", action="store_true", help="also time the plain reference learner (one agent) in this run"
     )
     parser.add_argument(
-        "--backend", choices=["auto", "kernels", "kd_tree", "torch"], default="auto", help="searches (default: auto)"
+        "--backend", choices=["auto", "kernels", "indexed", "torch"], default="auto", help="searches (default: auto)"
     )
     args = parser.parse_args(argv)
     if args.agents < 1 or args.iterations < 1 or args.report < 1:

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from torchtool.config import PAPER_CONDITIONS, Condition, Config, NoisePlacement, ProblemSpec
-from torchtool.models import kd_index, neighbours
+from torchtool.models import grid_index, kd_index, neighbours
 from torchtool.models.neighbours import use_backend
 from torchtool.protocol import ProtocolResult, run
 from torchtool.rng import derive_seeds
@@ -77,24 +77,30 @@ def test_torch_backend_equals_kernels():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("profile", ["paper", "icdl2016"])
-def test_kd_trees_give_identical_histories(profile, monkeypatch):
-    """The k-d-tree searches and the brute-force kernels give bit-identical histories (float32), through phase-2
-    rollbacks (``paper``: restored snapshots) and replays (``icdl2016``: cleared and regrown memories)."""
+def test_indexed_searches_give_identical_histories(profile, monkeypatch):
+    """The indexed searches (k-d trees, grids) and the brute-force kernels give bit-identical histories (float32),
+    through phase-2 rollbacks (``paper``: restored snapshots) and replays (``icdl2016``: cleared and regrown
+    memories)."""
     monkeypatch.setattr(kd_index, "MIN_BUILD", 32)  # trees from small memories on, so that they do the work here
+    monkeypatch.setattr(grid_index, "MIN_BUILD", 16)  # and grids, rebuilt often
+    monkeypatch.setattr(grid_index, "REBUILD_TAIL", 8)
     config = Config.for_profile(profile, phase1_iterations=200, experience=(100, 200), attempts=10, problems=REACHABLE)
     seeds = derive_seeds(8, 10)
     with use_backend("kernels"):
         brute = run(config, seeds, CONDITIONS * 2)
-    with use_backend("kd_tree"):
+    with use_backend("indexed"):
         trees = run(config, seeds, CONDITIONS * 2)
     for i in range(10):
         _records_equal(brute, i, trees, i, atol=0.0)
 
 
-def test_auto_switching_to_the_trees_by_size_gives_identical_histories(monkeypatch):
+def test_auto_switching_to_the_indexes_by_size_gives_identical_histories(monkeypatch):
     """``auto`` moves each search to the trees once its calls are big enough (here from 400 stored items, trees from
-    32 points), so a run mixes brute-force and tree calls on the same buffers, through phase-2 replays."""
+    32 points), and each radius query to an agent's grid once it has enough points (here 16), so a run mixes
+    brute-force and indexed calls on the same buffers, through phase-2 replays."""
     monkeypatch.setattr(kd_index, "MIN_BUILD", 32)
+    monkeypatch.setattr(grid_index, "MIN_BUILD", 16)
+    monkeypatch.setattr(grid_index, "REBUILD_TAIL", 8)
     config = Config.for_profile("icdl2016", phase1_iterations=150, experience=(80, 150), attempts=8, problems=REACHABLE)
     seeds = derive_seeds(12, 5)
     with use_backend("kernels"):
@@ -103,6 +109,7 @@ def test_auto_switching_to_the_trees_by_size_gives_identical_histories(monkeypat
     with use_backend("auto"):
         mixed = run(config, seeds, CONDITIONS)
     assert kd_index.has_index(mixed.state.samples.hand)
+    assert int(grid_index.index_for(mixed.state.hand_toy.context).built.max()) > 0
     for i in range(5):
         _records_equal(brute, i, mixed, i, atol=0.0)
 

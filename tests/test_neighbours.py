@@ -1,6 +1,9 @@
-"""Nearest-neighbour searches: kernels == torch == k-d trees == brute force, ties and caps (model.md §2.2)."""
+"""Nearest-neighbour searches: kernels == torch == k-d trees == grids == brute force, ties and caps (model.md §2.2)."""
 
 from __future__ import annotations
+
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +11,7 @@ import torch
 
 from torchtool.config import AgentConfig, KnownContextChoice, TieRule
 from torchtool.memory import ContextMemory, truncate_
-from torchtool.models import kd_index, neighbours
+from torchtool.models import _kernels, _scan, grid_index, kd_index, neighbours
 from torchtool.models.neighbours import use_backend
 
 
@@ -283,7 +286,7 @@ def test_kd_tree_nearest_equals_brute_force(small_trees, dtype, dim):
             for scale in (1.0, 2.0):
                 with use_backend("kernels"):
                     expected = neighbours.nearest(memory, count, query, rows, tie_rule, draw, scale)
-                with use_backend("kd_tree"):
+                with use_backend("indexed"):
                     got = neighbours.nearest(memory, count, query, rows, tie_rule, draw, scale)
                 assert torch.equal(got[0], expected[0]), f"step {step}, {tie_rule}, scale {scale}: slots"
                 assert torch.equal(got[1], expected[1]), f"step {step}, {tie_rule}, scale {scale}: distances"
@@ -297,7 +300,7 @@ def test_kd_tree_random_ties_follow_the_draw(small_trees):
     count = torch.tensor([200])
     picks = set()
     for u in np.linspace(0, 0.999, 40):
-        with use_backend("kd_tree"):
+        with use_backend("indexed"):
             draw = torch.tensor([u], dtype=torch.float64)
             slot, sq = neighbours.nearest(memory, count, torch.zeros(1, 3), torch.tensor([0]), TieRule.RANDOM, draw)
         assert int(slot[0]) == min(int(u * 50), 49) and float(sq[0]) == 0.0
@@ -314,7 +317,7 @@ def test_kd_tree_forgets_what_truncation_forgets(small_trees):
     state.count[:] = 200
     query = torch.rand(4, 2, generator=generator)
     rows, draw = torch.arange(4), torch.zeros(4, dtype=torch.float64)
-    with use_backend("kd_tree"):
+    with use_backend("indexed"):
         neighbours.nearest(state.context, state.count, query, rows, TieRule.LOWEST_INDEX, draw)
     assert int(kd_index.index_for(state.context).built.min()) == 200
     view = ContextMemory(**{name: getattr(state, name)[1:3] for name in state.__dataclass_fields__})
@@ -326,7 +329,7 @@ def test_kd_tree_forgets_what_truncation_forgets(small_trees):
     for tie_rule in TieRule:
         with use_backend("kernels"):
             expected = neighbours.nearest(state.context, state.count, query, rows, tie_rule, draw)
-        with use_backend("kd_tree"):
+        with use_backend("indexed"):
             got = neighbours.nearest(state.context, state.count, query, rows, tie_rule, draw)
         assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
 
@@ -346,10 +349,147 @@ def test_auto_uses_the_trees_from_their_work_size_on(monkeypatch):
     assert kd_index.has_index(memory) and kd_index.index_for(memory).built.tolist() == [0, kd_index.MIN_BUILD]
     assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
     fresh = memory.clone()
-    with use_backend("kd_tree"):
+    with use_backend("indexed"):
         monkeypatch.setattr(neighbours, "TREE_WORK", 10**9)
         neighbours.nearest(fresh, counts, query, rows, TieRule.RANDOM, draw)
-    assert kd_index.has_index(fresh)  # "kd_tree": always the trees
+    assert kd_index.has_index(fresh)  # "indexed": always the trees
+
+
+# -- grids: the radius queries over 2-D contexts, bit-identical to the brute force ------------------------------------
+
+
+@pytest.fixture
+def small_grids(monkeypatch):
+    """Grids from 16 points on, rebuilt every 8 appends, so that small memories exercise them (grid, tail, rebuilds)."""
+    monkeypatch.setattr(grid_index, "MIN_BUILD", 16)
+    monkeypatch.setattr(grid_index, "REBUILD_TAIL", 8)
+
+
+def _lattice_contexts(generator, num_agents, num, dtype):
+    """Contexts on a lattice of step 0.025 (half on cell borders), a few repeated places, some noise, a few far."""
+    lattice = torch.round((torch.rand(num_agents, 2, num, dtype=dtype, generator=generator) - 0.5) * 24) / 40
+    places = torch.randint(0, 4, (num_agents, num), generator=generator)
+    lattice[:, :, ::2] = torch.gather(lattice[:, :, :4], 2, places[:, None, ::2].expand(-1, 2, -1))
+    noisy = (torch.rand(num_agents, 2, num, dtype=dtype, generator=generator) - 0.5) * 0.6
+    contexts = torch.where(torch.rand(num_agents, 1, num, generator=generator) < 0.2, noisy, lattice)
+    far = torch.rand(num_agents, 1, num, generator=generator) < 0.02  # in the bucket no cell query visits
+    return torch.where(far, torch.tensor(2.0**41, dtype=dtype), contexts)
+
+
+def _radius_queries(generator, memory, source, num_agents):
+    """Queries at stored contexts, on the lattice, anywhere nearby, or far (a scan instead of cells)."""
+    capacity = source.shape[-1]
+    query = source[torch.arange(num_agents), :, torch.randint(0, capacity, (num_agents,), generator=generator)]
+    query[::4] = torch.round((torch.rand(num_agents, 2, generator=generator)[::4] - 0.5) * 24) / 40
+    query[1::4] = (torch.rand(num_agents, 2, generator=generator)[1::4] - 0.5) * 0.7
+    query[2::7] = 2.0**41
+    return query.to(memory.context.dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, pytest.param(torch.float64, marks=pytest.mark.slow)])
+def test_grid_radius_queries_equal_brute_force(small_grids, dtype):
+    """contextual_choice (both rules, capped), context_measures and identical_min through the grids against the scans:
+    growing memories with duplicated contexts and exact ties, truncations, both tie rules, radii across cells."""
+    generator = torch.Generator().manual_seed(5)
+    num_agents, capacity = 10, 300
+    source = _lattice_contexts(generator, num_agents, capacity, dtype)
+    competence = torch.round(torch.rand(num_agents, capacity, generator=generator) * 4).to(dtype) / 4
+    memory = ContextMemory.empty(num_agents, capacity, dtype, "cpu")
+    memory.good_context[:] = source.flip(-1)
+    memory.good_count[:] = capacity // 2
+    for step in range(30):
+        new = (memory.count + torch.randint(0, 25, (num_agents,), generator=generator)).clamp(max=capacity)
+        for a in range(num_agents):
+            memory.context[a, :, memory.count[a] : new[a]] = source[a, :, memory.count[a] : new[a]]
+            memory.competence[a, memory.count[a] : new[a]] = competence[a, memory.count[a] : new[a]]
+        memory.count[:] = new
+        if step % 7 == 6:  # forget some items; later appends reuse the slots
+            back = (memory.count - torch.randint(0, 60, (num_agents,), generator=generator)).clamp(0)
+            truncate_((memory.context, memory.competence), (neighbours.SENTINEL, 0.0), memory.count, back)
+        query = _radius_queries(generator, memory, source, num_agents)
+        rows = torch.nonzero(torch.rand(num_agents, generator=generator) < 0.8).flatten()
+        draws = [torch.rand(num_agents, dtype=torch.float64, generator=generator) for _ in range(2)]
+        nearest_slot = (torch.rand(num_agents, generator=generator) * memory.count.clamp(min=1)).long()
+        for tie_rule in TieRule:
+            for choice, cap in ((KnownContextChoice.PENALISED_NEAREST, 3), (KnownContextChoice.SMALLEST_COST, None)):
+                for radius in (0.001, 0.06):
+                    config = AgentConfig(
+                        tie_rule=tie_rule,
+                        known_context_choice=choice,
+                        known_context_cap=cap,
+                        interest_cap=cap,
+                        interest_radius=radius,
+                    )
+                    outputs = {}
+                    for backend in ("kernels", "indexed", "auto"):
+                        with use_backend(backend):
+                            measures = neighbours.context_measures(memory, query, rows, config, *draws)
+                            outputs[backend] = (
+                                *neighbours.contextual_choice(memory, query, rows, config, *draws),
+                                measures.competence,
+                                measures.interest,
+                                neighbours.identical_min(
+                                    memory.context, memory.competence, memory.count, nearest_slot, rows,
+                                    radius, cap or 2, tie_rule, draws[0],
+                                ),
+                            )  # fmt: skip
+                    for backend in ("indexed", "auto"):
+                        for name, got, expected in zip(
+                            ("slot", "new", "competence", "interest", "identical_min"),
+                            outputs[backend],
+                            outputs["kernels"],
+                            strict=True,
+                        ):
+                            where = f"step {step}, {tie_rule}, {choice}, {radius}: {name}"
+                            torch.testing.assert_close(got, expected, rtol=0, atol=0, equal_nan=True, msg=where)
+    assert int(grid_index.index_for(memory.context).built.max()) > 0  # the grids were used
+
+
+def test_grid_finds_points_at_the_radius_across_cell_borders():
+    """A point at the largest float32 distance within the radius, in the next cell (and the next but one for the
+    smallest query in its cell), is found through the grid, as by the scan; one just beyond it is not."""
+    radius = np.float32(0.05)
+    limit = radius * radius
+    query_x = np.float32(0.1) + np.float32(1e-4)  # just above a cell border
+    edge = query_x + radius
+    while (edge - query_x) * (edge - query_x) > limit:
+        edge = np.nextafter(edge, np.float32(0))
+    beyond = np.nextafter(edge, np.float32(1))
+    while (beyond - query_x) * (beyond - query_x) <= limit:
+        beyond = np.nextafter(beyond, np.float32(1))
+    for x, known in ((edge, True), (beyond, False), (2 * query_x - edge, True)):
+        memory = ContextMemory.empty(1, 600, torch.float32, "cpu")
+        memory.context[:] = 5.0  # far from the query
+        memory.context[0, :, 599] = torch.tensor([float(x), 0.0])
+        memory.count[:] = 600
+        memory.competence[:] = 0.0
+        config = AgentConfig(known_context_radius=float(radius))
+        args = (torch.tensor([[float(query_x), 0.0]]), torch.tensor([0]), config)
+        draws = torch.zeros(1, dtype=torch.float64), torch.zeros(1, dtype=torch.float64)
+        with use_backend("indexed"):
+            slot, new = neighbours.contextual_choice(memory, *args, *draws)
+        assert int(grid_index.index_for(memory.context).built[0]) == 600  # through the grid
+        assert bool(new[0]) == (not known) and int(slot[0]) == (599 if known else -1)
+
+
+def test_grid_index_rejects_other_dimensions():
+    with pytest.raises(ValueError, match="2-D points"):
+        grid_index.GridIndex.empty(2, 3, 10, np.dtype(np.float32))
+
+
+def test_kernels_are_recompiled_when_a_search_source_changes(tmp_path):
+    """The kernels' cached names carry a digest of every search module they inline from (numba's cache checks only
+    the kernel's own file), and the digest changes with any of those files."""
+    folder = Path(_scan.__file__).parent
+    for name in _scan._SEARCH_SOURCES:
+        shutil.copy(folder / name, tmp_path / name)
+    assert _scan._sources_digest(tmp_path) == _scan._DIGEST
+    for kernel in (_kernels.nearest, _kernels.contextual_choice, kd_index.nearest):
+        assert kernel.parallel.py_func.__name__.endswith(f"_{_scan._DIGEST}")
+        assert kernel.serial.py_func.__name__.endswith(f"_serial_{_scan._DIGEST}")
+    with open(tmp_path / "grid_index.py", "a") as helper:
+        helper.write("\n# an edited helper\n")
+    assert _scan._sources_digest(tmp_path) != _scan._DIGEST
 
 
 # -- the torch backend follows its inputs' device ---------------------------------------------------------------------

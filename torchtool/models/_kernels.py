@@ -9,68 +9,11 @@ implementation in ``neighbours.py``.
 
 from __future__ import annotations
 
-import types
-from collections.abc import Callable
-from dataclasses import dataclass
-
 import numba as nb
 import numpy as np
 
-CHUNK = 512
-"""Slots per distance chunk."""
-
-
-@dataclass(frozen=True)
-class Kernel:
-    """One kernel compiled twice: its agents spread over numba's threads, and all on the calling thread.
-
-    ``neighbours`` calls the one-thread compilation for small calls (``neighbours.SERIAL_WORK``): it has no thread
-    pool to wake, and it compiles about 2.4 times faster (experiments/README.md, "Phase 2's time"), which is all a
-    small run (the tests) ever compiles.
-    """
-
-    parallel: Callable
-    serial: Callable
-
-
-def kernel(function: Callable) -> Kernel:
-    """Decorator: compile ``function`` (whose agent loop is an ``nb.prange``) both ways, each cached on disk.
-
-    The one-thread compilation is of a copy named ``<name>_serial``, so that numba's cache, which is keyed by the
-    function's name, keeps the two apart.
-    """
-    copy = types.FunctionType(
-        function.__code__, function.__globals__, f"{function.__name__}_serial", function.__defaults__
-    )
-    copy.__qualname__ = f"{function.__qualname__}_serial"
-    copy.__doc__ = function.__doc__
-    return Kernel(parallel=nb.njit(parallel=True, cache=True)(function), serial=nb.njit(cache=True)(copy))
-
-
-@nb.njit(inline="always")
-def _chunk_distances(points, a, start, stop, query, scale, out):
-    """out[:stop-start] = squared distances of points[a, :, start:stop] to query (D,), coordinate 0 first."""
-    num = stop - start
-    row = points[a, 0, start:stop]
-    q = query[0]
-    for j in range(num):
-        delta = row[j] - q
-        out[j] = delta * delta
-    for k in range(1, points.shape[1]):
-        row = points[a, k, start:stop]
-        q = query[k]
-        for j in range(num):
-            delta = row[j] - q
-            out[j] += delta * delta
-    if scale != 1:
-        for j in range(num):
-            out[j] *= scale
-
-
-@nb.njit(inline="always")
-def _uniform_rank(draw, num):
-    rank = int(draw * num)
-    return rank if rank < num else num - 1
+from torchtool.models import grid_index
+from torchtool.models._scan import CHUNK, _chunk_distances, _uniform_rank, kernel
 
 
 @nb.njit(inline="always")
@@ -117,31 +60,13 @@ def _nearest_one(points, count, query, a, random, draw, scale):
 
 
 @nb.njit(inline="always")
-def _within(points, count, query, a, limit, inclusive, index, sq):
-    """Fill index/sq with the slots (in order) whose squared distance is < limit (<= if inclusive); return count."""
-    num = count[a]
-    buffer = np.empty(CHUNK, points.dtype)
-    found = 0
-    for start in range(0, num, CHUNK):
-        stop = min(start + CHUNK, num)
-        _chunk_distances(points, a, start, stop, query, 1, buffer)
-        for j in range(stop - start):
-            s = buffer[j]
-            if s < limit or (inclusive and s == limit):
-                index[found] = start + j
-                sq[found] = s
-                found += 1
-    return found
-
-
-@nb.njit(inline="always")
 def _keep_capped(sq, num, cap, offset_draw, random, keep):
     """keep[:num] = the ``cap`` nearest of sq[:num], boundary ties chosen by the tie rule; returns how many kept."""
     if cap < 0 or num <= cap:
         for i in range(num):
             keep[i] = True
         return num
-    boundary = np.sort(sq[:num])[cap - 1]
+    boundary = np.partition(sq[:num], cap - 1)[cap - 1]  # the cap-th smallest, by selection: O(num), not a sort
     closer = 0
     tied = 0
     for i in range(num):
@@ -244,6 +169,11 @@ def context_measures(
     random,
     draw_good,
     draw_interest,
+    grid_min_build,
+    grid_built,
+    grid_start,
+    grid_slots,
+    grid_coords,
     out_good_slot,
     out_good_distance,
     out_competence,
@@ -252,7 +182,8 @@ def context_measures(
     """Nearest good context, competence_for_context and interest_pt of one contextual model for listed agents.
 
     params = (interest radius^2, toy normaliser, interest-distance normaliser, value at zero distance,
-    empty value, competence without good context).
+    empty value, competence without good context). The radius query goes through the grids of ``context``
+    (``grid_index``; ``GridIndex.none`` arrays for a scan).
     """
     radius_sq, toy_norm, interest_norm = params[0], params[1], params[2]
     at_zero, empty, no_grasp = params[3], params[4], params[5]
@@ -269,9 +200,12 @@ def context_measures(
             out_interest[a] = empty
             continue
         out_competence[a] = -distance / toy_norm if slot >= 0 else no_grasp
+        grid_index.refresh(context, count, a, grid_min_build, grid_built, grid_start, grid_slots, grid_coords)
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
-        found = _within(context, count, query[a], a, radius_sq, False, index, sq)
+        found = grid_index.within(
+            context, count, query[a], a, radius_sq, False, 1, grid_built, grid_start, grid_slots, grid_coords, index, sq
+        )
         keep = np.empty(found, np.bool_)
         kept = _keep_capped(sq, found, cap, draw_interest[a], random, keep)
         if kept >= min_samples:
@@ -296,20 +230,28 @@ def contextual_choice(
     random,
     draw_cap,
     draw_pick,
+    grid_min_build,
+    grid_built,
+    grid_start,
+    grid_slots,
+    grid_coords,
     out_slot,
     out_new,
 ):
     """The known-context sample a contextual inverse replays, for listed agents; -1 and new=True for a new context.
 
-    params = (known radius^2, toy normaliser).
+    params = (known radius^2, toy normaliser). The radius query goes through the grids of ``context``.
     """
     radius_sq, toy_norm = params[0], params[1]
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         num = count[a]
+        grid_index.refresh(context, count, a, grid_min_build, grid_built, grid_start, grid_slots, grid_coords)
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
-        found = _within(context, count, query[a], a, radius_sq, True, index, sq)
+        found = grid_index.within(
+            context, count, query[a], a, radius_sq, True, 1, grid_built, grid_start, grid_slots, grid_coords, index, sq
+        )
         if found == 0:
             out_slot[a] = -1
             out_new[a] = True
@@ -321,28 +263,38 @@ def contextual_choice(
 
 
 @kernel
-def identical_min(goals, competence, count, nearest_slot, rows, params, cap, random, draw, out_min):
+def identical_min(
+    goals,
+    competence,
+    count,
+    nearest_slot,
+    rows,
+    params,
+    cap,
+    random,
+    draw,
+    grid_min_build,
+    grid_built,
+    grid_start,
+    grid_slots,
+    grid_coords,
+    out_min,
+):
     """Minimum competence among the (<= cap) goals within a radius of the nearest goal, 5-D (scale 2) distances.
 
-    goals (A, 2, N); params = (radius^2,).
+    goals (A, 2, N); params = (radius^2,). The radius query goes through the grids of ``goals``.
     """
     radius_sq = params[0]
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         num = count[a]
         centre = goals[a, :, nearest_slot[a]].copy()
+        grid_index.refresh(goals, count, a, grid_min_build, grid_built, grid_start, grid_slots, grid_coords)
         index = np.empty(num, np.int64)
         sq = np.empty(num, goals.dtype)
-        buffer = np.empty(CHUNK, goals.dtype)
-        found = 0
-        for start in range(0, num, CHUNK):
-            stop = min(start + CHUNK, num)
-            _chunk_distances(goals, a, start, stop, centre, 2, buffer)
-            for j in range(stop - start):
-                if buffer[j] < radius_sq:
-                    index[found] = start + j
-                    sq[found] = buffer[j]
-                    found += 1
+        found = grid_index.within(
+            goals, count, centre, a, radius_sq, False, 2, grid_built, grid_start, grid_slots, grid_coords, index, sq
+        )
         keep = np.empty(found, np.bool_)
         _keep_capped(sq, found, cap, draw[a], random, keep)
         lowest = np.inf

@@ -6,7 +6,7 @@ by brute force) outnumber a fraction of it: the tree's size grows geometrically,
 proportional to N log N, while a query costs a tree descent plus a scan of at most ``built / TAIL_FRACTION`` points.
 
 Exactness. The distances of the candidate points are computed by the brute-force kernels' own routine
-(``_kernels._chunk_distances``: squared differences summed coordinate 0 first, in the buffer's dtype), so the
+(``_scan._chunk_distances``: squared differences summed coordinate 0 first, in the buffer's dtype), so the
 nearest point, its distance and the set of exactly tied points are bit-identical to a full scan. A subtree is
 skipped only when its lower bound is *strictly* greater than the best distance so far; the bound (the squared
 distance to the subtree's bounding box) is computed with the same operations in the same order and dtype, and
@@ -14,22 +14,20 @@ correctly rounded arithmetic is monotone, so it never exceeds the computed dista
 no point at the minimum distance, tied ones included, is ever skipped. The tied points are then ordered by slot
 and chosen by the tie rule exactly as the brute force does.
 
-Validity. An index is kept per buffer (by its memory address, shape, strides and dtype, and while the tensor it was
-first built for is alive) and is valid as long as the buffer changes only by appends beyond the counts: a query
-checks ``count >= built`` per agent, and :func:`forget` (called by ``memory.truncate_``, the one place where items
-are forgotten) drops what a truncation invalidates.
+Validity. The trees are kept beside their buffer and stay valid while it only grows (``buffer_index``): a query
+checks ``count >= built`` per agent, and ``buffer_index.forget`` drops what a truncation invalidates.
 """
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 import torch
 
-from torchtool.models._kernels import CHUNK, _chunk_distances, _uniform_rank, kernel
+from torchtool.models import buffer_index
+from torchtool.models._scan import CHUNK, _chunk_distances, _uniform_rank, kernel
 
 LEAF_SIZE = 32
 """Points per leaf (at most), apart from leaves of identical points."""
@@ -92,57 +90,14 @@ class KdIndex:
             self.built[self.built > new_count] = 0
 
 
-_INDEXES: dict[tuple, tuple[weakref.ref, KdIndex, tuple[int, int]]] = {}
-
-
-def _key(buffer: torch.Tensor) -> tuple:
-    return (buffer.data_ptr(), tuple(buffer.shape), tuple(buffer.stride()), buffer.dtype)
-
-
-def _extent(buffer: torch.Tensor) -> tuple[int, int]:
-    """The byte range [start, stop) that a tensor's elements occupy."""
-    span = 1 + sum((size - 1) * stride for size, stride in zip(buffer.shape, buffer.stride(), strict=True))
-    return buffer.data_ptr(), buffer.data_ptr() + span * buffer.element_size()
-
-
 def has_index(buffer: torch.Tensor) -> bool:
-    """Whether a buffer has an index (trees built or not)."""
-    found = _INDEXES.get(_key(buffer))
-    return found is not None and found[0]() is buffer
+    """Whether a buffer has k-d trees (built for some agents or not)."""
+    return buffer_index.has_index(KdIndex, buffer)
 
 
 def index_for(buffer: torch.Tensor) -> KdIndex:
-    """The index of a CPU buffer (A, D, N), created empty on first use."""
-    key = _key(buffer)
-    found = _INDEXES.get(key)
-    if found is not None and found[0]() is not None:
-        return found[1]
-    num, dim, capacity = buffer.shape
-    index = KdIndex.empty(num, dim, capacity, buffer.detach().numpy().dtype)
-
-    def drop(ref: weakref.ref, key: tuple = key) -> None:
-        if _INDEXES.get(key, (None,))[0] is ref:
-            del _INDEXES[key]
-
-    _INDEXES[key] = (weakref.ref(buffer, drop), index, _extent(buffer))
-    return index
-
-
-def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
-    """A buffer was truncated to ``new_count`` (A,): drop the trees that hold forgotten points.
-
-    The index of this very buffer loses the trees of the agents truncated below their tree; any other index over
-    overlapping memory (a view of some of its agents, or its base) is dropped whole.
-    """
-    if not _INDEXES or buffer.device.type != "cpu":
-        return
-    key = _key(buffer)
-    start, stop = _extent(buffer)
-    for other, (_, index, (other_start, other_stop)) in list(_INDEXES.items()):
-        if other == key:
-            index.forget(new_count.detach().numpy())
-        elif other_start < stop and start < other_stop:
-            index.forget(None)
+    """The k-d trees of a CPU buffer (A, D, N), created empty on first use."""
+    return buffer_index.index_for(KdIndex, buffer)
 
 
 @nb.njit(inline="always")

@@ -17,13 +17,16 @@ Capped sets ("at most ``cap`` nearest points within a radius") keep every point 
 nearest one, and choose among the points at exactly that distance by the tie rule.
 
 Three implementations give the same results, bit for bit: torch operations (any device); numba kernels
-(``_kernels.py``: one brute-force pass per agent, no intermediate arrays) on CPU; and, for :func:`nearest`, per-agent
-k-d trees over the append-only buffers (``kd_index.py``: a tree descent plus a scan of the points appended since the
-tree was built) on CPU. :func:`use_backend` picks one; ``"auto"`` (the default) uses torch for tensors off the CPU,
-and on the CPU the kernels, except that a :func:`nearest` call over at least :data:`TREE_WORK` stored items goes
-through the trees (by size: the brute force is faster on small memories, the trees on large ones;
-experiments/README.md, "The full-size benchmark on the idle machine, and `auto` by size"). ``"kernels"`` never
-uses the trees, ``"kd_tree"`` always (from ``kd_index.MIN_BUILD`` points per agent).
+(``_kernels.py``: one brute-force pass per agent, no intermediate arrays) on CPU; and per-agent indexes over the
+append-only buffers on CPU: for :func:`nearest`, k-d trees (``kd_index.py``: a tree descent plus a scan of the points
+appended since the tree was built), and for the radius queries over 2-D contexts (:func:`context_measures`'
+interest_pt samples, :func:`contextual_choice`, :func:`identical_min`), uniform grids (``grid_index.py``: the cells
+the query's disc overlaps plus the points appended since). :func:`use_backend` picks one; ``"auto"`` (the default)
+uses torch for tensors off the CPU, and on the CPU the kernels with the grids (from ``grid_index.MIN_BUILD`` points
+per agent), and a :func:`nearest` call over at least :data:`TREE_WORK` stored items goes through the trees (by
+size: the brute force is faster on small memories, the trees on large ones; experiments/README.md, "The full-size
+benchmark on the idle machine, and `auto` by size"). ``"kernels"`` never uses an index, ``"indexed"`` always
+(from ``kd_index.MIN_BUILD`` and ``grid_index.MIN_BUILD`` points per agent).
 """
 
 from __future__ import annotations
@@ -43,15 +46,16 @@ SENTINEL = 1.0e15
 """Coordinate value of an unfilled slot (far from everything; squared distances stay finite in float32)."""
 
 _BACKEND = "auto"
-_BACKENDS = ("auto", "torch", "kernels", "kd_tree")
+_BACKENDS = ("auto", "torch", "kernels", "indexed")
 
 
 @contextlib.contextmanager
 def use_backend(name: str) -> Iterator[None]:
-    """Run the enclosed searches with the named backend: ``auto``, ``torch``, ``kernels`` or ``kd_tree``.
+    """Run the enclosed searches with the named backend: ``auto``, ``torch``, ``kernels`` or ``indexed``.
 
-    ``kd_tree`` applies to :func:`nearest`; the other searches then use the kernels. ``kernels`` is the brute
-    force everywhere; ``auto`` picks by device and size (module docstring).
+    ``indexed`` searches through the indexes always (the k-d trees for :func:`nearest`, the grids for the radius
+    queries of 2-D contexts); ``kernels`` is the brute force everywhere; ``auto`` picks by device and size (module
+    docstring).
 
     Raises:
         ValueError: for an unknown name.
@@ -69,7 +73,7 @@ def use_backend(name: str) -> Iterator[None]:
 def _kernels_for(tensor: torch.Tensor):
     """The kernel module if the kernels should run on this tensor, else None."""
     if _BACKEND == "torch" or tensor.device.type != "cpu":
-        if _BACKEND in ("kernels", "kd_tree"):
+        if _BACKEND in ("kernels", "indexed"):
             raise ValueError(f"backend: the numba kernels run on CPU tensors only, got device {tensor.device}")
         return None
     from torchtool.models import _kernels
@@ -77,14 +81,15 @@ def _kernels_for(tensor: torch.Tensor):
     return _kernels
 
 
-SERIAL_WORK = 1_000_000
+SERIAL_WORK = 200_000
 """A kernel call over fewer (listed agent, stored item) pairs than this runs the kernel's one-thread compilation.
 
-Waking numba's other threads costs more than it saves on small searches, and far more when the cores are busy.
-Measured on this project's 2-core machine (a shared Intel Xeon, load about 4), one `nearest` call, 6-D float32,
-both thread counts in the same process: 1 thread is 4.8x faster at 8 agents x 400 items, 3.8x at 100 x 1,000, 1.2x
-at 100 x 5,000, 2.5x at 500 x 1,000; 2 threads are 1.35x faster at 500 x 10,000. The kernels' results do not depend
-on the number of threads (tests/test_threads.py)."""
+Waking numba's other threads costs more than it saves on small searches. Measured on this project's 2-core machine,
+idle, 2026-12-18 (experiments/README.md, "Grids for the radius queries, and both cores from 200,000 items"): 200
+iterations of A = 500 agents from a phase-1 state at 8,000 iterations (icdl2016, float32), taken alternately: 20.3
+and 21.7 ms per iteration at 200,000, 22.0 and 20.8 at 100,000, 24.3 and 21.6 at 50,000, 28.5 and 24.3 at 400,000,
+28.3 and 27.3 at 1,000,000 (the earlier value, set on a loaded machine). The kernels' results do not depend on the
+number of threads (tests/test_threads.py)."""
 
 
 TREE_WORK = 1_000_000
@@ -116,13 +121,26 @@ def _compiled_for(kernel, work: int):
 def _tree_for(work: int):
     """The k-d index module if :func:`nearest` should search through trees, else None.
 
-    Always with the ``kd_tree`` backend; with ``auto`` for calls over at least :data:`TREE_WORK` stored items.
+    Always with the ``indexed`` backend; with ``auto`` for calls over at least :data:`TREE_WORK` stored items.
     """
-    if _BACKEND == "kd_tree" or (_BACKEND == "auto" and work >= TREE_WORK):
+    if _BACKEND == "indexed" or (_BACKEND == "auto" and work >= TREE_WORK):
         from torchtool.models import kd_index
 
         return kd_index
     return None
+
+
+def _grid_arguments(buffer: torch.Tensor) -> tuple:
+    """A radius kernel's grid arguments for ``buffer`` (A, 2, N).
+
+    Its grids (``grid_index``), except with the ``kernels`` backend, which scans (``GridIndex.none``). ``auto`` and
+    ``indexed`` build an agent's grid from ``grid_index.MIN_BUILD`` points.
+    """
+    from torchtool.models import grid_index
+
+    if _BACKEND == "kernels":
+        return grid_index.GridIndex.none(_np(buffer[:0]).dtype).arguments(0)
+    return grid_index.index_for(buffer).arguments(grid_index.MIN_BUILD)
 
 
 def _np(tensor: torch.Tensor) -> np.ndarray:
@@ -264,7 +282,7 @@ def _compiled_nearest(
     index: torch.Tensor,
     sq: torch.Tensor,
 ) -> None:
-    """:func:`nearest` by the numba brute force, or through the per-agent k-d trees (the ``kd_tree`` backend).
+    """:func:`nearest` by the numba brute force, or through the per-agent k-d trees (``_tree_for``).
 
     Both take the same search arguments; the trees also take their index. Writes ``index`` and ``sq`` in place.
     """
@@ -373,6 +391,7 @@ def _compiled_context_measures(
         config.tie_rule is TieRule.RANDOM,
         _np(draw_good),
         _np(draw_interest),
+        *_grid_arguments(memory.context),
         _out(out.good_slot),
         _out(out.good_distance),
         _out(out.competence),
@@ -454,6 +473,7 @@ def contextual_choice(
             random,
             _np(draw_cap),
             _np(draw_pick),
+            *_grid_arguments(memory.context),
             _out(slot),
             _out(new),
         )
@@ -506,6 +526,7 @@ def identical_min(
             cap,
             random,
             _np(draw),
+            *_grid_arguments(goals),
             _out(out),
         )
         return out
@@ -552,9 +573,9 @@ def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
 
     Appends need no notice; forgetting items does, since later appends reuse the slots.
     """
-    kd_index = sys.modules.get("torchtool.models.kd_index")  # no index exists before the module is loaded
-    if kd_index is not None and buffer.dim() == 3:
-        kd_index.forget(buffer, new_count)
+    indexes = sys.modules.get("torchtool.models.buffer_index")  # no index exists before the module is loaded
+    if indexes is not None and buffer.dim() == 3:
+        indexes.forget(buffer, new_count)
 
 
 def gather_rows(buffer: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:

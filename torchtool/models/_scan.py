@@ -1,0 +1,98 @@
+"""What every CPU search shares: squared distances a chunk at a time, the tie rank, and the two compilations.
+
+The brute-force kernels (``_kernels.py``), the k-d trees (``kd_index.py``) and the grids (``grid_index.py``) compute
+every distance with :func:`_chunk_distances` (squared differences summed coordinate 0 first, in the buffer's dtype),
+so that they agree bit for bit on distances and hence on ties.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import types
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba as nb
+
+CHUNK = 512
+"""Slots per distance chunk."""
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """One kernel compiled twice: its agents spread over numba's threads, and all on the calling thread.
+
+    ``neighbours`` calls the one-thread compilation for small calls (``neighbours.SERIAL_WORK``): it has no thread
+    pool to wake, and it compiles about 2.4 times faster (experiments/README.md, "Phase 2's time"), which is all a
+    small run (the tests) ever compiles.
+    """
+
+    parallel: Callable
+    serial: Callable
+
+
+_SEARCH_SOURCES = ("_scan.py", "_kernels.py", "grid_index.py", "kd_index.py")
+"""The files whose numba functions the kernels inline."""
+
+
+def _sources_digest(folder: Path = Path(__file__).parent) -> str:
+    """A digest of the search modules' sources, part of every kernel's cached name.
+
+    numba's disk cache checks only the file of the function it compiled, not those of the helpers it inlined: without
+    this, editing a helper (in ``grid_index.py``, say) would leave the kernels of the other files running the old code.
+    """
+    digest = hashlib.sha256()
+    for name in _SEARCH_SOURCES:
+        digest.update((folder / name).read_bytes())
+    return digest.hexdigest()[:12]
+
+
+_DIGEST = _sources_digest()
+
+
+def _renamed(function: Callable, suffix: str) -> Callable:
+    copy = types.FunctionType(
+        function.__code__, function.__globals__, function.__name__ + suffix, function.__defaults__
+    )
+    copy.__qualname__ = function.__qualname__ + suffix
+    copy.__doc__ = function.__doc__
+    return copy
+
+
+def kernel(function: Callable) -> Kernel:
+    """Decorator: compile ``function`` (whose agent loop is an ``nb.prange``) both ways, each cached on disk.
+
+    Each is a copy named after the search modules' sources (:func:`_sources_digest`), and the one-thread one
+    ``<name>_serial_<digest>``, so that numba's cache, which is keyed by the function's name, keeps the two apart and
+    recompiles both when any of those sources changes.
+    """
+    parallel = _renamed(function, f"_{_DIGEST}")
+    serial = _renamed(function, f"_serial_{_DIGEST}")
+    return Kernel(parallel=nb.njit(parallel=True, cache=True)(parallel), serial=nb.njit(cache=True)(serial))
+
+
+@nb.njit(inline="always")
+def _chunk_distances(points, a, start, stop, query, scale, out):
+    """out[:stop-start] = squared distances of points[a, :, start:stop] to query (D,), coordinate 0 first."""
+    num = stop - start
+    row = points[a, 0, start:stop]
+    q = query[0]
+    for j in range(num):
+        delta = row[j] - q
+        out[j] = delta * delta
+    for k in range(1, points.shape[1]):
+        row = points[a, k, start:stop]
+        q = query[k]
+        for j in range(num):
+            delta = row[j] - q
+            out[j] += delta * delta
+    if scale != 1:
+        for j in range(num):
+            out[j] *= scale
+
+
+@nb.njit(inline="always")
+def _uniform_rank(draw, num):
+    rank = int(draw * num)
+    return rank if rank < num else num - 1

@@ -1,0 +1,221 @@
+"""Per-agent uniform grids over append-only 2-D buffers: exact radius queries that scan only the nearby cells (CPU).
+
+The contextual models' radius queries are over 2-D contexts with small fixed radii (the known-context test, 0.05;
+interest_pt's samples, 0.001; the contextual interest models' identical goals, 0.001 in 5-D, i.e. 0.001 / sqrt(2)
+between contexts; model.md §2.4, §2.5). A brute-force scan reads every stored context; a grid reads the cells that
+the query's disc overlaps.
+
+Layout. A buffer ``(A, 2, N)`` of which the first ``count[a]`` slots are filled gets, per agent, a grid over its
+first ``built[a]`` points: square cells of side :data:`CELL`, folded modulo :data:`SIDE` on each axis (so any
+coordinates fit, far cells sharing a bucket); the points sorted by bucket (a stable counting sort, so ascending
+slots within a bucket) with a copy of their coordinates in that order, which a query reads contiguously. Points
+appended since (the "tail") are scanned; the grid is rebuilt when the tail exceeds :data:`REBUILD_TAIL` points (a
+rebuild costs O(count + SIDE²), a few tens of microseconds at 10,000 points).
+
+Exactness. Every candidate's squared distance is computed by ``_scan._chunk_distances``, as the brute force does,
+and compared with the same limit. No point within the limit is missed: if its computed squared distance (times
+``scale``) is at most the limit, each coordinate differs from the query's by at most sqrt(limit / scale) times
+(1 + 3 units in the last place) (a sum of non-negative rounded terms is at least each term; correctly rounded
+subtraction and squaring are monotone), well inside the reach ``sqrt(limit / scale) * (1 + 1e-3)`` whose cells
+the query visits; the cell of a coordinate, ``floor(x / CELL)`` in float64, is monotone in x. The found slots are
+then put in ascending order, as a scan finds them, so capped sets and tie ranks are those of the brute force.
+Non-finite or very large coordinates go to a bucket no cell query visits: such points are never within a small
+radius of a query with moderate coordinates; a query with non-finite or large coordinates, or a reach wider than
+the grid, scans the buffer instead.
+
+Validity: as for the k-d trees (``buffer_index``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+import torch
+
+from torchtool.models import buffer_index
+from torchtool.models._scan import CHUNK, _chunk_distances
+
+CELL = 0.05
+"""Side of a cell: the known-context radius (the largest of the radius queries; model.md §2.4)."""
+
+SIDE = 64
+"""Cells per axis before the grid folds over (64 x 0.05 = 3.2, wider than the toy's reachable area)."""
+
+BUCKETS = SIDE * SIDE + 1
+"""The cells' buckets, and one for points that no cell query can reach (non-finite or beyond :data:`FAR`)."""
+
+FAR = 2.0**40
+"""Points with a coordinate at least this large (or non-finite) go to the last bucket."""
+
+NEAR = 2.0**30
+"""A query visits cells only if its coordinates are smaller than this (else it scans)."""
+
+MIN_BUILD = 512
+"""An agent's grid is first built when it has this many points (fewer: a scan is as fast); read at each search, so
+tests may lower it."""
+
+REBUILD_TAIL = 256
+"""The grid is rebuilt when more than this many points were appended since it was built."""
+
+
+@dataclass
+class GridIndex:
+    """The grids of one buffer (A, 2, N), per agent; arrays written in place by the kernels.
+
+    Attributes:
+        built: (A,) int64 the number of points in each agent's grid (0: none).
+        start: (A, BUCKETS + 1) int64 where each bucket's points begin in ``slots`` (bucket b: start[b]:start[b + 1]).
+        slots: (A, N) int32 the grid's slots, by bucket.
+        coords: (A, 2, N) their coordinates in the same order (a copy).
+    """
+
+    built: np.ndarray
+    start: np.ndarray
+    slots: np.ndarray
+    coords: np.ndarray
+
+    @staticmethod
+    def empty(num_agents: int, dim: int, capacity: int, dtype: np.dtype) -> GridIndex:
+        """No grid yet for any agent."""
+        if dim != 2:
+            raise ValueError(f"grid index: the grids are over 2-D points, got a buffer of dimension {dim}")
+        return GridIndex(
+            built=np.zeros(num_agents, np.int64),
+            start=np.zeros((num_agents, BUCKETS + 1), np.int64),
+            slots=np.zeros((num_agents, capacity), np.int32),
+            coords=np.zeros((num_agents, 2, capacity), dtype),
+        )
+
+    @staticmethod
+    def none(dtype: np.dtype) -> GridIndex:
+        """Placeholder arrays for a search without grids: no agent has one (``built`` 0), so everything is scanned."""
+        return GridIndex(
+            built=np.zeros(1, np.int64),
+            start=np.zeros((1, 1), np.int64),
+            slots=np.zeros((1, 1), np.int32),
+            coords=np.zeros((1, 2, 1), dtype),
+        )
+
+    def forget(self, new_count: np.ndarray | None) -> None:
+        """Drop the grids that hold points beyond ``new_count`` (A,) (all of them for None)."""
+        if new_count is None:
+            self.built[:] = 0
+        else:
+            self.built[self.built > new_count] = 0
+
+    def arguments(self, min_build: int) -> tuple:
+        """What a kernel takes for its grid: (min_build, built, start, slots, coords)."""
+        return (min_build, self.built, self.start, self.slots, self.coords)
+
+
+def index_for(buffer: torch.Tensor) -> GridIndex:
+    """The grids of a CPU buffer (A, 2, N), created empty on first use."""
+    return buffer_index.index_for(GridIndex, buffer)
+
+
+def has_index(buffer: torch.Tensor) -> bool:
+    """Whether a buffer has grids (built for some agents or not)."""
+    return buffer_index.has_index(GridIndex, buffer)
+
+
+@nb.njit(inline="always")
+def _axis_cell(x):
+    """The cell of coordinate x (float64) on one axis, folded into [0, SIDE)."""
+    cell = np.int64(np.floor(x / CELL))
+    return ((cell % SIDE) + SIDE) % SIDE
+
+
+@nb.njit(inline="always")
+def _bucket(x, y):
+    """The bucket of point (x, y) (float64)."""
+    if not (abs(x) < FAR and abs(y) < FAR):  # also NaN
+        return BUCKETS - 1
+    return _axis_cell(x) * SIDE + _axis_cell(y)
+
+
+@nb.njit(inline="always")
+def _build(points, a, num, built, start, slots, coords):
+    """Agent a's grid over its first num points: a stable counting sort by bucket."""
+    bucket = np.empty(num, np.int64)
+    for b in range(BUCKETS + 1):
+        start[a, b] = 0
+    for i in range(num):
+        b = _bucket(np.float64(points[a, 0, i]), np.float64(points[a, 1, i]))
+        bucket[i] = b
+        start[a, b + 1] += 1
+    for b in range(BUCKETS):
+        start[a, b + 1] += start[a, b]
+    cursor = start[a, :BUCKETS].copy()
+    for i in range(num):
+        at = cursor[bucket[i]]
+        slots[a, at] = i
+        coords[a, 0, at] = points[a, 0, i]
+        coords[a, 1, at] = points[a, 1, i]
+        cursor[bucket[i]] = at + 1
+    built[a] = num
+
+
+@nb.njit(inline="always")
+def refresh(points, count, a, min_build, built, start, slots, coords):
+    """Rebuild agent a's grid if it is stale (points forgotten) or its tail is too long; no-op without grids."""
+    if start.shape[1] <= BUCKETS:  # GridIndex.none: no grids, everything is scanned
+        return
+    num = count[a]
+    if built[a] > num:
+        built[a] = 0
+    if num >= min_build and num - built[a] > REBUILD_TAIL:
+        _build(points, a, num, built, start, slots, coords)
+
+
+@nb.njit(inline="always")
+def _take(distances, base, stop, slots, a, limit, inclusive, index, sq, found):
+    """Append the points of distances[:stop] within the limit to index/sq; return the new count.
+
+    Point j's slot is slots[a, base + j], or base + j when ``slots`` has no columns (a scan of the buffer).
+    """
+    for j in range(stop):
+        s = distances[j]
+        if s < limit or (inclusive and s == limit):
+            index[found] = slots[a, base + j] if slots.shape[1] > 0 else base + j
+            sq[found] = s
+            found += 1
+    return found
+
+
+@nb.njit(inline="always")
+def within(points, count, query, a, limit, inclusive, scale, built, start, slots, coords, index, sq):
+    """The slots within the limit, ascending, into index/sq; returns how many (a grid's ``_within``).
+
+    A slot is within when its squared distance to query, times ``scale``, is < limit (<= if inclusive); sq gets that
+    scaled distance. Through agent a's grid where it has one, else a scan.
+    """
+    num = count[a]
+    have = built[a] if start.shape[1] > BUCKETS else 0
+    buffer = np.empty(CHUNK, points.dtype)
+    found = 0
+    scanned_from = 0
+    qx, qy = np.float64(query[0]), np.float64(query[1])
+    reach = np.sqrt(np.float64(limit) / scale) * (1 + 1e-3)
+    if have > 0 and abs(qx) < NEAR and abs(qy) < NEAR and 2 * reach < (SIDE - 2) * CELL:
+        x0, x1 = np.int64(np.floor((qx - reach) / CELL)), np.int64(np.floor((qx + reach) / CELL))
+        y0, y1 = np.int64(np.floor((qy - reach) / CELL)), np.int64(np.floor((qy + reach) / CELL))
+        for cx in range(x0, x1 + 1):
+            for cy in range(y0, y1 + 1):
+                b = (((cx % SIDE) + SIDE) % SIDE) * SIDE + ((cy % SIDE) + SIDE) % SIDE
+                for lo in range(start[a, b], start[a, b + 1], CHUNK):
+                    hi = min(lo + CHUNK, start[a, b + 1])
+                    _chunk_distances(coords, a, lo, hi, query, scale, buffer)
+                    found = _take(buffer, lo, hi - lo, slots, a, limit, inclusive, index, sq, found)
+        if found > 1:  # in slot order, as a scan finds them
+            order = np.argsort(index[:found])
+            index[:found] = index[:found][order]
+            sq[:found] = sq[:found][order]
+        scanned_from = have
+    no_slots = slots[:, :0]
+    for lo in range(scanned_from, num, CHUNK):
+        hi = min(lo + CHUNK, num)
+        _chunk_distances(points, a, lo, hi, query, scale, buffer)
+        found = _take(buffer, lo, hi - lo, no_slots, a, limit, inclusive, index, sq, found)
+    return found
