@@ -445,7 +445,7 @@ def test_grid_radius_queries_equal_brute_force(small_grids, dtype):
     assert int(grid_index.index_for(memory.context).built.max()) > 0  # the grids were used
 
 
-def test_grid_finds_points_at_the_radius_across_cell_borders():
+def test_grid_finds_points_at_the_radius_across_cell_borders(small_grids):
     """A point at the largest float32 distance within the radius, in the next cell (and the next but one for the
     smallest query in its cell), is found through the grid, as by the scan; one just beyond it is not."""
     radius = np.float32(0.05)
@@ -470,6 +470,31 @@ def test_grid_finds_points_at_the_radius_across_cell_borders():
             slot, new = neighbours.contextual_choice(memory, *args, *draws)
         assert int(grid_index.index_for(memory.context).built[0]) == 600  # through the grid
         assert bool(new[0]) == (not known) and int(slot[0]) == (599 if known else -1)
+
+
+def test_memories_expanded_along_agents_are_scanned_without_grids(small_grids):
+    """Many queries against one agent's memory, expanded to a batch (as a preference map does), get no grids: each
+    call would otherwise build one per copy and throw them away; the results are those of the scan."""
+    generator = torch.Generator().manual_seed(9)
+    one = ContextMemory.empty(1, 200, torch.float32, "cpu")
+    one.context[:] = _lattice_contexts(generator, 1, 200, torch.float32)
+    one.competence[:] = torch.rand(1, 200, generator=generator)
+    one.count[:], one.good_count[:] = 200, 0
+    many = ContextMemory(
+        **{name: getattr(one, name).expand(30, *getattr(one, name).shape[1:]) for name in one.__dataclass_fields__}
+    )
+    contexts = _radius_queries(generator, one, one.context.expand(30, -1, -1), 30)
+    rows, draws = torch.arange(30), (torch.zeros(30, dtype=torch.float64),) * 2
+    config = AgentConfig(interest_radius=0.06)
+    results = {}
+    for backend in ("kernels", "indexed"):
+        with use_backend(backend):
+            results[backend] = neighbours.context_measures(many, contexts, rows, config, *draws).interest
+    torch.testing.assert_close(results["indexed"], results["kernels"], rtol=0, atol=0, equal_nan=True)
+    assert not grid_index.has_index(many.context)
+    with use_backend("indexed"):
+        neighbours.context_measures(one, contexts[:1], torch.tensor([0]), config, *(d[:1] for d in draws))
+    assert int(grid_index.index_for(one.context).built[0]) == 200  # the agent's own memory does get one
 
 
 def test_grid_index_rejects_other_dimensions():

@@ -169,7 +169,7 @@ def context_measures(
     random,
     draw_good,
     draw_interest,
-    grid_min_build,
+    grid_policy,
     grid_built,
     grid_start,
     grid_slots,
@@ -200,7 +200,7 @@ def context_measures(
             out_interest[a] = empty
             continue
         out_competence[a] = -distance / toy_norm if slot >= 0 else no_grasp
-        grid_index.refresh(context, count, a, grid_min_build, grid_built, grid_start, grid_slots, grid_coords)
+        grid_index.refresh(context, count, a, grid_policy, grid_built, grid_start, grid_slots, grid_coords)
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
         found = grid_index.within(
@@ -230,7 +230,7 @@ def contextual_choice(
     random,
     draw_cap,
     draw_pick,
-    grid_min_build,
+    grid_policy,
     grid_built,
     grid_start,
     grid_slots,
@@ -246,7 +246,7 @@ def contextual_choice(
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         num = count[a]
-        grid_index.refresh(context, count, a, grid_min_build, grid_built, grid_start, grid_slots, grid_coords)
+        grid_index.refresh(context, count, a, grid_policy, grid_built, grid_start, grid_slots, grid_coords)
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
         found = grid_index.within(
@@ -273,7 +273,7 @@ def identical_min(
     cap,
     random,
     draw,
-    grid_min_build,
+    grid_policy,
     grid_built,
     grid_start,
     grid_slots,
@@ -289,7 +289,7 @@ def identical_min(
         a = rows[r]
         num = count[a]
         centre = goals[a, :, nearest_slot[a]].copy()
-        grid_index.refresh(goals, count, a, grid_min_build, grid_built, grid_start, grid_slots, grid_coords)
+        grid_index.refresh(goals, count, a, grid_policy, grid_built, grid_start, grid_slots, grid_coords)
         index = np.empty(num, np.int64)
         sq = np.empty(num, goals.dtype)
         found = grid_index.within(

@@ -52,12 +52,15 @@ FAR = 2.0**40
 NEAR = 2.0**30
 """A query visits cells only if its coordinates are smaller than this (else it scans)."""
 
-MIN_BUILD = 512
-"""An agent's grid is first built when it has this many points (fewer: a scan is as fast); read at each search, so
-tests may lower it."""
+MIN_BUILD = 2048
+"""An agent's grid is first built when it has this many points (fewer: a scan); read at each search, so tests may
+lower it. On the memories of a phase 1 at iteration 8,000 (experiments/README.md, "Grids for the radius queries"),
+the grids were faster per query at 2,900 points (model 4) and 5,200 (model 3); on smaller memories they were not
+shown to win."""
 
 REBUILD_TAIL = 256
-"""The grid is rebuilt when more than this many points were appended since it was built."""
+"""The grid is rebuilt when more than this many points were appended since it was built; read at each search, so
+tests may lower it."""
 
 
 @dataclass
@@ -105,9 +108,14 @@ class GridIndex:
         else:
             self.built[self.built > new_count] = 0
 
-    def arguments(self, min_build: int) -> tuple:
-        """What a kernel takes for its grid: (min_build, built, start, slots, coords)."""
-        return (min_build, self.built, self.start, self.slots, self.coords)
+    def arguments(self, min_build: int, rebuild_tail: int) -> tuple:
+        """What a kernel takes for its grid: (policy, built, start, slots, coords), policy = (min_build, rebuild_tail).
+
+        The policy is an argument, not a global the kernels read: numba freezes a global's value into the compiled
+        (and cached) kernel, so a value set at run time, by a test say, would either be ignored or be cached.
+        """
+        policy = np.array([min_build, rebuild_tail], np.int64)
+        return (policy, self.built, self.start, self.slots, self.coords)
 
 
 def index_for(buffer: torch.Tensor) -> GridIndex:
@@ -158,14 +166,14 @@ def _build(points, a, num, built, start, slots, coords):
 
 
 @nb.njit(inline="always")
-def refresh(points, count, a, min_build, built, start, slots, coords):
+def refresh(points, count, a, policy, built, start, slots, coords):
     """Rebuild agent a's grid if it is stale (points forgotten) or its tail is too long; no-op without grids."""
     if start.shape[1] <= BUCKETS:  # GridIndex.none: no grids, everything is scanned
         return
     num = count[a]
     if built[a] > num:
         built[a] = 0
-    if num >= min_build and num - built[a] > REBUILD_TAIL:
+    if num >= policy[0] and num - built[a] > policy[1]:
         _build(points, a, num, built, start, slots, coords)
 
 

@@ -134,13 +134,15 @@ def _grid_arguments(buffer: torch.Tensor) -> tuple:
     """A radius kernel's grid arguments for ``buffer`` (A, 2, N).
 
     Its grids (``grid_index``), except with the ``kernels`` backend, which scans (``GridIndex.none``). ``auto`` and
-    ``indexed`` build an agent's grid from ``grid_index.MIN_BUILD`` points.
+    ``indexed`` build an agent's grid from ``grid_index.MIN_BUILD`` points. A buffer expanded along its agents
+    (stride 0: many queries against one agent's memory, as ``metrics.preference_map`` makes) is scanned too: it is a
+    new tensor at every call, and each of its copies would get a grid of its own, built once and thrown away.
     """
     from torchtool.models import grid_index
 
-    if _BACKEND == "kernels":
-        return grid_index.GridIndex.none(_np(buffer[:0]).dtype).arguments(0)
-    return grid_index.index_for(buffer).arguments(grid_index.MIN_BUILD)
+    if _BACKEND == "kernels" or buffer.stride(0) == 0:
+        return grid_index.GridIndex.none(_np(buffer[:0]).dtype).arguments(0, 0)
+    return grid_index.index_for(buffer).arguments(grid_index.MIN_BUILD, grid_index.REBUILD_TAIL)
 
 
 def _np(tensor: torch.Tensor) -> np.ndarray:
