@@ -1,6 +1,7 @@
 """Numba kernels for the nearest-neighbour searches on CPU; see :mod:`torchtool.models.neighbours` for the rules.
 
-Each kernel handles one agent per (parallel) loop iteration, in one pass over its feature-major buffer (A, D, N),
+Each kernel handles one agent per (parallel) loop iteration, in one pass over its feature-major buffer (A, D, N)
+(the radius queries: over the cells of the agent's grid that the query reaches, ``grid_index``, where it has one),
 for the listed agents only (``rows``), and writes into preallocated outputs. Distances are computed a chunk of
 slots at a time into a small local buffer (a loop that vectorises), then scanned. Arithmetic stays in the buffers'
 dtype: float parameters come in a ``params`` array of that dtype. The results are exactly those of the torch

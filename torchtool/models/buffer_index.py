@@ -29,6 +29,18 @@ class BufferIndex(Protocol):
 
 Index = TypeVar("Index", bound=BufferIndex)
 
+
+def forget_built(built: np.ndarray, new_count: np.ndarray | None) -> None:
+    """An index forgets, in place: what it covers per agent (``built`` (A,)) drops to 0 beyond ``new_count``.
+
+    ``new_count`` (A,), or None for every agent; an agent's index is rebuilt at its next search.
+    """
+    if new_count is None:
+        built[:] = 0
+    else:
+        built[built > new_count] = 0
+
+
 _INDEXES: dict[tuple, tuple[weakref.ref, BufferIndex, tuple[int, int]]] = {}
 
 

@@ -58,6 +58,9 @@ lower it. On the memories of a phase 1 at iteration 8,000 (experiments/README.md
 the grids were faster per query at 2,900 points (model 4) and 5,200 (model 3); on smaller memories they were not
 shown to win."""
 
+NEVER = np.iinfo(np.int64).max
+"""A ``min_build`` that builds no grid (:meth:`GridIndex.none`)."""
+
 REBUILD_TAIL = 256
 """The grid is rebuilt when more than this many points were appended since it was built; read at each search, so
 tests may lower it."""
@@ -92,10 +95,10 @@ class GridIndex:
         )
 
     @staticmethod
-    def none(dtype: np.dtype) -> GridIndex:
-        """Placeholder arrays for a search without grids: no agent has one (``built`` 0), so everything is scanned."""
+    def none(num_agents: int, dtype: np.dtype) -> GridIndex:
+        """Placeholder arrays for a scan: no agent has a grid (``built`` 0), and with :data:`NEVER` none is built."""
         return GridIndex(
-            built=np.zeros(1, np.int64),
+            built=np.zeros(num_agents, np.int64),
             start=np.zeros((1, 1), np.int64),
             slots=np.zeros((1, 1), np.int32),
             coords=np.zeros((1, 2, 1), dtype),
@@ -103,10 +106,7 @@ class GridIndex:
 
     def forget(self, new_count: np.ndarray | None) -> None:
         """Drop the grids that hold points beyond ``new_count`` (A,) (all of them for None)."""
-        if new_count is None:
-            self.built[:] = 0
-        else:
-            self.built[self.built > new_count] = 0
+        buffer_index.forget_built(self.built, new_count)
 
     def arguments(self, min_build: int, rebuild_tail: int) -> tuple:
         """What a kernel takes for its grid: (policy, built, start, slots, coords), policy = (min_build, rebuild_tail).
@@ -129,10 +129,15 @@ def has_index(buffer: torch.Tensor) -> bool:
 
 
 @nb.njit(inline="always")
+def _fold(cell):
+    """A cell index (int64, any sign) folded into [0, SIDE)."""
+    return ((cell % SIDE) + SIDE) % SIDE
+
+
+@nb.njit(inline="always")
 def _axis_cell(x):
     """The cell of coordinate x (float64) on one axis, folded into [0, SIDE)."""
-    cell = np.int64(np.floor(x / CELL))
-    return ((cell % SIDE) + SIDE) % SIDE
+    return _fold(np.int64(np.floor(x / CELL)))
 
 
 @nb.njit(inline="always")
@@ -167,9 +172,10 @@ def _build(points, a, num, built, start, slots, coords):
 
 @nb.njit(inline="always")
 def refresh(points, count, a, policy, built, start, slots, coords):
-    """Rebuild agent a's grid if it is stale (points forgotten) or its tail is too long; no-op without grids."""
-    if start.shape[1] <= BUCKETS:  # GridIndex.none: no grids, everything is scanned
-        return
+    """Rebuild agent a's grid if it is stale (points forgotten) or its tail is too long.
+
+    policy = (min_build, rebuild_tail); a min_build of :data:`NEVER` builds none.
+    """
     num = count[a]
     if built[a] > num:
         built[a] = 0
@@ -178,15 +184,15 @@ def refresh(points, count, a, policy, built, start, slots, coords):
 
 
 @nb.njit(inline="always")
-def _take(distances, base, stop, slots, a, limit, inclusive, index, sq, found):
-    """Append the points of distances[:stop] within the limit to index/sq; return the new count.
+def _take(distances, base, stop, limit, inclusive, index, sq, found):
+    """Append the positions base + j of distances[:stop] within the limit to index, their distances to sq.
 
-    Point j's slot is slots[a, base + j], or base + j when ``slots`` has no columns (a scan of the buffer).
+    Returns the new count.
     """
     for j in range(stop):
         s = distances[j]
         if s < limit or (inclusive and s == limit):
-            index[found] = slots[a, base + j] if slots.shape[1] > 0 else base + j
+            index[found] = base + j
             sq[found] = s
             found += 1
     return found
@@ -200,7 +206,7 @@ def within(points, count, query, a, limit, inclusive, scale, built, start, slots
     scaled distance. Through agent a's grid where it has one, else a scan.
     """
     num = count[a]
-    have = built[a] if start.shape[1] > BUCKETS else 0
+    have = built[a]
     buffer = np.empty(CHUNK, points.dtype)
     found = 0
     scanned_from = 0
@@ -211,19 +217,20 @@ def within(points, count, query, a, limit, inclusive, scale, built, start, slots
         y0, y1 = np.int64(np.floor((qy - reach) / CELL)), np.int64(np.floor((qy + reach) / CELL))
         for cx in range(x0, x1 + 1):
             for cy in range(y0, y1 + 1):
-                b = (((cx % SIDE) + SIDE) % SIDE) * SIDE + ((cy % SIDE) + SIDE) % SIDE
+                b = _fold(cx) * SIDE + _fold(cy)
                 for lo in range(start[a, b], start[a, b + 1], CHUNK):
                     hi = min(lo + CHUNK, start[a, b + 1])
                     _chunk_distances(coords, a, lo, hi, query, scale, buffer)
-                    found = _take(buffer, lo, hi - lo, slots, a, limit, inclusive, index, sq, found)
+                    found = _take(buffer, lo, hi - lo, limit, inclusive, index, sq, found)
+        for i in range(found):  # positions in the grid's order -> slots
+            index[i] = slots[a, index[i]]
         if found > 1:  # in slot order, as a scan finds them
             order = np.argsort(index[:found])
             index[:found] = index[:found][order]
             sq[:found] = sq[:found][order]
         scanned_from = have
-    no_slots = slots[:, :0]
     for lo in range(scanned_from, num, CHUNK):
         hi = min(lo + CHUNK, num)
         _chunk_distances(points, a, lo, hi, query, scale, buffer)
-        found = _take(buffer, lo, hi - lo, no_slots, a, limit, inclusive, index, sq, found)
+        found = _take(buffer, lo, hi - lo, limit, inclusive, index, sq, found)
     return found

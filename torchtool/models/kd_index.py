@@ -84,10 +84,7 @@ class KdIndex:
 
     def forget(self, new_count: np.ndarray | None) -> None:
         """Drop the trees that hold points beyond ``new_count`` (A,) (all of them for None)."""
-        if new_count is None:
-            self.built[:] = 0
-        else:
-            self.built[self.built > new_count] = 0
+        buffer_index.forget_built(self.built, new_count)
 
 
 def has_index(buffer: torch.Tensor) -> bool:

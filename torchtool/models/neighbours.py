@@ -141,7 +141,7 @@ def _grid_arguments(buffer: torch.Tensor) -> tuple:
     from torchtool.models import grid_index
 
     if _BACKEND == "kernels" or buffer.stride(0) == 0:
-        return grid_index.GridIndex.none(_np(buffer[:0]).dtype).arguments(0, 0)
+        return grid_index.GridIndex.none(buffer.shape[0], _np(buffer[:0]).dtype).arguments(grid_index.NEVER, 0)
     return grid_index.index_for(buffer).arguments(grid_index.MIN_BUILD, grid_index.REBUILD_TAIL)
 
 
