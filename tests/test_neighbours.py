@@ -472,29 +472,39 @@ def test_grid_finds_points_at_the_radius_across_cell_borders(small_grids):
         assert bool(new[0]) == (not known) and int(slot[0]) == (599 if known else -1)
 
 
-def test_memories_expanded_along_agents_are_scanned_without_grids(small_grids):
-    """Many queries against one agent's memory, expanded to a batch (as a preference map does), get no grids: each
-    call would otherwise build one per copy and throw them away; the results are those of the scan."""
+def test_queries_of_other_agents_memories_equal_the_copied_memories(small_grids):
+    """context_measures with ``agent_of``: many queries against a few agents' memories (as a preference map asks one
+    agent's) give, in every backend, what the backend's brute force gives on memories copied to one per query (torch
+    and the kernels may differ in the last bit of a division); the grids are the agents' own, one each."""
     generator = torch.Generator().manual_seed(9)
-    one = ContextMemory.empty(1, 200, torch.float32, "cpu")
-    one.context[:] = _lattice_contexts(generator, 1, 200, torch.float32)
-    one.competence[:] = torch.rand(1, 200, generator=generator)
-    one.count[:], one.good_count[:] = 200, 0
-    many = ContextMemory(
-        **{name: getattr(one, name).expand(30, *getattr(one, name).shape[1:]) for name in one.__dataclass_fields__}
-    )
-    contexts = _radius_queries(generator, one, one.context.expand(30, -1, -1), 30)
-    rows, draws = torch.arange(30), (torch.zeros(30, dtype=torch.float64),) * 2
-    config = AgentConfig(interest_radius=0.06)
-    results = {}
-    for backend in ("kernels", "indexed"):
-        with use_backend(backend):
-            results[backend] = neighbours.context_measures(many, contexts, rows, config, *draws).interest
-    torch.testing.assert_close(results["indexed"], results["kernels"], rtol=0, atol=0, equal_nan=True)
-    assert not grid_index.has_index(many.context)
-    with use_backend("indexed"):
-        neighbours.context_measures(one, contexts[:1], torch.tensor([0]), config, *(d[:1] for d in draws))
-    assert int(grid_index.index_for(one.context).built[0]) == 200  # the agent's own memory does get one
+    agents, queries, capacity = 3, 40, 200
+    memory = ContextMemory.empty(agents, capacity, torch.float32, "cpu")
+    source = _lattice_contexts(generator, agents, capacity, torch.float32)
+    memory.context[:] = source
+    memory.competence[:] = torch.round(torch.rand(agents, capacity, generator=generator) * 4) / 4
+    memory.count[:] = torch.tensor([200, 150, 0])
+    memory.good_context[:] = source.flip(-1)
+    memory.good_count[:] = torch.tensor([100, 0, 0])
+    agent_of = torch.randint(0, agents, (queries,), generator=generator)
+    copied = ContextMemory(**{name: getattr(memory, name)[agent_of] for name in memory.__dataclass_fields__})
+    contexts = _radius_queries(generator, copied, source[agent_of], queries)
+    rows = torch.nonzero(torch.rand(queries, generator=generator) < 0.8).flatten()
+    draws = [torch.rand(queries, dtype=torch.float64, generator=generator) for _ in range(2)]
+    for tie_rule in TieRule:
+        config = AgentConfig(tie_rule=tie_rule, interest_radius=0.06, interest_cap=3)
+        for backend, plain in (("torch", "torch"), ("kernels", "kernels"), ("indexed", "kernels")):
+            with use_backend(plain):
+                expected = neighbours.context_measures(copied, contexts, rows, config, *draws)
+            with use_backend(backend):
+                got = neighbours.context_measures(memory, contexts, rows, config, *draws, agent_of)
+            for name in ("good_slot", "good_distance", "competence", "interest"):
+                torch.testing.assert_close(
+                    getattr(got, name), getattr(expected, name), rtol=0, atol=0, equal_nan=True,
+                    msg=f"{tie_rule}, {backend}: {name}",
+                )  # fmt: skip
+    assert grid_index.index_for(memory.context).built.tolist() == [200, 150, 0]  # one grid per agent, as it is
+    with pytest.raises(ValueError, match="agent_of"):
+        neighbours.context_measures(memory, contexts, rows, config, *draws, agent_of[:5])
 
 
 def test_grid_index_rejects_other_dimensions():

@@ -467,14 +467,9 @@ def preference_map(
     rows = torch.arange(num)
     zeros = torch.zeros(num, dtype=torch.float64)
     measures = []
+    agent_of = torch.zeros(num, dtype=torch.int64)  # every grid context asks the view's one agent
     for memory in (view.hand_toy, view.stick_toy):
-        expanded = type(memory)(
-            **{
-                name: getattr(memory, name).expand(num, *getattr(memory, name).shape[1:])
-                for name in memory.__dataclass_fields__
-            }
-        )
-        measures.append(context_measures(expanded, contexts, rows, config, zeros, zeros))
+        measures.append(context_measures(memory, contexts, rows, config, zeros, zeros, agent_of))
     condition = CONDITIONS[int(view.condition[0])]
     if condition.rule is Rule.RANDOM:
         return np.full((size, size), 0.5 * (1.0 - hint_strength))

@@ -164,6 +164,7 @@ def context_measures(
     good_count,
     query,
     rows,
+    agent_of,
     params,
     cap,
     min_samples,
@@ -180,37 +181,42 @@ def context_measures(
     out_competence,
     out_interest,
 ):
-    """Nearest good context, competence_for_context and interest_pt of one contextual model for listed agents.
+    """Nearest good context, competence_for_context and interest_pt of one contextual model for listed queries.
 
-    params = (interest radius^2, toy normaliser, interest-distance normaliser, value at zero distance,
-    empty value, competence without good context). The radius query goes through the grids of ``context``
-    (``grid_index``; ``GridIndex.none`` arrays for a scan).
+    Query a (of ``rows``; query, draws and outputs indexed by a) searches the memory of agent ``agent_of[a]``, so
+    many queries can share one agent's memory. params = (interest radius^2, toy normaliser, interest-distance
+    normaliser, value at zero distance, empty value, competence without good context). The radius query goes
+    through the grids of ``context`` (``grid_index``; ``GridIndex.none`` arrays for a scan), brought up to date
+    first, one agent at a time, since queries may share an agent's grid.
     """
     radius_sq, toy_norm, interest_norm = params[0], params[1], params[2]
     at_zero, empty, no_grasp = params[3], params[4], params[5]
     one = params[0] * 0 + 1
+    for r in range(rows.shape[0]):
+        m = agent_of[rows[r]]
+        grid_index.refresh(context, count, m, grid_policy, grid_built, grid_start, grid_slots, grid_coords)
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
-        slot, good_sq = _nearest_one(good_context, good_count, query[a], a, random, draw_good[a], one)
+        m = agent_of[a]
+        slot, good_sq = _nearest_one(good_context, good_count, query[a], m, random, draw_good[a], one)
         distance = np.sqrt(good_sq) if slot >= 0 else np.inf
         out_good_slot[a] = slot
         out_good_distance[a] = distance
-        num = count[a]
+        num = count[m]
         if num == 0:
             out_competence[a] = -np.inf
             out_interest[a] = empty
             continue
         out_competence[a] = -distance / toy_norm if slot >= 0 else no_grasp
-        grid_index.refresh(context, count, a, grid_policy, grid_built, grid_start, grid_slots, grid_coords)
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
         found = grid_index.within(
-            context, count, query[a], a, radius_sq, False, 1, grid_built, grid_start, grid_slots, grid_coords, index, sq
+            context, count, query[a], m, radius_sq, False, 1, grid_built, grid_start, grid_slots, grid_coords, index, sq
         )
         keep = np.empty(found, np.bool_)
         kept = _keep_capped(sq, found, cap, draw_interest[a], random, keep)
         if kept >= min_samples:
-            out_interest[a] = _half_difference(competence, a, index, keep, found, kept)
+            out_interest[a] = _half_difference(competence, m, index, keep, found, kept)
         elif slot >= 0:
             scaled = distance / interest_norm
             out_interest[a] = at_zero if scaled == 0 else 1 / scaled

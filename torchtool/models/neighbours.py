@@ -36,6 +36,7 @@ import math
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -134,13 +135,11 @@ def _grid_arguments(buffer: torch.Tensor) -> tuple:
     """A radius kernel's grid arguments for ``buffer`` (A, 2, N).
 
     Its grids (``grid_index``), except with the ``kernels`` backend, which scans (``GridIndex.none``). ``auto`` and
-    ``indexed`` build an agent's grid from ``grid_index.MIN_BUILD`` points. A buffer expanded along its agents
-    (stride 0: many queries against one agent's memory, as ``metrics.preference_map`` makes) is scanned too: it is a
-    new tensor at every call, and each of its copies would get a grid of its own, built once and thrown away.
+    ``indexed`` build an agent's grid from ``grid_index.MIN_BUILD`` points.
     """
     from torchtool.models import grid_index
 
-    if _BACKEND == "kernels" or buffer.stride(0) == 0:
+    if _BACKEND == "kernels":
         return grid_index.GridIndex.none(buffer.shape[0], _np(buffer[:0]).dtype).arguments(grid_index.NEVER, 0)
     return grid_index.index_for(buffer).arguments(grid_index.MIN_BUILD, grid_index.REBUILD_TAIL)
 
@@ -300,6 +299,16 @@ def _compiled_nearest(
     _compiled_for(tree.nearest, work)(*search, *indexed, *outputs)
 
 
+class _MemoryRows(NamedTuple):
+    """The fields of a contextual memory that :func:`context_measures` reads, taken at some agents."""
+
+    context: torch.Tensor
+    competence: torch.Tensor
+    count: torch.Tensor
+    good_context: torch.Tensor
+    good_count: torch.Tensor
+
+
 @dataclass(frozen=True)
 class ContextMeasures:
     """A contextual model's measures at the current context (model.md §2.4), for the listed agents.
@@ -324,17 +333,23 @@ def context_measures(
     config,
     draw_good: torch.Tensor,
     draw_interest: torch.Tensor,
+    agent_of: torch.Tensor | None = None,
 ) -> ContextMeasures:
-    """Nearest good context, competence_for_context and interest_pt at ``context`` (A, 2) (model.md §2.4).
+    """Nearest good context, competence_for_context and interest_pt at ``context`` (Q, 2) (model.md §2.4).
+
+    Query q (of ``rows``) searches the memory of agent ``agent_of[q]`` ((Q,) int64; by default q, one query per
+    agent). ``metrics.preference_map`` asks 10,000 queries of one agent's memory this way, without copying it.
 
     competence_for_context: -inf for an empty model; -distance to the nearest good context / toy normaliser if
     there is one; else ``competence_no_grasp``. interest_pt: with at least ``interest_min_samples`` stored samples
     strictly within ``interest_radius`` of c (at most ``interest_cap``, the nearest), in time order, the absolute
     difference between the mean point competence of the second half and of the first half (split at floor(n/2));
     otherwise 1 / (distance to the nearest good context / normaliser), ``interest_new_value_at_zero`` at distance
-    0, ``interest_empty_value`` without a good context or for an empty model.
+    0, ``interest_empty_value`` without a good context or for an empty model. The outputs are (Q,).
     """
     num, dtype, device = context.shape[0], context.dtype, context.device
+    if agent_of is not None and agent_of.shape != (num,):
+        raise ValueError(f"agent_of: expected one memory agent per query, shape ({num},), got {tuple(agent_of.shape)}")
     measures = ContextMeasures(
         good_slot=torch.full((num,), -1, dtype=torch.int64, device=device),
         good_distance=torch.full((num,), float("inf"), dtype=dtype, device=device),
@@ -343,8 +358,12 @@ def context_measures(
     )
     kernels = _kernels_for(context)
     if kernels is not None:
-        _compiled_context_measures(kernels, memory, context, rows, config, draw_good, draw_interest, measures)
+        if agent_of is None:
+            agent_of = torch.arange(memory.count.shape[0], device=device)
+        _compiled_context_measures(kernels, memory, context, rows, agent_of, config, draw_good, draw_interest, measures)
         return measures
+    if agent_of is not None:  # the torch searches read one memory per query: copy the agents' memories
+        memory = _MemoryRows(*(getattr(memory, name)[agent_of] for name in _MemoryRows._fields))
     slot, good_sq = nearest(memory.good_context, memory.good_count, context, rows, config.tie_rule, draw_good)
     distance = torch.where(slot >= 0, good_sq.sqrt(), float("inf"))[rows]
     count = memory.count[rows]
@@ -365,6 +384,7 @@ def _compiled_context_measures(
     memory,
     context: torch.Tensor,
     rows: torch.Tensor,
+    agent_of: torch.Tensor,
     config,
     draw_good: torch.Tensor,
     draw_interest: torch.Tensor,
@@ -379,7 +399,7 @@ def _compiled_context_measures(
         config.interest_empty_value,
         config.competence_no_grasp,
     ]
-    _compiled_for(kernels.context_measures, _work(memory.count, rows))(
+    _compiled_for(kernels.context_measures, _work(memory.count, agent_of[rows]))(
         _np(memory.context),
         _np(memory.competence),
         _np(memory.count),
@@ -387,6 +407,7 @@ def _compiled_context_measures(
         _np(memory.good_count),
         _np(context),
         _np(rows),
+        _np(agent_of),
         _params(params, context),
         -1 if config.interest_cap is None else config.interest_cap,
         config.interest_min_samples,
