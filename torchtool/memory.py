@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import torch
 
-from torchtool import spaces
+from torchtool import huge_pages, spaces
 from torchtool import state_part as role
 from torchtool.models.neighbours import SENTINEL
 from torchtool.state_part import StatePart, state_part
@@ -35,9 +35,9 @@ from torchtool.state_part import truncate_ as truncate_
 def allocate(
     num_agents: int, dim: int | None, capacity: int, dtype: torch.dtype, fill: float, device: torch.device | str
 ) -> torch.Tensor:
-    """A buffer (A, dim, N), or (A, N) when ``dim`` is None, filled with ``fill``."""
+    """A buffer (A, dim, N), or (A, N) when ``dim`` is None, filled with ``fill``, on huge pages where it can be."""
     shape = (num_agents, capacity) if dim is None else (num_agents, dim, capacity)
-    return torch.full(shape, fill, dtype=dtype, device=device)
+    return huge_pages.full(shape, fill, dtype, device)
 
 
 def append_(

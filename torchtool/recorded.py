@@ -16,6 +16,8 @@ from typing import Any
 
 import torch
 
+from torchtool import huge_pages
+
 
 class Stored(enum.Enum):
     """How a recorded quantity is kept per iteration: its dtype, and the value of an iteration not yet run."""
@@ -30,10 +32,10 @@ class Stored(enum.Enum):
     def empty(self, shape: tuple[int, ...], dtype: torch.dtype, device: torch.device | str) -> torch.Tensor:
         """A column of ``shape`` filled with this kind's empty value (``dtype`` is the state's floating dtype)."""
         if self is Stored.CODE:
-            return torch.full(shape, -1, dtype=torch.int8, device=device)
+            return huge_pages.full(shape, -1, torch.int8, device)
         if self is Stored.FLAG:
-            return torch.zeros(shape, dtype=torch.bool, device=device)
-        return torch.full(shape, float("nan"), dtype=dtype, device=device)
+            return huge_pages.full(shape, False, torch.bool, device)
+        return huge_pages.full(shape, float("nan"), dtype, device)
 
 
 FORWARD = -1
