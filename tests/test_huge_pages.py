@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mmap
 from pathlib import Path
 
 import pytest
@@ -58,6 +59,26 @@ def test_full_equals_torch_full(shape, fill, dtype):
 
 def test_advise_needs_a_whole_huge_page():
     assert not huge_pages.advise(huge_pages.HUGE_PAGE + 1, huge_pages.HUGE_PAGE)  # no whole huge page inside
+
+
+@pytest.mark.skipif(not hasattr(mmap, "MADV_HUGEPAGE"), reason="no MADV_HUGEPAGE on this system")
+def test_only_large_tensors_ask_for_huge_pages_over_their_own_whole_pages(monkeypatch):
+    calls = []
+
+    def madvise(start: int, length: int, advice: int) -> int:
+        calls.append((start, length, advice))
+        return 0
+
+    monkeypatch.setattr(huge_pages, "_MADVISE", madvise)
+    huge_pages.full((1000, 1000), 0.0, torch.float32, "cpu")  # 4 MB: it may sit in the heap
+    assert calls == []
+    big = huge_pages.full((9, 1024, 1024), 1.0, torch.float32, "cpu")  # 36 MiB
+    nbytes = big.numel() * big.element_size()
+    ((start, length, advice),) = calls
+    assert start % huge_pages.HUGE_PAGE == 0 and length % huge_pages.HUGE_PAGE == 0
+    assert big.data_ptr() <= start and start + length <= big.data_ptr() + nbytes
+    assert length >= nbytes - 2 * huge_pages.HUGE_PAGE and advice == mmap.MADV_HUGEPAGE
+    assert bool((big == 1.0).all())
 
 
 @needs_thp

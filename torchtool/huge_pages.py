@@ -21,6 +21,11 @@ import torch
 HUGE_PAGE = 2 * 1024 * 1024
 """The huge-page size asked for (x86-64 and arm64 Linux with 4 KiB base pages); whole huge pages of a buffer only."""
 
+MIN_BYTES = 32 * 1024 * 1024
+"""Only tensors of at least this size ask for huge pages: the C library maps those afresh from the system (32 MiB is
+glibc's largest threshold for that), so the advice covers the tensor's own pages. A smaller one may sit in the heap,
+among other allocations that would then get (and zero) 2 MiB pages of their own, and whose release splits them."""
+
 
 def _madvise():
     """The C library's ``madvise``, or None where there is no such call (not Linux, or no MADV_HUGEPAGE)."""
@@ -52,8 +57,12 @@ def advise(address: int, nbytes: int) -> bool:
 
 
 def full(shape: tuple[int, ...], fill: float, dtype: torch.dtype, device: torch.device | str) -> torch.Tensor:
-    """``torch.full(shape, fill)``, asking for huge pages (:func:`advise`) before a CPU tensor's pages are touched."""
+    """``torch.full(shape, fill)``, asking for huge pages (:func:`advise`) before a CPU tensor's pages are touched.
+
+    Only for tensors of at least :data:`MIN_BYTES`.
+    """
     tensor = torch.empty(shape, dtype=dtype, device=device)
-    if tensor.device.type == "cpu":
-        advise(tensor.data_ptr(), tensor.numel() * tensor.element_size())
+    nbytes = tensor.numel() * tensor.element_size()
+    if tensor.device.type == "cpu" and nbytes >= MIN_BYTES:
+        advise(tensor.data_ptr(), nbytes)
     return tensor.fill_(fill)
