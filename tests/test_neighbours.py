@@ -503,8 +503,9 @@ def test_queries_of_other_agents_memories_equal_the_copied_memories(small_grids)
                     msg=f"{tie_rule}, {backend}: {name}",
                 )  # fmt: skip
     assert grid_index.index_for(memory.context).built.tolist() == [200, 150, 0]  # one grid per agent, as it is
-    with pytest.raises(ValueError, match="agent_of"):
-        neighbours.context_measures(memory, contexts, rows, config, *draws, agent_of[:5])
+    for wrong in (agent_of[:5], agent_of.to(torch.int32), torch.full_like(agent_of, agents), agent_of - agents):
+        with pytest.raises(ValueError, match="agent_of"):
+            neighbours.context_measures(memory, contexts, rows, config, *draws, wrong)
 
 
 def test_grid_index_rejects_other_dimensions():

@@ -348,8 +348,16 @@ def context_measures(
     0, ``interest_empty_value`` without a good context or for an empty model. The outputs are (Q,).
     """
     num, dtype, device = context.shape[0], context.dtype, context.device
-    if agent_of is not None and agent_of.shape != (num,):
-        raise ValueError(f"agent_of: expected one memory agent per query, shape ({num},), got {tuple(agent_of.shape)}")
+    if agent_of is not None:
+        agents = memory.count.shape[0]
+        if agent_of.shape != (num,) or agent_of.dtype != torch.int64:
+            raise ValueError(
+                f"agent_of: expected one int64 memory agent per query, shape ({num},), "
+                f"got {agent_of.dtype} of shape {tuple(agent_of.shape)}"
+            )
+        if num and bool(((agent_of < 0) | (agent_of >= agents)).any()):
+            low, high = int(agent_of.min()), int(agent_of.max())
+            raise ValueError(f"agent_of: the memory has agents 0 to {agents - 1}, got {low} to {high}")
     measures = ContextMeasures(
         good_slot=torch.full((num,), -1, dtype=torch.int64, device=device),
         good_distance=torch.full((num,), float("inf"), dtype=dtype, device=device),
