@@ -508,6 +508,27 @@ def test_queries_of_other_agents_memories_equal_the_copied_memories(small_grids)
             neighbours.context_measures(memory, contexts, rows, config, *draws, wrong)
 
 
+def test_grid_merges_the_cells_runs_into_slot_order():
+    """A query's finds come cell by cell, each cell's slots ascending; merging the runs gives the slots in ascending
+    order with their distances alongside, for any number of runs (odd and even, one, none, empty ones)."""
+    generator = np.random.default_rng(3)
+    for runs in [0, 1, 2, 3, 4, 5, 8, 9, 16, 17] * 3:
+        lengths = generator.integers(0, 40, runs)
+        total = int(lengths.sum())
+        slots = generator.permutation(10 * total + 1)[:total].astype(np.int64)  # distinct, as a query's finds are
+        bounds = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+        for r in range(runs):
+            slots[bounds[r] : bounds[r + 1]].sort()
+        distances = (slots * 0.5 + 1).astype(np.float32)
+        index = np.concatenate([slots, np.full(5, -7, np.int64)])  # a buffer longer than the finds, as in the kernels
+        sq = np.concatenate([distances, np.full(5, -7.0, np.float32)])
+        grid_index._merge_runs(index, sq, bounds, runs)
+        order = np.argsort(slots)
+        assert index[:total].tolist() == slots[order].tolist()
+        assert sq[:total].tolist() == distances[order].tolist()
+        assert index[total:].tolist() == [-7] * 5 and sq[total:].tolist() == [-7.0] * 5
+
+
 def test_grid_index_rejects_other_dimensions():
     with pytest.raises(ValueError, match="2-D points"):
         grid_index.GridIndex.empty(2, 3, 10, np.dtype(np.float32))

@@ -18,7 +18,8 @@ and compared with the same limit. No point within the limit is missed: if its co
 (1 + 3 units in the last place) (a sum of non-negative rounded terms is at least each term; correctly rounded
 subtraction and squaring are monotone), well inside the reach ``sqrt(limit / scale) * (1 + 1e-3)`` whose cells
 the query visits; the cell of a coordinate, ``floor(x / CELL)`` in float64, is monotone in x. The found slots are
-then put in ascending order, as a scan finds them, so capped sets and tie ranks are those of the brute force.
+then put in ascending order, as a scan finds them (each cell's are already ascending, so the cells' runs are
+merged), so capped sets and tie ranks are those of the brute force.
 Non-finite or very large coordinates go to a bucket no cell query visits: such points are never within a small
 radius of a query with moderate coordinates; a query with non-finite or large coordinates, or a reach wider than
 the grid, scans the buffer instead.
@@ -199,6 +200,46 @@ def _take(distances, base, stop, limit, inclusive, index, sq, found):
 
 
 @nb.njit(inline="always")
+def _merge_runs(index, sq, bounds, runs):
+    """Sort index[:n] ascending, sq[:n] alongside, given runs that are each ascending already; O(n log runs).
+
+    Run r is bounds[r]:bounds[r + 1] (r < runs; n = bounds[runs]); adjacent runs are merged pairwise, pass after
+    pass. The runs are a query's finds cell by cell (a bucket's slots ascend, by the stable build), which a full sort
+    (``np.argsort``) put in order at several times the cost, for the queries that find many points.
+    """
+    total = bounds[runs]
+    if runs <= 1:
+        return
+    edges = bounds[: runs + 1].copy()
+    src_index, src_sq = index, sq
+    dst_index, dst_sq = np.empty(total, index.dtype), np.empty(total, sq.dtype)
+    in_scratch = False
+    while runs > 1:
+        merged = 0
+        for r in range(0, runs, 2):
+            lo, mid = edges[r], edges[r + 1]
+            hi = edges[r + 2] if r + 1 < runs else mid  # an odd run out is copied over
+            i, j = lo, mid
+            for out in range(lo, hi):
+                if j >= hi or (i < mid and src_index[i] <= src_index[j]):
+                    dst_index[out], dst_sq[out] = src_index[i], src_sq[i]
+                    i += 1
+                else:
+                    dst_index[out], dst_sq[out] = src_index[j], src_sq[j]
+                    j += 1
+            edges[merged] = lo
+            merged += 1
+        edges[merged] = total
+        runs = merged
+        src_index, dst_index = dst_index, src_index
+        src_sq, dst_sq = dst_sq, src_sq
+        in_scratch = not in_scratch
+    if in_scratch:  # the last pass wrote to the scratch arrays
+        index[:total] = src_index[:total]
+        sq[:total] = src_sq[:total]
+
+
+@nb.njit(inline="always")
 def within(points, count, query, a, limit, inclusive, scale, built, start, slots, coords, index, sq):
     """The slots within the limit, ascending, into index/sq; returns how many (a grid's ``_within``).
 
@@ -215,19 +256,21 @@ def within(points, count, query, a, limit, inclusive, scale, built, start, slots
     if have > 0 and abs(qx) < NEAR and abs(qy) < NEAR and 2 * reach < (SIDE - 2) * CELL:
         x0, x1 = np.int64(np.floor((qx - reach) / CELL)), np.int64(np.floor((qx + reach) / CELL))
         y0, y1 = np.int64(np.floor((qy - reach) / CELL)), np.int64(np.floor((qy + reach) / CELL))
+        bounds = np.empty((x1 - x0 + 1) * (y1 - y0 + 1) + 1, np.int64)  # where each cell's finds begin
+        runs = 0
         for cx in range(x0, x1 + 1):
             for cy in range(y0, y1 + 1):
                 b = _fold(cx) * SIDE + _fold(cy)
+                bounds[runs] = found
                 for lo in range(start[a, b], start[a, b + 1], CHUNK):
                     hi = min(lo + CHUNK, start[a, b + 1])
                     _chunk_distances(coords, a, lo, hi, query, scale, buffer)
                     found = _take(buffer, lo, hi - lo, limit, inclusive, index, sq, found)
-        for i in range(found):  # positions in the grid's order -> slots
+                runs += found > bounds[runs]
+        bounds[runs] = found
+        for i in range(found):  # positions in the grid's order -> slots, ascending within each cell
             index[i] = slots[a, index[i]]
-        if found > 1:  # in slot order, as a scan finds them
-            order = np.argsort(index[:found])
-            index[:found] = index[:found][order]
-            sq[:found] = sq[:found][order]
+        _merge_runs(index, sq, bounds, runs)  # in slot order, as a scan finds them
         scanned_from = have
     for lo in range(scanned_from, num, CHUNK):
         hi = min(lo + CHUNK, num)
