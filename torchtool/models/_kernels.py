@@ -61,8 +61,19 @@ def _nearest_one(points, count, query, a, random, draw, scale):
 
 
 @nb.njit(inline="always")
-def _keep_capped(sq, num, cap, offset_draw, random, keep):
-    """keep[:num] = the ``cap`` nearest of sq[:num], boundary ties chosen by the tie rule; returns how many kept."""
+def _by_slot(index, positions):
+    """The positions (P,) reordered so that index[positions] ascends (the slots are distinct)."""
+    if positions.shape[0] <= 1:
+        return positions
+    return positions[np.argsort(index[positions])]
+
+
+@nb.njit(inline="always")
+def _keep_capped(sq, index, num, cap, offset_draw, random, keep):
+    """keep[:num] = the ``cap`` nearest of sq[:num], boundary ties chosen by the tie rule; returns how many kept.
+
+    The candidates' slots are index[:num], in any order: the tied ones are ranked by slot, as a scan lists them.
+    """
     if cap < 0 or num <= cap:
         for i in range(num):
             keep[i] = True
@@ -71,21 +82,26 @@ def _keep_capped(sq, num, cap, offset_draw, random, keep):
     closer = 0
     tied = 0
     for i in range(num):
+        keep[i] = sq[i] < boundary
         if sq[i] < boundary:
             closer += 1
         elif sq[i] == boundary:
             tied += 1
     need = cap - closer
-    offset = _uniform_rank(offset_draw, tied) if random else 0
-    rank = 0
+    if need == tied:  # all of them, whatever their ranks
+        for i in range(num):
+            keep[i] = keep[i] or sq[i] == boundary
+        return cap
+    ties = np.empty(tied, np.int64)
+    found = 0
     for i in range(num):
-        if sq[i] < boundary:
-            keep[i] = True
-        elif sq[i] == boundary:
-            keep[i] = ((rank - offset) % tied) < need
-            rank += 1
-        else:
-            keep[i] = False
+        if sq[i] == boundary:
+            ties[found] = i
+            found += 1
+    offset = _uniform_rank(offset_draw, tied) if random else 0
+    ties = _by_slot(index, ties)
+    for rank in range(tied):
+        keep[ties[rank]] = ((rank - offset) % tied) < need
     return cap
 
 
@@ -118,9 +134,13 @@ def _known_score(competence, a, slot, sq, penalised, toy_norm):
 
 @nb.njit(inline="always")
 def _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, random, draw):
-    """The slot of the best kept candidate: best score, then nearest, exact ties on both by the tie rule."""
+    """The slot of the best kept candidate: best score, then nearest, exact ties on both by the tie rule.
+
+    The candidates (index[:found]) may come in any order: the tied ones are ranked by slot.
+    """
     best_score = -np.inf
     best_sq = np.inf
+    best = -1
     ties = 0
     for i in range(found):
         if not keep[i]:
@@ -129,20 +149,22 @@ def _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, rand
         if score > best_score or (score == best_score and sq[i] < best_sq):
             best_score = score
             best_sq = sq[i]
+            best = index[i]
             ties = 1
         elif score == best_score and sq[i] == best_sq:
             ties += 1
-    wanted = _uniform_rank(draw, ties) if random else 0
+    if ties <= 1:
+        return best
+    tied = np.empty(ties, np.int64)
     seen = 0
     for i in range(found):
-        if not keep[i]:
+        if not keep[i] or sq[i] != best_sq:
             continue
-        score = _known_score(competence, a, index[i], sq[i], penalised, toy_norm)
-        if score == best_score and sq[i] == best_sq:
-            if seen == wanted:
-                return index[i]
+        if _known_score(competence, a, index[i], sq[i], penalised, toy_norm) == best_score:
+            tied[seen] = index[i]
             seen += 1
-    return -1
+    tied.sort()
+    return tied[_uniform_rank(draw, ties) if random else 0]
 
 
 @kernel
@@ -211,10 +233,11 @@ def context_measures(
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
         found = grid_index.within(
-            context, count, query[a], m, radius_sq, False, 1, grid_built, grid_start, grid_slots, grid_coords, index, sq
-        )
+            context, count, query[a], m, radius_sq, False, 1, True,
+            grid_built, grid_start, grid_slots, grid_coords, index, sq,
+        )  # fmt: skip
         keep = np.empty(found, np.bool_)
-        kept = _keep_capped(sq, found, cap, draw_interest[a], random, keep)
+        kept = _keep_capped(sq, index, found, cap, draw_interest[a], random, keep)
         if kept >= min_samples:
             out_interest[a] = _half_difference(competence, m, index, keep, found, kept)
         elif slot >= 0:
@@ -257,15 +280,16 @@ def contextual_choice(
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
         found = grid_index.within(
-            context, count, query[a], a, radius_sq, True, 1, grid_built, grid_start, grid_slots, grid_coords, index, sq
-        )
+            context, count, query[a], a, radius_sq, True, 1, False,
+            grid_built, grid_start, grid_slots, grid_coords, index, sq,
+        )  # fmt: skip
         if found == 0:
             out_slot[a] = -1
             out_new[a] = True
             continue
         out_new[a] = False
         keep = np.empty(found, np.bool_)
-        _keep_capped(sq, found, cap if penalised else -1, draw_cap[a], random, keep)
+        _keep_capped(sq, index, found, cap if penalised else -1, draw_cap[a], random, keep)
         out_slot[a] = _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, random, draw_pick[a])
 
 
@@ -300,10 +324,11 @@ def identical_min(
         index = np.empty(num, np.int64)
         sq = np.empty(num, goals.dtype)
         found = grid_index.within(
-            goals, count, centre, a, radius_sq, False, 2, grid_built, grid_start, grid_slots, grid_coords, index, sq
-        )
+            goals, count, centre, a, radius_sq, False, 2, False,
+            grid_built, grid_start, grid_slots, grid_coords, index, sq,
+        )  # fmt: skip
         keep = np.empty(found, np.bool_)
-        _keep_capped(sq, found, cap, draw[a], random, keep)
+        _keep_capped(sq, index, found, cap, draw[a], random, keep)
         lowest = np.inf
         for i in range(found):
             if keep[i] and competence[a, index[i]] < lowest:

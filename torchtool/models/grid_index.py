@@ -240,11 +240,12 @@ def _merge_runs(index, sq, bounds, runs):
 
 
 @nb.njit(inline="always")
-def within(points, count, query, a, limit, inclusive, scale, built, start, slots, coords, index, sq):
-    """The slots within the limit, ascending, into index/sq; returns how many (a grid's ``_within``).
+def within(points, count, query, a, limit, inclusive, scale, ordered, built, start, slots, coords, index, sq):
+    """The slots within the limit into index/sq, ascending if ``ordered``; returns how many (a grid's ``_within``).
 
     A slot is within when its squared distance to query, times ``scale``, is < limit (<= if inclusive); sq gets that
-    scaled distance. Through agent a's grid where it has one, else a scan.
+    scaled distance. Through agent a's grid where it has one, else a scan. Unordered, the grid's finds come cell by
+    cell, for callers that rank ties by slot themselves; the set is the same.
     """
     num = count[a]
     have = built[a]
@@ -270,7 +271,8 @@ def within(points, count, query, a, limit, inclusive, scale, built, start, slots
         bounds[runs] = found
         for i in range(found):  # positions in the grid's order -> slots, ascending within each cell
             index[i] = slots[a, index[i]]
-        _merge_runs(index, sq, bounds, runs)  # in slot order, as a scan finds them
+        if ordered:  # in slot order, as a scan finds them
+            _merge_runs(index, sq, bounds, runs)
         scanned_from = have
     for lo in range(scanned_from, num, CHUNK):
         hi = min(lo + CHUNK, num)
