@@ -17,9 +17,10 @@ and compared with the same limit. No point within the limit is missed: if its co
 ``scale``) is at most the limit, each coordinate differs from the query's by at most sqrt(limit / scale) times
 (1 + 3 units in the last place) (a sum of non-negative rounded terms is at least each term; correctly rounded
 subtraction and squaring are monotone), well inside the reach ``sqrt(limit / scale) * (1 + 1e-3)`` whose cells
-the query visits; the cell of a coordinate, ``floor(x / CELL)`` in float64, is monotone in x. The found slots are
-then put in ascending order, as a scan finds them (each cell's are already ascending, so the cells' runs are
-merged), so capped sets and tie ranks are those of the brute force.
+the query visits; the cell of a coordinate, ``floor(x / CELL)`` in float64, is monotone in x. The found slots come
+cell by cell; a caller that needs them in ascending order, as a scan finds them, asks for it (each cell's are
+ascending already, so the cells' runs are merged), and the others rank their ties by slot themselves, so capped
+sets and tie ranks are those of the brute force.
 Non-finite or very large coordinates go to a bucket no cell query visits: such points are never within a small
 radius of a query with moderate coordinates; a query with non-finite or large coordinates, or a reach wider than
 the grid, scans the buffer instead.
