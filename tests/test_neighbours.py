@@ -388,24 +388,31 @@ def _radius_queries(generator, memory, source, num_agents):
 
 @pytest.mark.parametrize("dtype", [torch.float32, pytest.param(torch.float64, marks=pytest.mark.slow)])
 def test_grid_radius_queries_equal_brute_force(small_grids, dtype):
-    """contextual_choice (both rules, capped), context_measures and identical_min through the grids against the scans:
-    growing memories with duplicated contexts and exact ties, truncations, both tie rules, radii across cells."""
+    """contextual_choice (both rules, capped), context_measures (its nearest good context too) and identical_min
+    through the grids against the scans: growing memories with duplicated contexts and exact ties, truncations, both
+    tie rules, radii across cells."""
     generator = torch.Generator().manual_seed(5)
     num_agents, capacity = 10, 300
     source = _lattice_contexts(generator, num_agents, capacity, dtype)
     competence = torch.round(torch.rand(num_agents, capacity, generator=generator) * 4).to(dtype) / 4
+    good = source.flip(-1)  # the good contexts: the same lattice, with its duplicates and ties
     memory = ContextMemory.empty(num_agents, capacity, dtype, "cpu")
-    memory.good_context[:] = source.flip(-1)
-    memory.good_count[:] = capacity // 2
     for step in range(30):
         new = (memory.count + torch.randint(0, 25, (num_agents,), generator=generator)).clamp(max=capacity)
+        new_good = (memory.good_count + torch.randint(0, 15, (num_agents,), generator=generator)).clamp(max=capacity)
         for a in range(num_agents):
             memory.context[a, :, memory.count[a] : new[a]] = source[a, :, memory.count[a] : new[a]]
             memory.competence[a, memory.count[a] : new[a]] = competence[a, memory.count[a] : new[a]]
+            memory.good_context[a, :, memory.good_count[a] : new_good[a]] = good[
+                a, :, memory.good_count[a] : new_good[a]
+            ]
         memory.count[:] = new
+        memory.good_count[:] = new_good
         if step % 7 == 6:  # forget some items; later appends reuse the slots
             back = (memory.count - torch.randint(0, 60, (num_agents,), generator=generator)).clamp(0)
             truncate_((memory.context, memory.competence), (neighbours.SENTINEL, 0.0), memory.count, back)
+            back = (memory.good_count - torch.randint(0, 40, (num_agents,), generator=generator)).clamp(0)
+            truncate_((memory.good_context,), (neighbours.SENTINEL,), memory.good_count, back)
         query = _radius_queries(generator, memory, source, num_agents)
         rows = torch.nonzero(torch.rand(num_agents, generator=generator) < 0.8).flatten()
         draws = [torch.rand(num_agents, dtype=torch.float64, generator=generator) for _ in range(2)]
@@ -426,6 +433,8 @@ def test_grid_radius_queries_equal_brute_force(small_grids, dtype):
                             measures = neighbours.context_measures(memory, query, rows, config, *draws)
                             outputs[backend] = (
                                 *neighbours.contextual_choice(memory, query, rows, config, *draws),
+                                measures.good_slot,
+                                measures.good_distance,
                                 measures.competence,
                                 measures.interest,
                                 neighbours.identical_min(
@@ -435,7 +444,7 @@ def test_grid_radius_queries_equal_brute_force(small_grids, dtype):
                             )  # fmt: skip
                     for backend in ("indexed", "auto"):
                         for name, got, expected in zip(
-                            ("slot", "new", "competence", "interest", "identical_min"),
+                            ("slot", "new", "good_slot", "good_distance", "competence", "interest", "identical_min"),
                             outputs[backend],
                             outputs["kernels"],
                             strict=True,
@@ -443,6 +452,34 @@ def test_grid_radius_queries_equal_brute_force(small_grids, dtype):
                             where = f"step {step}, {tie_rule}, {choice}, {radius}: {name}"
                             torch.testing.assert_close(got, expected, rtol=0, atol=0, equal_nan=True, msg=where)
     assert int(grid_index.index_for(memory.context).built.max()) > 0  # the grids were used
+    assert int(grid_index.index_for(memory.good_context).built.max()) > 0
+
+
+def test_grid_nearest_good_context_ranks_ties_across_cells_by_slot(small_grids):
+    """Good contexts on a lattice of step 1/32 (exact in binary), queries at the centres of its squares: the four
+    corners are exactly tied and lie in different cells, and through the grids the tie rule picks the same slot as
+    the scan for every draw; queries far from every good context fall back to the scan."""
+    generator = torch.Generator().manual_seed(11)
+    agents, capacity = 8, 400
+    memory = ContextMemory.empty(agents, capacity, torch.float32, "cpu")
+    memory.good_context[:] = torch.randint(-6, 7, (agents, 2, capacity), generator=generator).float() / 32
+    memory.good_count[:] = capacity
+    memory.context[:] = memory.good_context
+    memory.count[:] = capacity
+    query = (torch.randint(-5, 5, (agents, 2), generator=generator).float() + 0.5) / 32
+    query[::3] += 0.5  # beyond a cell's side of every good context
+    config = AgentConfig(tie_rule=TieRule.RANDOM)
+    for _ in range(20):
+        draws = [torch.rand(agents, dtype=torch.float64, generator=generator) for _ in range(2)]
+        got = {}
+        for backend in ("kernels", "indexed", "auto"):
+            with use_backend(backend):
+                measures = neighbours.context_measures(memory, query, torch.arange(agents), config, *draws)
+            got[backend] = (measures.good_slot, measures.good_distance)
+        for backend in ("indexed", "auto"):
+            assert torch.equal(got[backend][0], got["kernels"][0]), backend
+            assert torch.equal(got[backend][1], got["kernels"][1]), backend
+    assert int(grid_index.index_for(memory.good_context).built.min()) == capacity
 
 
 def test_grid_finds_points_at_the_radius_across_cell_borders(small_grids):

@@ -61,6 +61,45 @@ def _nearest_one(points, count, query, a, random, draw, scale):
 
 
 @nb.njit(inline="always")
+def _nearest_near(points, count, query, a, random, draw, scale, built, start, slots, coords):
+    """:func:`_nearest_one` over 2-D points through agent a's grid: the points within a cell's side of the query.
+
+    If any lies within that reach, the nearest and every point tied with it do too: ``grid_index.within`` misses no
+    point within its limit, and any point it leaves out is farther than the limit, hence than the nearest. The
+    ties are ranked by slot, as a scan ranks them. Otherwise (or without a grid) it is a scan.
+    """
+    if built[a] > 0:
+        num = count[a]
+        index = np.empty(num, np.int64)
+        sq = np.empty(num, points.dtype)
+        limit = scale * (grid_index.CELL * grid_index.CELL)
+        found = grid_index.within(
+            points, count, query, a, limit, True, scale, False, built, start, slots, coords, index, sq
+        )
+        if found > 0:
+            best = sq[0]
+            for i in range(1, found):
+                best = min(best, sq[i])
+            ties = 0
+            first = num
+            for i in range(found):
+                if sq[i] == best:
+                    ties += 1
+                    first = min(first, index[i])
+            if not random or ties == 1:
+                return first, best
+            tied = np.empty(ties, np.int64)
+            seen = 0
+            for i in range(found):
+                if sq[i] == best:
+                    tied[seen] = index[i]
+                    seen += 1
+            tied.sort()
+            return tied[_uniform_rank(draw, ties)], best
+    return _nearest_one(points, count, query, a, random, draw, scale)
+
+
+@nb.njit(inline="always")
 def _by_slot(index, positions):
     """The positions (P,) reordered so that index[positions] ascends (the slots are distinct)."""
     if positions.shape[0] <= 1:
@@ -198,6 +237,11 @@ def context_measures(
     grid_start,
     grid_slots,
     grid_coords,
+    good_policy,
+    good_built,
+    good_start,
+    good_slots,
+    good_coords,
     out_good_slot,
     out_good_distance,
     out_competence,
@@ -208,8 +252,9 @@ def context_measures(
     Query a (of ``rows``; query, draws and outputs indexed by a) searches the memory of agent ``agent_of[a]``, so
     many queries can share one agent's memory. params = (interest radius^2, toy normaliser, interest-distance
     normaliser, value at zero distance, empty value, competence without good context). The radius query goes
-    through the grids of ``context`` (``grid_index``; ``GridIndex.none`` arrays for a scan), brought up to date
-    first, one agent at a time, since queries may share an agent's grid.
+    through the grids of ``context`` (``grid_index``; ``GridIndex.none`` arrays for a scan), and the nearest good
+    context through those of ``good_context`` (:func:`_nearest_near`); both are brought up to date first, one agent
+    at a time, since queries may share an agent's grids.
     """
     radius_sq, toy_norm, interest_norm = params[0], params[1], params[2]
     at_zero, empty, no_grasp = params[3], params[4], params[5]
@@ -217,10 +262,14 @@ def context_measures(
     for r in range(rows.shape[0]):
         m = agent_of[rows[r]]
         grid_index.refresh(context, count, m, grid_policy, grid_built, grid_start, grid_slots, grid_coords)
+        grid_index.refresh(good_context, good_count, m, good_policy, good_built, good_start, good_slots, good_coords)
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         m = agent_of[a]
-        slot, good_sq = _nearest_one(good_context, good_count, query[a], m, random, draw_good[a], one)
+        slot, good_sq = _nearest_near(
+            good_context, good_count, query[a], m, random, draw_good[a], one,
+            good_built, good_start, good_slots, good_coords,
+        )  # fmt: skip
         distance = np.sqrt(good_sq) if slot >= 0 else np.inf
         out_good_slot[a] = slot
         out_good_distance[a] = distance

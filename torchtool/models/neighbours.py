@@ -423,6 +423,7 @@ def _compiled_context_measures(
         _np(draw_good),
         _np(draw_interest),
         *_grid_arguments(memory.context),
+        *_grid_arguments(memory.good_context),
         _out(out.good_slot),
         _out(out.good_distance),
         _out(out.competence),
