@@ -21,7 +21,8 @@ Three implementations give the same results, bit for bit: torch operations (any 
 append-only buffers on CPU: for :func:`nearest`, k-d trees (``kd_index.py``: a tree descent plus a scan of the points
 appended since the tree was built), and for the radius queries over 2-D contexts (:func:`context_measures`'
 interest_pt samples, :func:`contextual_choice`, :func:`identical_min`), uniform grids (``grid_index.py``: the cells
-the query's disc overlaps plus the points appended since). :func:`use_backend` picks one; ``"auto"`` (the default)
+the query's disc overlaps plus the points appended since), which also give :func:`context_measures` its nearest good
+context when one lies within a cell's side of the query. :func:`use_backend` picks one; ``"auto"`` (the default)
 uses torch for tensors off the CPU, and on the CPU the kernels with the grids (from ``grid_index.MIN_BUILD`` points
 per agent), and a :func:`nearest` call over at least :data:`TREE_WORK` stored items goes through the trees (by
 size: the brute force is faster on small memories, the trees on large ones; experiments/README.md, "The full-size
