@@ -1,10 +1,10 @@
 """Numba kernels for the nearest-neighbour searches on CPU; see :mod:`torchtool.models.neighbours` for the rules.
 
-Each kernel handles one agent per (parallel) loop iteration, in one pass over its feature-major buffer (A, D, N)
-(the radius queries: over the cells of the agent's grid that the query reaches, ``grid_index``, where it has one),
-for the listed agents only (``rows``), and writes into preallocated outputs. Distances are computed a chunk of
-slots at a time into a small local buffer (a loop that vectorises), then scanned. Arithmetic stays in the buffers'
-dtype: float parameters come in a ``params`` array of that dtype. The results are exactly those of the torch
+Each kernel handles one agent per (parallel) loop iteration, in one pass over its feature-major buffer (A, D, N) (the
+radius queries and the nearest good context: over the cells of the agent's grid that the query reaches, ``grid_index``,
+where it has one), for the listed agents only (``rows``), and writes into preallocated outputs. Distances are computed a
+chunk of slots at a time into a small local buffer (a loop that vectorises), then scanned. Arithmetic stays in the
+buffers' dtype: float parameters come in a ``params`` array of that dtype. The results are exactly those of the torch
 implementation in ``neighbours.py``.
 """
 
@@ -80,23 +80,18 @@ def _nearest_near(points, count, query, a, random, draw, scale, built, start, sl
             best = sq[0]
             for i in range(1, found):
                 best = min(best, sq[i])
-            ties = 0
-            first = num
-            for i in range(found):
-                if sq[i] == best:
-                    ties += 1
-                    first = min(first, index[i])
-            if not random or ties == 1:
-                return first, best
-            tied = np.empty(ties, np.int64)
-            seen = 0
-            for i in range(found):
-                if sq[i] == best:
-                    tied[seen] = index[i]
-                    seen += 1
-            tied.sort()
-            return tied[_uniform_rank(draw, ties)], best
+            return _pick_by_slot(index[:found][sq[:found] == best], random, draw), best
     return _nearest_one(points, count, query, a, random, draw, scale)
+
+
+@nb.njit(inline="always")
+def _pick_by_slot(tied, random, draw):
+    """The slot the tie rule picks among distinct tied slots (T,) >= 1, in any order: by rank in ascending order."""
+    if tied.shape[0] == 1:
+        return tied[0]
+    if not random:
+        return tied.min()
+    return np.sort(tied)[_uniform_rank(draw, tied.shape[0])]
 
 
 @nb.njit(inline="always")
@@ -202,8 +197,7 @@ def _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, rand
         if _known_score(competence, a, index[i], sq[i], penalised, toy_norm) == best_score:
             tied[seen] = index[i]
             seen += 1
-    tied.sort()
-    return tied[_uniform_rank(draw, ties) if random else 0]
+    return _pick_by_slot(tied, random, draw)
 
 
 @kernel
