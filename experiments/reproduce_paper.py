@@ -3,17 +3,20 @@
     python experiments/reproduce_paper.py [--profiles paper icdl2016] [--agents 100] [--quick] ...
 
 For each profile, all conditions' agents run in one batch: the bootstrap, phase 1, then phase 2 at each experience
-level. Writes into --out: phase2.parquet, attempts.parquet, interests.parquet, preference_maps.npz, summary.csv,
-summary.md, fig3_success.png, fig4_interests.png, fig5_preference_maps.png, waves.png and manifest.json. The results
-depend only on the configuration and the root seed. An interrupted run continues with --resume (checkpoints in
+level. The profiles run side by side, each in its own process on its share of the cores (--jobs). Writes into
+--out: phase2.parquet, attempts.parquet, interests.parquet, preference_maps.npz, summary.csv, summary.md,
+fig3_success.png, fig4_interests.png, fig5_preference_maps.png, waves.png and manifest.json. The results depend only
+on the configuration and the root seed. An interrupted run continues with --resume (checkpoints in
 <out>/checkpoints/<profile>/).
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import shutil
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +37,7 @@ from _common import (
 )
 from tqdm import tqdm
 
-from torchtool import checkpoint, claims, metrics, plots, speed
+from torchtool import checkpoint, claims, metrics, plots, speed, worker
 from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Condition, Config, Profile, to_dict
 from torchtool.protocol import ProtocolRun, condition_seeds
 
@@ -100,6 +103,13 @@ def build_parser() -> Parser:
         f"experience {QUICK['experience']}, {QUICK['attempts']} attempts per problem",
     )
     parser.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=None,
+        help="profiles run side by side, each in its own process on cores // jobs threads (default: one process per "
+        "profile, at most the cores; 1: one profile after the other in this process, on every core)",
+    )
+    parser.add_argument(
         "--checkpoint-every",
         type=positive_int,
         default=2000,
@@ -139,8 +149,13 @@ def _preference_maps(run: ProtocolRun, index: int, boundaries: BoundaryStates, p
     return entries
 
 
-def run_profile(profile: str, args, config: Config, seeds: torch.Tensor, labels: list[Condition], out: Path) -> dict:
-    """One profile, all conditions in one batch; resumable; writes its tables into out/parts/<profile>/."""
+def run_profile(
+    profile: str, args, config: Config, seeds: torch.Tensor, labels: list[Condition], out: Path, position: int = 0
+) -> dict:
+    """One profile, all conditions in one batch; resumable; writes its tables into out/parts/<profile>/.
+
+    ``position``: the line of its progress bar (profiles side by side show one bar each).
+    """
     part = out / "parts" / profile
     if (part / "DONE").exists():
         return {"resumed": "already complete"}
@@ -150,7 +165,13 @@ def run_profile(profile: str, args, config: Config, seeds: torch.Tensor, labels:
     start_iteration, start = run.iteration, time.perf_counter()
     total = config.protocol.phase1_iterations
     with tqdm(
-        total=total, initial=run.iteration, desc=f"{profile} phase 1", unit="it", disable=None, dynamic_ncols=True
+        total=total,
+        initial=run.iteration,
+        desc=f"{profile} phase 1",
+        unit="it",
+        disable=None,
+        dynamic_ncols=True,
+        position=position,
     ) as bar:
 
         def progress(t: int) -> None:
@@ -199,6 +220,28 @@ def run_profile(profile: str, args, config: Config, seeds: torch.Tensor, labels:
     (part / "DONE").write_text("complete\n")
     shutil.rmtree(folder, ignore_errors=True)  # the profile's tables are written: its checkpoints are not needed
     return timing
+
+
+def _start_worker(threads: int) -> None:
+    """A profile's process: its share of the cores, and its end with the parent's (``torchtool.worker``)."""
+    worker.exit_with_parent()
+    worker.use_threads(threads)
+
+
+def run_profiles(args, configs: dict[str, Config], seeds: torch.Tensor, labels: list[Condition], jobs: int) -> dict:
+    """Every profile (:func:`run_profile`): one after the other here for ``jobs`` 1, else side by side in ``jobs``
+    processes of ``cores // jobs`` threads each. The tables are the same either way (they depend only on the
+    configuration and the seeds); the timings by profile are returned."""
+    if jobs == 1:
+        return {p: run_profile(p, args, config, seeds, labels, args.out) for p, config in configs.items()}
+    threads = max(1, worker.cores() // jobs)
+    context = multiprocessing.get_context("spawn")  # not fork: the parent's thread pools do not survive a fork
+    with ProcessPoolExecutor(jobs, mp_context=context, initializer=_start_worker, initargs=(threads,)) as pool:
+        futures = {
+            p: pool.submit(run_profile, p, args, config, seeds, labels, args.out, position)
+            for position, (p, config) in enumerate(configs.items())
+        }
+        return {p: future.result() for p, future in futures.items()}
 
 
 def summarise(out: Path, config_by_profile: dict[str, Config]) -> None:
@@ -254,18 +297,19 @@ def main(argv: list[str] | None = None) -> int:
     num = len(labels)
     phase1 = num * max(levels) * len(configs)
     phase2 = num * len(levels) * len(configs) * next(iter(configs.values())).protocol.attempts * 3
-    threads = torch.get_num_threads()
+    jobs = min(len(configs), args.jobs or worker.cores())
+    threads = torch.get_num_threads() if jobs == 1 else jobs * max(1, worker.cores() // jobs)
     print(
         f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "
         f"profile; phase 1 {max(levels)} iterations; phase 2 at {levels}; {phase1:,} phase-1 agent-iterations "
         f"(+ at most {phase2:,} phase-2 attempts); estimated "
         f"{speed.estimate_seconds(phase1, phase2, threads) / 60:.1f} min on {threads} thread{'s' * (threads != 1)} "
-        "of an idle machine; "
+        f"({jobs} process{'es' * (jobs != 1)}) of an idle machine; "
         f"output {args.out}",
         flush=True,
     )
     start = time.perf_counter()
-    timings = {p: run_profile(p, args, config, seeds, labels, args.out) for p, config in configs.items()}
+    timings = run_profiles(args, configs, seeds, labels, jobs)
     summarise(args.out, configs)
     wall = time.perf_counter() - start
     manifest = {

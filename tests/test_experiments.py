@@ -158,7 +158,8 @@ def test_quick_reproduction_writes_every_output(quick):
 
 @pytest.mark.slow  # a second --quick run; the fast suite has the batch-independence tests of test_agent and test_social
 def test_results_depend_only_on_config_and_seed(quick, tmp_path):
-    """A second run, and a run with fewer conditions (other batch composition), give the same rows."""
+    """A second run, with fewer conditions (other batch composition) and its one profile in the script's own process
+    (the quick run's profiles ran side by side in two), gives the same rows."""
     again = tmp_path / "again"
     _run(
         str(SCRIPTS / "reproduce_paper.py"),
@@ -170,6 +171,8 @@ def test_results_depend_only_on_config_and_seed(quick, tmp_path):
         "--conditions",
         "MI",
         "GC",
+        "--jobs",
+        "1",
     )
     first = pd.read_parquet(quick / "phase2.parquet")
     second = pd.read_parquet(again / "phase2.parquet")
@@ -180,8 +183,32 @@ def test_results_depend_only_on_config_and_seed(quick, tmp_path):
     pd.testing.assert_frame_equal(left, right)
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux's /proc; none elsewhere)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists and has not ended (a zombie has)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return False
+    return fields[0] != "Z"
+
+
 @pytest.mark.slow  # a whole --quick run and more; the fast suite resumes train.py after signals and checkpoints
 def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
+    """Killed (SIGKILL) while its profiles run side by side: their processes end with it, the same command refuses
+    the folder without --resume, and --resume completes it with the tables of an uninterrupted run."""
     out = tmp_path / "killed"
     command = [
         sys.executable,
@@ -194,13 +221,17 @@ def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
     ]
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
-    first, second = (p.value for p in (DEFAULT_PROFILE, *(p for p in Profile if p is not DEFAULT_PROFILE)))
-    while time.time() < deadline and not (out / "parts" / first / "DONE").exists():
-        time.sleep(0.2)
+    second = next(p for p in Profile if p is not DEFAULT_PROFILE).value
     while time.time() < deadline and not checkpoint.list_checkpoints(out / "checkpoints" / second):
-        time.sleep(0.1)
+        time.sleep(0.05)
+    workers = _children(process.pid)  # the profiles' processes (side by side: the default)
+    assert not (out / "parts" / second / "DONE").exists()
+    assert len(workers) >= 2 or not Path("/proc/self/stat").exists()  # where the processes can be listed
     process.kill()  # SIGKILL: no chance to clean up
     process.wait()
+    while time.time() < deadline and any(_running(pid) for pid in workers):
+        time.sleep(0.1)
+    assert not any(_running(pid) for pid in workers), "a profile's process outlived the killed run"
     assert not (out / "manifest.json").exists()
     refused = _run(str(SCRIPTS / "reproduce_paper.py"), "--quick", "--out", str(out), check=False)
     assert refused.returncode == 2 and "--resume" in refused.stderr
@@ -236,6 +267,7 @@ def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
         ("reproduce_paper.py", ["--profiles", "icdl"], "invalid choice: 'icdl'"),
         ("reproduce_paper.py", ["--experience", "ten"], "--experience: expected a positive integer, got 'ten'"),
         ("reproduce_paper.py", ["--overwrite", "--resume"], "--overwrite and --resume exclude each other"),
+        ("reproduce_paper.py", ["--jobs", "0"], "--jobs: expected a positive integer, got 0"),
         ("train.py", ["--iterations", "-5"], "--iterations: expected a non-negative integer, got -5"),
         ("phase2.py", [], "the following arguments are required: --from"),
         ("phase2.py", ["--from", "/nonexistent/run"], "no checkpoint found"),

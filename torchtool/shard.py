@@ -25,7 +25,7 @@ from pathlib import Path
 import pandas as pd
 import torch
 
-from torchtool import metrics
+from torchtool import metrics, worker
 from torchtool.config import Config, from_dict, parse_condition, to_dict
 from torchtool.files import replace_folder, sha256
 from torchtool.protocol import ProtocolRun
@@ -154,10 +154,7 @@ def run_shard(task: ShardTask, root: str | os.PathLike) -> dict:
     if is_complete(root, task.key):
         return {"key": task.key, "status": "skipped"}
     if task.threads > 0:
-        torch.set_num_threads(task.threads)
-        import numba
-
-        numba.set_num_threads(min(task.threads, numba.config.NUMBA_NUM_THREADS))
+        worker.use_threads(task.threads)
     start = time.perf_counter()
     partial = Path(root) / "shards" / f".{task.key}{PARTIAL}{uuid.uuid4().hex[:8]}"
     partial.mkdir(parents=True)

@@ -34,7 +34,7 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
-from torchtool import metrics, speed
+from torchtool import metrics, speed, worker
 from torchtool.config import to_dict
 from torchtool.files import write_csv, write_json, write_parquet, write_text
 from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
@@ -338,7 +338,7 @@ def _workers_and_threads(
     num_tasks: int, workers: int | None, threads: int | None, scheduler: str | None
 ) -> tuple[int, int]:
     """Workers (default the cores, at most the tasks) and torch threads per shard (0: the remote worker's default)."""
-    cores = os.cpu_count() or 1
+    cores = worker.cores()
     workers = max(1, min(workers or cores, num_tasks or 1))
     if threads is None:
         threads = 0 if scheduler is not None else max(1, cores // workers)

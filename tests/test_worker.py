@@ -1,0 +1,85 @@
+"""A worker process of a parallel run: its share of the cores, and its end with its parent's."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numba
+import pytest
+import torch
+
+from torchtool import worker
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_use_threads_sets_torch_and_numba_threads():
+    before = torch.get_num_threads(), numba.get_num_threads()
+    try:
+        worker.use_threads(1)
+        assert torch.get_num_threads() == 1 and numba.get_num_threads() == 1
+        worker.use_threads(10**6)  # numba: at most its NUMBA_NUM_THREADS
+        assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS
+    finally:
+        torch.set_num_threads(before[0])
+        numba.set_num_threads(before[1])
+
+
+def test_use_threads_refuses_fewer_than_one():
+    with pytest.raises(ValueError, match="threads: expected a positive count, got 0"):
+        worker.use_threads(0)
+
+
+def test_cores_counts_what_this_process_may_use():
+    expected = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    assert worker.cores() == expected >= 1
+
+
+# A parent that starts a worker (which watches it, then sleeps), reports the worker's pid, and waits.
+PARENT = """
+import subprocess, sys, time
+child = subprocess.Popen([sys.executable, "-c", CHILD])
+print(child.pid, flush=True)
+time.sleep(600)
+"""
+CHILD = """
+import time
+from torchtool import worker
+worker.exit_with_parent(0.05)
+time.sleep(600)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie (ended, not yet reaped by its new parent) counts as ended
+    stat = Path(f"/proc/{pid}/stat")
+    return not (stat.exists() and stat.read_text().rsplit(")", 1)[1].split()[0] == "Z")
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX process semantics")
+def test_a_worker_ends_soon_after_its_parent_is_killed():
+    parent = subprocess.Popen(
+        [sys.executable, "-c", f"CHILD = {CHILD!r}\n{PARENT}"], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    child = int(parent.stdout.readline())
+    try:
+        time.sleep(3.0)  # the worker has imported torchtool and is watching
+        assert _alive(child)  # the watch does not end a worker whose parent is there
+        parent.kill()  # SIGKILL: the parent cannot stop its worker itself
+        parent.wait()
+        deadline = time.monotonic() + 20
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(child), "the worker outlived its parent"
+    finally:
+        if _alive(child):
+            os.kill(child, 9)
+        parent.kill()
