@@ -325,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         "versions": versions(),
         "git_commit": git_commit(),
         "wall_seconds_this_session": round(wall, 1),
+        "jobs": jobs,
         "timing_by_profile": timings,
         "agent_iterations_per_second": round(phase1 / wall) if wall > 0 else None,
         "outputs": [name for name in OUTPUTS if name not in ("parts", "checkpoints")],

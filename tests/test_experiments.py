@@ -18,7 +18,7 @@ import pytest
 from nbclient import NotebookClient
 from PIL import Image
 
-from torchtool import checkpoint
+from torchtool import checkpoint, worker
 from torchtool.config import DEFAULT_PROFILE, Profile
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -153,6 +153,7 @@ def test_quick_reproduction_writes_every_output(quick):
     assert "| C1 |" in text and "| C11 |" in text and "Verdict rule" in text
     manifest = __import__("json").loads((quick / "manifest.json").read_text())
     assert manifest["root_seed"] == 0 and len(manifest["agents"]) == 40 and "torch" in manifest["versions"]
+    assert manifest["jobs"] == min(2, worker.cores())  # the two profiles side by side where there are two cores
     assert not (quick / "checkpoints" / DEFAULT_PROFILE.value).exists()  # removed once a profile's tables are written
 
 
