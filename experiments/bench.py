@@ -1,7 +1,7 @@
 """Benchmark the learner: bootstrap plus a phase-1 run for A agents, in agent-iterations per second.
 
     python experiments/bench.py [--agents 500] [--iterations 10000] [--profile paper] [--dtype float32]
-                                [--forward-models] [--reference] [--backend auto]
+                                [--forward-models] [--reference] [--backend auto] [--alternate 50]
 
 The agents are split evenly over the five conditions (GC, MC, GI, MI, RANDOM), in one batch. With
 --forward-models the agents also train the four online forward models (default settings; the paper's interest
@@ -11,6 +11,13 @@ agent, condition GC, Python loops and numpy) then runs the same bootstrap and ph
 speed-up is the ratio of the rates. --backend picks the nearest-neighbour searches (models/neighbours.py). The last
 line is one JSON object with agents, iterations, seconds, agent_iterations_per_second and peak_rss_mb (and the
 per-segment rates, and the reference's figures).
+
+The rate of the last segment against the first's says whether the learner slows down as its memories grow, but on
+a shared machine whose speed drifts by tens of percent within minutes, segments run minutes apart do not compare.
+With --alternate B the last segment runs in blocks of B iterations that alternate with the first segment of a second,
+fresh batch of the same agents, so that the two share the machine's state; that pair of rates and their ratio are
+reported as "alternated" (the main batch's other segments, and the whole run's rate, leave out the second batch's
+time). Each batch's history depends only on its seeds and configuration, so the alternation changes no result.
 """
 
 from __future__ import annotations
@@ -23,8 +30,9 @@ import sys
 import time
 
 import torch
-from _common import ROOT, Parser
+from _common import ROOT, Parser, positive_int
 
+from torchtool.agent import AgentState
 from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Config, ForwardModelConfig, Profile
 from torchtool.models.neighbours import use_backend
 from torchtool.protocol import bootstrap_, init_agents, phase1_
@@ -52,6 +60,21 @@ def _reference(config: Config, seed: int) -> dict:
     return {"seconds": round(seconds, 2), "iterations_per_second": round(rate, 1)}
 
 
+def alternate(
+    early: AgentState, late: AgentState, config: Config, late_start: int, window: int, block: int
+) -> tuple[float, float]:
+    """Phase-1 iterations 1..window of ``early`` and late_start + 1..late_start + window of ``late``, in place, in
+    alternating blocks of ``block`` iterations (``early``'s first); returns the seconds each batch took."""
+    seconds = [0.0, 0.0]
+    for offset in range(0, window, block):
+        stop = min(offset + block, window)
+        for which, (state, start) in enumerate(((early, 0), (late, late_start))):
+            begin = time.perf_counter()
+            phase1_(state, config, start=start + offset, stop=start + stop)
+            seconds[which] += time.perf_counter() - begin
+    return seconds[0], seconds[1]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="bench.py", description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=500, help="number of agents A (default: 500)")
@@ -74,9 +97,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--backend", choices=["auto", "kernels", "indexed", "torch"], default="auto", help="searches (default: auto)"
     )
+    parser.add_argument(
+        "--alternate",
+        type=positive_int,
+        default=None,
+        metavar="B",
+        help="run the last segment in blocks of B iterations alternating with the first segment of a fresh batch of "
+        "the same agents (default: off)",
+    )
     args = parser.parse_args(argv)
     if args.agents < 1 or args.iterations < 1 or args.report < 1:
         parser.error("--agents, --iterations and --report must be positive")
+    if args.alternate is not None and args.iterations < 2 * args.report:
+        parser.error("--alternate needs --iterations of at least two segments (2 x --report)")
 
     config = Config.for_profile(args.profile, phase1_iterations=args.iterations, experience=())
     if args.forward_models:
@@ -95,18 +128,41 @@ def main(argv: list[str] | None = None) -> int:
     bootstrap_(state, config)
     segments = []
     last = [time.perf_counter(), 0]
+    window = args.report
+    main_stop = args.iterations - window if args.alternate else args.iterations
 
     def report(t: int) -> None:
-        if t % args.report == 0 or t == args.iterations:
+        if t % args.report == 0 or t == main_stop:
             now = time.perf_counter()
             rate = args.agents * (t - last[1]) / (now - last[0])
             segments.append({"until": t, "agent_iterations_per_second": round(rate)})
             print(f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}", flush=True)
             last[0], last[1] = now, t
 
+    alternated = None
     with use_backend(args.backend):
-        phase1_(state, config, on_iteration=report)
-    seconds = time.perf_counter() - start
+        phase1_(state, config, stop=main_stop, on_iteration=report)
+        seconds = time.perf_counter() - start
+        if args.alternate:
+            early = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
+            bootstrap_(early, config)
+            early_seconds, late_seconds = alternate(early, state, config, main_stop, window, args.alternate)
+            seconds += late_seconds
+            first, last_rate = args.agents * window / early_seconds, args.agents * window / late_seconds
+            segments.append({"until": args.iterations, "agent_iterations_per_second": round(last_rate)})
+            alternated = {
+                "block": args.alternate,
+                "window": window,
+                "first_agent_iterations_per_second": round(first),
+                "last_agent_iterations_per_second": round(last_rate),
+                "last_over_first": round(last_rate / first, 3),
+            }
+            print(
+                f"  alternated in blocks of {args.alternate}: iterations 1-{window} of a fresh batch "
+                f"{first:,.0f}, {main_stop + 1}-{args.iterations} {last_rate:,.0f} agent-iterations/s "
+                f"(last / first {last_rate / first:.1%})",
+                flush=True,
+            )
     result = {
         "agents": args.agents,
         "iterations": args.iterations,
@@ -119,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
         "segments": segments,
         "backend": args.backend,
     }
+    if alternated is not None:
+        result["alternated"] = alternated
     if args.reference:
         result["reference"] = _reference(config, args.seed)
         result["speedup_vs_reference"] = round(

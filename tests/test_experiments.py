@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import importlib
 import io
+import json
 import subprocess
 import sys
 import time
@@ -15,11 +17,13 @@ import nbformat
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from nbclient import NotebookClient
 from PIL import Image
 
 from torchtool import checkpoint, worker
-from torchtool.config import DEFAULT_PROFILE, Profile
+from torchtool.config import DEFAULT_PROFILE, Config, Profile
+from torchtool.protocol import bootstrap_, condition_seeds, init_agents, phase1_
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = ROOT / "experiments"
@@ -381,3 +385,51 @@ def test_digest_writes_the_same_lines_to_a_file(tmp_path):
     status, stdout, _ = run_main("digest", str(tmp_path))
     assert status == 0 and run_main("digest", str(tmp_path), "--out", str(tmp_path / "d.txt"))[0] == 0
     assert (tmp_path / "d.txt").read_text() == stdout and len(stdout.splitlines()) == 1
+
+
+def _all_tensors(state) -> dict[str, torch.Tensor]:
+    """Every tensor of an agent state (its own and its parts'), by dotted name."""
+    tensors = dict(state.tensors())
+    for owner, part in state.parts().items():
+        for field in dataclasses.fields(part):
+            value = getattr(part, field.name)
+            if isinstance(value, torch.Tensor):
+                tensors[f"{owner}.{field.name}"] = value
+    return tensors
+
+
+def test_bench_alternation_changes_no_history():
+    """A fresh batch's first iterations in blocks alternating with a later batch's leave both as straight runs do."""
+    run_main("bench", "--help")  # imports the script
+    bench = sys.modules["bench"]
+    config = Config.for_profile("icdl2016", phase1_iterations=40, experience=())
+    seeds, labels = condition_seeds(3, ["GC", "MI", "RANDOM"], 1)
+
+    def fresh():
+        state = init_agents(config, seeds, labels, dtype=torch.float32)
+        bootstrap_(state, config)
+        return state
+
+    early, late = fresh(), fresh()
+    phase1_(late, config, stop=25)
+    bench.alternate(early, late, config, late_start=25, window=15, block=4)
+    straight_early, straight_late = fresh(), fresh()
+    phase1_(straight_early, config, stop=15)
+    phase1_(straight_late, config, stop=40)
+    for got, expected in ((early, straight_early), (late, straight_late)):
+        got, expected = _all_tensors(got), _all_tensors(expected)
+        assert got.keys() == expected.keys()
+        for name in expected:
+            assert torch.equal(got[name], expected[name]), name
+
+
+def test_bench_reports_the_alternated_first_and_last_segments():
+    status, out, _ = run_main("bench", "--agents", "5", "--iterations", "30", "--report", "10", "--alternate", "4")
+    assert status == 0
+    result = json.loads(out.strip().splitlines()[-1])
+    alternated = result["alternated"]
+    assert alternated["block"] == 4 and alternated["window"] == 10
+    assert alternated["last_agent_iterations_per_second"] == result["segments"][-1]["agent_iterations_per_second"]
+    assert [s["until"] for s in result["segments"]] == [10, 20, 30]
+    ratio = alternated["last_agent_iterations_per_second"] / alternated["first_agent_iterations_per_second"]
+    assert abs(alternated["last_over_first"] - ratio) < 0.01
