@@ -39,7 +39,8 @@ def test_cores_counts_what_this_process_may_use():
     assert worker.cores() == expected >= 1
 
 
-# A parent that starts a worker (which watches it, then sleeps), reports the worker's pid, and waits.
+# A parent that starts a worker (which watches it, says so on the shared stdout, then sleeps), reports the worker's
+# pid, and waits.
 PARENT = """
 import subprocess, sys, time
 child = subprocess.Popen([sys.executable, "-c", CHILD])
@@ -50,6 +51,7 @@ CHILD = """
 import time
 from torchtool import worker
 worker.exit_with_parent(0.05)
+print("watching", flush=True)
 time.sleep(600)
 """
 
@@ -71,7 +73,8 @@ def test_a_worker_ends_soon_after_its_parent_is_killed():
     )
     child = int(parent.stdout.readline())
     try:
-        time.sleep(3.0)  # the worker has imported torchtool and is watching
+        assert parent.stdout.readline().strip() == "watching"
+        time.sleep(0.3)  # several of the watch's polls
         assert _alive(child)  # the watch does not end a worker whose parent is there
         parent.kill()  # SIGKILL: the parent cannot stop its worker itself
         parent.wait()
