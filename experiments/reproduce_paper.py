@@ -228,13 +228,14 @@ def _start_worker(threads: int) -> None:
     worker.use_threads(threads)
 
 
-def run_profiles(args, configs: dict[str, Config], seeds: torch.Tensor, labels: list[Condition], jobs: int) -> dict:
+def run_profiles(
+    args, configs: dict[str, Config], seeds: torch.Tensor, labels: list[Condition], jobs: int, threads: int
+) -> dict:
     """Every profile (:func:`run_profile`): one after the other here for ``jobs`` 1, else side by side in ``jobs``
-    processes of ``cores // jobs`` threads each. The tables are the same either way (they depend only on the
+    processes of ``threads`` threads each. The tables are the same either way (they depend only on the
     configuration and the seeds); the timings by profile are returned."""
     if jobs == 1:
         return {p: run_profile(p, args, config, seeds, labels, args.out) for p, config in configs.items()}
-    threads = max(1, worker.cores() // jobs)
     context = multiprocessing.get_context("spawn")  # not fork: the parent's thread pools do not survive a fork
     with ProcessPoolExecutor(jobs, mp_context=context, initializer=_start_worker, initargs=(threads,)) as pool:
         futures = {
@@ -297,8 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     num = len(labels)
     phase1 = num * max(levels) * len(configs)
     phase2 = num * len(levels) * len(configs) * next(iter(configs.values())).protocol.attempts * 3
-    jobs = min(len(configs), args.jobs or worker.cores())
-    threads = torch.get_num_threads() if jobs == 1 else jobs * max(1, worker.cores() // jobs)
+    jobs, threads_each = worker.share(len(configs), args.jobs)
+    threads = torch.get_num_threads() if jobs == 1 else jobs * threads_each
     print(
         f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "
         f"profile; phase 1 {max(levels)} iterations; phase 2 at {levels}; {phase1:,} phase-1 agent-iterations "
@@ -309,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
     start = time.perf_counter()
-    timings = run_profiles(args, configs, seeds, labels, jobs)
+    timings = run_profiles(args, configs, seeds, labels, jobs, threads_each)
     summarise(args.out, configs)
     wall = time.perf_counter() - start
     manifest = {

@@ -20,6 +20,7 @@ import pytest
 import torch
 from nbclient import NotebookClient
 from PIL import Image
+from processes import children, running
 
 from torchtool import checkpoint, worker
 from torchtool.config import DEFAULT_PROFILE, Config, Profile
@@ -188,28 +189,6 @@ def test_results_depend_only_on_config_and_seed(quick, tmp_path):
     pd.testing.assert_frame_equal(left, right)
 
 
-def _children(pid: int) -> list[int]:
-    """The processes whose parent is ``pid`` (Linux's /proc; none elsewhere)."""
-    found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            found.append(int(stat.parent.name))
-    return found
-
-
-def _running(pid: int) -> bool:
-    """Whether process ``pid`` exists and has not ended (a zombie has)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return False
-    return fields[0] != "Z"
-
-
 @pytest.mark.slow  # a whole --quick run and more; the fast suite resumes train.py after signals and checkpoints
 def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
     """Killed (SIGKILL) while its profiles run side by side: their processes end with it, the same command refuses
@@ -229,14 +208,14 @@ def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
     second = next(p for p in Profile if p is not DEFAULT_PROFILE).value
     while time.time() < deadline and not checkpoint.list_checkpoints(out / "checkpoints" / second):
         time.sleep(0.05)
-    workers = _children(process.pid)  # the profiles' processes (side by side: the default)
+    workers = children(process.pid)  # the profiles' processes (side by side: the default)
     assert not (out / "parts" / second / "DONE").exists()
     assert len(workers) >= 2 or not Path("/proc/self/stat").exists()  # where the processes can be listed
     process.kill()  # SIGKILL: no chance to clean up
     process.wait()
-    while time.time() < deadline and any(_running(pid) for pid in workers):
+    while time.time() < deadline and any(running(pid) for pid in workers):
         time.sleep(0.1)
-    assert not any(_running(pid) for pid in workers), "a profile's process outlived the killed run"
+    assert not any(running(pid) for pid in workers), "a profile's process outlived the killed run"
     assert not (out / "manifest.json").exists()
     refused = _run(str(SCRIPTS / "reproduce_paper.py"), "--quick", "--out", str(out), check=False)
     assert refused.returncode == 2 and "--resume" in refused.stderr

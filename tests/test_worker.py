@@ -11,6 +11,7 @@ from pathlib import Path
 import numba
 import pytest
 import torch
+from processes import running
 
 from torchtool import worker
 
@@ -56,16 +57,6 @@ time.sleep(600)
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # a zombie (ended, not yet reaped by its new parent) counts as ended
-    stat = Path(f"/proc/{pid}/stat")
-    return not (stat.exists() and stat.read_text().rsplit(")", 1)[1].split()[0] == "Z")
-
-
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX process semantics")
 def test_a_worker_ends_soon_after_its_parent_is_killed():
     parent = subprocess.Popen(
@@ -75,14 +66,31 @@ def test_a_worker_ends_soon_after_its_parent_is_killed():
     try:
         assert parent.stdout.readline().strip() == "watching"
         time.sleep(0.3)  # several of the watch's polls
-        assert _alive(child)  # the watch does not end a worker whose parent is there
+        assert running(child)  # the watch does not end a worker whose parent is there
         parent.kill()  # SIGKILL: the parent cannot stop its worker itself
         parent.wait()
         deadline = time.monotonic() + 20
-        while _alive(child) and time.monotonic() < deadline:
+        while running(child) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not _alive(child), "the worker outlived its parent"
+        assert not running(child), "the worker outlived its parent"
     finally:
-        if _alive(child):
+        if running(child):
             os.kill(child, 9)
         parent.kill()
+
+
+@pytest.mark.parametrize(
+    ("cores", "tasks", "asked", "expected"),
+    [
+        (2, 2, None, (2, 1)),  # the default run's two profiles on two cores
+        (8, 2, None, (2, 4)),  # at most the tasks; the cores shared among them
+        (2, 1, None, (1, 2)),
+        (2, 5, 1, (1, 2)),  # one process asked: every core
+        (3, 5, 2, (2, 1)),  # threads round down
+        (1, 4, None, (1, 1)),
+        (4, 0, None, (1, 4)),  # no task still gets one process
+    ],
+)
+def test_share_divides_the_cores_among_at_most_the_tasks(monkeypatch, cores, tasks, asked, expected):
+    monkeypatch.setattr(worker, "cores", lambda: cores)
+    assert worker.share(tasks, asked) == expected

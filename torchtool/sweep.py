@@ -338,10 +338,9 @@ def _workers_and_threads(
     num_tasks: int, workers: int | None, threads: int | None, scheduler: str | None
 ) -> tuple[int, int]:
     """Workers (default the cores, at most the tasks) and torch threads per shard (0: the remote worker's default)."""
-    cores = worker.cores()
-    workers = max(1, min(workers or cores, num_tasks or 1))
+    workers, each = worker.share(num_tasks, workers)
     if threads is None:
-        threads = 0 if scheduler is not None else max(1, cores // workers)
+        threads = 0 if scheduler is not None else each
     return workers, threads
 
 

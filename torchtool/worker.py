@@ -1,10 +1,11 @@
 """What a worker process of a parallel run sets up first: its share of the cores, and its end with its parent's.
 
 Runs side by side on one machine (the profiles of ``experiments/reproduce_paper.py``, the shards of a local sweep)
-each take a share of the cores for torch's and numba's threads. Each spreading its kernels over every core would make
-their threads wait for each other: on this project's 2-core machine, two phase-1 benchmarks of 250 agents side by
-side (``experiments/bench.py --agents 250 --iterations 2000``) ran at about 2,950 agent-iterations/s each with two
-threads apiece, and at 18,191 and 18,821 with one (experiments/README.md, "The profiles side by side").
+each take a share of the cores for torch's and numba's threads (:func:`share`). Each spreading its kernels over every
+core would make their threads wait for each other: on this project's 2-core machine, two phase-1 benchmarks of 250
+agents side by side (``experiments/bench.py --agents 250 --iterations 2000``) ran at about 2,950
+agent-iterations/s each with two threads apiece, and at 18,191 and 18,821 with one (experiments/README.md, "The
+profiles side by side, and where the late iterations' time goes").
 
 A worker also ends when its parent does: a run killed mid-way (SIGKILL leaves no chance to stop the workers) would
 otherwise leave its workers writing checkpoints into the run's folder while a resumed run works there.
@@ -27,6 +28,17 @@ def cores() -> int:
     if hasattr(os, "sched_getaffinity"):
         return max(1, len(os.sched_getaffinity(0)))
     return os.cpu_count() or 1
+
+
+def share(tasks: int, processes: int | None = None) -> tuple[int, int]:
+    """The processes that run ``tasks`` side by side, and the threads each gets: ``(processes, threads)``.
+
+    ``processes`` defaults to the cores, and is at most the tasks and at least one; the cores are divided among the
+    processes, at least one thread each.
+    """
+    total = cores()
+    processes = max(1, min(processes or total, tasks or 1))
+    return processes, max(1, total // processes)
 
 
 def use_threads(threads: int) -> None:
