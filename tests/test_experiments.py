@@ -22,7 +22,7 @@ from nbclient import NotebookClient
 from PIL import Image
 from processes import children, running
 
-from torchtool import checkpoint, worker
+from torchtool import checkpoint
 from torchtool.config import DEFAULT_PROFILE, Config, Profile
 from torchtool.protocol import bootstrap_, condition_seeds, init_agents, phase1_
 
@@ -64,8 +64,11 @@ def _not_blank(path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory) -> Path:
+    """A --quick reproduction with its profiles one after the other, in the script's own process: side by side, each
+    of two more processes would import torch and compile or load every kernel, beside the other test files' work.
+    The slow kill-and-resume test runs them side by side (the default) and compares its tables with these."""
     out = tmp_path_factory.mktemp("quick") / "results"
-    _run(str(SCRIPTS / "reproduce_paper.py"), "--quick", "--out", str(out))
+    _run(str(SCRIPTS / "reproduce_paper.py"), "--quick", "--out", str(out), "--jobs", "1")
     return out
 
 
@@ -158,14 +161,13 @@ def test_quick_reproduction_writes_every_output(quick):
     assert "| C1 |" in text and "| C11 |" in text and "Verdict rule" in text
     manifest = __import__("json").loads((quick / "manifest.json").read_text())
     assert manifest["root_seed"] == 0 and len(manifest["agents"]) == 40 and "torch" in manifest["versions"]
-    assert manifest["jobs"] == min(2, worker.cores())  # the two profiles side by side where there are two cores
+    assert manifest["jobs"] == 1  # as asked (the fixture)
     assert not (quick / "checkpoints" / DEFAULT_PROFILE.value).exists()  # removed once a profile's tables are written
 
 
 @pytest.mark.slow  # a second --quick run; the fast suite has the batch-independence tests of test_agent and test_social
 def test_results_depend_only_on_config_and_seed(quick, tmp_path):
-    """A second run, with fewer conditions (other batch composition) and its one profile in the script's own process
-    (the quick run's profiles ran side by side in two), gives the same rows."""
+    """A second run, with fewer conditions (other batch composition) and one profile, gives the same rows."""
     again = tmp_path / "again"
     _run(
         str(SCRIPTS / "reproduce_paper.py"),
@@ -192,7 +194,8 @@ def test_results_depend_only_on_config_and_seed(quick, tmp_path):
 @pytest.mark.slow  # a whole --quick run and more; the fast suite resumes train.py after signals and checkpoints
 def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
     """Killed (SIGKILL) while its profiles run side by side: their processes end with it, the same command refuses
-    the folder without --resume, and --resume completes it with the tables of an uninterrupted run."""
+    the folder without --resume, and --resume completes it with the tables of an uninterrupted run (the fixture's,
+    whose profiles ran one after the other)."""
     out = tmp_path / "killed"
     command = [
         sys.executable,
