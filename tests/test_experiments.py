@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import importlib
 import io
 import json
@@ -21,6 +20,7 @@ import torch
 from nbclient import NotebookClient
 from PIL import Image
 from processes import children, running
+from states import all_tensors, assert_same
 
 from torchtool import checkpoint
 from torchtool.config import DEFAULT_PROFILE, Config, Profile
@@ -159,7 +159,7 @@ def test_quick_reproduction_writes_every_output(quick):
     ).all()
     text = (quick / "claims.md").read_text()
     assert "| C1 |" in text and "| C11 |" in text and "Verdict rule" in text
-    manifest = __import__("json").loads((quick / "manifest.json").read_text())
+    manifest = json.loads((quick / "manifest.json").read_text())
     assert manifest["root_seed"] == 0 and len(manifest["agents"]) == 40 and "torch" in manifest["versions"]
     assert manifest["jobs"] == 1  # as asked (the fixture)
     assert not (quick / "checkpoints" / DEFAULT_PROFILE.value).exists()  # removed once a profile's tables are written
@@ -179,8 +179,6 @@ def test_results_depend_only_on_config_and_seed(quick, tmp_path):
         "--conditions",
         "MI",
         "GC",
-        "--jobs",
-        "1",
     )
     first = pd.read_parquet(quick / "phase2.parquet")
     second = pd.read_parquet(again / "phase2.parquet")
@@ -369,17 +367,6 @@ def test_digest_writes_the_same_lines_to_a_file(tmp_path):
     assert (tmp_path / "d.txt").read_text() == stdout and len(stdout.splitlines()) == 1
 
 
-def _all_tensors(state) -> dict[str, torch.Tensor]:
-    """Every tensor of an agent state (its own and its parts'), by dotted name."""
-    tensors = dict(state.tensors())
-    for owner, part in state.parts().items():
-        for field in dataclasses.fields(part):
-            value = getattr(part, field.name)
-            if isinstance(value, torch.Tensor):
-                tensors[f"{owner}.{field.name}"] = value
-    return tensors
-
-
 def test_bench_alternation_changes_no_history():
     """A fresh batch's first iterations in blocks alternating with a later batch's leave both as straight runs do."""
     run_main("bench", "--help")  # imports the script
@@ -399,10 +386,7 @@ def test_bench_alternation_changes_no_history():
     phase1_(straight_early, config, stop=15)
     phase1_(straight_late, config, stop=40)
     for got, expected in ((early, straight_early), (late, straight_late)):
-        got, expected = _all_tensors(got), _all_tensors(expected)
-        assert got.keys() == expected.keys()
-        for name in expected:
-            assert torch.equal(got[name], expected[name]), name
+        assert_same(all_tensors(got), all_tensors(expected))
 
 
 def test_bench_reports_the_alternated_first_and_last_segments():

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from states import all_tensors
 
 from torchtool import checkpoint, demonstrator, social, spaces
 from torchtool.config import (
@@ -91,24 +92,16 @@ def test_the_demonstration_captures_the_toy_in_the_playground(profile):
         assert tuple(spaces.context(shown.sensory[None])[0].tolist()) == pytest.approx(problem.position)
 
 
-def _all_tensors(state) -> dict[str, torch.Tensor]:
-    found = {"context": state.context.clone()}
-    for owner, part in state.parts().items():
-        for item in dataclasses.fields(part):
-            found[f"{owner}.{item.name}"] = getattr(part, item.name).clone()
-    return found
-
-
 def test_a_demonstration_lands_in_exactly_the_documented_memories(trained):
     state, config = trained.state, trained.config
     state.restore_(trained.snapshots[150])
     position = config.protocol.problems[0].position
     state.context = torch.tensor([position] * state.num_agents, dtype=state.dtype)
-    before = _all_tensors(state)
+    before = all_tensors(state)
     shown = torch.zeros(state.num_agents, dtype=torch.bool)
     shown[::2] = True
     sensory = social.demonstrate_(state, config, position, shown)
-    after = _all_tensors(state)
+    after = all_tensors(state)
     changed = {name for name in before if not torch.equal(before[name], after[name])}
     expected = {"samples.hand", "samples.stick", "samples.demonstrated"}
     expected |= {f"stick_toy.{name}" for name in ("context", "competence", "sample", "count", "good_context")}

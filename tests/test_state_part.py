@@ -6,6 +6,7 @@ import dataclasses
 
 import pytest
 import torch
+from states import all_tensors, assert_same
 
 from torchtool import state_part as role
 from torchtool.agent import AgentState
@@ -99,19 +100,6 @@ def test_select_gives_views_of_every_field():
     assert part.items[1:3, 0, 0].eq(2.0).all()
 
 
-def _all_tensors(state: AgentState) -> dict[str, torch.Tensor]:
-    found = {f"state.{name}": value.clone() for name, value in state.tensors().items()}
-    for owner, part in state.parts().items():
-        found.update({f"{owner}.{f.name}": getattr(part, f.name).clone() for f in dataclasses.fields(part)})
-    return found
-
-
-def _assert_same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> None:
-    assert a.keys() == b.keys()
-    for name in a:
-        torch.testing.assert_close(a[name], b[name], rtol=0, atol=0, equal_nan=True, msg=name)
-
-
 @pytest.mark.parametrize("forward", [False, True])
 def test_snapshot_restore_and_clear_over_the_schema(forward):
     config = Config.for_profile("paper", phase1_iterations=40, experience=(20, 40))
@@ -120,18 +108,18 @@ def test_snapshot_restore_and_clear_over_the_schema(forward):
         config = dataclasses.replace(config, agent=agent)
     run = ProtocolRun.start(config, derive_seeds(5, 3), ["GC", "MI", "RANDOM"])
     run.run_phase1(until=15)
-    before = _all_tensors(run.state)
+    before = all_tensors(run.state)
     snapshot = run.state.snapshot()
     assert set(snapshot.tensors) == set(run.state.small_state())
     assert ("forward.hand_toy.params" in snapshot.tensors) == forward
     run.run_phase1(until=40)
     run.state.restore_(snapshot)
-    _assert_same(_all_tensors(run.state), before)  # buffers refilled beyond the counts, small state copied back
+    assert_same(all_tensors(run.state), before)  # buffers refilled beyond the counts, small state copied back
     run.state.clear_()
     fresh = AgentState.empty(
         run.state.condition, run.state.seeds, config.protocol.capacity, forward=config.agent.forward
     )
-    _assert_same(_all_tensors(run.state), _all_tensors(fresh))
+    assert_same(all_tensors(run.state), all_tensors(fresh))
 
 
 def test_with_small_state_shows_an_earlier_agent_without_copying_buffers():
