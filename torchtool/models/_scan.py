@@ -32,7 +32,7 @@ class Kernel:
     serial: Callable
 
 
-_SEARCH_SOURCES = ("_scan.py", "_kernels.py", "grid_index.py", "kd_index.py")
+_SEARCH_SOURCES = ("_scan.py", "_prefetch.py", "_kernels.py", "grid_index.py", "kd_index.py")
 """The files whose numba functions the kernels inline."""
 
 

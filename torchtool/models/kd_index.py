@@ -14,6 +14,11 @@ correctly rounded arithmetic is monotone, so it never exceeds the computed dista
 no point at the minimum distance, tied ones included, is ever skipped. The tied points are then ordered by slot
 and chosen by the tie rule exactly as the brute force does.
 
+Memory. A late query reads a few dozen nodes and leaves, and the other agents' queries have evicted them from the
+caches since, so the descent asks (``_prefetch``) for the boxes of the nearer child's children and grandchildren, or
+for its points if it is a leaf, before it goes on: those loads then overlap the work in between. A hint changes no
+value.
+
 Validity. The trees are kept beside their buffer and stay valid while it only grows (``buffer_index``): a query
 checks ``count >= built`` per agent, and ``buffer_index.forget`` drops what a truncation invalidates.
 """
@@ -27,6 +32,7 @@ import numpy as np
 import torch
 
 from torchtool.models import buffer_index
+from torchtool.models._prefetch import prefetch
 from torchtool.models._scan import CHUNK, _chunk_distances, _uniform_rank, kernel
 
 LEAF_SIZE = 32
@@ -238,6 +244,35 @@ def _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, rank):
     return merged[rank]
 
 
+@nb.njit(inline="always")
+def _prefetch_range(array, begin, end):
+    """Ask for the cache lines (64 bytes) of array.ravel()[begin:end]."""
+    step = max(64 // array.itemsize, 1)
+    for flat in range(begin, end, step):
+        prefetch(array, flat)
+    prefetch(array, end - 1)
+
+
+@nb.njit(inline="always")
+def _prefetch_ahead(box, tree_points, a, node, lo, hi):
+    """Ask for what the descent reads after it pops ``node`` (range lo:hi).
+
+    A leaf's points, or the boxes of the node's children and grandchildren, whose bounds it computes next and after
+    (``_prefetch`` explains why).
+    """
+    if hi - lo <= LEAF_SIZE:
+        dim, capacity = tree_points.shape[1], tree_points.shape[2]
+        for k in range(dim):
+            _prefetch_range(tree_points, (a * dim + k) * capacity + lo, (a * dim + k) * capacity + hi)
+        return
+    nodes, dim = box.shape[1], box.shape[3]
+    first = 2 * node + 1  # the children, then the grandchildren, each generation consecutive in ``box``
+    for last in (2 * node + 2, 4 * node + 6 if (hi - lo) // 2 > LEAF_SIZE else -1):
+        if first <= last < nodes:
+            _prefetch_range(box, (a * nodes + first) * 2 * dim, (a * nodes + last + 1) * 2 * dim)
+        first = 2 * first + 1
+
+
 # One piece on purpose: the descent and the scan share six running scalars (best, tie counts, stack top) that helpers
 # would have to hand back as tuples on the innermost search loop.
 @nb.njit(inline="always")
@@ -294,6 +329,10 @@ def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, or
             mid = (lo + hi) // 2
             left = _box_bound(box, a, 2 * node + 1, query, scale, scratch)
             right = _box_bound(box, a, 2 * node + 2, query, scale, scratch)
+            if left <= right:
+                _prefetch_ahead(box, tree_points, a, 2 * node + 1, lo, mid)
+            else:
+                _prefetch_ahead(box, tree_points, a, 2 * node + 2, mid, hi)
             # push the farther child first so that the nearer one is searched first
             if left <= right:
                 stack[top], ranges[top, 0], ranges[top, 1], bounds[top] = 2 * node + 2, mid, hi, right
