@@ -25,6 +25,9 @@ Non-finite or very large coordinates go to a bucket no cell query visits: such p
 radius of a query with moderate coordinates; a query with non-finite or large coordinates, or a reach wider than
 the grid, scans the buffer instead.
 
+Memory. A query first asks (``_prefetch``) for the first points of every cell it will read, so that the cells'
+loads overlap rather than follow one another.
+
 Validity: as for the k-d trees (``buffer_index``).
 """
 
@@ -37,6 +40,7 @@ import numpy as np
 import torch
 
 from torchtool.models import buffer_index
+from torchtool.models._prefetch import prefetch
 from torchtool.models._scan import CHUNK, _chunk_distances
 
 CELL = 0.05
@@ -259,6 +263,13 @@ def within(points, count, query, a, limit, inclusive, scale, ordered, built, sta
         x0, x1 = np.int64(np.floor((qx - reach) / CELL)), np.int64(np.floor((qx + reach) / CELL))
         y0, y1 = np.int64(np.floor((qy - reach) / CELL)), np.int64(np.floor((qy + reach) / CELL))
         bounds = np.empty((x1 - x0 + 1) * (y1 - y0 + 1) + 1, np.int64)  # where each cell's finds begin
+        capacity = coords.shape[2]
+        for cx in range(x0, x1 + 1):  # ask for every cell's first points before reading any (``_prefetch``)
+            for cy in range(y0, y1 + 1):
+                first = min(start[a, _fold(cx) * SIDE + _fold(cy)], capacity - 1)
+                prefetch(coords, (2 * a) * capacity + first)
+                prefetch(coords, (2 * a + 1) * capacity + first)
+                prefetch(slots, a * capacity + first)
         runs = 0
         for cx in range(x0, x1 + 1):
             for cy in range(y0, y1 + 1):
