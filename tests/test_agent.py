@@ -95,9 +95,9 @@ def test_indexed_searches_give_identical_histories(profile, monkeypatch):
 
 
 def test_auto_switching_to_the_indexes_by_size_gives_identical_histories(monkeypatch):
-    """``auto`` moves each search to the trees once its calls are big enough (here from 400 stored items, trees from
-    32 points), and each radius query to an agent's grid once it has enough points (here 16), so a run mixes
-    brute-force and indexed calls on the same buffers, through phase-2 replays."""
+    """``auto`` moves each search to the trees once its agents' memories are big enough (here from 80 stored items
+    per agent, trees from 32 points), and each radius query to an agent's grid once it has enough points (here 16),
+    so a run mixes brute-force and indexed calls on the same buffers, through phase-2 replays."""
     monkeypatch.setattr(kd_index, "MIN_BUILD", 32)
     monkeypatch.setattr(grid_index, "MIN_BUILD", 16)
     monkeypatch.setattr(grid_index, "REBUILD_TAIL", 8)
@@ -105,7 +105,7 @@ def test_auto_switching_to_the_indexes_by_size_gives_identical_histories(monkeyp
     seeds = derive_seeds(12, 5)
     with use_backend("kernels"):
         brute = run(config, seeds, CONDITIONS)
-    monkeypatch.setattr(neighbours, "TREE_WORK", 400)
+    monkeypatch.setattr(neighbours, "TREE_POINTS", 80)
     with use_backend("auto"):
         mixed = run(config, seeds, CONDITIONS)
     assert kd_index.has_index(mixed.state.samples.hand)

@@ -334,23 +334,31 @@ def test_kd_tree_forgets_what_truncation_forgets(small_trees):
         assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
 
 
-def test_auto_uses_the_trees_from_their_work_size_on(monkeypatch):
+def test_auto_uses_the_trees_from_their_agents_memory_size_on(monkeypatch):
     memory = torch.rand(2, 6, kd_index.MIN_BUILD + 10)  # float32, like the other fast k-d tree tests (one compilation)
     query, rows, draw = torch.rand(2, 6), torch.arange(2), torch.zeros(2, dtype=torch.float64)
-    counts = torch.tensor([10, kd_index.MIN_BUILD])
+    counts = torch.tensor([10, kd_index.MIN_BUILD])  # 133 points per listed agent on average
+    mean = int(counts.sum()) // len(rows)
     expected = neighbours.nearest(memory, counts, query, rows, TieRule.RANDOM, draw)
-    assert not kd_index.has_index(memory)  # "auto" below TREE_WORK: the brute force
+    assert not kd_index.has_index(memory)  # "auto" below TREE_POINTS: the brute force
     with use_backend("kernels"):
-        monkeypatch.setattr(neighbours, "TREE_WORK", 1)
+        monkeypatch.setattr(neighbours, "TREE_POINTS", 1)
         neighbours.nearest(memory, counts, query, rows, TieRule.RANDOM, draw)
     assert not kd_index.has_index(memory)  # "kernels": never the trees
-    monkeypatch.setattr(neighbours, "TREE_WORK", int(counts.sum()))
-    got = neighbours.nearest(memory, counts, query, rows, TieRule.RANDOM, draw)
+    monkeypatch.setattr(neighbours, "TREE_POINTS", mean + 1)
+    neighbours.nearest(memory, counts, query, rows, TieRule.RANDOM, draw)
+    assert not kd_index.has_index(memory)  # just below the mean
+    one = torch.tensor([1])  # the same memories, one agent listed: its own size decides
+    neighbours.nearest(memory, counts, query, one, TieRule.RANDOM, draw)
     assert kd_index.has_index(memory) and kd_index.index_for(memory).built.tolist() == [0, kd_index.MIN_BUILD]
+    fresh = memory.clone()
+    monkeypatch.setattr(neighbours, "TREE_POINTS", mean)
+    got = neighbours.nearest(fresh, counts, query, rows, TieRule.RANDOM, draw)
+    assert kd_index.has_index(fresh) and kd_index.index_for(fresh).built.tolist() == [0, kd_index.MIN_BUILD]
     assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
     fresh = memory.clone()
     with use_backend("indexed"):
-        monkeypatch.setattr(neighbours, "TREE_WORK", 10**9)
+        monkeypatch.setattr(neighbours, "TREE_POINTS", 10**9)
         neighbours.nearest(fresh, counts, query, rows, TieRule.RANDOM, draw)
     assert kd_index.has_index(fresh)  # "indexed": always the trees
 

@@ -24,10 +24,10 @@ interest_pt samples, :func:`contextual_choice`, :func:`identical_min`), uniform 
 the query's disc overlaps plus the points appended since), which also give :func:`context_measures` its nearest good
 context when one lies within a cell's side of the query. :func:`use_backend` picks one; ``"auto"`` (the default)
 uses torch for tensors off the CPU, and on the CPU the kernels with the grids (from ``grid_index.MIN_BUILD`` points
-per agent), and a :func:`nearest` call over at least :data:`TREE_WORK` stored items goes through the trees (by
-size: the brute force is faster on small memories, the trees on large ones; experiments/README.md, "The full-size
-benchmark on the idle machine, and `auto` by size"). ``"kernels"`` never uses an index, ``"indexed"`` always
-(from ``kd_index.MIN_BUILD`` and ``grid_index.MIN_BUILD`` points per agent).
+per agent), and a :func:`nearest` call whose agents hold at least :data:`TREE_POINTS` stored items each, on
+average, goes through the trees (by size: the brute force is faster on small memories, the trees on large ones).
+``"kernels"`` never uses an index, ``"indexed"`` always (from ``kd_index.MIN_BUILD`` and ``grid_index.MIN_BUILD``
+points per agent).
 """
 
 from __future__ import annotations
@@ -94,14 +94,20 @@ and 21.7 ms per iteration at 200,000, 22.0 and 20.8 at 100,000, 24.3 and 21.6 at
 number of threads (tests/test_threads.py)."""
 
 
-TREE_WORK = 1_000_000
-"""``auto``: a :func:`nearest` call over at least this many stored items searches through the k-d trees.
+TREE_POINTS = 1_000
+"""``auto``: a :func:`nearest` call whose listed agents hold at least this many stored items each, on average,
+searches through the k-d trees.
 
-Measured with ``experiments/bench.py --agents 500 --iterations 10000`` (icdl2016, float32, 2 threads) on this
-project's 2-core machine, idle, 2026-12-16, the trees (from 256 points) against the brute force (two runs, one after
-the other), per 1,000 iterations: the brute force is faster over the first 1,000 iterations (36,612 against 29,373
-agent-iterations/s; calls over at most 0.55 M items), the trees from the second 1,000 on (24,905 against 22,994;
-0.55 to 1.05 M items) to the last (16,031 against 11,698; 5 M items)."""
+The choice is per agent because a query's cost is: a scan reads all of an agent's points, a tree a few of them. With
+the A = 500 phase 1 of ``experiments/bench.py`` (icdl2016, float32, 2 threads), on this project's 2-core machine:
+- 2026-12-16, the trees against the brute force in two runs: the brute force faster over the first 1,000 iterations
+  (up to 1,100 points per agent), the trees from the second 1,000 on (experiments/README.md, "The full-size
+  benchmark on the idle machine, and `auto` by size"). The rule was then 1 M stored items per call, which also
+  left the interest models' calls, over 100 to 200 agents with 1,000 to 4,000 goals each, to the brute force.
+- 2026-12-19, with the trees' descent prefetching, one process alternating blocks of 10 iterations between the rules
+  (experiments/README.md, "Prefetching the k-d descent and the grids' cells"): from the state at iteration 8,000,
+  7 % and 4 % less time per iteration with 1,000 points per agent than with 1 M per call (1,500: 10 %, 2,000: 1 %);
+  from iteration 2,500, 3 % less; from iteration 1,000, 1 % more (within the spread)."""
 
 
 def _work(count: torch.Tensor, rows: torch.Tensor) -> int:
@@ -120,12 +126,13 @@ def _compiled_for(kernel, work: int):
     return kernel.serial if work < SERIAL_WORK or numba.get_num_threads() == 1 else kernel.parallel
 
 
-def _tree_for(work: int):
+def _tree_for(work: int, rows: int):
     """The k-d index module if :func:`nearest` should search through trees, else None.
 
-    Always with the ``indexed`` backend; with ``auto`` for calls over at least :data:`TREE_WORK` stored items.
+    Always with the ``indexed`` backend; with ``auto`` for calls whose ``rows`` listed agents hold ``work`` stored
+    items, at least :data:`TREE_POINTS` each on average.
     """
-    if _BACKEND == "indexed" or (_BACKEND == "auto" and work >= TREE_WORK):
+    if _BACKEND == "indexed" or (_BACKEND == "auto" and rows > 0 and work >= TREE_POINTS * rows):
         from torchtool.models import kd_index
 
         return kd_index
@@ -291,7 +298,7 @@ def _compiled_nearest(
     search = (_np(points), _np(count), _np(query), _np(rows), random, _np(draw), _params([scale], points))
     outputs = (_out(index), _out(sq))
     work = _work(count, rows)
-    tree = _tree_for(work)
+    tree = _tree_for(work, rows.numel())
     if tree is None:
         _compiled_for(kernels.nearest, work)(*search, *outputs)
         return
