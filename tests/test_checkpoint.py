@@ -25,23 +25,34 @@ def _run(until: int) -> ProtocolRun:
     return run
 
 
-def _same(a: ProtocolRun, b: ProtocolRun) -> None:
+def _same(a: ProtocolRun, b: ProtocolRun, atol: float = 0.0) -> None:
+    """The runs' states, records and snapshots are equal: bit for bit, or for their floats within ``atol``."""
     assert a.iteration == b.iteration and a.config == b.config
     for name, value in a.state.snapshot().tensors.items():
-        assert torch.equal(value, b.state.snapshot().tensors[name]), name
+        other = b.state.snapshot().tensors[name]
+        if atol and value.is_floating_point():
+            torch.testing.assert_close(value, other, rtol=0, atol=atol, equal_nan=True, msg=name)
+        else:
+            assert torch.equal(value, other), name
     for part_name, part in a.state.parts().items():
         for name in part.__dataclass_fields__:
             other = getattr(b.state.parts()[part_name], name)
             where = f"{part_name}.{name}"
-            torch.testing.assert_close(getattr(part, name), other, rtol=0, atol=0, equal_nan=True, msg=where)
+            torch.testing.assert_close(getattr(part, name), other, rtol=0, atol=atol, equal_nan=True, msg=where)
     assert a.record.iterations == b.record.iterations and a.record.columns.keys() == b.record.columns.keys()
     for name, column in a.record.columns.items():
-        torch.testing.assert_close(column, b.record.columns[name], rtol=0, atol=0, equal_nan=True, msg=name)
+        torch.testing.assert_close(column, b.record.columns[name], rtol=0, atol=atol, equal_nan=True, msg=name)
     assert a.snapshots.keys() == b.snapshots.keys()
     for level, snapshot in a.snapshots.items():
         assert snapshot.tensors.keys() == b.snapshots[level].tensors.keys()
         for name, value in snapshot.tensors.items():
-            assert torch.equal(value, b.snapshots[level].tensors[name]), f"snapshot {level}: {name}"
+            other = b.snapshots[level].tensors[name]
+            if atol and value.is_floating_point():
+                torch.testing.assert_close(
+                    value, other, rtol=0, atol=atol, equal_nan=True, msg=f"snapshot {level}: {name}"
+                )
+            else:
+                assert torch.equal(value, other), f"snapshot {level}: {name}"
 
 
 def test_round_trip_and_exact_continuation(tmp_path):
@@ -154,6 +165,10 @@ DATA = Path(__file__).parent / "data"
 
 
 def test_a_format_1_checkpoint_of_the_previous_layout_resumes_exactly():
+    """The fixture was written on another processor: the float32 results of torch's vectorised kernels (the forward
+    models' training, some outcomes) may differ there in their last bits, so the runs' floats are compared within
+    1e-5 (they differed by at most 3e-6 on an AMD EPYC against a fixture from an Intel Xeon), everything else and
+    the phase-2 choices exactly."""
     sys.path.insert(0, str(DATA))
     try:
         import make_format1_checkpoint as fixture
@@ -164,10 +179,10 @@ def test_a_format_1_checkpoint_of_the_previous_layout_resumes_exactly():
     straight.run_phase1()
     straight.run_level(straight.level_order()[0])
     assert int(loaded.state.samples.demonstrated.sum()) == 1  # its demonstration, at the end of the buffers
-    _same(straight, loaded)
+    _same(straight, loaded, atol=1e-5)
     for r in (straight, loaded):
         r.run_phase2()
-    _same(straight, loaded)
+    _same(straight, loaded, atol=1e-5)
     for x, y in zip(straight.result().phase2, loaded.result().phase2, strict=True):
         assert torch.equal(x.chosen, y.chosen) and torch.equal(x.success, y.success) and torch.equal(x.social, y.social)
 
