@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numba.core.errors import TypingError
 
-from torchtool.models._prefetch import prefetch
+from torchtool.models._prefetch import prefetch, prefetch_range
 
 
 @nb.njit
@@ -20,11 +20,22 @@ def _sum_prefetching(values, ahead):
     return total
 
 
+@nb.njit
+def _sum_after_ranges(values, width):
+    """values.sum(), after asking for every run of ``width`` consecutive elements (the last one shorter)."""
+    flat = values.ravel()
+    for begin in range(0, flat.shape[0], width):
+        prefetch_range(values, begin, min(begin + width, flat.shape[0]))
+    return flat.sum()
+
+
 @pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int32, np.int64, np.int8])
 def test_prefetch_changes_no_value(dtype):
     values = np.arange(3 * 5 * 7).reshape(3, 5, 7).astype(dtype)
     for ahead in (0, 1, 16, 1000):
         assert _sum_prefetching(values, ahead) == values.sum()
+    for width in (1, 7, 16, 100, 105):
+        assert _sum_after_ranges(values, width) == values.sum()
 
 
 def test_prefetch_is_compiled_to_llvm_prefetch():

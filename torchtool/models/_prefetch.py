@@ -4,7 +4,7 @@ A late k-d tree query (``kd_index``) reads a few dozen nodes and leaves of a tre
 other agents' queries of the same call have evicted it from the caches since its last query, so the descent waits on
 memory at each level: the boxes it reads next depend on the bounds it has just computed. The descent knows a level
 ahead which nodes and which leaf it is about to visit, and :func:`prefetch` lets it ask for them early, so that
-those loads overlap its arithmetic (experiments/README.md, "Prefetching the k-d descent").
+those loads overlap its arithmetic (experiments/README.md, "Prefetching the k-d descent and the grids' cells").
 
 The hint is LLVM's ``llvm.prefetch`` (for reading, high locality), which never faults and never changes a result:
 where the target has no prefetch instruction it is dropped.
@@ -12,6 +12,7 @@ where the target has no prefetch instruction it is dropped.
 
 from __future__ import annotations
 
+import numba as nb
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
@@ -41,3 +42,12 @@ def prefetch(typingctx, array, flat):
         return context.get_dummy_value()
 
     return signature, codegen
+
+
+@nb.njit(inline="always")
+def prefetch_range(array, begin, end):
+    """Hint that ``array.ravel()[begin:end]`` (begin < end) will be read soon: each of its 64-byte cache lines."""
+    step = max(64 // array.itemsize, 1)
+    for flat in range(begin, end, step):
+        prefetch(array, flat)
+    prefetch(array, end - 1)

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from torchtool.models import buffer_index
-from torchtool.models._prefetch import prefetch
+from torchtool.models._prefetch import prefetch_range
 from torchtool.models._scan import CHUNK, _chunk_distances, _uniform_rank, kernel
 
 LEAF_SIZE = 32
@@ -245,15 +245,6 @@ def _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, rank):
 
 
 @nb.njit(inline="always")
-def _prefetch_range(array, begin, end):
-    """Ask for the cache lines (64 bytes) of array.ravel()[begin:end]."""
-    step = max(64 // array.itemsize, 1)
-    for flat in range(begin, end, step):
-        prefetch(array, flat)
-    prefetch(array, end - 1)
-
-
-@nb.njit(inline="always")
 def _prefetch_ahead(box, tree_points, a, node, lo, hi):
     """Ask for what the descent reads after it pops ``node`` (range lo:hi).
 
@@ -263,13 +254,13 @@ def _prefetch_ahead(box, tree_points, a, node, lo, hi):
     if hi - lo <= LEAF_SIZE:
         dim, capacity = tree_points.shape[1], tree_points.shape[2]
         for k in range(dim):
-            _prefetch_range(tree_points, (a * dim + k) * capacity + lo, (a * dim + k) * capacity + hi)
+            prefetch_range(tree_points, (a * dim + k) * capacity + lo, (a * dim + k) * capacity + hi)
         return
     nodes, dim = box.shape[1], box.shape[3]
     first = 2 * node + 1  # the children, then the grandchildren, each generation consecutive in ``box``
     for last in (2 * node + 2, 4 * node + 6 if (hi - lo) // 2 > LEAF_SIZE else -1):
         if first <= last < nodes:
-            _prefetch_range(box, (a * nodes + first) * 2 * dim, (a * nodes + last + 1) * 2 * dim)
+            prefetch_range(box, (a * nodes + first) * 2 * dim, (a * nodes + last + 1) * 2 * dim)
         first = 2 * first + 1
 
 
@@ -329,15 +320,13 @@ def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, or
             mid = (lo + hi) // 2
             left = _box_bound(box, a, 2 * node + 1, query, scale, scratch)
             right = _box_bound(box, a, 2 * node + 2, query, scale, scratch)
+            # ask for what the nearer child leads to; push the farther child first so that the nearer is searched first
             if left <= right:
                 _prefetch_ahead(box, tree_points, a, 2 * node + 1, lo, mid)
-            else:
-                _prefetch_ahead(box, tree_points, a, 2 * node + 2, mid, hi)
-            # push the farther child first so that the nearer one is searched first
-            if left <= right:
                 stack[top], ranges[top, 0], ranges[top, 1], bounds[top] = 2 * node + 2, mid, hi, right
                 stack[top + 1], ranges[top + 1, 0], ranges[top + 1, 1], bounds[top + 1] = 2 * node + 1, lo, mid, left
             else:
+                _prefetch_ahead(box, tree_points, a, 2 * node + 2, mid, hi)
                 stack[top], ranges[top, 0], ranges[top, 1], bounds[top] = 2 * node + 1, lo, mid, left
                 stack[top + 1], ranges[top + 1, 0], ranges[top + 1, 1], bounds[top + 1] = 2 * node + 2, mid, hi, right
             top += 2
