@@ -26,6 +26,29 @@ def test_append_writes_in_place_per_agent():
     assert memory.hand_bootstrapped.tolist() == [True, False, False]  # agent 0 saw two different outcomes
 
 
+def test_models_bootstrap_on_the_first_outcome_that_differs_from_the_one_before():
+    """A model's flag turns on when a stored outcome differs exactly from the agent's previous one, and stays on."""
+    memory = SampleMemory.empty(4, 8, torch.float32, "cpu")
+    same = torch.zeros(4, 17)
+    new_hand, new_stick = same.clone(), same.clone()
+    new_hand[:, 2] = 0.5  # an S_Hand coordinate
+    new_stick[:, 8] = 0.5  # an S_Stick coordinate
+    everyone = torch.ones(4, dtype=torch.bool)
+    memory.append_(torch.zeros(4, 9), same, everyone)
+    memory.append_(torch.zeros(4, 9), same, everyone)  # a repeat: no model bootstraps
+    assert not bool(memory.hand_bootstrapped.any()) and not bool(memory.stick_bootstrapped.any())
+    sensory = torch.stack([new_hand[0], new_stick[1], same[2], new_hand[3]])
+    memory.append_(torch.zeros(4, 9), sensory, torch.tensor([True, True, True, False]))  # agent 3 does not store
+    assert memory.hand_bootstrapped.tolist() == [True, False, False, False]
+    assert memory.stick_bootstrapped.tolist() == [False, True, False, False]
+    memory.append_(torch.zeros(4, 9), sensory, everyone)  # agents 0-2 repeat; agent 3 differs from its last
+    assert memory.hand_bootstrapped.tolist() == [True, False, False, True]
+    assert memory.stick_bootstrapped.tolist() == [False, True, False, False]
+    memory.append_(torch.zeros(4, 9), new_stick, everyone)  # agent 0's S_Hand changes back: it stays bootstrapped
+    assert memory.hand_bootstrapped.tolist() == [True, False, False, True]
+    assert memory.stick_bootstrapped.tolist() == [True, True, True, True]
+
+
 def test_a_full_buffer_is_an_error():
     memory = SampleMemory.empty(1, 1, torch.float32, "cpu")
     memory.append_(torch.zeros(1, 9), torch.zeros(1, 17), torch.tensor([True]))
