@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
-from torchtool.rng import Purpose, RandomStreams, derive_seeds
+from torchtool.rng import Purpose, RandomStreams, derive_seeds, to_uniform
+
+KNOWN_FIRST, KNOWN_SECOND = 0.7811609771011789, 0.11222107771372292
+"""Seed 0's first agent's first two STEP_UNIFORM draws at counter 0, as the torch operations gave them before the
+numba loop existed."""
 
 
 def test_uniform_range_and_moments():
@@ -53,3 +58,36 @@ def test_explicit_seeds():
     assert a.seeds.dtype == torch.int64 and a.num_agents == 3
     u = a.uniform(0, Purpose.STEP_UNIFORM, 1)
     assert float(u[1, 0]) != float(u[0, 0])
+
+
+def test_the_cpu_loop_gives_the_bits_of_the_torch_operations():
+    """On the CPU, uniform draws come from one numba loop; they are the top 53 bits of the torch hash, exactly."""
+    generator = torch.Generator().manual_seed(0)
+    seeds = torch.cat([derive_seeds(7, 300), torch.tensor([0, 1, 2**63 - 1, -1, -(2**63)])])
+    counters = (
+        torch.randint(-(2**62), 2**62, (seeds.shape[0],), generator=generator) * 2,  # either sign, the top bit too
+        torch.zeros(seeds.shape[0], dtype=torch.int64),
+        123_456,
+    )
+    streams = RandomStreams(seeds)
+    for counter in counters:
+        for purpose in Purpose:
+            for num in (0, 1, 39):
+                expected = to_uniform(streams.bits(counter, purpose, num))
+                got = streams.uniform(counter, purpose, num)
+                assert got.dtype == torch.float64 and got.shape == (seeds.shape[0], num)
+                assert torch.equal(got.view(torch.int64), expected.view(torch.int64)), (purpose, num)
+
+
+def test_known_draws_do_not_change():
+    """Every stored history depends on these numbers: the first draws of seed 0's first agent, as written."""
+    u = RandomStreams(derive_seeds(0, 1)).uniform(0, Purpose.STEP_UNIFORM, 2)
+    assert u.tolist() == [[KNOWN_FIRST, KNOWN_SECOND]]
+
+
+def test_a_counter_of_the_wrong_shape_is_refused():
+    streams = RandomStreams(derive_seeds(0, 4))
+    with pytest.raises(ValueError, match=r"counter: expected an int or one counter per agent, shape \(4,\)"):
+        streams.uniform(torch.zeros(3, dtype=torch.int64), Purpose.STEP_UNIFORM, 2)
+    with pytest.raises(ValueError, match="got shape"):
+        streams.bits(torch.zeros(4, 1, dtype=torch.int64), Purpose.STEP_UNIFORM, 2)

@@ -1,10 +1,11 @@
 """Per-agent, counter-based random streams.
 
-Every random number an agent uses is a pure function of ``(agent seed, counter, purpose, index)``: a SplitMix64-style
-hash evaluated with int64 torch ops. Nothing is stateful and nothing is shared between agents, so agent k's draws
-are identical whether it runs alone, in a batch of 500, or in a shard on another machine (the architecture's
-"Randomness" rule). The ``counter`` is usually the agent's iteration number and ``purpose`` says what the draw is
-for, so that two uses in one iteration never share numbers.
+Every random number an agent uses is a pure function of ``(agent seed, counter, purpose, index)``: a
+SplitMix64-style hash evaluated with int64 torch ops (for the uniform draws of CPU tensors, by the same arithmetic
+in one numba loop, :mod:`torchtool._rng_kernel`). Nothing is stateful and nothing is shared between agents, so agent
+k's draws are identical whether it runs alone, in a batch of 500, or in a shard on another machine (the
+architecture's "Randomness" rule). The ``counter`` is usually the agent's iteration number and ``purpose`` says what
+the draw is for, so that two uses in one iteration never share numbers.
 
 Uniform draws are float64 in [0, 1) with 53 random bits; callers cast the values they turn into positions to their
 compute dtype, and make their probability comparisons in float64.
@@ -47,6 +48,11 @@ def _mix(x: torch.Tensor) -> torch.Tensor:
     return x ^ _shift_right(x, 31)
 
 
+def to_uniform(bits: torch.Tensor) -> torch.Tensor:
+    """Raw draws (int64) to uniforms in [0, 1) (float64): their top 53 bits times 2^-53, exactly."""
+    return _shift_right(bits, 11).to(torch.float64) * (2.0**-53)
+
+
 class Purpose(enum.IntEnum):
     """What a draw is for; each purpose gets its own numbers at a given counter."""
 
@@ -64,6 +70,11 @@ class Purpose(enum.IntEnum):
     """Reservoir sampling and initialisation of the optional forward models."""
     SOCIAL_HINT = 7
     """The hint setting's draw of a phase-2 attempt: take the tool when it is below the hint strength."""
+
+
+def _salt(purpose: Purpose) -> int:
+    """The int64 that a purpose adds to an agent's key."""
+    return _signed(int(purpose) * _PURPOSE_SALT)
 
 
 def derive_seeds(root_seed: int, num: int, *, salt: int = 0) -> torch.Tensor:
@@ -113,16 +124,32 @@ class RandomStreams:
 
         ``counter`` is an int or an (A,) int64 tensor (agents at different counters).
         """
-        counter_t = torch.as_tensor(counter, dtype=torch.int64, device=self.seeds.device)
-        if counter_t.dim() == 0:
-            counter_t = counter_t.expand(self.seeds.shape[0])
-        key = _mix(_mix(self.seeds ^ _mix(counter_t)) + _signed(int(purpose) * _PURPOSE_SALT))  # (A,)
+        key = _mix(_mix(self.seeds ^ _mix(self._counters(counter))) + _salt(purpose))  # (A,)
         index = torch.arange(num, dtype=torch.int64, device=self.seeds.device) * _INDEX_SALT
         return _mix(key[:, None] ^ index[None, :])  # (A, num)
 
+    def _counters(self, counter: int | torch.Tensor) -> torch.Tensor:
+        """``counter`` as (A,) int64 on the seeds' device."""
+        counter_t = torch.as_tensor(counter, dtype=torch.int64, device=self.seeds.device)
+        if counter_t.dim() == 0:
+            return counter_t.expand(self.seeds.shape[0])
+        if tuple(counter_t.shape) != tuple(self.seeds.shape):
+            raise ValueError(
+                f"counter: expected an int or one counter per agent, shape ({self.seeds.shape[0]},), "
+                f"got shape {tuple(counter_t.shape)}"
+            )
+        return counter_t
+
     def uniform(self, counter: int | torch.Tensor, purpose: Purpose, num: int) -> torch.Tensor:
-        """Uniform draws in [0, 1): (A, num) float64 with 53 random bits each."""
-        return _shift_right(self.bits(counter, purpose, num), 11).to(torch.float64) * (2.0**-53)
+        """Uniform draws in [0, 1): (A, num) float64 with 53 random bits each, the top 53 of :meth:`bits`.
+
+        On the CPU one numba loop computes them (:mod:`torchtool._rng_kernel`, the same bits); elsewhere torch does.
+        """
+        if self.seeds.device.type == "cpu":
+            from torchtool import _rng_kernel
+
+            return _rng_kernel.uniform(self.seeds, self._counters(counter), _salt(purpose), num)
+        return to_uniform(self.bits(counter, purpose, num))
 
     def normal(self, counter: int | torch.Tensor, purpose: Purpose, num: int) -> torch.Tensor:
         """Standard normal draws (A, num) float64 (Box–Muller on pairs of uniforms)."""
