@@ -3,14 +3,16 @@
     python experiments/bench.py [--agents 500] [--iterations 10000] [--profile paper] [--dtype float32]
                                 [--forward-models] [--reference] [--backend auto] [--alternate 50]
 
-The agents are split evenly over the five conditions (GC, MC, GI, MI, RANDOM), in one batch. With
---forward-models the agents also train the four online forward models (default settings; the paper's interest
-still drives behaviour, so the work done is the same apart from the forward models). Progress is printed
-every --report iterations. With --reference, the plain per-agent reference learner (tests/reference_agent.py: one
-agent, condition GC, Python loops and numpy) then runs the same bootstrap and phase 1 in the same process, and the
-speed-up is the ratio of the rates. --backend picks the nearest-neighbour searches (models/neighbours.py). The last
-line is one JSON object with agents, iterations, seconds, agent_iterations_per_second and peak_rss_mb (and the
-per-segment rates, and the reference's figures).
+The agents are split evenly over the five conditions (GC, MC, GI, MI, RANDOM), in one batch. With --forward-models
+the agents also train the four online forward models (default settings; the paper's interest still drives behaviour,
+so the work done is the same apart from the forward models). Progress is printed every --report iterations. With
+--reference, the plain per-agent reference learner (tests/reference_agent.py: one agent, condition GC, Python loops
+and numpy) runs the same bootstrap and phase 1 in the same process, interleaved: its bootstrap right after the
+batch's, and each segment of its iterations right after the batch's segment of the same iterations, so that the two
+meet the machine in the same state (its speed drifts by tens of percent within minutes). The speed-up is the ratio
+of the rates, each over its own time only. --backend picks the nearest-neighbour searches (models/neighbours.py).
+The last line is one JSON object with agents, iterations, seconds, agent_iterations_per_second and peak_rss_mb (and
+the per-segment rates, and the reference's figures).
 
 The rate of the last segment against the first's says whether the learner slows down as its memories grow, but on
 a shared machine whose speed drifts by tens of percent within minutes, segments run minutes apart do not compare.
@@ -43,21 +45,35 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
-def _reference(config: Config, seed: int) -> dict:
-    """Bootstrap and phase 1 of the plain reference learner, one agent (condition GC), timed."""
-    sys.path.insert(0, str(ROOT / "tests"))
-    from reference_agent import ReferenceAgent
+class Reference:
+    """The plain reference learner, one agent (condition GC), run in chunks and timed (its bootstrap included)."""
 
-    print("reference learner (one agent)...", flush=True)
-    start = time.perf_counter()
-    agent = ReferenceAgent(config, int(derive_seeds(seed, 1)[0]), PAPER_CONDITIONS[0])
-    agent.bootstrap()
-    for t in range(1, config.protocol.phase1_iterations + 1):
-        agent.phase1_iteration(t)
-    seconds = time.perf_counter() - start
-    rate = config.protocol.phase1_iterations / seconds
-    print(f"  reference: {seconds:.1f} s, {rate:,.0f} iterations/s", flush=True)
-    return {"seconds": round(seconds, 2), "iterations_per_second": round(rate, 1)}
+    def __init__(self, config: Config, seed: int) -> None:
+        sys.path.insert(0, str(ROOT / "tests"))
+        from reference_agent import ReferenceAgent
+
+        start = time.perf_counter()
+        self.agent = ReferenceAgent(config, int(derive_seeds(seed, 1)[0]), PAPER_CONDITIONS[0])
+        self.agent.bootstrap()
+        self.seconds = time.perf_counter() - start
+        self.done = 0
+        self.segments: list[dict] = []
+
+    def advance(self, until: int) -> float:
+        """Phase-1 iterations done + 1 .. until; returns the seconds they took."""
+        start = time.perf_counter()
+        for t in range(self.done + 1, until + 1):
+            self.agent.phase1_iteration(t)
+        seconds = time.perf_counter() - start
+        self.seconds += seconds
+        self.segments.append({"until": until, "iterations_per_second": round((until - self.done) / seconds, 1)})
+        self.done = until
+        return seconds
+
+    def result(self) -> dict:
+        rate = self.done / self.seconds
+        print(f"  reference: {self.seconds:.1f} s, {rate:,.0f} iterations/s", flush=True)
+        return {"seconds": round(self.seconds, 2), "iterations_per_second": round(rate, 1), "segments": self.segments}
 
 
 def alternate(
@@ -126,18 +142,29 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     state = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
     bootstrap_(state, config)
+    reference = None
+    if args.reference:
+        pause = time.perf_counter()
+        reference = Reference(config, args.seed)
+        start += time.perf_counter() - pause  # the batch's time leaves out the reference's
     segments = []
     last = [time.perf_counter(), 0]
     window = args.report
     main_stop = args.iterations - window if args.alternate else args.iterations
 
     def report(t: int) -> None:
+        nonlocal start
         if t % args.report == 0 or t == main_stop:
             now = time.perf_counter()
             rate = args.agents * (t - last[1]) / (now - last[0])
             segments.append({"until": t, "agent_iterations_per_second": round(rate)})
-            print(f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}", flush=True)
-            last[0], last[1] = now, t
+            line = f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}"
+            if reference is not None:  # the same iterations of the reference learner, right after
+                seconds = reference.advance(t)
+                start += seconds
+                line += f"; reference {reference.segments[-1]['iterations_per_second']:,.0f} iterations/s"
+            print(line, flush=True)
+            last[0], last[1] = time.perf_counter(), t
 
     alternated = None
     with use_backend(args.backend):
@@ -177,8 +204,10 @@ def main(argv: list[str] | None = None) -> int:
     }
     if alternated is not None:
         result["alternated"] = alternated
-    if args.reference:
-        result["reference"] = _reference(config, args.seed)
+    if reference is not None:
+        if reference.done < args.iterations:  # the alternated last segment's iterations
+            reference.advance(args.iterations)
+        result["reference"] = reference.result()
         result["speedup_vs_reference"] = round(
             result["agent_iterations_per_second"] / result["reference"]["iterations_per_second"], 1
         )

@@ -399,3 +399,17 @@ def test_bench_reports_the_alternated_first_and_last_segments():
     assert [s["until"] for s in result["segments"]] == [10, 20, 30]
     ratio = alternated["last_agent_iterations_per_second"] / alternated["first_agent_iterations_per_second"]
     assert abs(alternated["last_over_first"] - ratio) < 0.01
+
+
+def test_bench_interleaves_the_reference_learner_with_the_batchs_segments():
+    status, out, _ = run_main(
+        "bench", "--agents", "3", "--iterations", "30", "--report", "10", "--alternate", "5", "--reference"
+    )
+    assert status == 0
+    lines = out.strip().splitlines()
+    result = json.loads(lines[-1])
+    reference = result["reference"]
+    assert [s["until"] for s in reference["segments"]] == [10, 20, 30]
+    assert sum("; reference" in line for line in lines) == 2  # printed after each of the batch's segments
+    expected = result["agent_iterations_per_second"] / reference["iterations_per_second"]
+    assert abs(result["speedup_vs_reference"] - expected) < 0.1
