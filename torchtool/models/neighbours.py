@@ -624,7 +624,7 @@ def gather_rows(buffer: torch.Tensor, slot: torch.Tensor, rows: torch.Tensor | N
     A slot of -1 gives slot 0's item (to be ignored). With ``rows`` (R,) int64 only the listed agents' items are read
     and the others' are 0: in a large buffer every item is a cache line of its own that an iteration's other work has
     evicted, so an item nobody uses still costs a read from memory (experiments/README.md, "Reading only the items
-    that are used").
+    that are used, and the random draws in one loop").
     """
     if rows is None:
         agents, at = torch.arange(buffer.shape[0], device=buffer.device), slot.clamp(min=0)
