@@ -597,23 +597,6 @@ def test_kernels_are_recompiled_when_a_search_source_changes(tmp_path):
 # -- the torch backend follows its inputs' device ---------------------------------------------------------------------
 
 
-def test_gather_rows_reads_the_listed_agents_items():
-    """Listed agents get their item at their slot (slot 0's for -1), exactly as without a list; the others get 0."""
-    generator = torch.Generator().manual_seed(3)
-    vectors = torch.randn(6, 3, 5, generator=generator)
-    scalars = torch.randint(0, 100, (6, 5), generator=generator)
-    slot = torch.tensor([4, -1, 0, 2, 3, 1])
-    rows = torch.tensor([0, 1, 3])
-    for buffer in (vectors, scalars):
-        every = neighbours.gather_rows(buffer, slot)
-        listed = neighbours.gather_rows(buffer, slot, rows)
-        assert every.shape == listed.shape == (6, *buffer.shape[1:-1]) and listed.dtype == buffer.dtype
-        for a in range(6):
-            assert torch.equal(every[a], buffer[a, ..., max(int(slot[a]), 0)])
-            assert torch.equal(listed[a], every[a] if a in rows.tolist() else torch.zeros_like(every[a]))
-    assert not bool(neighbours.gather_rows(vectors, slot, rows[:0]).any())
-
-
 def test_torch_backend_allocates_on_the_inputs_device():
     """Every search with inputs on one device and the default device elsewhere ("meta"): an allocation that does not
     follow its inputs would land on "meta" and fail when mixed with them (or show in the outputs' device)."""

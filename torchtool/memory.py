@@ -74,20 +74,9 @@ def append_(
     return slot
 
 
-def differs_from_last(
-    buffer: torch.Tensor, count: torch.Tensor, value: torch.Tensor, ask: torch.Tensor
-) -> torch.Tensor:
-    """(A,) bool: the asked agents whose ``value`` (A, D) differs from the most recent item of their buffer (A, D, N).
-
-    Only the asked agents (``ask`` (A,) bool, each with at least one item) are compared; the others get False. The
-    bootstrap checks ask only for the agents not bootstrapped yet, so once all are, no item is read at all.
-    """
-    rows = torch.nonzero(ask).flatten()
-    differs = torch.zeros_like(ask)
-    if rows.numel():
-        previous = buffer[rows, :, count[rows] - 1]  # (R, D)
-        differs[rows] = (value[rows].to(buffer.dtype) != previous).any(dim=1)
-    return differs
+def last(buffer: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+    """The most recent item (A, D) of a buffer (A, D, N) (slot 0's fill where empty)."""
+    return buffer[torch.arange(buffer.shape[0], device=buffer.device), :, (count - 1).clamp(min=0)]
 
 
 @state_part
@@ -131,11 +120,11 @@ class SampleMemory(StatePart):
         A model becomes bootstrapped the first time a new outcome differs exactly from the previous one (model.md §2.3).
         """
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
-        has_previous = mask & (self.count > 0)
-        self.hand_bootstrapped |= differs_from_last(self.hand, self.count, hand, has_previous & ~self.hand_bootstrapped)
-        self.stick_bootstrapped |= differs_from_last(
-            self.stick, self.count, stick, has_previous & ~self.stick_bootstrapped
-        )
+        has_previous = self.count > 0
+        changed_hand = has_previous & (hand.to(self.hand.dtype) != last(self.hand, self.count)).any(dim=1)
+        changed_stick = has_previous & (stick.to(self.stick.dtype) != last(self.stick, self.count)).any(dim=1)
+        self.hand_bootstrapped |= mask & changed_hand
+        self.stick_bootstrapped |= mask & changed_stick
         self._check_room(mask)
         return append_((self.motor, self.hand, self.stick), (motor, hand, stick), self.count, mask)
 
@@ -154,8 +143,8 @@ class SampleMemory(StatePart):
         """
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
         self._check_room(mask)
-        waiting = mask & (self.count > 0) & ~self.stick_bootstrapped
-        self.stick_bootstrapped |= differs_from_last(self.stick, self.count, stick, waiting)
+        changed_stick = (self.count > 0) & (stick.to(self.stick.dtype) != last(self.stick, self.count)).any(dim=1)
+        self.stick_bootstrapped |= mask & changed_stick
         slot = self.motor.shape[-1] - 1 - self.demonstrated
         rows = torch.nonzero(mask).flatten()
         self.hand[rows, :, slot[rows]] = hand[rows].to(self.hand.dtype)

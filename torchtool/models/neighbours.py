@@ -618,24 +618,9 @@ def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
         indexes.forget(buffer, new_count)
 
 
-def gather_rows(buffer: torch.Tensor, slot: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
-    """Items at per-agent slots: (A, D, N) or (A, N) and (A,) -> (A, D) or (A,).
-
-    A slot of -1 gives slot 0's item (to be ignored). With ``rows`` (R,) int64 only the listed agents' items are read
-    and the others' are 0: in a large buffer every item is a cache line of its own that an iteration's other work has
-    evicted, so an item nobody uses still costs a read from memory (experiments/README.md, "Reading only the items
-    that are used, and the random draws in one loop").
-    """
-    if rows is None:
-        agents, at = torch.arange(buffer.shape[0], device=buffer.device), slot.clamp(min=0)
-    else:
-        agents, at = rows, slot[rows].clamp(min=0)
-    items = buffer[agents, :, at] if buffer.dim() == 3 else buffer[agents, at]
-    if rows is None:
-        return items
-    out = buffer.new_zeros((buffer.shape[0], *buffer.shape[1:-1]))
-    out[rows] = items
-    return out
+def gather_rows(buffer: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
+    """Items at per-agent slots: (A, D, N) and (A,) -> (A, D); a slot of -1 gives slot 0's (to be ignored) item."""
+    return buffer[torch.arange(buffer.shape[0], device=buffer.device), :, slot.clamp(min=0)]
 
 
 __all__ = [

@@ -59,10 +59,9 @@ def stick_inverse(
 ) -> torch.Tensor:
     """Model 2's inverse, always in exploit mode: the S_Hand trajectory (A, 6) for an S_Stick goal (A, 6).
 
-    Searched for the agents ``rows`` (R,) only; the other agents' rows of the result are meaningless.
-    ``random_hand`` (A, 6), uniform in [-1.5, 1.5]^6, is returned while model 2 cannot infer (model.md §2.3, §2.9).
-    Demonstrated rows (:meth:`SampleMemory.demonstrate_`) are searched too; one is returned when it is strictly
-    nearer than every own movement (exact ties go to the agent's own movement).
+    Searched for the agents ``rows`` (R,) only. ``random_hand`` (A, 6), uniform in [-1.5, 1.5]^6, is returned while
+    model 2 cannot infer (model.md §2.3, §2.9). Demonstrated rows (:meth:`SampleMemory.demonstrate_`) are searched too;
+    one is returned when it is strictly nearer than every own movement (exact ties go to the agent's own movement).
     """
     index, sq = neighbours.nearest(samples.stick, samples.count, stick_goal, rows, config.tie_rule, draw)
     shown = rows[samples.demonstrated[rows] > 0]
@@ -73,7 +72,7 @@ def stick_inverse(
         )
         nearer = (demo >= 0) & (demo_sq < sq)
         index = torch.where(nearer, capacity - 1 - demo, index)
-    hand = neighbours.gather_rows(samples.hand, index, rows)
+    hand = neighbours.gather_rows(samples.hand, index)
     ready = (samples.count > 0) & samples.stick_bootstrapped
     hand = torch.where(ready[:, None], hand, random_hand)
     return hand.clamp(-spaces.SENSORY_BOUND, spaces.SENSORY_BOUND)
@@ -110,16 +109,15 @@ def contextual_inverse(
         draw_pick: (A,) float64 tie-break draw for the chosen sample.
 
     Returns:
-        ``(trajectory, context_was_new)``: (A, 6) the trajectory to pass down the chain (meaningless for the agents
-        not in ``rows``), and (A,) bool the model's ``context_was_new`` flag after this call (unchanged where the
-        model cannot infer).
+        ``(trajectory, context_was_new)``: (A, 6) the trajectory to pass down the chain, and (A,) bool the model's
+        ``context_was_new`` flag after this call (unchanged where the model cannot infer).
     """
     slot, new = neighbours.contextual_choice(memory, context, rows, config, draw_cap, draw_pick)
-    good_sample = neighbours.gather_rows(memory.good_sample, good_slot, rows)
+    good_sample = memory.good_sample.gather(1, good_slot.clamp(min=0)[:, None])[:, 0]
     has_good = (memory.good_count > 0)[:, None]
-    new_trajectory = torch.where(has_good, neighbours.gather_rows(trajectories, good_sample, rows), random_trajectory)
-    known_sample = neighbours.gather_rows(memory.sample, slot, rows)
-    known_trajectory = neighbours.gather_rows(trajectories, known_sample, rows)
+    new_trajectory = torch.where(has_good, neighbours.gather_rows(trajectories, good_sample), random_trajectory)
+    known_sample = memory.sample.gather(1, slot.clamp(min=0)[:, None])[:, 0]
+    known_trajectory = neighbours.gather_rows(trajectories, known_sample)
     trajectory = torch.where(new[:, None], new_trajectory, known_trajectory)
     ready = (memory.count > 0) & memory.bootstrapped
     trajectory = torch.where(ready[:, None], trajectory, random_trajectory)
