@@ -3,9 +3,10 @@
 :meth:`torchtool.rng.RandomStreams.uniform` computes its hash with some forty small torch operations per call, which
 at A = 500 cost about 0.2 ms each time, and the learner calls it twice per iteration. This loop gives the same bits
 (the hash is integer arithmetic modulo 2^64, done here in uint64, and the conversion to float64 is exact) in one call.
-``tests/test_rng.py`` checks it against the torch operations bit for bit (measured in experiments/README.md, "Reading
-only the items that are used, and the random draws in one loop"). The constants are read from
-:mod:`torchtool.rng` when this module is first imported; they define every stream, so they never change.
+``tests/test_rng.py`` checks it against the torch operations bit for bit. In the learner it saves 2–5 % of an
+iteration (experiments/README.md, "The random draws in one loop, and the reference learner interleaved"). The
+constants are read from :mod:`torchtool.rng` when this module is first imported; they define every stream, so they
+never change.
 """
 
 from __future__ import annotations
