@@ -91,3 +91,14 @@ def test_a_counter_of_the_wrong_shape_is_refused():
         streams.uniform(torch.zeros(3, dtype=torch.int64), Purpose.STEP_UNIFORM, 2)
     with pytest.raises(ValueError, match="got shape"):
         streams.bits(torch.zeros(4, 1, dtype=torch.int64), Purpose.STEP_UNIFORM, 2)
+
+
+def test_draws_follow_the_seeds_device_off_the_cpu():
+    """Off the CPU (here the "meta" device, which has shapes but no values) the torch operations make the draws."""
+    streams = RandomStreams(derive_seeds(0, 6).to("meta"))
+    for draws in (
+        streams.uniform(3, Purpose.RESET, 4),
+        streams.normal(torch.zeros(6, dtype=torch.int64), Purpose.STEP_NORMAL, 2),
+    ):
+        assert draws.device.type == "meta" and draws.dtype == torch.float64
+    assert streams.uniform(3, Purpose.RESET, 4).shape == (6, 4)
