@@ -59,8 +59,8 @@ class Reference:
         self.done = 0
         self.segments: list[dict] = []
 
-    def advance(self, until: int) -> float:
-        """Phase-1 iterations done + 1 .. until; returns the seconds they took."""
+    def advance(self, until: int) -> None:
+        """Phase-1 iterations done + 1 .. until, timed."""
         start = time.perf_counter()
         for t in range(self.done + 1, until + 1):
             self.agent.phase1_iteration(t)
@@ -68,7 +68,6 @@ class Reference:
         self.seconds += seconds
         self.segments.append({"until": until, "iterations_per_second": round((until - self.done) / seconds, 1)})
         self.done = until
-        return seconds
 
     def result(self) -> dict:
         rate = self.done / self.seconds
@@ -142,26 +141,20 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     state = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
     bootstrap_(state, config)
-    reference = None
-    if args.reference:
-        pause = time.perf_counter()
-        reference = Reference(config, args.seed)
-        start += time.perf_counter() - pause  # the batch's time leaves out the reference's
+    reference = Reference(config, args.seed) if args.reference else None
     segments = []
     last = [time.perf_counter(), 0]
     window = args.report
     main_stop = args.iterations - window if args.alternate else args.iterations
 
     def report(t: int) -> None:
-        nonlocal start
         if t % args.report == 0 or t == main_stop:
             now = time.perf_counter()
             rate = args.agents * (t - last[1]) / (now - last[0])
             segments.append({"until": t, "agent_iterations_per_second": round(rate)})
             line = f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}"
             if reference is not None:  # the same iterations of the reference learner, right after
-                seconds = reference.advance(t)
-                start += seconds
+                reference.advance(t)
                 line += f"; reference {reference.segments[-1]['iterations_per_second']:,.0f} iterations/s"
             print(line, flush=True)
             last[0], last[1] = time.perf_counter(), t
@@ -169,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     alternated = None
     with use_backend(args.backend):
         phase1_(state, config, stop=main_stop, on_iteration=report)
-        seconds = time.perf_counter() - start
+        # the reference's time so far (its bootstrap and segments) lies within this span: leave it out
+        seconds = time.perf_counter() - start - (reference.seconds if reference is not None else 0.0)
         if args.alternate:
             early = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
             bootstrap_(early, config)
