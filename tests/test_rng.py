@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from torchtool import rng
 from torchtool.rng import Purpose, RandomStreams, derive_seeds, to_uniform
 
 KNOWN_FIRST, KNOWN_SECOND = 0.7811609771011789, 0.11222107771372292
@@ -77,6 +78,18 @@ def test_the_cpu_loop_gives_the_bits_of_the_torch_operations():
                 got = streams.uniform(counter, purpose, num)
                 assert got.dtype == torch.float64 and got.shape == (seeds.shape[0], num)
                 assert torch.equal(got.view(torch.int64), expected.view(torch.int64)), (purpose, num)
+
+
+def test_the_cpu_loop_reads_the_hash_constants_at_each_call(monkeypatch):
+    """The loop is cached on disk keyed on its own file: the constants in rng.py must reach it as arguments."""
+    streams = RandomStreams(derive_seeds(3, 5))
+    before = streams.uniform(9, Purpose.RESET, 3)
+    for name, value in (("_GOLDEN", 0x0123456789ABCDEF), ("_MIX1", -0x2F1E2D3C4B5A6979), ("_INDEX_SALT", 12345)):
+        monkeypatch.setattr(rng, name, value)
+        expected = to_uniform(streams.bits(9, Purpose.RESET, 3))
+        got = streams.uniform(9, Purpose.RESET, 3)
+        assert torch.equal(got.view(torch.int64), expected.view(torch.int64)), name
+        assert not torch.equal(got, before), name
 
 
 def test_known_draws_do_not_change():
