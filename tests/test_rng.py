@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchtool import rng
+from torchtool import _rng_kernel, rng
 from torchtool.rng import Purpose, RandomStreams, derive_seeds, to_uniform
 
 KNOWN_FIRST, KNOWN_SECOND = 0.7811609771011789, 0.11222107771372292
@@ -80,12 +80,15 @@ def test_the_cpu_loop_gives_the_bits_of_the_torch_operations():
                 assert torch.equal(got.view(torch.int64), expected.view(torch.int64)), (purpose, num)
 
 
-def test_the_cpu_loop_reads_the_hash_constants_at_each_call(monkeypatch):
-    """The loop is cached on disk keyed on its own file: the constants in rng.py must reach it as arguments."""
+def test_the_cpu_loop_takes_the_hash_constants_as_an_argument(monkeypatch):
+    """The loop is cached on disk keyed on its own file: rng.py's constants must reach it as an argument, not compiled
+    in. With each constant changed in rng and the loop given the constants read from rng again, it still gives the
+    torch operations' bits."""
     streams = RandomStreams(derive_seeds(3, 5))
     before = streams.uniform(9, Purpose.RESET, 3)
     for name, value in (("_GOLDEN", 0x0123456789ABCDEF), ("_MIX1", -0x2F1E2D3C4B5A6979), ("_INDEX_SALT", 12345)):
         monkeypatch.setattr(rng, name, value)
+        monkeypatch.setattr(_rng_kernel, "_CONSTANTS", _rng_kernel._constants())
         expected = to_uniform(streams.bits(9, Purpose.RESET, 3))
         got = streams.uniform(9, Purpose.RESET, 3)
         assert torch.equal(got.view(torch.int64), expected.view(torch.int64)), name

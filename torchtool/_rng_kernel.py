@@ -6,14 +6,12 @@ at A = 500 cost about 0.2 ms each time, and the learner calls it twice per itera
 ``tests/test_rng.py`` checks it against the torch operations bit for bit. In the learner it saves 2–5 % of an
 iteration (experiments/README.md, "The random draws in one loop, and the reference learner interleaved").
 
-The hash's constants are an argument of the loop, read from :mod:`torchtool.rng` at each call, not globals of the
-compiled code: numba's disk cache of this loop is keyed on this file alone, so constants frozen into it would
-outlive an edit of ``rng.py``.
+The hash's constants are an argument of the loop (:data:`_CONSTANTS`, read from :mod:`torchtool.rng` when this module
+is imported), not globals of the compiled code: numba's disk cache of this loop is keyed on this file alone, so
+constants compiled into it would outlive an edit of ``rng.py``.
 """
 
 from __future__ import annotations
-
-import functools
 
 import numba as nb
 import numpy as np
@@ -27,12 +25,10 @@ _UNIT = 2.0**-53
 
 def _constants() -> np.ndarray:
     """The hash's constants as uint64 (same bits as rng's int64): golden step, two multipliers, index salt."""
-    return _as_uint64((rng._GOLDEN, rng._MIX1, rng._MIX2, rng._INDEX_SALT))
+    return np.array((rng._GOLDEN, rng._MIX1, rng._MIX2, rng._INDEX_SALT), dtype=np.int64).view(np.uint64)
 
 
-@functools.cache
-def _as_uint64(values: tuple[int, ...]) -> np.ndarray:
-    return np.array(values, dtype=np.int64).view(np.uint64)
+_CONSTANTS = _constants()
 
 
 @nb.njit(inline="always")
@@ -48,7 +44,7 @@ def _mix(x, golden, mix1, mix2):
 def _uniform(seeds, counter, salt, constants, out):
     """out[a, i] = the uniform draw i of agent a: seeds, counter (A,) int64, salt the purpose's int64, out (A, num).
 
-    ``constants`` (4,) uint64 as :func:`_constants` gives them.
+    ``constants`` (4,) uint64 as :func:`_constants` gives them (:data:`_CONSTANTS`).
     """
     salt_bits = _U(salt)
     golden, mix1, mix2, index_salt = constants[0], constants[1], constants[2], constants[3]
@@ -62,5 +58,5 @@ def _uniform(seeds, counter, salt, constants, out):
 def uniform(seeds: torch.Tensor, counter: torch.Tensor, salt: int, num: int) -> torch.Tensor:
     """(A, num) float64 uniform draws for CPU ``seeds`` and ``counter`` (A,) int64 and a purpose's ``salt``."""
     out = torch.empty((seeds.shape[0], num), dtype=torch.float64, device=seeds.device)
-    _uniform(seeds.contiguous().numpy(), counter.contiguous().numpy(), salt, _constants(), out.numpy())
+    _uniform(seeds.contiguous().numpy(), counter.contiguous().numpy(), salt, _CONSTANTS, out.numpy())
     return out
