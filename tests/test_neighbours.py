@@ -597,6 +597,19 @@ def test_kernels_are_recompiled_when_a_search_source_changes(tmp_path):
 # -- the torch backend follows its inputs' device ---------------------------------------------------------------------
 
 
+def test_gather_rows_reads_each_agents_item_at_its_slot():
+    """Vector (A, D, N) and scalar (A, N) buffers alike: each agent's item at its slot, slot 0's for -1."""
+    generator = torch.Generator().manual_seed(3)
+    vectors = torch.randn(6, 3, 5, generator=generator)
+    scalars = torch.randint(0, 100, (6, 5), generator=generator)
+    slot = torch.tensor([4, -1, 0, 2, 3, 1])
+    for buffer in (vectors, scalars):
+        got = neighbours.gather_rows(buffer, slot)
+        assert got.shape == (6, *buffer.shape[1:-1]) and got.dtype == buffer.dtype
+        for a in range(6):
+            assert torch.equal(got[a], buffer[a, ..., max(int(slot[a]), 0)])
+
+
 def test_torch_backend_allocates_on_the_inputs_device():
     """Every search with inputs on one device and the default device elsewhere ("meta"): an allocation that does not
     follow its inputs would land on "meta" and fail when mixed with them (or show in the outputs' device)."""

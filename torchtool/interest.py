@@ -106,7 +106,7 @@ class GoalInterest(StatePart):
         competence = -torch.linalg.vector_norm(goal - reached, dim=1) / normaliser
         rows = torch.nonzero(mask).flatten()
         nearest, _ = neighbours.nearest(self.goals, self.count, goal, rows, config.tie_rule, draw)
-        previous_slot = self.sample.gather(1, nearest.clamp(min=0)[:, None])[:, 0]
+        previous_slot = neighbours.gather_rows(self.sample, nearest)
         previous_reached = neighbours.gather_rows(outcomes, previous_slot)
         # Eq. 3: D(g, r_j) - D(g, r), with r_j reached for the nearest previous goal g_j.
         step = competence + torch.linalg.vector_norm(goal - previous_reached, dim=1) / normaliser
@@ -169,7 +169,7 @@ class ContextInterest(StatePart):
         rows = torch.nonzero(mask & (self.count > 0)).flatten()
         nearest, _ = neighbours.nearest(self.goals, self.count, context, rows, config.tie_rule, draw_nearest, 2.0)
         if config.contextual_progress is ContextualProgress.SIGNED_EQ3:
-            step = competence - self.competence.gather(1, nearest.clamp(min=0)[:, None])[:, 0]  # Eq. 3
+            step = competence - neighbours.gather_rows(self.competence, nearest)  # Eq. 3
         else:
             # c_old: the minimum competence among the (<= cap) goals identical to the nearest goal (model.md §2.5).
             oldest_min = neighbours.identical_min(

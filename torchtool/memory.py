@@ -27,7 +27,7 @@ import torch
 
 from torchtool import huge_pages, spaces
 from torchtool import state_part as role
-from torchtool.models.neighbours import SENTINEL
+from torchtool.models.neighbours import SENTINEL, gather_rows
 from torchtool.state_part import StatePart, state_part
 from torchtool.state_part import truncate_ as truncate_
 
@@ -74,9 +74,9 @@ def append_(
     return slot
 
 
-def last(buffer: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
-    """The most recent item (A, D) of a buffer (A, D, N) (slot 0's fill where empty)."""
-    return buffer[torch.arange(buffer.shape[0], device=buffer.device), :, (count - 1).clamp(min=0)]
+def _differs_from_last(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+    """(A,) bool: the agents with an item whose ``value`` (A, D) differs exactly from their buffer's (A, D, N) last."""
+    return (count > 0) & (value.to(buffer.dtype) != gather_rows(buffer, count - 1)).any(dim=1)
 
 
 @state_part
@@ -120,11 +120,8 @@ class SampleMemory(StatePart):
         A model becomes bootstrapped the first time a new outcome differs exactly from the previous one (model.md §2.3).
         """
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
-        has_previous = self.count > 0
-        changed_hand = has_previous & (hand.to(self.hand.dtype) != last(self.hand, self.count)).any(dim=1)
-        changed_stick = has_previous & (stick.to(self.stick.dtype) != last(self.stick, self.count)).any(dim=1)
-        self.hand_bootstrapped |= mask & changed_hand
-        self.stick_bootstrapped |= mask & changed_stick
+        self.hand_bootstrapped |= mask & _differs_from_last(self.hand, self.count, hand)
+        self.stick_bootstrapped |= mask & _differs_from_last(self.stick, self.count, stick)
         self._check_room(mask)
         return append_((self.motor, self.hand, self.stick), (motor, hand, stick), self.count, mask)
 
@@ -143,8 +140,7 @@ class SampleMemory(StatePart):
         """
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
         self._check_room(mask)
-        changed_stick = (self.count > 0) & (stick.to(self.stick.dtype) != last(self.stick, self.count)).any(dim=1)
-        self.stick_bootstrapped |= mask & changed_stick
+        self.stick_bootstrapped |= mask & _differs_from_last(self.stick, self.count, stick)
         slot = self.motor.shape[-1] - 1 - self.demonstrated
         rows = torch.nonzero(mask).flatten()
         self.hand[rows, :, slot[rows]] = hand[rows].to(self.hand.dtype)

@@ -324,7 +324,7 @@ def nn_delta(
     """
     searched = torch.nonzero(mask & (stored_count > 0)).flatten()
     nearest, _ = neighbours.nearest(stored_inputs, stored_count, x, searched, tie_rule, draw)
-    previous = stored_error.gather(1, nearest.clamp(min=0)[:, None])[:, 0]
+    previous = neighbours.gather_rows(stored_error, nearest)
     return torch.where(nearest >= 0, previous - error, torch.zeros_like(error))
 
 

@@ -619,8 +619,12 @@ def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
 
 
 def gather_rows(buffer: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
-    """Items at per-agent slots: (A, D, N) and (A,) -> (A, D); a slot of -1 gives slot 0's (to be ignored) item."""
-    return buffer[torch.arange(buffer.shape[0], device=buffer.device), :, slot.clamp(min=0)]
+    """Items at per-agent slots: (A, D, N) or (A, N) and (A,) -> (A, D) or (A,).
+
+    A slot of -1 gives slot 0's item (to be ignored).
+    """
+    agents, at = torch.arange(buffer.shape[0], device=buffer.device), slot.clamp(min=0)
+    return buffer[agents, :, at] if buffer.dim() == 3 else buffer[agents, at]
 
 
 __all__ = [

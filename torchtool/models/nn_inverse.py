@@ -113,10 +113,10 @@ def contextual_inverse(
         ``context_was_new`` flag after this call (unchanged where the model cannot infer).
     """
     slot, new = neighbours.contextual_choice(memory, context, rows, config, draw_cap, draw_pick)
-    good_sample = memory.good_sample.gather(1, good_slot.clamp(min=0)[:, None])[:, 0]
+    good_sample = neighbours.gather_rows(memory.good_sample, good_slot)
     has_good = (memory.good_count > 0)[:, None]
     new_trajectory = torch.where(has_good, neighbours.gather_rows(trajectories, good_sample), random_trajectory)
-    known_sample = memory.sample.gather(1, slot.clamp(min=0)[:, None])[:, 0]
+    known_sample = neighbours.gather_rows(memory.sample, slot)
     known_trajectory = neighbours.gather_rows(trajectories, known_sample)
     trajectory = torch.where(new[:, None], new_trajectory, known_trajectory)
     ready = (memory.count > 0) & memory.bootstrapped
