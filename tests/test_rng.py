@@ -86,7 +86,14 @@ def test_the_cpu_loop_takes_the_hash_constants_as_an_argument(monkeypatch):
     torch operations' bits."""
     streams = RandomStreams(derive_seeds(3, 5))
     before = streams.uniform(9, Purpose.RESET, 3)
-    for name, value in (("_GOLDEN", 0x0123456789ABCDEF), ("_MIX1", -0x2F1E2D3C4B5A6979), ("_INDEX_SALT", 12345)):
+    changes = (
+        ("_GOLDEN", 0x0123456789ABCDEF),
+        ("_MIX1", -0x2F1E2D3C4B5A6979),
+        ("_INDEX_SALT", 12345),
+        ("_SHIFTS", (29, 27, 33)),
+        ("_DROPPED_BITS", 12),
+    )
+    for name, value in changes:
         monkeypatch.setattr(rng, name, value)
         monkeypatch.setattr(_rng_kernel, "_CONSTANTS", _rng_kernel._constants())
         expected = to_uniform(streams.bits(9, Purpose.RESET, 3))

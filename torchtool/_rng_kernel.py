@@ -20,39 +20,44 @@ import torch
 from torchtool import rng
 
 _U = np.uint64
-_UNIT = 2.0**-53
 
 
 def _constants() -> np.ndarray:
-    """The hash's constants as uint64 (same bits as rng's int64): golden step, two multipliers, index salt."""
-    return np.array((rng._GOLDEN, rng._MIX1, rng._MIX2, rng._INDEX_SALT), dtype=np.int64).view(np.uint64)
+    """The hash's constants as uint64 (same bits as rng's int64).
+
+    In order: the golden step, the two multipliers, the index salt, the finaliser's three shifts and the bits a
+    uniform drops.
+    """
+    values = (rng._GOLDEN, rng._MIX1, rng._MIX2, rng._INDEX_SALT, *rng._SHIFTS, rng._DROPPED_BITS)
+    return np.array(values, dtype=np.int64).view(np.uint64)
 
 
 _CONSTANTS = _constants()
 
 
 @nb.njit(inline="always")
-def _mix(x, golden, mix1, mix2):
-    """:func:`torchtool.rng._mix` on uint64 (wrapping arithmetic, logical shifts)."""
-    x = x + golden
-    x = (x ^ (x >> _U(30))) * mix1
-    x = (x ^ (x >> _U(27))) * mix2
-    return x ^ (x >> _U(31))
+def _mix(x, constants):
+    """:func:`torchtool.rng._mix` on uint64 (wrapping arithmetic, logical shifts), constants as :func:`_constants`."""
+    x = x + constants[0]
+    x = (x ^ (x >> constants[4])) * constants[1]
+    x = (x ^ (x >> constants[5])) * constants[2]
+    return x ^ (x >> constants[6])
 
 
 @nb.njit(cache=True)
 def _uniform(seeds, counter, salt, constants, out):
     """out[a, i] = the uniform draw i of agent a: seeds, counter (A,) int64, salt the purpose's int64, out (A, num).
 
-    ``constants`` (4,) uint64 as :func:`_constants` gives them (:data:`_CONSTANTS`).
+    ``constants`` (8,) uint64 as :func:`_constants` gives them (:data:`_CONSTANTS`).
     """
     salt_bits = _U(salt)
-    golden, mix1, mix2, index_salt = constants[0], constants[1], constants[2], constants[3]
+    index_salt, dropped = constants[3], constants[7]
+    unit = 2.0 ** (np.float64(dropped) - 64)
     for a in range(out.shape[0]):
-        inner = _mix(_U(seeds[a]) ^ _mix(_U(counter[a]), golden, mix1, mix2), golden, mix1, mix2)
-        key = _mix(inner + salt_bits, golden, mix1, mix2)
+        inner = _mix(_U(seeds[a]) ^ _mix(_U(counter[a]), constants), constants)
+        key = _mix(inner + salt_bits, constants)
         for i in range(out.shape[1]):
-            out[a, i] = np.float64(_mix(key ^ (_U(i) * index_salt), golden, mix1, mix2) >> _U(11)) * _UNIT
+            out[a, i] = np.float64(_mix(key ^ (_U(i) * index_salt), constants) >> dropped) * unit
 
 
 def uniform(seeds: torch.Tensor, counter: torch.Tensor, salt: int, num: int) -> torch.Tensor:

@@ -33,6 +33,10 @@ _MIX1 = _signed(0xBF58476D1CE4E5B9)
 _MIX2 = _signed(0x94D049BB133111EB)
 _PURPOSE_SALT = _signed(0xD6E8FEB86659FD93)
 _INDEX_SALT = _signed(0xA0761D6478BD642F)
+_SHIFTS = (30, 27, 31)
+"""The finaliser's three right shifts, in the order :func:`_mix` applies them."""
+_DROPPED_BITS = 11
+"""The low bits a raw draw loses on its way to a uniform: 64 - 53, a float64's significand."""
 
 
 def _shift_right(x: torch.Tensor, bits: int) -> torch.Tensor:
@@ -42,15 +46,16 @@ def _shift_right(x: torch.Tensor, bits: int) -> torch.Tensor:
 
 def _mix(x: torch.Tensor) -> torch.Tensor:
     """SplitMix64 finaliser: a bijective avalanche on 64 bits (int64 arithmetic wraps)."""
+    first, second, third = _SHIFTS
     x = x + _GOLDEN
-    x = (x ^ _shift_right(x, 30)) * _MIX1
-    x = (x ^ _shift_right(x, 27)) * _MIX2
-    return x ^ _shift_right(x, 31)
+    x = (x ^ _shift_right(x, first)) * _MIX1
+    x = (x ^ _shift_right(x, second)) * _MIX2
+    return x ^ _shift_right(x, third)
 
 
 def to_uniform(bits: torch.Tensor) -> torch.Tensor:
     """Raw draws (int64) to uniforms in [0, 1) (float64): their top 53 bits times 2^-53, exactly."""
-    return _shift_right(bits, 11).to(torch.float64) * (2.0**-53)
+    return _shift_right(bits, _DROPPED_BITS).to(torch.float64) * (2.0 ** (_DROPPED_BITS - 64))
 
 
 class Purpose(enum.IntEnum):
