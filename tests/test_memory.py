@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from torchtool import _memory_kernel, memory
 from torchtool.config import Config
 from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models.neighbours import SENTINEL
@@ -54,6 +55,59 @@ def test_a_full_buffer_is_an_error():
     memory.append_(torch.zeros(1, 9), torch.zeros(1, 17), torch.tensor([True]))
     with pytest.raises(ValueError, match="memory: a buffer of capacity 1 is full"):
         memory.append_(torch.zeros(1, 9), torch.zeros(1, 17), torch.tensor([True]))
+
+
+def _written_one_by_one(buffers, values, slot, mask):
+    """The plain per-agent reference of ``memory.write_``: copies of ``buffers`` with each masked agent's item set."""
+    out = [buffer.clone() for buffer in buffers]
+    for buffer, value in zip(out, values, strict=True):
+        for a in range(buffer.shape[0]):
+            if mask[a]:
+                buffer[a, ..., int(slot[a])] = value[a].to(buffer.dtype)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_loop_and_the_indexed_stores_write_what_a_per_agent_loop_writes(seed):
+    """Both ways of writing items (the numba loop on the CPU, torch's indexed stores elsewhere) give the same bits."""
+    gen = torch.Generator().manual_seed(seed)
+    agents, capacity = int(torch.randint(1, 9, (1,), generator=gen)), int(torch.randint(1, 6, (1,), generator=gen))
+    buffers = [
+        torch.randn(agents, 3, capacity, generator=gen, dtype=torch.float32),  # gets float64 values: a cast
+        torch.randn(agents, capacity, generator=gen, dtype=torch.float64),
+        torch.randint(-1, 50, (agents, capacity), generator=gen),
+    ]
+    values = [
+        torch.randn(agents, 3, generator=gen, dtype=torch.float64),
+        torch.randn(agents, generator=gen, dtype=torch.float64),
+        torch.randint(0, 50, (agents,), generator=gen),
+    ]
+    slot = torch.randint(0, capacity, (agents,), generator=gen)
+    mask = torch.rand(agents, generator=gen) < 0.6
+    expected = _written_one_by_one(buffers, values, slot, mask)
+    for write in (_memory_kernel.write_, memory._indexed_write_):
+        written = [buffer.clone() for buffer in buffers]
+        assert write(written, values, slot, mask)
+        for got, want in zip(written, expected, strict=True):
+            assert got.dtype == want.dtype and torch.equal(got, want)
+
+
+@pytest.mark.parametrize("write", [_memory_kernel.write_, memory._indexed_write_], ids=["loop", "indexed"])
+def test_a_write_outside_the_buffers_writes_nothing(write):
+    buffers = [torch.zeros(3, 2, 4), torch.zeros(3, 4)]
+    values = [torch.ones(3, 2), torch.ones(3)]
+    for slot in ([0, 4, 1], [0, -1, 1]):  # agent 1 outside, the others inside
+        assert not write(buffers, values, torch.tensor(slot), torch.ones(3, dtype=torch.bool))
+        assert not any(bool(buffer.any()) for buffer in buffers)
+    assert write(buffers, values, torch.tensor([0, 4, 1]), torch.tensor([True, False, True]))  # agent 1 not masked
+    assert float(buffers[0].sum()) == 4.0 and float(buffers[1].sum()) == 2.0
+
+
+def test_append_to_a_full_buffer_is_an_error_and_leaves_the_count():
+    buffer, count = torch.zeros(2, 1), torch.tensor([1, 0])
+    with pytest.raises(ValueError, match="memory: a buffer of capacity 1 is full"):
+        memory.append_((buffer,), (torch.ones(2),), count, torch.tensor([True, True]))
+    assert count.tolist() == [1, 0] and not bool(buffer.any())
 
 
 def test_context_memory_keeps_good_contexts():

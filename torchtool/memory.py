@@ -58,20 +58,49 @@ def append_(
         ValueError: if a masked agent's buffer is full.
     """
     slot = count.clone()
+    write_(buffers, values, slot, mask)
+    count.add_(mask.to(count.dtype))
+    return slot
+
+
+def write_(
+    buffers: Sequence[torch.Tensor], values: Sequence[torch.Tensor], slot: torch.Tensor, mask: torch.Tensor
+) -> None:
+    """Write each value (A, D) or (A,) into its buffer (A, D, N) or (A, N) at ``slot`` (A,) for the agents in ``mask``.
+
+    On the CPU one numba loop per buffer does it (:mod:`torchtool._memory_kernel`, the same writes); elsewhere, or
+    for tensors tracked by autograd, torch's indexed stores do.
+
+    Raises:
+        ValueError: if a masked agent's slot lies outside the buffers (nothing is written).
+    """
+    if all(t.device.type == "cpu" and not t.requires_grad for t in (*buffers, *values)):
+        from torchtool import _memory_kernel
+
+        written = _memory_kernel.write_(buffers, values, slot, mask)
+    else:
+        written = _indexed_write_(buffers, values, slot, mask)
+    if not written:
+        capacity = min(buffer.shape[-1] for buffer in buffers)
+        raise ValueError(f"memory: a buffer of capacity {capacity} is full; increase the protocol's capacity")
+
+
+def _indexed_write_(
+    buffers: Sequence[torch.Tensor], values: Sequence[torch.Tensor], slot: torch.Tensor, mask: torch.Tensor
+) -> bool:
+    """:func:`write_` with torch's indexed stores (any device); False, having written nothing, if a slot is outside."""
     rows = torch.nonzero(mask).flatten()
     if rows.numel() == 0:
-        return slot
-    capacity = buffers[0].shape[-1]
-    if int(slot[rows].max()) >= capacity:
-        raise ValueError(f"memory: a buffer of capacity {capacity} is full; increase the protocol's capacity")
+        return True
     positions = slot[rows]
+    if int(positions.min()) < 0 or int(positions.max()) >= min(buffer.shape[-1] for buffer in buffers):
+        return False
     for buffer, value in zip(buffers, values, strict=True):
         if buffer.dim() == 3:
             buffer[rows, :, positions] = value[rows].to(buffer.dtype)
         else:
             buffer[rows, positions] = value[rows].to(buffer.dtype)
-    count.add_(mask.to(count.dtype))
-    return slot
+    return True
 
 
 def _differs_from_last(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
@@ -142,9 +171,7 @@ class SampleMemory(StatePart):
         self._check_room(mask)
         self.stick_bootstrapped |= mask & _differs_from_last(self.stick, self.count, stick)
         slot = self.motor.shape[-1] - 1 - self.demonstrated
-        rows = torch.nonzero(mask).flatten()
-        self.hand[rows, :, slot[rows]] = hand[rows].to(self.hand.dtype)
-        self.stick[rows, :, slot[rows]] = stick[rows].to(self.stick.dtype)
+        write_((self.hand, self.stick), (hand, stick), slot, mask)
         self.demonstrated.add_(mask.to(self.demonstrated.dtype))
         return slot
 

@@ -1,0 +1,54 @@
+"""The buffers' item writes (:func:`torchtool.memory.append_`) as one numba loop per buffer, for CPU tensors.
+
+A write with torch's advanced indexing (``buffer[rows, :, slots] = value[rows]``) takes some five operations per buffer
+(the masked agents' rows, their slots, the values' gather and cast, the indexed store) and an append writes two to three
+buffers, eight to nine appends an iteration. This loop writes each masked agent's item directly, in the same places,
+with the same values (the cast to the buffer's dtype is done by torch beforehand). ``tests/test_memory.py`` checks it
+against the torch writes. In the learner it saves 3-5 % of an iteration (experiments/README.md, "The buffers' writes
+in one loop").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numba as nb
+import torch
+
+
+@nb.njit(cache=True)
+def _fits(slot, mask, capacity):
+    """Whether every masked agent's slot lies in [0, capacity): slot (A,) int64, mask (A,) bool."""
+    for a in range(slot.shape[0]):
+        if mask[a] and (slot[a] < 0 or slot[a] >= capacity):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def _write(buffer, value, slot, mask):
+    """buffer[a, :, slot[a]] = value[a] where mask[a]; buffer (A, D, N), value (A, D), slot (A,) int64, mask bool."""
+    for a in range(buffer.shape[0]):
+        if mask[a]:
+            s = slot[a]
+            for d in range(buffer.shape[1]):
+                buffer[a, d, s] = value[a, d]
+
+
+def write_(
+    buffers: Sequence[torch.Tensor], values: Sequence[torch.Tensor], slot: torch.Tensor, mask: torch.Tensor
+) -> bool:
+    """Each buffer (A, D, N) or (A, N) gets its value (A, D) or (A,) at ``slot`` (A,) int64 for the agents in ``mask``.
+
+    Every tensor is on the CPU and none is tracked by autograd. Returns False, having written nothing, if a masked
+    agent's slot lies outside a buffer.
+    """
+    slots, masked = slot.contiguous().numpy(), mask.contiguous().numpy()
+    if not _fits(slots, masked, min(buffer.shape[-1] for buffer in buffers)):
+        return False
+    for buffer, value in zip(buffers, values, strict=True):
+        item = value.to(buffer.dtype).contiguous()
+        if buffer.dim() == 2:
+            buffer, item = buffer.unsqueeze(1), item.unsqueeze(1)
+        _write(buffer.numpy(), item.numpy(), slots, masked)
+    return True
