@@ -78,7 +78,7 @@ def test_the_loop_and_the_indexed_stores_write_what_a_per_agent_loop_writes(seed
         torch.randint(-1, 50, (agents, capacity), generator=gen),
     ]
     values = [
-        torch.randn(agents, 3, generator=gen, dtype=torch.float64),
+        torch.randn(agents, 5, generator=gen, dtype=torch.float64)[:, 1:4],  # strided, as a slice of an outcome is
         torch.randn(agents, generator=gen, dtype=torch.float64),
         torch.randint(0, 50, (agents,), generator=gen),
     ]

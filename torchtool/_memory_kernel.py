@@ -17,12 +17,15 @@ import torch
 
 
 @nb.njit(cache=True)
-def _fits(slot, mask, capacity):
-    """Whether every masked agent's slot lies in [0, capacity): slot (A,) int64, mask (A,) bool."""
+def _masked_inside(slot, mask, capacity):
+    """The number of masked agents, or -1 if a masked agent's slot lies outside [0, capacity): slot (A,) int64."""
+    masked = 0
     for a in range(slot.shape[0]):
-        if mask[a] and (slot[a] < 0 or slot[a] >= capacity):
-            return False
-    return True
+        if mask[a]:
+            if slot[a] < 0 or slot[a] >= capacity:
+                return -1
+            masked += 1
+    return masked
 
 
 @nb.njit(cache=True)
@@ -35,20 +38,28 @@ def _write(buffer, value, slot, mask):
                 buffer[a, d, s] = value[a, d]
 
 
+@nb.njit(cache=True)
+def _write_scalar(buffer, value, slot, mask):
+    """buffer[a, slot[a]] = value[a] where mask[a]; buffer (A, N), value (A,), slot (A,) int64, mask (A,) bool."""
+    for a in range(buffer.shape[0]):
+        if mask[a]:
+            buffer[a, slot[a]] = value[a]
+
+
 def write_(
     buffers: Sequence[torch.Tensor], values: Sequence[torch.Tensor], slot: torch.Tensor, mask: torch.Tensor
 ) -> bool:
     """Each buffer (A, D, N) or (A, N) gets its value (A, D) or (A,) at ``slot`` (A,) int64 for the agents in ``mask``.
 
     Every tensor is on the CPU and none is tracked by autograd. Returns False, having written nothing, if a masked
-    agent's slot lies outside a buffer.
+    agent's slot lies outside a buffer. The arrays are the tensors' own memory (``Tensor.numpy``, strided or not), so
+    the writes land in the buffers.
     """
-    slots, masked = slot.contiguous().numpy(), mask.contiguous().numpy()
-    if not _fits(slots, masked, min(buffer.shape[-1] for buffer in buffers)):
-        return False
+    slots, masked = slot.numpy(), mask.numpy()
+    writers = _masked_inside(slots, masked, min(buffer.size(-1) for buffer in buffers))
+    if writers <= 0:
+        return writers == 0
     for buffer, value in zip(buffers, values, strict=True):
-        item = value.to(buffer.dtype).contiguous()
-        if buffer.dim() == 2:
-            buffer, item = buffer.unsqueeze(1), item.unsqueeze(1)
-        _write(buffer.numpy(), item.numpy(), slots, masked)
+        item = value if value.dtype == buffer.dtype else value.to(buffer.dtype)
+        (_write if buffer.dim() == 3 else _write_scalar)(buffer.numpy(), item.numpy(), slots, masked)
     return True
