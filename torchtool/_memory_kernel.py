@@ -1,11 +1,11 @@
-"""The buffers' item writes (:func:`torchtool.memory.append_`) as one numba loop per buffer, for CPU tensors.
+"""The buffers' item writes (:func:`torchtool.memory.write_`) as one numba loop per buffer, for CPU tensors.
 
-A write with torch's advanced indexing (``buffer[rows, :, slots] = value[rows]``) takes some five operations per buffer
-(the masked agents' rows, their slots, the values' gather and cast, the indexed store) and an append writes two to three
-buffers, eight to nine appends an iteration. This loop writes each masked agent's item directly, in the same places,
-with the same values (the cast to the buffer's dtype is done by torch beforehand). ``tests/test_memory.py`` checks it
-against the torch writes. In the learner it saves 3-5 % of an iteration (experiments/README.md, "The buffers' writes
-in one loop").
+A write with torch's indexed stores (``buffer[rows, :, slots] = value[rows]``) takes some five operations per buffer
+(the masked agents' rows, their slots, the values' gather and cast, the store), and an iteration of the learner makes
+eight to nine appends of one to three buffers each. This loop writes each masked agent's item in place, in the same
+slots, with the same values (a cast to the buffer's dtype, where needed, is done by torch beforehand).
+``tests/test_memory.py`` checks both ways against a per-agent loop. In the learner at A = 500 it saves about 3 % of an
+iteration (experiments/README.md, "The buffers' writes in one loop").
 """
 
 from __future__ import annotations
