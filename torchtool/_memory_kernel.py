@@ -52,14 +52,14 @@ def write_(
     """Each buffer (A, D, N) or (A, N) gets its value (A, D) or (A,) at ``slot`` (A,) int64 for the agents in ``mask``.
 
     Every tensor is on the CPU and none is tracked by autograd. Returns False, having written nothing, if a masked
-    agent's slot lies outside a buffer. The arrays are the tensors' own memory (``Tensor.numpy``, strided or not), so
-    the writes land in the buffers.
+    agent's slot lies outside a buffer. The buffers' arrays are their own memory (``Tensor.numpy``), so the writes land
+    in them; the values are passed contiguous, so numba compiles one specialisation per dtype.
     """
     slots, masked = slot.numpy(), mask.numpy()
     writers = _masked_inside(slots, masked, min(buffer.size(-1) for buffer in buffers))
     if writers <= 0:
         return writers == 0
     for buffer, value in zip(buffers, values, strict=True):
-        item = value if value.dtype == buffer.dtype else value.to(buffer.dtype)
+        item = (value if value.dtype == buffer.dtype else value.to(buffer.dtype)).contiguous()
         (_write if buffer.dim() == 3 else _write_scalar)(buffer.numpy(), item.numpy(), slots, masked)
     return True
