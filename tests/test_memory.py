@@ -87,7 +87,7 @@ def test_the_loop_and_the_indexed_stores_write_what_a_per_agent_loop_writes(seed
     expected = _written_one_by_one(buffers, values, slot, mask)
     for write in (_memory_kernel.write_, memory._indexed_write_):
         written = [buffer.clone() for buffer in buffers]
-        assert write(written, values, slot, mask)
+        assert write(written, values, slot, mask, capacity)
         for got, want in zip(written, expected, strict=True):
             assert got.dtype == want.dtype and torch.equal(got, want)
 
@@ -97,10 +97,17 @@ def test_a_write_outside_the_buffers_writes_nothing(write):
     buffers = [torch.zeros(3, 2, 4), torch.zeros(3, 4)]
     values = [torch.ones(3, 2), torch.ones(3)]
     for slot in ([0, 4, 1], [0, -1, 1]):  # agent 1 outside, the others inside
-        assert not write(buffers, values, torch.tensor(slot), torch.ones(3, dtype=torch.bool))
+        assert not write(buffers, values, torch.tensor(slot), torch.ones(3, dtype=torch.bool), 4)
         assert not any(bool(buffer.any()) for buffer in buffers)
-    assert write(buffers, values, torch.tensor([0, 4, 1]), torch.tensor([True, False, True]))  # agent 1 not masked
+    assert write(buffers, values, torch.tensor([0, 4, 1]), torch.tensor([True, False, True]), 4)  # 1 not masked
     assert float(buffers[0].sum()) == 4.0 and float(buffers[1].sum()) == 2.0
+
+
+def test_a_write_is_bounded_by_the_smallest_buffer():
+    buffers = [torch.zeros(2, 2, 4), torch.zeros(2, 3)]
+    with pytest.raises(ValueError, match="memory: a buffer of capacity 3 is full"):
+        memory.write_(buffers, [torch.ones(2, 2), torch.ones(2)], torch.tensor([3, 0]), torch.ones(2, dtype=torch.bool))
+    assert not any(bool(buffer.any()) for buffer in buffers)
 
 
 def test_append_to_a_full_buffer_is_an_error_and_leaves_the_count():

@@ -47,16 +47,21 @@ def _write_scalar(buffer, value, slot, mask):
 
 
 def write_(
-    buffers: Sequence[torch.Tensor], values: Sequence[torch.Tensor], slot: torch.Tensor, mask: torch.Tensor
+    buffers: Sequence[torch.Tensor],
+    values: Sequence[torch.Tensor],
+    slot: torch.Tensor,
+    mask: torch.Tensor,
+    capacity: int,
 ) -> bool:
     """Each buffer (A, D, N) or (A, N) gets its value (A, D) or (A,) at ``slot`` (A,) int64 for the agents in ``mask``.
 
     Every tensor is on the CPU and none is tracked by autograd. Returns False, having written nothing, if a masked
-    agent's slot lies outside a buffer. The buffers' arrays are their own memory (``Tensor.numpy``), so the writes land
-    in them; the values are passed contiguous, so numba compiles one specialisation per dtype.
+    agent's slot lies outside [0, ``capacity``), the buffers' least capacity. The buffers' arrays are their own memory
+    (``Tensor.numpy``), so the writes land in them. The values are made contiguous; the memories' buffers, slots and
+    masks already are, so numba compiles one specialisation per dtype.
     """
     slots, masked = slot.numpy(), mask.numpy()
-    writers = _masked_inside(slots, masked, min(buffer.size(-1) for buffer in buffers))
+    writers = _masked_inside(slots, masked, capacity)
     if writers <= 0:
         return writers == 0
     for buffer, value in zip(buffers, values, strict=True):

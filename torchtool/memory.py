@@ -74,26 +74,34 @@ def write_(
     Raises:
         ValueError: if a masked agent's slot lies outside the buffers (nothing is written).
     """
+    capacity = min(buffer.shape[-1] for buffer in buffers)
     if all(t.device.type == "cpu" and not t.requires_grad for t in (*buffers, *values)):
         from torchtool import _memory_kernel
 
-        written = _memory_kernel.write_(buffers, values, slot, mask)
+        written = _memory_kernel.write_(buffers, values, slot, mask, capacity)
     else:
-        written = _indexed_write_(buffers, values, slot, mask)
+        written = _indexed_write_(buffers, values, slot, mask, capacity)
     if not written:
-        capacity = min(buffer.shape[-1] for buffer in buffers)
         raise ValueError(f"memory: a buffer of capacity {capacity} is full; increase the protocol's capacity")
 
 
 def _indexed_write_(
-    buffers: Sequence[torch.Tensor], values: Sequence[torch.Tensor], slot: torch.Tensor, mask: torch.Tensor
+    buffers: Sequence[torch.Tensor],
+    values: Sequence[torch.Tensor],
+    slot: torch.Tensor,
+    mask: torch.Tensor,
+    capacity: int,
 ) -> bool:
-    """:func:`write_` with torch's indexed stores (any device); False, having written nothing, if a slot is outside."""
+    """:func:`write_` with torch's indexed stores (any device).
+
+    Returns False, having written nothing, if a masked agent's slot lies outside [0, ``capacity``), the buffers' least
+    capacity.
+    """
     rows = torch.nonzero(mask).flatten()
     if rows.numel() == 0:
         return True
     positions = slot[rows]
-    if int(positions.min()) < 0 or int(positions.max()) >= min(buffer.shape[-1] for buffer in buffers):
+    if int(positions.min()) < 0 or int(positions.max()) >= capacity:
         return False
     for buffer, value in zip(buffers, values, strict=True):
         if buffer.dim() == 3:
