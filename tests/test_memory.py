@@ -57,6 +57,21 @@ def test_a_full_buffer_is_an_error():
         memory.append_(torch.zeros(1, 9), torch.zeros(1, 17), torch.tensor([True]))
 
 
+def test_the_head_meeting_the_demonstrated_tail_is_an_error_and_writes_nothing():
+    memory = SampleMemory.empty(1, 3, torch.float32, "cpu")
+    one, sensory = torch.tensor([True]), torch.ones(1, 17)
+    memory.demonstrate_(sensory, one)  # slot 2
+    memory.append_(torch.zeros(1, 9), sensory, one)  # slot 0
+    memory.append_(torch.zeros(1, 9), sensory, one)  # slot 1: the buffers are now full
+    before = [buffer.clone() for buffer in (memory.motor, memory.hand, memory.stick)]
+    with pytest.raises(ValueError, match="memory: a buffer of capacity 3 is full"):
+        memory.append_(torch.zeros(1, 9), sensory, one)
+    with pytest.raises(ValueError, match="memory: a buffer of capacity 3 is full"):
+        memory.demonstrate_(sensory, one)
+    assert memory.count.tolist() == [2] and memory.demonstrated.tolist() == [1]
+    assert all(torch.equal(a, b) for a, b in zip(before, (memory.motor, memory.hand, memory.stick), strict=True))
+
+
 def _written_one_by_one(buffers, values, slot, mask):
     """The plain per-agent reference of ``memory.write_``: copies of ``buffers`` with each masked agent's item set."""
     out = [buffer.clone() for buffer in buffers]

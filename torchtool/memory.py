@@ -82,7 +82,12 @@ def write_(
     else:
         written = _indexed_write_(buffers, values, slot, mask, capacity)
     if not written:
-        raise ValueError(f"memory: a buffer of capacity {capacity} is full; increase the protocol's capacity")
+        raise full_error(capacity)
+
+
+def full_error(capacity: int) -> ValueError:
+    """The error for a write beyond the buffers' ``capacity`` slots (one wording for every memory)."""
+    return ValueError(f"memory: a buffer of capacity {capacity} is full; increase the protocol's capacity")
 
 
 def _indexed_write_(
@@ -163,10 +168,9 @@ class SampleMemory(StatePart):
         return append_((self.motor, self.hand, self.stick), (motor, hand, stick), self.count, mask)
 
     def _check_room(self, mask: torch.Tensor) -> None:
+        """Raise if a masked agent's next row would meet its demonstrated tail (which :func:`write_` cannot see)."""
         if bool((mask & (self.count + self.demonstrated >= self.motor.shape[-1])).any()):
-            raise ValueError(
-                f"memory: a buffer of capacity {self.motor.shape[-1]} is full; increase the protocol's capacity"
-            )
+            raise full_error(self.motor.shape[-1])
 
     def demonstrate_(self, sensory: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Store a demonstrated (S_Hand, S_Stick) of sensory (A, 17) for the masked agents, without a motor command.
