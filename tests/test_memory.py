@@ -64,11 +64,13 @@ def test_the_head_meeting_the_demonstrated_tail_is_an_error_and_writes_nothing()
     memory.append_(torch.zeros(1, 9), sensory, one)  # slot 0
     memory.append_(torch.zeros(1, 9), sensory, one)  # slot 1: the buffers are now full
     before = [buffer.clone() for buffer in (memory.motor, memory.hand, memory.stick)]
+    other = 2 * sensory  # a new outcome: it would bootstrap models 1 and 2 if the rejected write counted
     with pytest.raises(ValueError, match="memory: a buffer of capacity 3 is full"):
-        memory.append_(torch.zeros(1, 9), sensory, one)
+        memory.append_(torch.zeros(1, 9), other, one)
     with pytest.raises(ValueError, match="memory: a buffer of capacity 3 is full"):
-        memory.demonstrate_(sensory, one)
+        memory.demonstrate_(other, one)
     assert memory.count.tolist() == [2] and memory.demonstrated.tolist() == [1]
+    assert not bool(memory.hand_bootstrapped.any()) and not bool(memory.stick_bootstrapped.any())
     assert all(torch.equal(a, b) for a, b in zip(before, (memory.motor, memory.hand, memory.stick), strict=True))
 
 

@@ -82,10 +82,10 @@ def write_(
     else:
         written = _indexed_write_(buffers, values, slot, mask, capacity)
     if not written:
-        raise full_error(capacity)
+        raise _full_error(capacity)
 
 
-def full_error(capacity: int) -> ValueError:
+def _full_error(capacity: int) -> ValueError:
     """The error for a write beyond the buffers' ``capacity`` slots (one wording for every memory)."""
     return ValueError(f"memory: a buffer of capacity {capacity} is full; increase the protocol's capacity")
 
@@ -161,16 +161,19 @@ class SampleMemory(StatePart):
 
         A model becomes bootstrapped the first time a new outcome differs exactly from the previous one (model.md §2.3).
         """
+        self._check_room(mask)
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
         self.hand_bootstrapped |= mask & _differs_from_last(self.hand, self.count, hand)
         self.stick_bootstrapped |= mask & _differs_from_last(self.stick, self.count, stick)
-        self._check_room(mask)
         return append_((self.motor, self.hand, self.stick), (motor, hand, stick), self.count, mask)
 
     def _check_room(self, mask: torch.Tensor) -> None:
-        """Raise if a masked agent's next row would meet its demonstrated tail (which :func:`write_` cannot see)."""
+        """Raise, changing nothing, if a masked agent's next row would reach its demonstrated tail or the end.
+
+        :func:`write_` checks only the end; the tail is this memory's own.
+        """
         if bool((mask & (self.count + self.demonstrated >= self.motor.shape[-1])).any()):
-            raise full_error(self.motor.shape[-1])
+            raise _full_error(self.motor.shape[-1])
 
     def demonstrate_(self, sensory: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Store a demonstrated (S_Hand, S_Stick) of sensory (A, 17) for the masked agents, without a motor command.
