@@ -1,16 +1,18 @@
 """Benchmark the learner: bootstrap plus a phase-1 run for A agents, in agent-iterations per second.
 
     python experiments/bench.py [--agents 500] [--iterations 10000] [--profile paper] [--dtype float32]
-                                [--forward-models] [--reference] [--backend auto] [--alternate 50]
+                                [--forward-models] [--reference] [--reference-block 100] [--backend auto]
+                                [--alternate 50]
 
 The agents are split evenly over the five conditions (GC, MC, GI, MI, RANDOM), in one batch. With --forward-models
 the agents also train the four online forward models (default settings; the paper's interest still drives behaviour,
 so the work done is the same apart from the forward models). Progress is printed every --report iterations. With
 --reference, the plain per-agent reference learner (tests/reference_agent.py: one agent, condition GC, Python loops
 and numpy) runs the same bootstrap and phase 1 in the same process, interleaved: its bootstrap right after the
-batch's, and each segment of its iterations right after the batch's segment of the same iterations, so that the two
-meet the machine in the same state (its speed drifts by tens of percent within minutes). The speed-up is the ratio
-of the rates, each over its own time only. --backend picks the nearest-neighbour searches (models/neighbours.py).
+batch's, then each block of --reference-block of its iterations right after the batch's block of the same iterations
+(a few seconds of the batch's time), so that the two meet the machine in the same state: its speed drifts by tens of
+percent within minutes. The speed-up is the ratio of the rates, each over its own time only; the reference's rates
+are reported for the batch's segments. --backend picks the nearest-neighbour searches (models/neighbours.py).
 The last line is one JSON object with agents, iterations, seconds, agent_iterations_per_second and peak_rss_mb (and
 the per-segment rates, and the reference's figures).
 
@@ -58,16 +60,25 @@ class Reference:
         self.seconds = time.perf_counter() - start
         self.done = 0
         self.segments: list[dict] = []
+        self._segment = (0, 0.0)  # the open segment: where it started, and its seconds so far
 
-    def advance(self, until: int) -> None:
-        """Phase-1 iterations done + 1 .. until, timed."""
+    def advance(self, until: int) -> float:
+        """Phase-1 iterations done + 1 .. until, timed into the open segment; returns their seconds."""
         start = time.perf_counter()
         for t in range(self.done + 1, until + 1):
             self.agent.phase1_iteration(t)
         seconds = time.perf_counter() - start
         self.seconds += seconds
-        self.segments.append({"until": until, "iterations_per_second": round((until - self.done) / seconds, 1)})
+        self._segment = (self._segment[0], self._segment[1] + seconds)
         self.done = until
+        return seconds
+
+    def close_segment(self) -> None:
+        """Record the open segment's rate (its iterations over its seconds) and open the next one."""
+        begin, seconds = self._segment
+        rate = round((self.done - begin) / seconds, 1)
+        self.segments.append({"until": self.done, "iterations_per_second": rate, "seconds": round(seconds, 3)})
+        self._segment = (self.done, 0.0)
 
     def result(self) -> dict:
         rate = self.done / self.seconds
@@ -110,6 +121,14 @@ def main(argv: list[str] | None = None) -> int:
         "--reference", action="store_true", help="also time the plain reference learner (one agent) in this run"
     )
     parser.add_argument(
+        "--reference-block",
+        type=positive_int,
+        default=100,
+        metavar="B",
+        help="with --reference, run the reference's iterations in blocks of B, each right after the batch's "
+        "(default: 100)",
+    )
+    parser.add_argument(
         "--backend", choices=["auto", "kernels", "indexed", "torch"], default="auto", help="searches (default: auto)"
     )
     parser.add_argument(
@@ -143,21 +162,24 @@ def main(argv: list[str] | None = None) -> int:
     bootstrap_(state, config)
     reference = Reference(config, args.seed) if args.reference else None
     segments = []
-    last = [time.perf_counter(), 0]
+    last = [time.perf_counter(), 0, 0.0]  # the segment's start, its first iteration - 1, the reference's seconds in it
     window = args.report
     main_stop = args.iterations - window if args.alternate else args.iterations
 
     def report(t: int) -> None:
-        if t % args.report == 0 or t == main_stop:
+        segment_ends = t % args.report == 0 or t == main_stop
+        if reference is not None and (segment_ends or t % args.reference_block == 0):
+            last[2] += reference.advance(t)  # the same iterations of the reference learner, right after
+        if segment_ends:
             now = time.perf_counter()
-            rate = args.agents * (t - last[1]) / (now - last[0])
+            rate = args.agents * (t - last[1]) / (now - last[0] - last[2])
             segments.append({"until": t, "agent_iterations_per_second": round(rate)})
             line = f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}"
-            if reference is not None:  # the same iterations of the reference learner, right after
-                reference.advance(t)
+            if reference is not None:
+                reference.close_segment()
                 line += f"; reference {reference.segments[-1]['iterations_per_second']:,.0f} iterations/s"
             print(line, flush=True)
-            last[0], last[1] = time.perf_counter(), t
+            last[0], last[1], last[2] = time.perf_counter(), t, 0.0
 
     alternated = None
     with use_backend(args.backend):
@@ -201,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     if reference is not None:
         if reference.done < args.iterations:  # the alternated last segment's iterations
             reference.advance(args.iterations)
+            reference.close_segment()
         result["reference"] = reference.result()
         result["speedup_vs_reference"] = round(
             result["agent_iterations_per_second"] / result["reference"]["iterations_per_second"], 1

@@ -413,3 +413,37 @@ def test_bench_interleaves_the_reference_learner_with_the_batchs_segments():
     assert sum("; reference" in line for line in lines) == 2  # printed after each of the batch's segments
     expected = result["agent_iterations_per_second"] / reference["iterations_per_second"]
     assert abs(result["speedup_vs_reference"] - expected) < 0.1
+
+
+def test_bench_runs_the_reference_in_blocks_right_after_the_batchs_and_reports_its_segments(monkeypatch):
+    """--reference-block B: the reference catches up with the batch every B iterations and at each segment's end; a
+    segment's reference rate is over the reference's own seconds in it, and the batch's rates leave those out."""
+    run_main("bench", "--agents", "2", "--iterations", "5", "--report", "5")  # imports it and compiles its kernels
+    bench = sys.modules["bench"]
+    calls = []  # the reference's new end at each of its blocks
+    block_seconds = 10.0  # each of the reference's blocks "takes" this long on the script's clock
+    real_clock = time.perf_counter
+    offset = [0.0]  # the blocks' seconds so far, added to the clock that the script reads
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: real_clock() + offset[0])
+
+    def advance(self, until):
+        calls.append(until)
+        offset[0] += block_seconds
+        self.seconds += block_seconds
+        self._segment = (self._segment[0], self._segment[1] + block_seconds)
+        self.done = until
+        return block_seconds
+
+    monkeypatch.setattr(bench.Reference, "advance", advance)
+    status, out, _ = run_main(
+        "bench", "--agents", "2", "--iterations", "25", "--report", "10", "--reference", "--reference-block", "4"
+    )
+    assert status == 0
+    assert calls == [4, 8, 10, 12, 16, 20, 24, 25]
+    result = json.loads(out.strip().splitlines()[-1])
+    segments = result["reference"]["segments"]
+    assert [s["until"] for s in segments] == [10, 20, 25]
+    assert [s["seconds"] for s in segments] == [3 * block_seconds, 3 * block_seconds, 2 * block_seconds]
+    # had the batch been charged a segment's blocks, its rate would be under 2 agents x 10 iterations / 2,000 s
+    assert min(s["agent_iterations_per_second"] for s in result["segments"]) > 2 * 10 / (2 * block_seconds)
+    assert result["agent_iterations_per_second"] > 2 * 25 / (8 * block_seconds)
