@@ -21,7 +21,8 @@ a shared machine whose speed drifts by tens of percent within minutes, segments 
 With --alternate B the last segment runs in blocks of B iterations that alternate with the first segment of a second,
 fresh batch of the same agents, so that the two share the machine's state; that pair of rates and their ratio are
 reported as "alternated" (the main batch's other segments, and the whole run's rate, leave out the second batch's
-time). Each batch's history depends only on its seeds and configuration, so the alternation changes no result.
+time). Each batch's history depends only on its seeds and configuration, so the alternation changes no result. The
+reference's iterations of that last segment run after it, in one block.
 """
 
 from __future__ import annotations
