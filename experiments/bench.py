@@ -63,8 +63,8 @@ class Reference:
         self.segments: list[dict] = []
         self._segment = (0, 0.0)  # the open segment: where it started, and its seconds so far
 
-    def advance(self, until: int) -> float:
-        """Phase-1 iterations done + 1 .. until, timed into the open segment; returns their seconds."""
+    def advance(self, until: int) -> None:
+        """Phase-1 iterations done + 1 .. until, timed into the open segment."""
         start = time.perf_counter()
         for t in range(self.done + 1, until + 1):
             self.agent.phase1_iteration(t)
@@ -72,7 +72,11 @@ class Reference:
         self.seconds += seconds
         self._segment = (self._segment[0], self._segment[1] + seconds)
         self.done = until
-        return seconds
+
+    @property
+    def segment_seconds(self) -> float:
+        """The open segment's seconds so far."""
+        return self._segment[1]
 
     def close_segment(self) -> None:
         """Record the open segment's rate (its iterations over its seconds) and open the next one."""
@@ -163,24 +167,25 @@ def main(argv: list[str] | None = None) -> int:
     bootstrap_(state, config)
     reference = Reference(config, args.seed) if args.reference else None
     segments = []
-    last = [time.perf_counter(), 0, 0.0]  # the segment's start, its first iteration - 1, the reference's seconds in it
+    last = [time.perf_counter(), 0]  # the segment's start, and its first iteration - 1
     window = args.report
     main_stop = args.iterations - window if args.alternate else args.iterations
 
     def report(t: int) -> None:
         segment_ends = t % args.report == 0 or t == main_stop
         if reference is not None and (segment_ends or t % args.reference_block == 0):
-            last[2] += reference.advance(t)  # the same iterations of the reference learner, right after
+            reference.advance(t)  # the same iterations of the reference learner, right after
         if segment_ends:
             now = time.perf_counter()
-            rate = args.agents * (t - last[1]) / (now - last[0] - last[2])
+            within = reference.segment_seconds if reference is not None else 0.0  # the reference's, left out
+            rate = args.agents * (t - last[1]) / (now - last[0] - within)
             segments.append({"until": t, "agent_iterations_per_second": round(rate)})
             line = f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}"
             if reference is not None:
                 reference.close_segment()
                 line += f"; reference {reference.segments[-1]['iterations_per_second']:,.0f} iterations/s"
             print(line, flush=True)
-            last[0], last[1], last[2] = time.perf_counter(), t, 0.0
+            last[0], last[1] = time.perf_counter(), t
 
     alternated = None
     with use_backend(args.backend):

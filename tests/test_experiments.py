@@ -432,7 +432,6 @@ def test_bench_runs_the_reference_in_blocks_right_after_the_batchs_and_reports_i
         self.seconds += block_seconds
         self._segment = (self._segment[0], self._segment[1] + block_seconds)
         self.done = until
-        return block_seconds
 
     monkeypatch.setattr(bench.Reference, "advance", advance)
     status, out, _ = run_main(
@@ -444,6 +443,6 @@ def test_bench_runs_the_reference_in_blocks_right_after_the_batchs_and_reports_i
     segments = result["reference"]["segments"]
     assert [s["until"] for s in segments] == [10, 20, 25]
     assert [s["seconds"] for s in segments] == [3 * block_seconds, 3 * block_seconds, 2 * block_seconds]
-    # had the batch been charged a segment's blocks, its rate would be under 2 agents x 10 iterations / 2,000 s
+    # had the batch been charged a segment's blocks (at least two), its rate would be under 2 x 10 / (2 x 10 s)
     assert min(s["agent_iterations_per_second"] for s in result["segments"]) > 2 * 10 / (2 * block_seconds)
     assert result["agent_iterations_per_second"] > 2 * 25 / (8 * block_seconds)
