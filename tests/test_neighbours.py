@@ -245,6 +245,11 @@ def test_unknown_backend_is_rejected():
 # -- k-d trees: bit-identical to the brute force, through appends, rebuilds and truncations ---------------------------
 
 
+MORE_SEEDS = [pytest.param(seed, marks=pytest.mark.slow) for seed in range(1, 21)]
+"""Further seeds for the randomised comparisons of the indexes with the scans, in the slow suite: a rare tie, cell
+border or rebuild point that one seed's memories miss may turn up in another's (seed 0 is the fast suite's)."""
+
+
 @pytest.fixture
 def small_trees(monkeypatch):
     """Trees from 16 points on, so that small memories exercise them (tree, tail and rebuilds)."""
@@ -263,9 +268,10 @@ def _grid_points(generator, num_agents, dim, num, dtype):
 # float64 in the slow suite: each dtype compiles the trees' kernels anew (tens of seconds in a fresh clone)
 @pytest.mark.parametrize("dtype", [torch.float32, pytest.param(torch.float64, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("dim", [2, 6, 9])
-def test_kd_tree_nearest_equals_brute_force(small_trees, dtype, dim):
+@pytest.mark.parametrize("seed", [0, *MORE_SEEDS])
+def test_kd_tree_nearest_equals_brute_force(small_trees, dtype, dim, seed):
     """Growing memories (appends, rebuilds, truncations), exact hits, lattice queries, both tie rules, both scales."""
-    generator = torch.Generator().manual_seed(dim)
+    generator = torch.Generator().manual_seed(dim + 1000 * seed)
     num_agents, capacity = 12, 400
     source = _grid_points(generator, num_agents, dim, capacity, dtype)
     memory = torch.full_like(source, neighbours.SENTINEL)
@@ -395,11 +401,12 @@ def _radius_queries(generator, memory, source, num_agents):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, pytest.param(torch.float64, marks=pytest.mark.slow)])
-def test_grid_radius_queries_equal_brute_force(small_grids, dtype):
+@pytest.mark.parametrize("seed", [0, *MORE_SEEDS])
+def test_grid_radius_queries_equal_brute_force(small_grids, dtype, seed):
     """contextual_choice (both rules, capped), context_measures (its nearest good context too) and identical_min
     through the grids against the scans: growing memories with duplicated contexts and exact ties, truncations, both
     tie rules, radii across cells."""
-    generator = torch.Generator().manual_seed(5)
+    generator = torch.Generator().manual_seed(5 + 1000 * seed)
     num_agents, capacity = 10, 300
     source = _lattice_contexts(generator, num_agents, capacity, dtype)
     competence = torch.round(torch.rand(num_agents, capacity, generator=generator) * 4).to(dtype) / 4
@@ -463,11 +470,12 @@ def test_grid_radius_queries_equal_brute_force(small_grids, dtype):
     assert int(grid_index.index_for(memory.good_context).built.max()) > 0
 
 
-def test_grid_nearest_good_context_ranks_ties_across_cells_by_slot(small_grids):
+@pytest.mark.parametrize("seed", [0, *MORE_SEEDS])
+def test_grid_nearest_good_context_ranks_ties_across_cells_by_slot(small_grids, seed):
     """Good contexts on a lattice of step 1/32 (exact in binary), queries at the centres of its squares: the four
     corners are exactly tied and lie in different cells, and through the grids the tie rule picks the same slot as
     the scan for every draw; queries far from every good context fall back to the scan."""
-    generator = torch.Generator().manual_seed(11)
+    generator = torch.Generator().manual_seed(11 + 1000 * seed)
     agents, capacity = 8, 400
     memory = ContextMemory.empty(agents, capacity, torch.float32, "cpu")
     memory.good_context[:] = torch.randint(-6, 7, (agents, 2, capacity), generator=generator).float() / 32
@@ -517,11 +525,12 @@ def test_grid_finds_points_at_the_radius_across_cell_borders(small_grids):
         assert bool(new[0]) == (not known) and int(slot[0]) == (599 if known else -1)
 
 
-def test_queries_of_other_agents_memories_equal_the_copied_memories(small_grids):
+@pytest.mark.parametrize("seed", [0, *MORE_SEEDS])
+def test_queries_of_other_agents_memories_equal_the_copied_memories(small_grids, seed):
     """context_measures with ``agent_of``: many queries against a few agents' memories (as a preference map asks one
     agent's) give, in every backend, what the backend's brute force gives on memories copied to one per query (torch
     and the kernels may differ in the last bit of a division); the grids are the agents' own, one each."""
-    generator = torch.Generator().manual_seed(9)
+    generator = torch.Generator().manual_seed(9 + 1000 * seed)
     agents, queries, capacity = 3, 40, 200
     memory = ContextMemory.empty(agents, capacity, torch.float32, "cpu")
     source = _lattice_contexts(generator, agents, capacity, torch.float32)
