@@ -242,12 +242,19 @@ def test_unknown_backend_is_rejected():
             pass
 
 
-# -- k-d trees: bit-identical to the brute force, through appends, rebuilds and truncations ---------------------------
-
+# -- the indexes (k-d trees, grids) against the scans: the randomised comparisons' seeds -------------------------------
 
 MORE_SEEDS = [pytest.param(seed, marks=pytest.mark.slow) for seed in range(1, 21)]
 """Further seeds for the randomised comparisons of the indexes with the scans, in the slow suite: a rare tie, cell
 border or rebuild point that one seed's memories miss may turn up in another's (seed 0 is the fast suite's)."""
+
+
+def _seeded(base: int, seed: int) -> torch.Generator:
+    """The generator of a randomised comparison: its own ``base`` seed, shifted for each of :data:`MORE_SEEDS`."""
+    return torch.Generator().manual_seed(base + 1000 * seed)
+
+
+# -- k-d trees: bit-identical to the brute force, through appends, rebuilds and truncations ---------------------------
 
 
 @pytest.fixture
@@ -271,7 +278,7 @@ def _grid_points(generator, num_agents, dim, num, dtype):
 @pytest.mark.parametrize("seed", [0, *MORE_SEEDS])
 def test_kd_tree_nearest_equals_brute_force(small_trees, dtype, dim, seed):
     """Growing memories (appends, rebuilds, truncations), exact hits, lattice queries, both tie rules, both scales."""
-    generator = torch.Generator().manual_seed(dim + 1000 * seed)
+    generator = _seeded(dim, seed)
     num_agents, capacity = 12, 400
     source = _grid_points(generator, num_agents, dim, capacity, dtype)
     memory = torch.full_like(source, neighbours.SENTINEL)
@@ -406,7 +413,7 @@ def test_grid_radius_queries_equal_brute_force(small_grids, dtype, seed):
     """contextual_choice (both rules, capped), context_measures (its nearest good context too) and identical_min
     through the grids against the scans: growing memories with duplicated contexts and exact ties, truncations, both
     tie rules, radii across cells."""
-    generator = torch.Generator().manual_seed(5 + 1000 * seed)
+    generator = _seeded(5, seed)
     num_agents, capacity = 10, 300
     source = _lattice_contexts(generator, num_agents, capacity, dtype)
     competence = torch.round(torch.rand(num_agents, capacity, generator=generator) * 4).to(dtype) / 4
@@ -475,7 +482,7 @@ def test_grid_nearest_good_context_ranks_ties_across_cells_by_slot(small_grids, 
     """Good contexts on a lattice of step 1/32 (exact in binary), queries at the centres of its squares: the four
     corners are exactly tied and lie in different cells, and through the grids the tie rule picks the same slot as
     the scan for every draw; queries far from every good context fall back to the scan."""
-    generator = torch.Generator().manual_seed(11 + 1000 * seed)
+    generator = _seeded(11, seed)
     agents, capacity = 8, 400
     memory = ContextMemory.empty(agents, capacity, torch.float32, "cpu")
     memory.good_context[:] = torch.randint(-6, 7, (agents, 2, capacity), generator=generator).float() / 32
@@ -530,7 +537,7 @@ def test_queries_of_other_agents_memories_equal_the_copied_memories(small_grids,
     """context_measures with ``agent_of``: many queries against a few agents' memories (as a preference map asks one
     agent's) give, in every backend, what the backend's brute force gives on memories copied to one per query (torch
     and the kernels may differ in the last bit of a division); the grids are the agents' own, one each."""
-    generator = torch.Generator().manual_seed(9 + 1000 * seed)
+    generator = _seeded(9, seed)
     agents, queries, capacity = 3, 40, 200
     memory = ContextMemory.empty(agents, capacity, torch.float32, "cpu")
     source = _lattice_contexts(generator, agents, capacity, torch.float32)
