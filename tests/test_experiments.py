@@ -418,20 +418,27 @@ def test_bench_interleaves_the_reference_learner_with_the_batchs_segments():
 def test_bench_runs_the_reference_in_blocks_right_after_the_batchs_and_reports_its_segments(monkeypatch):
     """--reference-block B: the reference catches up with the batch every B iterations and at each segment's end; a
     segment's reference rate is over the reference's own seconds in it, and the batch's rates leave those out."""
+    import reference_agent
+
     run_main("bench", "--agents", "2", "--iterations", "5", "--report", "5")  # imports it and compiles its kernels
     bench = sys.modules["bench"]
-    calls = []  # the reference's new end at each of its blocks
-    block_seconds = 10.0  # each of the reference's blocks "takes" this long on the script's clock
+    iteration_seconds = 2.5  # each of the reference's iterations "takes" this long on the script's clock
     real_clock = time.perf_counter
-    offset = [0.0]  # the blocks' seconds so far, added to the clock that the script reads
+    offset = [0.0]  # the reference's iterations' seconds so far, added to the clock that the script reads
     monkeypatch.setattr(bench.time, "perf_counter", lambda: real_clock() + offset[0])
+    real_iteration = reference_agent.ReferenceAgent.phase1_iteration
+
+    def slow_iteration(self, t):
+        offset[0] += iteration_seconds
+        return real_iteration(self, t)
+
+    monkeypatch.setattr(reference_agent.ReferenceAgent, "phase1_iteration", slow_iteration)
+    calls = []  # the reference's new end at each of its blocks
+    real_advance = bench.Reference.advance
 
     def advance(self, until):
         calls.append(until)
-        offset[0] += block_seconds
-        self.seconds += block_seconds
-        self._segment = (self._segment[0], self._segment[1] + block_seconds)
-        self.done = until
+        real_advance(self, until)
 
     monkeypatch.setattr(bench.Reference, "advance", advance)
     status, out, _ = run_main(
@@ -442,7 +449,9 @@ def test_bench_runs_the_reference_in_blocks_right_after_the_batchs_and_reports_i
     result = json.loads(out.strip().splitlines()[-1])
     segments = result["reference"]["segments"]
     assert [s["until"] for s in segments] == [10, 20, 25]
-    assert [s["seconds"] for s in segments] == [3 * block_seconds, 3 * block_seconds, 2 * block_seconds]
-    # had the batch been charged a segment's blocks (at least two), its rate would be under 2 x 10 / (2 x 10 s)
-    assert min(s["agent_iterations_per_second"] for s in result["segments"]) > 2 * 10 / (2 * block_seconds)
-    assert result["agent_iterations_per_second"] > 2 * 25 / (8 * block_seconds)
+    # each segment's seconds are its iterations' (10, 10, 5), plus the little real time they took
+    for segment, iterations in zip(segments, [10, 10, 5], strict=True):
+        assert iterations * iteration_seconds <= segment["seconds"] < iterations * iteration_seconds + 1.0
+    # had the batch been charged a segment's blocks, its rate would be under 2 x 10 / (10 x 2.5 s)
+    assert min(s["agent_iterations_per_second"] for s in result["segments"]) > 2 * 10 / (10 * iteration_seconds)
+    assert result["agent_iterations_per_second"] > 2 * 25 / (25 * iteration_seconds)
