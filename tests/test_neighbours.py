@@ -610,6 +610,23 @@ def test_kernels_are_recompiled_when_a_search_source_changes(tmp_path):
     assert _scan._sources_digest(tmp_path) != _scan._DIGEST
 
 
+@pytest.mark.parametrize("dtype", [np.int64, np.float32, np.float64])
+def test_kth_smallest_selects_every_rank_and_keeps_the_values(dtype):
+    """The selection behind the capped sets' boundary and the tie picks, against a sort: every rank of arrays with
+    many duplicates, and of sorted, reversed and constant ones (the orders a poor pivot rule is slow or wrong on)."""
+    generator = np.random.default_rng(11)
+    sizes, distincts = range(1, 40), (1, 2, 5, 1000)
+    arrays = [generator.integers(0, distinct, size).astype(dtype) for distinct in distincts for size in sizes]
+    arrays += [np.arange(n, dtype=dtype) for n in (2, 9, 64)] + [np.arange(64, dtype=dtype)[::-1].copy()]
+    arrays += [generator.random(50).astype(dtype) if dtype != np.int64 else generator.integers(-99, 99, 50)]
+    for values in arrays:
+        expected = np.sort(values)
+        for k in range(values.shape[0]):
+            work = values.copy()
+            assert _scan._kth_smallest(work, k) == expected[k]
+            assert np.array_equal(np.sort(work), expected)  # reordered, nothing lost or duplicated
+
+
 # -- the torch backend follows its inputs' device ---------------------------------------------------------------------
 
 

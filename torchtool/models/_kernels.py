@@ -14,10 +14,10 @@ import numba as nb
 import numpy as np
 
 from torchtool.models import grid_index
-from torchtool.models._scan import CHUNK, _chunk_distances, _uniform_rank, kernel
+from torchtool.models._scan import CHUNK, _chunk_distances, _kth_smallest, _uniform_rank, kernel
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _nearest_one(points, count, query, a, random, draw, scale):
     """(slot, squared distance) of agent a's nearest point to query (D,), by the tie rule; (-1, inf) if empty."""
     num = count[a]
@@ -60,7 +60,7 @@ def _nearest_one(points, count, query, a, random, draw, scale):
     return first, best
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _nearest_near(points, count, query, a, random, draw, scale, built, start, slots, coords):
     """:func:`_nearest_one` over 2-D points through agent a's grid: the points within a cell's side of the query.
 
@@ -84,25 +84,17 @@ def _nearest_near(points, count, query, a, random, draw, scale, built, start, sl
     return _nearest_one(points, count, query, a, random, draw, scale)
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _pick_by_slot(tied, random, draw):
     """The slot the tie rule picks among distinct tied slots (T,) >= 1, in any order: by rank in ascending order."""
     if tied.shape[0] == 1:
         return tied[0]
     if not random:
         return tied.min()
-    return np.sort(tied)[_uniform_rank(draw, tied.shape[0])]
+    return _kth_smallest(tied.copy(), _uniform_rank(draw, tied.shape[0]))
 
 
-@nb.njit(inline="always")
-def _by_slot(index, positions):
-    """The positions (P,) reordered so that index[positions] ascends (the slots are distinct)."""
-    if positions.shape[0] <= 1:
-        return positions
-    return positions[np.argsort(index[positions])]
-
-
-@nb.njit(inline="always")
+@nb.njit
 def _keep_capped(sq, index, num, cap, offset_draw, random, keep):
     """keep[:num] = the ``cap`` nearest of sq[:num], boundary ties chosen by the tie rule; returns how many kept.
 
@@ -112,7 +104,7 @@ def _keep_capped(sq, index, num, cap, offset_draw, random, keep):
         for i in range(num):
             keep[i] = True
         return num
-    boundary = np.partition(sq[:num], cap - 1)[cap - 1]  # the cap-th smallest, by selection: O(num), not a sort
+    boundary = _kth_smallest(sq[:num].copy(), cap - 1)  # the cap-th smallest
     closer = 0
     tied = 0
     for i in range(num):
@@ -126,20 +118,27 @@ def _keep_capped(sq, index, num, cap, offset_draw, random, keep):
         for i in range(num):
             keep[i] = keep[i] or sq[i] == boundary
         return cap
-    ties = np.empty(tied, np.int64)
+    ties = np.empty(tied, np.int64)  # the tied candidates' slots
     found = 0
     for i in range(num):
         if sq[i] == boundary:
-            ties[found] = i
+            ties[found] = index[i]
             found += 1
+    # Ranked by slot, the tied kept are ranks offset, offset + 1, ... (need of them, cyclically): the slots from the
+    # offset-th smallest to the (offset + need - 1)-th, wrapping past the largest; the slots are distinct.
     offset = _uniform_rank(offset_draw, tied) if random else 0
-    ties = _by_slot(index, ties)
-    for rank in range(tied):
-        keep[ties[rank]] = ((rank - offset) % tied) < need
+    last = (offset + need - 1) % tied
+    low = _kth_smallest(ties, offset)
+    high = _kth_smallest(ties, last)
+    wraps = last < offset
+    for i in range(num):
+        if sq[i] == boundary:
+            slot = index[i]
+            keep[i] = (slot >= low or slot <= high) if wraps else (low <= slot <= high)
     return cap
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _half_difference(competence, a, index, keep, found, kept):
     """|mean of the second half - mean of the first half| of the kept competences, in time order (interest_pt)."""
     half = kept // 2
@@ -166,7 +165,7 @@ def _known_score(competence, a, slot, sq, penalised, toy_norm):
     return score
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, random, draw):
     """The slot of the best kept candidate: best score, then nearest, exact ties on both by the tie rule.
 

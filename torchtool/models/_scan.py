@@ -1,8 +1,15 @@
-"""What every CPU search shares: squared distances a chunk at a time, the tie rank, and the two compilations.
+"""What every CPU search shares: squared distances a chunk at a time, the tie rank, selection, the two compilations.
 
 The brute-force kernels (``_kernels.py``), the k-d trees (``kd_index.py``) and the grids (``grid_index.py``) compute
 every distance with :func:`_chunk_distances` (squared differences summed coordinate 0 first, in the buffer's dtype),
 so that they agree bit for bit on distances and hence on ties.
+
+Which helpers numba inlines: only the small ones on the innermost loops (``inline="always"``: the distances of a
+chunk, a box's bound, a cell's number, a chunk's finds, the prefetches), which the searches spend their time in and
+which LLVM does not inline across numba functions by itself (calling them made the k-d search about 20 % slower).
+The larger helpers, run once or a few times per query (a grid's radius query, a rebuild, the capped set, the tie
+picks), are plain calls: inlining them into every kernel that uses them made numba compile the kernels about a third
+longer, at no measured gain (experiments/README.md, "The kernels' compile time").
 """
 
 from __future__ import annotations
@@ -33,14 +40,15 @@ class Kernel:
 
 
 _SEARCH_SOURCES = ("_scan.py", "_prefetch.py", "_kernels.py", "grid_index.py", "kd_index.py")
-"""The files whose numba functions the kernels inline."""
+"""The files whose numba functions the kernels call or inline."""
 
 
 def _sources_digest(folder: Path = Path(__file__).parent) -> str:
     """A digest of the search modules' sources, part of every kernel's cached name.
 
-    numba's disk cache checks only the file of the function it compiled, not those of the helpers it inlined: without
-    this, editing a helper (in ``grid_index.py``, say) would leave the kernels of the other files running the old code.
+    numba's disk cache checks only the file of the function it compiled, not those of the helpers it called or
+    inlined: without this, editing a helper (in ``grid_index.py``, say) would leave the kernels of the other files
+    running the old code.
     """
     digest = hashlib.sha256()
     for name in _SEARCH_SOURCES:
@@ -96,3 +104,34 @@ def _chunk_distances(points, a, start, stop, query, scale, out):
 def _uniform_rank(draw, num):
     rank = int(draw * num)
     return rank if rank < num else num - 1
+
+
+@nb.njit
+def _kth_smallest(values, k):
+    """The k-th smallest (from 0) of values (N,), N > k, by selection (it reorders values): O(N) on average.
+
+    Hand-written rather than ``np.partition``, whose numba implementation takes seconds to compile per dtype. Equal
+    values stop both scans (Hoare's scheme), so memories full of duplicates partition evenly.
+    """
+    left = 0
+    right = values.shape[0] - 1
+    while right > left:
+        pivot = values[(left + right) // 2]
+        i = left
+        j = right
+        while i <= j:
+            while values[i] < pivot:
+                i += 1
+            while values[j] > pivot:
+                j -= 1
+            if i <= j:
+                values[i], values[j] = values[j], values[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            right = j
+        elif k >= i:
+            left = i
+        else:
+            break
+    return values[k]

@@ -154,7 +154,7 @@ def _bucket(x, y):
     return _axis_cell(x) * SIDE + _axis_cell(y)
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _build(points, a, num, built, start, slots, coords):
     """Agent a's grid over its first num points: a stable counting sort by bucket."""
     bucket = np.empty(num, np.int64)
@@ -176,7 +176,7 @@ def _build(points, a, num, built, start, slots, coords):
     built[a] = num
 
 
-@nb.njit(inline="always")
+@nb.njit
 def refresh(points, count, a, policy, built, start, slots, coords):
     """Rebuild agent a's grid if it is stale (points forgotten) or its tail is too long.
 
@@ -204,7 +204,7 @@ def _take(distances, base, stop, limit, inclusive, index, sq, found):
     return found
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _merge_runs(index, sq, bounds, runs):
     """Sort index[:n] ascending, sq[:n] alongside, given runs that are each ascending already; O(n log runs).
 
@@ -244,7 +244,7 @@ def _merge_runs(index, sq, bounds, runs):
         sq[:total] = src_sq[:total]
 
 
-@nb.njit(inline="always")
+@nb.njit
 def within(points, count, query, a, limit, inclusive, scale, ordered, built, start, slots, coords, index, sq):
     """The slots within the limit into index/sq, ascending if ``ordered``; returns how many (a grid's ``_within``).
 

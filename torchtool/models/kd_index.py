@@ -123,7 +123,7 @@ def _box_bound(box, a, node, query, scale, scratch):
     return scratch[0]
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _select(points, a, order, lo, hi, nth, k):
     """Reorder order[lo:hi] so that order[nth] has the nth smallest coordinate k, smaller before, larger after."""
     left = lo
@@ -151,7 +151,7 @@ def _select(points, a, order, lo, hi, nth, k):
             break
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _build(points, a, num, built, order, tree_points, box, kind):
     """Agent a's tree over its first num points (balanced: each node splits its range in halves).
 
@@ -206,7 +206,7 @@ def _build(points, a, num, built, order, tree_points, box, kind):
     built[a] = num
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _refresh(points, count, a, min_build, built, order, tree_points, box, kind):
     """Rebuild agent a's tree if it is stale (points forgotten) or its tail has grown too long."""
     num = count[a]
@@ -218,7 +218,7 @@ def _refresh(points, count, a, min_build, built, order, tree_points, box, kind):
         _build(points, a, num, built, order, tree_points, box, kind)
 
 
-@nb.njit(inline="always")
+@nb.njit
 def _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, rank):
     """The rank-th smallest (0-based) of the tied slots.
 
@@ -266,7 +266,7 @@ def _prefetch_ahead(box, tree_points, a, node, lo, hi):
 
 # One piece on purpose: the descent and the scan share six running scalars (best, tie counts, stack top) that helpers
 # would have to hand back as tuples on the innermost search loop.
-@nb.njit(inline="always")
+@nb.njit
 def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, order, tree_points, box, kind):
     """(slot, squared distance) of agent a's nearest point, as _kernels._nearest_one returns it."""
     num = count[a]
