@@ -611,9 +611,9 @@ def test_kernels_are_recompiled_when_a_search_source_changes(tmp_path):
 
 
 @pytest.mark.parametrize("dtype", [np.int64, np.float32, np.float64])
-def test_kth_smallest_selects_every_rank_and_keeps_the_values(dtype):
-    """The selection behind the capped sets' boundary and the tie picks, against a sort: every rank of arrays with
-    many duplicates, and of sorted, reversed and constant ones (the orders a poor pivot rule is slow or wrong on)."""
+def test_selection_finds_every_rank_and_keeps_the_values(dtype):
+    """The selection behind the k-d trees' splits, the capped sets' boundary and the tie picks, against a sort: every
+    rank of arrays with many duplicates, and of sorted, reversed and constant ones (where a poor pivot rule fails)."""
     generator = np.random.default_rng(11)
     sizes, distincts = range(1, 40), (1, 2, 5, 1000)
     arrays = [generator.integers(0, distinct, size).astype(dtype) for distinct in distincts for size in sizes]
@@ -624,7 +624,18 @@ def test_kth_smallest_selects_every_rank_and_keeps_the_values(dtype):
         for k in range(values.shape[0]):
             work = values.copy()
             assert _scan._kth_smallest(work, k) == expected[k]
-            assert np.array_equal(np.sort(work), expected)  # reordered, nothing lost or duplicated
+            assert np.array_equal(work, values)
+        order = generator.permutation(values.shape[0])  # the k-d build's use: a range of positions, reordered
+        lo, hi = sorted(generator.choice(values.shape[0] + 1, 2, replace=False)) if values.shape[0] > 1 else (0, 1)
+        for nth in range(lo, hi):
+            work = order.copy()
+            _scan._select(values, work, lo, hi, nth)
+            assert np.array_equal(np.sort(work[lo:hi]), np.sort(order[lo:hi])) and np.array_equal(work[:lo], order[:lo])
+            assert (
+                np.all(values[work[lo:nth]] <= values[work[nth]])
+                and values[work[nth]] == np.sort(values[order[lo:hi]])[nth - lo]
+            )
+            assert np.all(values[work[nth + 1 : hi]] >= values[work[nth]]) and np.array_equal(work[hi:], order[hi:])
 
 
 # -- the torch backend follows its inputs' device ---------------------------------------------------------------------

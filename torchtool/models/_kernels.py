@@ -91,7 +91,7 @@ def _pick_by_slot(tied, random, draw):
         return tied[0]
     if not random:
         return tied.min()
-    return _kth_smallest(tied.copy(), _uniform_rank(draw, tied.shape[0]))
+    return _kth_smallest(tied, _uniform_rank(draw, tied.shape[0]))
 
 
 @nb.njit
@@ -104,7 +104,7 @@ def _keep_capped(sq, index, num, cap, offset_draw, random, keep):
         for i in range(num):
             keep[i] = True
         return num
-    boundary = _kth_smallest(sq[:num].copy(), cap - 1)  # the cap-th smallest
+    boundary = _kth_smallest(sq[:num], cap - 1)  # the cap-th smallest
     closer = 0
     tied = 0
     for i in range(num):

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numba as nb
+import numpy as np
 
 CHUNK = 512
 """Slots per distance chunk."""
@@ -107,31 +108,41 @@ def _uniform_rank(draw, num):
 
 
 @nb.njit
-def _kth_smallest(values, k):
-    """The k-th smallest (from 0) of values (N,), N > k, by selection (it reorders values): O(N) on average.
+def _select(keys, order, lo, hi, nth):
+    """Reorder order[lo:hi] so that keys[order[nth]] is the nth smallest of its keys, smaller keys before, larger after.
 
-    Hand-written rather than ``np.partition``, whose numba implementation takes seconds to compile per dtype. Equal
-    values stop both scans (Hoare's scheme), so memories full of duplicates partition evenly.
+    keys (N,), order (M,) positions in keys; lo <= nth < hi. Hoare's scheme with the middle pivot: equal keys stop
+    both scans, so runs of duplicates (common in these memories) split evenly. O(hi - lo) on average.
     """
-    left = 0
-    right = values.shape[0] - 1
+    left = lo
+    right = hi - 1
     while right > left:
-        pivot = values[(left + right) // 2]
+        pivot = keys[order[(left + right) // 2]]
         i = left
         j = right
         while i <= j:
-            while values[i] < pivot:
+            while keys[order[i]] < pivot:
                 i += 1
-            while values[j] > pivot:
+            while keys[order[j]] > pivot:
                 j -= 1
             if i <= j:
-                values[i], values[j] = values[j], values[i]
+                order[i], order[j] = order[j], order[i]
                 i += 1
                 j -= 1
-        if k <= j:
+        if nth <= j:
             right = j
-        elif k >= i:
+        elif nth >= i:
             left = i
         else:
             break
-    return values[k]
+
+
+@nb.njit
+def _kth_smallest(values, k):
+    """The k-th smallest (from 0) of values (N,), N > k, by :func:`_select`; values are left as they are.
+
+    Hand-written rather than ``np.partition``, whose numba implementation takes seconds to compile per dtype.
+    """
+    order = np.arange(values.shape[0])
+    _select(values, order, 0, values.shape[0], k)
+    return values[order[k]]

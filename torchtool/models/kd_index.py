@@ -33,7 +33,7 @@ import torch
 
 from torchtool.models import buffer_index
 from torchtool.models._prefetch import prefetch_range
-from torchtool.models._scan import CHUNK, _chunk_distances, _uniform_rank, kernel
+from torchtool.models._scan import CHUNK, _chunk_distances, _select, _uniform_rank, kernel
 
 LEAF_SIZE = 32
 """Points per leaf (at most), apart from leaves of identical points."""
@@ -124,34 +124,6 @@ def _box_bound(box, a, node, query, scale, scratch):
 
 
 @nb.njit
-def _select(points, a, order, lo, hi, nth, k):
-    """Reorder order[lo:hi] so that order[nth] has the nth smallest coordinate k, smaller before, larger after."""
-    left = lo
-    right = hi - 1
-    while right > left:
-        pivot = points[a, k, order[(left + right) // 2]]
-        i = left
-        j = right
-        while i <= j:
-            while points[a, k, order[i]] < pivot:
-                i += 1
-            while points[a, k, order[j]] > pivot:
-                j -= 1
-            if i <= j:
-                swap = order[i]
-                order[i] = order[j]
-                order[j] = swap
-                i += 1
-                j -= 1
-        if nth <= j:
-            right = j
-        elif nth >= i:
-            left = i
-        else:
-            break
-
-
-@nb.njit
 def _build(points, a, num, built, order, tree_points, box, kind):
     """Agent a's tree over its first num points (balanced: each node splits its range in halves).
 
@@ -196,7 +168,7 @@ def _build(points, a, num, built, order, tree_points, box, kind):
             continue
         kind[a, node] = SPLIT
         mid = (lo + hi) // 2
-        _select(points, a, order[a], lo, hi, mid, widest)
+        _select(points[a, widest], order[a], lo, hi, mid)
         stack[top, 0], stack[top, 1], stack[top, 2] = 2 * node + 2, mid, hi
         stack[top + 1, 0], stack[top + 1, 1], stack[top + 1, 2] = 2 * node + 1, lo, mid
         top += 2
