@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import shutil
 from pathlib import Path
 
@@ -532,6 +534,32 @@ def test_grid_finds_points_at_the_radius_across_cell_borders(small_grids):
         assert bool(new[0]) == (not known) and int(slot[0]) == (599 if known else -1)
 
 
+def test_a_point_at_exactly_the_radius_is_within_only_for_the_inclusive_queries(small_grids):
+    """Distances and radii exact in binary: the known-context query (<= radius) takes a context at exactly its radius,
+    the goals' minimum (< radius, 5-D distances) leaves out a goal at exactly its radius; grid, scan and torch."""
+    memory = ContextMemory.empty(1, 64, torch.float32, "cpu")
+    memory.context[:] = 5.0  # far from the queries
+    memory.context[0, :, 0] = torch.tensor([0.5, 0.5])
+    memory.context[0, :, 63] = torch.tensor([0.5 + 2.0**-5, 0.5])  # 2^-5 from slot 0: 2^-9 in 5-D squared distance
+    memory.count[:] = 64
+    memory.competence[:] = 0.0
+    memory.competence[0, 0], memory.competence[0, 63] = -0.1, -0.9
+    query = torch.tensor([[0.5 + 2.0**-4, 0.5]])  # slot 63 at exactly 2^-5, slot 0 at 2^-4
+    zero, agent = torch.zeros(1, dtype=torch.float64), torch.tensor([0])
+    for backend in ("indexed", "kernels", "torch"):
+        with use_backend(backend):
+            slot, new = neighbours.contextual_choice(
+                memory, query, agent, AgentConfig(known_context_radius=2.0**-5), zero, zero
+            )
+            lowest = neighbours.identical_min(
+                memory.context, memory.competence, memory.count, torch.tensor([0]), agent, math.sqrt(2.0**-9), 2,
+                TieRule.LOWEST_INDEX, zero,
+            )  # fmt: skip
+        assert (int(slot[0]), bool(new[0])) == (63, False), backend
+        assert float(lowest[0]) == pytest.approx(-0.1), backend
+    assert int(grid_index.index_for(memory.context).built[0]) == 64  # through the grid
+
+
 @pytest.mark.parametrize("seed", [0, *MORE_SEEDS])
 def test_queries_of_other_agents_memories_equal_the_copied_memories(small_grids, seed):
     """context_measures with ``agent_of``: many queries against a few agents' memories (as a preference map asks one
@@ -636,6 +664,66 @@ def test_selection_finds_every_rank_and_keeps_the_values(dtype):
                 and values[work[nth]] == np.sort(values[order[lo:hi]])[nth - lo]
             )
             assert np.all(values[work[nth + 1 : hi]] >= values[work[nth]]) and np.array_equal(work[hi:], order[hi:])
+
+
+@pytest.mark.slow  # compiles every search kernel afresh (tens of seconds)
+def test_search_helpers_are_compiled_per_type_not_per_literal_value(small_trees, small_grids, monkeypatch):
+    """No plain numba helper of the searches is compiled for a literal argument (``Literal[bool](True)``): numba
+    would compile it again for each value and call site. The kernels are compiled afresh, uncached, so that their
+    calls type the helpers in this process whatever numba's cache holds; each search runs through the indexes."""
+    import numba
+    from numba.core import types
+
+    fresh = {}
+
+    def compiled_afresh(kernel, work):
+        if id(kernel) not in fresh:
+            fresh[id(kernel)] = numba.njit(kernel.serial.py_func)
+        return fresh[id(kernel)]
+
+    monkeypatch.setattr(neighbours, "_compiled_for", compiled_afresh)
+    dtype, generator = torch.float32, torch.Generator().manual_seed(12)
+    points = _grid_points(generator, 6, 6, 64, dtype)
+    count = torch.full((6,), 64)
+    draw = torch.rand(6, dtype=torch.float64, generator=generator)
+    with use_backend("indexed"):
+        for tie_rule in TieRule:
+            neighbours.nearest(points, count, points[:, :, 3], torch.arange(6), tie_rule, draw, 2.0)
+        memory = _context_memory(4, dtype)
+        rows, context = torch.arange(30), memory.context[torch.arange(30), :, 0].clone()
+        config = AgentConfig(tie_rule=TieRule.RANDOM, interest_cap=3, interest_radius=0.02, known_context_cap=4)
+        neighbours.context_measures(memory, context, rows, config, draw.repeat(5), draw.repeat(5))
+        for choice in KnownContextChoice:
+            neighbours.contextual_choice(
+                memory,
+                context,
+                rows,
+                dataclasses.replace(config, known_context_choice=choice),
+                draw.repeat(5),
+                draw.repeat(5),
+            )
+        nonempty = torch.nonzero(memory.count > 0).flatten()
+        zeros = torch.zeros(30, dtype=torch.int64)
+        neighbours.identical_min(
+            memory.context, memory.competence, memory.count, zeros, nonempty, 0.05, 2, TieRule.RANDOM, draw.repeat(5)
+        )
+    with use_backend("kernels"):
+        neighbours.nearest(points, count, points[:, :, 3], torch.arange(6), TieRule.RANDOM, draw, 2.0)
+    helpers = {
+        f"{module.__name__}.{name}": function
+        for module in (_scan, _kernels, grid_index, kd_index)
+        for name, function in vars(module).items()
+        if isinstance(function, numba.core.registry.CPUDispatcher) and function.__module__ == module.__name__
+    }
+    literal = {
+        name: signature
+        for name, function in helpers.items()
+        for signature in function.signatures
+        if any(isinstance(argument, types.Literal) for argument in signature)
+    }
+    assert not literal, f"compiled for literal arguments: {literal}"
+    for name in ("grid_index.within", "grid_index._merge_runs", "kd_index._tied_slot", "_kernels._nearest_one"):
+        assert helpers[f"torchtool.models.{name}"].signatures, f"{name} was not compiled: the check saw nothing"
 
 
 # -- the torch backend follows its inputs' device ---------------------------------------------------------------------

@@ -74,8 +74,9 @@ def _nearest_near(points, count, query, a, random, draw, scale, built, start, sl
         sq = np.empty(num, points.dtype)
         limit = scale * (grid_index.CELL * grid_index.CELL)
         found = grid_index.within(
-            points, count, query, a, limit, True, scale, False, built, start, slots, coords, index, sq
-        )
+            points, count, query, a, limit, np.bool_(True), np.float64(scale), np.bool_(False),
+            built, start, slots, coords, index, sq,
+        )  # fmt: skip
         if found > 0:
             best = sq[0]
             for i in range(1, found):
@@ -204,7 +205,7 @@ def nearest(points, count, query, rows, random, draw, scale, out_index, out_sq):
     """Nearest point of each listed agent: points (A, D, N), query (A, D); writes out_index (A,), out_sq (A,)."""
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
-        index, best = _nearest_one(points, count, query[a], a, random, draw[a], scale[0])
+        index, best = _nearest_one(points, count, query[a], a, random, np.float64(draw[a]), scale[0])
         out_index[a] = index
         out_sq[a] = best
 
@@ -249,9 +250,9 @@ def context_measures(
     context through those of ``good_context`` (:func:`_nearest_near`); both are brought up to date first, one agent
     at a time, since queries may share an agent's grids.
     """
-    radius_sq, toy_norm, interest_norm = params[0], params[1], params[2]
+    radius_sq, toy_norm, interest_norm = np.float64(params[0]), params[1], params[2]
     at_zero, empty, no_grasp = params[3], params[4], params[5]
-    one = params[0] * 0 + 1
+    one = good_context.dtype.type(1)  # the scale, in the dtype that ``nearest`` passes its own in
     for r in range(rows.shape[0]):
         m = agent_of[rows[r]]
         grid_index.refresh(context, count, m, grid_policy, grid_built, grid_start, grid_slots, grid_coords)
@@ -260,7 +261,7 @@ def context_measures(
         a = rows[r]
         m = agent_of[a]
         slot, good_sq = _nearest_near(
-            good_context, good_count, query[a], m, random, draw_good[a], one,
+            good_context, good_count, query[a], m, random, np.float64(draw_good[a]), one,
             good_built, good_start, good_slots, good_coords,
         )  # fmt: skip
         distance = np.sqrt(good_sq) if slot >= 0 else np.inf
@@ -275,7 +276,7 @@ def context_measures(
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
         found = grid_index.within(
-            context, count, query[a], m, radius_sq, False, 1, True,
+            context, count, query[a], m, radius_sq, np.bool_(False), np.float64(1), np.bool_(True),
             grid_built, grid_start, grid_slots, grid_coords, index, sq,
         )  # fmt: skip
         keep = np.empty(found, np.bool_)
@@ -314,7 +315,7 @@ def contextual_choice(
 
     params = (known radius^2, toy normaliser). The radius query goes through the grids of ``context``.
     """
-    radius_sq, toy_norm = params[0], params[1]
+    radius_sq, toy_norm = np.float64(params[0]), params[1]
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         num = count[a]
@@ -322,7 +323,7 @@ def contextual_choice(
         index = np.empty(num, np.int64)
         sq = np.empty(num, context.dtype)
         found = grid_index.within(
-            context, count, query[a], a, radius_sq, True, 1, False,
+            context, count, query[a], a, radius_sq, np.bool_(True), np.float64(1), np.bool_(False),
             grid_built, grid_start, grid_slots, grid_coords, index, sq,
         )  # fmt: skip
         if found == 0:
@@ -357,7 +358,7 @@ def identical_min(
 
     goals (A, 2, N); params = (radius^2,). The radius query goes through the grids of ``goals``.
     """
-    radius_sq = params[0]
+    radius_sq = np.float64(params[0])
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         num = count[a]
@@ -366,7 +367,7 @@ def identical_min(
         index = np.empty(num, np.int64)
         sq = np.empty(num, goals.dtype)
         found = grid_index.within(
-            goals, count, centre, a, radius_sq, False, 2, False,
+            goals, count, centre, a, radius_sq, np.bool_(False), np.float64(2), np.bool_(False),
             grid_built, grid_start, grid_slots, grid_coords, index, sq,
         )  # fmt: skip
         keep = np.empty(found, np.bool_)

@@ -10,6 +10,13 @@ which LLVM does not inline across numba functions by itself (calling them made t
 The larger helpers, run once or a few times per query (a grid's radius query, a rebuild, the capped set, the tie
 picks), are plain calls: inlining them into every kernel that uses them made numba compile the kernels about a third
 longer, at no measured gain (experiments/README.md, "The kernels' compile time").
+
+Arguments of those plain calls are never literals: numba types a constant (``True``, ``0``, ``2``), and a variable
+that starts as one, by its value (``Literal[bool](True)``), and compiles the callee again for each value and call
+site. So the callers pass ``np.bool_(True)``, ``np.int64(0)``, ``np.float64(2)``, start counters as
+``np.int64(0)``, and give an argument one type at every call site (a radius squared, a draw: float64), which changes
+no value. A flag that selects between loops is tested outside them (``grid_index._take``): tested per distance, a
+runtime flag made the radius kernels 9–24 % slower.
 """
 
 from __future__ import annotations
@@ -144,5 +151,5 @@ def _kth_smallest(values, k):
     Hand-written rather than ``np.partition``, whose numba implementation takes seconds to compile per dtype.
     """
     order = np.arange(values.shape[0])
-    _select(values, order, 0, values.shape[0], k)
+    _select(values, order, np.int64(0), values.shape[0], k)
     return values[order[k]]

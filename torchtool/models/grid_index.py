@@ -195,12 +195,16 @@ def _take(distances, base, stop, limit, inclusive, index, sq, found):
 
     Returns the new count.
     """
-    for j in range(stop):
-        s = distances[j]
-        if s < limit or (inclusive and s == limit):
-            index[found] = base + j
-            sq[found] = s
-            found += 1
+    if inclusive:  # two loops, so that the flag is tested once per call, not once per distance
+        for j in range(stop):
+            if distances[j] <= limit:
+                index[found], sq[found] = base + j, distances[j]
+                found += 1
+    else:
+        for j in range(stop):
+            if distances[j] < limit:
+                index[found], sq[found] = base + j, distances[j]
+                found += 1
     return found
 
 
@@ -270,7 +274,7 @@ def within(points, count, query, a, limit, inclusive, scale, ordered, built, sta
                 prefetch(coords, (2 * a) * capacity + first)
                 prefetch(coords, (2 * a + 1) * capacity + first)
                 prefetch(slots, a * capacity + first)
-        runs = 0
+        runs = np.int64(0)
         for cx in range(x0, x1 + 1):
             for cy in range(y0, y1 + 1):
                 b = _fold(cx) * SIDE + _fold(cy)

@@ -246,8 +246,8 @@ def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, or
     scratch = np.empty(1, points.dtype)
     tied = np.empty(max(num, 1), np.int64)
     best = np.inf
-    singles = 0  # tied points listed one by one in ``tied``
-    num_runs = 0  # tied duplicate leaves, as ranges of ``order``
+    singles = np.int64(0)  # tied points listed one by one in ``tied``
+    num_runs = np.int64(0)  # tied duplicate leaves, as ranges of ``order``
     have = built[a]
     runs = np.empty((max(have // 2, 1), 2), np.int64)
     if have > 0:
@@ -326,7 +326,7 @@ def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, or
         return _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, _uniform_rank(draw, ties)), best
     if best == np.inf:  # the brute force records a first point only below +inf
         return -1, best
-    return _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, 0), best
+    return _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, np.int64(0)), best
 
 
 @kernel
