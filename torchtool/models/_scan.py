@@ -16,7 +16,7 @@ that starts as one, by its value (``Literal[bool](True)``), and compiles the cal
 site. So the callers pass ``np.bool_(True)``, ``np.int64(0)``, ``np.float64(2)``, start counters as
 ``np.int64(0)``, and give an argument one type at every call site (a radius squared, a draw: float64), which changes
 no value. A flag that selects between loops is tested outside them (``grid_index._take``): tested per distance, a
-runtime flag made the radius kernels 9–24 % slower.
+runtime flag made the radius kernels 9–24 % slower (experiments/README.md, "Literal arguments compiled apart").
 """
 
 from __future__ import annotations
