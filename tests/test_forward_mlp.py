@@ -168,6 +168,17 @@ def test_hand_written_gradient_matches_autograd():
     assert torch.allclose(loss, reference.detach()) and torch.allclose(gradient, leaf.grad)
 
 
+def test_predictions_are_a_per_agent_mlp():
+    torch.manual_seed(1)
+    for input_dim, output_dim in ((9, 6), (6, 6), (8, 3)):  # the four models' layouts
+        params = torch.randn(4, fm.num_params(input_dim, 32, output_dim), dtype=torch.float64)
+        x = torch.randn(4, 16, input_dim, dtype=torch.float64)
+        w1, b1, w2, b2 = fm.unpack(params, input_dim, 32, output_dim)
+        for agent in range(4):
+            expected = torch.tanh(x[agent] @ w1[agent] + b1[agent]) @ w2[agent] + b2[agent]  # (16, O)
+            assert torch.allclose(fm.predict(params, x, 32, output_dim)[agent], expected, rtol=1e-12, atol=1e-12)
+
+
 def test_adam_uses_each_agents_own_moments_and_step_count():
     params = torch.ones(2, 4, dtype=torch.float64)
     m1, m2 = torch.zeros_like(params), torch.zeros_like(params)

@@ -139,10 +139,28 @@ def init_params(
     return ((2.0 * uniform - 1.0) * scale).to(dtype)
 
 
+def _times_narrow(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """The batched product a @ b, (A, M, K) @ (A, K, O), of a narrow b (O: the 6 or 3 outputs), as (b^T a^T)^T.
+
+    The same product; only the order of the float additions inside the matrix routine differs. torch's batched
+    routine on the CPU is about 3.5 times faster this way round, with a's M rows (16 or 32) as the result's last
+    dimension instead of the O columns (experiments/README.md, "Learner with forward models").
+    """
+    return torch.bmm(b.transpose(1, 2), a.transpose(1, 2)).transpose(1, 2)
+
+
+def _forward(
+    params: torch.Tensor, x: torch.Tensor, hidden: int, output_dim: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The MLP on scaled inputs x (A, B, I): (hidden activations h (A, B, H), outputs (A, B, O), W2 (A, H, O))."""
+    w1, b1, w2, b2 = unpack(params, x.shape[-1], hidden, output_dim)
+    h = torch.tanh(torch.bmm(x, w1) + b1[:, None, :])
+    return h, _times_narrow(h, w2) + b2[:, None, :], w2
+
+
 def predict(params: torch.Tensor, x: torch.Tensor, hidden: int, output_dim: int) -> torch.Tensor:
     """Scaled predictions (A, B, O) for scaled inputs x (A, B, I)."""
-    w1, b1, w2, b2 = unpack(params, x.shape[-1], hidden, output_dim)
-    return torch.bmm(torch.tanh(torch.bmm(x, w1) + b1[:, None, :]), w2) + b2[:, None, :]
+    return _forward(params, x, hidden, output_dim)[1]
 
 
 def loss_and_gradient(
@@ -152,11 +170,9 @@ def loss_and_gradient(
 
     Written out by hand (backpropagation through one tanh layer) so that nothing couples the agents.
     """
-    num, batch, input_dim = x.shape
-    output_dim = y.shape[-1]
-    w1, b1, w2, b2 = unpack(params, input_dim, hidden, output_dim)
-    h = torch.tanh(torch.bmm(x, w1) + b1[:, None, :])  # (A, B, H)
-    residual = torch.bmm(h, w2) + b2[:, None, :] - y  # (A, B, O)
+    num, batch, _ = x.shape
+    h, prediction, w2 = _forward(params, x, hidden, y.shape[-1])  # (A, B, H), (A, B, O), (A, H, O)
+    residual = prediction - y  # (A, B, O)
     loss = 0.5 * (residual * residual).sum(dim=2).mean(dim=1)
     d_out = residual / batch
     d_hidden = torch.bmm(d_out, w2.transpose(1, 2)) * (1.0 - h * h)  # (A, B, H)
@@ -164,7 +180,7 @@ def loss_and_gradient(
         [
             torch.bmm(x.transpose(1, 2), d_hidden).reshape(num, -1),
             d_hidden.sum(dim=1),
-            torch.bmm(h.transpose(1, 2), d_out).reshape(num, -1),
+            _times_narrow(h.transpose(1, 2), d_out).reshape(num, -1),  # dL/dW2 = h^T d_out (A, H, O)
             d_out.sum(dim=1),
         ],
         dim=1,
