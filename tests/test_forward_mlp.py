@@ -174,9 +174,10 @@ def test_predictions_are_a_per_agent_mlp():
         params = torch.randn(4, fm.num_params(input_dim, 32, output_dim), dtype=torch.float64)
         x = torch.randn(4, 16, input_dim, dtype=torch.float64)
         w1, b1, w2, b2 = fm.unpack(params, input_dim, 32, output_dim)
+        predicted = fm.predict(params, x, 32, output_dim)
         for agent in range(4):
             expected = torch.tanh(x[agent] @ w1[agent] + b1[agent]) @ w2[agent] + b2[agent]  # (16, O)
-            assert torch.allclose(fm.predict(params, x, 32, output_dim)[agent], expected, rtol=1e-12, atol=1e-12)
+            assert torch.allclose(predicted[agent], expected, rtol=1e-12, atol=1e-12)
 
 
 def test_adam_uses_each_agents_own_moments_and_step_count():

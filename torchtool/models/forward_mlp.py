@@ -150,17 +150,16 @@ def _times_narrow(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def _forward(
-    params: torch.Tensor, x: torch.Tensor, hidden: int, output_dim: int
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The MLP on scaled inputs x (A, B, I): (hidden activations h (A, B, H), outputs (A, B, O), W2 (A, H, O))."""
-    w1, b1, w2, b2 = unpack(params, x.shape[-1], hidden, output_dim)
+    w1: torch.Tensor, b1: torch.Tensor, w2: torch.Tensor, b2: torch.Tensor, x: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The MLP with :func:`unpack`'s weights on scaled inputs x (A, B, I): hidden layer (A, B, H), outputs (A, B, O)."""
     h = torch.tanh(torch.bmm(x, w1) + b1[:, None, :])
-    return h, _times_narrow(h, w2) + b2[:, None, :], w2
+    return h, _times_narrow(h, w2) + b2[:, None, :]
 
 
 def predict(params: torch.Tensor, x: torch.Tensor, hidden: int, output_dim: int) -> torch.Tensor:
     """Scaled predictions (A, B, O) for scaled inputs x (A, B, I)."""
-    return _forward(params, x, hidden, output_dim)[1]
+    return _forward(*unpack(params, x.shape[-1], hidden, output_dim), x)[1]
 
 
 def loss_and_gradient(
@@ -170,8 +169,9 @@ def loss_and_gradient(
 
     Written out by hand (backpropagation through one tanh layer) so that nothing couples the agents.
     """
-    num, batch, _ = x.shape
-    h, prediction, w2 = _forward(params, x, hidden, y.shape[-1])  # (A, B, H), (A, B, O), (A, H, O)
+    num, batch, input_dim = x.shape
+    w1, b1, w2, b2 = unpack(params, input_dim, hidden, y.shape[-1])
+    h, prediction = _forward(w1, b1, w2, b2, x)  # (A, B, H), (A, B, O)
     residual = prediction - y  # (A, B, O)
     loss = 0.5 * (residual * residual).sum(dim=2).mean(dim=1)
     d_out = residual / batch
