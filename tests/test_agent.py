@@ -41,14 +41,16 @@ def _records_equal(a: ProtocolResult, i: int, b: ProtocolResult, j: int, atol: f
 
 @pytest.mark.parametrize("profile", ["paper", "icdl2016"])
 def test_an_agent_does_not_depend_on_its_batch(profile):
-    """Agent k alone == agent k in a batch of 64 mixing all conditions, over 300 iterations and a phase 2."""
+    """Agent k in a batch of 64 mixing all conditions == agent k alone, and == agent k in a batch of three others
+    in another order, over 300 iterations and a phase 2."""
     config = Config.for_profile(profile, phase1_iterations=300, experience=(150, 300), attempts=20, problems=REACHABLE)
     seeds = derive_seeds(3, 64)
     conditions = [CONDITIONS[(7 * i) % len(CONDITIONS)] for i in range(64)]
     batch = run(config, seeds, conditions)
-    for k in (0, 17, 42, 63):
-        alone = run(config, seeds[k : k + 1], conditions[k : k + 1])
-        _records_equal(alone, 0, batch, k, atol=1e-6)
+    for agents in ([42], [63, 17, 0]):  # the last, a middle and the first agent, each at another place
+        small = run(config, seeds[agents], [conditions[k] for k in agents])
+        for i, k in enumerate(agents):
+            _records_equal(small, i, batch, k, atol=1e-6)
 
 
 def test_same_seed_same_history():

@@ -16,37 +16,60 @@ from torchtool.protocol import ProtocolResult, run
 from torchtool.rng import derive_seeds
 
 
+def _first_mismatch(got: np.ndarray, expected: np.ndarray, atol: float | None) -> int | None:
+    """The first index along axis 0 at which ``got`` differs from ``expected`` (exactly, or by more than ``atol``,
+    NaN equal to NaN), or None where every row agrees."""
+    if atol is None:
+        equal = got == expected
+    else:
+        equal = np.isclose(got, expected, rtol=0, atol=atol, equal_nan=True)
+    bad = np.flatnonzero(~equal.reshape(len(equal), -1).all(axis=1))
+    return int(bad[0]) if len(bad) else None
+
+
 def _compare(result: ProtocolResult, agent: int, reference: dict, atol: float) -> None:
-    """Agent ``agent`` of a batched run equals the reference run, iteration by iteration and attempt by attempt."""
+    """Agent ``agent`` of a batched run equals the reference run, iteration by iteration and attempt by attempt.
+
+    Each quantity is compared over all iterations (or attempts) at once; a difference is reported at the first
+    iteration (or attempt) where it occurs, with both values.
+    """
     record = result.phase1
-    for t, expected in enumerate(reference["phase1"]):
-        for name in DISCRETE:
-            got = int(getattr(record, name)[agent, t])
-            assert got == expected[name], f"phase-1 iteration {t + 1}: {name} {got} != reference {expected[name]}"
-        for name in CONTINUOUS:
-            got = getattr(record, name)[agent, t].double().numpy()
+    steps = reference["phase1"]
+    for name in DISCRETE:
+        got = getattr(record, name)[agent, : len(steps)].numpy()
+        expected = np.asarray([step[name] for step in steps])
+        t = _first_mismatch(got, expected, atol=None)
+        assert t is None, f"phase-1 iteration {t + 1}: {name} {got[t]} != reference {expected[t]}"
+    for name in CONTINUOUS:
+        got = getattr(record, name)[agent, : len(steps)].double().numpy()
+        expected = np.asarray([step[name] for step in steps], dtype=np.float64)
+        t = _first_mismatch(got, expected, atol)
+        if t is not None:
             np.testing.assert_allclose(
-                got,
-                np.asarray(expected[name], dtype=np.float64),
-                rtol=0,
-                atol=atol,
-                equal_nan=True,
-                err_msg=f"phase-1 iteration {t + 1}: {name}",
+                got[t], expected[t], rtol=0, atol=atol, equal_nan=True, err_msg=f"phase-1 iteration {t + 1}: {name}"
             )
     for level, expected in zip(result.phase2, reference["phase2"], strict=True):
         assert level.level == expected["level"]
         assert level.success[agent].tolist() == expected["success"], f"level {level.level}: success"
         assert level.attempts[agent].tolist() == expected["attempts"], f"level {level.level}: attempts"
         for p, trials in enumerate(expected["problems"]):
-            for i, trial in enumerate(trials):
-                where = f"level {level.level}, problem {p}, attempt {i}"
-                assert int(level.chosen[agent, p, i]) == trial["chosen"], where
-                assert bool(level.tool_outcome[agent, p, i]) == trial["tool_outcome"], where
-                np.testing.assert_allclose(float(level.p_hand[agent, p, i]), trial["p_hand"], atol=atol, err_msg=where)
-                np.testing.assert_allclose(
-                    level.measure[agent, p, i].numpy(), trial["measure"], atol=atol, equal_nan=True, err_msg=where
-                )
-            assert int((level.chosen[agent, p] >= 0).sum()) == len(trials), f"level {level.level}: problem {p} length"
+            n = len(trials)
+            assert int((level.chosen[agent, p] >= 0).sum()) == n, f"level {level.level}: problem {p} length"
+            if n == 0:
+                continue
+            columns = {
+                "chosen": (level.chosen[agent, p, :n].numpy(), None),
+                "tool_outcome": (level.tool_outcome[agent, p, :n].numpy(), None),
+                "p_hand": (level.p_hand[agent, p, :n].double().numpy(), atol),
+                "measure": (level.measure[agent, p, :n].double().numpy(), atol),
+            }
+            for name, (got, tolerance) in columns.items():
+                wanted = np.asarray([trial[name] for trial in trials], dtype=got.dtype)
+                i = _first_mismatch(got, wanted, tolerance)
+                where = f"level {level.level}, problem {p}, attempt {i}: {name}"
+                if i is not None and tolerance is not None:
+                    np.testing.assert_allclose(got[i], wanted[i], rtol=0, atol=tolerance, equal_nan=True, err_msg=where)
+                assert i is None, f"{where} {got[i]} != reference {wanted[i]}"
 
 
 def _against_reference(config: Config, seeds: torch.Tensor, conditions: list[Condition]) -> ProtocolResult:

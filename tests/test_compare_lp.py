@@ -6,7 +6,7 @@ import json
 
 import pandas as pd
 import pytest
-from test_experiments import SCRIPTS, _not_blank, _run, execute_notebook, run_main
+from test_experiments import _not_blank, execute_notebook, run_main, run_main_ok
 
 from torchtool import lp_signals
 from torchtool.config import DEFAULT_PROFILE
@@ -15,7 +15,7 @@ from torchtool.config import DEFAULT_PROFILE
 @pytest.fixture(scope="module")
 def compared(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare") / "results"
-    _run(str(SCRIPTS / "compare_lp.py"), "--quick", "--conditions", "GC", "MI", "--out", str(out))
+    run_main_ok("compare_lp", "--quick", "--conditions", "GC", "MI", "--out", str(out))
     return out
 
 

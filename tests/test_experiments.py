@@ -55,20 +55,33 @@ def run_main(script: str, *args: str) -> tuple[int, str, str]:
     return status, out.getvalue(), err.getvalue()
 
 
+def run_main_ok(script: str, *args: str) -> str:
+    """:func:`run_main` of a run that must succeed: its stdout; its output in the error where it exits otherwise.
+
+    The scripts' outputs for the tests come from here rather than from a subprocess: the test process has torch
+    imported and the kernels loaded already (test_every_script_runs_as_a_script_and_prints_its_help runs each script
+    as a script).
+    """
+    status, out, err = run_main(script, *args)
+    assert status == 0, f"{script} {' '.join(args)} exited {status}:\n{out}\n{err}"
+    return out
+
+
 def _not_blank(path: Path) -> None:
     assert path.exists() and path.stat().st_size > 2000, path
     with Image.open(path) as image:
-        pixels = np.asarray(image.convert("RGB"), dtype=np.float64)
-    assert pixels.std() > 5.0 and len(np.unique(pixels.reshape(-1, 3), axis=0)) > 20, path
+        pixels = np.asarray(image.convert("RGB"), dtype=np.uint32)  # (H, W, 3)
+    colours = (pixels[..., 0] << 16) | (pixels[..., 1] << 8) | pixels[..., 2]  # one integer per RGB colour
+    assert pixels.std() > 5.0 and len(np.unique(colours)) > 20, path
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory) -> Path:
-    """A --quick reproduction with its profiles one after the other, in the script's own process: side by side, each
-    of two more processes would import torch and compile or load every kernel, beside the other test files' work.
-    The slow kill-and-resume test runs them side by side (the default) and compares its tables with these."""
+    """A --quick reproduction in this process, with its profiles one after the other (``--jobs 1``): side by side,
+    each of two more processes would import torch and compile or load every kernel, beside the other test files'
+    work. The slow kill-and-resume test runs them side by side (the default) and compares its tables with these."""
     out = tmp_path_factory.mktemp("quick") / "results"
-    _run(str(SCRIPTS / "reproduce_paper.py"), "--quick", "--out", str(out), "--jobs", "1")
+    run_main_ok("reproduce_paper", "--quick", "--out", str(out), "--jobs", "1")
     return out
 
 

@@ -206,16 +206,17 @@ def test_an_agent_is_the_same_alone_or_in_a_batch():
     config = _forward_config(space_interest=InterestSource.FORWARD_MODEL)
     seeds, labels = condition_seeds(3, CONDITIONS, 2)
     batch = run(config, seeds, labels)
-    for agent in (1, 6, 12):
-        alone = run(config, seeds[agent : agent + 1], labels[agent : agent + 1])
-        for name in ("forward_interest", "forward_error", "model_interest", "motor", "p_hand"):
-            assert _same(getattr(alone.phase1, name)[0], getattr(batch.phase1, name)[agent]), name
-        for head, model in batch.state.forward.by_name().items():
-            single = getattr(alone.state.forward, head)
-            assert torch.equal(single.params[0], model.params[agent]), head
-            assert torch.equal(single.reservoir[0], model.reservoir[agent]), head
-        for level, level_alone in zip(batch.phase2, alone.phase2, strict=True):
-            assert torch.equal(level_alone.chosen[0], level.chosen[agent])
+    for agents in ([6], [12, 1]):  # one alone, and two in a batch of two in the other order
+        small = run(config, seeds[agents], [labels[k] for k in agents])
+        for i, agent in enumerate(agents):
+            for name in ("forward_interest", "forward_error", "model_interest", "motor", "p_hand"):
+                assert _same(getattr(small.phase1, name)[i], getattr(batch.phase1, name)[agent]), name
+            for head, model in batch.state.forward.by_name().items():
+                single = getattr(small.state.forward, head)
+                assert torch.equal(single.params[i], model.params[agent]), head
+                assert torch.equal(single.reservoir[i], model.reservoir[agent]), head
+            for level, level_small in zip(batch.phase2, small.phase2, strict=True):
+                assert torch.equal(level_small.chosen[i], level.chosen[agent])
 
 
 def test_forward_models_record_both_signals_and_drive_the_new_choices():

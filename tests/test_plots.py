@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from PIL import Image
+from test_experiments import _not_blank
 
 from torchtool import plots
 from torchtool.env import rollout
-
-
-def _not_blank(path) -> None:
-    assert path.exists() and path.stat().st_size > 1000
-    with Image.open(path) as image:
-        pixels = np.asarray(image.convert("RGB"), dtype=np.float64)
-    assert pixels.std() > 5.0  # more than one flat colour
-    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 10
 
 
 def test_scene_and_gif(tmp_path, golden_subset):

@@ -6,13 +6,13 @@ import json
 
 import pandas as pd
 import pytest
-from test_experiments import PHASE2_COLUMNS, SCRIPTS, _check_columns, _not_blank, _run, execute_notebook, run_main
+from test_experiments import PHASE2_COLUMNS, _check_columns, _not_blank, execute_notebook, run_main, run_main_ok
 
 
 @pytest.fixture(scope="module")
 def social_results(tmp_path_factory):
     out = tmp_path_factory.mktemp("social") / "results"
-    _run(str(SCRIPTS / "social.py"), "--quick", "--conditions", "GC", "MI", "--out", str(out))
+    run_main_ok("social", "--quick", "--conditions", "GC", "MI", "--out", str(out))
     return out
 
 
@@ -49,11 +49,11 @@ def test_social_resume_runs_only_the_missing_parts(social_results):
     parts = social_results / "parts"
     for name in ("0-hint.DONE", "0-hint-phase2.parquet", "0-hint-attempts.parquet"):
         (parts / name).unlink()  # as if the run had been killed before this (level, setting) was written
-    command = [str(SCRIPTS / "social.py"), "--quick", "--conditions", "GC", "MI", "--out", str(social_results)]
-    refused = _run(*command, check=False)
-    assert refused.returncode == 2 and "--resume" in refused.stderr
-    result = _run(*command, "--resume")
-    assert result.stdout.count("solved A/B/C") == 1 and "phase 2 at 60 (hint)" in result.stdout
+    command = ["--quick", "--conditions", "GC", "MI", "--out", str(social_results)]
+    status, _, stderr = run_main("social", *command)
+    assert status == 2 and "--resume" in stderr
+    stdout = run_main_ok("social", *command, "--resume")
+    assert stdout.count("solved A/B/C") == 1 and "phase 2 at 60 (hint)" in stdout
     pd.testing.assert_frame_equal(pd.read_parquet(social_results / "phase2.parquet"), before)
 
 
