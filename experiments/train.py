@@ -62,12 +62,22 @@ def build_parser() -> Parser:
 
 
 class Interrupt:
-    """Turns SIGINT and SIGTERM into a flag that the loop checks after each iteration."""
+    """Within a ``with`` block, turns SIGINT and SIGTERM into a flag that the loop checks after each iteration; the
+    previous handlers come back at the block's end, so that :func:`main` called from another program (a notebook, the
+    tests) leaves its signals as they were."""
 
     def __init__(self) -> None:
         self.signal: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> Interrupt:
         for number in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(number, self._handle)
+            self._previous[number] = signal.signal(number, self._handle)
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
 
     def _handle(self, number: int, frame: object) -> None:
         self.signal = number
@@ -88,15 +98,21 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--run-name: {folder} already holds checkpoints; pass --resume to continue or --overwrite")
         shutil.rmtree(folder)
         found = None
-    interrupt = Interrupt()
-    if args.resume and found is not None:
-        run = checkpoint.load(found, expected=config)
-        print(f"resuming {folder} at iteration {run.iteration}", flush=True)
-    else:
-        seeds, labels = condition_seeds(args.seed, conditions, args.agents)
-        run = ProtocolRun.start(config, seeds, labels, dtype=getattr(torch, args.dtype))
-        checkpoint.save(run, folder, keep=args.keep)
-        print(f"training {run.state.num_agents} agents into {folder}", flush=True)
+    with Interrupt() as interrupt:
+        if args.resume and found is not None:
+            run = checkpoint.load(found, expected=config)
+            print(f"resuming {folder} at iteration {run.iteration}", flush=True)
+        else:
+            seeds, labels = condition_seeds(args.seed, conditions, args.agents)
+            run = ProtocolRun.start(config, seeds, labels, dtype=getattr(torch, args.dtype))
+            checkpoint.save(run, folder, keep=args.keep)
+            print(f"training {run.state.num_agents} agents into {folder}", flush=True)
+        return _train(run, args, folder, name, interrupt)
+
+
+def _train(run: ProtocolRun, args, folder: Path, name: str, interrupt: Interrupt) -> int:
+    """Phase 1 to the end, a checkpoint every ``--checkpoint-every`` iterations; on a signal, a checkpoint and the
+    exit status 128 + the signal's number."""
     start, first = time.perf_counter(), run.iteration
     with tqdm(total=args.iterations, initial=run.iteration, unit="it", disable=None, desc=name) as bar:
         while not run.phase1_done:

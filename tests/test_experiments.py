@@ -1,4 +1,5 @@
-"""The experiment scripts end to end in subprocesses, on --quick budgets; the notebooks; resume after signals."""
+"""The experiment scripts end to end on --quick budgets (in the test process; each script also runs once as a
+script, with --help); the notebooks; resume after signals."""
 
 from __future__ import annotations
 

@@ -11,15 +11,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
-from test_experiments import PHASE2_COLUMNS, ROOT, SCRIPTS, _check_columns, _run
+from test_experiments import PHASE2_COLUMNS, ROOT, SCRIPTS, _check_columns, run_main_ok
 
 from torchtool import checkpoint
 
 
-def _train(folder: Path, *extra: str) -> list[str]:
+def _arguments(folder: Path) -> list[str]:
+    """train.py's arguments for the runs of this file: 6 agents, 600 iterations, a checkpoint every 50."""
     return [
-        sys.executable,
-        str(SCRIPTS / "train.py"),
         "--conditions",
         "MI",
         "GC",
@@ -33,8 +32,12 @@ def _train(folder: Path, *extra: str) -> list[str]:
         str(folder),
         "--run-name",
         "run",
-        *extra,
     ]
+
+
+def _train(folder: Path) -> list[str]:
+    """The command that runs train.py as a script (the signals' tests need a process of its own to interrupt)."""
+    return [sys.executable, str(SCRIPTS / "train.py"), *_arguments(folder)]
 
 
 def _final(folder: Path) -> checkpoint.ProtocolRun:
@@ -54,9 +57,10 @@ def _assert_same_run(a, b) -> None:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> Path:
-    """The folder of one uninterrupted training run, with its last checkpoints (every 50 iterations, 3 kept)."""
+    """The folder of one uninterrupted training run, with its last checkpoints (every 50 iterations, 3 kept); run in
+    this process, which has torch imported and the kernels loaded already."""
     folder = tmp_path_factory.mktemp("plain")
-    subprocess.run(_train(folder), cwd=ROOT, check=True, capture_output=True, timeout=600)
+    run_main_ok("train", *_arguments(folder))
     return folder
 
 
@@ -92,15 +96,31 @@ def test_train_resumes_exactly_after_a_signal(tmp_path, uninterrupted, signal_nu
         assert "interrupted at iteration" in out and "Traceback" not in err
         stopped = checkpoint.load(tmp_path / "run")
         assert 100 <= stopped.iteration < 600
-    subprocess.run([*_train(tmp_path), "--resume"], cwd=ROOT, check=True, capture_output=True, timeout=600)
+    assert "resuming" in run_main_ok("train", *_arguments(tmp_path), "--resume")
     _assert_same_run(_final(tmp_path), uninterrupted)
+
+
+def test_train_called_in_a_process_leaves_its_signal_handlers_as_they_were(tmp_path):
+    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+
+    def elsewhere(number, frame):  # a handler of the calling program's own
+        raise AssertionError("not to be called")
+
+    signal.signal(signal.SIGTERM, elsewhere)
+    try:
+        run_main_ok("train", "--agents", "1", "--iterations", "0", "--checkpoints", str(tmp_path), "--run-name", "r")
+        assert signal.getsignal(signal.SIGTERM) is elsewhere
+        assert signal.getsignal(signal.SIGINT) == handlers[signal.SIGINT]
+    finally:
+        for number, handler in handlers.items():
+            signal.signal(number, handler)
 
 
 def test_phase2_from_a_checkpoint(tmp_path, trained):
     middle = checkpoint.list_checkpoints(trained / "run")[0]
     assert int(middle.name.split("-")[1]) < 600
     out = tmp_path / "phase2"
-    _run(str(SCRIPTS / "phase2.py"), "--from", str(middle), "--out", str(out), "--attempts", "10")
+    run_main_ok("phase2", "--from", str(middle), "--out", str(out), "--attempts", "10")
     table = pd.read_parquet(out / "phase2.parquet")
     _check_columns(table, PHASE2_COLUMNS)
     assert len(table) == 6 * 3 and set(table["experience"]) == {int(middle.name.split("-")[1])}
