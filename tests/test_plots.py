@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import matplotlib.colors
+import pandas as pd
 import torch
 from PIL import Image
 from test_experiments import _not_blank
@@ -22,3 +24,33 @@ def test_scene_and_gif(tmp_path, golden_subset):
     with Image.open(gif) as image:
         assert image.n_frames == 50
     assert not list(tmp_path.rglob(".*tmp*"))  # atomic writes leave no temporary files
+
+
+def test_waves_figure_places_each_attempt_of_the_first_agents_at_the_highest_level():
+    rows = []
+    for experience in (10, 20):
+        for seed in (7, 3, 5):
+            for problem, attempts in (("A", 3), ("B", 2)):
+                for attempt in range(attempts):
+                    chosen = "tool" if (seed + attempt) % 2 else "hand"
+                    success = experience == 20 and attempt == attempts - 1 and seed != 3
+                    rows.append(("paper", "MI", experience, seed, problem, attempt, chosen, success))
+    columns = ["profile", "condition", "experience", "seed", "problem", "attempt", "chosen", "success"]
+    attempts = pd.DataFrame(rows, columns=columns)
+    figure = plots.waves_figure(attempts, per_condition=2)
+    (ax,) = [ax for ax in figure.axes if ax.axison]
+    points = []  # (x, row, colour) of every marker drawn
+    for collection in ax.collections:
+        offsets, colours = collection.get_offsets().tolist(), collection.get_facecolors().tolist()
+        points += [(x, row, tuple(colours[i % len(colours)])) for i, (x, row) in enumerate(offsets)]
+    black, hand, tool = (matplotlib.colors.to_rgba(c) for c in ("black", plots.HAND_COLOUR, plots.TOOL_COLOUR))
+    # the first two agents (seeds 7 and 3, rows 0 and 1); problem B starts after A's 3 columns and a gap of 2
+    expected = [
+        (x0 + a, row, tool if (seed + a) % 2 else hand)
+        for row, seed in enumerate((7, 3))
+        for x0, n in ((0, 3), (5, 2))
+        for a in range(n)
+    ]
+    assert sorted(p for p in points if p[2] != black) == sorted(expected)
+    assert sorted(p[:2] for p in points if p[2] == black) == [(2, 0), (6, 0)]  # seed 7's last attempts: successes
+    assert "(N = 20)" in ax.get_title()

@@ -289,20 +289,21 @@ def waves_figure(attempts, per_condition: int = 10) -> Figure:
         ax.axis("off")
     for ax, ((profile, condition), part) in zip(axes.flat, panels, strict=False):
         seeds = list(dict.fromkeys(part["seed"]))[:per_condition]
-        offset = 0
+        offset, start = 0, {}  # each problem's first column: the previous problems' widths and a gap of 2
         for name in problems:
             problem = part[part["problem"] == name]
             width = int(problem["attempt"].max()) + 1 if len(problem) else 1
-            for row, seed in enumerate(seeds):
-                agent = problem[problem["seed"] == seed]
-                x = offset + agent["attempt"].to_numpy()
-                colours = np.where(agent["chosen"].to_numpy() == "hand", HAND_COLOUR, TOOL_COLOUR)
-                ax.scatter(x, np.full(len(x), row), c=colours, marker="s", s=6, linewidths=0)
-                won = agent[agent["success"]]
-                ax.scatter(offset + won["attempt"].to_numpy(), np.full(len(won), row), c="black", s=8)
+            start[name] = offset
             ax.axvline(offset - 0.5, color="grey", linewidth=0.5)
             ax.text(offset, -1.4, name, fontsize=7)
             offset += width + 2
+        shown = part[part["seed"].isin(seeds)]  # every attempt of the panel's first agents, one cell each
+        x = shown["problem"].map(start).to_numpy() + shown["attempt"].to_numpy()
+        row = shown["seed"].map({seed: i for i, seed in enumerate(seeds)}).to_numpy()
+        colours = np.where(shown["chosen"].to_numpy() == "hand", HAND_COLOUR, TOOL_COLOUR)
+        ax.scatter(x, row, c=colours, marker="s", s=6, linewidths=0)
+        won = shown["success"].to_numpy(dtype=bool)
+        ax.scatter(x[won], row[won], c="black", s=8)
         ax.set_title(f"{profile} {condition} (N = {highest})", fontsize=9)
         ax.set_xlabel("attempts, problems in order")
         ax.set_ylim(-2, len(seeds))
