@@ -305,8 +305,7 @@ def preference_moves_to_tool(tables: Tables) -> Evidence:
     if tables.attempts.empty:
         return Evidence((), "no phase-2 attempts", 0)
     data = tables.attempts[tables.attempts["condition"].isin(PAPER_FOUR)]
-    order = {name: i for i, name in enumerate(tables.problems)}
-    data = data.assign(order=data["problem"].map(order)).sort_values(
+    data = data.assign(order=metrics.problem_order(data, list(tables.problems))).sort_values(
         ["condition", "experience", "seed", "order", "attempt"]
     )
     cells = []

@@ -229,8 +229,8 @@ def success_rates(phase2: pd.DataFrame) -> pd.DataFrame:
 
 def _first_solved(phase2: pd.DataFrame, problems: list[str]) -> pd.Series:
     """Per (profile, condition, seed, experience): the index of the first solved problem in order, or len."""
-    order = {name: i for i, name in enumerate(problems)}
-    solved = phase2[phase2["success"]].assign(order=lambda d: d["problem"].map(order))
+    solved = phase2[phase2["success"]]
+    solved = solved.assign(order=problem_order(solved, problems))
     return solved.groupby([*groups(phase2), "seed"])["order"].min().astype("float64")  # float even if none solved
 
 
@@ -243,10 +243,9 @@ def waves(attempts: pd.DataFrame, phase2: pd.DataFrame, problems: list[str]) -> 
     Before: the attempts on the problems preceding the first solved one (all three if none is solved). After: the
     attempts on the problems following it. The first solved problem's own attempts are in neither pool.
     """
-    order = {name: i for i, name in enumerate(problems)}
     group_by = groups(attempts)
     first = _first_solved(phase2, problems).rename("first")
-    data = attempts.assign(order=attempts["problem"].map(order)).join(first, on=[*group_by, "seed"])
+    data = attempts.assign(order=problem_order(attempts, problems)).join(first, on=[*group_by, "seed"])
     data["first"] = data["first"].fillna(len(problems))
     data["pool"] = np.where(
         data["order"] < data["first"], "before", np.where(data["order"] > data["first"], "after", "solved")
@@ -267,26 +266,23 @@ def chen_siegler(attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
     """Chen & Siegler's measure, per (profile, condition, experience).
 
     The proportion of attempts not using the tool among those after an agent's first tool attempt (problems in
-    order, attempts in order), on the chosen strategy (``chosen_*``) and on the outcome label (``outcome_*``).
-    Agents without a tool attempt contribute nothing.
+    order, attempts in order), on the chosen strategy (``chosen_*``) and on the outcome label (``outcome_*``): the
+    agents with a tool attempt, their attempts after it, and the pooled proportion over those attempts (NaN where
+    there are none). Agents without a tool attempt contribute nothing. The per-agent counts are
+    :func:`chen_siegler_per_agent`'s.
     """
-    order = {name: i for i, name in enumerate(problems)}
     group_by = groups(attempts)
-    data = attempts.assign(order=attempts["problem"].map(order)).sort_values([*group_by, "seed", "order", "attempt"])
-    data["position"] = data.groupby([*group_by, "seed"]).cumcount()
-    rows = []
-    for key, group in data.groupby(group_by, sort=False):
-        row = dict(zip(group_by, key, strict=True))
-        for label in ("chosen", "outcome"):
-            tool = group[label] == "tool"
-            first_tool = group[tool].groupby("seed")["position"].min()
-            after = group.join(first_tool.rename("first_tool"), on="seed")
-            after = after[after["position"] > after["first_tool"]]
-            row[f"{label}_agents"] = int(first_tool.size)
-            row[f"{label}_attempts"] = len(after)
-            row[f"{label}_non_tool"] = float((after[label] != "tool").mean()) if len(after) else math.nan
-        rows.append(row)
-    return pd.DataFrame(rows)
+    table = attempts.groupby(group_by, sort=True).size().rename("rows").to_frame()  # every group, in order
+    for label in ("chosen", "outcome"):
+        per_agent = chen_siegler_per_agent(attempts, problems, label)
+        pooled = per_agent.groupby(group_by, sort=False).agg(
+            agents=("seed", "size"), after=("after", "sum"), non_tool=("non_tool", "sum")
+        )
+        pooled = pooled.reindex(table.index, fill_value=0)
+        table[f"{label}_agents"] = pooled["agents"].astype(np.int64)
+        table[f"{label}_attempts"] = pooled["after"].astype(np.int64)
+        table[f"{label}_non_tool"] = (pooled["non_tool"] / pooled["after"]).where(pooled["after"] > 0, math.nan)
+    return table.drop(columns="rows").reset_index()
 
 
 def repeat_rates(attempts: pd.DataFrame) -> pd.DataFrame:
@@ -307,18 +303,35 @@ def chen_siegler_per_agent(attempts: pd.DataFrame, problems: list[str], label: s
 
     The attempts after the agent's first tool attempt (``after``) and how many of them did not use the tool
     (``non_tool``), on the chosen strategy or the outcome label (``label``); agents without a tool attempt are left
-    out. :func:`chen_siegler`'s pooled proportion is sum(non_tool) / sum(after) over a group.
+    out. One row per agent and group, ordered by the group's columns and the seed. :func:`chen_siegler`'s pooled
+    proportion is sum(non_tool) / sum(after) over a group.
+
+    An agent's attempts are in sequence by problem (in the order of ``problems``), then attempt number; each
+    (problem, attempt) is one attempt of the agent, so "after" is a comparison of that pair with the first tool
+    attempt's.
     """
-    order = {name: i for i, name in enumerate(problems)}
-    group_by = groups(attempts)
-    data = attempts.assign(order=attempts["problem"].map(order)).sort_values([*group_by, "seed", "order", "attempt"])
-    data["position"] = data.groupby([*group_by, "seed"]).cumcount()
-    data["tool"] = data[label] == "tool"
-    first = data[data["tool"]].groupby([*group_by, "seed"])["position"].min().rename("first_tool")
-    data = data.join(first, on=[*group_by, "seed"], how="inner")
-    data["after"] = data["position"] > data["first_tool"]
+    keys = [*groups(attempts), "seed"]
+    sequence = problem_order(attempts, problems) * (int(attempts["attempt"].max()) + 1) + attempts["attempt"]
+    tool = attempts[label] == "tool"
+    data = attempts[keys].assign(sequence=sequence.to_numpy(), tool=tool.to_numpy())
+    first = data[data["tool"]].groupby(keys)["sequence"].min().rename("first_tool")
+    data = data.join(first, on=keys, how="inner")
+    data["after"] = data["sequence"] > data["first_tool"]
     data["non_tool"] = data["after"] & ~data["tool"]
-    return data.groupby([*group_by, "seed"], sort=False)[["after", "non_tool"]].sum().reset_index()
+    return data.groupby(keys, sort=True)[["after", "non_tool"]].sum().reset_index()
+
+
+def problem_order(frame: pd.DataFrame, problems: list[str]) -> np.ndarray:
+    """Each row's problem as its index in ``problems`` (the order the agents meet them), (rows,) int64.
+
+    Raises:
+        ValueError: where the table names a problem not in ``problems``.
+    """
+    order = pd.Index(problems).get_indexer(frame["problem"])
+    if (order < 0).any():
+        unknown = sorted(set(frame["problem"][order < 0]))
+        raise ValueError(f"problem: {unknown} not among the problems {list(problems)}")
+    return order.astype(np.int64)
 
 
 def ratio_interval(

@@ -1,0 +1,62 @@
+"""The phase-2 measures on hand-made attempt tables: Chen & Siegler's proportion, per agent and pooled."""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+import pytest
+
+from torchtool import metrics
+
+PROBLEMS = ["B", "A", "C"]  # the order the agents meet the problems in, not the alphabet's
+
+#  (condition, seed, problem, attempt, chosen); every attempt's outcome is "hand" but seed 1's on C
+CHOSEN = [
+    # seed 1 meets B0 h, A0 h, A1 h, A2 TOOL, A3 h, C0 h: 2 attempts after the first tool attempt, both non-tool
+    ("GC", 1, "A", 0, "hand"),
+    ("GC", 1, "A", 1, "hand"),
+    ("GC", 1, "A", 2, "tool"),
+    ("GC", 1, "A", 3, "hand"),
+    ("GC", 1, "B", 0, "hand"),
+    ("GC", 1, "C", 0, "hand"),
+    # seed 3 meets B0 TOOL, A0 h, A1 tool: 2 after, 1 non-tool
+    ("GC", 3, "A", 0, "hand"),
+    ("GC", 3, "A", 1, "tool"),
+    ("GC", 3, "B", 0, "tool"),
+    # seed 2 never uses the tool: left out
+    ("GC", 2, "A", 0, "hand"),
+    ("GC", 2, "B", 0, "hand"),
+    # MI: no agent with a tool attempt
+    ("MI", 4, "A", 0, "hand"),
+]
+
+
+def _attempts() -> pd.DataFrame:
+    table = pd.DataFrame(CHOSEN, columns=["condition", "seed", "problem", "attempt", "chosen"])
+    table["outcome"] = "hand"
+    table.loc[(table["seed"] == 1) & (table["problem"] == "C"), "outcome"] = "tool"  # seed 1's last attempt
+    table.insert(0, "profile", "paper")
+    table.insert(2, "experience", 10)
+    return table.sample(frac=1.0, random_state=3).reset_index(drop=True)  # the rows' order does not matter
+
+
+def test_chen_siegler_per_agent_counts_the_attempts_after_the_first_tool_attempt_in_problem_order():
+    per_agent = metrics.chen_siegler_per_agent(_attempts(), PROBLEMS, "chosen")
+    assert per_agent[["condition", "seed", "after", "non_tool"]].values.tolist() == [["GC", 1, 2, 2], ["GC", 3, 2, 1]]
+    outcome = metrics.chen_siegler_per_agent(_attempts(), PROBLEMS, "outcome")
+    assert outcome[["seed", "after", "non_tool"]].values.tolist() == [[1, 0, 0]]
+
+
+def test_chen_siegler_pools_the_agents_of_each_group():
+    table = metrics.chen_siegler(_attempts(), PROBLEMS).set_index("condition")
+    assert list(table.index) == ["GC", "MI"]
+    gc, mi = table.loc["GC"], table.loc["MI"]
+    assert (gc["chosen_agents"], gc["chosen_attempts"], gc["chosen_non_tool"]) == (2, 4, 0.75)
+    assert (gc["outcome_agents"], gc["outcome_attempts"]) == (1, 0) and math.isnan(gc["outcome_non_tool"])
+    assert (mi["chosen_agents"], mi["chosen_attempts"]) == (0, 0) and math.isnan(mi["chosen_non_tool"])
+
+
+def test_a_problem_outside_the_list_is_an_error():
+    with pytest.raises(ValueError, match=r"problem: \['C'\] not among the problems \['B', 'A'\]"):
+        metrics.chen_siegler(_attempts(), ["B", "A"])
