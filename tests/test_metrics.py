@@ -60,3 +60,10 @@ def test_chen_siegler_pools_the_agents_of_each_group():
 def test_a_problem_outside_the_list_is_an_error():
     with pytest.raises(ValueError, match=r"problem: \['C'\] not among the problems \['B', 'A'\]"):
         metrics.chen_siegler(_attempts(), ["B", "A"])
+
+
+def test_no_attempts_give_empty_tables_with_their_columns():
+    empty = _attempts().iloc[:0]
+    assert metrics.chen_siegler_per_agent(empty, PROBLEMS).empty
+    table = metrics.chen_siegler(empty, PROBLEMS)
+    assert table.empty and {"condition", "chosen_agents", "outcome_non_tool"} <= set(table.columns)

@@ -311,11 +311,13 @@ def chen_siegler_per_agent(attempts: pd.DataFrame, problems: list[str], label: s
     attempt's.
     """
     keys = [*groups(attempts), "seed"]
-    sequence = problem_order(attempts, problems) * (int(attempts["attempt"].max()) + 1) + attempts["attempt"]
+    span = int(attempts["attempt"].max()) + 1 if len(attempts) else 1  # attempt numbers per problem, at most
+    sequence = problem_order(attempts, problems) * span + attempts["attempt"]
     tool = attempts[label] == "tool"
     data = attempts[keys].assign(sequence=sequence.to_numpy(), tool=tool.to_numpy())
-    first = data[data["tool"]].groupby(keys)["sequence"].min().rename("first_tool")
-    data = data.join(first, on=keys, how="inner")
+    first = data[data["tool"]].groupby(keys, as_index=False)["sequence"].min()
+    first = first.rename(columns={"sequence": "first_tool"})
+    data = data.merge(first, on=keys, how="inner")  # the agents with a tool attempt
     data["after"] = data["sequence"] > data["first_tool"]
     data["non_tool"] = data["after"] & ~data["tool"]
     return data.groupby(keys, sort=True)[["after", "non_tool"]].sum().reset_index()
