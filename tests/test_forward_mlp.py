@@ -332,3 +332,22 @@ def test_replayed_phase2_agents_get_fresh_forward_models_trained_on_the_log():
     for index, level in enumerate((20, 40)):
         count, steps = seen[index]
         assert (count == level).all() and (steps == level * forward.steps).all()
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_an_agent_alone_trains_as_in_a_batch_whatever_torchs_threads(threads):
+    """torch's threaded product for a batch of one adds in another order (a transposed operand, as in the gradient)."""
+    generator = torch.Generator().manual_seed(5)
+    params = 0.3 * torch.randn(14, fm.num_params(9, 32, 6), generator=generator)
+    x, y = torch.randn(14, 8, 9, generator=generator), torch.randn(14, 8, 6, generator=generator)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        loss, gradient = fm.loss_and_gradient(params, x, y, 32)
+        predicted = fm.predict(params, x, 32, 6)
+        for agents in ([6], [0], [13], [12, 1]):
+            alone_loss, alone_gradient = fm.loss_and_gradient(params[agents], x[agents], y[agents], 32)
+            assert torch.equal(alone_loss, loss[agents]) and torch.equal(alone_gradient, gradient[agents]), agents
+            assert torch.equal(fm.predict(params[agents], x[agents], 32, 6), predicted[agents]), agents
+    finally:
+        torch.set_num_threads(before)

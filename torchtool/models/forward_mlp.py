@@ -139,6 +139,20 @@ def init_params(
     return ((2.0 * uniform - 1.0) * scale).to(dtype)
 
 
+def _bmm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """The batched product a @ b, (A, M, K) @ (A, K, N), computed for one agent as for the same agent in a batch.
+
+    With more than one torch thread, torch hands a batch of one to its threaded matrix product, which adds in another
+    order than its batched routine for a transposed left operand (the gradient's x^T d_hidden and d_out^T h): an
+    agent alone would round differently from the same agent in a batch, against the rule that an agent's history
+    depends only on its seed and configuration. A batch of one is computed as the first of two copies (views), through
+    the batched routine; with one thread both routes give the same bits.
+    """
+    if a.shape[0] == 1:
+        return torch.bmm(a.expand(2, -1, -1), b.expand(2, -1, -1))[:1]
+    return torch.bmm(a, b)
+
+
 def _times_narrow(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """The batched product a @ b, (A, M, K) @ (A, K, O), of a narrow b (O: the 6 or 3 outputs), as (b^T a^T)^T.
 
@@ -146,14 +160,14 @@ def _times_narrow(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     routine on the CPU is about 3.5 times faster this way round, with a's M rows (16 or 32) as the result's last
     dimension instead of the O columns (experiments/README.md, "Learner with forward models").
     """
-    return torch.bmm(b.transpose(1, 2), a.transpose(1, 2)).transpose(1, 2)
+    return _bmm(b.transpose(1, 2), a.transpose(1, 2)).transpose(1, 2)
 
 
 def _forward(
     w1: torch.Tensor, b1: torch.Tensor, w2: torch.Tensor, b2: torch.Tensor, x: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The MLP with :func:`unpack`'s weights on scaled inputs x (A, B, I): hidden layer (A, B, H), outputs (A, B, O)."""
-    h = torch.tanh(torch.bmm(x, w1) + b1[:, None, :])
+    h = torch.tanh(_bmm(x, w1) + b1[:, None, :])
     return h, _times_narrow(h, w2) + b2[:, None, :]
 
 
@@ -175,10 +189,10 @@ def loss_and_gradient(
     residual = prediction - y  # (A, B, O)
     loss = 0.5 * (residual * residual).sum(dim=2).mean(dim=1)
     d_out = residual / batch
-    d_hidden = torch.bmm(d_out, w2.transpose(1, 2)) * (1.0 - h * h)  # (A, B, H)
+    d_hidden = _bmm(d_out, w2.transpose(1, 2)) * (1.0 - h * h)  # (A, B, H)
     gradient = torch.cat(
         [
-            torch.bmm(x.transpose(1, 2), d_hidden).reshape(num, -1),
+            _bmm(x.transpose(1, 2), d_hidden).reshape(num, -1),
             d_hidden.sum(dim=1),
             _times_narrow(h.transpose(1, 2), d_out).reshape(num, -1),  # dL/dW2 = h^T d_out (A, H, O)
             d_out.sum(dim=1),
