@@ -272,7 +272,7 @@ def chen_siegler(attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
     :func:`chen_siegler_per_agent`'s.
     """
     group_by = groups(attempts)
-    table = attempts.groupby(group_by, sort=True).size().rename("rows").to_frame()  # every group, in order
+    table = pd.DataFrame(index=attempts.groupby(group_by, sort=True).size().index)  # every group, in order
     for label in ("chosen", "outcome"):
         per_agent = chen_siegler_per_agent(attempts, problems, label)
         pooled = per_agent.groupby(group_by, sort=False).agg(
@@ -282,7 +282,7 @@ def chen_siegler(attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
         table[f"{label}_agents"] = pooled["agents"].astype(np.int64)
         table[f"{label}_attempts"] = pooled["after"].astype(np.int64)
         table[f"{label}_non_tool"] = (pooled["non_tool"] / pooled["after"]).where(pooled["after"] > 0, math.nan)
-    return table.drop(columns="rows").reset_index()
+    return table.reset_index()
 
 
 def repeat_rates(attempts: pd.DataFrame) -> pd.DataFrame:
