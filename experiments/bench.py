@@ -16,6 +16,12 @@ are reported for the batch's segments. --backend picks the nearest-neighbour sea
 The last line is one JSON object with agents, iterations, seconds, agent_iterations_per_second and peak_rss_mb (and
 the per-segment rates, and the reference's figures).
 
+Before its clock starts, the script has numba compile (or load from its cache) every search kernel the run can call
+(:func:`warm_up`, a few seconds), so that a first run after an install does not time the compiling, about a minute on
+a 2-core machine: the rates are the learner's, as in a long run. The JSON says how many compilations still fell
+within the timed run and their seconds (``compiled_in_timed_run``; 0 expected); --no-warm-up times a first run as it
+is.
+
 The rate of the last segment against the first's says whether the learner slows down as its memories grow, but on
 a shared machine whose speed drifts by tens of percent within minutes, segments run minutes apart do not compare.
 With --alternate B the last segment runs in blocks of B iterations that alternate with the first segment of a second,
@@ -27,6 +33,7 @@ reference's iterations of that last segment run after it, in one block.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import platform
@@ -34,11 +41,14 @@ import resource
 import sys
 import time
 
+import numba
 import torch
 from _common import ROOT, Parser, positive_int
+from numba.core import event
 
 from torchtool.agent import AgentState
 from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Config, ForwardModelConfig, Profile
+from torchtool.models import neighbours
 from torchtool.models.neighbours import use_backend
 from torchtool.protocol import bootstrap_, init_agents, phase1_
 from torchtool.rng import derive_seeds
@@ -46,6 +56,71 @@ from torchtool.rng import derive_seeds
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+
+
+class CompileClock(event.Listener):
+    """numba's compilations while it is registered: how many, and their seconds (``numba:compile`` events).
+
+    A load from numba's cache is no compilation. A compilation inside another (a helper typed for its caller) counts
+    within the outer one.
+    """
+
+    def __init__(self) -> None:
+        self.compilations = 0
+        self.seconds = 0.0
+        self._depth = 0
+        self._start = 0.0
+
+    def on_start(self, _event: event.Event) -> None:
+        if self._depth == 0:
+            self._start = time.perf_counter()
+        self._depth += 1
+
+    def on_end(self, _event: event.Event) -> None:
+        self._depth -= 1
+        if self._depth == 0:
+            self.compilations += 1
+            self.seconds += time.perf_counter() - self._start
+
+    @contextlib.contextmanager
+    def running(self):
+        """Registered for the enclosed block."""
+        with event.install_listener("numba:compile", self):
+            yield self
+
+
+WARM_UP_ITERATIONS = 40
+"""Phase-1 iterations of each warm-up pass: by then every search of the learner has run for the small batch."""
+
+
+@contextlib.contextmanager
+def _serial_work(work: int):
+    previous, neighbours.SERIAL_WORK = neighbours.SERIAL_WORK, work
+    try:
+        yield
+    finally:
+        neighbours.SERIAL_WORK = previous
+
+
+def warm_up(config: Config, dtype: torch.dtype, backend: str, seed: int) -> None:
+    """Have numba compile, or load from its cache, the kernels that a run of ``backend`` calls, on a throwaway batch.
+
+    A kernel compiles its whole code for its argument types at its first call: which of its paths a call then takes
+    (a tree built or not, a grid or a scan) does not matter, only which kernel is called and through which of its two
+    compilations (``neighbours.SERIAL_WORK``). So one agent per condition, in the run's configuration and dtype, runs
+    a short phase 1 through the brute-force kernels and through the indexes (``auto`` picks among those same kernels
+    by size), once with every call on the parallel compilation (where numba has several threads) and once on the
+    one-thread one. Each agent's history depends only on its own seed, so the timed batch is the same either way.
+    """
+    labels = list(PAPER_CONDITIONS)
+    searches = {"auto": ("kernels", "indexed"), "indexed": ("indexed",), "kernels": ("kernels",), "torch": ("torch",)}
+    limits = (0, neighbours.SERIAL_WORK) if numba.get_num_threads() > 1 else (neighbours.SERIAL_WORK,)
+    for limit in limits:
+        for name in searches[backend]:
+            state = init_agents(config, derive_seeds(seed, len(labels)), labels, dtype=dtype)
+            with _serial_work(limit), use_backend(name):
+                bootstrap_(state, config)
+                phase1_(state, config, stop=min(WARM_UP_ITERATIONS, config.protocol.phase1_iterations))
 
 
 class Reference:
@@ -144,6 +219,11 @@ def main(argv: list[str] | None = None) -> int:
         help="run the last segment in blocks of B iterations alternating with the first segment of a fresh batch of "
         "the same agents (default: off)",
     )
+    parser.add_argument(
+        "--no-warm-up",
+        action="store_true",
+        help="time a first run as it is, numba's compiling of the kernels included (default: compile them first)",
+    )
     args = parser.parse_args(argv)
     if args.agents < 1 or args.iterations < 1 or args.report < 1:
         parser.error("--agents, --iterations and --report must be positive")
@@ -162,56 +242,61 @@ def main(argv: list[str] | None = None) -> int:
         f"forward models {'on' if args.forward_models else 'off'}, searches {args.backend}",
         flush=True,
     )
-    start = time.perf_counter()
-    state = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
-    bootstrap_(state, config)
-    reference = Reference(config, args.seed) if args.reference else None
-    segments = []
-    last = [time.perf_counter(), 0]  # the segment's start, and its first iteration - 1
-    window = args.report
-    main_stop = args.iterations - window if args.alternate else args.iterations
+    if not args.no_warm_up:
+        began = time.perf_counter()
+        warm_up(config, dtype, args.backend, args.seed)
+        print(f"  the kernels compiled or loaded in {time.perf_counter() - began:.1f} s, before the clock", flush=True)
+    with CompileClock().running() as compiles:
+        start = time.perf_counter()
+        state = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
+        bootstrap_(state, config)
+        reference = Reference(config, args.seed) if args.reference else None
+        segments = []
+        last = [time.perf_counter(), 0]  # the segment's start, and its first iteration - 1
+        window = args.report
+        main_stop = args.iterations - window if args.alternate else args.iterations
 
-    def report(t: int) -> None:
-        segment_ends = t % args.report == 0 or t == main_stop
-        if reference is not None and (segment_ends or t % args.reference_block == 0):
-            reference.advance(t)  # the same iterations of the reference learner, right after
-        if segment_ends:
-            now = time.perf_counter()
-            within = reference.segment_seconds if reference is not None else 0.0  # the reference's, left out
-            rate = args.agents * (t - last[1]) / (now - last[0] - within)
-            segments.append({"until": t, "agent_iterations_per_second": round(rate)})
-            line = f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}"
-            if reference is not None:
-                reference.close_segment()
-                line += f"; reference {reference.segments[-1]['iterations_per_second']:,.0f} iterations/s"
-            print(line, flush=True)
-            last[0], last[1] = time.perf_counter(), t
+        def report(t: int) -> None:
+            segment_ends = t % args.report == 0 or t == main_stop
+            if reference is not None and (segment_ends or t % args.reference_block == 0):
+                reference.advance(t)  # the same iterations of the reference learner, right after
+            if segment_ends:
+                now = time.perf_counter()
+                within = reference.segment_seconds if reference is not None else 0.0  # the reference's, left out
+                rate = args.agents * (t - last[1]) / (now - last[0] - within)
+                segments.append({"until": t, "agent_iterations_per_second": round(rate)})
+                line = f"  iteration {t:>6}: {rate:>10,.0f} agent-iterations/s over the last {t - last[1]}"
+                if reference is not None:
+                    reference.close_segment()
+                    line += f"; reference {reference.segments[-1]['iterations_per_second']:,.0f} iterations/s"
+                print(line, flush=True)
+                last[0], last[1] = time.perf_counter(), t
 
-    alternated = None
-    with use_backend(args.backend):
-        phase1_(state, config, stop=main_stop, on_iteration=report)
-        # the reference's time so far (its bootstrap and segments) lies within this span: leave it out
-        seconds = time.perf_counter() - start - (reference.seconds if reference is not None else 0.0)
-        if args.alternate:
-            early = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
-            bootstrap_(early, config)
-            early_seconds, late_seconds = alternate(early, state, config, main_stop, window, args.alternate)
-            seconds += late_seconds
-            first, last_rate = args.agents * window / early_seconds, args.agents * window / late_seconds
-            segments.append({"until": args.iterations, "agent_iterations_per_second": round(last_rate)})
-            alternated = {
-                "block": args.alternate,
-                "window": window,
-                "first_agent_iterations_per_second": round(first),
-                "last_agent_iterations_per_second": round(last_rate),
-                "last_over_first": round(last_rate / first, 3),
-            }
-            print(
-                f"  alternated in blocks of {args.alternate}: iterations 1-{window} of a fresh batch "
-                f"{first:,.0f}, {main_stop + 1}-{args.iterations} {last_rate:,.0f} agent-iterations/s "
-                f"(last / first {last_rate / first:.1%})",
-                flush=True,
-            )
+        alternated = None
+        with use_backend(args.backend):
+            phase1_(state, config, stop=main_stop, on_iteration=report)
+            # the reference's time so far (its bootstrap and segments) lies within this span: leave it out
+            seconds = time.perf_counter() - start - (reference.seconds if reference is not None else 0.0)
+            if args.alternate:
+                early = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
+                bootstrap_(early, config)
+                early_seconds, late_seconds = alternate(early, state, config, main_stop, window, args.alternate)
+                seconds += late_seconds
+                first, last_rate = args.agents * window / early_seconds, args.agents * window / late_seconds
+                segments.append({"until": args.iterations, "agent_iterations_per_second": round(last_rate)})
+                alternated = {
+                    "block": args.alternate,
+                    "window": window,
+                    "first_agent_iterations_per_second": round(first),
+                    "last_agent_iterations_per_second": round(last_rate),
+                    "last_over_first": round(last_rate / first, 3),
+                }
+                print(
+                    f"  alternated in blocks of {args.alternate}: iterations 1-{window} of a fresh batch "
+                    f"{first:,.0f}, {main_stop + 1}-{args.iterations} {last_rate:,.0f} agent-iterations/s "
+                    f"(last / first {last_rate / first:.1%})",
+                    flush=True,
+                )
     result = {
         "agents": args.agents,
         "iterations": args.iterations,
@@ -223,7 +308,15 @@ def main(argv: list[str] | None = None) -> int:
         "peak_rss_mb": round(_peak_rss_mb(), 1),
         "segments": segments,
         "backend": args.backend,
+        "warm_up": not args.no_warm_up,
+        "compiled_in_timed_run": {"compilations": compiles.compilations, "seconds": round(compiles.seconds, 2)},
     }
+    if compiles.compilations:
+        print(
+            f"  numba compiled {compiles.compilations} times within the timed run ({compiles.seconds:.1f} s), "
+            "which the rates include",
+            flush=True,
+        )
     if alternated is not None:
         result["alternated"] = alternated
     if reference is not None:

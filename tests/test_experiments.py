@@ -8,6 +8,7 @@ import contextlib
 import importlib
 import io
 import json
+import os
 import subprocess
 import sys
 import time
@@ -381,6 +382,10 @@ def test_digest_writes_the_same_lines_to_a_file(tmp_path):
     assert (tmp_path / "d.txt").read_text() == stdout and len(stdout.splitlines()) == 1
 
 
+BENCH_UNWARMED = ("bench", "--no-warm-up")
+"""bench.py without its warm-up, for the tests of what it times: the test process has its kernels already."""
+
+
 def test_bench_alternation_changes_no_history():
     """A fresh batch's first iterations in blocks alternating with a later batch's leave both as straight runs do."""
     run_main("bench", "--help")  # imports the script
@@ -404,7 +409,9 @@ def test_bench_alternation_changes_no_history():
 
 
 def test_bench_reports_the_alternated_first_and_last_segments():
-    status, out, _ = run_main("bench", "--agents", "5", "--iterations", "30", "--report", "10", "--alternate", "4")
+    status, out, _ = run_main(
+        *BENCH_UNWARMED, "--agents", "5", "--iterations", "30", "--report", "10", "--alternate", "4"
+    )
     assert status == 0
     result = json.loads(out.strip().splitlines()[-1])
     alternated = result["alternated"]
@@ -415,9 +422,63 @@ def test_bench_reports_the_alternated_first_and_last_segments():
     assert abs(alternated["last_over_first"] - ratio) < 0.01
 
 
+def test_bench_compile_clock_counts_numba_compilations_once_each_and_not_its_calls():
+    """A function compiled within the clock counts once, with a helper typed for it inside that one; calls do not."""
+    run_main("bench", "--help")  # imports the script
+    bench = sys.modules["bench"]
+    import numba
+
+    @numba.njit
+    def helper(x):
+        return x * 2.0
+
+    @numba.njit
+    def outer(x):
+        return helper(x) + 1.0
+
+    with bench.CompileClock().running() as clock:
+        assert outer(1.5) == 4.0
+        assert outer(2.5) == 6.0  # compiled already for float64
+    assert clock.compilations == 1 and clock.seconds > 0.0
+    with bench.CompileClock().running() as again:
+        outer(3.5)
+    assert again.compilations == 0 and again.seconds == 0.0
+    with bench.CompileClock().running() as other_type:
+        assert outer(np.float32(1.5)) == 4.0  # a new signature compiles
+    assert other_type.compilations == 1
+
+
+def test_bench_reports_its_warm_up_and_the_compilations_within_its_timed_run():
+    for flags, warm in (((), True), (("--no-warm-up",), False)):
+        status, out, _ = run_main("bench", "--agents", "2", "--iterations", "3", "--report", "3", *flags)
+        assert status == 0
+        result = json.loads(out.strip().splitlines()[-1])
+        assert result["warm_up"] is warm and ("before the clock" in out) is warm
+        compiled = result["compiled_in_timed_run"]
+        assert set(compiled) == {"compilations", "seconds"} and compiled["seconds"] >= 0.0
+
+
+@pytest.mark.slow  # compiles every search kernel afresh, in both compilations (about a minute)
+def test_bench_warm_up_leaves_nothing_to_compile_in_the_timed_run(tmp_path):
+    """With numba's cache empty, two threads, and the size rules lowered so that a small run takes every search's
+    kernels and both compilations, the warm-up compiles all that the timed run then calls."""
+    code = (
+        f"import sys; sys.path.insert(0, {str(SCRIPTS)!r}); import bench; "
+        "from torchtool.models import neighbours; "
+        "neighbours.SERIAL_WORK = 2000; neighbours.TREE_POINTS = 150; "
+        "sys.exit(bench.main(['--agents', '10', '--iterations', '300', '--report', '100']))"
+    )
+    env = {**os.environ, "NUMBA_NUM_THREADS": "2", "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    run = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600, check=True
+    )
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    assert result["warm_up"] and result["compiled_in_timed_run"] == {"compilations": 0, "seconds": 0.0}, run.stdout
+
+
 def test_bench_interleaves_the_reference_learner_with_the_batchs_segments():
     status, out, _ = run_main(
-        "bench", "--agents", "3", "--iterations", "30", "--report", "10", "--alternate", "5", "--reference"
+        *BENCH_UNWARMED, "--agents", "3", "--iterations", "30", "--report", "10", "--alternate", "5", "--reference"
     )
     assert status == 0
     lines = out.strip().splitlines()
@@ -434,7 +495,7 @@ def test_bench_runs_the_reference_in_blocks_right_after_the_batchs_and_reports_i
     segment's reference rate is over the reference's own seconds in it, and the batch's rates leave those out."""
     import reference_agent
 
-    run_main("bench", "--agents", "2", "--iterations", "5", "--report", "5")  # imports it and compiles its kernels
+    run_main(*BENCH_UNWARMED, "--agents", "2", "--iterations", "5", "--report", "5")  # imports it, compiles its kernels
     bench = sys.modules["bench"]
     iteration_seconds = 2.5  # each of the reference's iterations "takes" this long on the script's clock
     real_clock = time.perf_counter
@@ -456,7 +517,7 @@ def test_bench_runs_the_reference_in_blocks_right_after_the_batchs_and_reports_i
 
     monkeypatch.setattr(bench.Reference, "advance", advance)
     status, out, _ = run_main(
-        "bench", "--agents", "2", "--iterations", "25", "--report", "10", "--reference", "--reference-block", "4"
+        *BENCH_UNWARMED, "--agents", "2", "--iterations", "25", "--report", "10", "--reference", "--reference-block=4"
     )
     assert status == 0
     assert calls == [4, 8, 10, 12, 16, 20, 24, 25]
