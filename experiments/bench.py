@@ -49,7 +49,7 @@ from numba.core import event
 from torchtool.agent import AgentState
 from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Config, ForwardModelConfig, Profile
 from torchtool.models import neighbours
-from torchtool.models.neighbours import use_backend
+from torchtool.models.neighbours import use_backend, use_serial_work
 from torchtool.protocol import bootstrap_, init_agents, phase1_
 from torchtool.rng import derive_seeds
 
@@ -93,15 +93,6 @@ WARM_UP_ITERATIONS = 40
 """Phase-1 iterations of each warm-up pass: by then every search of the learner has run for the small batch."""
 
 
-@contextlib.contextmanager
-def _serial_work(work: int):
-    previous, neighbours.SERIAL_WORK = neighbours.SERIAL_WORK, work
-    try:
-        yield
-    finally:
-        neighbours.SERIAL_WORK = previous
-
-
 def warm_up(config: Config, dtype: torch.dtype, backend: str, seed: int) -> None:
     """Have numba compile, or load from its cache, the kernels that a run of ``backend`` calls, on a throwaway batch.
 
@@ -118,7 +109,7 @@ def warm_up(config: Config, dtype: torch.dtype, backend: str, seed: int) -> None
     for limit in limits:
         for name in searches[backend]:
             state = init_agents(config, derive_seeds(seed, len(labels)), labels, dtype=dtype)
-            with _serial_work(limit), use_backend(name):
+            with use_serial_work(limit), use_backend(name):
                 bootstrap_(state, config)
                 phase1_(state, config, stop=min(WARM_UP_ITERATIONS, config.protocol.phase1_iterations))
 

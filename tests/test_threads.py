@@ -3,7 +3,6 @@ library's users on all the cores; and each call takes the compilation its size a
 
 from __future__ import annotations
 
-import contextlib
 import os
 import subprocess
 import sys
@@ -16,7 +15,7 @@ import torch
 
 from torchtool.config import Config
 from torchtool.models import _kernels, neighbours
-from torchtool.models.neighbours import SERIAL_WORK, use_backend
+from torchtool.models.neighbours import SERIAL_WORK, use_backend, use_serial_work
 from torchtool.protocol import condition_seeds, run
 
 HERE = Path(__file__).resolve().parent
@@ -34,7 +33,7 @@ def history(parallel: bool = False) -> dict[str, np.ndarray]:
     """
     config = Config.for_profile("icdl2016", phase1_iterations=30, experience=(15, 30), attempts=3)
     seeds, labels = condition_seeds(4, ["GC", "MC", "GI", "MI", "RANDOM"], 2)
-    with use_backend("kernels"), _serial_work(0 if parallel else neighbours.SERIAL_WORK):
+    with use_backend("kernels"), use_serial_work(0 if parallel else neighbours.SERIAL_WORK):
         result = run(config, seeds, labels, dtype=torch.float64)
     arrays = {
         name: getattr(result.phase1, name).numpy()
@@ -46,15 +45,6 @@ def history(parallel: bool = False) -> dict[str, np.ndarray]:
     arrays["threads_parallel_compiled"] = np.array([bool(getattr(_kernels, k).parallel.signatures) for k in KERNELS])
     arrays["threads_small_large"] = np.array([_is_parallel(SERIAL_WORK - 1), _is_parallel(SERIAL_WORK)])
     return arrays
-
-
-@contextlib.contextmanager
-def _serial_work(work: int):
-    previous, neighbours.SERIAL_WORK = neighbours.SERIAL_WORK, work
-    try:
-        yield
-    finally:
-        neighbours.SERIAL_WORK = previous
 
 
 def _is_parallel(work: int) -> bool:
@@ -70,6 +60,16 @@ def test_the_compilation_follows_the_threads_and_the_work_size(monkeypatch):
     assert [_is_parallel(0), _is_parallel(SERIAL_WORK), _is_parallel(10**9)] == [False, False, False]
     monkeypatch.setattr(numba, "get_num_threads", lambda: 2)
     assert [_is_parallel(0), _is_parallel(SERIAL_WORK - 1), _is_parallel(SERIAL_WORK)] == [False, False, True]
+    with use_serial_work(0):
+        assert [_is_parallel(0), _is_parallel(SERIAL_WORK - 1)] == [True, True]
+    assert neighbours.SERIAL_WORK == SERIAL_WORK and not _is_parallel(SERIAL_WORK - 1)  # the value comes back
+
+
+@pytest.mark.parametrize("work", [-1, 2.5, None, True])
+def test_serial_work_rejects_what_is_not_a_count(work):
+    with pytest.raises(ValueError, match="serial work: expected a non-negative number of stored items"):
+        with use_serial_work(work):
+            pass
 
 
 @pytest.mark.slow  # numba compiles every parallel kernel afresh in a new checkout; the test above checks the choice

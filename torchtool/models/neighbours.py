@@ -115,6 +115,27 @@ def _work(count: torch.Tensor, rows: torch.Tensor) -> int:
     return int(count[rows].sum()) if rows.numel() else 0
 
 
+@contextlib.contextmanager
+def use_serial_work(work: int) -> Iterator[None]:
+    """Run the enclosed kernel calls with :data:`SERIAL_WORK` set to ``work``.
+
+    0 sends every call, however small, through the kernels' parallel compilation where numba has several threads
+    (the thread tests, and ``experiments/bench.py``'s warm-up, which has numba compile both versions). The results
+    do not depend on it (tests/test_threads.py).
+
+    Raises:
+        ValueError: for a negative or non-integer ``work``.
+    """
+    global SERIAL_WORK
+    if isinstance(work, bool) or not isinstance(work, int) or work < 0:
+        raise ValueError(f"serial work: expected a non-negative number of stored items, got {work!r}")
+    previous, SERIAL_WORK = SERIAL_WORK, work
+    try:
+        yield
+    finally:
+        SERIAL_WORK = previous
+
+
 def _compiled_for(kernel, work: int):
     """The compilation of ``kernel`` (a ``_kernels.Kernel``) to call for a search over ``work`` stored items.
 
@@ -640,4 +661,5 @@ __all__ = [
     "squared_distances",
     "stored_exactly",
     "use_backend",
+    "use_serial_work",
 ]
