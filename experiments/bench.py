@@ -17,10 +17,10 @@ The last line is one JSON object with agents, iterations, seconds, agent_iterati
 the per-segment rates, and the reference's figures).
 
 Before its clock starts, the script has numba compile (or load from its cache) every search kernel the run can call
-(:func:`warm_up`, a few seconds), so that a first run after an install does not time the compiling, about a minute on
-a 2-core machine: the rates are the learner's, as in a long run. The JSON says how many compilations still fell
-within the timed run and their seconds (``compiled_in_timed_run``; 0 expected); --no-warm-up times a first run as it
-is.
+(:func:`warm_up`: a few seconds with the cache filled, about a minute on a 2-core machine after an install), so that
+the timed run does not include the compiling: the rates are the learner's, as in a long run. The JSON gives the
+warm-up's seconds (``warm_up_seconds``) and how many compilations still fell within the timed run, with their
+seconds (``compiled_in_timed_run``; 0 expected); --no-warm-up times a first run as it is.
 
 The rate of the last segment against the first's says whether the learner slows down as its memories grow, but on
 a shared machine whose speed drifts by tens of percent within minutes, segments run minutes apart do not compare.
@@ -233,10 +233,12 @@ def main(argv: list[str] | None = None) -> int:
         f"forward models {'on' if args.forward_models else 'off'}, searches {args.backend}",
         flush=True,
     )
+    warm_up_seconds = None
     if not args.no_warm_up:
         began = time.perf_counter()
         warm_up(config, dtype, args.backend, args.seed)
-        print(f"  the kernels compiled or loaded in {time.perf_counter() - began:.1f} s, before the clock", flush=True)
+        warm_up_seconds = time.perf_counter() - began
+        print(f"  the kernels compiled or loaded in {warm_up_seconds:.1f} s, before the clock", flush=True)
     with CompileClock().running() as compiles:
         start = time.perf_counter()
         state = init_agents(config, derive_seeds(args.seed, args.agents), conditions, dtype=dtype)
@@ -300,6 +302,7 @@ def main(argv: list[str] | None = None) -> int:
         "segments": segments,
         "backend": args.backend,
         "warm_up": not args.no_warm_up,
+        "warm_up_seconds": None if warm_up_seconds is None else round(warm_up_seconds, 2),
         "compiled_in_timed_run": {"compilations": compiles.compilations, "seconds": round(compiles.seconds, 2)},
     }
     if compiles.compilations:

@@ -454,6 +454,7 @@ def test_bench_reports_its_warm_up_and_the_compilations_within_its_timed_run():
         assert status == 0
         result = json.loads(out.strip().splitlines()[-1])
         assert result["warm_up"] is warm and ("before the clock" in out) is warm
+        assert (result["warm_up_seconds"] > 0.0) if warm else result["warm_up_seconds"] is None
         compiled = result["compiled_in_timed_run"]
         assert set(compiled) == {"compilations", "seconds"} and compiled["seconds"] >= 0.0
 
