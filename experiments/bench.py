@@ -301,7 +301,6 @@ def main(argv: list[str] | None = None) -> int:
         "peak_rss_mb": round(_peak_rss_mb(), 1),
         "segments": segments,
         "backend": args.backend,
-        "warm_up": not args.no_warm_up,
         "warm_up_seconds": None if warm_up_seconds is None else round(warm_up_seconds, 2),
         "compiled_in_timed_run": {"compilations": compiles.compilations, "seconds": round(compiles.seconds, 2)},
     }

@@ -453,7 +453,7 @@ def test_bench_reports_its_warm_up_and_the_compilations_within_its_timed_run():
         status, out, _ = run_main("bench", "--agents", "2", "--iterations", "3", "--report", "3", *flags)
         assert status == 0
         result = json.loads(out.strip().splitlines()[-1])
-        assert result["warm_up"] is warm and ("before the clock" in out) is warm
+        assert ("before the clock" in out) is warm
         assert (result["warm_up_seconds"] > 0.0) if warm else result["warm_up_seconds"] is None
         compiled = result["compiled_in_timed_run"]
         assert set(compiled) == {"compilations", "seconds"} and compiled["seconds"] >= 0.0
@@ -474,7 +474,8 @@ def test_bench_warm_up_leaves_nothing_to_compile_in_the_timed_run(tmp_path):
         [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600, check=True
     )
     result = json.loads(run.stdout.strip().splitlines()[-1])
-    assert result["warm_up"] and result["compiled_in_timed_run"] == {"compilations": 0, "seconds": 0.0}, run.stdout
+    assert result["warm_up_seconds"] > 0.0, run.stdout
+    assert result["compiled_in_timed_run"] == {"compilations": 0, "seconds": 0.0}, run.stdout
 
 
 def test_bench_interleaves_the_reference_learner_with_the_batchs_segments():
