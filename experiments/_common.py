@@ -12,10 +12,12 @@ from importlib import metadata
 from pathlib import Path
 
 import torchtool
-from torchtool.config import PAPER_CONDITIONS, Condition, parse_condition
+from torchtool.config import PAPER_AGENTS_PER_CONDITION, PAPER_CONDITIONS, Condition, ProtocolConfig, parse_condition
 from torchtool.files import write_csv, write_json, write_parquet, write_text  # noqa: F401 (re-exported)
 
 ROOT = Path(__file__).resolve().parents[1]
+PAPER_EXPERIENCE: tuple[int, ...] = ProtocolConfig().experience
+"""The paper's experience levels (model.md §3.7): ``protocol.experience``'s default."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -42,6 +44,73 @@ class Parser(argparse.ArgumentParser):
         self.add_argument("--out", type=Path, default=folder, help=f"output folder (default: {shown or default})")
         if overwrite:
             self.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+
+    def add_conditions(self, default: Sequence[Condition] = PAPER_CONDITIONS, *, note: str = "") -> None:
+        """``--conditions``: the paper's conditions by name (:func:`condition`), by default all of ``default``."""
+        names = " ".join(c.value for c in default)
+        self.add_argument(
+            "--conditions",
+            nargs="+",
+            type=condition,
+            default=list(default),
+            help=f"conditions{note} (default: {names})",
+        )
+
+    def add_agents(self, quick: int | None = None, *, unit: str = "condition") -> None:
+        """``--agents``, per ``unit``: None where not given, for :func:`agents_per_condition` to settle (the paper's
+        number, or ``quick`` with ``--quick``)."""
+        shown = "" if quick is None else f"; {quick} with --quick"
+        self.add_argument(
+            "--agents",
+            type=positive_int,
+            default=None,
+            help=f"agents per {unit} (default: {PAPER_AGENTS_PER_CONDITION}, the paper's{shown})",
+        )
+
+    def add_experience(self, quick: Sequence[int] | None = None, *, default: Sequence[int] = PAPER_EXPERIENCE) -> None:
+        """``--experience``: None where not given, for :func:`experience_levels` to settle (``default``, or ``quick``
+        with ``--quick``)."""
+        shown = " ".join(map(str, default)) + ("" if quick is None else f"; {' '.join(map(str, quick))} with --quick")
+        self.add_argument(
+            "--experience",
+            nargs="+",
+            type=positive_int,
+            default=None,
+            help=f"phase-1 experience levels at which phase 2 runs; phase 1 lasts as long as the largest (default: "
+            f"{shown})",
+        )
+
+    def add_resume(self) -> None:
+        """``--resume``: continue an interrupted run in ``--out`` (see :func:`prepare_output`)."""
+        self.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+
+    def add_checkpoint_every(self, default: int) -> None:
+        """``--checkpoint-every``: phase-1 iterations between checkpoints."""
+        self.add_argument(
+            "--checkpoint-every",
+            type=positive_int,
+            default=default,
+            help=f"phase-1 iterations between checkpoints (default: {default})",
+        )
+
+
+def experience_levels(
+    args: argparse.Namespace, quick: Sequence[int] | None = None, default: Sequence[int] = PAPER_EXPERIENCE
+) -> tuple[int, ...]:
+    """The run's experience levels, sorted and distinct: ``--experience`` if given, else ``quick`` with ``--quick``,
+    else ``default``."""
+    if args.experience is not None:
+        levels = args.experience
+    else:
+        levels = quick if quick is not None and getattr(args, "quick", False) else default
+    return tuple(sorted(set(levels)))
+
+
+def agents_per_condition(args: argparse.Namespace, quick: int | None = None) -> int:
+    """The run's agents per condition: ``--agents`` if given, else ``quick`` with ``--quick``, else the paper's."""
+    if args.agents is not None:
+        return args.agents
+    return quick if quick is not None and getattr(args, "quick", False) else PAPER_AGENTS_PER_CONDITION
 
 
 def positive_int(text: str) -> int:

@@ -23,8 +23,9 @@ import pandas as pd
 from _common import (
     Parser,
     add_sweep_arguments,
-    condition,
+    agents_per_condition,
     execute_sweep,
+    experience_levels,
     git_commit,
     positive_int,
     versions,
@@ -34,27 +35,23 @@ from _common import (
 )
 
 from torchtool import ablation, claims, plots, sweep, sweep_plan
-from torchtool.config import PAPER_CONDITIONS, Profile
+from torchtool.config import Profile
 
 QUICK = {"agents": 4, "experience": [100, 300], "attempts": 20, "shard_agents": 4}
 
 
 def build_parser() -> Parser:
     parser = Parser(prog="ablation.py", description=__doc__.splitlines()[0])
+    parser.add_agents(QUICK["agents"], unit="condition and cell")
+    parser.add_experience(QUICK["experience"])
+    parser.add_conditions()
     parser.add_argument(
-        "--agents", type=positive_int, default=None, help="agents per condition and cell (default: 100; 4 --quick)"
-    )
-    parser.add_argument(
-        "--experience",
-        nargs="+",
+        "--shard-agents",
         type=positive_int,
         default=None,
-        help="experience levels (default: 1000 2000 5000 10000; 100 300 with --quick)",
+        help=f"agents per shard (default: {sweep_plan.COUNT_DEFAULTS['shard_agents']}; {QUICK['shard_agents']} with "
+        "--quick)",
     )
-    parser.add_argument(
-        "--conditions", nargs="+", type=condition, default=list(PAPER_CONDITIONS), help="conditions (default: all 5)"
-    )
-    parser.add_argument("--shard-agents", type=positive_int, default=None, help="agents per shard (default: 50)")
     parser.add_seed()
     parser.add_output(None, shown="results/ablation, results/ablation-quick", overwrite=False)
     parser.add_argument(
@@ -198,9 +195,11 @@ def main(argv: list[str] | None = None) -> int:
         write_text(report(args.report), args.report / "ablation.md")
         print(f"ablation: report {args.report / 'ablation.md'}")
         return 0
-    args.agents = args.agents or (QUICK["agents"] if args.quick else 100)
-    args.experience = args.experience or (QUICK["experience"] if args.quick else [1000, 2000, 5000, 10000])
-    args.shard_agents = args.shard_agents or (QUICK["shard_agents"] if args.quick else 50)
+    args.agents = agents_per_condition(args, QUICK["agents"])
+    args.experience = experience_levels(args, QUICK["experience"])
+    args.shard_agents = args.shard_agents or (
+        QUICK["shard_agents"] if args.quick else sweep_plan.COUNT_DEFAULTS["shard_agents"]
+    )
     out = args.out or Path("results/ablation-quick" if args.quick else "results/ablation")
     text = sweep_file(args)
     spec = sweep_plan.parse(text, "ablation preset")

@@ -27,9 +27,9 @@ import pandas as pd
 import torch
 from _common import (
     Parser,
-    condition,
+    agents_per_condition,
+    experience_levels,
     git_commit,
-    positive_int,
     prepare_output,
     versions,
     write_csv,
@@ -41,7 +41,6 @@ from _common import (
 from torchtool import lp_signals, metrics, plots
 from torchtool.config import (
     DEFAULT_PROFILE,
-    PAPER_CONDITIONS,
     Condition,
     Config,
     ForwardModelConfig,
@@ -67,6 +66,8 @@ OUTPUTS = (
     "manifest.json",
 )
 QUICK = {"agents": 4, "experience": [100, 200], "attempts": 20}
+EXPERIENCE = (1000, 2000, 5000)
+"""The default experience levels: the paper's first three (model.md §3.7), so phase 1 lasts 5,000 iterations."""
 
 
 def build_parser() -> Parser:
@@ -77,27 +78,9 @@ def build_parser() -> Parser:
         default=DEFAULT_PROFILE.value,
         help=f"base profile (default: {DEFAULT_PROFILE.value})",
     )
-    parser.add_argument(
-        "--conditions",
-        nargs="+",
-        type=condition,
-        default=list(PAPER_CONDITIONS),
-        help="conditions of the goal run; GI and MI become GFI and MFI in the forward run "
-        "(default: GC MC GI MI RANDOM)",
-    )
-    parser.add_argument(
-        "--agents",
-        type=positive_int,
-        default=None,
-        help=f"agents per condition (default: 100, enough to tell the signals apart; {QUICK['agents']} with --quick)",
-    )
-    parser.add_argument(
-        "--experience",
-        nargs="+",
-        type=positive_int,
-        default=[1000, 2000, 5000],
-        help="phase-2 experience levels; phase 1 runs to the highest (default: 1000 2000 5000)",
-    )
+    parser.add_conditions(note=" of the goal run; GI and MI become GFI and MFI in the forward run")
+    parser.add_agents(QUICK["agents"])
+    parser.add_experience(QUICK["experience"], default=EXPERIENCE)
     parser.add_argument(
         "--signal",
         choices=[s.value for s in ProgressSignal],
@@ -117,7 +100,7 @@ def build_parser() -> Parser:
 
 def arm_configs(args) -> dict[str, Config]:
     """The two runs' configurations: forward models on in both, the driving interest differs."""
-    levels = sorted(set(QUICK["experience"] if args.quick else args.experience))
+    levels = sorted(set(args.experience))
     overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
     if args.quick:
         overrides["attempts"] = QUICK["attempts"]
@@ -188,8 +171,8 @@ def _write_results(
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.agents is None:
-        args.agents = QUICK["agents"] if args.quick else 100
+    args.agents = agents_per_condition(args, QUICK["agents"])
+    args.experience = experience_levels(args, QUICK["experience"], EXPERIENCE)
     prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS)
     configs = arm_configs(args)
     conditions = list(dict.fromkeys(args.conditions))

@@ -25,7 +25,8 @@ import torch
 from _common import (
     BoundaryStates,
     Parser,
-    condition,
+    agents_per_condition,
+    experience_levels,
     git_commit,
     positive_int,
     prepare_output,
@@ -38,7 +39,7 @@ from _common import (
 from tqdm import tqdm
 
 from torchtool import checkpoint, claims, metrics, plots, speed, worker
-from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Condition, Config, Profile, to_dict
+from torchtool.config import DEFAULT_PROFILE, Condition, Config, Profile, to_dict
 from torchtool.protocol import ProtocolRun, condition_seeds
 
 OUTPUTS = (
@@ -72,30 +73,12 @@ def build_parser() -> Parser:
         default=[p.value for p in PROFILE_ORDER],
         help=f"profiles to run, side by side (default: {' '.join(p.value for p in PROFILE_ORDER)})",
     )
-    parser.add_argument(
-        "--conditions",
-        nargs="+",
-        type=condition,
-        default=list(PAPER_CONDITIONS),
-        help="conditions (default: GC MC GI MI RANDOM)",
-    )
-    parser.add_argument(
-        "--agents",
-        type=positive_int,
-        default=None,
-        help=f"agents per condition (default: 100; {QUICK['agents']} with --quick)",
-    )
-    parser.add_argument(
-        "--experience",
-        nargs="+",
-        type=positive_int,
-        default=[1000, 2000, 5000, 10000],
-        help="phase-1 experience levels at which phase 2 is run; phase 1 lasts as long as the "
-        "largest (default: 1000 2000 5000 10000)",
-    )
+    parser.add_conditions()
+    parser.add_agents(QUICK["agents"])
+    parser.add_experience(QUICK["experience"])
     parser.add_seed()
     parser.add_output("results/reproduce")
-    parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    parser.add_resume()
     parser.add_argument(
         "--quick",
         action="store_true",
@@ -109,12 +92,7 @@ def build_parser() -> Parser:
         help="profiles run side by side, each in its own process on cores // jobs threads (default: one process per "
         "profile, at most the cores; 1: one profile after the other in this process, on every core)",
     )
-    parser.add_argument(
-        "--checkpoint-every",
-        type=positive_int,
-        default=2000,
-        help="phase-1 iterations between checkpoints (default: 2000)",
-    )
+    parser.add_checkpoint_every(2000)
     return parser
 
 
@@ -283,10 +261,8 @@ def summarise(out: Path, config_by_profile: dict[str, Config]) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.agents is None:
-        args.agents = QUICK["agents"] if args.quick else 100
-    if args.quick:
-        args.experience = QUICK["experience"]
+    args.agents = agents_per_condition(args, QUICK["agents"])
+    args.experience = experience_levels(args, QUICK["experience"])
     conditions = list(dict.fromkeys(args.conditions))
     levels = sorted(set(args.experience))
     prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)

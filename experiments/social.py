@@ -27,7 +27,8 @@ import torch
 from _common import (
     BoundaryStates,
     Parser,
-    condition,
+    agents_per_condition,
+    experience_levels,
     git_commit,
     positive_int,
     prepare_output,
@@ -41,11 +42,11 @@ from _common import (
 from torchtool import checkpoint, metrics, plots
 from torchtool.agent import Snapshot
 from torchtool.config import (
-    PAPER_CONDITIONS,
     Condition,
     Config,
     ModelingSchedule,
     Profile,
+    ProtocolConfig,
     SocialConfig,
     SocialSetting,
     parse_profile,
@@ -94,13 +95,7 @@ def build_parser() -> Parser:
         default=DEFAULT_PROFILE,
         help=f"profile (default: the project's default, {DEFAULT_PROFILE})",
     )
-    parser.add_argument(
-        "--conditions",
-        nargs="+",
-        type=condition,
-        default=list(PAPER_CONDITIONS),
-        help="conditions (default: GC MC GI MI RANDOM)",
-    )
+    parser.add_conditions()
     parser.add_argument(
         "--settings",
         nargs="+",
@@ -120,22 +115,13 @@ def build_parser() -> Parser:
         default=SocialConfig().modeling_schedule.value,
         help="modeling: demonstrate before the first problem only, or before each (default: first)",
     )
+    parser.add_agents(QUICK["agents"])
+    parser.add_experience(QUICK["experience"])
     parser.add_argument(
-        "--agents",
+        "--attempts",
         type=positive_int,
         default=None,
-        help=f"agents per condition (default: 100; {QUICK['agents']} with --quick)",
-    )
-    parser.add_argument(
-        "--experience",
-        nargs="+",
-        type=positive_int,
-        default=[1000, 2000, 5000, 10000],
-        help="phase-1 experience levels at which phase 2 runs; phase 1 lasts as long as the largest "
-        "(default: 1000 2000 5000 10000)",
-    )
-    parser.add_argument(
-        "--attempts", type=positive_int, default=None, help="attempts per problem (default: 200; 20 with --quick)"
+        help=f"attempts per problem (default: {ProtocolConfig().attempts}; {QUICK['attempts']} with --quick)",
     )
     parser.add_argument(
         "--map-size",
@@ -145,13 +131,8 @@ def build_parser() -> Parser:
     )
     parser.add_seed()
     parser.add_output("results/social")
-    parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
-    parser.add_argument(
-        "--checkpoint-every",
-        type=positive_int,
-        default=2000,
-        help="phase-1 iterations between checkpoints (default: 2000)",
-    )
+    parser.add_resume()
+    parser.add_checkpoint_every(2000)
     parser.add_argument(
         "--quick",
         action="store_true",
@@ -340,12 +321,10 @@ def summarise(args, config: Config) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.agents is None:
-        args.agents = QUICK["agents"] if args.quick else 100
-    if args.quick:
-        args.experience = QUICK["experience"]
+    args.agents = agents_per_condition(args, QUICK["agents"])
+    args.experience = experience_levels(args, QUICK["experience"])
     if args.attempts is None:
-        args.attempts = QUICK["attempts"] if args.quick else 200
+        args.attempts = QUICK["attempts"] if args.quick else ProtocolConfig().attempts
     if args.map_size is None:
         args.map_size = QUICK["map_size"] if args.quick else 50
     prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)

@@ -15,7 +15,16 @@ import sys
 import time
 
 import pandas as pd
-from _common import Parser, git_commit, positive_int, prepare_output, versions, write_json, write_text
+from _common import (
+    Parser,
+    agents_per_condition,
+    experience_levels,
+    git_commit,
+    prepare_output,
+    versions,
+    write_json,
+    write_text,
+)
 
 from torchtool import metrics
 from torchtool.config import PAPER_CONDITIONS, Config, Profile, TieRule, to_dict
@@ -31,14 +40,8 @@ def build_parser() -> Parser:
         default=["icdl2016", "paper"],
         help="profiles (default: icdl2016 paper)",
     )
-    parser.add_argument("--agents", type=positive_int, default=100, help="agents per condition (default: 100)")
-    parser.add_argument(
-        "--experience",
-        nargs="+",
-        type=positive_int,
-        default=[1000, 2000, 5000, 10000],
-        help="experience levels (default: 1000 2000 5000 10000)",
-    )
+    parser.add_agents()
+    parser.add_experience()
     parser.add_seed()
     parser.add_output("results/tie_rule")
     return parser
@@ -54,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         resume=False,
         outputs=("summary.md", "comparison.csv", "manifest.json"),
     )
-    levels = tuple(sorted(set(args.experience)))
+    args.agents = agents_per_condition(args)
+    levels = experience_levels(args)
     seeds, labels = condition_seeds(args.seed, PAPER_CONDITIONS, args.agents)
     tables, configs, start = {}, {}, time.perf_counter()
     for profile in args.profiles:

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import torch
-from _common import Parser, condition, non_negative_int, positive_int
+from _common import Parser, non_negative_int, positive_int
 from tqdm import tqdm
 
 from torchtool import checkpoint
@@ -27,13 +27,7 @@ from torchtool.protocol import ProtocolRun, condition_seeds
 
 def build_parser() -> Parser:
     parser = Parser(prog="train.py", description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--conditions",
-        nargs="+",
-        type=condition,
-        default=[Condition.MI],
-        help="conditions to train, --agents of each (default: MI)",
-    )
+    parser.add_conditions([Condition.MI], note=" to train, --agents of each")
     parser.add_argument("--agents", type=positive_int, default=10, help="agents per condition (default: 10)")
     parser.add_argument(
         "--iterations", type=non_negative_int, default=10000, help="phase-1 iterations (default: 10000)"

@@ -25,7 +25,14 @@ from processes import children, running
 from states import all_tensors, assert_same
 
 from torchtool import checkpoint
-from torchtool.config import DEFAULT_PROFILE, Config, Profile
+from torchtool.config import (
+    DEFAULT_PROFILE,
+    PAPER_AGENTS_PER_CONDITION,
+    PAPER_CONDITIONS,
+    Config,
+    Profile,
+    ProtocolConfig,
+)
 from torchtool.protocol import bootstrap_, condition_seeds, init_agents, phase1_
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -345,6 +352,45 @@ def test_help_documents_every_option_with_its_default(script, monkeypatch):
         (action.option_strings or [action.dest])[0] for action in options if "default" not in (action.help or "")
     ]
     assert undocumented == UNDOCUMENTED_DEFAULTS.get(script, []), f"{script}: options that do not state their default"
+
+
+def _common():
+    if str(SCRIPTS) not in sys.path:
+        sys.path.insert(0, str(SCRIPTS))
+    return importlib.import_module("_common")
+
+
+def test_run_sizes_are_the_given_ones_else_quicks_else_the_papers():
+    common = _common()
+
+    def sizes(quick_agents, quick_levels, *argv):
+        parser = common.Parser(prog="sizes")
+        parser.add_agents(quick_agents)
+        parser.add_experience(quick_levels)
+        parser.add_argument("--quick", action="store_true")
+        args = parser.parse_args(list(argv))
+        return common.agents_per_condition(args, quick_agents), common.experience_levels(args, quick_levels)
+
+    paper = (PAPER_AGENTS_PER_CONDITION, ProtocolConfig().experience)
+    assert paper == (100, (1000, 2000, 5000, 10000))  # the paper's run (docs/model.md §3.7)
+    assert sizes(4, [300, 100]) == paper
+    assert sizes(4, [300, 100], "--quick") == (4, (100, 300))
+    assert sizes(4, [300, 100], "--quick", "--agents", "2", "--experience", "40", "20", "40") == (2, (20, 40))
+    assert sizes(4, [300, 100], "--agents", "7") == (7, paper[1])
+    assert sizes(None, None, "--quick") == paper  # a script without quick sizes
+
+
+@pytest.mark.parametrize("script", ["reproduce_paper", "social", "ablation", "tie_rule_effect"])
+def test_the_protocol_scripts_run_the_papers_experiment_by_default(script, monkeypatch):
+    parser = _parser_of(importlib.import_module(script), monkeypatch)
+    args = parser.parse_args([])
+    assert getattr(args, "conditions", list(PAPER_CONDITIONS)) == list(PAPER_CONDITIONS)  # tie_rule_effect: all five
+    common = _common()
+    assert common.agents_per_condition(args) == PAPER_AGENTS_PER_CONDITION
+    assert common.experience_levels(args) == ProtocolConfig().experience
+    shown = " ".join(parser.format_help().split())
+    assert f"(default: {PAPER_AGENTS_PER_CONDITION}, the paper's" in shown
+    assert f"(default: {' '.join(map(str, ProtocolConfig().experience))}" in shown
 
 
 def _digests(folder: Path) -> dict[str, str]:

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from torchtool import sweep_plan
-from torchtool.config import Condition, NoisePlacement
+from torchtool.config import PAPER_AGENTS_PER_CONDITION, PAPER_CONDITIONS, Condition, NoisePlacement, ProtocolConfig
 from torchtool.protocol import condition_seeds
 
 GOOD = """\
@@ -51,6 +51,14 @@ def test_no_vary_table_is_one_cell_of_the_base_profile():
     spec = sweep_plan.parse('profile = "paper"\nagents = 3\nexperience = [5]\n')
     (cell,) = sweep_plan.cells(spec)
     assert cell.values == () and cell.config.agent.space_epsilon == 0.05
+
+
+def test_a_sweep_file_without_counts_gets_the_papers_run_size():
+    spec = sweep_plan.parse('profile = "paper"\n')
+    assert spec.agents == PAPER_AGENTS_PER_CONDITION == 100
+    assert spec.experience == ProtocolConfig().experience == (1000, 2000, 5000, 10000)
+    assert spec.conditions == PAPER_CONDITIONS and spec.seed == 0
+    assert (spec.shard_agents, spec.interests_every) == (50, 100)
 
 
 @pytest.mark.parametrize(

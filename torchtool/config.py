@@ -347,6 +347,9 @@ _CONDITION_RULES: dict[Condition, tuple[Measure, Rule]] = {
 PAPER_CONDITIONS: tuple[Condition, ...] = (Condition.GC, Condition.MC, Condition.GI, Condition.MI, Condition.RANDOM)
 """The conditions of the original experiment (model.md §3.1): the paper's four and the original's random choice."""
 
+PAPER_AGENTS_PER_CONDITION: int = 100
+"""Agents per condition in the paper's experiment (model.md §3.7): the experiment scripts' default run size."""
+
 
 def parse_condition(condition: Condition | str) -> Condition:
     """Return the :class:`Condition` named by ``condition`` (its value, case-insensitive).

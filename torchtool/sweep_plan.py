@@ -48,10 +48,12 @@ import torch
 
 from torchtool.config import (
     DEFAULT_PROFILE,
+    PAPER_AGENTS_PER_CONDITION,
     PAPER_CONDITIONS,
     Condition,
     Config,
     Profile,
+    ProtocolConfig,
     field_value,
     from_dict,
     parse_condition,
@@ -59,6 +61,10 @@ from torchtool.config import (
     to_dict,
 )
 from torchtool.protocol import condition_seeds
+
+COUNT_DEFAULTS = {"agents": PAPER_AGENTS_PER_CONDITION, "shard_agents": 50, "interests_every": 100}
+"""The counts a sweep file may leave out: the paper's agents per condition (model.md §3.7), 50 agents per shard, and
+the phase-1 interests kept every 100 iterations."""
 
 _KEYS = {
     "profile",
@@ -257,10 +263,10 @@ def _read_conditions(data: dict, text: str, path: str) -> tuple[Condition, ...]:
 
 def _read_counts(data: dict, text: str, path: str) -> tuple[int, ...]:
     """Check the counts (positive), the experience levels and the seed; return the levels, sorted and distinct."""
-    for key, default in (("agents", 100), ("shard_agents", 50), ("interests_every", 100)):
+    for key, default in COUNT_DEFAULTS.items():
         if not _positive(data.get(key, default)):
             raise _fail(path, text, key, f"expected a positive integer, got {data.get(key)!r}")
-    experience = data.get("experience", [1000, 2000, 5000, 10000])
+    experience = data.get("experience", list(ProtocolConfig().experience))
     if not isinstance(experience, list) or not experience or not all(_positive(v) for v in experience):
         raise _fail(path, text, "experience", f"expected a non-empty list of positive integers, got {experience!r}")
     seed = data.get("seed", 0)
@@ -315,14 +321,14 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
     spec = SweepSpec(
         profile=profile,
         conditions=conditions,
-        agents=data.get("agents", 100),
+        agents=data.get("agents", COUNT_DEFAULTS["agents"]),
         experience=experience,
-        shard_agents=data.get("shard_agents", 50),
+        shard_agents=data.get("shard_agents", COUNT_DEFAULTS["shard_agents"]),
         seed=data.get("seed", 0),
         vary=vary,
         fixed=fixed,
         preset=preset,
-        interests_every=data.get("interests_every", 100),
+        interests_every=data.get("interests_every", COUNT_DEFAULTS["interests_every"]),
     )
     _check_values(spec, text, path)
     return spec
