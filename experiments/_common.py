@@ -12,7 +12,15 @@ from importlib import metadata
 from pathlib import Path
 
 import torchtool
-from torchtool.config import PAPER_AGENTS_PER_CONDITION, PAPER_CONDITIONS, Condition, ProtocolConfig, parse_condition
+from torchtool.config import (
+    DEFAULT_PROFILE,
+    PAPER_AGENTS_PER_CONDITION,
+    PAPER_CONDITIONS,
+    Condition,
+    Profile,
+    ProtocolConfig,
+    parse_condition,
+)
 from torchtool.files import write_csv, write_json, write_parquet, write_text  # noqa: F401 (re-exported)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,6 +52,22 @@ class Parser(argparse.ArgumentParser):
         self.add_argument("--out", type=Path, default=folder, help=f"output folder (default: {shown or default})")
         if overwrite:
             self.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing folder")
+
+    def add_profile(self, what: str = "profile") -> None:
+        """``--profile``: one named profile (model.md §5), by default the project's (``config.DEFAULT_PROFILE``)."""
+        self.add_argument(
+            "--profile",
+            choices=[p.value for p in Profile],
+            default=DEFAULT_PROFILE.value,
+            help=f"{what} (default: {DEFAULT_PROFILE.value}, the project's default)",
+        )
+
+    def add_profiles(self, what: str = "profiles") -> None:
+        """``--profiles``: several named profiles, by default both, the project's default first."""
+        both = [DEFAULT_PROFILE.value, *(p.value for p in Profile if p is not DEFAULT_PROFILE)]
+        self.add_argument(
+            "--profiles", nargs="+", choices=both, default=both, help=f"{what} (default: {' '.join(both)})"
+        )
 
     def add_conditions(self, default: Sequence[Condition] = PAPER_CONDITIONS, *, note: str = "") -> None:
         """``--conditions``: the paper's conditions by name (:func:`condition`), by default all of ``default``."""
@@ -132,6 +156,17 @@ def non_negative_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
+    return value
+
+
+def probability(text: str) -> float:
+    """An argparse type: a number in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value}")
     return value
 
 

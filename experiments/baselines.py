@@ -45,7 +45,7 @@ from _common import (
 )
 
 from torchtool import metrics, plots
-from torchtool.config import PAPER_PROBLEMS, Config, Profile, to_dict
+from torchtool.config import PAPER_PROBLEMS, Config, to_dict
 from torchtool.protocol import condition_seeds, run
 
 OUTPUTS = ("runs.csv", "summary.csv", "summary.md", "fig_baselines.png", "manifest.json")
@@ -64,12 +64,7 @@ def build_parser() -> Parser:
         default=None,
         help=f"movements per problem (default: 200, phase 2's attempts; {QUICK['budget']} with --quick)",
     )
-    parser.add_argument(
-        "--profile",
-        choices=[p.value for p in Profile],
-        default="icdl2016",
-        help="learner and playground (default: icdl2016)",
-    )
+    parser.add_profile("profile of the learner and the playground")
     parser.add_argument("--condition", type=condition, default="MC", help="the learner's condition (default: MC)")
     parser.add_argument(
         "--phase1",

@@ -47,7 +47,7 @@ from _common import ROOT, Parser, positive_int
 from numba.core import event
 
 from torchtool.agent import AgentState
-from torchtool.config import DEFAULT_PROFILE, PAPER_CONDITIONS, Config, ForwardModelConfig, Profile
+from torchtool.config import PAPER_CONDITIONS, Config, ForwardModelConfig
 from torchtool.models import neighbours
 from torchtool.models.neighbours import use_backend, use_serial_work
 from torchtool.protocol import bootstrap_, init_agents, phase1_
@@ -176,12 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="bench.py", description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=500, help="number of agents A (default: 500)")
     parser.add_argument("--iterations", type=int, default=10000, help="phase-1 iterations (default: 10000)")
-    parser.add_argument(
-        "--profile",
-        choices=[p.value for p in Profile],
-        default=DEFAULT_PROFILE.value,
-        help=f"default: {DEFAULT_PROFILE.value}",
-    )
+    parser.add_profile()
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
     parser.add_argument("--report", type=int, default=1000, help="print progress every N iterations (default: 1000)")
     parser.add_seed()

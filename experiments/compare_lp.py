@@ -40,12 +40,10 @@ from _common import (
 
 from torchtool import lp_signals, metrics, plots
 from torchtool.config import (
-    DEFAULT_PROFILE,
     Condition,
     Config,
     ForwardModelConfig,
     InterestSource,
-    Profile,
     ProgressSignal,
     to_dict,
 )
@@ -72,12 +70,7 @@ EXPERIENCE = (1000, 2000, 5000)
 
 def build_parser() -> Parser:
     parser = Parser(prog="compare_lp.py", description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--profile",
-        choices=[p.value for p in Profile],
-        default=DEFAULT_PROFILE.value,
-        help=f"base profile (default: {DEFAULT_PROFILE.value})",
-    )
+    parser.add_profile("base profile")
     parser.add_conditions(note=" of the goal run; GI and MI become GFI and MFI in the forward run")
     parser.add_agents(QUICK["agents"])
     parser.add_experience(QUICK["experience"], default=EXPERIENCE)

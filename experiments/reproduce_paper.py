@@ -39,7 +39,7 @@ from _common import (
 from tqdm import tqdm
 
 from torchtool import checkpoint, claims, metrics, plots, speed, worker
-from torchtool.config import DEFAULT_PROFILE, Condition, Config, Profile, to_dict
+from torchtool.config import Condition, Config, to_dict
 from torchtool.protocol import ProtocolRun, condition_seeds
 
 OUTPUTS = (
@@ -59,20 +59,12 @@ OUTPUTS = (
     "parts",
     "checkpoints",
 )
-PROFILE_ORDER = (DEFAULT_PROFILE, *(p for p in Profile if p is not DEFAULT_PROFILE))
-"""Both profiles, the default first."""
 QUICK = {"agents": 8, "experience": [100, 200, 400], "attempts": 30}
 
 
 def build_parser() -> Parser:
     parser = Parser(prog="reproduce_paper.py", description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--profiles",
-        nargs="+",
-        choices=[p.value for p in Profile],
-        default=[p.value for p in PROFILE_ORDER],
-        help=f"profiles to run, side by side (default: {' '.join(p.value for p in PROFILE_ORDER)})",
-    )
+    parser.add_profiles("profiles to run, side by side")
     parser.add_conditions()
     parser.add_agents(QUICK["agents"])
     parser.add_experience(QUICK["experience"])

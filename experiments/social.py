@@ -16,7 +16,6 @@ tables in <out>/parts/).
 
 from __future__ import annotations
 
-import inspect
 import shutil
 import sys
 import time
@@ -32,6 +31,7 @@ from _common import (
     git_commit,
     positive_int,
     prepare_output,
+    probability,
     versions,
     write_csv,
     write_json,
@@ -45,11 +45,9 @@ from torchtool.config import (
     Condition,
     Config,
     ModelingSchedule,
-    Profile,
     ProtocolConfig,
     SocialConfig,
     SocialSetting,
-    parse_profile,
     to_dict,
 )
 from torchtool.protocol import ProtocolResult, ProtocolRun, condition_seeds
@@ -70,31 +68,11 @@ OUTPUTS = (
     "checkpoints",
 )
 QUICK = {"agents": 3, "experience": [60, 120], "attempts": 10, "map_size": 20}
-DEFAULT_PROFILE = parse_profile(inspect.signature(Config.for_profile).parameters["profile"].default).value
-"""The project's default profile (whatever Config.for_profile defaults to)."""
-
-
-def probability(text: str) -> float:
-    """An argparse type: a number in [0, 1]."""
-    import argparse
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value}")
-    return value
 
 
 def build_parser() -> Parser:
     parser = Parser(prog="social.py", description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--profile",
-        choices=[p.value for p in Profile],
-        default=DEFAULT_PROFILE,
-        help=f"profile (default: the project's default, {DEFAULT_PROFILE})",
-    )
+    parser.add_profile()
     parser.add_conditions()
     parser.add_argument(
         "--settings",

@@ -27,19 +27,13 @@ from _common import (
 )
 
 from torchtool import metrics
-from torchtool.config import PAPER_CONDITIONS, Config, Profile, TieRule, to_dict
+from torchtool.config import PAPER_CONDITIONS, Config, TieRule, to_dict
 from torchtool.protocol import condition_seeds, run
 
 
 def build_parser() -> Parser:
     parser = Parser(prog="tie_rule_effect.py", description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--profiles",
-        nargs="+",
-        choices=[p.value for p in Profile],
-        default=["icdl2016", "paper"],
-        help="profiles (default: icdl2016 paper)",
-    )
+    parser.add_profiles()
     parser.add_agents()
     parser.add_experience()
     parser.add_seed()

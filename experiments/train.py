@@ -21,7 +21,7 @@ from _common import Parser, non_negative_int, positive_int
 from tqdm import tqdm
 
 from torchtool import checkpoint
-from torchtool.config import DEFAULT_PROFILE, Condition, Config, Profile
+from torchtool.config import Condition, Config
 from torchtool.protocol import ProtocolRun, condition_seeds
 
 
@@ -32,12 +32,7 @@ def build_parser() -> Parser:
     parser.add_argument(
         "--iterations", type=non_negative_int, default=10000, help="phase-1 iterations (default: 10000)"
     )
-    parser.add_argument(
-        "--profile",
-        choices=[p.value for p in Profile],
-        default=DEFAULT_PROFILE.value,
-        help=f"default: {DEFAULT_PROFILE.value}",
-    )
+    parser.add_profile()
     parser.add_seed()
     parser.add_argument(
         "--checkpoint-every", type=positive_int, default=1000, help="iterations between checkpoints (default: 1000)"

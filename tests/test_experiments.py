@@ -354,14 +354,26 @@ def test_help_documents_every_option_with_its_default(script, monkeypatch):
     assert undocumented == UNDOCUMENTED_DEFAULTS.get(script, []), f"{script}: options that do not state their default"
 
 
-def _common():
+def _script(name: str):
+    """experiments/<name>.py as a module, its folder on the path as `python experiments/<name>.py` puts it."""
     if str(SCRIPTS) not in sys.path:
         sys.path.insert(0, str(SCRIPTS))
-    return importlib.import_module("_common")
+    return importlib.import_module(name)
+
+
+@pytest.mark.parametrize("script", SCRIPT_NAMES)
+def test_every_profile_option_defaults_to_the_projects_profile(script, monkeypatch):
+    parser = _parser_of(_script(script), monkeypatch)
+    defaults = {a.dest: a.default for a in parser._actions if a.dest in ("profile", "profiles")}
+    if "profile" in defaults:
+        assert defaults["profile"] == DEFAULT_PROFILE.value  # a string, as a value given on the command line
+    if "profiles" in defaults:
+        assert defaults["profiles"][0] == DEFAULT_PROFILE.value
+        assert sorted(defaults["profiles"]) == sorted(p.value for p in Profile)
 
 
 def test_run_sizes_are_the_given_ones_else_quicks_else_the_papers():
-    common = _common()
+    common = _script("_common")
 
     def sizes(quick_agents, quick_levels, *argv):
         parser = common.Parser(prog="sizes")
@@ -382,10 +394,10 @@ def test_run_sizes_are_the_given_ones_else_quicks_else_the_papers():
 
 @pytest.mark.parametrize("script", ["reproduce_paper", "social", "ablation", "tie_rule_effect"])
 def test_the_protocol_scripts_run_the_papers_experiment_by_default(script, monkeypatch):
-    parser = _parser_of(importlib.import_module(script), monkeypatch)
+    parser = _parser_of(_script(script), monkeypatch)
     args = parser.parse_args([])
     assert getattr(args, "conditions", list(PAPER_CONDITIONS)) == list(PAPER_CONDITIONS)  # tie_rule_effect: all five
-    common = _common()
+    common = _script("_common")
     assert common.agents_per_condition(args) == PAPER_AGENTS_PER_CONDITION
     assert common.experience_levels(args) == ProtocolConfig().experience
     shown = " ".join(parser.format_help().split())
