@@ -465,7 +465,11 @@ def agent_at(state: AgentState, agent: int, snapshot: Snapshot | None = None) ->
 
 
 def preference_map(
-    view: AgentState, config: AgentConfig, size: int = 100, bound: float = 1.5, hint_strength: float = 0.0
+    view: AgentState,
+    config: AgentConfig,
+    size: int = 100,
+    bound: float = spaces.SENSORY_BOUND,
+    hint_strength: float = 0.0,
 ) -> np.ndarray:
     """P(choose the hand) (size, size) of a one-agent view on a grid of contexts over [-bound, bound]^2.
 

@@ -16,6 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
+from torchtool import spaces
 from torchtool.config import EnvConfig
 from torchtool.env import Outcome, arm
 from torchtool.files import write_atomic
@@ -64,8 +65,8 @@ def draw_scene(ax: Axes, outcome: Outcome, agent: int = 0, step: int = -1, confi
     ax.add_patch(Rectangle((toy[0] - side / 2, toy[1] - side / 2), side, side, color=_TOY_COLOUR))
     num_steps = outcome.joints.shape[1]
     ax.set_title(f"agent {agent}, step {step % num_steps + 1}/{num_steps}")
-    ax.set_xlim(-1.5, 1.5)
-    ax.set_ylim(-1.5, 1.5)
+    ax.set_xlim(-spaces.SENSORY_BOUND, spaces.SENSORY_BOUND)  # the declared box (model.md §1.8)
+    ax.set_ylim(-spaces.SENSORY_BOUND, spaces.SENSORY_BOUND)
     ax.set_aspect("equal")
     return ax
 
@@ -230,7 +231,7 @@ MOMENTS = ("before A", "after A", "after B", "after C")
 
 
 def fig5_preference_maps(
-    maps: list[dict], problems: list[tuple[str, tuple[float, float]]], bound: float = 1.5
+    maps: list[dict], problems: list[tuple[str, tuple[float, float]]], bound: float = spaces.SENSORY_BOUND
 ) -> Figure:
     """Fig. 5: P(hand) maps, one row per (profile, condition) agent, one column per moment of phase 2.
 
