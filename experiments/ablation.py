@@ -78,7 +78,7 @@ def sweep_file(args) -> str:
         'preset = "ablation"',
         f"conditions = {json.dumps([c.value for c in args.conditions])}",
         f"agents = {args.agents}",
-        f"experience = {sorted(set(args.experience))}",
+        f"experience = {list(args.experience)}",
         f"shard_agents = {args.shard_agents}",
         f"seed = {args.seed}",
         "interests_every = 100",

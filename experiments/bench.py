@@ -104,10 +104,10 @@ def warm_up(config: Config, dtype: torch.dtype, backend: str, seed: int) -> None
     one-thread one. Each agent's history depends only on its own seed, so the timed batch is the same either way.
     """
     labels = list(PAPER_CONDITIONS)
-    searches = {"auto": ("kernels", "indexed"), "indexed": ("indexed",), "kernels": ("kernels",), "torch": ("torch",)}
+    searches = ("kernels", "indexed") if backend == "auto" else (backend,)
     limits = (0, neighbours.SERIAL_WORK) if numba.get_num_threads() > 1 else (neighbours.SERIAL_WORK,)
     for limit in limits:
-        for name in searches[backend]:
+        for name in searches:
             state = init_agents(config, derive_seeds(seed, len(labels)), labels, dtype=dtype)
             with use_serial_work(limit), use_backend(name):
                 bootstrap_(state, config)

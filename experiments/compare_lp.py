@@ -93,7 +93,7 @@ def build_parser() -> Parser:
 
 def arm_configs(args) -> dict[str, Config]:
     """The two runs' configurations: forward models on in both, the driving interest differs."""
-    levels = sorted(set(args.experience))
+    levels = list(args.experience)  # sorted and distinct (experience_levels)
     overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
     if args.quick:
         overrides["attempts"] = QUICK["attempts"]

@@ -256,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     args.agents = agents_per_condition(args, QUICK["agents"])
     args.experience = experience_levels(args, QUICK["experience"])
     conditions = list(dict.fromkeys(args.conditions))
-    levels = sorted(set(args.experience))
+    levels = list(args.experience)  # sorted and distinct
     prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)
     overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
     if args.quick:

@@ -306,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.map_size is None:
         args.map_size = QUICK["map_size"] if args.quick else 50
     prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)
-    levels = sorted(set(args.experience))
+    levels = list(args.experience)  # sorted and distinct
     config = Config.for_profile(
         args.profile, phase1_iterations=max(levels), experience=tuple(levels), attempts=args.attempts
     )

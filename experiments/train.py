@@ -34,9 +34,7 @@ def build_parser() -> Parser:
     )
     parser.add_profile()
     parser.add_seed()
-    parser.add_argument(
-        "--checkpoint-every", type=positive_int, default=1000, help="iterations between checkpoints (default: 1000)"
-    )
+    parser.add_checkpoint_every(1000)
     parser.add_argument("--keep", type=positive_int, default=3, help="checkpoints kept (default: 3)")
     parser.add_argument(
         "--checkpoints", type=Path, default=Path("checkpoints"), help="folder of the run folders (default: checkpoints)"

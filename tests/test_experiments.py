@@ -46,15 +46,20 @@ def _run(*args: str, timeout: float = 600, check: bool = True) -> subprocess.Com
     return result
 
 
+def _script(name: str):
+    """experiments/<name>.py as a module, its folder on the path as `python experiments/<name>.py` puts it."""
+    if str(SCRIPTS) not in sys.path:
+        sys.path.insert(0, str(SCRIPTS))
+    return importlib.import_module(name)
+
+
 def run_main(script: str, *args: str) -> tuple[int, str, str]:
     """experiments/<script>.py's main(args) in this process: (exit status, stdout, stderr).
 
     For the scripts' option handling, where a subprocess would mostly time the import of torch; an exception other
     than SystemExit propagates (a script that ran as a subprocess would print its traceback).
     """
-    if str(SCRIPTS) not in sys.path:
-        sys.path.insert(0, str(SCRIPTS))
-    module = importlib.import_module(script)
+    module = _script(script)
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
@@ -352,13 +357,6 @@ def test_help_documents_every_option_with_its_default(script, monkeypatch):
         (action.option_strings or [action.dest])[0] for action in options if "default" not in (action.help or "")
     ]
     assert undocumented == UNDOCUMENTED_DEFAULTS.get(script, []), f"{script}: options that do not state their default"
-
-
-def _script(name: str):
-    """experiments/<name>.py as a module, its folder on the path as `python experiments/<name>.py` puts it."""
-    if str(SCRIPTS) not in sys.path:
-        sys.path.insert(0, str(SCRIPTS))
-    return importlib.import_module(name)
 
 
 @pytest.mark.parametrize("script", SCRIPT_NAMES)
