@@ -742,6 +742,24 @@ def test_gather_rows_reads_each_agents_item_at_its_slot():
             assert torch.equal(got[a], buffer[a, ..., max(int(slot[a]), 0)])
 
 
+def test_gather_rows_for_listed_agents_fills_the_others():
+    """With rows and fill, the listed agents get their item as without them, the others fill's row, unchanged."""
+    generator = torch.Generator().manual_seed(4)
+    vectors = torch.randn(6, 3, 5, generator=generator)
+    scalars = torch.randint(0, 100, (6, 5), generator=generator)
+    slot = torch.tensor([4, -1, 0, 2, 3, 1])
+    rows = torch.tensor([1, 3, 4])
+    for buffer in (vectors, scalars):
+        fill = torch.full((6, *buffer.shape[1:-1]), -7, dtype=buffer.dtype)
+        got = neighbours.gather_rows(buffer, slot, rows, fill)
+        everyone = neighbours.gather_rows(buffer, slot)
+        for a in range(6):
+            assert torch.equal(got[a], everyone[a] if a in rows.tolist() else fill[a])
+        assert (fill == -7).all()
+    with pytest.raises(ValueError, match="both rows and fill"):
+        neighbours.gather_rows(vectors, slot, rows)
+
+
 def test_torch_backend_allocates_on_the_inputs_device():
     """Every search with inputs on one device and the default device elsewhere ("meta"): an allocation that does not
     follow its inputs would land on "meta" and fail when mixed with them (or show in the outputs' device)."""

@@ -107,7 +107,7 @@ class GoalInterest(StatePart):
         rows = torch.nonzero(mask).flatten()
         nearest, _ = neighbours.nearest(self.goals, self.count, goal, rows, config.tie_rule, draw)
         previous_slot = neighbours.gather_rows(self.sample, nearest)
-        previous_reached = neighbours.gather_rows(outcomes, previous_slot)
+        previous_reached = neighbours.gather_rows(outcomes, previous_slot, rows, goal)  # the goal for the others
         # Eq. 3: D(g, r_j) - D(g, r), with r_j reached for the nearest previous goal g_j.
         step = competence + torch.linalg.vector_norm(goal - previous_reached, dim=1) / normaliser
         step = torch.where(self.count > 0, step, 0.0)

@@ -639,13 +639,22 @@ def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
         indexes.forget(buffer, new_count)
 
 
-def gather_rows(buffer: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
+def gather_rows(
+    buffer: torch.Tensor, slot: torch.Tensor, rows: torch.Tensor | None = None, fill: torch.Tensor | None = None
+) -> torch.Tensor:
     """Items at per-agent slots: (A, D, N) or (A, N) and (A,) -> (A, D) or (A,).
 
-    A slot of -1 gives slot 0's item (to be ignored).
+    A slot of -1 gives slot 0's item (to be ignored). Given ``rows`` (R,) int64 and ``fill`` (A, D) or (A,), only
+    the agents ``rows`` read their item and the others get ``fill``'s: in a large buffer each item read is a cache
+    miss, so a caller that uses the result of a few agents only reads theirs.
     """
-    agents, at = torch.arange(buffer.shape[0], device=buffer.device), slot.clamp(min=0)
-    return buffer[agents, :, at] if buffer.dim() == 3 else buffer[agents, at]
+    if (rows is None) != (fill is None):
+        raise ValueError("gather_rows: give both rows and fill, or neither")
+    if rows is None:
+        rows = torch.arange(buffer.shape[0], device=buffer.device)
+        return buffer[rows, :, slot.clamp(min=0)] if buffer.dim() == 3 else buffer[rows, slot.clamp(min=0)]
+    at = slot[rows].clamp(min=0)
+    return fill.index_copy(0, rows, buffer[rows, :, at] if buffer.dim() == 3 else buffer[rows, at])
 
 
 __all__ = [

@@ -109,17 +109,17 @@ def contextual_inverse(
         draw_pick: (A,) float64 tie-break draw for the chosen sample.
 
     Returns:
-        ``(trajectory, context_was_new)``: (A, 6) the trajectory to pass down the chain, and (A,) bool the model's
-        ``context_was_new`` flag after this call (unchanged where the model cannot infer).
+        ``(trajectory, context_was_new)``: (A, 6) the trajectory to pass down the chain (``random_trajectory``'s for
+        the agents not in ``rows``), and (A,) bool the model's ``context_was_new`` flag after this call (unchanged
+        where the model cannot infer).
     """
     slot, new = neighbours.contextual_choice(memory, context, rows, config, draw_cap, draw_pick)
+    # The sample replayed: the nearest good context's for a new context, the best one around a known context.
     good_sample = neighbours.gather_rows(memory.good_sample, good_slot)
-    has_good = (memory.good_count > 0)[:, None]
-    new_trajectory = torch.where(has_good, neighbours.gather_rows(trajectories, good_sample), random_trajectory)
-    known_sample = neighbours.gather_rows(memory.sample, slot)
-    known_trajectory = neighbours.gather_rows(trajectories, known_sample)
-    trajectory = torch.where(new[:, None], new_trajectory, known_trajectory)
+    replayed = torch.where(new, good_sample, neighbours.gather_rows(memory.sample, slot))
+    trajectory = neighbours.gather_rows(trajectories, replayed, rows, random_trajectory)
     ready = (memory.count > 0) & memory.bootstrapped
-    trajectory = torch.where(ready[:, None], trajectory, random_trajectory)
+    use_random = ~ready | (new & (memory.good_count == 0))  # cannot infer yet, or a new context and no good one
+    trajectory = torch.where(use_random[:, None], random_trajectory, trajectory)
     was_new = torch.where(ready, new, memory.context_was_new)
     return trajectory.clamp(-spaces.SENSORY_BOUND, spaces.SENSORY_BOUND), was_new
