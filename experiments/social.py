@@ -68,6 +68,9 @@ OUTPUTS = (
     "checkpoints",
 )
 QUICK = {"agents": 3, "experience": [60, 120], "attempts": 10, "map_size": 20}
+MAP_SIZE = 50
+"""The preference maps' grid, points per side (reproduce_paper.py draws Fig. 5 at metrics.preference_map's 100):
+one map per condition and problem boundary, so coarser by default."""
 
 
 def build_parser() -> Parser:
@@ -105,7 +108,7 @@ def build_parser() -> Parser:
         "--map-size",
         type=positive_int,
         default=None,
-        help=f"preference-map grid size (default: 50; {QUICK['map_size']} with --quick)",
+        help=f"preference-map grid size (default: {MAP_SIZE}; {QUICK['map_size']} with --quick)",
     )
     parser.add_seed()
     parser.add_output("results/social")
@@ -304,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.attempts is None:
         args.attempts = QUICK["attempts"] if args.quick else ProtocolConfig().attempts
     if args.map_size is None:
-        args.map_size = QUICK["map_size"] if args.quick else 50
+        args.map_size = QUICK["map_size"] if args.quick else MAP_SIZE
     prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)
     levels = list(args.experience)  # sorted and distinct
     config = Config.for_profile(
