@@ -269,3 +269,32 @@ def test_a_movement_that_moves_nothing_is_routed_to_no_model():
     assert not bool(learned.flags.toy_moved[0]) and not bool(learned.flags.tool_path[0])
     assert int(learned.label[0]) == NO_MODEL
     assert int(learned.slot[0]) == 0 and int(state.hand_toy.count[0]) == 1 and int(state.stick_toy.count[0]) == 0
+
+
+def test_the_step_leaves_the_state_ordinary_tensors():
+    """The step runs under ``torch.inference_mode`` and writes the state in place: after a run with the forward models
+    on, no state tensor is an inference tensor, so a snapshot restores in place and autograd can take the toy's
+    position as an input (an inference tensor refuses both), while the step's record is made in inference mode."""
+    from torchtool.agent import step
+    from torchtool.config import ForwardModelConfig
+    from torchtool.env import rollout
+    from torchtool.protocol import bootstrap_, init_agents, phase1_
+
+    config = Config.for_profile("icdl2016", phase1_iterations=60, experience=())
+    forward = ForwardModelConfig(enabled=True)
+    config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, forward=forward))
+    state = init_agents(config, derive_seeds(5, 5), CONDITIONS)
+    bootstrap_(state, config)
+    snapshot = state.snapshot()
+    phase1_(state, config)
+    tensors = dict(state.tensors())
+    for owner, part in state.parts().items():
+        tensors.update({f"{owner}.{f.name}": getattr(part, f.name) for f in dataclasses.fields(part)})
+    assert {"forward.stick_toy", "samples"} <= set(state.parts())
+    assert [name for name, value in tensors.items() if value.is_inference()] == []
+    state.restore_(snapshot)
+    motor = torch.zeros(5, 9, requires_grad=True)
+    rollout(motor, state.context, config.env).sensory.sum().backward()
+    assert motor.grad is not None
+    record = step(state, config, torch.full((5,), config.protocol.bootstrap, dtype=torch.int64))
+    assert record.motor.is_inference() and not state.context.is_inference()

@@ -855,7 +855,7 @@ def credit_(
     agent = config.agent
     for route, was_new in zip(TOY_ROUTES, inference.was_new, strict=True):
         if was_new is not None:
-            route.memory(state).context_was_new = was_new
+            route.memory(state).context_was_new.copy_(was_new)
     sensory = outcome.sensory
     learned = learn_sensorimotor_(state, inference.motor, sensory, outcome.stick_grasped, active, config, counter)
     gate = active & interest_gate(choice.on_toy, choice.controller, learned.label)
@@ -885,6 +885,7 @@ def credit_(
     return learned
 
 
+@torch.inference_mode()
 def step(
     state: AgentState,
     config: Config,
@@ -895,6 +896,11 @@ def step(
     hint: torch.Tensor | None = None,
 ) -> StepRecord:
     """One iteration for every agent (model.md §2.12 steps 2–7; the caller does the resets of step 1).
+
+    Runs under ``torch.inference_mode``: no autograd bookkeeping (views and in-place writes skip their version
+    counters), 5–7 % of an iteration at A = 500 (experiments/README.md, "Inference mode for the step"). The state is
+    written in place, so its tensors stay ordinary ones; the record's tensors are inference tensors, to be read, or
+    cloned before an in-place write or a use in autograd.
 
     Args:
         state: the agents, updated in place.
@@ -924,7 +930,7 @@ def step(
     # 5. Credit the sensorimotor models, then the interest models.
     learned = credit_(state, config, goal, choice, inference, outcome, draws, counter, active)
     # The toy stays where the movement left it; the arm and the stick return to rest (model.md §1.7 step 7).
-    state.context = torch.where(active[:, None], outcome.final_toy.to(state.dtype), context)
+    state.context.copy_(torch.where(active[:, None], outcome.final_toy.to(state.dtype), context))
     return StepRecord(
         space=goal.space,
         controller=choice.controller,

@@ -263,7 +263,7 @@ class ContextMemory(StatePart):
         """
         changed = (self.count > 0) & (outcome.to(self.last_outcome.dtype) != self.last_outcome).any(dim=1)
         self.bootstrapped |= mask & changed
-        self.last_outcome = torch.where(mask[:, None], outcome.to(self.last_outcome.dtype), self.last_outcome)
+        self.last_outcome.copy_(torch.where(mask[:, None], outcome.to(self.last_outcome.dtype), self.last_outcome))
         context = outcome[:, :2]
         append_((self.context, self.competence, self.sample), (context, competence, sample), self.count, mask)
         append_((self.good_context, self.good_sample), (context, sample), self.good_count, mask & moved)
