@@ -26,6 +26,7 @@ from pathlib import Path
 import pandas as pd
 import torch
 from _common import (
+    PAPER_EXPERIENCE,
     Parser,
     agents_per_condition,
     experience_levels,
@@ -64,7 +65,7 @@ OUTPUTS = (
     "manifest.json",
 )
 QUICK = {"agents": 4, "experience": [100, 200], "attempts": 20}
-EXPERIENCE = (1000, 2000, 5000)
+EXPERIENCE = PAPER_EXPERIENCE[:3]
 """The default experience levels: the paper's first three (model.md §3.7), so phase 1 lasts 5,000 iterations."""
 
 

@@ -7,10 +7,12 @@ import dataclasses
 import pytest
 import torch
 
-from torchtool.config import PAPER_CONDITIONS, Condition, Config, NoisePlacement, ProblemSpec
+from torchtool.agent import step
+from torchtool.config import PAPER_CONDITIONS, Condition, Config, ForwardModelConfig, NoisePlacement, ProblemSpec
+from torchtool.env import rollout
 from torchtool.models import grid_index, kd_index, neighbours
 from torchtool.models.neighbours import use_backend
-from torchtool.protocol import ProtocolResult, run
+from torchtool.protocol import ProtocolResult, bootstrap_, init_agents, phase1_, run
 from torchtool.rng import derive_seeds
 
 CONDITIONS = list(PAPER_CONDITIONS)
@@ -275,11 +277,6 @@ def test_the_step_leaves_the_state_ordinary_tensors():
     """The step runs under ``torch.inference_mode`` and writes the state in place: after a run with the forward models
     on, no state tensor is an inference tensor, so a snapshot restores in place and autograd can take the toy's
     position as an input (an inference tensor refuses both), while the step's record is made in inference mode."""
-    from torchtool.agent import step
-    from torchtool.config import ForwardModelConfig
-    from torchtool.env import rollout
-    from torchtool.protocol import bootstrap_, init_agents, phase1_
-
     config = Config.for_profile("icdl2016", phase1_iterations=60, experience=())
     forward = ForwardModelConfig(enabled=True)
     config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, forward=forward))

@@ -651,8 +651,8 @@ def gather_rows(
     if (rows is None) != (fill is None):
         raise ValueError("gather_rows: give both rows and fill, or neither")
     if rows is None:
-        rows = torch.arange(buffer.shape[0], device=buffer.device)
-        return buffer[rows, :, slot.clamp(min=0)] if buffer.dim() == 3 else buffer[rows, slot.clamp(min=0)]
+        agents, at = torch.arange(buffer.shape[0], device=buffer.device), slot.clamp(min=0)
+        return buffer[agents, :, at] if buffer.dim() == 3 else buffer[agents, at]
     at = slot[rows].clamp(min=0)
     return fill.index_copy(0, rows, buffer[rows, :, at] if buffer.dim() == 3 else buffer[rows, at])
 
