@@ -760,6 +760,35 @@ def test_gather_rows_for_listed_agents_fills_the_others():
         neighbours.gather_rows(vectors, slot, rows)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.int64, torch.bool])
+def test_gather_rows_loop_equals_torch_indexing(dtype):
+    """The CPU loop and torch's indexing (taken for a strided buffer, and for one autograd tracks) read the same
+    items, with and without rows, in (A, D, N) and (A, N) buffers; the indexed read keeps the gradient's path."""
+    generator = torch.Generator().manual_seed(5)
+    values = torch.randn(7, 4, 9, generator=generator) * 50
+    vectors = values.to(dtype) if dtype != torch.bool else values > 0
+    slot = torch.tensor([8, -1, 0, 3, 3, 5, 1])
+    rows = torch.tensor([6, 0, 3])
+    for buffer in (vectors, vectors[:, 1].contiguous()):
+        fill = torch.zeros(buffer.shape[:-1], dtype=dtype)
+        strided = buffer.transpose(0, -1).contiguous().transpose(0, -1)  # the same values, not contiguous
+        assert not strided.is_contiguous()
+        for args in ((), (rows, fill)):
+            loop, indexed = neighbours.gather_rows(buffer, slot, *args), neighbours.gather_rows(strided, slot, *args)
+            assert loop.is_contiguous() and loop.dtype == indexed.dtype == dtype and torch.equal(loop, indexed)
+    if dtype.is_floating_point:
+        tracked = vectors.clone().requires_grad_()
+        neighbours.gather_rows(tracked, slot, rows, torch.zeros(7, 4, dtype=dtype)).sum().backward()
+        assert tracked.grad.sum() == len(rows) * 4 and tracked.grad[6, :, 1].eq(1).all()
+
+
+def test_gather_rows_rejects_a_fill_unlike_the_items():
+    buffer, slot, rows = torch.zeros(5, 3, 8), torch.zeros(5, dtype=torch.int64), torch.tensor([1, 2])
+    for fill in (torch.zeros(5, 2), torch.zeros(4, 3), torch.zeros(5, 3, dtype=torch.float64)):
+        with pytest.raises(ValueError, match=r"fill must be \(5, 3\) torch.float32"):
+            neighbours.gather_rows(buffer, slot, rows, fill)
+
+
 def test_torch_backend_allocates_on_the_inputs_device():
     """Every search with inputs on one device and the default device elsewhere ("meta"): an allocation that does not
     follow its inputs would land on "meta" and fail when mixed with them (or show in the outputs' device)."""

@@ -1,4 +1,6 @@
-"""The buffers' item writes (:func:`torchtool.memory.write_`) as one numba loop per buffer, for CPU tensors.
+"""The buffers' item writes and reads as one numba loop per buffer, for CPU tensors.
+
+The writes are :func:`torchtool.memory.write_`'s, the reads :func:`torchtool.models.neighbours.gather_rows`'.
 
 A write with torch's indexed stores (``buffer[rows, :, slots] = value[rows]``) takes some five operations per buffer
 (the masked agents' rows, their slots, the values' gather and cast, the store), and an iteration of the learner makes
@@ -6,6 +8,11 @@ eight to nine appends of one to three buffers each. This loop writes each masked
 slots, with the same values (a cast to the buffer's dtype, where needed, is done by torch beforehand).
 ``tests/test_memory.py`` checks both ways against a per-agent loop. In the learner at A = 500 it saves about 3 % of an
 iteration (experiments/README.md, "The buffers' writes in one loop").
+
+The reads are the same loop the other way round: each listed agent's item at its slot, where torch's advanced
+indexing (``buffer[rows, :, slots]``) builds index tensors and a permuted result first. In a late iteration at
+A = 500, with fourteen reads, the loop saves 0.2–0.4 ms of 25–28 (about 1 %; experiments/README.md, "The buffers'
+reads in one loop").
 """
 
 from __future__ import annotations
@@ -44,6 +51,39 @@ def _write_scalar(buffer, value, slot, mask):
     for a in range(buffer.shape[0]):
         if mask[a]:
             buffer[a, slot[a]] = value[a]
+
+
+@nb.njit(cache=True)
+def _read(buffer, slot, rows, out):
+    """out[a] = buffer[a, :, max(slot[a], 0)] for a in rows; buffer (A, D, N), slot (A,), rows (R,), out (A, D)."""
+    for r in range(rows.shape[0]):
+        a = rows[r]
+        s = max(slot[a], 0)
+        for d in range(buffer.shape[1]):
+            out[a, d] = buffer[a, d, s]
+
+
+@nb.njit(cache=True)
+def _read_scalar(buffer, slot, rows, out):
+    """out[a] = buffer[a, max(slot[a], 0)] for a in rows; buffer (A, N), slot (A,), rows (R,) int64, out (A,)."""
+    for r in range(rows.shape[0]):
+        a = rows[r]
+        out[a] = buffer[a, max(slot[a], 0)]
+
+
+def read(buffer: torch.Tensor, slot: torch.Tensor, rows: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """Read into ``out`` each listed agent's item of ``buffer`` at its slot; return ``out``.
+
+    ``buffer`` is (A, D, N) or (A, N), ``slot`` (A,) int64 (-1 reads slot 0), ``rows`` (R,) int64 the agents to read
+    for, and ``out`` (A, D) or (A,), whose other agents' rows are left as they are.
+
+    Every tensor is on the CPU, none is tracked by autograd, and ``buffer`` and ``out`` are contiguous, of one dtype
+    and of matching shapes (the caller checks: the loop does not).
+    """
+    (_read if buffer.dim() == 3 else _read_scalar)(
+        buffer.numpy(), slot.contiguous().numpy(), rows.contiguous().numpy(), out.numpy()
+    )
+    return out
 
 
 def write_(

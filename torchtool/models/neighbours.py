@@ -639,6 +639,10 @@ def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
         indexes.forget(buffer, new_count)
 
 
+def _tracked(tensor: torch.Tensor | None) -> bool:
+    return tensor is not None and tensor.requires_grad
+
+
 def gather_rows(
     buffer: torch.Tensor, slot: torch.Tensor, rows: torch.Tensor | None = None, fill: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -647,9 +651,31 @@ def gather_rows(
     A slot of -1 gives slot 0's item (to be ignored). Given ``rows`` (R,) int64 and ``fill`` (A, D) or (A,), only
     the agents ``rows`` read their item and the others get ``fill``'s: in a large buffer each item read is a cache
     miss, so a caller that uses the result of a few agents only reads theirs.
+
+    On the CPU, for contiguous buffers that autograd does not track, one numba loop reads the items
+    (:func:`torchtool._memory_kernel.read`, the same values; contiguous, so that numba compiles one loop per dtype);
+    elsewhere torch's advanced indexing does.
+
+    Raises:
+        ValueError: for ``rows`` without ``fill`` or the other way round, or a ``fill`` of another shape or dtype
+            than the result.
     """
     if (rows is None) != (fill is None):
         raise ValueError("gather_rows: give both rows and fill, or neither")
+    if fill is not None and (fill.shape != buffer.shape[:-1] or fill.dtype != buffer.dtype):
+        raise ValueError(
+            f"gather_rows: fill must be {tuple(buffer.shape[:-1])} {buffer.dtype} like the items read, "
+            f"got {tuple(fill.shape)} {fill.dtype}"
+        )
+    if buffer.device.type == "cpu" and buffer.is_contiguous() and not (buffer.requires_grad or _tracked(fill)):
+        from torchtool import _memory_kernel
+
+        if rows is None:
+            rows = torch.arange(buffer.shape[0], device=buffer.device)
+            out = buffer.new_empty(buffer.shape[:-1])
+        else:
+            out = fill.clone(memory_format=torch.contiguous_format)
+        return _memory_kernel.read(buffer, slot, rows, out)
     if rows is None:
         agents, at = torch.arange(buffer.shape[0], device=buffer.device), slot.clamp(min=0)
         return buffer[agents, :, at] if buffer.dim() == 3 else buffer[agents, at]
