@@ -111,8 +111,12 @@ the A = 500 phase 1 of ``experiments/bench.py`` (icdl2016, float32, 2 threads), 
 
 
 def _work(count: torch.Tensor, rows: torch.Tensor) -> int:
-    """The (listed agent, stored item) pairs a search scans by brute force: the listed agents' counts, summed."""
-    return int(count[rows].sum()) if rows.numel() else 0
+    """The (listed agent, stored item) pairs a search scans by brute force: the listed agents' counts, summed.
+
+    On the CPU tensors of a kernel call, summed by numpy: a few microseconds less than torch's indexing and sum, in a
+    call made some eleven times per iteration.
+    """
+    return int(count.numpy()[rows.numpy()].sum())
 
 
 @contextlib.contextmanager
@@ -179,7 +183,7 @@ def _np(tensor: torch.Tensor) -> np.ndarray:
     Every kernel argument is contiguous, so numba compiles one specialisation per dtype rather than one per memory
     layout as well (a strided draw column would otherwise compile a second).
     """
-    return tensor.detach().contiguous().numpy()
+    return (tensor.detach() if tensor.requires_grad else tensor).contiguous().numpy()
 
 
 def _out(tensor: torch.Tensor) -> np.ndarray:
@@ -193,8 +197,13 @@ def _out(tensor: torch.Tensor) -> np.ndarray:
     return tensor.detach().numpy()
 
 
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
+"""numpy's dtype of the buffers' float dtypes, looked up rather than read off an array at each kernel call."""
+
+
 def _params(values: list[float], like: torch.Tensor) -> np.ndarray:
-    return np.asarray(values, dtype=_np(like[:0]).dtype)
+    """A kernel's float parameters as an array of ``like``'s dtype."""
+    return np.asarray(values, dtype=_NUMPY_DTYPES.get(like.dtype) or _np(like[:0]).dtype)
 
 
 def _head(buffer: torch.Tensor, count: torch.Tensor, rows: torch.Tensor) -> int:
