@@ -789,6 +789,20 @@ def test_gather_rows_rejects_a_fill_unlike_the_items():
             neighbours.gather_rows(buffer, slot, rows, fill)
 
 
+def test_gather_rows_rejects_a_slot_beyond_the_buffer():
+    """Both paths: the loop checks what its arrays would not, torch's indexing raises its own IndexError."""
+    slot, rows = torch.tensor([0, 8, 2]), torch.tensor([0, 1])
+    for buffer in (torch.zeros(3, 2, 8), torch.zeros(3, 8)):
+        fill = torch.zeros(buffer.shape[:-1])
+        with pytest.raises(IndexError, match="agent 1's slot 8 lies beyond the buffer's 8 slots"):
+            neighbours.gather_rows(buffer, slot)
+        with pytest.raises(IndexError, match="agent 1's slot 8"):
+            neighbours.gather_rows(buffer, slot, rows, fill)
+        neighbours.gather_rows(buffer, slot, rows[:1], fill)  # agent 1 not listed: its slot is not read
+        with pytest.raises(IndexError):
+            neighbours.gather_rows(buffer.transpose(0, -1).contiguous().transpose(0, -1), slot)
+
+
 def test_torch_backend_allocates_on_the_inputs_device():
     """Every search with inputs on one device and the default device elsewhere ("meta"): an allocation that does not
     follow its inputs would land on "meta" and fail when mixed with them (or show in the outputs' device)."""

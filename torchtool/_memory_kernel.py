@@ -55,20 +55,33 @@ def _write_scalar(buffer, value, slot, mask):
 
 @nb.njit(cache=True)
 def _read(buffer, slot, rows, out):
-    """out[a] = buffer[a, :, max(slot[a], 0)] for a in rows; buffer (A, D, N), slot (A,), rows (R,), out (A, D)."""
+    """out[a] = buffer[a, :, max(slot[a], 0)] for a in rows; buffer (A, D, N), slot (A,), rows (R,), out (A, D).
+
+    Returns -1, or the first listed agent whose slot lies beyond the buffer (its item and those after are not read).
+    """
     for r in range(rows.shape[0]):
         a = rows[r]
         s = max(slot[a], 0)
+        if s >= buffer.shape[2]:
+            return a
         for d in range(buffer.shape[1]):
             out[a, d] = buffer[a, d, s]
+    return -1
 
 
 @nb.njit(cache=True)
 def _read_scalar(buffer, slot, rows, out):
-    """out[a] = buffer[a, max(slot[a], 0)] for a in rows; buffer (A, N), slot (A,), rows (R,) int64, out (A,)."""
+    """out[a] = buffer[a, max(slot[a], 0)] for a in rows; buffer (A, N), slot (A,), rows (R,), out (A,).
+
+    Returns -1, or the first listed agent whose slot lies beyond the buffer (its item and those after are not read).
+    """
     for r in range(rows.shape[0]):
         a = rows[r]
-        out[a] = buffer[a, max(slot[a], 0)]
+        s = max(slot[a], 0)
+        if s >= buffer.shape[1]:
+            return a
+        out[a] = buffer[a, s]
+    return -1
 
 
 def read(buffer: torch.Tensor, slot: torch.Tensor, rows: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
@@ -78,11 +91,19 @@ def read(buffer: torch.Tensor, slot: torch.Tensor, rows: torch.Tensor, out: torc
     for, and ``out`` (A, D) or (A,), whose other agents' rows are left as they are.
 
     Every tensor is on the CPU, none is tracked by autograd, and ``buffer`` and ``out`` are contiguous, of one dtype
-    and of matching shapes (the caller checks: the loop does not).
+    and of matching shapes (the caller checks).
+
+    Raises:
+        IndexError: if a listed agent's slot lies beyond the buffer's N slots.
     """
-    (_read if buffer.dim() == 3 else _read_scalar)(
-        buffer.numpy(), slot.contiguous().numpy(), rows.contiguous().numpy(), out.numpy()
+    slots = slot.contiguous().numpy()
+    beyond = (_read if buffer.dim() == 3 else _read_scalar)(
+        buffer.numpy(), slots, rows.contiguous().numpy(), out.numpy()
     )
+    if beyond >= 0:
+        raise IndexError(
+            f"gather_rows: agent {beyond}'s slot {int(slots[beyond])} lies beyond the buffer's {buffer.shape[-1]} slots"
+        )
     return out
 
 
