@@ -11,8 +11,8 @@ iteration (experiments/README.md, "The buffers' writes in one loop").
 
 The reads are the same loop the other way round: each listed agent's item at its slot, where torch's advanced
 indexing (``buffer[rows, :, slots]``) builds index tensors and a permuted result first. In a late iteration at
-A = 500, with fourteen reads, the loop saves 0.2–0.4 ms of 22–32 (about 1 %; experiments/README.md, "The buffers'
-reads in one loop").
+A = 500, with fourteen reads, the loop saves 0.2–0.4 ms of 22–32 (about 1 %), 0.17–0.18 ms with its check of the
+slots (experiments/README.md, "The buffers' reads in one loop").
 """
 
 from __future__ import annotations

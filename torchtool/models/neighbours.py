@@ -648,10 +648,6 @@ def forget(buffer: torch.Tensor, new_count: torch.Tensor) -> None:
         indexes.forget(buffer, new_count)
 
 
-def _tracked(tensor: torch.Tensor | None) -> bool:
-    return tensor is not None and tensor.requires_grad
-
-
 def gather_rows(
     buffer: torch.Tensor, slot: torch.Tensor, rows: torch.Tensor | None = None, fill: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -676,7 +672,8 @@ def gather_rows(
             f"gather_rows: fill must be {tuple(buffer.shape[:-1])} {buffer.dtype} like the items read, "
             f"got {tuple(fill.shape)} {fill.dtype}"
         )
-    if buffer.device.type == "cpu" and buffer.is_contiguous() and not (buffer.requires_grad or _tracked(fill)):
+    tracked = buffer.requires_grad or (fill is not None and fill.requires_grad)
+    if buffer.device.type == "cpu" and buffer.is_contiguous() and not tracked:
         from torchtool import _memory_kernel
 
         if rows is None:
