@@ -1,8 +1,13 @@
-"""Atomic writes: a complete write replaces the target; an interrupted one leaves the old file and no temporary."""
+"""Atomic writes: a complete write replaces the target; an interrupted one leaves the old file and no temporary.
+Folder locks: one holder at a time, released however the holder ends."""
 
 from __future__ import annotations
 
+import errno
 import os
+import signal
+import subprocess
+import sys
 
 import pandas as pd
 import pytest
@@ -84,3 +89,65 @@ def test_sha256(tmp_path):
     path = tmp_path / "x"
     path.write_bytes(b"abc")
     assert files.sha256(path) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+
+
+HOLD = """
+import fcntl, os, sys
+descriptor = os.open(sys.argv[1], os.O_RDONLY)
+fcntl.flock(descriptor, fcntl.LOCK_EX)
+print("held", flush=True)
+sys.stdin.read()
+"""
+"""A process that holds a folder's lock as FolderLock takes it, until its stdin closes (or it is killed)."""
+
+
+def test_a_folder_lock_has_one_holder_and_is_released_however_the_block_ends(tmp_path):
+    folder = tmp_path / "new" / "out"
+    with files.FolderLock(folder):
+        assert folder.is_dir() and list(folder.iterdir()) == []  # created; no lock file among the outputs
+        with pytest.raises(files.FolderInUse, match="is in use: another run is writing into it"):
+            files.FolderLock(folder).acquire()  # not re-entrant: a second lock in the same process fails too
+        files.FolderLock(tmp_path).acquire()  # another folder (here the parent) is not locked
+    with pytest.raises(Interrupted), files.FolderLock(folder):
+        raise Interrupted
+    lock = files.FolderLock(folder)
+    lock.acquire()
+    with pytest.raises(RuntimeError, match="held already"):
+        lock.acquire()
+    lock.release()
+    lock.release()  # releasing twice is harmless
+    with files.FolderLock(folder):
+        pass
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="no folder locks on Windows")
+def test_a_folder_locked_by_another_process_is_refused_until_that_process_ends(tmp_path):
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(tmp_path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline() == "held\n"
+        with pytest.raises(files.FolderInUse):
+            files.FolderLock(tmp_path).acquire()
+        holder.send_signal(signal.SIGKILL)  # killed, not released: the lock ends with the process
+        holder.wait(timeout=30)
+    finally:
+        holder.kill()
+        holder.wait()
+    with files.FolderLock(tmp_path):
+        pass
+
+
+def test_a_file_system_without_locks_warns_and_goes_on(tmp_path, monkeypatch):
+    def refuse(descriptor, operation):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(files.fcntl, "flock", refuse)
+    folder = tmp_path / "out"
+    with pytest.warns(UserWarning, match="cannot lock .*nothing stops a second run here"):
+        with files.FolderLock(folder) as lock:
+            assert folder.is_dir() and lock.held  # held as far as the run knows: a sweep inside it may use it
+        assert not lock.held
+    monkeypatch.setattr(files, "fcntl", None)  # a system without flock at all
+    with pytest.warns(UserWarning, match="no folder locks on this system"), files.FolderLock(folder) as lock:
+        assert lock.held

@@ -4,6 +4,9 @@ Every file and folder the project writes goes through here. A write goes to a te
 (so that the rename stays on one file system) and is renamed over the target only when complete: a reader sees the
 old file or the new one, never a half-written one, and an interrupted write leaves the old file as it was (and no
 temporary behind, unless the process itself is killed).
+
+A run that writes into an output folder holds a :class:`FolderLock` on it, so that a second run started on the same
+folder stops at once instead of writing into it too (two runs in one folder remove each other's temporaries).
 """
 
 from __future__ import annotations
@@ -12,10 +15,16 @@ import hashlib
 import json
 import os
 import shutil
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
+
+try:
+    import fcntl
+except ImportError:  # not a POSIX system (Windows): FolderLock cannot lock
+    fcntl = None
 
 
 def atomic_path(path: Path, suffix: str = "") -> Path:
@@ -100,3 +109,73 @@ def sha256(path: Path) -> str:
         for chunk in iter(lambda: handle.read(1 << 22), b""):
             digest.update(chunk)
     return digest.hexdigest()
+
+
+class FolderInUse(RuntimeError):
+    """The folder's :class:`FolderLock` is held by another run (or by another lock in this process)."""
+
+
+class FolderLock:
+    """An exclusive lock on a folder, held while one run writes into it; a second holder fails at once.
+
+    The lock is the operating system's advisory ``flock`` on the folder itself, so no lock file appears among the
+    outputs, and it ends when its holder releases it or when the holding process ends, even killed: a dead run never
+    leaves a stale lock behind. It is not re-entrant: a second lock on the same folder fails in the same process too.
+    Where the file system has no such locks (some network file systems; Windows), the run goes on unlocked, with a
+    warning.
+
+    Use as a context manager (``with FolderLock(out):``), or :meth:`acquire` and :meth:`release`.
+    """
+
+    def __init__(self, folder: str | os.PathLike) -> None:
+        self.folder = Path(folder)
+        self._held = False
+        self._descriptor: int | None = None  # None while not held, and where the file system cannot lock
+
+    @property
+    def held(self) -> bool:
+        """Whether this lock is held (acquired and not yet released)."""
+        return self._held
+
+    def acquire(self) -> None:
+        """Create the folder if missing and lock it.
+
+        Raises:
+            FolderInUse: another lock on the folder is held.
+        """
+        if self._held:
+            raise RuntimeError(f"{self.folder}: this FolderLock is held already")
+        self.folder.mkdir(parents=True, exist_ok=True)
+        if fcntl is None:
+            warnings.warn(
+                f"{self.folder}: no folder locks on this system; nothing stops a second run here", stacklevel=2
+            )
+            self._held = True
+            return
+        descriptor = os.open(self.folder, os.O_RDONLY)
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(descriptor)
+            raise FolderInUse(
+                f"{self.folder} is in use: another run is writing into it; wait for it to end, or choose another folder"
+            ) from None
+        except OSError as error:  # the file system cannot lock (ENOLCK, EOPNOTSUPP, ...)
+            os.close(descriptor)
+            warnings.warn(f"{self.folder}: cannot lock ({error}); nothing stops a second run here", stacklevel=2)
+            self._held = True
+            return
+        self._descriptor, self._held = descriptor, True
+
+    def release(self) -> None:
+        """Unlock the folder (closing the descriptor releases the lock); nothing if not held."""
+        descriptor, self._descriptor, self._held = self._descriptor, None, False
+        if descriptor is not None:
+            os.close(descriptor)
+
+    def __enter__(self) -> FolderLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.release()
