@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import platform
 import shutil
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from importlib import metadata
 from pathlib import Path
 
 import torchtool
+from torchtool import files
 from torchtool.config import (
     DEFAULT_PROFILE,
     PAPER_AGENTS_PER_CONDITION,
@@ -184,26 +186,54 @@ def condition(text: str) -> Condition:
     return parsed
 
 
-def prepare_output(parser: Parser, out: Path, *, overwrite: bool, resume: bool, outputs: Sequence[str]) -> None:
-    """Create the output folder; refuse an existing non-empty one unless ``overwrite`` (clears the known outputs)
-    or ``resume``."""
+@contextlib.contextmanager
+def held_folder(parser: Parser, folder: Path, option: str = "--out") -> Iterator[files.FolderLock]:
+    """Hold ``folder`` (created if missing) for the ``with`` block, so that no second run writes into it meanwhile;
+    yields the held :class:`~torchtool.files.FolderLock` (for :func:`execute_sweep`).
+
+    The lock is a :class:`~torchtool.files.FolderLock`: where another run holds it, the script stops with a one-line
+    error on ``option``. It is released when the block ends, however it ends, so a script wraps the rest of its
+    ``main()`` in the block: the tests run scripts one after another in one process, on the same folders.
+    """
+    lock = files.FolderLock(folder)
+    try:
+        lock.acquire()
+    except files.FolderInUse as error:
+        parser.error(f"{option}: {error}")
+    try:
+        yield lock
+    finally:
+        lock.release()
+
+
+@contextlib.contextmanager
+def prepare_output(
+    parser: Parser, out: Path, *, overwrite: bool, resume: bool, outputs: Sequence[str]
+) -> Iterator[files.FolderLock]:
+    """Hold the output folder for the ``with`` block (:func:`held_folder`) and refuse an existing non-empty one
+    unless ``overwrite`` (clears the known outputs) or ``resume``; yields the held lock.
+
+    The folder is locked before it is looked at, so that of two runs started on one folder the second stops, even
+    when both start on an empty one.
+    """
     if overwrite and resume:
         parser.error("--overwrite and --resume exclude each other: choose one")
     if out.exists() and not out.is_dir():
         parser.error(f"--out: {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        if overwrite:
-            for name in outputs:
-                target = out / name
-                if target.is_dir():
-                    shutil.rmtree(target)
-                elif target.exists():
-                    target.unlink()
-        elif not resume:
-            parser.error(
-                f"--out: {out} exists and is not empty; pass --overwrite to replace it or --resume to continue"
-            )
-    out.mkdir(parents=True, exist_ok=True)
+    with held_folder(parser, out) as lock:
+        if any(out.iterdir()):
+            if overwrite:
+                for name in outputs:
+                    target = out / name
+                    if target.is_dir():
+                        shutil.rmtree(target)
+                    elif target.exists():
+                        target.unlink()
+            elif not resume:
+                parser.error(
+                    f"--out: {out} exists and is not empty; pass --overwrite to replace it or --resume to continue"
+                )
+        yield lock
 
 
 def versions() -> dict[str, str]:
@@ -254,8 +284,9 @@ def add_sweep_arguments(parser: Parser) -> None:
     parser.add_argument("--dry-run", action="store_true", help="print the plan and its cost, run nothing")
 
 
-def execute_sweep(prog: str, spec, out: Path, args):
-    """Run a sweep with the options of :func:`add_sweep_arguments`, printing what happened.
+def execute_sweep(prog: str, spec, out: Path, args, lock: files.FolderLock):
+    """Run a sweep with the options of :func:`add_sweep_arguments` in ``out``, which the script holds (``lock``,
+    from :func:`held_folder`), printing what happened.
 
     Returns:
         (report, status): the :class:`~torchtool.sweep.SweepReport` (None if the sweep could not start) and the
@@ -272,6 +303,7 @@ def execute_sweep(prog: str, spec, out: Path, args):
             workers=args.workers,
             scheduler=args.scheduler,
             threads=args.threads,
+            lock=lock,
         )
     except SweepError as error:
         print(f"{prog}: error: {error}", file=sys.stderr)

@@ -27,6 +27,7 @@ from _common import (
     execute_sweep,
     experience_levels,
     git_commit,
+    held_folder,
     positive_int,
     versions,
     write_csv,
@@ -212,29 +213,29 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.dry_run:
         return 0
-    out.mkdir(parents=True, exist_ok=True)
-    write_text(text, out / "sweep.toml")
-    start = time.perf_counter()
-    result, status = execute_sweep("ablation", spec, out, args)
-    if result is None or status != 0:
-        return status
-    write_text(report(out), out / "ablation.md")
-    wall = time.perf_counter() - start
-    write_json(
-        {
-            "command": ["python", "experiments/ablation.py", *(argv if argv is not None else sys.argv[1:])],
-            "sweep_file": text,
-            "profiles": [p.value for p in Profile],
-            "cost": sweep.cost(spec),
-            "this_call": {"skipped": result.skipped, "ran": len(result.ran)},
-            "versions": versions(),
-            "git_commit": git_commit(),
-            "wall_seconds_this_call": round(wall, 1),
-        },
-        out / "manifest.json",
-    )
-    print(f"ablation: done in {wall / 60:.1f} min; report {out / 'ablation.md'}", flush=True)
-    return 0
+    with held_folder(parser, out) as lock:  # the sweep file, the shards, the report and the manifest
+        write_text(text, out / "sweep.toml")
+        start = time.perf_counter()
+        result, status = execute_sweep("ablation", spec, out, args, lock)
+        if result is None or status != 0:
+            return status
+        write_text(report(out), out / "ablation.md")
+        wall = time.perf_counter() - start
+        write_json(
+            {
+                "command": ["python", "experiments/ablation.py", *(argv if argv is not None else sys.argv[1:])],
+                "sweep_file": text,
+                "profiles": [p.value for p in Profile],
+                "cost": sweep.cost(spec),
+                "this_call": {"skipped": result.skipped, "ran": len(result.ran)},
+                "versions": versions(),
+                "git_commit": git_commit(),
+                "wall_seconds_this_call": round(wall, 1),
+            },
+            out / "manifest.json",
+        )
+        print(f"ablation: done in {wall / 60:.1f} min; report {out / 'ablation.md'}", flush=True)
+        return 0
 
 
 if __name__ == "__main__":

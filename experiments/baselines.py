@@ -207,72 +207,72 @@ def main(argv: list[str] | None = None) -> int:
         import torchtool.gym  # noqa: F401 (registers the ids)
     except ImportError as error:
         parser.error(f"{error.name} is not installed; install the gym extra: pip install -e '.[gym]'")
-    prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS)
-    seeds = [args.seed * 1_000_003 + i for i in range(args.seeds)]
-    problems = [p.name for p in PAPER_PROBLEMS]
-    print(
-        f"baselines ({args.profile}): {args.seeds} seeds, {args.budget} movements per problem; learner "
-        f"{args.condition.value} after {args.phase1} phase-1 iterations; output {args.out}",
-        flush=True,
-    )
-    start = time.perf_counter()
-    timing, tables = {}, []
-    began = time.perf_counter()
-    for problem in problems:
-        found = random_search(problem, seeds, args.budget, args.profile)
-        tables.append(_rows("random", problem, seeds, found))
-    timing["random"] = round(time.perf_counter() - began, 1)
-    began = time.perf_counter()
-    for problem in problems:
-        found = np.array(
-            [cma_es(problem, seed, args.budget, args.profile, args.cma_popsize, args.cma_sigma) for seed in seeds]
+    with prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS):
+        seeds = [args.seed * 1_000_003 + i for i in range(args.seeds)]
+        problems = [p.name for p in PAPER_PROBLEMS]
+        print(
+            f"baselines ({args.profile}): {args.seeds} seeds, {args.budget} movements per problem; learner "
+            f"{args.condition.value} after {args.phase1} phase-1 iterations; output {args.out}",
+            flush=True,
         )
-        tables.append(_rows("cmaes", problem, seeds, found))
-    timing["cmaes"] = round(time.perf_counter() - began, 1)
-    began = time.perf_counter()
-    learned, prior = learner(args)
-    tables.append(learned)
-    timing["learner"] = round(time.perf_counter() - began, 1)
-    runs = pd.concat(tables, ignore_index=True)
-    summary = summarise(runs)
-    write_csv(runs, args.out / "runs.csv")
-    write_csv(summary, args.out / "summary.csv")
-    text = (
-        f"# Baselines on problems A, B, C ({args.profile})\n\n"
-        f"{args.seeds} runs per method, {args.budget} movements per problem; the learner ({args.condition.value}) "
-        f"after {prior} movements of bootstrap and phase 1. Movements to first success over the solved runs.\n\n"
-        + metrics.markdown(summary)
-        + "\n"
-    )
-    write_text(text, args.out / "summary.md")
-    plots.save_figure(plots.baselines_figure(runs, args.budget), args.out / "fig_baselines.png")
-    wall = time.perf_counter() - start
-    write_json(
-        {
-            "command": ["python", "experiments/baselines.py", *(argv if argv is not None else sys.argv[1:])],
-            "profile": args.profile,
-            "condition": args.condition.value,
-            "seeds": seeds,
-            "learner_config": to_dict(
-                Config.for_profile(
-                    args.profile, phase1_iterations=args.phase1, experience=(args.phase1,), attempts=args.budget
-                )
-            ),
-            "budget": args.budget,
-            "phase1": args.phase1,
-            "cma": {"popsize": args.cma_popsize, "sigma0": args.cma_sigma, "bounds": [-1, 1]},
-            "quick": args.quick,
-            "versions": {**versions(), **_gym_versions()},
-            "git_commit": git_commit(),
-            "wall_seconds": round(wall, 1),
-            "seconds_by_method": timing,
-            "outputs": list(OUTPUTS),
-        },
-        args.out / "manifest.json",
-    )
-    print(text)
-    print(f"done in {wall:.1f} s; results in {args.out}")
-    return 0
+        start = time.perf_counter()
+        timing, tables = {}, []
+        began = time.perf_counter()
+        for problem in problems:
+            found = random_search(problem, seeds, args.budget, args.profile)
+            tables.append(_rows("random", problem, seeds, found))
+        timing["random"] = round(time.perf_counter() - began, 1)
+        began = time.perf_counter()
+        for problem in problems:
+            found = np.array(
+                [cma_es(problem, seed, args.budget, args.profile, args.cma_popsize, args.cma_sigma) for seed in seeds]
+            )
+            tables.append(_rows("cmaes", problem, seeds, found))
+        timing["cmaes"] = round(time.perf_counter() - began, 1)
+        began = time.perf_counter()
+        learned, prior = learner(args)
+        tables.append(learned)
+        timing["learner"] = round(time.perf_counter() - began, 1)
+        runs = pd.concat(tables, ignore_index=True)
+        summary = summarise(runs)
+        write_csv(runs, args.out / "runs.csv")
+        write_csv(summary, args.out / "summary.csv")
+        text = (
+            f"# Baselines on problems A, B, C ({args.profile})\n\n"
+            f"{args.seeds} runs per method, {args.budget} movements per problem; the learner ({args.condition.value}) "
+            f"after {prior} movements of bootstrap and phase 1. Movements to first success over the solved runs.\n\n"
+            + metrics.markdown(summary)
+            + "\n"
+        )
+        write_text(text, args.out / "summary.md")
+        plots.save_figure(plots.baselines_figure(runs, args.budget), args.out / "fig_baselines.png")
+        wall = time.perf_counter() - start
+        write_json(
+            {
+                "command": ["python", "experiments/baselines.py", *(argv if argv is not None else sys.argv[1:])],
+                "profile": args.profile,
+                "condition": args.condition.value,
+                "seeds": seeds,
+                "learner_config": to_dict(
+                    Config.for_profile(
+                        args.profile, phase1_iterations=args.phase1, experience=(args.phase1,), attempts=args.budget
+                    )
+                ),
+                "budget": args.budget,
+                "phase1": args.phase1,
+                "cma": {"popsize": args.cma_popsize, "sigma0": args.cma_sigma, "bounds": [-1, 1]},
+                "quick": args.quick,
+                "versions": {**versions(), **_gym_versions()},
+                "git_commit": git_commit(),
+                "wall_seconds": round(wall, 1),
+                "seconds_by_method": timing,
+                "outputs": list(OUTPUTS),
+            },
+            args.out / "manifest.json",
+        )
+        print(text)
+        print(f"done in {wall:.1f} s; results in {args.out}")
+        return 0
 
 
 def _rows(method: str, problem: str, seeds: list[int], found: np.ndarray) -> pd.DataFrame:

@@ -167,44 +167,44 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.agents = agents_per_condition(args, QUICK["agents"])
     args.experience = experience_levels(args, QUICK["experience"], EXPERIENCE)
-    prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS)
-    configs = arm_configs(args)
-    conditions = list(dict.fromkeys(args.conditions))
-    seeds, goal_labels = condition_seeds(args.seed, conditions, args.agents)
-    labels = {"goal": goal_labels, "forward": [c.with_forward_models() for c in goal_labels]}
-    iterations = configs["goal"].protocol.phase1_iterations
-    print(
-        f"torchtool compare_lp ({args.profile}, forward signal {args.signal}): {len(seeds)} agents x 2 runs, phase 1 "
-        f"of {iterations} iterations, phase 2 at {list(configs['goal'].protocol.experience)}; "
-        f"{2 * len(seeds) * iterations:,} agent-iterations; output {args.out}",
-        flush=True,
-    )
-    start = time.perf_counter()
-    traces, phase2, attempts, timing = _run_arms(args.profile, configs, seeds, labels)
-    _write_results(args.out, configs, traces, phase2, attempts)
-    wall = time.perf_counter() - start
-    write_json(
-        {
-            "command": ["python", "experiments/compare_lp.py", *(argv if argv is not None else sys.argv[1:])],
-            "configs": {arm: to_dict(config) for arm, config in configs.items()},
-            "root_seed": args.seed,
-            "agents_per_condition": args.agents,
-            "quick": args.quick,
-            "agents": [
-                {"index": i, "goal_condition": g.value, "forward_condition": f.value, "seed": int(s)}
-                for i, (g, f, s) in enumerate(zip(labels["goal"], labels["forward"], seeds.tolist(), strict=True))
-            ],
-            "versions": versions(),
-            "git_commit": git_commit(),
-            "wall_seconds": round(wall, 1),
-            "seconds_by_run": timing,
-            "agent_iterations_per_second": round(2 * len(seeds) * iterations / wall) if wall > 0 else None,
-            "outputs": list(OUTPUTS),
-        },
-        args.out / "manifest.json",
-    )
-    print(f"done in {wall / 60:.1f} min; results in {args.out}")
-    return 0
+    with prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS):
+        configs = arm_configs(args)
+        conditions = list(dict.fromkeys(args.conditions))
+        seeds, goal_labels = condition_seeds(args.seed, conditions, args.agents)
+        labels = {"goal": goal_labels, "forward": [c.with_forward_models() for c in goal_labels]}
+        iterations = configs["goal"].protocol.phase1_iterations
+        print(
+            f"torchtool compare_lp ({args.profile}, forward signal {args.signal}): {len(seeds)} agents x 2 runs, "
+            f"phase 1 of {iterations} iterations, phase 2 at {list(configs['goal'].protocol.experience)}; "
+            f"{2 * len(seeds) * iterations:,} agent-iterations; output {args.out}",
+            flush=True,
+        )
+        start = time.perf_counter()
+        traces, phase2, attempts, timing = _run_arms(args.profile, configs, seeds, labels)
+        _write_results(args.out, configs, traces, phase2, attempts)
+        wall = time.perf_counter() - start
+        write_json(
+            {
+                "command": ["python", "experiments/compare_lp.py", *(argv if argv is not None else sys.argv[1:])],
+                "configs": {arm: to_dict(config) for arm, config in configs.items()},
+                "root_seed": args.seed,
+                "agents_per_condition": args.agents,
+                "quick": args.quick,
+                "agents": [
+                    {"index": i, "goal_condition": g.value, "forward_condition": f.value, "seed": int(s)}
+                    for i, (g, f, s) in enumerate(zip(labels["goal"], labels["forward"], seeds.tolist(), strict=True))
+                ],
+                "versions": versions(),
+                "git_commit": git_commit(),
+                "wall_seconds": round(wall, 1),
+                "seconds_by_run": timing,
+                "agent_iterations_per_second": round(2 * len(seeds) * iterations / wall) if wall > 0 else None,
+                "outputs": list(OUTPUTS),
+            },
+            args.out / "manifest.json",
+        )
+        print(f"done in {wall / 60:.1f} min; results in {args.out}")
+        return 0
 
 
 if __name__ == "__main__":

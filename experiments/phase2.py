@@ -66,41 +66,41 @@ def main(argv: list[str] | None = None) -> int:
     config = dataclasses.replace(run.config, protocol=protocol)
     source = args.source if (args.source / checkpoint.META).exists() else checkpoint.latest(args.source)
     out = args.out or Path("results/phase2") / f"{source.parent.name}-{level}"
-    prepare_output(parser, out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS)
-    state = run.state
-    if protocol.phase2_start is Phase2Start.REPLAY_LOG:
-        state.clear_()
-        replay_(state, run.record, level, config)
-    start = time.perf_counter()
-    print(
-        f"phase 2 for {state.num_agents} agents at experience {level} ({protocol.phase2_start.value}) -> {out}",
-        flush=True,
-    )
-    record = phase2(state, config, 0)
-    result = ProtocolResult(phase1=run.record, phase2=[record], state=state)
-    labels = metrics.RunLabels.of(_profile_name(config), state)
-    table = metrics.phase2_table(result, labels, config)
-    attempts = metrics.attempts_table(result, labels, config)
-    write_parquet(table, out / "phase2.parquet")
-    write_parquet(attempts, out / "attempts.parquet")
-    summary, text = metrics.summary_tables(table, attempts, [p.name for p in protocol.problems])
-    write_csv(summary, out / "summary.csv")
-    write_text(text, out / "summary.md")
-    write_json(
-        {
-            "command": ["python", "experiments/phase2.py", *(argv if argv is not None else sys.argv[1:])],
-            "checkpoint": str(source),
-            "experience": level,
-            "config": to_dict(config),
-            "seeds": state.seeds.tolist(),
-            "versions": versions(),
-            "git_commit": git_commit(),
-            "wall_seconds": round(time.perf_counter() - start, 1),
-        },
-        out / "manifest.json",
-    )
-    print(f"solved A/B/C: {record.success.double().mean(dim=0).tolist()} (fraction of agents)")
-    return 0
+    with prepare_output(parser, out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS):
+        state = run.state
+        if protocol.phase2_start is Phase2Start.REPLAY_LOG:
+            state.clear_()
+            replay_(state, run.record, level, config)
+        start = time.perf_counter()
+        print(
+            f"phase 2 for {state.num_agents} agents at experience {level} ({protocol.phase2_start.value}) -> {out}",
+            flush=True,
+        )
+        record = phase2(state, config, 0)
+        result = ProtocolResult(phase1=run.record, phase2=[record], state=state)
+        labels = metrics.RunLabels.of(_profile_name(config), state)
+        table = metrics.phase2_table(result, labels, config)
+        attempts = metrics.attempts_table(result, labels, config)
+        write_parquet(table, out / "phase2.parquet")
+        write_parquet(attempts, out / "attempts.parquet")
+        summary, text = metrics.summary_tables(table, attempts, [p.name for p in protocol.problems])
+        write_csv(summary, out / "summary.csv")
+        write_text(text, out / "summary.md")
+        write_json(
+            {
+                "command": ["python", "experiments/phase2.py", *(argv if argv is not None else sys.argv[1:])],
+                "checkpoint": str(source),
+                "experience": level,
+                "config": to_dict(config),
+                "seeds": state.seeds.tolist(),
+                "versions": versions(),
+                "git_commit": git_commit(),
+                "wall_seconds": round(time.perf_counter() - start, 1),
+            },
+            out / "manifest.json",
+        )
+        print(f"solved A/B/C: {record.success.double().mean(dim=0).tolist()} (fraction of agents)")
+        return 0
 
 
 def _profile_name(config) -> str:

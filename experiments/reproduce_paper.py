@@ -257,51 +257,51 @@ def main(argv: list[str] | None = None) -> int:
     args.experience = experience_levels(args, QUICK["experience"])
     conditions = list(dict.fromkeys(args.conditions))
     levels = list(args.experience)  # sorted and distinct
-    prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)
-    overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
-    if args.quick:
-        overrides["attempts"] = QUICK["attempts"]
-    configs = {p: Config.for_profile(p, **overrides) for p in dict.fromkeys(args.profiles)}
-    seeds, labels = condition_seeds(args.seed, conditions, args.agents)
-    num = len(labels)
-    phase1 = num * max(levels) * len(configs)
-    phase2 = num * len(levels) * len(configs) * next(iter(configs.values())).protocol.attempts * 3
-    jobs, threads_each = worker.share(len(configs), args.jobs)
-    threads = torch.get_num_threads() if jobs == 1 else jobs * threads_each
-    print(
-        f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "
-        f"profile; phase 1 {max(levels)} iterations; phase 2 at {levels}; {phase1:,} phase-1 agent-iterations "
-        f"(+ at most {phase2:,} phase-2 attempts); estimated "
-        f"{speed.estimate_seconds(phase1, phase2, threads) / 60:.1f} min on {threads} thread{'s' * (threads != 1)} "
-        f"({jobs} process{'es' * (jobs != 1)}) of an idle machine; "
-        f"output {args.out}",
-        flush=True,
-    )
-    start = time.perf_counter()
-    timings = run_profiles(args, configs, seeds, labels, jobs, threads_each)
-    summarise(args.out, configs)
-    wall = time.perf_counter() - start
-    manifest = {
-        "command": ["python", "experiments/reproduce_paper.py", *(argv if argv is not None else sys.argv[1:])],
-        "profiles": {p: to_dict(c) for p, c in configs.items()},
-        "root_seed": args.seed,
-        "agents_per_condition": args.agents,
-        "quick": args.quick,
-        "agents": [
-            {"index": i, "condition": c.value, "seed": int(s)}
-            for i, (c, s) in enumerate(zip(labels, seeds.tolist(), strict=True))
-        ],
-        "versions": versions(),
-        "git_commit": git_commit(),
-        "wall_seconds_this_session": round(wall, 1),
-        "jobs": jobs,
-        "timing_by_profile": timings,
-        "agent_iterations_per_second": round(phase1 / wall) if wall > 0 else None,
-        "outputs": [name for name in OUTPUTS if name not in ("parts", "checkpoints")],
-    }
-    write_json(manifest, args.out / "manifest.json")
-    print(f"done in {wall / 60:.1f} min; results in {args.out}")
-    return 0
+    with prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS):
+        overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
+        if args.quick:
+            overrides["attempts"] = QUICK["attempts"]
+        configs = {p: Config.for_profile(p, **overrides) for p in dict.fromkeys(args.profiles)}
+        seeds, labels = condition_seeds(args.seed, conditions, args.agents)
+        num = len(labels)
+        phase1 = num * max(levels) * len(configs)
+        phase2 = num * len(levels) * len(configs) * next(iter(configs.values())).protocol.attempts * 3
+        jobs, threads_each = worker.share(len(configs), args.jobs)
+        threads = torch.get_num_threads() if jobs == 1 else jobs * threads_each
+        print(
+            f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "
+            f"profile; phase 1 {max(levels)} iterations; phase 2 at {levels}; {phase1:,} phase-1 agent-iterations "
+            f"(+ at most {phase2:,} phase-2 attempts); estimated "
+            f"{speed.estimate_seconds(phase1, phase2, threads) / 60:.1f} min on {threads} thread{'s' * (threads != 1)} "
+            f"({jobs} process{'es' * (jobs != 1)}) of an idle machine; "
+            f"output {args.out}",
+            flush=True,
+        )
+        start = time.perf_counter()
+        timings = run_profiles(args, configs, seeds, labels, jobs, threads_each)
+        summarise(args.out, configs)
+        wall = time.perf_counter() - start
+        manifest = {
+            "command": ["python", "experiments/reproduce_paper.py", *(argv if argv is not None else sys.argv[1:])],
+            "profiles": {p: to_dict(c) for p, c in configs.items()},
+            "root_seed": args.seed,
+            "agents_per_condition": args.agents,
+            "quick": args.quick,
+            "agents": [
+                {"index": i, "condition": c.value, "seed": int(s)}
+                for i, (c, s) in enumerate(zip(labels, seeds.tolist(), strict=True))
+            ],
+            "versions": versions(),
+            "git_commit": git_commit(),
+            "wall_seconds_this_session": round(wall, 1),
+            "jobs": jobs,
+            "timing_by_profile": timings,
+            "agent_iterations_per_second": round(phase1 / wall) if wall > 0 else None,
+            "outputs": [name for name in OUTPUTS if name not in ("parts", "checkpoints")],
+        }
+        write_json(manifest, args.out / "manifest.json")
+        print(f"done in {wall / 60:.1f} min; results in {args.out}")
+        return 0
 
 
 if __name__ == "__main__":

@@ -308,46 +308,46 @@ def main(argv: list[str] | None = None) -> int:
         args.attempts = QUICK["attempts"] if args.quick else ProtocolConfig().attempts
     if args.map_size is None:
         args.map_size = QUICK["map_size"] if args.quick else MAP_SIZE
-    prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS)
-    levels = list(args.experience)  # sorted and distinct
-    config = Config.for_profile(
-        args.profile, phase1_iterations=max(levels), experience=tuple(levels), attempts=args.attempts
-    )
-    conditions = list(dict.fromkeys(args.conditions))
-    seeds, labels = condition_seeds(args.seed, conditions, args.agents)
-    print(
-        f"torchtool social ({args.profile}): {len(conditions)} conditions x {args.agents} agents, phase 1 of "
-        f"{max(levels)} iterations once, phase 2 at {levels} under {list(dict.fromkeys(args.settings))} "
-        f"(hint h = {args.hint_strength}, modeling schedule {args.schedule}); output {args.out}",
-        flush=True,
-    )
-    start = time.perf_counter()
-    timing = run_all(args, config, seeds, labels)
-    summarise(args, config)
-    shutil.rmtree(args.out / "checkpoints", ignore_errors=True)
-    wall = time.perf_counter() - start
-    write_json(
-        {
-            "command": ["python", "experiments/social.py", *(argv if argv is not None else sys.argv[1:])],
-            "config": to_dict(config),
-            "social": {name: to_dict(social) for name, social in _social_configs(args).items()},
-            "root_seed": args.seed,
-            "agents_per_condition": args.agents,
-            "quick": args.quick,
-            "agents": [
-                {"index": i, "condition": c.value, "seed": int(s)}
-                for i, (c, s) in enumerate(zip(labels, seeds.tolist(), strict=True))
-            ],
-            "versions": versions(),
-            "git_commit": git_commit(),
-            "wall_seconds_this_session": round(wall, 1),
-            "timing": timing,
-            "outputs": [name for name in OUTPUTS if name not in ("parts", "checkpoints")],
-        },
-        args.out / "manifest.json",
-    )
-    print(f"done in {wall / 60:.1f} min; results in {args.out}")
-    return 0
+    with prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS):
+        levels = list(args.experience)  # sorted and distinct
+        config = Config.for_profile(
+            args.profile, phase1_iterations=max(levels), experience=tuple(levels), attempts=args.attempts
+        )
+        conditions = list(dict.fromkeys(args.conditions))
+        seeds, labels = condition_seeds(args.seed, conditions, args.agents)
+        print(
+            f"torchtool social ({args.profile}): {len(conditions)} conditions x {args.agents} agents, phase 1 of "
+            f"{max(levels)} iterations once, phase 2 at {levels} under {list(dict.fromkeys(args.settings))} "
+            f"(hint h = {args.hint_strength}, modeling schedule {args.schedule}); output {args.out}",
+            flush=True,
+        )
+        start = time.perf_counter()
+        timing = run_all(args, config, seeds, labels)
+        summarise(args, config)
+        shutil.rmtree(args.out / "checkpoints", ignore_errors=True)
+        wall = time.perf_counter() - start
+        write_json(
+            {
+                "command": ["python", "experiments/social.py", *(argv if argv is not None else sys.argv[1:])],
+                "config": to_dict(config),
+                "social": {name: to_dict(social) for name, social in _social_configs(args).items()},
+                "root_seed": args.seed,
+                "agents_per_condition": args.agents,
+                "quick": args.quick,
+                "agents": [
+                    {"index": i, "condition": c.value, "seed": int(s)}
+                    for i, (c, s) in enumerate(zip(labels, seeds.tolist(), strict=True))
+                ],
+                "versions": versions(),
+                "git_commit": git_commit(),
+                "wall_seconds_this_session": round(wall, 1),
+                "timing": timing,
+                "outputs": [name for name in OUTPUTS if name not in ("parts", "checkpoints")],
+            },
+            args.out / "manifest.json",
+        )
+        print(f"done in {wall / 60:.1f} min; results in {args.out}")
+        return 0
 
 
 if __name__ == "__main__":

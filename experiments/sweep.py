@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from _common import Parser, add_sweep_arguments, execute_sweep, git_commit, versions, write_json
+from _common import Parser, add_sweep_arguments, execute_sweep, git_commit, held_folder, versions, write_json
 
 from torchtool import sweep, sweep_plan
 from torchtool.shard import MARKER, folder
@@ -58,13 +58,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"sweep {args.sweep}: {sweep.describe_cost(spec)}; output {out}", flush=True)
     if args.dry_run:
         return 0
-    return run(spec, out, args, argv, source=args.sweep.read_text())
+    with held_folder(parser, out) as lock:  # the shards, the merged tables and the manifest
+        return run(spec, out, args, argv, lock, source=args.sweep.read_text())
 
 
-def run(spec: sweep_plan.SweepSpec, out: Path, args, argv, source: str | None = None) -> int:
-    """Execute the sweep and write its manifest; the exit status (0 complete, 1 shards failed, 2 unusable)."""
+def run(spec: sweep_plan.SweepSpec, out: Path, args, argv, lock, source: str | None = None) -> int:
+    """Execute the sweep in ``out`` (held: ``lock``) and write its manifest; the exit status (0 complete, 1 shards
+    failed, 2 unusable)."""
     start = time.perf_counter()
-    report, status = execute_sweep("sweep", spec, out, args)
+    report, status = execute_sweep("sweep", spec, out, args, lock)
     if report is None or status != 0:
         return status
     wall = time.perf_counter() - start

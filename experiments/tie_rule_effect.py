@@ -44,78 +44,78 @@ def build_parser() -> Parser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    prepare_output(
+    with prepare_output(
         parser,
         args.out,
         overwrite=args.overwrite,
         resume=False,
         outputs=("summary.md", "comparison.csv", "manifest.json"),
-    )
-    args.agents = agents_per_condition(args)
-    levels = experience_levels(args)
-    seeds, labels = condition_seeds(args.seed, PAPER_CONDITIONS, args.agents)
-    tables, configs, start = {}, {}, time.perf_counter()
-    for profile in args.profiles:
-        base = Config.for_profile(profile, phase1_iterations=max(levels), experience=levels)
-        for rule in TieRule:
-            config = dataclasses.replace(base, agent=dataclasses.replace(base.agent, tie_rule=rule))
-            configs[f"{profile}/{rule.value}"] = to_dict(config)
-            print(f"{profile}, tie rule {rule.value}: {len(labels)} agents", flush=True)
-            result = run(config, seeds, labels)
-            table = metrics.phase2_table(result, metrics.RunLabels.of(profile, result.state), config)
-            tables[(profile, rule)] = table
-    rows = []
-    key = ["condition", "seed", "experience", "problem"]
-    for profile in args.profiles:
-        random = tables[(profile, TieRule.RANDOM)].set_index(key)
-        lowest = tables[(profile, TieRule.LOWEST_INDEX)].set_index(key)
-        for (condition, experience), group in random.groupby(["condition", "experience"], sort=False):
-            other = lowest.loc[group.index]
-            k1, k2, n = int(group["success"].sum()), int(other["success"].sum()), len(group)
-            low1, high1 = metrics.wilson_interval(k1, n)
-            low2, high2 = metrics.wilson_interval(k2, n)
-            rows.append(
-                {
-                    "profile": profile,
-                    "condition": condition,
-                    "experience": experience,
-                    "outcomes": n,
-                    "random": k1 / n,
-                    "random_low": float(low1),
-                    "random_high": float(high1),
-                    "lowest_index": k2 / n,
-                    "lowest_low": float(low2),
-                    "lowest_high": float(high2),
-                    "difference": (k2 - k1) / n,
-                    "outcomes_that_differ": int((group["success"] != other["success"]).sum()),
-                }
-            )
-    comparison = pd.DataFrame(rows)
-    comparison.to_csv(args.out / "comparison.csv", index=False)
-    overlap = (comparison["random_low"] <= comparison["lowest_high"]) & (
-        comparison["lowest_low"] <= comparison["random_high"]
-    )
-    text = [
-        "# Tie rule: random vs lowest_index\n",
-        f"Phase-2 success per (agent, level, problem), pooled over the problems; {args.agents} agents per "
-        f"condition, phase 1 of {max(levels)} iterations, seed {args.seed}.\n",
-        metrics.markdown(comparison),
-        f"\nIntervals overlap in {int(overlap.sum())} of {len(comparison)} cells; mean |difference| "
-        f"{comparison['difference'].abs().mean():.3f}.\n",
-    ]
-    write_text("\n".join(text), args.out / "summary.md")
-    write_json(
-        {
-            "command": ["python", "experiments/tie_rule_effect.py", *(argv if argv is not None else sys.argv[1:])],
-            "configs": configs,
-            "versions": versions(),
-            "git_commit": git_commit(),
-            "wall_seconds": round(time.perf_counter() - start, 1),
-        },
-        args.out / "manifest.json",
-    )
-    print("\n".join(text))
-    return 0
+    ):
+        args.agents = agents_per_condition(args)
+        levels = experience_levels(args)
+        seeds, labels = condition_seeds(args.seed, PAPER_CONDITIONS, args.agents)
+        tables, configs, start = {}, {}, time.perf_counter()
+        for profile in args.profiles:
+            base = Config.for_profile(profile, phase1_iterations=max(levels), experience=levels)
+            for rule in TieRule:
+                config = dataclasses.replace(base, agent=dataclasses.replace(base.agent, tie_rule=rule))
+                configs[f"{profile}/{rule.value}"] = to_dict(config)
+                print(f"{profile}, tie rule {rule.value}: {len(labels)} agents", flush=True)
+                result = run(config, seeds, labels)
+                table = metrics.phase2_table(result, metrics.RunLabels.of(profile, result.state), config)
+                tables[(profile, rule)] = table
+        rows = []
+        key = ["condition", "seed", "experience", "problem"]
+        for profile in args.profiles:
+            random = tables[(profile, TieRule.RANDOM)].set_index(key)
+            lowest = tables[(profile, TieRule.LOWEST_INDEX)].set_index(key)
+            for (condition, experience), group in random.groupby(["condition", "experience"], sort=False):
+                other = lowest.loc[group.index]
+                k1, k2, n = int(group["success"].sum()), int(other["success"].sum()), len(group)
+                low1, high1 = metrics.wilson_interval(k1, n)
+                low2, high2 = metrics.wilson_interval(k2, n)
+                rows.append(
+                    {
+                        "profile": profile,
+                        "condition": condition,
+                        "experience": experience,
+                        "outcomes": n,
+                        "random": k1 / n,
+                        "random_low": float(low1),
+                        "random_high": float(high1),
+                        "lowest_index": k2 / n,
+                        "lowest_low": float(low2),
+                        "lowest_high": float(high2),
+                        "difference": (k2 - k1) / n,
+                        "outcomes_that_differ": int((group["success"] != other["success"]).sum()),
+                    }
+                )
+        comparison = pd.DataFrame(rows)
+        comparison.to_csv(args.out / "comparison.csv", index=False)
+        overlap = (comparison["random_low"] <= comparison["lowest_high"]) & (
+            comparison["lowest_low"] <= comparison["random_high"]
+        )
+        text = [
+            "# Tie rule: random vs lowest_index\n",
+            f"Phase-2 success per (agent, level, problem), pooled over the problems; {args.agents} agents per "
+            f"condition, phase 1 of {max(levels)} iterations, seed {args.seed}.\n",
+            metrics.markdown(comparison),
+            f"\nIntervals overlap in {int(overlap.sum())} of {len(comparison)} cells; mean |difference| "
+            f"{comparison['difference'].abs().mean():.3f}.\n",
+        ]
+        write_text("\n".join(text), args.out / "summary.md")
+        write_json(
+            {
+                "command": ["python", "experiments/tie_rule_effect.py", *(argv if argv is not None else sys.argv[1:])],
+                "configs": configs,
+                "versions": versions(),
+                "git_commit": git_commit(),
+                "wall_seconds": round(time.perf_counter() - start, 1),
+            },
+            args.out / "manifest.json",
+        )
+        print("\n".join(text))
+        return 0
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import torch
-from _common import Parser, non_negative_int, positive_int
+from _common import Parser, held_folder, non_negative_int, positive_int
 from tqdm import tqdm
 
 from torchtool import checkpoint
@@ -79,22 +79,29 @@ def main(argv: list[str] | None = None) -> int:
     name = args.run_name or f"{args.profile}-{'-'.join(c.value for c in conditions)}-{args.agents}x-seed{args.seed}"
     folder = args.checkpoints / name
     config = Config.for_profile(args.profile, phase1_iterations=args.iterations, experience=(args.iterations,))
-    found = checkpoint.latest(folder)
-    if found is not None and not args.resume:
-        if not args.overwrite:
-            parser.error(f"--run-name: {folder} already holds checkpoints; pass --resume to continue or --overwrite")
-        shutil.rmtree(folder)
-        found = None
-    with Interrupt() as interrupt:
-        if args.resume and found is not None:
-            run = checkpoint.load(found, expected=config)
-            print(f"resuming {folder} at iteration {run.iteration}", flush=True)
-        else:
-            seeds, labels = condition_seeds(args.seed, conditions, args.agents)
-            run = ProtocolRun.start(config, seeds, labels, dtype=getattr(torch, args.dtype))
-            checkpoint.save(run, folder, keep=args.keep)
-            print(f"training {run.state.num_agents} agents into {folder}", flush=True)
-        return _train(run, args, folder, name, interrupt)
+    with held_folder(parser, folder, "--run-name"):
+        found = checkpoint.latest(folder)
+        if found is not None and not args.resume:
+            if not args.overwrite:
+                parser.error(
+                    f"--run-name: {folder} already holds checkpoints; pass --resume to continue or --overwrite"
+                )
+            for entry in folder.iterdir():  # the folder's contents: the folder itself stays, and with it the lock
+                if entry.is_dir():
+                    shutil.rmtree(entry)
+                else:
+                    entry.unlink()
+            found = None
+        with Interrupt() as interrupt:
+            if args.resume and found is not None:
+                run = checkpoint.load(found, expected=config)
+                print(f"resuming {folder} at iteration {run.iteration}", flush=True)
+            else:
+                seeds, labels = condition_seeds(args.seed, conditions, args.agents)
+                run = ProtocolRun.start(config, seeds, labels, dtype=getattr(torch, args.dtype))
+                checkpoint.save(run, folder, keep=args.keep)
+                print(f"training {run.state.num_agents} agents into {folder}", flush=True)
+            return _train(run, args, folder, name, interrupt)
 
 
 def _train(run: ProtocolRun, args, folder: Path, name: str, interrupt: Interrupt) -> int:

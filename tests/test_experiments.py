@@ -24,7 +24,7 @@ from PIL import Image
 from processes import children, running
 from states import all_tensors, assert_same
 
-from torchtool import checkpoint
+from torchtool import checkpoint, files
 from torchtool.config import (
     DEFAULT_PROFILE,
     PAPER_AGENTS_PER_CONDITION,
@@ -293,6 +293,52 @@ def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], stderr
     assert "Traceback" not in stderr
+
+
+class _Stopped(Exception):
+    """Raised by a script's patched main computation, once the test has looked at the output folder's lock."""
+
+
+@pytest.mark.parametrize(
+    ("script", "computation"),
+    [
+        ("reproduce_paper", "run_profiles"),
+        ("social", "run_all"),
+        ("compare_lp", "_run_arms"),
+        ("tie_rule_effect", "run"),
+        ("baselines", "random_search"),
+    ],
+)
+def test_a_run_holds_its_output_folder_and_a_second_run_there_stops(script, computation, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    with files.FolderLock(out):  # another run writing into out
+        status, stdout, stderr = run_main(script, "--out", str(out))
+        assert status == 2 and stdout == "", stderr
+        assert stderr.strip().splitlines() == [
+            f"{script}.py: error: --out: {out} is in use: another run is writing "
+            "into it; wait for it to end, or choose another folder"
+        ]
+    assert list(out.iterdir()) == []  # the refused run wrote nothing
+
+    held = []
+
+    def look(*args, **kwargs):
+        with pytest.raises(files.FolderInUse):
+            files.FolderLock(out).acquire()
+        held.append(True)
+        raise _Stopped
+
+    monkeypatch.setattr(_script(script), computation, look)
+    with pytest.raises(_Stopped), contextlib.redirect_stdout(io.StringIO()):
+        _script(script).main(["--out", str(out), "--overwrite"])
+    assert held == [True]  # the script's main computation ran with the folder locked ...
+    with files.FolderLock(out):  # ... and the lock ended with main(), here by an exception
+        pass
+    (out / "leftover.txt").write_text("from an earlier run")
+    status, _, stderr = run_main(script, "--out", str(out))
+    assert status == 2 and "exists and is not empty" in stderr, stderr
+    with files.FolderLock(out):  # refused inside the lock: released too
+        pass
 
 
 SCRIPT_NAMES = sorted(path.stem for path in SCRIPTS.glob("*.py") if not path.name.startswith("_"))

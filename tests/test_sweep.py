@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 from test_experiments import run_main
 
-from torchtool import shard, sweep, sweep_plan
+from torchtool import files, shard, sweep, sweep_plan
 from torchtool.protocol import ProtocolRun, condition_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -240,6 +240,50 @@ def test_a_folder_holds_one_sweep(tmp_path):
     sweep._check_plan(_spec(), out)
     with pytest.raises(sweep_plan.SweepError, match="holds another sweep"):
         sweep._check_plan(_spec(agents=5), out)
+
+
+def test_a_folder_runs_one_sweep_at_a_time(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    with files.FolderLock(out), pytest.raises(sweep_plan.SweepError, match="is in use: another run is writing"):
+        sweep.execute(_spec(), out, workers=1, progress=False)  # another sweep is running in out
+    assert list(out.iterdir()) == []  # refused before the folder was touched
+    held = []
+
+    def look(*args, **kwargs):
+        with pytest.raises(files.FolderInUse):
+            files.FolderLock(out).acquire()
+        held.append(True)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "_run_local", look)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.execute(_spec(), out, workers=1, progress=False)
+    assert held == [True]  # the shards run with the folder locked, and the lock ends with execute, however it ends
+    with files.FolderLock(out):
+        pass
+
+
+def test_a_caller_that_holds_the_folder_lends_its_lock_to_the_sweep(tmp_path):
+    out = tmp_path / "out"
+    with files.FolderLock(out) as lock:
+        report = sweep.execute(_spec(), out, workers=1, progress=False, lock=lock)
+        assert report.merged and lock.held  # ran inside the caller's lock, which stays held
+        with pytest.raises(ValueError, match="lock: expected a held lock on"):
+            sweep.execute(_spec(), tmp_path / "elsewhere", workers=1, progress=False, lock=lock)
+    with pytest.raises(ValueError, match=r"\(held: False\)"):
+        sweep.execute(_spec(), out, workers=1, progress=False, lock=lock)
+
+
+@pytest.mark.parametrize("script", ["sweep", "ablation"])
+def test_the_sweep_scripts_stop_on_a_folder_that_another_run_holds(script, tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(SWEEP.format(agents=4, shard_agents=2, low=15, high=30, attempts=4))
+    out = tmp_path / "out"
+    arguments = [str(path)] if script == "sweep" else ["--quick"]
+    with files.FolderLock(out):
+        status, _, stderr = run_main(script, *arguments, "--out", str(out))
+    assert status == 2 and stderr.strip().splitlines()[-1].startswith(f"{script}.py: error: --out: {out} is in use")
+    assert list(out.iterdir()) == []  # not even the ablation's sweep file
 
 
 def test_cli_dry_run_prints_the_cost_and_a_bad_file_names_line_and_field(tmp_path):

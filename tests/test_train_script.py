@@ -11,9 +11,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
-from test_experiments import PHASE2_COLUMNS, ROOT, SCRIPTS, _check_columns, run_main_ok
+from test_experiments import PHASE2_COLUMNS, ROOT, SCRIPTS, _check_columns, run_main, run_main_ok
 
-from torchtool import checkpoint
+from torchtool import checkpoint, files
 
 
 def _arguments(folder: Path) -> list[str]:
@@ -125,3 +125,27 @@ def test_phase2_from_a_checkpoint(tmp_path, trained):
     _check_columns(table, PHASE2_COLUMNS)
     assert len(table) == 6 * 3 and set(table["experience"]) == {int(middle.name.split("-")[1])}
     assert (out / "summary.md").exists() and (out / "manifest.json").exists()
+
+
+def test_train_refuses_a_used_run_folder_unless_told_and_a_held_one_always(tmp_path):
+    arguments = ["--agents", "1", "--iterations", "0", "--checkpoints", str(tmp_path), "--run-name", "r"]
+    run_main_ok("train", *arguments)
+    first = checkpoint.list_checkpoints(tmp_path / "r")
+    status, _, stderr = run_main("train", *arguments)
+    assert status == 2 and "already holds checkpoints; pass --resume to continue or --overwrite" in stderr, stderr
+    (tmp_path / "r" / "stray.txt").write_text("left by hand")
+    run_main_ok("train", *arguments, "--overwrite")
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == sorted(p.name for p in first)  # nothing else
+    with files.FolderLock(tmp_path / "r"):  # another train.py writing into this run's folder
+        for extra in ([], ["--resume"], ["--overwrite"]):
+            status, _, stderr = run_main("train", *arguments, *extra)
+            assert status == 2 and f"--run-name: {tmp_path / 'r'} is in use: another run" in stderr, stderr
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == sorted(p.name for p in first)  # untouched
+
+
+def test_phase2_refuses_an_output_folder_that_another_run_holds(tmp_path, trained):
+    out = tmp_path / "phase2"
+    with files.FolderLock(out):
+        status, _, stderr = run_main("phase2", "--from", str(trained / "run"), "--out", str(out))
+    assert status == 2 and f"--out: {out} is in use: another run" in stderr, stderr
+    assert list(out.iterdir()) == []

@@ -36,7 +36,7 @@ from tqdm import tqdm
 
 from torchtool import metrics, speed, worker
 from torchtool.config import to_dict
-from torchtool.files import write_csv, write_json, write_parquet, write_text
+from torchtool.files import FolderInUse, FolderLock, write_csv, write_json, write_parquet, write_text
 from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
 from torchtool.sweep_plan import SweepError, SweepSpec, cells, shards
 
@@ -353,6 +353,7 @@ def execute(
     scheduler: str | None = None,
     threads: int | None = None,
     progress: bool = True,
+    lock: FolderLock | None = None,
 ) -> SweepReport:
     """Run the shards of ``spec`` that are not complete in ``out``, then merge the tables if all are.
 
@@ -365,13 +366,42 @@ def execute(
         threads: torch / numba threads per shard; default: cores // workers locally, the worker's default on a
             remote cluster.
         progress: show the progress display.
+        lock: the caller's :class:`~torchtool.files.FolderLock` on ``out``, held, where it holds the folder for
+            longer than the sweep (a script that writes its own files beside the sweep's); None: the sweep takes the
+            lock itself for as long as it runs.
 
     Raises:
-        SweepError: for a folder that holds another sweep, a scheduler address without the dask backend, or the
-            dask backend without Dask installed.
+        SweepError: for a folder that holds another sweep or that another sweep is running in (its
+            :class:`~torchtool.files.FolderLock` is held while this runs), a scheduler address without the dask
+            backend, or the dask backend without Dask installed.
     """
     out = Path(out)
     _check_backend(backend, scheduler)
+    if lock is not None:
+        if not (lock.held and lock.folder.resolve() == out.resolve()):
+            raise ValueError(f"lock: expected a held lock on {out}, got one on {lock.folder} (held: {lock.held})")
+        return _execute_in(out, spec, backend, workers, scheduler, threads, progress)
+    own = FolderLock(out)
+    try:
+        own.acquire()
+    except FolderInUse as error:
+        raise SweepError(str(error)) from None
+    try:
+        return _execute_in(out, spec, backend, workers, scheduler, threads, progress)
+    finally:
+        own.release()
+
+
+def _execute_in(
+    out: Path,
+    spec: SweepSpec,
+    backend: Backend,
+    workers: int | None,
+    scheduler: str | None,
+    threads: int | None,
+    progress: bool,
+) -> SweepReport:
+    """:func:`execute` in the locked folder ``out``."""
     _prepare_folder(spec, out)
     all_tasks = tasks(spec)
     todo = [task for task in all_tasks if not is_complete(out, task.key)]
