@@ -214,6 +214,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.dry_run:
         return 0
     with held_folder(parser, out) as lock:  # the sweep file, the shards, the report and the manifest
+        try:
+            sweep.check_plan(spec, out)  # before the sweep file: a folder of another sweep keeps its own
+        except sweep_plan.SweepError as error:
+            parser.error(str(error))
         write_text(text, out / "sweep.toml")
         start = time.perf_counter()
         result, status = execute_sweep("ablation", spec, out, args, lock)

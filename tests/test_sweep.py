@@ -237,9 +237,9 @@ def test_partial_or_damaged_outputs_are_never_taken_as_complete(tmp_path, refere
 def test_a_folder_holds_one_sweep(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
-    sweep._check_plan(_spec(), out)
+    sweep.check_plan(_spec(), out)
     with pytest.raises(sweep_plan.SweepError, match="holds another sweep"):
-        sweep._check_plan(_spec(agents=5), out)
+        sweep.check_plan(_spec(agents=5), out)
 
 
 def test_a_folder_runs_one_sweep_at_a_time(tmp_path, monkeypatch):
@@ -284,6 +284,16 @@ def test_the_sweep_scripts_stop_on_a_folder_that_another_run_holds(script, tmp_p
         status, _, stderr = run_main(script, *arguments, "--out", str(out))
     assert status == 2 and stderr.strip().splitlines()[-1].startswith(f"{script}.py: error: --out: {out} is in use")
     assert list(out.iterdir()) == []  # not even the ablation's sweep file
+
+
+def test_the_ablation_leaves_the_folder_of_another_sweep_as_it_was(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    sweep.check_plan(_spec(), out)
+    (out / "sweep.toml").write_text("the other sweep's file")
+    status, _, stderr = run_main("ablation", "--quick", "--out", str(out))
+    assert status == 2 and "holds another sweep" in stderr, stderr
+    assert (out / "sweep.toml").read_text() == "the other sweep's file"
 
 
 def test_cli_dry_run_prints_the_cost_and_a_bad_file_names_line_and_field(tmp_path):

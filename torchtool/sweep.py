@@ -141,7 +141,12 @@ def describe_cost(spec: SweepSpec) -> str:
     )
 
 
-def _check_plan(spec: SweepSpec, out: Path) -> None:
+def check_plan(spec: SweepSpec, out: Path) -> None:
+    """Check that the folder ``out`` holds ``spec``'s sweep, or none yet (then record ``spec``'s plan in it).
+
+    Raises:
+        SweepError: ``out`` holds another sweep.
+    """
     path = out / PLAN
     mine = plan(spec)
     if path.exists():
@@ -329,7 +334,7 @@ def _check_backend(backend: Backend, scheduler: str | None) -> None:
 def _prepare_folder(spec: SweepSpec, out: Path) -> None:
     """Create the output folder, check it holds this sweep, and clear the partial folders of killed shards."""
     out.mkdir(parents=True, exist_ok=True)
-    _check_plan(spec, out)
+    check_plan(spec, out)
     for stale in partial_folders(out):  # left by shards killed part-way in an earlier run: never complete
         shutil.rmtree(stale, ignore_errors=True)
 
