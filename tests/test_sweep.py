@@ -263,11 +263,12 @@ def test_a_folder_runs_one_sweep_at_a_time(tmp_path, monkeypatch):
         pass
 
 
-def test_a_caller_that_holds_the_folder_lends_its_lock_to_the_sweep(tmp_path):
+def test_a_caller_that_holds_the_folder_lends_its_lock_to_the_sweep(tmp_path, executed):
     out = tmp_path / "out"
+    shutil.copytree(executed[0], out)  # complete: the sweep only merges (here inside the caller's lock)
     with files.FolderLock(out) as lock:
         report = sweep.execute(_spec(), out, workers=1, progress=False, lock=lock)
-        assert report.merged and lock.held  # ran inside the caller's lock, which stays held
+        assert report.merged and report.skipped == 4 and lock.held  # the caller's lock stays held
         with pytest.raises(ValueError, match="lock: expected a held lock on"):
             sweep.execute(_spec(), tmp_path / "elsewhere", workers=1, progress=False, lock=lock)
     with pytest.raises(ValueError, match=r"\(held: False\)"):
