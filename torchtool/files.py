@@ -121,6 +121,8 @@ class FolderLock:
     The lock is the operating system's advisory ``flock`` on the folder itself, so no lock file appears among the
     outputs, and it ends when its holder releases it or when the holding process ends, even killed: a dead run never
     leaves a stale lock behind. It is not re-entrant: a second lock on the same folder fails in the same process too.
+    A child process started by ``fork`` would share the lock until it ends; the project starts its workers by
+    ``spawn``, which passes no descriptor on.
     Where the file system has no such locks (some network file systems; Windows), the run goes on unlocked, with a
     warning.
 
