@@ -191,9 +191,9 @@ def held_folder(parser: Parser, folder: Path, option: str = "--out") -> Iterator
     """Hold ``folder`` (created if missing) for the ``with`` block, so that no second run writes into it meanwhile;
     yields the held :class:`~torchtool.files.FolderLock` (for :func:`execute_sweep`).
 
-    The lock is a :class:`~torchtool.files.FolderLock`: where another run holds it, the script stops with a one-line
-    error on ``option``. It is released when the block ends, however it ends, so a script wraps the rest of its
-    ``main()`` in the block: the tests run scripts one after another in one process, on the same folders.
+    Where another run holds the folder, the script stops with a one-line error on ``option``. The lock is released
+    when the block ends, however it ends, so a script wraps the rest of its ``main()`` in the block: the tests run
+    scripts one after another in one process, on the same folders.
     """
     lock = files.FolderLock(folder)
     try:
