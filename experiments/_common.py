@@ -186,6 +186,14 @@ def condition(text: str) -> Condition:
     return parsed
 
 
+def remove(path: Path) -> None:
+    """Remove ``path``: a folder with its contents, a file, or nothing where it does not exist."""
+    if path.is_dir():
+        shutil.rmtree(path)
+    elif path.exists():
+        path.unlink()
+
+
 @contextlib.contextmanager
 def held_folder(parser: Parser, folder: Path, option: str = "--out") -> Iterator[files.FolderLock]:
     """Hold ``folder`` (created if missing) for the ``with`` block, so that no second run writes into it meanwhile;
@@ -224,11 +232,7 @@ def prepare_output(
         if any(out.iterdir()):
             if overwrite:
                 for name in outputs:
-                    target = out / name
-                    if target.is_dir():
-                        shutil.rmtree(target)
-                    elif target.exists():
-                        target.unlink()
+                    remove(out / name)
             elif not resume:
                 parser.error(
                     f"--out: {out} exists and is not empty; pass --overwrite to replace it or --resume to continue"

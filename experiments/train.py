@@ -10,14 +10,13 @@ and records of an uninterrupted run. Phase 2 from any checkpoint: experiments/ph
 
 from __future__ import annotations
 
-import shutil
 import signal
 import sys
 import time
 from pathlib import Path
 
 import torch
-from _common import Parser, held_folder, non_negative_int, positive_int
+from _common import Parser, held_folder, non_negative_int, positive_int, remove
 from tqdm import tqdm
 
 from torchtool import checkpoint
@@ -87,10 +86,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"--run-name: {folder} already holds checkpoints; pass --resume to continue or --overwrite"
                 )
             for entry in folder.iterdir():  # the folder's contents: the folder itself stays, and with it the lock
-                if entry.is_dir():
-                    shutil.rmtree(entry)
-                else:
-                    entry.unlink()
+                remove(entry)
             found = None
         with Interrupt() as interrupt:
             if args.resume and found is not None:

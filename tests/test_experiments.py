@@ -295,6 +295,19 @@ def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):
     assert "Traceback" not in stderr
 
 
+def test_overwrite_clears_the_known_outputs_and_nothing_else(tmp_path):
+    common = _script("_common")
+    out = tmp_path / "out"
+    (out / "parts" / "icdl2016").mkdir(parents=True)
+    (out / "parts" / "icdl2016" / "attempts.parquet").write_text("old")
+    (out / "summary.md").write_text("old")
+    (out / "notes.txt").write_text("the user's own")
+    with common.prepare_output(
+        common.Parser(prog="test"), out, overwrite=True, resume=False, outputs=("summary.md", "parts", "absent.csv")
+    ):
+        assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
 class _Stopped(Exception):
     """Raised by a script's patched main computation, once the test has looked at the output folder's lock."""
 

@@ -113,8 +113,9 @@ the A = 500 phase 1 of ``experiments/bench.py`` (icdl2016, float32, 2 threads), 
 def _work(count: torch.Tensor, rows: torch.Tensor) -> int:
     """The (listed agent, stored item) pairs a search scans by brute force: the listed agents' counts, summed.
 
-    On the CPU tensors of a kernel call, summed by numpy: a few microseconds less than torch's indexing and sum, in a
-    call made some eleven times per iteration.
+    Called only for the kernels, whose tensors are on the CPU, so summed by numpy rather than by torch's indexing and
+    sum: some eleven calls per iteration (experiments/README.md, "The buffers' reads in one loop", "Three of those
+    calls made lighter", which pairs this and two other trims against the code before).
     """
     return int(count.numpy()[rows.numpy()].sum())
 
