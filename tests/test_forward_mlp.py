@@ -138,16 +138,17 @@ def test_nn_delta_with_goal_distance_is_eq3_on_a_hand_computed_sequence():
     stored_error = torch.full((1, 4), float("nan"), dtype=torch.float64)
     count = torch.zeros(1, dtype=torch.int64)
     one = torch.ones(1, dtype=torch.bool)
+    no_draw = torch.zeros(1, dtype=torch.float64)  # the tie-break draws are float64, as in the learner
     im = GoalInterest.empty(1, 4, torch.float64, "cpu")
     outcomes = allocate(1, 6, 4, torch.float64, SENTINEL, "cpu")
     agent = Config.for_profile("paper").agent
     for t in range(4):
         g, e = goals[t : t + 1], d[t : t + 1]
-        p = float(fm.nn_delta(stored, count, stored_error, g, e, one, TieRule.LOWEST_INDEX, torch.zeros(1))[0])
+        p = float(fm.nn_delta(stored, count, stored_error, g, e, one, TieRule.LOWEST_INDEX, no_draw)[0])
         # The paper's interest model on the same sequence: its running progress moves by (p_eq3 - P) / 1000.
         before = float(im.progress[0])
         outcomes[0, :, t] = reached[t]
-        im.update_(g, reached[t : t + 1], torch.tensor([t]), outcomes, one, agent, torch.zeros(1))
+        im.update_(g, reached[t : t + 1], torch.tensor([t]), outcomes, one, agent, no_draw)
         eq3 = before + 1000 * (float(im.progress[0]) - before)
         if t in by_hand:
             assert math.isclose(p, by_hand[t], abs_tol=1e-12) and math.isclose(eq3, by_hand[t], abs_tol=1e-9)

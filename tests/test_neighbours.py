@@ -68,7 +68,9 @@ def test_nearest_only_for_listed_agents_and_scaled():
     rows = torch.tensor([1, 4])
     for backend in ("kernels", "torch"):
         with use_backend(backend):
-            index, sq = neighbours.nearest(points, count, query, rows, TieRule.LOWEST_INDEX, torch.zeros(6), 2.0)
+            index, sq = neighbours.nearest(
+                points, count, query, rows, TieRule.LOWEST_INDEX, torch.zeros(6, dtype=torch.float64), 2.0
+            )
         assert index[[0, 2, 3, 5]].tolist() == [-1] * 4 and bool(torch.isinf(sq[[0, 2, 3, 5]]).all())
         plain = ((points[1] - 0.0) ** 2).sum(0)
         assert float(sq[1]) == pytest.approx(2 * float(plain.min()))
