@@ -41,18 +41,42 @@ def _records_equal(a: ProtocolResult, i: int, b: ProtocolResult, j: int, atol: f
             torch.testing.assert_close(getattr(x, name)[i], getattr(y, name)[j], rtol=0, atol=atol, equal_nan=True)
 
 
-@pytest.mark.parametrize("profile", ["paper", "icdl2016"])
-def test_an_agent_does_not_depend_on_its_batch(profile):
+@pytest.fixture(scope="module")
+def batch_of_64():
+    """``get(profile)``: (config, seeds, conditions, result) of a batch of 64 agents mixing all conditions, over 300
+    iterations and a phase 2; run once per profile and shared by the comparisons below."""
+    runs = {}
+
+    def get(profile: str):
+        if profile not in runs:
+            config = Config.for_profile(
+                profile, phase1_iterations=300, experience=(150, 300), attempts=20, problems=REACHABLE
+            )
+            seeds = derive_seeds(3, 64)
+            conditions = [CONDITIONS[(7 * i) % len(CONDITIONS)] for i in range(64)]
+            runs[profile] = config, seeds, conditions, run(config, seeds, conditions)
+        return runs[profile]
+
+    return get
+
+
+@pytest.mark.parametrize(
+    ("profile", "agents"),
+    [
+        ("icdl2016", [63, 17, 0]),
+        ("paper", [42]),
+        pytest.param("icdl2016", [42], marks=pytest.mark.slow),
+        pytest.param("paper", [63, 17, 0], marks=pytest.mark.slow),
+    ],
+    ids=["icdl2016-three_others", "paper-alone", "icdl2016-alone", "paper-three_others"],
+)  # the fast suite has each profile and each kind of smaller batch once; CI runs all four
+def test_an_agent_does_not_depend_on_its_batch(batch_of_64, profile, agents):
     """Agent k in a batch of 64 mixing all conditions == agent k alone, and == agent k in a batch of three others
-    in another order, over 300 iterations and a phase 2."""
-    config = Config.for_profile(profile, phase1_iterations=300, experience=(150, 300), attempts=20, problems=REACHABLE)
-    seeds = derive_seeds(3, 64)
-    conditions = [CONDITIONS[(7 * i) % len(CONDITIONS)] for i in range(64)]
-    batch = run(config, seeds, conditions)
-    for agents in ([42], [63, 17, 0]):  # the last, a middle and the first agent, each at another place
-        small = run(config, seeds[agents], [conditions[k] for k in agents])
-        for i, k in enumerate(agents):
-            _records_equal(small, i, batch, k, atol=1e-6)
+    in another order (the last, a middle and the first agent, each at another place)."""
+    config, seeds, conditions, batch = batch_of_64(profile)
+    small = run(config, seeds[agents], [conditions[k] for k in agents])
+    for i, k in enumerate(agents):
+        _records_equal(small, i, batch, k, atol=1e-6)
 
 
 def test_same_seed_same_history():
@@ -62,8 +86,8 @@ def test_same_seed_same_history():
     second = run(config, seeds, CONDITIONS * 2)
     for i in range(10):
         _records_equal(first, i, second, i, atol=0.0)
-    other = run(config, derive_seeds(10, 10), CONDITIONS * 2)
-    assert not torch.equal(first.phase1.motor, other.phase1.motor)
+    for i in range(5):  # agents i and i + 5 share a condition, not a seed
+        assert not torch.equal(first.phase1.motor[i], first.phase1.motor[i + 5])
 
 
 def test_torch_backend_equals_kernels():
