@@ -22,7 +22,7 @@ from torchtool.interest import GoalInterest
 from torchtool.memory import allocate, append_
 from torchtool.models import forward_mlp as fm
 from torchtool.models.forward_mlp import LAYOUTS, ForwardModel
-from torchtool.models.neighbours import SENTINEL
+from torchtool.models.neighbours import SENTINEL, use_backend
 from torchtool.protocol import ProtocolRun, condition_seeds, init_agents, run
 from torchtool.rng import Purpose, RandomStreams, derive_seeds
 
@@ -38,8 +38,15 @@ def _same(a: torch.Tensor, b: torch.Tensor) -> bool:
 def _drive(outputs, steps: int, num: int = 4, **options) -> tuple[torch.Tensor, torch.Tensor]:
     """Feed ``steps`` pairs (uniform motor x, y = outputs(t, x, noise)) to one model per agent, every sample counted.
 
-    Returns (errors (num, steps), interest (num, steps)).
+    Returns (errors (num, steps), interest (num, steps)). The nn-delta searches run by the brute force: past
+    ``kd_index.MIN_BUILD`` stored inputs the default backend would search through k-d trees, which find the same
+    points (tests/test_neighbours.py) and which this float64 harness would be alone in the fast suite to compile.
     """
+    with use_backend("kernels"):
+        return _drive_models(outputs, steps, num, **options)
+
+
+def _drive_models(outputs, steps: int, num: int, **options) -> tuple[torch.Tensor, torch.Tensor]:
     config = ForwardModelConfig(enabled=True, update=ProgressUpdate.EVERY_SAMPLE, **options)
     streams = RandomStreams(derive_seeds(5, num))
     model = ForwardModel.empty(HEAD, streams, steps, config, torch.float64, "cpu")
