@@ -207,6 +207,30 @@ def test_identical_min_backends_agree():
 
 
 @pytest.mark.parametrize("backend", ["kernels", "torch"])
+def test_every_search_refuses_tie_break_draws_that_are_not_float64(backend):
+    """A float32 draw would be rounded and, in the kernels, compiled for again: each search names the argument."""
+    memory = _context_memory(8)
+    rows = torch.arange(30)
+    context = memory.context[rows, :, 0].clone()
+    good, bad = torch.zeros(30, dtype=torch.float64), torch.zeros(30)
+    memory_min, nearest_slot = (memory.context, memory.competence, memory.count), torch.zeros(30, dtype=torch.int64)
+    config = AgentConfig()
+    calls = [  # (the draw's argument name, the search given that draw)
+        ("draw", lambda d: neighbours.nearest(memory.context, memory.count, context, rows, TieRule.RANDOM, d)),
+        ("draw_good", lambda d: neighbours.context_measures(memory, context, rows, config, d, good)),
+        ("draw_interest", lambda d: neighbours.context_measures(memory, context, rows, config, good, d)),
+        ("draw_cap", lambda d: neighbours.contextual_choice(memory, context, rows, config, d, good)),
+        ("draw_pick", lambda d: neighbours.contextual_choice(memory, context, rows, config, good, d)),
+        ("draw", lambda d: neighbours.identical_min(*memory_min, nearest_slot, rows, 0.001, 2, TieRule.RANDOM, d)),
+    ]
+    with use_backend(backend):
+        for name, call in calls:
+            call(good)  # float64: accepted
+            with pytest.raises(ValueError, match=f"^{name}: expected float64 tie-break draws, got torch.float32"):
+                call(bad)
+
+
+@pytest.mark.parametrize("backend", ["kernels", "torch"])
 def test_stored_exactly_finds_exact_copies_only(backend):
     buffer = torch.full((2, 3, 5), 9.0)
     buffer[0, :, 0] = torch.tensor([0.1, 0.2, 0.3])

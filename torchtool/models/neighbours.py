@@ -262,6 +262,17 @@ def keep_capped(
     return torch.where(over[:, None], closer | chosen, candidates)
 
 
+def _check_draws(**draws: torch.Tensor) -> None:
+    """Refuse tie-break draws that are not float64, naming the argument.
+
+    The learner's draws are float64 (``rng``). Draws of another dtype would be rounded otherwise, and numba would
+    compile each kernel once more for them.
+    """
+    for name, draw in draws.items():
+        if draw.dtype != torch.float64:
+            raise ValueError(f"{name}: expected float64 tie-break draws, got {draw.dtype}")
+
+
 def _scatter(default: torch.Tensor, rows: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
     out = default.clone()
     out[rows] = values.to(out.dtype)
@@ -291,6 +302,7 @@ def nearest(
     Returns:
         ``(index, sq)``: (A,) int64 the nearest slot (-1 if empty or not listed) and its squared distance (+inf).
     """
+    _check_draws(draw=draw)
     num, device = points.shape[0], points.device
     index = torch.full((num,), -1, dtype=torch.int64, device=device)
     sq = torch.full((num,), float("inf"), dtype=points.dtype, device=device)
@@ -386,6 +398,7 @@ def context_measures(
     otherwise 1 / (distance to the nearest good context / normaliser), ``interest_new_value_at_zero`` at distance
     0, ``interest_empty_value`` without a good context or for an empty model. The outputs are (Q,).
     """
+    _check_draws(draw_good=draw_good, draw_interest=draw_interest)
     num, dtype, device = context.shape[0], context.dtype, context.device
     if agent_of is not None:
         agents = memory.count.shape[0]
@@ -523,6 +536,7 @@ def contextual_choice(
     """
     from torchtool.config import KnownContextChoice
 
+    _check_draws(draw_cap=draw_cap, draw_pick=draw_pick)
     num, device = context.shape[0], context.device
     slot = torch.full((num,), -1, dtype=torch.int64, device=device)
     new = torch.ones(num, dtype=torch.bool, device=device)
@@ -582,6 +596,7 @@ def identical_min(
     Goals are S_Block goals (c, 0, -c) stored as contexts (A, 2, N): their 5-D distances are sqrt(2) times the
     contexts' (model.md §2.5, the original's c_old). Returns (A,) (+inf for agents not listed).
     """
+    _check_draws(draw=draw)
     num = goals.shape[0]
     out = torch.full((num,), float("inf"), dtype=goals.dtype, device=goals.device)
     random = tie_rule is TieRule.RANDOM
