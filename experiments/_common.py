@@ -261,6 +261,56 @@ def git_commit() -> str | None:
     return commit.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
 
 
+def provenance(script: str, argv: Sequence[str] | None, *, packages: dict[str, str] | None = None) -> dict:
+    """The keys with which every manifest says where its results came from.
+
+    Args:
+        script: the script's file name in ``experiments/``.
+        argv: its arguments as ``main(argv)`` received them; None where they are the process's own (``sys.argv``).
+        packages: versions of further packages the results depend on, added to :func:`versions`.
+
+    Returns:
+        ``command`` (the command line that reproduces the run), ``versions`` and ``git_commit``
+        (:func:`git_commit`).
+    """
+    arguments = sys.argv[1:] if argv is None else list(argv)
+    return {
+        "command": ["python", f"experiments/{script}", *arguments],
+        "versions": {**versions(), **(packages or {})},
+        "git_commit": git_commit(),
+    }
+
+
+def agents_record(args: argparse.Namespace, seeds, **labels: Sequence[Condition]) -> dict:
+    """The keys with which a protocol script's manifest lists its agents.
+
+    Args:
+        args: the parsed options, with ``--seed``, ``--agents`` (settled) and ``--quick``.
+        seeds: (A,) each agent's seed (a tensor or a sequence of integers).
+        labels: each agent's conditions, by the name the manifest gives them (e.g. ``condition=...``), each of A.
+
+    Returns:
+        ``root_seed``, ``agents_per_condition``, ``quick`` and ``agents``: per agent its index, its labels and its
+        seed.
+
+    Raises:
+        ValueError: a label sequence whose length is not the number of seeds.
+    """
+    seeds = [int(s) for s in (seeds.tolist() if hasattr(seeds, "tolist") else seeds)]
+    for name, values in labels.items():
+        if len(values) != len(seeds):
+            raise ValueError(f"labels {name!r}: {len(values)} conditions for {len(seeds)} seeds; give one per agent")
+    return {
+        "root_seed": args.seed,
+        "agents_per_condition": args.agents,
+        "quick": args.quick,
+        "agents": [
+            {"index": i, **{name: values[i].value for name, values in labels.items()}, "seed": seed}
+            for i, seed in enumerate(seeds)
+        ],
+    }
+
+
 def add_sweep_arguments(parser: Parser) -> None:
     """The options of a sweep's execution: --backend, --workers, --scheduler, --threads, --dry-run."""
     from torchtool.sweep import Backend

@@ -26,10 +26,9 @@ from _common import (
     agents_per_condition,
     execute_sweep,
     experience_levels,
-    git_commit,
     held_folder,
     positive_int,
-    versions,
+    provenance,
     write_csv,
     write_json,
     write_text,
@@ -227,13 +226,11 @@ def main(argv: list[str] | None = None) -> int:
         wall = time.perf_counter() - start
         write_json(
             {
-                "command": ["python", "experiments/ablation.py", *(argv if argv is not None else sys.argv[1:])],
+                **provenance("ablation.py", argv),
                 "sweep_file": text,
                 "profiles": [p.value for p in Profile],
                 "cost": sweep.cost(spec),
                 "this_call": {"skipped": result.skipped, "ran": len(result.ran)},
-                "versions": versions(),
-                "git_commit": git_commit(),
                 "wall_seconds_this_call": round(wall, 1),
             },
             out / "manifest.json",

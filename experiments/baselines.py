@@ -34,11 +34,10 @@ import pandas as pd
 from _common import (
     Parser,
     condition,
-    git_commit,
     non_negative_int,
     positive_int,
     prepare_output,
-    versions,
+    provenance,
     write_csv,
     write_json,
     write_text,
@@ -249,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         wall = time.perf_counter() - start
         write_json(
             {
-                "command": ["python", "experiments/baselines.py", *(argv if argv is not None else sys.argv[1:])],
+                **provenance("baselines.py", argv, packages=_gym_versions()),
                 "profile": args.profile,
                 "condition": args.condition.value,
                 "seeds": seeds,
@@ -262,8 +261,6 @@ def main(argv: list[str] | None = None) -> int:
                 "phase1": args.phase1,
                 "cma": {"popsize": args.cma_popsize, "sigma0": args.cma_sigma, "bounds": [-1, 1]},
                 "quick": args.quick,
-                "versions": {**versions(), **_gym_versions()},
-                "git_commit": git_commit(),
                 "wall_seconds": round(wall, 1),
                 "seconds_by_method": timing,
                 "outputs": list(OUTPUTS),

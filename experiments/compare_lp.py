@@ -29,10 +29,10 @@ from _common import (
     PAPER_EXPERIENCE,
     Parser,
     agents_per_condition,
+    agents_record,
     experience_levels,
-    git_commit,
     prepare_output,
-    versions,
+    provenance,
     write_csv,
     write_json,
     write_parquet,
@@ -185,17 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         wall = time.perf_counter() - start
         write_json(
             {
-                "command": ["python", "experiments/compare_lp.py", *(argv if argv is not None else sys.argv[1:])],
+                **provenance("compare_lp.py", argv),
                 "configs": {arm: to_dict(config) for arm, config in configs.items()},
-                "root_seed": args.seed,
-                "agents_per_condition": args.agents,
-                "quick": args.quick,
-                "agents": [
-                    {"index": i, "goal_condition": g.value, "forward_condition": f.value, "seed": int(s)}
-                    for i, (g, f, s) in enumerate(zip(labels["goal"], labels["forward"], seeds.tolist(), strict=True))
-                ],
-                "versions": versions(),
-                "git_commit": git_commit(),
+                **agents_record(args, seeds, goal_condition=labels["goal"], forward_condition=labels["forward"]),
                 "wall_seconds": round(wall, 1),
                 "seconds_by_run": timing,
                 "agent_iterations_per_second": round(2 * len(seeds) * iterations / wall) if wall > 0 else None,

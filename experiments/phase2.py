@@ -16,10 +16,9 @@ from pathlib import Path
 
 from _common import (
     Parser,
-    git_commit,
     positive_int,
     prepare_output,
-    versions,
+    provenance,
     write_csv,
     write_json,
     write_parquet,
@@ -88,13 +87,11 @@ def main(argv: list[str] | None = None) -> int:
         write_text(text, out / "summary.md")
         write_json(
             {
-                "command": ["python", "experiments/phase2.py", *(argv if argv is not None else sys.argv[1:])],
+                **provenance("phase2.py", argv),
                 "checkpoint": str(source),
                 "experience": level,
                 "config": to_dict(config),
                 "seeds": state.seeds.tolist(),
-                "versions": versions(),
-                "git_commit": git_commit(),
                 "wall_seconds": round(time.perf_counter() - start, 1),
             },
             out / "manifest.json",

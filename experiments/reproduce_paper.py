@@ -26,11 +26,11 @@ from _common import (
     BoundaryStates,
     Parser,
     agents_per_condition,
+    agents_record,
     experience_levels,
-    git_commit,
     positive_int,
     prepare_output,
-    versions,
+    provenance,
     write_csv,
     write_json,
     write_parquet,
@@ -282,17 +282,9 @@ def main(argv: list[str] | None = None) -> int:
         summarise(args.out, configs)
         wall = time.perf_counter() - start
         manifest = {
-            "command": ["python", "experiments/reproduce_paper.py", *(argv if argv is not None else sys.argv[1:])],
+            **provenance("reproduce_paper.py", argv),
             "profiles": {p: to_dict(c) for p, c in configs.items()},
-            "root_seed": args.seed,
-            "agents_per_condition": args.agents,
-            "quick": args.quick,
-            "agents": [
-                {"index": i, "condition": c.value, "seed": int(s)}
-                for i, (c, s) in enumerate(zip(labels, seeds.tolist(), strict=True))
-            ],
-            "versions": versions(),
-            "git_commit": git_commit(),
+            **agents_record(args, seeds, condition=labels),
             "wall_seconds_this_session": round(wall, 1),
             "jobs": jobs,
             "timing_by_profile": timings,

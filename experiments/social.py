@@ -27,12 +27,12 @@ from _common import (
     BoundaryStates,
     Parser,
     agents_per_condition,
+    agents_record,
     experience_levels,
-    git_commit,
     positive_int,
     prepare_output,
     probability,
-    versions,
+    provenance,
     write_csv,
     write_json,
     write_parquet,
@@ -328,18 +328,10 @@ def main(argv: list[str] | None = None) -> int:
         wall = time.perf_counter() - start
         write_json(
             {
-                "command": ["python", "experiments/social.py", *(argv if argv is not None else sys.argv[1:])],
+                **provenance("social.py", argv),
                 "config": to_dict(config),
                 "social": {name: to_dict(social) for name, social in _social_configs(args).items()},
-                "root_seed": args.seed,
-                "agents_per_condition": args.agents,
-                "quick": args.quick,
-                "agents": [
-                    {"index": i, "condition": c.value, "seed": int(s)}
-                    for i, (c, s) in enumerate(zip(labels, seeds.tolist(), strict=True))
-                ],
-                "versions": versions(),
-                "git_commit": git_commit(),
+                **agents_record(args, seeds, condition=labels),
                 "wall_seconds_this_session": round(wall, 1),
                 "timing": timing,
                 "outputs": [name for name in OUTPUTS if name not in ("parts", "checkpoints")],

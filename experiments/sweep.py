@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from _common import Parser, add_sweep_arguments, execute_sweep, git_commit, held_folder, versions, write_json
+from _common import Parser, add_sweep_arguments, execute_sweep, held_folder, provenance, write_json
 
 from torchtool import sweep, sweep_plan
 from torchtool.shard import MARKER, folder
@@ -72,13 +72,11 @@ def run(spec: sweep_plan.SweepSpec, out: Path, args, argv, lock, source: str | N
     wall = time.perf_counter() - start
     ran = measured(out, report.ran)
     manifest = {
-        "command": ["python", *sys.argv] if argv is None else ["python", "experiments/sweep.py", *argv],
+        **provenance("sweep.py", argv),
         "sweep_file": source,
         "cost": sweep.cost(spec),
         "backend": args.backend,
         "workers": args.workers,
-        "versions": versions(),
-        "git_commit": git_commit(),
         "wall_seconds_this_call": round(wall, 1),
         "this_call": {"skipped": report.skipped, "ran": len(report.ran), **ran},
         "outputs": [f"{name}.parquet" for name in sweep.SORT] + ["summary.csv", "summary.md", "cells.csv"],

@@ -19,9 +19,8 @@ from _common import (
     Parser,
     agents_per_condition,
     experience_levels,
-    git_commit,
     prepare_output,
-    versions,
+    provenance,
     write_json,
     write_text,
 )
@@ -106,10 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         write_text("\n".join(text), args.out / "summary.md")
         write_json(
             {
-                "command": ["python", "experiments/tie_rule_effect.py", *(argv if argv is not None else sys.argv[1:])],
+                **provenance("tie_rule_effect.py", argv),
                 "configs": configs,
-                "versions": versions(),
-                "git_commit": git_commit(),
                 "wall_seconds": round(time.perf_counter() - start, 1),
             },
             args.out / "manifest.json",

@@ -308,6 +308,33 @@ def test_overwrite_clears_the_known_outputs_and_nothing_else(tmp_path):
         assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
+def test_manifests_record_the_command_line_versions_commit_and_each_agent(monkeypatch):
+    common = _script("_common")
+    record = common.provenance("phase2.py", ["--seed", "3"], packages={"gymnasium": "9.9"})
+    assert sorted(record) == ["command", "git_commit", "versions"]
+    assert record["command"] == ["python", "experiments/phase2.py", "--seed", "3"]
+    assert record["versions"]["gymnasium"] == "9.9" and record["versions"]["torch"] == torch.__version__
+    assert record["git_commit"] == common.git_commit()
+    monkeypatch.setattr(sys, "argv", ["/elsewhere/experiments/phase2.py", "--quick"])  # run as a script
+    assert common.provenance("phase2.py", None)["command"] == ["python", "experiments/phase2.py", "--quick"]
+
+    args = argparse.Namespace(seed=5, agents=2, quick=True)
+    gc, mi = PAPER_CONDITIONS[0], PAPER_CONDITIONS[3]
+    record = common.agents_record(args, torch.tensor([11, 12, 13]), goal=[gc, gc, mi], forward=[mi, gc, mi])
+    assert record == {
+        "root_seed": 5,
+        "agents_per_condition": 2,
+        "quick": True,
+        "agents": [
+            {"index": 0, "goal": gc.value, "forward": mi.value, "seed": 11},
+            {"index": 1, "goal": gc.value, "forward": gc.value, "seed": 12},
+            {"index": 2, "goal": mi.value, "forward": mi.value, "seed": 13},
+        ],
+    }
+    with pytest.raises(ValueError, match="labels 'forward': 2 conditions for 3 seeds"):
+        common.agents_record(args, [11, 12, 13], goal=[gc, gc, mi], forward=[mi, gc])
+
+
 class _Stopped(Exception):
     """Raised by a script's patched main computation, once the test has looked at the output folder's lock."""
 
