@@ -286,7 +286,7 @@ def agents_record(args: argparse.Namespace, seeds, **labels: Sequence[Condition]
 
     Args:
         args: the parsed options, with ``--seed``, ``--agents`` (settled) and ``--quick``.
-        seeds: (A,) each agent's seed (a tensor or a sequence of integers).
+        seeds: (A,) each agent's seed: a tensor or a sequence of integers.
         labels: each agent's conditions, by the name the manifest gives them (e.g. ``condition=...``), each of A.
 
     Returns:
@@ -296,7 +296,7 @@ def agents_record(args: argparse.Namespace, seeds, **labels: Sequence[Condition]
     Raises:
         ValueError: a label sequence whose length is not the number of seeds.
     """
-    seeds = [int(s) for s in (seeds.tolist() if hasattr(seeds, "tolist") else seeds)]
+    seeds = [int(s) for s in seeds]
     for name, values in labels.items():
         if len(values) != len(seeds):
             raise ValueError(f"labels {name!r}: {len(values)} conditions for {len(seeds)} seeds; give one per agent")
