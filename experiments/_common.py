@@ -187,8 +187,11 @@ def condition(text: str) -> Condition:
 
 
 def remove(path: Path) -> None:
-    """Remove ``path``: a folder with its contents, a file, or nothing where it does not exist."""
-    if path.is_dir():
+    """Remove ``path``: a folder with its contents, a file, or nothing where it does not exist. A symbolic link is
+    removed itself, dangling or not, and what it points to is left as it is."""
+    if path.is_symlink():
+        path.unlink()
+    elif path.is_dir():
         shutil.rmtree(path)
     elif path.exists():
         path.unlink()

@@ -302,10 +302,15 @@ def test_overwrite_clears_the_known_outputs_and_nothing_else(tmp_path):
     (out / "parts" / "icdl2016" / "attempts.parquet").write_text("old")
     (out / "summary.md").write_text("old")
     (out / "notes.txt").write_text("the user's own")
-    with common.prepare_output(
-        common.Parser(prog="test"), out, overwrite=True, resume=False, outputs=("summary.md", "parts", "absent.csv")
-    ):
+    elsewhere = tmp_path / "elsewhere"  # outputs that are links: the links go, what they point to stays
+    elsewhere.mkdir()
+    (elsewhere / "figure.png").write_text("the user's own")
+    (out / "figures").symlink_to(elsewhere, target_is_directory=True)
+    (out / "manifest.json").symlink_to(tmp_path / "gone.json")  # dangling
+    outputs = ("summary.md", "parts", "absent.csv", "figures", "manifest.json")
+    with common.prepare_output(common.Parser(prog="test"), out, overwrite=True, resume=False, outputs=outputs):
         assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert (elsewhere / "figure.png").read_text() == "the user's own"
 
 
 def test_manifests_record_the_command_line_versions_commit_and_each_agent(monkeypatch):
