@@ -201,6 +201,35 @@ def test_adam_uses_each_agents_own_moments_and_step_count():
     assert torch.allclose(m1, torch.full_like(m1, 0.1)) and torch.allclose(m2, torch.full_like(m2, 0.001))
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_an_adam_step_is_the_same_for_an_agent_alone_or_in_a_batch(dtype):
+    # Step counts 0 .. 599, one per agent: torch's pow on the counts differs between its vectorised and one-element
+    # paths at some of them (float64 from t = 32, float32 from t = 168 for beta 0.999).
+    generator = torch.Generator().manual_seed(5)
+    agents, size = 600, 3
+    params, gradient = (torch.randn(agents, size, generator=generator, dtype=dtype) for _ in range(2))
+    m1 = 0.1 * torch.randn(agents, size, generator=generator, dtype=dtype)
+    m2 = 0.01 * torch.rand(agents, size, generator=generator, dtype=dtype)
+    steps = torch.arange(agents)
+    batch = [t.clone() for t in (params, m1, m2, steps)]
+    fm.adam_(*batch, gradient, 1e-3)
+    for agent in range(agents):
+        alone = [t[agent : agent + 1].clone() for t in (params, m1, m2, steps)]
+        fm.adam_(*alone, gradient[agent : agent + 1], 1e-3)
+        for mine, theirs in zip(alone, batch, strict=True):
+            assert torch.equal(mine[0], theirs[agent]), agent
+
+
+def test_the_bias_corrections_are_one_minus_beta_to_the_t_rounded_once_to_the_dtype():
+    steps = torch.tensor([0, 1, 2, 32, 168, 1000, 5000, 70000])
+    for beta in fm.ADAM_BETAS:
+        exact = torch.tensor([1.0 - beta**t for t in steps.tolist()], dtype=torch.float64)
+        for dtype in (torch.float32, torch.float64):
+            assert torch.equal(fm.bias_correction(beta, steps, dtype), exact.to(dtype))
+            assert fm.bias_correction(beta, steps, dtype).dtype == dtype
+        assert fm.bias_correction(beta, steps[:0], torch.float32).shape == (0,)
+
+
 def _forward_config(**options) -> Config:
     base = Config.for_profile("paper", phase1_iterations=120, experience=(60, 120), attempts=6)
     forward = ForwardModelConfig(enabled=True, smoothing=50, **options)
@@ -210,12 +239,13 @@ def _forward_config(**options) -> Config:
 CONDITIONS = ["GC", "MC", "GI", "MI", "RANDOM", "GFI", "MFI"]
 
 
-def test_an_agent_is_the_same_alone_or_in_a_batch():
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_an_agent_is_the_same_alone_or_in_a_batch(dtype):
     config = _forward_config(space_interest=InterestSource.FORWARD_MODEL)
     seeds, labels = condition_seeds(3, CONDITIONS, 2)
-    batch = run(config, seeds, labels)
+    batch = run(config, seeds, labels, dtype=dtype)
     for agents in ([6], [12, 1]):  # one alone, and two in a batch of two in the other order
-        small = run(config, seeds[agents], [labels[k] for k in agents])
+        small = run(config, seeds[agents], [labels[k] for k in agents], dtype=dtype)
         for i, agent in enumerate(agents):
             for name in ("forward_interest", "forward_error", "model_interest", "motor", "p_hand"):
                 assert _same(getattr(small.phase1, name)[i], getattr(batch.phase1, name)[agent]), name

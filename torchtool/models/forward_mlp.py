@@ -31,6 +31,7 @@ weights at counter :data:`INIT_COUNTER`, the reservoir and mini-batch draws at t
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, fields
 
@@ -218,9 +219,28 @@ def adam_(
     steps.add_(1)
     moment1.lerp_(gradient, 1.0 - beta1)  # m <- beta1 m + (1 - beta1) g
     moment2.mul_(beta2).addcmul_(gradient, gradient, value=1.0 - beta2)
-    t = steps.to(params.dtype)[:, None]
-    denominator = (moment2 / (1.0 - beta2**t)).sqrt_().add_(ADAM_EPS)
-    params.addcdiv_(moment1, denominator * (1.0 - beta1**t), value=-learning_rate)
+    denominator = (moment2 / bias_correction(beta2, steps, params.dtype)[:, None]).sqrt_().add_(ADAM_EPS)
+    params.addcdiv_(moment1, denominator * bias_correction(beta1, steps, params.dtype)[:, None], value=-learning_rate)
+
+
+def bias_correction(beta: float, steps: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """Adam's 1 - beta^t (A,) of the dtype for step counts t (A,) int64 >= 0.
+
+    Each value is computed in float64 by Python's ``**`` (the C library's pow) and rounded once to the dtype, so an
+    agent's value depends only on its own t. torch's pow on a tensor of step counts does not: its vectorised and its
+    one-element paths differ in the last bit at some t (in float64 at t = 32 for beta = 0.999; in float32 at t = 168),
+    so an agent's Adam steps, and from them its whole history, depended on its batch.
+    """
+    largest = int(steps.max()) if steps.numel() else 0
+    size = 1 << largest.bit_length()  # a power of two above the largest t: a handful of tables per run
+    return _bias_corrections(beta, size, dtype, steps.device)[steps]
+
+
+@functools.lru_cache(maxsize=32)
+def _bias_corrections(beta: float, size: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(size,) 1 - beta^t for t = 0 .. size - 1 (:func:`bias_correction`)."""
+    exact = torch.tensor([1.0 - beta**t for t in range(size)], dtype=torch.float64)
+    return exact.to(dtype=dtype, device=device)
 
 
 def prediction_error(params: torch.Tensor, head: Model, hidden: int, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
