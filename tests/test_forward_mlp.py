@@ -239,7 +239,7 @@ def _forward_config(**options) -> Config:
 CONDITIONS = ["GC", "MC", "GI", "MI", "RANDOM", "GFI", "MFI"]
 
 
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("dtype", [torch.float32, pytest.param(torch.float64, marks=pytest.mark.slow)])
 def test_an_agent_is_the_same_alone_or_in_a_batch(dtype):
     config = _forward_config(space_interest=InterestSource.FORWARD_MODEL)
     seeds, labels = condition_seeds(3, CONDITIONS, 2)
