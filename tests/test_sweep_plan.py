@@ -111,6 +111,20 @@ def test_set_fixes_fields_in_every_cell_and_cannot_also_vary():
         sweep_plan.parse('[set]\n"protocol.attempts" = 0\n', "s.toml")
 
 
+@pytest.mark.parametrize("table", ["set", "vary"])
+@pytest.mark.parametrize("field_path", ["protocol.experience", "protocol.phase1_iterations"])
+def test_the_levels_come_from_the_files_experience_key_alone(table, field_path):
+    # The plan, its cost line and the merged tables read the file's levels: a [set] or [vary] of them would run others.
+    value = "[[50]]" if table == "vary" else "[50]"
+    if field_path.endswith("iterations"):
+        value = "[500]" if table == "vary" else "500"
+    text = f'experience = [100]\n[{table}]\n"{field_path}" = {value}\n'
+    with pytest.raises(
+        sweep_plan.SweepError, match=rf"line 3: {field_path}: is given by the file's own key: `experience`"
+    ):
+        sweep_plan.parse(text, "s.toml")
+
+
 def test_the_ablation_preset_flips_each_difference_alone_from_both_profiles():
     from torchtool.config import PROFILE_DIFFERENCES, Config, Profile, to_dict
 

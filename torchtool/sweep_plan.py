@@ -67,6 +67,13 @@ COUNT_DEFAULTS = {"agents": PAPER_AGENTS_PER_CONDITION, "shard_agents": 50, "int
 """The counts a sweep file may leave out: the paper's agents per condition (model.md §3.7), 50 agents per shard, and
 the phase-1 interests kept every 100 iterations."""
 
+FILE_FIELDS = {
+    "protocol.experience": "`experience` (phase 2's levels)",
+    "protocol.phase1_iterations": "`experience` (phase 1 runs to its highest level)",
+}
+"""Configuration fields that a sweep file's own keys define, so that [set] and [vary] may not: the plan, its cost
+and the merged tables read the file's levels."""
+
 _KEYS = {
     "profile",
     "conditions",
@@ -298,6 +305,9 @@ def _read_fields(data: dict, text: str, path: str) -> tuple[tuple, tuple]:
     for field_path in fixed:
         if field_path in vary:
             raise _fail(path, text, field_path, "both varied and set: give it in one of [vary] and [set]")
+    for field_path in (*vary, *fixed):
+        if field_path in FILE_FIELDS:
+            raise _fail(path, text, field_path, f"is given by the file's own key: {FILE_FIELDS[field_path]}")
     return tuple(items), tuple(fixed.items())
 
 
