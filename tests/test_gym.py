@@ -262,6 +262,21 @@ def test_rgb_array_render_draws_the_scene():
     assert len(frames) == 2 and all(frame.shape == (400, 400, 3) for frame in frames)
 
 
+def test_render_without_a_mode_warns_and_gives_what_gymnasiums_envs_give():
+    single = gymnasium.make("torchtool/ToolUse-v0", disable_env_checker=True).unwrapped
+    single.reset(seed=0)
+    with pytest.warns(UserWarning, match="no render_mode"):
+        assert single.render() is None
+    ours = ToolUseVectorEnv(3)
+    theirs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("torchtool/ToolUse-v0")] * 3)
+    for envs in (ours, theirs):
+        envs.reset(seed=0)
+    with pytest.warns(UserWarning):
+        expected = theirs.render()
+    with pytest.warns(UserWarning, match="no render_mode"):
+        assert ours.render() == expected == (None, None, None)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [

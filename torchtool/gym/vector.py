@@ -189,8 +189,11 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
         self._ended = ended
         return observations, rewards, terminated, truncated, infos
 
-    def render(self) -> tuple[np.ndarray, ...] | None:
-        """The scene of every sub-environment after its last movement, (400, 400, 3) uint8 each."""
+    def render(self) -> tuple[np.ndarray | None, ...]:
+        """The scene of every sub-environment after its last movement, (400, 400, 3) uint8 each.
+
+        Without a render mode, one None per sub-environment (and a warning), as SyncVectorEnv gives.
+        """
         if not self._can_render():
-            return None
+            return (None,) * self.num_envs
         return tuple(self.episodes.render(i) for i in range(self.num_envs))
