@@ -23,7 +23,7 @@ from gymnasium import spaces as gym_spaces
 
 from torchtool import spaces
 from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile
-from torchtool.gym.episodes import Episodes, as_motor, make_episodes, reset_start
+from torchtool.gym.episodes import Episodes, as_motor, is_integer, make_episodes, reset_start
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import Task
@@ -46,6 +46,11 @@ def check_render_mode(render_mode: str | None) -> str | None:
     if render_mode is not None and render_mode not in RENDER_MODES:
         raise ValueError(f"render_mode: unknown mode {render_mode!r}; allowed: None, {', '.join(RENDER_MODES)}")
     return render_mode
+
+
+def is_seed(value: object) -> bool:
+    """An integer in [0, 2**64): a seed that ``reset`` takes (64 bits, and non-negative as Gymnasium's)."""
+    return is_integer(value) and 0 <= value < SEED_HIGH
 
 
 def step_info(info: dict[str, np.ndarray], row: int) -> dict[str, Any]:
@@ -144,9 +149,7 @@ class ToolUseEnv(Playgrounds, gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         """Start an episode; ``seed`` reseeds the stream, ``options={"start": ...}`` places the toy this once."""
-        if seed is not None and (
-            isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < SEED_HIGH
-        ):
+        if seed is not None and not is_seed(seed):
             raise ValueError(f"seed: expected an integer in [0, 2**64) (a 64-bit seed) or None, got {seed!r}")
         super().reset(seed=None if seed is None else int(seed))
         start = reset_start(options)

@@ -214,6 +214,11 @@ class Episodes:
         return plots.scene_image(outcome, 0, -1, self.config, size)
 
 
+def is_integer(value: object) -> bool:
+    """A Python or numpy integer, and not a bool."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
 def make_episodes(
     num: int,
     task: Task | str,
@@ -229,7 +234,7 @@ def make_episodes(
         ValueError: for an unknown task, start, observation or profile, a non-positive ``max_movements``, or a
             ``config`` that is not an :class:`~torchtool.config.EnvConfig`.
     """
-    if isinstance(max_movements, bool) or not isinstance(max_movements, int | np.integer) or max_movements < 1:
+    if not is_integer(max_movements) or max_movements < 1:
         raise ValueError(f"max_movements: expected a positive integer, got {max_movements!r}")
     if config is None:
         config = EnvConfig.for_profile(parse_profile(profile))

@@ -25,8 +25,8 @@ from gymnasium.vector.utils import batch_space
 
 from torchtool import spaces
 from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile, parse_enum
-from torchtool.gym.env import RENDER_MODES, Playgrounds, action_space
-from torchtool.gym.episodes import as_motor, reset_start
+from torchtool.gym.env import RENDER_MODES, Playgrounds, action_space, is_seed
+from torchtool.gym.episodes import as_motor, is_integer, reset_start
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import Task
@@ -73,16 +73,12 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
+        if not is_integer(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
         if max_episode_steps is not None:
-            if (
-                isinstance(max_episode_steps, bool)
-                or not isinstance(max_episode_steps, int | np.integer)
-                or max_episode_steps < 1
-            ):
+            if not is_integer(max_episode_steps) or max_episode_steps < 1:
                 raise ValueError(f"max_episode_steps: expected a positive integer or None, got {max_episode_steps!r}")
-            if isinstance(max_movements, int | np.integer) and not isinstance(max_movements, bool):
+            if is_integer(max_movements):
                 max_movements = min(int(max_movements), int(max_episode_steps))
         self.num_envs = int(num_envs)
         self._set_up(self.num_envs, task, start, observation, max_movements, profile, config, render_mode)
@@ -98,7 +94,7 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
     def _seeds(self, seed: int | list[int | None] | None) -> list[int | None]:
         if seed is None:
             return [None] * self.num_envs
-        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+        if is_integer(seed):
             if not 0 <= seed <= SEED_HIGH - self.num_envs:
                 raise ValueError(
                     f"seed: expected an integer in [0, 2**64 - {self.num_envs}] (sub-environment i takes seed + i, a "
@@ -109,9 +105,7 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
         if len(seeds) != self.num_envs:
             raise ValueError(f"seed: expected one seed per sub-environment ({self.num_envs}), got {len(seeds)}")
         for value in seeds:
-            if value is not None and (
-                isinstance(value, bool) or not isinstance(value, int | np.integer) or not 0 <= value < SEED_HIGH
-            ):
+            if value is not None and not is_seed(value):
                 raise ValueError(f"seed: expected integers in [0, 2**64) or None, got {value!r}")
         return [None if value is None else int(value) for value in seeds]
 
@@ -120,7 +114,7 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every sub-environment, or those of ``options["reset_mask"]`` ((N,) bool numpy array)."""
         seeds = self._seeds(seed)
-        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+        if is_integer(seed):
             super().reset(seed=int(seed))
         options = dict(options) if options is not None else None
         mask = np.ones(self.num_envs, dtype=np.bool_)
