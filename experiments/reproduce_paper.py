@@ -122,6 +122,36 @@ def _preference_maps(run: ProtocolRun, index: int, boundaries: BoundaryStates, p
     return entries
 
 
+def _start_or_resume(
+    profile: str,
+    config: Config,
+    seeds: torch.Tensor,
+    labels: list[Condition],
+    folder: Path | None,
+    maps: Path,
+    highest: int,
+) -> ProtocolRun:
+    """The profile's run from its latest checkpoint in ``folder`` (None: not resuming), else from the start.
+
+    The preference maps need the boundary states of the ``highest`` level: where they are missing, that level runs
+    again (deterministic), or, where lower levels ran after it under ``phase2_start`` continue and overwrote its rows
+    (:meth:`ProtocolRun.run_level`), the whole profile does.
+
+    Raises:
+        CheckpointError: for a checkpoint of other agents or a damaged one (for main to report).
+    """
+    found = checkpoint.latest(folder) if folder is not None else None
+    if found:
+        run = checkpoint.load(found, expected=config, seeds=seeds, conditions=labels)
+        if highest not in run.phase2 or maps.exists():
+            return run
+        if not (run.continuing and len(run.phase2) > 1):
+            run.phase2.pop(highest)
+            return run
+        print(f"{profile}: {maps} is missing; running the profile again from the start", flush=True)
+    return ProtocolRun.start(config, seeds, labels)
+
+
 def run_profile(
     profile: str, args, config: Config, seeds: torch.Tensor, labels: list[Condition], out: Path, position: int = 0
 ) -> dict:
@@ -133,11 +163,9 @@ def run_profile(
     if (part / "DONE").exists():
         return {"resumed": "already complete"}
     folder = out / "checkpoints" / profile
-    found = checkpoint.latest(folder) if args.resume else None
-    if found:  # a checkpoint of other agents or a damaged one: CheckpointError, for main to report
-        run = checkpoint.load(found, expected=config, seeds=seeds, conditions=labels)
-    else:
-        run = ProtocolRun.start(config, seeds, labels)
+    maps = part / "preference_maps.npz"
+    highest = max(range(len(config.protocol.experience)), key=lambda i: config.protocol.experience[i])
+    run = _start_or_resume(profile, config, seeds, labels, folder if args.resume else None, maps, highest)
     start_iteration, start = run.iteration, time.perf_counter()
     total = config.protocol.phase1_iterations
     with tqdm(
@@ -160,7 +188,6 @@ def run_profile(
         run.run_phase1(on_iteration=progress)
     phase1_seconds = time.perf_counter() - start
     checkpoint.save(run, folder, keep=2)
-    highest = max(range(len(config.protocol.experience)), key=lambda i: config.protocol.experience[i])
     boundaries = BoundaryStates()
 
     def on_boundary(index: int, problem: int, state, agents: torch.Tensor) -> None:
@@ -169,13 +196,9 @@ def run_profile(
 
     def after_level(index: int, record) -> None:
         if index == highest:
-            metrics.save_preference_maps(
-                _preference_maps(run, index, boundaries, profile), part / "preference_maps.npz"
-            )
+            metrics.save_preference_maps(_preference_maps(run, index, boundaries, profile), maps)
         checkpoint.save(run, folder, keep=2)
 
-    if highest in run.phase2 and not (part / "preference_maps.npz").exists():
-        run.phase2.pop(highest)  # the maps need the boundary states of that level: run it again (deterministic)
     part.mkdir(parents=True, exist_ok=True)
     start2 = time.perf_counter()
     print(f"{profile}: phase 2 at levels {list(config.protocol.experience)}", flush=True)

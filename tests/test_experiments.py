@@ -9,6 +9,7 @@ import importlib
 import io
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -24,7 +25,7 @@ from PIL import Image
 from processes import children, running
 from states import all_tensors, assert_same
 
-from torchtool import checkpoint, files
+from torchtool import checkpoint, files, metrics
 from torchtool.config import (
     DEFAULT_PROFILE,
     PAPER_AGENTS_PER_CONDITION,
@@ -250,6 +251,40 @@ def test_resume_after_a_kill_gives_the_same_tables(quick, tmp_path):
     _run(str(SCRIPTS / "reproduce_paper.py"), "--quick", "--out", str(out), "--resume")
     for name in ("phase2.parquet", "attempts.parquet", "interests.parquet"):
         pd.testing.assert_frame_equal(pd.read_parquet(out / name), pd.read_parquet(quick / name))
+
+
+@pytest.mark.slow  # two --quick runs of a profile; the fast suite has run_level's refusal (test_protocol)
+@pytest.mark.parametrize("profile", [p.value for p in Profile])
+def test_resume_without_the_preference_maps_runs_what_they_need_again(quick, tmp_path, monkeypatch, profile):
+    """A checkpoint with every phase-2 level done but the maps file gone: under phase2_start continue the highest
+    level cannot run again after the lower ones (run_level refuses), so the profile runs again from the start; with
+    the log replayed, the highest level runs again. Either way the tables are the uninterrupted run's."""
+    out = tmp_path / "results"
+    real_rmtree = shutil.rmtree
+
+    def keep_checkpoints(path, *args, **kwargs):  # the run keeps its checkpoints, the last with every level done
+        if "checkpoints" not in Path(path).parts:
+            real_rmtree(path, *args, **kwargs)
+
+    monkeypatch.setattr(shutil, "rmtree", keep_checkpoints)
+    run_main_ok("reproduce_paper", "--quick", "--out", str(out), "--profiles", profile, "--jobs", "1")
+    monkeypatch.setattr(shutil, "rmtree", real_rmtree)
+    last = checkpoint.load(checkpoint.latest(out / "checkpoints" / profile))
+    assert len(last.phase2) == len(last.config.protocol.experience) > 1
+    for name in ("DONE", "preference_maps.npz"):
+        (out / "parts" / profile / name).unlink()
+    printed = run_main_ok("reproduce_paper", "--quick", "--out", str(out), "--profiles", profile, "--resume")
+    again = "preference_maps.npz is missing; running the profile again from the start" in printed
+    assert again == last.continuing
+    for name in ("phase2.parquet", "attempts.parquet", "interests.parquet"):
+        expected = pd.read_parquet(quick / name)
+        expected = expected[expected["profile"] == profile].reset_index(drop=True)
+        pd.testing.assert_frame_equal(pd.read_parquet(out / name), expected)
+    maps = metrics.load_preference_maps(out / "preference_maps.npz")
+    reference = [e for e in metrics.load_preference_maps(quick / "preference_maps.npz") if e["profile"] == profile]
+    assert maps and len(maps) == len(reference)
+    for entry, expected in zip(maps, reference, strict=True):
+        assert all(np.array_equal(entry[name], expected[name]) for name in expected), entry["agent"]
 
 
 def execute_notebook(name: str, results: Path, monkeypatch) -> list[dict]:
