@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
+import numpy as np
 import pytest
 import torch
 
@@ -138,10 +140,14 @@ def _same(a, b) -> bool:
 
 def test_a_level_index_outside_experience_is_refused():
     protocol_run = _phase1_done("paper")
-    for index in (-1, 3, True):
-        with pytest.raises(ValueError, match=rf"level index {index} is not an index into experience = \[20, 40, 30\]"):
+    for index in (-1, 3, True, 1.0, np.int64(3)):
+        message = rf"level index {re.escape(repr(index))} is not an index into experience = \[20, 40, 30\]"
+        with pytest.raises(ValueError, match=message):
             protocol_run.run_level(index)
     assert protocol_run.phase2 == {}
+    record = protocol_run.run_level(np.int64(1))  # a numpy integer is an index: its record is keyed by the int
+    assert list(protocol_run.phase2) == [1] and type(next(iter(protocol_run.phase2))) is int
+    assert _same(record, protocol_run.run_level(1))
 
 
 def test_continuing_levels_run_highest_first_a_level_may_run_again_a_higher_one_is_refused():

@@ -13,6 +13,7 @@ phase-2 movement of an agent at the i-th experience level uses ``PHASE2_COUNTER 
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -500,11 +501,12 @@ class ProtocolRun:
                 f"{self.config.protocol.phase1_iterations}; run it to the end first"
             )
         levels = self.config.protocol.experience
-        if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < len(levels):
+        if isinstance(index, bool) or not isinstance(index, numbers.Integral) or not 0 <= index < len(levels):
             raise ValueError(
                 f"phase 2: level index {index!r} is not an index into experience = {list(levels)} "
                 f"(expected an int in [0, {len(levels)}))"
             )
+        index = int(index)  # a numpy integer too: the records are keyed by ints
         level = levels[index]
         settings = self.social if social is None else _checked(social, self.state.num_agents)
         if self.continuing:
