@@ -291,6 +291,10 @@ def _env(**sensory):
         (lambda: ProtocolConfig(experience=[10]), "experience: expected a tuple of values, each a non-negative count"),
         (lambda: ProtocolConfig(experience=(10, 10)), "experience: expected distinct non-negative levels, got (10, "),
         (lambda: ProtocolConfig(problems=()), "problems: expected at least one phase-2 problem"),
+        (lambda: ProtocolConfig(problems=(ProblemSpec("A", (0.0, 1.2)), ProblemSpec("A", (0.1, 1.2)))),
+         "problems: expected distinct, non-empty names (the tables' problem column), got ['A', 'A']"),
+        (lambda: ProtocolConfig(problems=(ProblemSpec("", (0.0, 1.2)),)), "problems: expected distinct, non-empty "
+         "names"),
         (lambda: ProtocolConfig(problems=(("A", (0.0, 1.2)),)), "problems[0]: expected a ProblemSpec, got tuple"),
         (lambda: ProtocolConfig(problems=list(PAPER_PROBLEMS)), "problems: expected a tuple of values, each a "
          "ProblemSpec, got list"),

@@ -956,6 +956,9 @@ class ProtocolConfig:
             raise ValueError(f"experience: expected distinct non-negative levels, got {levels}")
         if not self.problems:
             raise ValueError("problems: expected at least one phase-2 problem (a tuple of ProblemSpec), got ()")
+        names = [problem.name for problem in self.problems]
+        if len(set(names)) != len(names) or not all(names):
+            raise ValueError(f"problems: expected distinct, non-empty names (the tables' problem column), got {names}")
         beyond = [level for level in levels if level > self.phase1_iterations]
         if beyond:
             raise ValueError(
