@@ -239,8 +239,28 @@ def test_a_folder_holds_one_sweep(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     sweep.check_plan(_spec(), out)
-    with pytest.raises(sweep_plan.SweepError, match="holds another sweep"):
+    sweep.check_plan(_spec(), out)  # the same sweep again: resumed
+    with pytest.raises(sweep_plan.SweepError, match=r"holds another sweep \(its plan.json differs from this one in "
+                       r"agents\)"):  # fmt: skip
         sweep.check_plan(_spec(agents=5), out)
+    with pytest.raises(sweep_plan.SweepError, match=r"differs from this one in cell 0: config\.protocol\.attempts\)"):
+        sweep.check_plan(_spec(attempts=5), out)
+    with pytest.raises(sweep_plan.SweepError, match=r"in experience; cell 0: config\.protocol\.experience, "
+                       r"config\.protocol\.phase1_iterations\)"):  # fmt: skip
+        sweep.check_plan(_spec(high=40), out)
+    (out / sweep.PLAN).write_text("{")
+    with pytest.raises(sweep_plan.SweepError, match=r"its plan\.json cannot be read"):
+        sweep.check_plan(_spec(), out)
+
+
+def test_a_folder_of_other_files_is_not_taken_for_a_new_sweep(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "phase2.parquet").write_bytes(b"another run's table")  # e.g. --out of a reproduce_paper.py run
+    with pytest.raises(sweep_plan.SweepError, match=r"holds no sweep \(plan.json is missing\) but is not empty"):
+        sweep.execute(_spec(), out, workers=1, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["phase2.parquet"]
+    assert (out / "phase2.parquet").read_bytes() == b"another run's table"
 
 
 def test_a_folder_runs_one_sweep_at_a_time(tmp_path, monkeypatch):

@@ -35,7 +35,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from torchtool import metrics, speed, worker
-from torchtool.config import to_dict
+from torchtool.config import differences, to_dict
 from torchtool.files import FolderInUse, FolderLock, write_csv, write_json, write_parquet, write_text
 from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
 from torchtool.sweep_plan import SweepError, SweepSpec, cells, shards
@@ -142,25 +142,51 @@ def describe_cost(spec: SweepSpec) -> str:
 
 
 def check_plan(spec: SweepSpec, out: Path) -> None:
-    """Check that the folder ``out`` holds ``spec``'s sweep, or none yet (then record ``spec``'s plan in it).
+    """Check that the folder ``out`` holds ``spec``'s sweep, or nothing yet (then record ``spec``'s plan in it).
 
     Raises:
-        SweepError: ``out`` holds another sweep.
+        SweepError: ``out`` holds another sweep (the message names what differs), or files of something else.
     """
     path = out / PLAN
-    mine = plan(spec)
-    if path.exists():
-        try:
-            theirs = json.loads(path.read_text())
-        except ValueError:
-            theirs = None
-        if theirs != json.loads(json.dumps(mine, default=str)):
+    mine = json.loads(json.dumps(plan(spec), default=str))
+    if not path.exists():
+        if any(out.iterdir()):
             raise SweepError(
-                f"{out} holds another sweep (its {PLAN} differs from this one): use another output folder, or "
-                "remove it to start again"
+                f"{out} holds no sweep ({PLAN} is missing) but is not empty: a sweep's tables would replace the "
+                "files of the same names; use a new or an empty output folder"
             )
-    else:
         write_json(mine, path)
+        return
+    try:
+        theirs = json.loads(path.read_text())
+    except ValueError:
+        raise SweepError(f"{out}: its {PLAN} cannot be read: use another output folder, or remove it") from None
+    differ = plan_differences(theirs, mine)
+    if differ:
+        shown = "; ".join(differ[:4]) + (f"; and {len(differ) - 4} more" if len(differ) > 4 else "")
+        raise SweepError(
+            f"{out} holds another sweep (its {PLAN} differs from this one in {shown}): use another output folder, "
+            "or remove it to start again"
+        )
+
+
+def plan_differences(theirs: object, mine: dict) -> list[str]:
+    """What differs between a stored plan and this sweep's (:func:`plan`); ``[]`` if they are equal.
+
+    The top-level keys, then per cell the dotted paths of its description (``cell 3: config.agent.space_epsilon``).
+    """
+    if not isinstance(theirs, dict):
+        return [f"its form (a JSON {type(theirs).__name__}, not an object)"]
+    found = [key for key in sorted(set(theirs) | set(mine)) if key != "cells" and theirs.get(key) != mine.get(key)]
+    stored, planned = theirs.get("cells"), mine["cells"]
+    if not isinstance(stored, list) or len(stored) != len(planned):
+        count = len(stored) if isinstance(stored, list) else "no list of"
+        return [*found, f"cells ({count} stored, {len(planned)} planned)"]
+    for index, (old, new) in enumerate(zip(stored, planned, strict=True)):
+        paths = differences(old, new)
+        if paths:
+            found.append(f"cell {index}: {', '.join(paths[:3])}{', ...' if len(paths) > 3 else ''}")
+    return found
 
 
 class Progress:
