@@ -85,6 +85,54 @@ def test_temporary_folder_is_fresh_even_after_a_killed_write(tmp_path):
     assert list(files.temporary_folder(target).iterdir()) == []
 
 
+def _record_syncs_and_renames(monkeypatch) -> list[tuple]:
+    """Record, in order, what reaches the disk (the paths given to fsync) and the renames."""
+    events: list[tuple] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(descriptor):
+        events.append(("sync", os.readlink(f"/proc/self/fd/{descriptor}")))
+        real_fsync(descriptor)
+
+    def replace(source, destination):
+        events.append(("rename", str(source), str(destination)))
+        real_replace(source, destination)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    return events
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="the synced paths are read from /proc")
+def test_a_file_reaches_the_disk_before_its_rename_and_the_rename_after(tmp_path, monkeypatch):
+    events = _record_syncs_and_renames(monkeypatch)
+    target = tmp_path / "table.csv"
+    files.write_text("a,b\n", target)
+    temporary = str(files.atomic_path(target))
+    assert events == [("sync", temporary), ("rename", temporary, str(target)), ("sync", str(tmp_path))]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="the synced paths are read from /proc")
+def test_a_folder_reaches_the_disk_before_its_rename_and_the_rename_before_the_old_one_goes(tmp_path, monkeypatch):
+    target = tmp_path / "ckpt"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    temporary = files.temporary_folder(target)
+    (temporary / "sub").mkdir()
+    for path in (temporary / "meta.json", temporary / "sub" / "tensors"):
+        path.write_text("new")
+    events = _record_syncs_and_renames(monkeypatch)
+    files.replace_folder(temporary, target)
+    synced_first = {event[1] for event in events[:4]}
+    assert synced_first == {str(temporary / "meta.json"), str(temporary / "sub" / "tensors"), str(temporary / "sub"),
+                            str(temporary)} and all(event[0] == "sync" for event in events[:4])  # fmt: skip
+    assert events[3] == ("sync", str(temporary))  # the folder after everything in it
+    aside = str(tmp_path / f".ckpt.old-{os.getpid()}")
+    assert events[4:] == [("rename", str(target), aside), ("rename", str(temporary), str(target)),
+                          ("sync", str(tmp_path))]  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"] and (target / "sub" / "tensors").exists()
+
+
 def test_sha256(tmp_path):
     path = tmp_path / "x"
     path.write_bytes(b"abc")

@@ -5,6 +5,11 @@ Every file and folder the project writes goes through here. A write goes to a te
 old file or the new one, never a half-written one, and an interrupted write leaves the old file as it was (and no
 temporary behind, unless the process itself is killed).
 
+Writes are also durable: a file's or a folder's contents are flushed to the disk (``fsync``) before its rename, and
+the rename itself after it (the parent folder's entry). So a machine that loses power or crashes leaves, as a killed
+process does, the old version or the new one, never a renamed file whose contents never reached the disk (which a
+resumed run would find damaged, and a finished one would find empty).
+
 A run that writes into an output folder holds a :class:`FolderLock` on it, so that a second run started on the same
 folder stops at once instead of writing into it too (two runs in one folder remove each other's temporaries).
 """
@@ -47,11 +52,38 @@ def write_atomic(path: str | os.PathLike, write: Callable[[Path], object], suffi
     temporary = atomic_path(path, suffix)
     try:
         write(temporary)
+        sync(temporary)
         os.replace(temporary, path)
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
+    sync(path.parent)
     return path
+
+
+def sync(path: str | os.PathLike) -> None:
+    """Flush a file's contents, or a folder's entries, to the disk (``fsync``).
+
+    A folder that cannot be opened for it (Windows) is left to the system.
+    """
+    try:
+        descriptor = os.open(path, os.O_RDONLY)
+    except (IsADirectoryError, PermissionError):
+        if Path(path).is_dir():
+            return
+        raise
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def sync_tree(folder: str | os.PathLike) -> None:
+    """:func:`sync` every file and folder under ``folder``, then ``folder`` itself."""
+    for root, folders, names in os.walk(folder, topdown=False):
+        for name in (*names, *folders):
+            sync(Path(root) / name)
+    sync(folder)
 
 
 def write_parquet(frame: pd.DataFrame, path: Path) -> None:
@@ -88,17 +120,21 @@ def replace_folder(temporary: str | os.PathLike, target: str | os.PathLike) -> N
     """Put the complete folder ``temporary`` in place of ``target`` (which may exist).
 
     An existing target is first renamed aside and removed only once the new folder is in place, so that at every
-    moment one complete folder (the old or the new) exists, apart from the instant between the two renames.
+    moment one complete folder (the old or the new) exists, apart from the instant between the two renames. The new
+    folder's contents reach the disk before it is renamed, and the rename before the old folder is removed.
     """
     temporary, target = Path(temporary), Path(target)
+    sync_tree(temporary)
     if not target.exists():
         os.replace(temporary, target)
+        sync(target.parent)
         return
     old = target.with_name(f".{target.name}.old-{os.getpid()}")
     if old.exists():
         shutil.rmtree(old)
     os.replace(target, old)
     os.replace(temporary, target)
+    sync(target.parent)
     shutil.rmtree(old)
 
 
