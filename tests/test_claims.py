@@ -188,6 +188,24 @@ def test_preference_moves_to_the_tool_and_matching_is_graded():
     assert claims.verdict(evidence) is Verdict.PARTLY  # nothing moves; matching is still graded (0.5)
 
 
+def test_a_level_where_a_condition_never_used_the_tool_is_left_out_of_the_mixing_claim():
+    # GC never attempts with the tool at 2000: Chen & Siegler's q (after the first tool attempt) is undefined there, so
+    # that level is not testable; it is not counted as GC not mixing.
+    mixing = attempts_table(
+        dict.fromkeys(("GC", "MC", "GI", "MI"), 0.5),
+        dict.fromkeys(("GC", "MC", "GI", "MI"), 0.5),
+        {"GC": 1.0, "GI": 1.0, "MC": 1 / 3, "MI": 1 / 3},
+    )
+    later = mixing.assign(experience=2000)
+    later.loc[later["condition"] == "GC", ["chosen", "outcome"]] = "hand"
+    evidence = claims.only_matching_mixes(tables(phase2_from_rates(paper_like), pd.concat([mixing, later])))
+    assert [cell.name.split(":")[0] for cell in evidence.cells] == ["at 1000"] and evidence.cells[0].holds
+    assert claims.verdict(evidence) is Verdict.HOLDS
+    alone = claims.only_matching_mixes(tables(phase2_from_rates(paper_like), later))
+    assert alone.cells == () and alone.ours == "a condition has no attempt after a first tool use"
+    assert claims.verdict(alone) is Verdict.NOT_TESTABLE
+
+
 def test_mixing_and_the_toddlers():
     # After the first (tool) attempt: matching conditions use the hand on 6 of 9 attempts, greedy ones on none.
     mixing = attempts_table(

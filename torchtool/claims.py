@@ -406,7 +406,8 @@ def only_matching_mixes(tables: Tables) -> Evidence:
 
     The mixing index is min(q, 1 − q) of Chen & Siegler's proportion q of non-tool attempts after the first tool
     attempt (chosen strategy). A cell (one level) holds when both matching conditions' index is at least
-    :data:`MIXING_MIN` and both greedy conditions' is below it.
+    :data:`MIXING_MIN` and both greedy conditions' is below it. A level at which one of the four conditions made no
+    attempt after a first tool attempt has no q for it and is left out (not counted as that condition not mixing).
     """
     if tables.attempts.empty:
         return Evidence((), "no phase-2 attempts", 0)
