@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import math
+import warnings
 
+import numpy as np
 import pandas as pd
 import pytest
 
-from torchtool import metrics
+from torchtool import metrics, spaces
+from torchtool.config import Config
+from torchtool.protocol import condition_seeds, run
 
 PROBLEMS = ["B", "A", "C"]  # the order the agents meet the problems in, not the alphabet's
 
@@ -87,3 +91,69 @@ def test_attempts_to_the_first_success_have_no_interval_for_one_solver():
     half = 1.959964 * math.sqrt(8.0) / math.sqrt(2.0)  # taken 3 and 7: standard deviation sqrt(8)
     assert (mc["solved"], mc["attempts"]) == (2, 5.0)
     assert (mc["low"], mc["high"]) == pytest.approx((5.0 - half, 5.0 + half))
+
+
+def test_the_wilson_bounds_are_exact_at_no_success_and_at_all_successes_and_stay_in_0_1():
+    n = np.arange(1, 1001)
+    for k in (np.zeros_like(n), n, n // 3, n - 1):
+        low, high = metrics.wilson_interval(k, n)
+        assert ((0.0 <= low) & (low <= k / n) & (k / n <= high) & (high <= 1.0)).all()
+    assert (metrics.wilson_interval(np.zeros_like(n), n)[0] == 0.0).all()
+    assert (metrics.wilson_interval(n, n)[1] == 1.0).all()
+    low, high = metrics.wilson_interval(np.array([0, 3]), np.array([0, 0]))
+    assert np.isnan(low).all() and np.isnan(high).all()
+
+
+def test_attempts_to_the_first_success_are_never_bounded_below_one():
+    phase2 = pd.DataFrame(
+        {
+            "profile": "paper",
+            "condition": "GC",
+            "seed": range(3),
+            "experience": 10,
+            "problem": "B",
+            "success": True,
+            "attempts": [0, 0, 4],  # taken 1, 1 and 5: the normal interval would reach -0.28
+        }
+    )
+    row = metrics.first_success_attempts(phase2).iloc[0]
+    assert row["low"] == 1.0 and row["high"] == pytest.approx(7 / 3 + 1.959964 * math.sqrt(16 / 3) / math.sqrt(3))
+
+
+def test_a_pooled_ratio_of_one_agent_has_no_interval():
+    assert metrics.ratio_interval(np.array([3]), np.array([5]))[0] == 0.6
+    for num, den in (([3], [5]), ([0] * 9 + [10], [0] * 9 + [10])):
+        value, low, high = metrics.ratio_interval(np.array(num), np.array(den))
+        assert not math.isnan(value) and math.isnan(low) and math.isnan(high)
+    value, low, high = metrics.ratio_interval(np.array([1, 3]), np.array([4, 4]))
+    assert value == 0.5 and low < value < high
+
+
+def test_the_waves_and_the_summary_of_no_attempts_are_empty_tables_with_their_columns():
+    empty = _attempts().assign(repeated=False).iloc[:0]
+    columns = {"profile": str, "condition": str, "seed": int, "experience": int, "problem": str, "success": bool}
+    phase2 = pd.DataFrame(columns=[*columns, "attempts"]).astype(columns | {"attempts": int})
+    waves = metrics.waves(empty, phase2, PROBLEMS)
+    assert waves.empty and {"condition", "before_hand", "after_attempts"} <= set(waves.columns)
+    tidy, text = metrics.summary_tables(phase2, empty, PROBLEMS)
+    assert tidy.empty and isinstance(text, str)
+
+
+def test_phase1_tool_use_is_the_fraction_of_the_movements_up_to_each_level_and_nan_at_level_0():
+    config = Config.for_profile("icdl2016", phase1_iterations=40, experience=(0, 15, 40), attempts=2)
+    seeds, labels = condition_seeds(2, ["GC", "MI"], 2)
+    result = run(config, seeds, labels)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "mean of empty slice"
+        table = metrics.phase1_table(result, metrics.RunLabels.of("icdl2016", result.state), config)
+    assert sorted(set(table["experience"])) == [0, 15, 40] and len(table) == 3 * 4
+    grasped = result.phase1.stick_grasped.numpy()
+    moved = spaces.path_flags(result.phase1.sensory, config.agent.moved_tolerance).toy_moved.numpy()
+    for level in (0, 15, 40):
+        rows = table[table["experience"] == level].reset_index(drop=True)
+        if level == 0:
+            assert rows[["stick_grasped", "toy_moved_by_stick", "toy_moved_by_hand"]].isna().all().all()
+            continue
+        assert np.array_equal(rows["stick_grasped"], grasped[:, :level].mean(axis=1))
+        assert np.array_equal(rows["toy_moved_by_stick"], (moved & grasped)[:, :level].mean(axis=1))
+        assert np.array_equal(rows["toy_moved_by_hand"], (moved & ~grasped)[:, :level].mean(axis=1))

@@ -8,7 +8,7 @@ import torch
 from PIL import Image
 from test_experiments import _not_blank
 
-from torchtool import plots
+from torchtool import metrics, plots
 from torchtool.env import rollout
 
 
@@ -54,3 +54,21 @@ def test_waves_figure_places_each_attempt_of_the_first_agents_at_the_highest_lev
     assert sorted(p for p in points if p[2] != black) == sorted(expected)
     assert sorted(p[:2] for p in points if p[2] == black) == [(2, 0), (6, 0)]  # seed 7's last attempts: successes
     assert "(N = 20)" in ax.get_title()
+
+
+def test_fig3_draws_groups_where_every_agent_or_none_succeeded():
+    # Wilson bounds at 0 of 69 and 4 of 4: error bars of length 0 below and above, never negative ones (a ValueError).
+    phase2 = pd.DataFrame(
+        {
+            "profile": "paper",
+            "condition": ["MI"] * 4 + ["GC"] * 69,
+            "seed": range(73),
+            "experience": 100,
+            "problem": "A",
+            "success": [True] * 4 + [False] * 69,
+        }
+    )
+    rates = metrics.success_rates(phase2)
+    assert rates.set_index("condition").loc["MI", "high"] == 1.0 and rates.set_index("condition").loc["GC", "low"] == 0
+    figure = plots.fig3_success(rates)
+    assert len(figure.axes) == 1

@@ -32,7 +32,9 @@ def test_social_writes_every_setting_for_the_same_agents(social_results):
     assert len(table) == 3 * 2 * 2
     assert {"non_tool", "non_tool_low", "non_tool_high", "mixing", "success_A", "attempts_to_success_A"} <= set(table)
     known = table.dropna(subset=["non_tool"])
-    assert ((known["non_tool_low"] <= known["non_tool"]) & (known["non_tool"] <= known["non_tool_high"])).all()
+    bounded = known.dropna(subset=["non_tool_low"])  # NaN bounds: one agent with attempts after its first tool use
+    assert len(bounded) and (bounded["non_tool_high"].notna() & (bounded["tool_users"] >= 2)).all()
+    assert ((bounded["non_tool_low"] <= bounded["non_tool"]) & (bounded["non_tool"] <= bounded["non_tool_high"])).all()
     summary = pd.read_csv(social_results / "summary.csv")
     assert "social" in summary.columns and set(summary["social"]) == {"control", "hint", "modeling"}
     assert "84%" in (social_results / "social_summary.md").read_text()

@@ -39,7 +39,11 @@ STRATEGIES = ("hand", "tool")
 
 
 def wilson_interval(successes: np.ndarray | int, total: np.ndarray | int, z: float = 1.959964) -> tuple:
-    """The Wilson score interval (low, high) of a binomial proportion; NaN where ``total`` is 0."""
+    """The Wilson score interval (low, high) of a binomial proportion; NaN where ``total`` is 0.
+
+    The bounds lie in [0, 1]: exactly 0 at no success and exactly 1 at all successes, where the formula's rounding
+    would give -3e-17 or 1 + 2e-16 (and an error bar of negative length).
+    """
     k = np.asarray(successes, dtype=np.float64)
     n = np.asarray(total, dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -47,7 +51,10 @@ def wilson_interval(successes: np.ndarray | int, total: np.ndarray | int, z: flo
         denominator = 1 + z * z / n
         centre = (p + z * z / (2 * n)) / denominator
         half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
-    return centre - half, centre + half
+    low = np.where(k == 0, 0.0, np.clip(centre - half, 0.0, 1.0))
+    high = np.where(k == n, 1.0, np.clip(centre + half, 0.0, 1.0))
+    empty = n == 0
+    return np.where(empty, np.nan, low)[()], np.where(empty, np.nan, high)[()]  # [()]: a scalar for scalars
 
 
 @dataclass(frozen=True)
@@ -181,11 +188,16 @@ def interests_table(
     return pd.DataFrame(columns)
 
 
+def _fraction(flags: np.ndarray) -> np.ndarray:
+    """(A,) the fraction of True per row of (A, T) flags; NaN where T is 0."""
+    return flags.sum(axis=1) / flags.shape[1] if flags.shape[1] else np.full(flags.shape[0], np.nan)
+
+
 def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
     """Phase-1 tool use, one row per (agent, experience level).
 
     Over the phase-1 movements up to that level: the fraction with the stick grasped, and with the toy moved
-    (its y displaced, model.md §2.10) while holding the stick and without it.
+    (its y displaced, model.md §2.10) while holding the stick and without it; NaN at level 0 (no movement).
     """
     record = result.phase1
     grasped = record.stick_grasped.numpy()
@@ -197,9 +209,9 @@ def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
         columns = _agent_columns(labels, 1)
         columns.update(
             experience=np.full(len(labels.seeds), level),
-            stick_grasped=grasped[:, :level].mean(axis=1),
-            toy_moved_by_stick=(moved[:, :level] & grasped[:, :level]).mean(axis=1),
-            toy_moved_by_hand=(moved[:, :level] & ~grasped[:, :level]).mean(axis=1),
+            stick_grasped=_fraction(grasped[:, :level]),
+            toy_moved_by_stick=_fraction(moved[:, :level] & grasped[:, :level]),
+            toy_moved_by_hand=_fraction(moved[:, :level] & ~grasped[:, :level]),
         )
         frames.append(pd.DataFrame(columns))
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
@@ -259,7 +271,7 @@ def waves(attempts: pd.DataFrame, phase2: pd.DataFrame, problems: list[str]) -> 
             row[f"{pool}_attempts"] = len(part)
             row[f"{pool}_hand"] = part["hand"].mean() if len(part) else math.nan
         rows.append(row)
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=[*group_by, "before_attempts", "before_hand", "after_attempts", "after_hand"])
 
 
 def chen_siegler(attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
@@ -342,12 +354,15 @@ def ratio_interval(
     """A pooled ratio sum(num) / sum(den) over agents and its 95 % agent-level (cluster) bootstrap interval.
 
     The agents are resampled with replacement, so the interval accounts for attempts of one agent being correlated.
-    Returns (value, low, high); NaN where the denominators sum to 0.
+    Returns (value, low, high); NaN where the denominators sum to 0, and NaN bounds where fewer than two agents have
+    a denominator (one cluster has no spread to resample).
     """
     num = np.asarray(numerators, dtype=np.float64)
     den = np.asarray(denominators, dtype=np.float64)
     if den.sum() == 0:
         return math.nan, math.nan, math.nan
+    if np.count_nonzero(den) < 2:
+        return float(num.sum() / den.sum()), math.nan, math.nan
     weights = np.random.default_rng(seed).multinomial(len(num), np.full(len(num), 1.0 / len(num)), size=resamples)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratios = (weights @ num) / (weights @ den)
@@ -360,14 +375,15 @@ def first_success_attempts(phase2: pd.DataFrame) -> pd.DataFrame:
     """Attempts to the first success, per group and problem.
 
     Among the agents that solved the problem, the mean number of attempts it took (1 = the first attempt
-    succeeded), with a normal 95 % interval (1.96 standard errors); ``solved`` counts them. With one solver the
-    standard error is undefined and the bounds are NaN.
+    succeeded), with a normal 95 % interval (1.96 standard errors, its low bound at least 1, the fewest attempts
+    possible); ``solved`` counts them. With one solver the standard error is undefined and the bounds are NaN; where
+    every solver took the same number of attempts it is 0 and so is the interval's width.
     """
     solved = phase2[phase2["success"]].assign(taken=lambda d: d["attempts"] + 1)
     table = solved.groupby([*groups(phase2), "problem"], sort=False)["taken"].agg(["size", "mean", "std"])
     table = table.reset_index().rename(columns={"size": "solved", "mean": "attempts"})
     half = 1.959964 * table["std"] / np.sqrt(table["solved"])  # std (ddof 1) is NaN for one solver
-    table["low"], table["high"] = table["attempts"] - half, table["attempts"] + half
+    table["low"], table["high"] = (table["attempts"] - half).clip(lower=1.0), table["attempts"] + half
     return table.drop(columns="std")
 
 

@@ -171,7 +171,7 @@ def fig3_success(rates, stated=()) -> Figure:
                 line = line.sort_values("experience")
                 x = line["experience"].to_numpy()
                 y = line["rate"].to_numpy()
-                error = np.stack([y - line["low"].to_numpy(), line["high"].to_numpy() - y])
+                error = _error_bars(y, line["low"], line["high"])
                 ax.errorbar(
                     x, y, yerr=error, marker="o", capsize=3, label=condition, color=CONDITION_COLOURS.get(condition)
                 )
@@ -230,6 +230,15 @@ def preference_colormap():
 MOMENTS = ("before A", "after A", "after B", "after C")
 
 
+def _error_bars(value: np.ndarray, low: object, high: object) -> np.ndarray:
+    """(2, n) the lengths of the error bars below and above ``value`` (n,) to the bounds ``low`` and ``high`` (n,).
+
+    0 where a bound is NaN (no interval), and never negative (a bound rounded past its value).
+    """
+    low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    return np.clip(np.nan_to_num(np.stack([value - low, high - value])), 0.0, None)
+
+
 def fig5_preference_maps(
     maps: list[dict], problems: list[tuple[str, tuple[float, float]]], bound: float = spaces.SENSORY_BOUND
 ) -> Figure:
@@ -264,7 +273,7 @@ def fig5_preference_maps(
             if column == 0:
                 social = str(entry.get("social", "control"))
                 label = entry["condition"] if social == "control" else f"{entry['condition']}, {social}"
-                ax.set_ylabel(f"{entry['profile']}\n{label} ({entry['solved']}/3 solved)", fontsize=8)
+                ax.set_ylabel(f"{entry['profile']}\n{label} ({entry['solved']}/{len(problems)} solved)", fontsize=8)
     if image is not None:
         figure.colorbar(image, ax=axes, shrink=0.6, label="P(hand): green tool, white 0.5, blue hand")
     return figure
@@ -385,7 +394,7 @@ def ablation_figure(changes, experience: int) -> Figure:
             mine = part[part["problem"] == problem]
             y = mine["variant"].map(rows).to_numpy() + (k - (len(problems) - 1) / 2) * 0.22
             x = mine["change"].to_numpy()
-            error = np.stack([x - mine["low"].to_numpy(), mine["high"].to_numpy() - x])
+            error = _error_bars(x, mine["low"], mine["high"])
             colour = f"C{k}"
             ax.errorbar(x, y, xerr=error, fmt="none", ecolor=colour, alpha=0.6, capsize=2)
             filled = mine["significant"].to_numpy()
@@ -478,11 +487,10 @@ def social_figure(table) -> Figure:
                 line = line.sort_values("experience")
                 x = line["experience"].to_numpy()
                 y = line[value].to_numpy(dtype=np.float64)
-                error = np.stack([y - line[low].to_numpy(dtype=np.float64), line[high].to_numpy(dtype=np.float64) - y])
                 ax.errorbar(
                     x,
                     y,
-                    yerr=np.nan_to_num(error),
+                    yerr=_error_bars(y, line[low], line[high]),
                     marker="o",
                     capsize=3,
                     label=condition,

@@ -64,7 +64,9 @@ READINGS: tuple[Reading, ...] = (
         (Phase2Start.REPLAY_LOG.value,),
     ),
 )
-"""The open readings, in the order of docs/model.md "Readings of the text"."""
+"""The fields the audit measures, in the order of its cells: the points the text leaves open (the noise placement,
+the contextual models' progress, the agent phase 2 starts from) and two rules it states that the original code
+replaces (the normaliser, the known-context choice). docs/model.md "Readings of the text" discusses each."""
 
 
 @dataclass(frozen=True)
