@@ -76,9 +76,9 @@ def traces_table(
     }
     for kind, values in (("goal", goal), ("forward", forward)):
         for index, name in enumerate(MODELS):
-            columns[f"{kind}_{name}"] = values[:, index].numpy()
+            columns[f"{kind}_{name}"] = values[:, index].cpu().numpy()
         for index, name in enumerate(SPACES):
-            columns[f"{kind}_{name}"] = space_interest(values)[:, index].numpy()
+            columns[f"{kind}_{name}"] = space_interest(values)[:, index].cpu().numpy()
     return pd.DataFrame(columns)
 
 

@@ -97,16 +97,16 @@ def phase2_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
     frames = []
     for level in result.phase2:
         num, num_problems, _ = level.chosen.shape
-        chosen = level.chosen.numpy()
+        chosen = level.chosen.cpu().numpy()
         made = chosen >= 0
-        tool_outcome = level.tool_outcome.numpy() & made
+        tool_outcome = level.tool_outcome.cpu().numpy() & made
         columns = _agent_columns(labels, num_problems)
         columns.update(
             social=np.repeat(_social_names(level), num_problems),
             experience=np.full(num * num_problems, level.level),
             problem=np.tile(np.asarray(names), num),
-            success=level.success.numpy().reshape(-1),
-            attempts=level.attempts.numpy().reshape(-1),
+            success=level.success.cpu().numpy().reshape(-1),
+            attempts=level.attempts.cpu().numpy().reshape(-1),
             hand_attempts=((chosen == 0) & made).sum(axis=2).reshape(-1),
             tool_attempts=((chosen == 1) & made).sum(axis=2).reshape(-1),
             hand_outcomes=(made & ~tool_outcome).sum(axis=2).reshape(-1),
@@ -126,9 +126,13 @@ def attempts_table(result: ProtocolResult, labels: RunLabels, config: Config) ->
     names = np.asarray([p.name for p in config.protocol.problems])
     frames = []
     for level in result.phase2:
-        chosen = level.chosen.numpy()
+        chosen = level.chosen.cpu().numpy()
         agent, problem, attempt = np.nonzero(chosen >= 0)
-        success = level.success.numpy()[agent, problem] & (level.attempts.numpy()[agent, problem] == attempt)
+        made = (agent, problem, attempt)
+        measure = level.measure.cpu().numpy()[made]  # (attempts made, 2)
+        solved_here = level.success.cpu().numpy()[agent, problem] & (
+            level.attempts.cpu().numpy()[agent, problem] == attempt
+        )
         frames.append(
             pd.DataFrame(
                 {
@@ -140,13 +144,13 @@ def attempts_table(result: ProtocolResult, labels: RunLabels, config: Config) ->
                     "experience": level.level,
                     "problem": names[problem],
                     "attempt": attempt,
-                    "chosen": np.asarray(STRATEGIES)[chosen[agent, problem, attempt]],
-                    "outcome": np.where(level.tool_outcome.numpy()[agent, problem, attempt], "tool", "hand"),
-                    "p_hand": level.p_hand.numpy()[agent, problem, attempt],
-                    "measure_hand": level.measure.numpy()[agent, problem, attempt, 0],
-                    "measure_tool": level.measure.numpy()[agent, problem, attempt, 1],
-                    "repeated": level.repeated.numpy()[agent, problem, attempt],
-                    "success": success,
+                    "chosen": np.asarray(STRATEGIES)[chosen[made]],
+                    "outcome": np.where(level.tool_outcome.cpu().numpy()[made], "tool", "hand"),
+                    "p_hand": level.p_hand.cpu().numpy()[made],
+                    "measure_hand": measure[:, 0],
+                    "measure_tool": measure[:, 1],
+                    "repeated": level.repeated.cpu().numpy()[made],
+                    "success": solved_here,
                 }
             )
         )
@@ -182,7 +186,7 @@ def interests_table(
         "iteration": t[index],
     }
     for name in ("space_interest", "model_interest"):  # one column per component, named by StepRecord
-        values = getattr(record, name)[:, :iterations].double().numpy()
+        values = getattr(record, name)[:, :iterations].double().cpu().numpy()
         for component, column in enumerate(recorded.declared(StepRecord)[name].columns):
             columns[column] = values[agent, index, component]
     return pd.DataFrame(columns)
@@ -200,9 +204,9 @@ def phase1_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
     (its y displaced, model.md §2.10) while holding the stick and without it; NaN at level 0 (no movement).
     """
     record = result.phase1
-    grasped = record.stick_grasped.numpy()
+    grasped = record.stick_grasped.cpu().numpy()
     moved = spaces.path_flags(record.sensory[:, : record.iterations], config.agent.moved_tolerance).toy_moved
-    moved = moved.numpy()
+    moved = moved.cpu().numpy()
     levels = [n for n in sorted(config.protocol.experience) if n <= record.iterations]
     frames = []
     for level in levels:
@@ -521,7 +525,7 @@ def preference_map(
         )
     greedy = torch.full((num,), condition.rule is Rule.GREEDY)
     p = (1.0 - hint_strength) * probability_of_first(values, config.strategy_epsilon, greedy)
-    return p.reshape(size, size).numpy()
+    return p.reshape(size, size).cpu().numpy()
 
 
 def save_preference_maps(entries: list[dict], path: str | os.PathLike) -> None:
