@@ -26,6 +26,7 @@ manifest.json into --out.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -49,6 +50,10 @@ from torchtool.protocol import condition_seeds, run
 
 OUTPUTS = ("runs.csv", "summary.csv", "summary.md", "fig_baselines.png", "manifest.json")
 QUICK = {"seeds": 3, "budget": 20, "phase1": 100}
+RUN_SEED_STRIDE = 1_000_003
+"""Run i of the baselines (random search and CMA-ES) has the seed ``--seed`` x this + i."""
+CMA_SEED_END = 2**32
+"""cma takes seeds below this (numpy's legacy seeding)."""
 METHODS = ("random", "cmaes", "learner")
 
 
@@ -121,7 +126,7 @@ def cma_es(problem: str, seed: int, budget: int, profile: str, popsize: int = 10
 
     index = [p.name for p in PAPER_PROBLEMS].index(problem)
     x0 = np.random.default_rng([seed, index]).uniform(-1, 1, 9)
-    options = {"bounds": [-1, 1], "popsize": popsize, "seed": seed * 3 + index + 1, "verbose": -9}
+    options = {"bounds": [-1, 1], "popsize": popsize, "seed": seed * 3 + index + 1, "verbose": -9}  # < CMA_SEED_END
     strategy = cma.CMAEvolutionStrategy(x0, sigma0, options)
     envs = gymnasium.make_vec(
         "torchtool/CaptureShaped-v0", num_envs=popsize, start=problem, max_movements=budget, profile=profile
@@ -194,11 +199,19 @@ def summarise(runs: pd.DataFrame) -> pd.DataFrame:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not args.cma_sigma > 0:
-        parser.error(f"--cma-sigma: expected a positive step size, got {args.cma_sigma}")
+    if not 0 < args.cma_sigma < math.inf:
+        parser.error(f"--cma-sigma: expected a finite positive step size, got {args.cma_sigma}")
+    if args.cma_popsize < 2:
+        parser.error(f"--cma-popsize: expected at least 2 (CMA-ES recombines two or more), got {args.cma_popsize}")
     for name in ("seeds", "budget", "phase1"):
         if getattr(args, name) is None:
             setattr(args, name, QUICK[name] if args.quick else {"seeds": 30, "budget": 200, "phase1": 10000}[name])
+    highest = (CMA_SEED_END - 1 - len(PAPER_PROBLEMS) - 3 * (args.seeds - 1)) // (3 * RUN_SEED_STRIDE)
+    if not 0 <= args.seed <= highest:
+        parser.error(
+            f"--seed: expected an integer in [0, {highest}] for {args.seeds} runs (run i's seed is seed x "
+            f"{RUN_SEED_STRIDE:,} + i, and CMA-ES's, 3 times that plus the problem, is below 2**32), got {args.seed}"
+        )
     try:
         import cma  # noqa: F401
         import gymnasium  # noqa: F401
@@ -207,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as error:
         parser.error(f"{error.name} is not installed; install the gym extra: pip install -e '.[gym]'")
     with prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS):
-        seeds = [args.seed * 1_000_003 + i for i in range(args.seeds)]
+        seeds = [args.seed * RUN_SEED_STRIDE + i for i in range(args.seeds)]
         problems = [p.name for p in PAPER_PROBLEMS]
         print(
             f"baselines ({args.profile}): {args.seeds} seeds, {args.budget} movements per problem; learner "

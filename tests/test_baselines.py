@@ -41,7 +41,11 @@ def test_baselines_write_every_method_problem_and_seed(baselines, tmp_path):
     ("args", "message"),
     [
         (["--budget", "0"], "--budget: expected a positive integer, got 0"),
-        (["--cma-sigma", "0"], "--cma-sigma: expected a positive step size"),
+        (["--cma-sigma", "0"], "--cma-sigma: expected a finite positive step size"),
+        (["--cma-sigma", "inf"], "--cma-sigma: expected a finite positive step size, got inf"),
+        (["--cma-popsize", "1"], "--cma-popsize: expected at least 2"),
+        (["--seed", "-1"], "--seed: expected an integer in [0, 1431] for 30 runs"),
+        (["--seed", "1432"], "--seed: expected an integer in [0, 1431] for 30 runs"),
         (["--condition", "GFI"], "needs forward models"),
     ],
 )
