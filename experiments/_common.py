@@ -32,6 +32,13 @@ PAPER_EXPERIENCE: tuple[int, ...] = ProtocolConfig().experience
 """The paper's experience levels (model.md §3.7): ``protocol.experience``'s default."""
 
 
+class Distinct(argparse.Action):
+    """Store a list option's values once each, in the order first given (``--profiles paper paper`` is one run)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, list(dict.fromkeys(values)))
+
+
 class Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line (what is wrong and what is allowed), exit status 2."""
 
@@ -70,7 +77,12 @@ class Parser(argparse.ArgumentParser):
         """``--profiles``: several named profiles, by default both, the project's default first."""
         both = [DEFAULT_PROFILE.value, *(p.value for p in Profile if p is not DEFAULT_PROFILE)]
         self.add_argument(
-            "--profiles", nargs="+", choices=both, default=both, help=f"{what} (default: {' '.join(both)})"
+            "--profiles",
+            nargs="+",
+            choices=both,
+            default=both,
+            action=Distinct,
+            help=f"{what} (default: {' '.join(both)})",
         )
 
     def add_conditions(self, default: Sequence[Condition] = PAPER_CONDITIONS, *, note: str = "") -> None:
@@ -81,6 +93,7 @@ class Parser(argparse.ArgumentParser):
             nargs="+",
             type=condition,
             default=list(default),
+            action=Distinct,
             help=f"conditions{note} (default: {names})",
         )
 
@@ -339,7 +352,7 @@ def agents_record(args: argparse.Namespace, seeds, **labels: Sequence[Condition]
     """The keys with which a protocol script's manifest lists its agents.
 
     Args:
-        args: the parsed options, with ``--seed``, ``--agents`` (settled) and ``--quick``.
+        args: the parsed options, with ``--seed``, ``--agents`` (settled) and, where the script has it, ``--quick``.
         seeds: (A,) each agent's seed: a tensor or a sequence of integers.
         labels: each agent's conditions, by the name the manifest gives them (e.g. ``condition=...``), each of A.
 
@@ -357,7 +370,7 @@ def agents_record(args: argparse.Namespace, seeds, **labels: Sequence[Condition]
     return {
         "root_seed": args.seed,
         "agents_per_condition": args.agents,
-        "quick": args.quick,
+        "quick": getattr(args, "quick", False),
         "agents": [
             {"index": i, **{name: values[i].value for name, values in labels.items()}, "seed": seed}
             for i, seed in enumerate(seeds)

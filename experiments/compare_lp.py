@@ -169,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     args.experience = experience_levels(args, QUICK["experience"], EXPERIENCE)
     with prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS):
         configs = arm_configs(args)
-        conditions = list(dict.fromkeys(args.conditions))
+        conditions = args.conditions  # each once: _common.Distinct
         seeds, goal_labels = condition_seeds(args.seed, conditions, args.agents)
         labels = {"goal": goal_labels, "forward": [c.with_forward_models() for c in goal_labels]}
         iterations = configs["goal"].protocol.phase1_iterations

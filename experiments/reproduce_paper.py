@@ -284,13 +284,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.agents = agents_per_condition(args, QUICK["agents"])
     args.experience = experience_levels(args, QUICK["experience"])
-    conditions = list(dict.fromkeys(args.conditions))
+    conditions = args.conditions  # each once: _common.Distinct
     levels = list(args.experience)  # sorted and distinct
     with prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS):
         overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
         if args.quick:
             overrides["attempts"] = QUICK["attempts"]
-        configs = {p: Config.for_profile(p, **overrides) for p in dict.fromkeys(args.profiles)}
+        configs = {p: Config.for_profile(p, **overrides) for p in args.profiles}
         seeds, labels = condition_seeds(args.seed, conditions, args.agents)
         definition = {
             "profiles": {p: to_dict(c) for p, c in configs.items()},

@@ -319,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
         config = Config.for_profile(
             args.profile, phase1_iterations=max(levels), experience=tuple(levels), attempts=args.attempts
         )
-        conditions = list(dict.fromkeys(args.conditions))
+        conditions = args.conditions  # each once: _common.Distinct
         seeds, labels = condition_seeds(args.seed, conditions, args.agents)
         definition = {
             "config": to_dict(config),

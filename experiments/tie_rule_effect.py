@@ -18,9 +18,11 @@ import pandas as pd
 from _common import (
     Parser,
     agents_per_condition,
+    agents_record,
     experience_levels,
     prepare_output,
     provenance,
+    write_csv,
     write_json,
     write_text,
 )
@@ -90,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
                     }
                 )
         comparison = pd.DataFrame(rows)
-        comparison.to_csv(args.out / "comparison.csv", index=False)
+        write_csv(comparison, args.out / "comparison.csv")
         overlap = (comparison["random_low"] <= comparison["lowest_high"]) & (
             comparison["lowest_low"] <= comparison["random_high"]
         )
@@ -106,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         write_json(
             {
                 **provenance("tie_rule_effect.py", argv),
+                "profiles": args.profiles,
+                "experience": list(levels),
+                **agents_record(args, seeds, condition=labels),
                 "configs": configs,
                 "wall_seconds": round(time.perf_counter() - start, 1),
             },

@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.resume and args.overwrite:
         parser.error("--overwrite and --resume exclude each other: choose one")
-    conditions = list(dict.fromkeys(args.conditions))
+    conditions = args.conditions  # each once: _common.Distinct
     name = args.run_name or f"{args.profile}-{'-'.join(c.value for c in conditions)}-{args.agents}x-seed{args.seed}"
     folder = args.checkpoints / name
     config = Config.for_profile(args.profile, phase1_iterations=args.iterations, experience=(args.iterations,))

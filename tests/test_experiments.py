@@ -566,6 +566,35 @@ def test_the_protocol_scripts_run_the_papers_experiment_by_default(script, monke
     assert f"(default: {' '.join(map(str, ProtocolConfig().experience))}" in shown
 
 
+LIST_OPTIONS = {
+    "reproduce_paper": ("profiles", "conditions"),
+    "tie_rule_effect": ("profiles",),
+    "social": ("conditions",),
+    "ablation": ("conditions",),
+    "compare_lp": ("conditions",),
+    "train": ("conditions",),
+}
+
+
+@pytest.mark.parametrize("script", SCRIPT_NAMES)
+def test_a_profile_or_condition_given_twice_runs_once(script, monkeypatch):
+    parser = _parser_of(_script(script), monkeypatch)
+    dests = {a.dest for a in parser._actions} & {"profiles", "conditions"}
+    assert dests == set(LIST_OPTIONS.get(script, ())), script
+    if not dests:
+        return
+    argv = []
+    if "profiles" in dests:
+        argv += ["--profiles", "paper", "icdl2016", "paper"]
+    if "conditions" in dests:
+        argv += ["--conditions", "MI", "GC", "MI", "GC"]
+    args = parser.parse_args(argv)
+    if "profiles" in dests:
+        assert args.profiles == ["paper", "icdl2016"]
+    if "conditions" in dests:
+        assert [c.value for c in args.conditions] == ["MI", "GC"]
+
+
 def _digests(folder: Path) -> dict[str, str]:
     status, stdout, stderr = run_main("digest", str(folder))
     assert status == 0, stderr
