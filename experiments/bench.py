@@ -4,9 +4,10 @@
                                 [--forward-models] [--reference] [--reference-block 100] [--backend auto]
                                 [--alternate 50]
 
-The agents are split evenly over the five conditions (GC, MC, GI, MI, RANDOM), in one batch. With --forward-models
-the agents also train the four online forward models (default settings; the paper's interest still drives behaviour,
-so the work done is the same apart from the forward models). Progress is printed every --report iterations. With
+The agents take the five conditions (GC, MC, GI, MI, RANDOM) in turn, in one batch (evenly for a multiple of 5).
+With --forward-models the agents also train the four online forward models (default settings; the paper's interest
+still drives behaviour, so the work done is the same apart from the forward models). Progress is printed every
+--report iterations. With
 --reference, the plain per-agent reference learner (tests/reference_agent.py: one agent, condition GC, Python loops
 and numpy) runs the same bootstrap and phase 1 in the same process, interleaved: its bootstrap right after the
 batch's, then each block of --reference-block of its iterations right after the batch's block of the same iterations
@@ -213,6 +214,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.agents < 1 or args.iterations < 1 or args.report < 1:
         parser.error("--agents, --iterations and --report must be positive")
+    if args.reference and args.forward_models:
+        parser.error(
+            "--reference with --forward-models: the reference learner has no forward models, so its rate is not "
+            "comparable; time them in separate runs"
+        )
     if args.alternate is not None and args.iterations < 2 * args.report:
         parser.error("--alternate needs --iterations of at least two segments (2 x --report)")
 

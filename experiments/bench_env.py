@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 import torch
-from _common import Parser
+from _common import Distinct, Parser, non_negative_int, positive_int
 
 from torchtool.config import EnvConfig
 from torchtool.env import reset_context, rollout
@@ -71,18 +71,19 @@ def build_parser() -> Parser:
     parser = Parser(prog="bench_env.py", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--agents",
-        type=int,
+        type=positive_int,
         nargs="+",
         default=[1, 100, 1000, 10000],
-        help="batch sizes to time (default: 1 100 1000 10000)",
+        action=Distinct,
+        help="batch sizes to time, each once (default: 1 100 1000 10000)",
     )
     parser.add_argument(
-        "--repeats", type=int, default=5, help="timed runs per batch size; the best is kept (default: 5)"
+        "--repeats", type=positive_int, default=5, help="timed runs per batch size; the best is kept (default: 5)"
     )
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
     parser.add_argument(
         "--vector-envs",
-        type=int,
+        type=non_negative_int,
         default=1000,
         help="sub-environments of the timed Gymnasium vector step; 0 skips it (default: 1000)",
     )

@@ -320,6 +320,10 @@ def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
         ("phase2.py", [], "the following arguments are required: --from"),
         ("phase2.py", ["--from", "/nonexistent/run"], "no checkpoint found"),
         ("bench.py", ["--agents", "x"], "argument --agents"),
+        ("bench.py", ["--reference", "--forward-models"], "the reference learner has no forward models"),
+        ("bench_env.py", ["--agents", "0"], "argument --agents: expected a positive integer, got 0"),
+        ("bench_env.py", ["--repeats", "0"], "argument --repeats: expected a positive integer, got 0"),
+        ("bench_env.py", ["--vector-envs", "-1"], "argument --vector-envs: expected a non-negative integer, got -1"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):
@@ -593,6 +597,10 @@ def test_a_profile_or_condition_given_twice_runs_once(script, monkeypatch):
         assert args.profiles == ["paper", "icdl2016"]
     if "conditions" in dests:
         assert [c.value for c in args.conditions] == ["MI", "GC"]
+
+
+def test_bench_env_times_each_batch_size_once():
+    assert _script("bench_env").build_parser().parse_args(["--agents", "50", "1", "50"]).agents == [50, 1]
 
 
 def _digests(folder: Path) -> dict[str, str]:
