@@ -26,6 +26,7 @@ import pandas as pd
 import torch
 from _common import (
     BoundaryStates,
+    Distinct,
     Parser,
     agents_per_condition,
     agents_record,
@@ -85,19 +86,21 @@ def build_parser() -> Parser:
         nargs="+",
         choices=[s.value for s in SocialSetting],
         default=[s.value for s in SocialSetting],
+        action=Distinct,
         help="social settings of phase 2 (default: control hint modeling)",
     )
     parser.add_argument(
         "--hint-strength",
         type=probability,
-        default=SocialConfig().hint_strength,
-        help=f"h of the hint setting, in [0, 1] (default: {SocialConfig().hint_strength})",
+        default=None,
+        help=f"h of the hint setting, in [0, 1]; needs hint in --settings (default: {SocialConfig().hint_strength})",
     )
     parser.add_argument(
         "--schedule",
         choices=[s.value for s in ModelingSchedule],
-        default=SocialConfig().modeling_schedule.value,
-        help="modeling: demonstrate before the first problem only, or before each (default: first)",
+        default=None,
+        help="modeling: demonstrate before the first problem only, or before each; needs modeling in --settings "
+        f"(default: {SocialConfig().modeling_schedule.value})",
     )
     parser.add_agents(QUICK["agents"])
     parser.add_experience(QUICK["experience"])
@@ -194,14 +197,32 @@ def social_summary(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[
 
 
 def _social_configs(args) -> dict[str, SocialConfig]:
-    return {
-        name: SocialConfig(
-            setting=SocialSetting(name),
-            hint_strength=args.hint_strength,
-            modeling_schedule=ModelingSchedule(args.schedule),
+    """One configuration per setting run: ``--hint-strength`` is the hint setting's, ``--schedule`` the modeling
+    setting's; the other settings do not read them and keep the defaults (so the run's record holds only what
+    applies)."""
+    default = SocialConfig()
+    configs = {}
+    for name in args.settings:
+        setting = SocialSetting(name)
+        configs[name] = SocialConfig(
+            setting=setting,
+            hint_strength=args.hint_strength if setting is SocialSetting.HINT else default.hint_strength,
+            modeling_schedule=(
+                ModelingSchedule(args.schedule) if setting is SocialSetting.MODELING else default.modeling_schedule
+            ),
         )
-        for name in dict.fromkeys(args.settings)
-    }
+    return configs
+
+
+def _settle_setting_options(parser, args) -> None:
+    """Refuse ``--hint-strength`` or ``--schedule`` without their setting; give the defaults where not given."""
+    for option, name, setting in (("--hint-strength", "hint_strength", "hint"), ("--schedule", "schedule", "modeling")):
+        if getattr(args, name) is not None and setting not in args.settings:
+            parser.error(f"{option}: applies to the {setting} setting, which --settings does not include")
+    if args.hint_strength is None:
+        args.hint_strength = SocialConfig().hint_strength
+    if args.schedule is None:
+        args.schedule = SocialConfig().modeling_schedule.value
 
 
 def run_all(args, config: Config, seeds: torch.Tensor, labels: list[Condition]) -> dict:
@@ -268,7 +289,7 @@ def run_all(args, config: Config, seeds: torch.Tensor, labels: list[Condition]) 
 def summarise(args, config: Config) -> None:
     """Merge the parts into the final tables, summaries and figures."""
     out, parts = args.out, args.out / "parts"
-    settings = list(dict.fromkeys(args.settings))
+    settings = args.settings
     keys = [(i, name) for i in range(len(config.protocol.experience)) for name in settings]
     phase2 = pd.concat([pd.read_parquet(parts / f"{i}-{n}-phase2.parquet") for i, n in keys], ignore_index=True)
     attempts = pd.concat([pd.read_parquet(parts / f"{i}-{n}-attempts.parquet") for i, n in keys], ignore_index=True)
@@ -308,6 +329,7 @@ def summarise(args, config: Config) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _settle_setting_options(parser, args)
     args.agents = agents_per_condition(args, QUICK["agents"])
     args.experience = experience_levels(args, QUICK["experience"])
     if args.attempts is None:
@@ -332,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
         check_run_definition(parser, args.out, definition, resume=args.resume)
         print(
             f"torchtool social ({args.profile}): {len(conditions)} conditions x {args.agents} agents, phase 1 of "
-            f"{max(levels)} iterations once, phase 2 at {levels} under {list(dict.fromkeys(args.settings))} "
+            f"{max(levels)} iterations once, phase 2 at {levels} under {args.settings} "
             f"(hint h = {args.hint_strength}, modeling schedule {args.schedule}); output {args.out}",
             flush=True,
         )

@@ -6,7 +6,17 @@ import json
 
 import pandas as pd
 import pytest
-from test_experiments import PHASE2_COLUMNS, _check_columns, _not_blank, execute_notebook, run_main, run_main_ok
+from test_experiments import (
+    PHASE2_COLUMNS,
+    _check_columns,
+    _not_blank,
+    _script,
+    execute_notebook,
+    run_main,
+    run_main_ok,
+)
+
+from torchtool.config import SocialConfig, SocialSetting
 
 
 @pytest.fixture(scope="module")
@@ -71,3 +81,16 @@ def test_social_bad_options_exit_2_with_the_allowed_values():
     assert "--settings" in stderr and "'control', 'hint', 'modeling'" in stderr
     status, _, stderr = run_main("social", "--hint-strength", "1.5")
     assert status == 2 and "expected a number in [0, 1], got 1.5" in stderr
+    for option, value, setting in (("--hint-strength", "0.9", "hint"), ("--schedule", "each", "modeling")):
+        status, _, stderr = run_main("social", "--settings", "control", option, value)
+        message = f"social.py: error: {option}: applies to the {setting} setting, which --settings does not include"
+        assert status == 2 and stderr.strip() == message
+
+
+def test_each_setting_records_only_the_options_it_reads():
+    social = _script("social")
+    args = social.build_parser().parse_args(["--settings", "control", "hint", "modeling", "--hint-strength", "0.9"])
+    social._settle_setting_options(social.build_parser(), args)
+    configs = social._social_configs(args)
+    assert configs["hint"].hint_strength == 0.9 and configs["control"] == SocialConfig()
+    assert configs["modeling"] == SocialConfig(setting=SocialSetting.MODELING)
