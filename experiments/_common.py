@@ -254,10 +254,15 @@ def check_run_definition(parser: Parser, out: Path, definition: dict, *, resume:
     A resumed run keeps the finished parts of the first command's run, so a command that defines another run (other
     agents, profiles, levels, settings, ...) would mix the two: the script stops with a one-line error naming what
     differs. Options that leave the results as they are (``--jobs``, ``--checkpoint-every``) are not part of the
-    definition. A folder written before the definition existed has none; it is then recorded as this command's.
+    definition. A folder written before the definition existed has none; it is then recorded as this command's,
+    unless its ``manifest.json`` says another script wrote it (resuming would write this script's tables over those).
     """
     path = out / RUN_DEFINITION
     definition = json.loads(json.dumps(definition))  # as JSON reads it back: tuples as lists
+    if resume and not path.is_file():
+        writer = _manifest_script(out)
+        if writer is not None and writer != parser.prog:
+            parser.error(f"--resume: {out} holds the results of {writer}, not of {parser.prog}; choose another --out")
     if resume and path.is_file():
         try:
             recorded = json.loads(path.read_text())
@@ -271,6 +276,17 @@ def check_run_definition(parser: Parser, out: Path, definition: dict, *, resume:
             )
         return
     write_json(definition, path)
+
+
+def _manifest_script(out: Path) -> str | None:
+    """The script named by the ``command`` of ``out/manifest.json`` (:func:`provenance`), or None if there is none."""
+    try:
+        command = json.loads((out / "manifest.json").read_text()).get("command")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if isinstance(command, list) and len(command) > 1 and isinstance(command[1], str):
+        return Path(command[1]).name
+    return None
 
 
 def stop_resuming(parser: Parser, error: Exception) -> None:

@@ -603,6 +603,22 @@ def test_bench_env_times_each_batch_size_once():
     assert _script("bench_env").build_parser().parse_args(["--agents", "50", "1", "50"]).agents == [50, 1]
 
 
+@pytest.mark.parametrize("script", ["reproduce_paper", "social"])
+def test_resume_refuses_a_folder_of_another_scripts_results(script, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    manifest = {"command": ["python", "experiments/compare_lp.py", "--quick"]}
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    (out / "phase2.parquet").write_bytes(b"compare_lp's table")
+    status, _, stderr = run_main(script, "--quick", "--out", str(out), "--resume")
+    assert status == 2 and stderr.strip().splitlines() == [
+        f"{script}.py: error: --resume: {out} holds the results of compare_lp.py, not of {script}.py; choose another "
+        "--out"
+    ]
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "phase2.parquet"]
+    assert (out / "phase2.parquet").read_bytes() == b"compare_lp's table"
+
+
 def _digests(folder: Path) -> dict[str, str]:
     status, stdout, stderr = run_main("digest", str(folder))
     assert status == 0, stderr
