@@ -5,7 +5,8 @@
 Checkpoints go to <checkpoints>/<run-name>/ckpt-*/ (see torchtool.checkpoint). On SIGINT or SIGTERM the run
 finishes its current iteration, writes a checkpoint and exits (status 130 or 143); a run killed outright continues
 from its last checkpoint. With --resume the run continues from the latest checkpoint and ends with exactly the state
-and records of an uninterrupted run. Phase 2 from any checkpoint: experiments/phase2.py --from <checkpoint>.
+and records of an uninterrupted run; where there is none yet, it starts and says so (one command for a job that may be
+requeued). Phase 2 from any checkpoint: experiments/phase2.py --from <checkpoint>.
 """
 
 from __future__ import annotations
@@ -77,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     conditions = args.conditions  # each once: _common.Distinct
     name = args.run_name or f"{args.profile}-{'-'.join(c.value for c in conditions)}-{args.agents}x-seed{args.seed}"
     folder = args.checkpoints / name
+    existing = next((p for p in (args.checkpoints, *args.checkpoints.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        parser.error(f"--checkpoints: cannot use {args.checkpoints} as a folder ({existing} is a file)")
     config = Config.for_profile(args.profile, phase1_iterations=args.iterations, experience=(args.iterations,))
     with held_folder(parser, folder, "--run-name"):
         found = checkpoint.latest(folder)
@@ -98,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
                     stop_resuming(parser, error)
                 print(f"resuming {folder} at iteration {run.iteration}", flush=True)
             else:
+                if args.resume:  # the same command starts a run and resumes it (a job requeued after preemption)
+                    print(f"--resume: no checkpoint in {folder} yet: starting the run", flush=True)
                 run = ProtocolRun.start(config, seeds, labels, dtype=dtype)
                 checkpoint.save(run, folder, keep=args.keep)
                 print(f"training {run.state.num_agents} agents into {folder}", flush=True)

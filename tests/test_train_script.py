@@ -171,7 +171,15 @@ def test_train_resume_refuses_other_agents_another_dtype_or_configuration_in_one
 
 def test_train_names_a_checkpoints_folder_that_cannot_be_one(tmp_path):
     (tmp_path / "a_file").write_text("")
-    arguments = ["--agents", "1", "--iterations", "0", "--checkpoints", str(tmp_path / "a_file")]
-    status, _, stderr = run_main("train", *arguments)
-    lines = stderr.strip().splitlines()
-    assert status == 2 and len(lines) == 1 and "--run-name: cannot use" in lines[0] and "Not a directory" in lines[0]
+    for given in (tmp_path / "a_file", tmp_path / "a_file" / "below"):
+        arguments = ["--agents", "1", "--iterations", "0", "--checkpoints", str(given)]
+        status, _, stderr = run_main("train", *arguments)
+        expected = f"train.py: error: --checkpoints: cannot use {given} as a folder ({tmp_path / 'a_file'} is a file)"
+        assert status == 2 and stderr.strip().splitlines() == [expected]
+
+
+def test_train_resume_without_a_checkpoint_says_it_starts_the_run(tmp_path):
+    arguments = ["--agents", "1", "--iterations", "0", "--checkpoints", str(tmp_path), "--run-name", "new"]
+    printed = run_main_ok("train", *arguments, "--resume")
+    assert f"--resume: no checkpoint in {tmp_path / 'new'} yet: starting the run" in printed
+    assert checkpoint.list_checkpoints(tmp_path / "new")
