@@ -314,7 +314,7 @@ def prepare_output(
     with held_folder(parser, out) as lock:
         if any(out.iterdir()):
             if overwrite:
-                for name in (*outputs, RUN_DEFINITION):
+                for name in outputs:
                     remove(out / name)
             elif not resume:
                 parser.error(

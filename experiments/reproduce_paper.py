@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 import torch
 from _common import (
+    RUN_DEFINITION,
     BoundaryStates,
     Parser,
     agents_per_condition,
@@ -59,6 +60,7 @@ OUTPUTS = (
     "fig5_preference_maps.png",
     "waves.png",
     "manifest.json",
+    RUN_DEFINITION,
     "parts",
     "checkpoints",
 )

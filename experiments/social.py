@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 import torch
 from _common import (
+    RUN_DEFINITION,
     BoundaryStates,
     Distinct,
     Parser,
@@ -68,6 +69,7 @@ OUTPUTS = (
     "fig_social.png",
     "fig_social_maps.png",
     "manifest.json",
+    RUN_DEFINITION,
     "parts",
     "checkpoints",
 )

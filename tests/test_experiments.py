@@ -342,15 +342,18 @@ def test_overwrite_clears_the_known_outputs_and_nothing_else(tmp_path):
     (out / "parts" / "icdl2016" / "attempts.parquet").write_text("old")
     (out / "summary.md").write_text("old")
     (out / "notes.txt").write_text("the user's own")
-    (out / common.RUN_DEFINITION).write_text("{}")  # every resumable script's: cleared with the outputs
+    (out / common.RUN_DEFINITION).write_text("{}")  # a resumable script's: cleared where it is among the outputs
     elsewhere = tmp_path / "elsewhere"  # outputs that are links: the links go, what they point to stays
     elsewhere.mkdir()
     (elsewhere / "figure.png").write_text("the user's own")
     (out / "figures").symlink_to(elsewhere, target_is_directory=True)
     (out / "manifest.json").symlink_to(tmp_path / "gone.json")  # dangling
-    outputs = ("summary.md", "parts", "absent.csv", "figures", "manifest.json")
+    outputs = ("summary.md", "parts", "absent.csv", "figures", "manifest.json", common.RUN_DEFINITION)
     with common.prepare_output(common.Parser(prog="test"), out, overwrite=True, resume=False, outputs=outputs):
         assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    (out / common.RUN_DEFINITION).write_text("{}")  # another script's record: not among these outputs, kept
+    with common.prepare_output(common.Parser(prog="test"), out, overwrite=True, resume=False, outputs=outputs[:-1]):
+        assert sorted(p.name for p in out.iterdir()) == ["notes.txt", common.RUN_DEFINITION]
     assert (elsewhere / "figure.png").read_text() == "the user's own"
 
 
