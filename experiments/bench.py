@@ -4,16 +4,15 @@
                                 [--forward-models] [--reference] [--reference-block 100] [--backend auto]
                                 [--alternate 50]
 
-The agents take the five conditions (GC, MC, GI, MI, RANDOM) in turn, in one batch (evenly for a multiple of 5).
-With --forward-models the agents also train the four online forward models (default settings; the paper's interest
-still drives behaviour, so the work done is the same apart from the forward models). Progress is printed every
---report iterations. With
---reference, the plain per-agent reference learner (tests/reference_agent.py: one agent, condition GC, Python loops
-and numpy) runs the same bootstrap and phase 1 in the same process, interleaved: its bootstrap right after the
-batch's, then each block of --reference-block of its iterations right after the batch's block of the same iterations
+The agents take the five conditions (GC, MC, GI, MI, RANDOM) in turn, in one batch (evenly for a multiple of 5). With
+--forward-models the agents also train the four online forward models (default settings; the paper's interest still
+drives behaviour, so the work done is the same apart from the forward models). Progress is printed every --report
+iterations. With --reference, the plain per-agent reference learner (tests/reference_agent.py: one agent, condition GC,
+Python loops and numpy) runs the same bootstrap and phase 1 in the same process, interleaved: its bootstrap right after
+the batch's, then each block of --reference-block of its iterations right after the batch's block of the same iterations
 (a few seconds of the batch's time), so that the two meet the machine in the same state: its speed drifts by tens of
-percent within minutes. The speed-up is the ratio of the rates, each over its own time only; the reference's rates
-are reported for the batch's segments. --backend picks the nearest-neighbour searches (models/neighbours.py).
+percent within minutes. The speed-up is the ratio of the rates, each over its own time only; the reference's rates are
+reported for the batch's segments. --backend picks the nearest-neighbour searches (models/neighbours.py).
 The last line is one JSON object with agents, iterations, seconds, agent_iterations_per_second and peak_rss_mb (and
 the per-segment rates, and the reference's figures).
 

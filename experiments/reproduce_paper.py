@@ -218,7 +218,7 @@ def run_profile(
         "phase2_seconds_this_session": round(time.perf_counter() - start2, 1),
     }
     write_json(timing, part / "timing.json")
-    (part / "DONE").write_text("complete\n")
+    write_text("complete\n", part / "DONE")
     shutil.rmtree(folder, ignore_errors=True)  # the profile's tables are written: its checkpoints are not needed
     return timing
 

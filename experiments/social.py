@@ -276,7 +276,7 @@ def run_all(args, config: Config, seeds: torch.Tensor, labels: list[Condition]) 
             )
             if maps_needed:
                 metrics.save_preference_maps(_maps(run, record, boundaries, social, args), parts / f"maps-{name}.npz")
-            (parts / f"{index}-{name}.DONE").write_text("complete\n")
+            write_text("complete\n", parts / f"{index}-{name}.DONE")
             print(
                 f"phase 2 at {levels[index]} ({name}): solved A/B/C "
                 f"{[round(v, 2) for v in record.success.double().mean(dim=0).tolist()]}",

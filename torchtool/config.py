@@ -174,6 +174,11 @@ def _check_fields(config: object, prefix: str) -> None:
             object.__setattr__(config, item.name, checked)
 
 
+def is_integer(value: object) -> bool:
+    """A Python or numpy integer, and not a bool (``True`` is not a count, a seed or an index)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_)
+
+
 def _check_value(hint: object, value: object, path: str) -> object:
     """``value`` as a field of hint ``hint`` stores it (numpy scalars made Python's), or a ValueError at ``path``."""
     try:
@@ -216,7 +221,7 @@ def _admitted(hint: object, value: object, path: str) -> object:
             raise _Refused(shown)
         return bool(value)
     if hint is int:
-        if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Integral):
+        if not is_integer(value):
             raise _Refused(shown)
         return value if type(value) is int else int(value)
     if hint is float:

@@ -13,7 +13,6 @@ phase-2 movement of an agent at the i-th experience level uses ``PHASE2_COUNTER 
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -21,7 +20,7 @@ import torch
 
 from torchtool.agent import AgentState, Snapshot, StepRecord, babble_, learn_sensorimotor_, step
 from torchtool.choice import condition_codes
-from torchtool.config import Condition, Config, Model, Phase2Start, SocialConfig, parse_condition
+from torchtool.config import Condition, Config, Model, Phase2Start, SocialConfig, is_integer, parse_condition
 from torchtool.env import reset_context
 from torchtool.models.neighbours import stored_exactly
 from torchtool.recorded import logged
@@ -501,7 +500,7 @@ class ProtocolRun:
                 f"{self.config.protocol.phase1_iterations}; run it to the end first"
             )
         levels = self.config.protocol.experience
-        if isinstance(index, bool) or not isinstance(index, numbers.Integral) or not 0 <= index < len(levels):
+        if not is_integer(index) or not 0 <= index < len(levels):
             raise ValueError(
                 f"phase 2: level index {index!r} is not an index into experience = {list(levels)} "
                 f"(expected an int in [0, {len(levels)}))"

@@ -22,8 +22,8 @@ import torch
 from gymnasium import spaces as gym_spaces
 
 from torchtool import spaces
-from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile
-from torchtool.gym.episodes import Episodes, as_motor, is_integer, make_episodes, reset_start
+from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile, is_integer
+from torchtool.gym.episodes import Episodes, as_motor, make_episodes, reset_start
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import Task

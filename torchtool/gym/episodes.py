@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from torchtool import spaces
-from torchtool.config import EnvConfig, Profile, parse_enum, parse_profile
+from torchtool.config import EnvConfig, Profile, is_integer, parse_enum, parse_profile
 from torchtool.env import Outcome, handle_noise, rollout
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
@@ -212,11 +212,6 @@ class Episodes:
             noise = handle_noise(streams, self.last_counter[row : row + 1], self.config)
         outcome = rollout(motor, self.last_context[row : row + 1], self.config, noise=noise)
         return plots.scene_image(outcome, 0, -1, self.config, size)
-
-
-def is_integer(value: object) -> bool:
-    """A Python or numpy integer, and not a bool."""
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 def make_episodes(

@@ -24,9 +24,9 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from torchtool import spaces
-from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile, parse_enum
+from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile, is_integer, parse_enum
 from torchtool.gym.env import RENDER_MODES, Playgrounds, action_space, is_seed
-from torchtool.gym.episodes import as_motor, is_integer, reset_start
+from torchtool.gym.episodes import as_motor, reset_start
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import Task
