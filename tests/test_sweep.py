@@ -174,13 +174,25 @@ def test_dask_worker_killed_mid_shard_is_rerun_elsewhere(tmp_path):
 
 
 def _cli(*args: str, timeout: float = 300) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, str(ROOT / "experiments" / "sweep.py"), *args],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    """experiments/sweep.py as a script, with SIGINT as a terminal's foreground job has it.
+
+    A job that a non-interactive shell starts in the background (``pytest ... &``) ignores SIGINT, and an ignored
+    signal stays ignored in the processes it starts, so the sweep would never see ``kill -INT``. A signal that is
+    caught (here by Python's own handler, for the moment of the start) is reset to its default in a started program,
+    which then raises KeyboardInterrupt on SIGINT.
+    """
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return subprocess.Popen(
+            [sys.executable, str(ROOT / "experiments" / "sweep.py"), *args],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+    finally:
+        if previous is not None:  # None: a handler installed outside Python, which cannot be put back from here
+            signal.signal(signal.SIGINT, previous)
 
 
 @pytest.mark.slow  # a sweep killed and rerun; the fast suite has damaged outputs never taken as complete
