@@ -9,17 +9,20 @@ import platform
 import shutil
 import subprocess
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from importlib import metadata
 from pathlib import Path
 
+import torch
+
 import torchtool
-from torchtool import files, rng
+from torchtool import files, footprint, rng
 from torchtool.config import (
     DEFAULT_PROFILE,
     PAPER_AGENTS_PER_CONDITION,
     PAPER_CONDITIONS,
     Condition,
+    Config,
     Profile,
     ProtocolConfig,
     differences,
@@ -152,6 +155,24 @@ def agents_per_condition(args: argparse.Namespace, quick: int | None = None) -> 
     if args.agents is not None:
         return args.agents
     return quick if quick is not None and getattr(args, "quick", False) else PAPER_AGENTS_PER_CONDITION
+
+
+def check_fits(
+    parser: Parser,
+    configs: Iterable[Config],
+    num_agents: int,
+    dtype: torch.dtype = torch.float32,
+    *,
+    record: bool = True,
+) -> None:
+    """Refuse, in one line, runs of ``num_agents`` agents whose memories (and phase-1 record, with ``record``) would
+    not fit in this machine's memory under any of ``configs`` (:func:`torchtool.footprint.check_fits`), before
+    anything is written."""
+    for config in configs:
+        try:
+            footprint.check_fits(config, num_agents, dtype, record=record)
+        except footprint.TooLarge as error:
+            parser.error(str(error))
 
 
 def seed_int(text: str) -> int:

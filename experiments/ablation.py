@@ -202,7 +202,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     out = args.out or Path("results/ablation-quick" if args.quick else "results/ablation")
     text = sweep_file(args)
-    spec = sweep_plan.parse(text, "ablation preset")
+    try:
+        spec = sweep_plan.parse(text, "ablation preset")
+    except sweep_plan.SweepError as error:  # --agents, --experience and --shard-agents make its counts
+        parser.error(str(error))
     grid = sweep_plan.cells(spec)
     print(
         f"ablation: {len(grid)} cells ({sum(1 for c in grid if not c.values)} references, "

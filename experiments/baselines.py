@@ -34,6 +34,7 @@ import numpy as np
 import pandas as pd
 from _common import (
     Parser,
+    check_fits,
     condition,
     non_negative_int,
     positive_int,
@@ -147,11 +148,16 @@ def cma_es(problem: str, seed: int, budget: int, profile: str, popsize: int = 10
     return 0
 
 
-def learner(args) -> tuple[pd.DataFrame, int]:
-    """The learner's phase-2 runs: (runs table, prior movements per agent)."""
-    config = Config.for_profile(
+def learner_config(args) -> Config:
+    """The learner's configuration: ``--phase1`` iterations, then phase 2 with ``--budget`` attempts per problem."""
+    return Config.for_profile(
         args.profile, phase1_iterations=args.phase1, experience=(args.phase1,), attempts=args.budget
     )
+
+
+def learner(args) -> tuple[pd.DataFrame, int]:
+    """The learner's phase-2 runs: (runs table, prior movements per agent)."""
+    config = learner_config(args)
     seeds, labels = condition_seeds(args.seed, [args.condition], args.seeds)
     result = run(config, seeds, labels)
     record = result.phase2[0]
@@ -212,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
             f"--seed: expected an integer in [0, {highest}] for {args.seeds} runs (run i's seed is seed x "
             f"{RUN_SEED_STRIDE:,} + i, and CMA-ES's, 3 times that plus the problem, is below 2**32), got {args.seed}"
         )
+    check_fits(parser, [learner_config(args)], args.seeds)  # before the searches, which take the budget too
     try:
         import cma  # noqa: F401
         import gymnasium  # noqa: F401

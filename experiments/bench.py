@@ -43,7 +43,7 @@ import time
 
 import numba
 import torch
-from _common import ROOT, Parser, positive_int
+from _common import ROOT, Parser, check_fits, positive_int
 from numba.core import event
 
 from torchtool.agent import AgentState
@@ -91,6 +91,8 @@ class CompileClock(event.Listener):
 
 WARM_UP_ITERATIONS = 40
 """Phase-1 iterations of each warm-up pass: by then every search of the learner has run for the small batch."""
+REFERENCE_BLOCK = 100
+"""--reference-block's default: the reference's iterations run in blocks this long, each right after the batch's."""
 
 
 def warm_up(config: Config, dtype: torch.dtype, backend: str, seed: int) -> None:
@@ -189,10 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--reference-block",
         type=positive_int,
-        default=100,
+        default=None,
         metavar="B",
         help="with --reference, run the reference's iterations in blocks of B, each right after the batch's "
-        "(default: 100)",
+        f"(default: {REFERENCE_BLOCK})",
     )
     parser.add_argument(
         "--backend", choices=["auto", "kernels", "indexed", "torch"], default="auto", help="searches (default: auto)"
@@ -218,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
             "--reference with --forward-models: the reference learner has no forward models, so its rate is not "
             "comparable; time them in separate runs"
         )
+    if args.reference_block is not None and not args.reference:
+        parser.error("--reference-block: sets the blocks of --reference's iterations; pass --reference too")
+    args.reference_block = args.reference_block or REFERENCE_BLOCK
     if args.alternate is not None and args.iterations < 2 * args.report:
         parser.error("--alternate needs --iterations of at least two segments (2 x --report)")
 
@@ -227,6 +232,8 @@ def main(argv: list[str] | None = None) -> int:
         config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, forward=forward))
     conditions = [PAPER_CONDITIONS[i % len(PAPER_CONDITIONS)] for i in range(args.agents)]
     dtype = getattr(torch, args.dtype)
+    batches = 1 if args.alternate is None else 2  # --alternate runs a fresh batch beside the first
+    check_fits(parser, [config], batches * args.agents, dtype, record=False)
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.machine()}; "
         f"A = {args.agents}, {args.iterations} iterations, profile {args.profile}, {args.dtype}, "

@@ -30,6 +30,7 @@ from _common import (
     Parser,
     agents_per_condition,
     agents_record,
+    check_fits,
     experience_levels,
     prepare_output,
     provenance,
@@ -167,10 +168,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.agents = agents_per_condition(args, QUICK["agents"])
     args.experience = experience_levels(args, QUICK["experience"], EXPERIENCE)
+    configs = arm_configs(args)
+    conditions = args.conditions  # each once: _common.Distinct
+    seeds, goal_labels = condition_seeds(args.seed, conditions, args.agents)
+    check_fits(parser, configs.values(), len(seeds))
     with prepare_output(parser, args.out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS):
-        configs = arm_configs(args)
-        conditions = args.conditions  # each once: _common.Distinct
-        seeds, goal_labels = condition_seeds(args.seed, conditions, args.agents)
         labels = {"goal": goal_labels, "forward": [c.with_forward_models() for c in goal_labels]}
         iterations = configs["goal"].protocol.phase1_iterations
         print(

@@ -29,6 +29,7 @@ from _common import (
     Parser,
     agents_per_condition,
     agents_record,
+    check_fits,
     check_run_definition,
     experience_levels,
     positive_int,
@@ -288,12 +289,13 @@ def main(argv: list[str] | None = None) -> int:
     args.experience = experience_levels(args, QUICK["experience"])
     conditions = args.conditions  # each once: _common.Distinct
     levels = list(args.experience)  # sorted and distinct
+    overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
+    if args.quick:
+        overrides["attempts"] = QUICK["attempts"]
+    configs = {p: Config.for_profile(p, **overrides) for p in args.profiles}
+    seeds, labels = condition_seeds(args.seed, conditions, args.agents)
+    check_fits(parser, configs.values(), len(labels))
     with prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS):
-        overrides = {"phase1_iterations": max(levels), "experience": tuple(levels)}
-        if args.quick:
-            overrides["attempts"] = QUICK["attempts"]
-        configs = {p: Config.for_profile(p, **overrides) for p in args.profiles}
-        seeds, labels = condition_seeds(args.seed, conditions, args.agents)
         definition = {
             "profiles": {p: to_dict(c) for p, c in configs.items()},
             "root_seed": args.seed,

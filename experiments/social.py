@@ -17,6 +17,7 @@ for another run stops with an error.
 
 from __future__ import annotations
 
+import argparse
 import shutil
 import sys
 import time
@@ -31,6 +32,7 @@ from _common import (
     Parser,
     agents_per_condition,
     agents_record,
+    check_fits,
     check_run_definition,
     experience_levels,
     positive_int,
@@ -79,6 +81,18 @@ MAP_SIZE = 50
 one map per condition and problem boundary, so coarser by default."""
 
 
+def map_size(text: str) -> int:
+    """An argparse type: a preference-map grid size, an integer in ``metrics.MAP_SIZES``."""
+    sizes = metrics.MAP_SIZES
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value not in sizes:
+        raise argparse.ArgumentTypeError(f"expected an integer in [{sizes[0]}, {sizes[-1]}], got {text!r}")
+    return value
+
+
 def build_parser() -> Parser:
     parser = Parser(prog="social.py", description=__doc__.splitlines()[0])
     parser.add_profile()
@@ -114,9 +128,10 @@ def build_parser() -> Parser:
     )
     parser.add_argument(
         "--map-size",
-        type=positive_int,
+        type=map_size,
         default=None,
-        help=f"preference-map grid size (default: {MAP_SIZE}; {QUICK['map_size']} with --quick)",
+        help=f"preference-map grid size, {metrics.MAP_SIZES[0]} to {metrics.MAP_SIZES[-1]} (default: {MAP_SIZE}; "
+        f"{QUICK['map_size']} with --quick)",
     )
     parser.add_seed()
     parser.add_output("results/social")
@@ -338,13 +353,14 @@ def main(argv: list[str] | None = None) -> int:
         args.attempts = QUICK["attempts"] if args.quick else ProtocolConfig().attempts
     if args.map_size is None:
         args.map_size = QUICK["map_size"] if args.quick else MAP_SIZE
+    levels = list(args.experience)  # sorted and distinct
+    config = Config.for_profile(
+        args.profile, phase1_iterations=max(levels), experience=tuple(levels), attempts=args.attempts
+    )
+    conditions = args.conditions  # each once: _common.Distinct
+    seeds, labels = condition_seeds(args.seed, conditions, args.agents)
+    check_fits(parser, [config], len(labels))
     with prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS):
-        levels = list(args.experience)  # sorted and distinct
-        config = Config.for_profile(
-            args.profile, phase1_iterations=max(levels), experience=tuple(levels), attempts=args.attempts
-        )
-        conditions = args.conditions  # each once: _common.Distinct
-        seeds, labels = condition_seeds(args.seed, conditions, args.agents)
         definition = {
             "config": to_dict(config),
             "social": {name: to_dict(social) for name, social in _social_configs(args).items()},

@@ -19,6 +19,7 @@ from _common import (
     Parser,
     agents_per_condition,
     agents_record,
+    check_fits,
     experience_levels,
     prepare_output,
     provenance,
@@ -45,6 +46,11 @@ def build_parser() -> Parser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.agents = agents_per_condition(args)
+    levels = experience_levels(args)
+    seeds, labels = condition_seeds(args.seed, PAPER_CONDITIONS, args.agents)
+    bases = {p: Config.for_profile(p, phase1_iterations=max(levels), experience=levels) for p in args.profiles}
+    check_fits(parser, bases.values(), len(labels))  # the tie rule changes no size
     with prepare_output(
         parser,
         args.out,
@@ -52,12 +58,8 @@ def main(argv: list[str] | None = None) -> int:
         resume=False,
         outputs=("summary.md", "comparison.csv", "manifest.json"),
     ):
-        args.agents = agents_per_condition(args)
-        levels = experience_levels(args)
-        seeds, labels = condition_seeds(args.seed, PAPER_CONDITIONS, args.agents)
         tables, configs, start = {}, {}, time.perf_counter()
-        for profile in args.profiles:
-            base = Config.for_profile(profile, phase1_iterations=max(levels), experience=levels)
+        for profile, base in bases.items():
             for rule in TieRule:
                 config = dataclasses.replace(base, agent=dataclasses.replace(base.agent, tie_rule=rule))
                 configs[f"{profile}/{rule.value}"] = to_dict(config)

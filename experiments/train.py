@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import torch
-from _common import Parser, held_folder, non_negative_int, positive_int, remove, stop_resuming
+from _common import Parser, check_fits, held_folder, non_negative_int, positive_int, remove, stop_resuming
 from tqdm import tqdm
 
 from torchtool import checkpoint
@@ -82,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     if existing is not None and not existing.is_dir():
         parser.error(f"--checkpoints: cannot use {args.checkpoints} as a folder ({existing} is a file)")
     config = Config.for_profile(args.profile, phase1_iterations=args.iterations, experience=(args.iterations,))
+    dtype = getattr(torch, args.dtype)
+    check_fits(parser, [config], len(conditions) * args.agents, dtype)
     with held_folder(parser, folder, "--run-name"):
         found = checkpoint.latest(folder)
         if found is not None and not args.resume:
@@ -93,7 +95,6 @@ def main(argv: list[str] | None = None) -> int:
                 remove(entry)
             found = None
         seeds, labels = condition_seeds(args.seed, conditions, args.agents)
-        dtype = getattr(torch, args.dtype)
         with Interrupt() as interrupt:
             if args.resume and found is not None:
                 try:

@@ -324,15 +324,32 @@ def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
         ("bench_env.py", ["--agents", "0"], "argument --agents: expected a positive integer, got 0"),
         ("bench_env.py", ["--repeats", "0"], "argument --repeats: expected a positive integer, got 0"),
         ("bench_env.py", ["--vector-envs", "-1"], "argument --vector-envs: expected a non-negative integer, got -1"),
+        ("bench.py", ["--reference-block", "5"], "--reference-block: sets the blocks of --reference's iterations"),
+        ("social.py", ["--map-size", "1001"], "--map-size: expected an integer in [2, 1000], got '1001'"),
+        *(  # runs larger than any memory: refused before anything is allocated or written (torchtool.footprint)
+            (script, [option, str(10**15)], "movements and a phase-1 record of")
+            for script, option in [
+                ("reproduce_paper.py", "--experience"),
+                ("social.py", "--experience"),
+                ("compare_lp.py", "--experience"),
+                ("tie_rule_effect.py", "--experience"),
+                ("train.py", "--iterations"),
+                ("baselines.py", "--budget"),
+                ("ablation.py", "--experience"),
+            ]
+        ),
+        ("bench.py", ["--iterations", str(10**15)], "500 agents with memories of 1,000,000,000,000,703 movements need"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):
-    extra = ["--out", str(tmp_path / "out")] if script == "reproduce_paper.py" else []
-    status, _, stderr = run_main(script.removesuffix(".py"), *args, *extra)
+    out = tmp_path / "out"
+    extra = {"train.py": ["--checkpoints", str(out)], "bench.py": [], "bench_env.py": [], "phase2.py": []}
+    status, _, stderr = run_main(script.removesuffix(".py"), *args, *extra.get(script, ["--out", str(out)]))
     assert status == 2, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], stderr
     assert "Traceback" not in stderr
+    assert not out.exists(), "a refused run wrote nothing"
 
 
 def test_overwrite_clears_the_known_outputs_and_nothing_else(tmp_path):

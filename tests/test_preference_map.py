@@ -50,3 +50,12 @@ def test_preference_map_is_the_choice_probability_at_each_context(monkeypatch, b
         else:
             np.testing.assert_array_equal(grid, expected, err_msg=name)
         assert len(np.unique(grid)) > 1, name  # the map is not flat: the test can see a wrong context
+
+
+@pytest.mark.parametrize("size", [1, 0, 1001, 2.0, True])
+def test_a_map_size_outside_the_allowed_sizes_is_refused(size):
+    config = Config.for_profile("paper", phase1_iterations=0, experience=(0,), attempts=1)
+    view = metrics.agent_at(run(config, derive_seeds(0, 1), ["GC"]).state, 0)
+    with pytest.raises(ValueError, match=r"size: expected an integer in \[2, 1000\]"):
+        metrics.preference_map(view, config.agent, size=size)
+    assert metrics.preference_map(view, config.agent, size=2).shape == (2, 2)

@@ -27,7 +27,7 @@ import torch
 from torchtool import recorded, spaces
 from torchtool.agent import AgentState, Snapshot, StepRecord
 from torchtool.choice import CONDITIONS, probability_of_first
-from torchtool.config import AgentConfig, Config, Measure, Rule
+from torchtool.config import AgentConfig, Config, Measure, Rule, is_integer
 from torchtool.files import write_atomic
 from torchtool.models.forward_mlp import local_interest
 from torchtool.models.neighbours import context_measures
@@ -485,6 +485,11 @@ def agent_at(state: AgentState, agent: int, snapshot: Snapshot | None = None) ->
     return view
 
 
+MAP_SIZES = range(2, 1001)
+"""The grid sizes :func:`preference_map` takes: both bounds on the axes, and at most 10**6 contexts per map (at that
+size one map of an agent after 1,000 iterations took 4 s and about 0.2 GB here; the cost grows with the square)."""
+
+
 def preference_map(
     view: AgentState,
     config: AgentConfig,
@@ -499,7 +504,12 @@ def preference_map(
     context (model.md §4.4), without changing the agent; the tie-break draws are 0 (capped sets take the oldest tied
     points, which changes the value only where more samples than the cap share one context). With
     ``hint_strength`` h (the hint setting), the mixture's P(hand) = (1 - h) P_rule(hand).
+
+    Raises:
+        ValueError: for a ``size`` outside :data:`MAP_SIZES`.
     """
+    if not is_integer(size) or size not in MAP_SIZES:
+        raise ValueError(f"size: expected an integer in [{MAP_SIZES[0]}, {MAP_SIZES[-1]}], got {size!r}")
     axis = torch.linspace(-bound, bound, size, dtype=view.dtype)
     grid_y, grid_x = torch.meshgrid(axis, axis, indexing="ij")
     contexts = torch.stack([grid_x.reshape(-1), grid_y.reshape(-1)], dim=1)  # (G, 2), row-major over (y, x)

@@ -22,6 +22,7 @@ from torchtool.agent import AgentState, Snapshot, StepRecord, babble_, learn_sen
 from torchtool.choice import condition_codes
 from torchtool.config import Condition, Config, Model, Phase2Start, SocialConfig, is_integer, parse_condition
 from torchtool.env import reset_context
+from torchtool.footprint import check_fits
 from torchtool.models.neighbours import stored_exactly
 from torchtool.recorded import logged
 from torchtool.rng import derive_seeds
@@ -69,6 +70,7 @@ def init_agents(
 
     Raises:
         ValueError: for no agents, mismatched lengths, an unknown condition, or GFI / MFI without forward models.
+        torchtool.footprint.TooLarge: for memories larger than the machine's memory.
     """
     seeds = torch.as_tensor(seeds, dtype=torch.int64, device=device)
     if seeds.dim() != 1 or seeds.numel() < 1:
@@ -83,6 +85,7 @@ def init_agents(
             "(agent.forward.enabled = True) or use GC, MC, GI, MI, RANDOM"
         )
     codes = condition_codes(parsed, device)
+    check_fits(config, seeds.numel(), dtype, device, record=False)
     state = AgentState.empty(codes, seeds, config.protocol.capacity, dtype, device, config.agent.forward)
     everyone = torch.ones(state.num_agents, dtype=torch.bool, device=device)
     _reset_(state, config, torch.zeros_like(state.seeds), everyone)  # the toy is placed when the world is made
@@ -410,7 +413,9 @@ class ProtocolRun:
         Raises:
             torchtool.demonstrator.DemonstrationError: if an agent in the modeling setting has a problem that no
                 demonstration of its starts and seed solves (searched here, before phase 1, and cached).
+            torchtool.footprint.TooLarge: for memories and a phase-1 record larger than the machine's memory.
         """
+        check_fits(config, torch.as_tensor(seeds).numel(), dtype, device)  # the state and the record, before either
         state = init_agents(config, seeds, conditions, dtype=dtype, device=device)
         settings = None
         if social is not None:

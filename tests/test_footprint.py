@@ -1,0 +1,86 @@
+"""The up-front size of a run, against the tensors a real run allocates, and the refusal of a run that cannot fit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from torchtool import footprint, sweep_plan
+from torchtool.config import Config, ForwardModelConfig
+from torchtool.protocol import ProtocolRun, condition_seeds, init_agents
+
+
+def _bytes_found(value, seen: set[int] | None = None) -> int:
+    """Bytes of every distinct tensor reachable from ``value`` through dataclass fields, dicts and sequences."""
+    seen = set() if seen is None else seen
+    if isinstance(value, torch.Tensor):
+        if id(value) in seen:
+            return 0
+        seen.add(id(value))
+        return value.numel() * value.element_size()
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return sum(_bytes_found(getattr(value, f.name), seen) for f in dataclasses.fields(value))
+    if isinstance(value, dict):
+        return sum(_bytes_found(v, seen) for v in value.values())
+    if isinstance(value, list | tuple):
+        return sum(_bytes_found(v, seen) for v in value)
+    return 0
+
+
+def _config(iterations: int, forward: bool = False, **overrides) -> Config:
+    config = Config.for_profile("paper", phase1_iterations=iterations, experience=(iterations,), **overrides)
+    if forward:
+        config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, forward=ForwardModelConfig(True)))
+    return config
+
+
+@pytest.mark.parametrize(
+    ("iterations", "agents", "forward", "dtype"),
+    [(30, 1, False, torch.float32), (120, 5, False, torch.float64), (60, 3, True, torch.float32)],
+)
+def test_the_sizes_are_those_of_a_started_runs_state_and_record(iterations, agents, forward, dtype):
+    config = _config(iterations, forward, attempts=4)
+    seeds, labels = condition_seeds(0, ["GC", "MI"], agents)
+    run = ProtocolRun.start(config, seeds, labels, dtype=dtype)
+    assert footprint.state_bytes(config, len(labels), dtype) == _bytes_found(run.state)
+    assert footprint.record_bytes(config, len(labels), dtype) == _bytes_found(run.record)
+
+
+def test_the_size_grows_linearly_with_the_agents_the_iterations_and_the_attempts():
+    def size(iterations: int, agents: int = 10, attempts: int = 200) -> int:
+        return footprint.check_fits(_config(iterations, attempts=attempts), agents)
+
+    assert size(100, agents=20) == 2 * size(100)
+    assert size(1900) - size(1000) == size(1000) - size(100) > 0
+    assert size(100, attempts=1200) - size(100, attempts=700) == size(100, attempts=700) - size(100) > 0
+
+
+def test_a_run_that_cannot_fit_is_refused_with_what_it_needs_and_what_there_is():
+    config = _config(1000)
+    needed = footprint.check_fits(config, 7)
+    assert footprint.check_fits(config, 7, available=needed) == needed
+    with pytest.raises(footprint.TooLarge, match=r"7 agents with memories of 1,\d{3} movements and a phase-1 record"):
+        footprint.check_fits(config, 7, available=needed - 1)
+    with pytest.raises(MemoryError, match=r"need 0\.0 GiB, and cpu memory is 0\.0 GiB"):
+        footprint.check_fits(config, 7, record=False, available=1)
+    assert footprint.machine_bytes("cpu") > 2**28  # some memory is known here, so the default check is on
+
+
+def test_starting_an_absurdly_long_run_is_refused_before_anything_is_allocated():
+    config = _config(10**15)
+    seeds, labels = condition_seeds(0, ["GC"], 2)
+    with pytest.raises(footprint.TooLarge, match="phase1_iterations"):
+        ProtocolRun.start(config, seeds, labels)
+    with pytest.raises(footprint.TooLarge, match="movements need"):
+        init_agents(config, seeds, labels)
+
+
+def test_a_sweep_whose_shards_cannot_fit_is_refused_when_read(monkeypatch):
+    text = 'profile = "paper"\nagents = 4\nshard_agents = 2\nexperience = [30]\n[vary]\n"protocol.attempts" = [5, 9]\n'
+    spec = sweep_plan.parse(text)
+    small = footprint.check_fits(sweep_plan.cells(spec)[0].config, 2)
+    monkeypatch.setattr(footprint, "machine_bytes", lambda device="cpu": small)  # the 5 attempts' cell fits, 9 not
+    with pytest.raises(sweep_plan.SweepError, match=r"cell 'protocol.attempts = 9': its shards do not fit \(memory: 2"):
+        sweep_plan.parse(text)
