@@ -36,10 +36,17 @@ PAPER_EXPERIENCE: tuple[int, ...] = ProtocolConfig().experience
 
 
 class Distinct(argparse.Action):
-    """Store a list option's values once each, in the order first given (``--profiles paper paper`` is one run)."""
+    """Store a list option's values, refusing one given twice (``--profiles paper paper``), as sweep files do: a
+    repeated profile, condition or size names no further run, so it is more likely a slip than a wish."""
 
     def __call__(self, parser, namespace, values, option_string=None) -> None:
-        setattr(namespace, self.dest, list(dict.fromkeys(values)))
+        shown = [getattr(value, "value", value) for value in values]  # conditions by name
+        repeated = list(dict.fromkeys(v for i, v in enumerate(shown) if v in shown[:i]))
+        if repeated:
+            parser.error(
+                f"argument {option_string}: {', '.join(map(str, repeated))} given more than once; give each once"
+            )
+        setattr(namespace, self.dest, list(values))
 
 
 class Parser(argparse.ArgumentParser):

@@ -601,26 +601,31 @@ LIST_OPTIONS = {
 
 
 @pytest.mark.parametrize("script", SCRIPT_NAMES)
-def test_a_profile_or_condition_given_twice_runs_once(script, monkeypatch):
+def test_a_profile_or_condition_given_twice_is_refused(script, monkeypatch, capsys):
     parser = _parser_of(_script(script), monkeypatch)
     dests = {a.dest for a in parser._actions} & {"profiles", "conditions"}
     assert dests == set(LIST_OPTIONS.get(script, ())), script
     if not dests:
         return
-    argv = []
-    if "profiles" in dests:
-        argv += ["--profiles", "paper", "icdl2016", "paper"]
-    if "conditions" in dests:
-        argv += ["--conditions", "MI", "GC", "MI", "GC"]
-    args = parser.parse_args(argv)
-    if "profiles" in dests:
-        assert args.profiles == ["paper", "icdl2016"]
-    if "conditions" in dests:
-        assert [c.value for c in args.conditions] == ["MI", "GC"]
+    given = {"profiles": ["paper", "icdl2016"], "conditions": ["MI", "GC", "GI"]}
+    repeated = {"profiles": ["paper", "icdl2016", "paper"], "conditions": ["MI", "GC", "MI", "GI", "GC"]}
+    args = parser.parse_args([a for d in sorted(dests) for a in (f"--{d}", *given[d])])
+    assert [getattr(v, "value", v) for d in sorted(dests) for v in getattr(args, d)] == [
+        v for d in sorted(dests) for v in given[d]
+    ]
+    for dest in dests:
+        with pytest.raises(SystemExit) as stop:
+            parser.parse_args([f"--{dest}", *repeated[dest]])
+        assert stop.value.code == 2
+        message = capsys.readouterr().err.strip().splitlines()
+        shown = "paper" if dest == "profiles" else "MI, GC"
+        assert message == [f"{parser.prog}: error: argument --{dest}: {shown} given more than once; give each once"]
 
 
-def test_bench_env_times_each_batch_size_once():
-    assert _script("bench_env").build_parser().parse_args(["--agents", "50", "1", "50"]).agents == [50, 1]
+def test_bench_env_refuses_a_batch_size_given_twice(capsys):
+    with pytest.raises(SystemExit):
+        _script("bench_env").build_parser().parse_args(["--agents", "50", "1", "50"])
+    assert "argument --agents: 50 given more than once" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("script", ["reproduce_paper", "social"])
