@@ -413,3 +413,48 @@ def test_an_interrupted_sweep_stops_at_once_and_a_killed_one_takes_its_workers_a
     process.kill()
     process.communicate(timeout=60)
     assert _ends(pid, 10), "the shard's worker outlived the killed sweep"
+
+
+@pytest.mark.slow  # a Dask cluster and two clients, 15 s; the fast suite has the Dask backend (above)
+def test_a_dask_shard_cancelled_on_the_cluster_fails_that_shard_and_a_rerun_completes_it(tmp_path, reference):
+    """A shard's task cancelled by another client of a shared scheduler is a failed shard, reported as such (its
+    future has no exception of its own), not a traceback that stops the sweep; the same sweep again completes it.
+
+    Dask does not stop a task that is running when it is cancelled, so the shard may have been written after all:
+    the rerun then finds it complete."""
+    distributed = pytest.importorskip("distributed")
+    spec = _spec()
+    keys = [f"shard-{task.key}" for task in sweep.tasks(spec)]
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        cancelled: list[str] = []
+
+        def cancel_the_first_running() -> None:
+            with distributed.Client(cluster.scheduler_address) as other:
+                deadline = time.monotonic() + 120
+                while time.monotonic() < deadline and not cancelled:
+                    for key in (k for keys_of in other.processing().values() for k in keys_of):
+                        if key in keys:
+                            other.cancel([distributed.Future(key, other)], force=True)
+                            cancelled.append(key)
+                            return
+                    time.sleep(0.01)
+
+        canceller = threading.Thread(target=cancel_the_first_running)
+        canceller.start()
+        out = tmp_path / "dask-cancel"
+        report = sweep.execute(
+            spec, out, backend=sweep.Backend.DASK, scheduler=cluster.scheduler_address, progress=False
+        )
+        canceller.join()
+        assert len(cancelled) == 1
+        assert [f"shard-{entry['key']}" for entry in report.failed] == cancelled, report.failed
+        assert "cancelled on the Dask cluster" in report.failed[0]["error"]
+        assert "CancelledError" in report.failed[0]["error"] and not report.merged
+        again = sweep.execute(
+            spec, out, backend=sweep.Backend.DASK, scheduler=cluster.scheduler_address, progress=False
+        )
+    assert again.merged and not again.failed and again.skipped + len(again.ran) == again.total
+    assert set(again.ran) <= {cancelled[0].removeprefix("shard-")}
+    _assert_same(_merged(out), reference)

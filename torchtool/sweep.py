@@ -26,7 +26,7 @@ import sys
 import time
 import traceback
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import CancelledError, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -340,13 +340,27 @@ def _run_dask(
             if future.status == "finished":
                 _record(report, progress, task, future.result())
             else:
-                _fail(report, progress, task, future.exception())
+                _fail(report, progress, task, _dask_error(future))
 
         _poll(futures, running, progress, done)
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _dask_error(future) -> BaseException:
+    """Why a Dask future that did not finish failed: the shard's exception, or what ended it.
+
+    A cancelled future (by the scheduler, or by another client of a shared one) has no exception of its own.
+    """
+    error = future.exception() if future.status == "error" else None
+    if error is None:
+        error = CancelledError(
+            f"the shard's task was {future.status} on the Dask cluster (a scheduler restart, or another client "
+            "cancelled it); run the same command again to complete the sweep"
+        )
+    return error
 
 
 def _record(report: SweepReport, progress: Progress, task: ShardTask, outcome: dict) -> None:
