@@ -224,10 +224,11 @@ def _env(**sensory):
     ("build", "message"),
     [
         # enums: a member, never its string value (from_dict and parse_enum read strings)
-        (lambda: Config.for_profile("paper", phase2_start="continue"), "phase2_start: expected one of 'replay_log', "
-         "'continue' (a Phase2Start member), got str 'continue'"),
+        (lambda: Config.for_profile("paper", phase2_start="continue"), "protocol.phase2_start: expected one of "
+         "'replay_log', 'continue' (a Phase2Start member), got str 'continue'"),
         (lambda: DmpConfig(basis_layout="pydmps_2014"), "dmp.basis_layout: expected one of 'pydmps_2014', "),
-        (lambda: with_values(Config(), {"agent.normalisation": "code"}), "normalisation: expected one of 'code', "
+        (lambda: with_values(Config(), {"agent.normalisation": "code"}), "agent.normalisation: expected one of "
+         "'code', "
          "'eq2' (a Normalisation member), got str 'code'"),
         (lambda: SocialConfig(modeling_schedule="each"), "social.modeling_schedule: expected one of 'first', 'each'"),
         # floats: finite real numbers, in their declared range
@@ -299,9 +300,11 @@ def _env(**sensory):
         (lambda: ProtocolConfig(problems=list(PAPER_PROBLEMS)), "problems: expected a tuple of values, each a "
          "ProblemSpec, got list"),
         # the sample rows: exactly spaces.NUM_SAMPLES increasing rows of the DMP's record
-        (lambda: with_values(Config(), {"env.sensory.sample_rows": (1, 2)}), "sensory.sample_rows: expected a tuple "
+        (lambda: with_values(Config(), {"env.sensory.sample_rows": (1, 2)}), "env.sensory.sample_rows: expected a "
+         "tuple "
          "of 3 values, each a non-negative step index, got 2 values (1, 2)"),
-        (lambda: with_values(Config(), {"env.sensory.sample_rows": (15, 32, 60)}), "sensory.sample_rows: expected "
+        (lambda: with_values(Config(), {"env.sensory.sample_rows": (15, 32, 60)}), "env.sensory.sample_rows: "
+         "expected "
          "rows of the dmp.num_steps = 50 recorded steps, in [0, 49], got (15, 32, 60)"),
         (lambda: SensoryConfig(sample_rows=(-1, 32, 49)), "sensory.sample_rows[0]: expected a non-negative step "
          "index, got -1"),
@@ -322,6 +325,24 @@ def test_bad_values_name_the_field_and_what_is_allowed(build, message):
     with pytest.raises(ValueError, match="^" + re.escape(message)) as raised:
         build()
     assert "\n" not in str(raised.value)
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"agent.space_epsilon": 2.0}, "agent.space_epsilon: expected a probability in [0, 1], got 2.0"),
+        ({"env.dmp.num_steps": 0}, "env.dmp.num_steps: expected a positive count, got 0"),
+        ({"agent.forward.hidden": 0}, "agent.forward.hidden: expected a positive integer, got 0"),
+        ({"protocol.social.hint_strength": 3.0}, "protocol.social.hint_strength: expected a probability in [0, 1]"),
+        ({"protocol.experience": (5, 20000)}, "protocol.experience: levels [20000] exceed phase1_iterations = 10000"),
+        ({"env.dmp.num_steps": 40}, "env.sensory.sample_rows: expected rows of the dmp.num_steps = 40 recorded"),
+    ],
+)
+def test_with_values_names_a_refused_field_by_its_whole_path(values, message):
+    """A nested config's own checks name its fields from that config (``dmp.num_steps``); the path given to
+    with_values starts at the top, and so does its error."""
+    with pytest.raises(ValueError, match="^" + re.escape(message)):
+        with_values(Config.for_profile("paper"), values)
 
 
 def test_enum_strings_take_no_branch_silently():

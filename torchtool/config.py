@@ -1078,7 +1078,14 @@ def _with_values(config: object, values: dict[str, object], prefix: str) -> obje
             direct[head] = value
     for head, inner in nested.items():
         direct[head] = _with_values(getattr(config, head), inner, f"{prefix}{head}.")
-    return dataclasses.replace(config, **direct)
+    try:
+        return dataclasses.replace(config, **direct)
+    except ValueError as error:  # name the field from the top: a nested config's checks name it from the config
+        message = str(error)
+        parent, _, own = prefix.removesuffix(".").rpartition(".")
+        if own and message.startswith(f"{own}."):  # the config names itself ("dmp.", "forward."): keep its name
+            raise ValueError(f"{parent}.{message}" if parent else message) from None
+        raise ValueError(f"{prefix}{message}") from None
 
 
 def field_value(config: object, path: str) -> object:
