@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import warnings
 
 import numpy as np
@@ -283,17 +284,35 @@ def test_render_without_a_mode_warns_and_gives_what_gymnasiums_envs_give():
         ({"task": "lift"}, "task: unknown value 'lift'; allowed: 'toy_to_origin', 'capture', 'capture_shaped'"),
         ({"start": "D"}, "start: unknown value 'D'; allowed: 'phase1', 'A', 'B', 'C'"),
         ({"observation": "pixels"}, "observation: unknown value 'pixels'; allowed: 'context', 'context_and_outcome'"),
-        ({"max_movements": 0}, "max_movements: expected a positive integer, got 0"),
+        ({"max_movements": 0}, "max_movements: expected a positive integer below 2**63"),
+        ({"max_movements": 2**63}, "max_movements: expected a positive integer below 2**63"),
+        ({"max_movements": np.uint64(2**63)}, "max_movements: expected a positive integer below 2**63"),
         ({"profile": "icdl"}, "profile: unknown profile 'icdl'; allowed: 'paper', 'icdl2016'"),
         ({"render_mode": "human"}, "render_mode: unknown mode 'human'; allowed: None, rgb_array"),
         ({"config": {"toy": 1}}, "config: expected a torchtool.config.EnvConfig or None, got dict"),
     ],
 )
 def test_bad_constructor_arguments_are_named(kwargs, message):
-    with pytest.raises(ValueError, match="^" + message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ValueError, match="^" + re.escape(message)):
         ToolUseEnv(**kwargs)
-    with pytest.raises(ValueError, match="^" + message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ValueError, match="^" + re.escape(message)):
         ToolUseVectorEnv(2, **kwargs)
+
+
+def test_the_longest_episode_limit_is_not_a_one_step_one():
+    env = ToolUseEnv(task="toy_to_origin", max_movements=2**63 - 1)
+    env.reset(seed=0)
+    assert [env.step(np.zeros(9))[3] for _ in range(3)] == [False, False, False]
+
+
+def test_actions_beyond_float32_are_clipped_like_any_other():
+    """A finite action too large for float32 is clipped to [-1, 1], as 3 or -7 are (it used to turn infinite)."""
+    outcomes = []
+    for action in (np.full(9, 1e39), np.full(9, 3.0), [1e300] * 9):
+        env = ToolUseEnv(observation="context_and_outcome")
+        env.reset(seed=4)
+        outcomes.append(env.step(action)[0])
+    assert np.array_equal(outcomes[0], outcomes[1]) and np.array_equal(outcomes[0], outcomes[2])
 
 
 def test_bad_reset_and_step_arguments_are_named():
@@ -316,6 +335,8 @@ def test_bad_reset_and_step_arguments_are_named():
         ToolUseVectorEnv(0)
     with pytest.raises(ValueError, match=r"seed: expected one seed per sub-environment \(3\), got 2"):
         envs.reset(seed=[1, 2])
+    with pytest.raises(ValueError, match=r"seed: expected an integer, one seed per sub-environment \(3\), or None"):
+        envs.reset(seed=1.5)
     envs.reset(seed=0)
     with pytest.raises(ValueError, match=r"options\['reset_mask'\]: expected a numpy bool array of shape \(3,\)"):
         envs.reset(options={"reset_mask": [True, False, True]})

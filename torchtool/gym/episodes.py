@@ -37,7 +37,7 @@ def as_motor(action: object, shape: tuple[int, ...], ignored: np.ndarray | None 
         ValueError: on a wrong shape, a non-numeric value or a value that is not finite.
     """
     try:
-        array = np.asarray(action, dtype=np.float32)
+        array = np.asarray(action, dtype=np.float64)  # checked before float32, which would make 1e39 infinite
     except (TypeError, ValueError):
         raise ValueError(f"action: expected numbers of shape {shape}, got {action!r}") from None
     if array.shape != shape:
@@ -47,7 +47,8 @@ def as_motor(action: object, shape: tuple[int, ...], ignored: np.ndarray | None 
         finite[ignored] = True
     if not finite.all():
         raise ValueError("action: expected finite values, got NaN or infinity")
-    return torch.from_numpy(array.copy())
+    bound = float(np.finfo(np.float32).max)  # a finite value clips to [-1, 1] later: as float32 it must stay finite
+    return torch.from_numpy(np.clip(array, -bound, bound).astype(np.float32))
 
 
 @dataclass(frozen=True)
@@ -226,11 +227,14 @@ def make_episodes(
     """Validated :class:`Episodes` from the environments' constructor arguments.
 
     Raises:
-        ValueError: for an unknown task, start, observation or profile, a non-positive ``max_movements``, or a
+        ValueError: for an unknown task, start, observation or profile, a ``max_movements`` not in [1, 2**63), or a
             ``config`` that is not an :class:`~torchtool.config.EnvConfig`.
     """
-    if not is_integer(max_movements) or max_movements < 1:
-        raise ValueError(f"max_movements: expected a positive integer, got {max_movements!r}")
+    if not is_integer(max_movements) or not 1 <= max_movements < 2**63:
+        raise ValueError(
+            f"max_movements: expected a positive integer below 2**63 (the episodes' int64 step counts), got "
+            f"{max_movements!r}"
+        )
     if config is None:
         config = EnvConfig.for_profile(parse_profile(profile))
     elif not isinstance(config, EnvConfig):

@@ -101,7 +101,12 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
                     f"64-bit seed), got {seed}"
                 )
             return [int(seed) + i for i in range(self.num_envs)]
-        seeds = list(seed)
+        try:
+            seeds = list(seed)
+        except TypeError:
+            raise ValueError(
+                f"seed: expected an integer, one seed per sub-environment ({self.num_envs}), or None, got {seed!r}"
+            ) from None
         if len(seeds) != self.num_envs:
             raise ValueError(f"seed: expected one seed per sub-environment ({self.num_envs}), got {len(seeds)}")
         for value in seeds:
