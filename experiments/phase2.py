@@ -3,7 +3,9 @@
     python experiments/phase2.py --from checkpoints/<run-name>[/ckpt-...] [--out results/phase2/<run-name>]
 
 The experience level is the checkpoint's phase-1 iteration N. As the checkpoint's profile prescribes, phase 2 starts
-from the checkpoint's agents themselves (paper) or from fresh agents given the first N logged movements (icdl2016).
+from the checkpoint's agents as they were at N (paper: a checkpoint saved after phase 2 ran is rolled back to N) or
+from fresh agents given the first N logged movements (icdl2016), under each agent's saved social setting. Where N is
+one of the run's experience levels, phase 2 takes that level's draws, so it repeats the run's own phase 2 there.
 Writes phase2.parquet, attempts.parquet, summary.csv, summary.md and manifest.json.
 """
 
@@ -59,14 +61,30 @@ def main(argv: list[str] | None = None) -> int:
     except checkpoint.CheckpointError as error:
         parser.error(str(error))
     level = run.iteration
+    saved = run.config.protocol
+    if args.attempts is not None and args.attempts > saved.attempts:
+        parser.error(
+            f"--attempts: at most {saved.attempts}, the attempts per problem the checkpoint's memories were sized "
+            f"for, got {args.attempts}"
+        )
+    listed = level in saved.experience  # the run's own level: its draws (they are keyed by the level's index)
     protocol = dataclasses.replace(
-        run.config.protocol, experience=(level,), attempts=args.attempts or run.config.protocol.attempts
+        saved, experience=saved.experience if listed else (level,), attempts=args.attempts or saved.attempts
     )
+    index = protocol.experience.index(level)
     config = dataclasses.replace(run.config, protocol=protocol)
     source = args.source if (args.source / checkpoint.META).exists() else checkpoint.latest(args.source)
     out = args.out or Path("results/phase2") / f"{source.parent.name}-{level}"
+    state = run.state
+    if protocol.phase2_start is Phase2Start.CONTINUE and run.phase2:
+        lower = sorted(saved.experience[i] for i in run.phase2 if saved.experience[i] < level)
+        if lower:
+            parser.error(
+                f"--from: under phase2_start = continue the checkpoint's phase 2 at level(s) {lower} overwrote the "
+                f"memory rows of level {level}; use a checkpoint saved before its phase 2"
+            )
+        state.restore_(run.snapshots[level])  # back from the phase-2 attempts it already made at this level
     with prepare_output(parser, out, overwrite=args.overwrite, resume=False, outputs=OUTPUTS):
-        state = run.state
         if protocol.phase2_start is Phase2Start.REPLAY_LOG:
             state.clear_()
             replay_(state, run.record, level, config)
@@ -75,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             f"phase 2 for {state.num_agents} agents at experience {level} ({protocol.phase2_start.value}) -> {out}",
             flush=True,
         )
-        record = phase2(state, config, 0)
+        record = phase2(state, config, index, social=run.social)
         result = ProtocolResult(phase1=run.record, phase2=[record], state=state)
         labels = metrics.RunLabels.of(_profile_name(config), state)
         table = metrics.phase2_table(result, labels, config)

@@ -1,0 +1,82 @@
+"""experiments/phase2.py: phase 2 from a checkpoint gives the run's own phase 2 at that level, whenever it was saved."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+from test_experiments import run_main, run_main_ok
+
+from torchtool import checkpoint, metrics
+from torchtool.config import Config, SocialConfig, SocialSetting
+from torchtool.protocol import ProtocolResult, ProtocolRun, condition_seeds
+
+
+def _start(profile: str, iterations: int = 40, experience: tuple[int, ...] = (20, 40)) -> ProtocolRun:
+    config = Config.for_profile(profile, phase1_iterations=iterations, experience=experience, attempts=3)
+    seeds, labels = condition_seeds(2, ["GC", "MI", "RANDOM"], 2)
+    hint = SocialConfig(setting=SocialSetting.HINT, hint_strength=1.0)
+    return ProtocolRun.start(config, seeds, labels, social=[hint if i % 2 else SocialConfig() for i in range(6)])
+
+
+def _table(run: ProtocolRun, index: int, profile: str) -> pd.DataFrame:
+    result = ProtocolResult(phase1=run.record, phase2=[run.phase2[index]], state=run.state)
+    return metrics.phase2_table(result, metrics.RunLabels.of(profile, run.state), run.config)
+
+
+def _phase2_script(source, out) -> pd.DataFrame:
+    run_main_ok("phase2", "--from", str(source), "--out", str(out))
+    return pd.read_parquet(out / "phase2.parquet")
+
+
+@pytest.mark.parametrize("profile", ["paper", "icdl2016"])
+def test_phase2_from_a_checkpoint_repeats_the_runs_own_phase2_at_its_level(profile, tmp_path):
+    """Saved before phase 2, after its highest level, or (replaying) after every level: the same records as the
+    run's own phase 2 at the checkpoint's level, its draws, its per-agent social settings and its start included."""
+    run = _start(profile)
+    run.run_phase1()
+    before = checkpoint.save(run, tmp_path / "run")
+    run.run_level(1)  # level 40, the checkpoint's iteration
+    highest = checkpoint.save(run, tmp_path / "run")
+    expected = _table(run, 1, profile)
+    assert set(expected["problem"]) == {"A", "B", "C"} and len(expected) == 18
+    for source in (before, highest):
+        pd.testing.assert_frame_equal(_phase2_script(source, tmp_path / source.name), expected)
+    attempts = pd.read_parquet(tmp_path / highest.name / "attempts.parquet")
+    assert set(attempts.loc[attempts["agent"] % 2 == 1, "social"]) == {"hint"}  # as each agent was started
+    run.run_level(0)
+    every = checkpoint.save(run, tmp_path / "run")
+    if profile == "icdl2016":  # replays the record, which phase 2 does not change
+        pd.testing.assert_frame_equal(_phase2_script(every, tmp_path / "every"), expected)
+    else:  # level 20's attempts overwrote memory rows of level 40
+        status, _, err = run_main("phase2", "--from", str(every), "--out", str(tmp_path / "every"))
+        assert status == 2 and "level(s) [20] overwrote the memory rows of level 40" in err, err
+        assert not (tmp_path / "every").exists()
+
+
+def test_phase2_at_an_iteration_that_is_no_level_is_that_of_a_run_whose_phase1_ends_there(tmp_path):
+    run = _start("paper")
+    run.run_phase1(until=30)
+    table = _phase2_script(checkpoint.save(run, tmp_path / "run"), tmp_path / "out")
+    shorter = _start("paper", iterations=30, experience=(30,))
+    shorter.run_phase1()
+    shorter.run_phase2()
+    expected = _table(shorter, 0, "paper")
+    pd.testing.assert_frame_equal(table, expected)
+
+
+def test_phase2_refuses_more_attempts_than_the_checkpoints_memories_hold(tmp_path):
+    run = _start("paper")
+    run.run_phase1()
+    source = checkpoint.save(run, tmp_path / "run")
+    status, _, err = run_main("phase2", "--from", str(source), "--attempts", "4", "--out", str(tmp_path / "out"))
+    assert status == 2 and err.strip().splitlines() == [
+        "phase2.py: error: --attempts: at most 3, the attempts per problem the checkpoint's memories were sized for, "
+        "got 4"
+    ]
+    assert not (tmp_path / "out").exists()
+    assert len(_phase2_script_with(source, tmp_path / "fewer", "--attempts", "2")) == 18
+
+
+def _phase2_script_with(source, out, *extra: str) -> pd.DataFrame:
+    run_main_ok("phase2", "--from", str(source), "--out", str(out), *extra)
+    return pd.read_parquet(out / "phase2.parquet")
