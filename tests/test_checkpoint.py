@@ -89,6 +89,25 @@ def test_keep_only_the_latest(tmp_path):
     assert [p.name for p in checkpoint.list_checkpoints(tmp_path)] == ["ckpt-0000030-00", "ckpt-0000040-00"]
 
 
+def test_keep_never_removes_the_checkpoint_it_wrote_nor_later_ones(tmp_path):
+    """A run resumed from an earlier checkpoint, or a folder holding a later-named one, keeps what it just wrote."""
+    run = _run(10)
+    (tmp_path / "ckpt-0000100-00").mkdir()  # a stray folder with a later checkpoint's name
+    path = checkpoint.save(run, tmp_path, keep=1)
+    assert path.exists() and checkpoint.load(path).iteration == 10
+    for until in (20, 30):
+        run.run_phase1(until=until)
+        checkpoint.save(run, tmp_path, keep=2)
+    resumed = checkpoint.load(tmp_path / "ckpt-0000020-00")
+    resumed.run_phase1(until=25)
+    written = checkpoint.save(resumed, tmp_path, keep=1)
+    names = [p.name for p in checkpoint.list_checkpoints(tmp_path)]
+    assert names == ["ckpt-0000025-00", "ckpt-0000030-00", "ckpt-0000100-00"] and written.name == names[0]
+    for keep in (0, -1, 1.5):
+        with pytest.raises(ValueError, match="keep: expected a positive integer"):
+            checkpoint.save(run, tmp_path, keep=keep)
+
+
 def test_an_interrupted_write_leaves_no_checkpoint(tmp_path, monkeypatch):
     run = _run(10)
 
@@ -100,6 +119,7 @@ def test_an_interrupted_write_leaves_no_checkpoint(tmp_path, monkeypatch):
         checkpoint.save(run, tmp_path)
     assert checkpoint.list_checkpoints(tmp_path) == []
     assert checkpoint.latest(tmp_path) is None
+    assert list(tmp_path.iterdir()) == []  # nor its temporary folder
 
 
 def test_corrupted_truncated_and_foreign_checkpoints_are_refused(tmp_path):
@@ -159,6 +179,35 @@ def test_bad_metadata_is_a_checkpoint_error(tmp_path):
     (path / checkpoint.META).unlink()
     with pytest.raises(checkpoint.CheckpointError, match=r"no meta\.json \(not a checkpoint folder, or an incomplete"):
         checkpoint.load(path)  # a checkpoint folder that lost its metadata is named as such
+
+
+def test_expected_agents_may_be_given_as_names_and_integers(tmp_path):
+    path = checkpoint.save(_run(10), tmp_path)
+    run = checkpoint.load(path, seeds=derive_seeds(1, 5).tolist(), conditions=["GC", "MC", "GI", "MI", "RANDOM"])
+    assert run.iteration == 10
+    with pytest.raises(checkpoint.CheckpointError, match="conditions GC x 1, MC x 1, GI x 1, MI x 1, RANDOM x 1, "):
+        checkpoint.load(path, conditions=["MI"] * 5)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="the refusal is for a machine without CUDA")
+def test_loading_onto_an_absent_cuda_device_is_a_checkpoint_error(tmp_path):
+    path = checkpoint.save(_run(10), tmp_path)
+    with pytest.raises(checkpoint.CheckpointError, match="device: cuda was asked for, but CUDA is not available here"):
+        checkpoint.load(path, device="cuda")
+    with pytest.raises(checkpoint.CheckpointError, match="device: 'gpu' is not a device"):
+        checkpoint.load(path, device="gpu")
+
+
+def test_snapshot_levels_that_do_not_match_the_levels_reached_are_refused(tmp_path):
+    path = checkpoint.save(_run(70), tmp_path)  # past the level-60 snapshot (paper continues from it)
+    meta = json.loads((path / checkpoint.META).read_text())
+    assert meta["snapshot_levels"] == [60]
+    for levels in ([], None, [60, 120], "60"):
+        (path / checkpoint.META).write_text(json.dumps({**meta, "snapshot_levels": levels}))
+        with pytest.raises(
+            checkpoint.CheckpointError, match=r"inconsistent contents \(snapshot_levels .*expected \[60\]"
+        ):
+            checkpoint.load(path)
 
 
 def test_checkpoints_sort_by_progress_at_any_number_of_digits(tmp_path):

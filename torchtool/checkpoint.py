@@ -31,7 +31,16 @@ from safetensors.torch import load_file, save_file
 import torchtool
 from torchtool.agent import AgentState, Snapshot
 from torchtool.choice import CONDITIONS
-from torchtool.config import Condition, Config, differences, from_dict, to_dict
+from torchtool.config import (
+    Condition,
+    Config,
+    Phase2Start,
+    differences,
+    from_dict,
+    is_integer,
+    parse_condition,
+    to_dict,
+)
 from torchtool.files import replace_folder, sha256, temporary_folder
 from torchtool.protocol import Phase1Record, Phase2Record, ProtocolRun
 from torchtool.social import SocialSettings
@@ -127,13 +136,34 @@ def checkpoint_name(run: ProtocolRun) -> str:
 def save(run: ProtocolRun, folder: str | os.PathLike, *, keep: int | None = None) -> Path:
     """Write a checkpoint of ``run`` into the run folder ``folder`` (created if needed); returns its path.
 
-    The checkpoint is complete or absent: it is written to a temporary folder and renamed. With ``keep``, only the
-    ``keep`` most recent checkpoints of the folder are kept.
+    The checkpoint is complete or absent: it is written to a temporary folder and renamed, and a failed write leaves
+    neither. With ``keep``, of the checkpoints up to this one only the ``keep`` most recent stay; this one always
+    does, and so do any further on (a run resumed from an earlier checkpoint leaves the later ones as they were).
+
+    Raises:
+        ValueError: for ``keep`` below 1.
     """
+    if keep is not None and (not is_integer(keep) or keep < 1):
+        raise ValueError(f"keep: expected a positive integer (this checkpoint and keep - 1 before it), got {keep!r}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / checkpoint_name(run)
     temporary = temporary_folder(target)
+    try:
+        _write(run, temporary)
+        replace_folder(temporary, target)
+    except BaseException:
+        shutil.rmtree(temporary, ignore_errors=True)
+        raise
+    if keep is not None:
+        earlier = [p for p in list_checkpoints(folder) if _progress(p.name) < _progress(target.name)]
+        for old in earlier[: max(len(earlier) - (keep - 1), 0)]:
+            shutil.rmtree(old, ignore_errors=True)
+    return target
+
+
+def _write(run: ProtocolRun, temporary: Path) -> None:
+    """The checkpoint's two files, into the folder ``temporary``."""
     tensors = _state_tensors(run.state)
     tensors.update(_record_tensors(run.record, run.iteration))
     for level, snapshot in run.snapshots.items():
@@ -157,11 +187,6 @@ def save(run: ProtocolRun, folder: str | os.PathLike, *, keep: int | None = None
         "tensors_sha256": sha256(temporary / TENSORS),
     }
     (temporary / META).write_text(json.dumps(meta, indent=1))
-    replace_folder(temporary, target)
-    if keep is not None:
-        for old in list_checkpoints(folder)[:-keep]:
-            shutil.rmtree(old, ignore_errors=True)
-    return target
 
 
 def _progress(name: str) -> tuple[int, int] | None:
@@ -211,7 +236,7 @@ def load(
     *,
     expected: Config | None = None,
     seeds: torch.Tensor | None = None,
-    conditions: Sequence[Condition] | None = None,
+    conditions: Sequence[Condition | str] | None = None,
     dtype: torch.dtype | None = None,
     device: torch.device | str = "cpu",
 ) -> ProtocolRun:
@@ -220,11 +245,12 @@ def load(
     Args:
         path: the checkpoint or run folder.
         expected: if given, the configuration the checkpoint must have (e.g. the one of the run being resumed).
-        seeds: if given, the seeds (A,) int64 of the agents the checkpoint must hold, in order (e.g. those of the
-            command resuming the run).
-        conditions: if given, the conditions of those agents, in order.
+        seeds: if given, the seeds (A,) of the agents the checkpoint must hold, in order (e.g. those of the command
+            resuming the run): a tensor or a sequence of integers.
+        conditions: if given, the conditions of those agents, in order (members or names, as
+            :meth:`ProtocolRun.start` takes them).
         dtype: if given, the compute dtype the checkpoint must have.
-        device: where to put the tensors.
+        device: where to put the tensors (a CUDA device only where CUDA is available).
 
     Raises:
         CheckpointError: naming the file and the problem, for a missing, truncated or corrupted checkpoint, another
@@ -232,6 +258,9 @@ def load(
             half-loaded.
     """
     path = Path(path)
+    device = _device(device)
+    seeds = None if seeds is None else torch.as_tensor(seeds, dtype=torch.int64)
+    conditions = None if conditions is None else [parse_condition(c) for c in conditions]
     if not (path / META).exists() and _progress(path.name) is None:
         found = latest(path)
         if found is None:
@@ -260,8 +289,19 @@ def load(
         raise _fail(path, f"its agents differ from the expected ones: {'; '.join(unlike)}")
     try:
         return _rebuild(config, meta, tensors, device)
-    except (KeyError, RuntimeError, ValueError) as error:
+    except (KeyError, RuntimeError, ValueError, TypeError, IndexError) as error:
         raise _fail(tensors_path, f"inconsistent contents ({error})") from error
+
+
+def _device(device: torch.device | str) -> torch.device:
+    """``device`` as a torch device, refused here (not by the tensor reader) where it is unknown or absent."""
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError) as error:
+        raise CheckpointError(f"device: {device!r} is not a device ({error})") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise CheckpointError(f"device: {device} was asked for, but CUDA is not available here; load on 'cpu'")
+    return device
 
 
 def _agent_differences(
@@ -340,6 +380,10 @@ def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], devic
     for name, column in record.columns.items():
         _copy_(column[:, :iteration], tensors[f"record.{name}"], f"record.{name}")
     record.iterations = iteration
+    continuing = config.protocol.phase2_start is Phase2Start.CONTINUE
+    taken = sorted(level for level in config.protocol.experience if level <= iteration) if continuing else []
+    if meta["snapshot_levels"] != taken:  # the state at each level reached, for phase 2 to roll back to
+        raise ValueError(f"snapshot_levels {meta['snapshot_levels']!r}, expected {taken} at iteration {iteration}")
     snapshots = {int(level): _snapshot(state, tensors, f"snapshot.{level}.") for level in meta["snapshot_levels"]}
     phase2 = {}
     for index in meta["phase2_levels_done"]:
