@@ -88,7 +88,8 @@ def _social_names(level: Phase2Record) -> np.ndarray:
 def phase2_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
     """One row per (agent, experience level, problem): success, attempts used and strategy counts.
 
-    ``social`` is the agent's phase-2 social setting (control, hint, modeling; docs/model.md "Social scaffolding").
+    ``social`` is the agent's phase-2 social setting (control, hint, modeling; docs/model.md "Social scaffolding"),
+    by name only: agents of one setting with different parameters (two hint strengths) share it.
     ``attempts`` is the 0-based index of the successful attempt, or the budget if unsolved (model.md §3.3);
     ``hand_attempts``/``tool_attempts`` count the chosen strategies, ``hand_outcomes``/``tool_outcomes`` the outcome
     labels (tool = the original's tool-path heuristic), ``first_strategy``/``first_outcome`` those of attempt 0.
