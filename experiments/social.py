@@ -58,7 +58,7 @@ from torchtool.config import (
     to_dict,
 )
 from torchtool.protocol import ProtocolResult, ProtocolRun, condition_seeds
-from torchtool.social import SocialSettings
+from torchtool.social import SocialSettings, find_demonstrations
 
 OUTPUTS = (
     "phase2.parquet",
@@ -254,6 +254,8 @@ def run_all(args, config: Config, seeds: torch.Tensor, labels: list[Condition]) 
     needs_maps = any(not (parts / f"maps-{name}.npz").exists() for name in settings)
     if len(done) == len(levels) * len(settings) and not needs_maps:
         return {"resumed": "already complete"}
+    for social in settings.values():  # a problem that no demonstration solves stops the run before its phase 1
+        find_demonstrations(SocialSettings.uniform(social, len(labels)), config, torch.float32)
     folder = out / "checkpoints"
     found = checkpoint.latest(folder) if args.resume else None
     if found:  # a checkpoint of other agents or a damaged one: CheckpointError, for main to report

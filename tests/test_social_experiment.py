@@ -94,3 +94,16 @@ def test_each_setting_records_only_the_options_it_reads():
     configs = social._social_configs(args)
     assert configs["hint"].hint_strength == 0.9 and configs["control"] == SocialConfig()
     assert configs["modeling"] == SocialConfig(setting=SocialSetting.MODELING)
+
+
+def test_a_demonstration_that_cannot_be_found_stops_the_run_before_its_phase_1(tmp_path, monkeypatch):
+    from torchtool import demonstrator, social
+
+    def none_found(*args, **kwargs):
+        raise demonstrator.DemonstrationError("demonstrator: none found (a stand-in)")
+
+    monkeypatch.setattr(social, "find", none_found)
+    command = ["--settings", "control", "modeling", "--agents", "1", "--experience", "20", "--out", str(tmp_path)]
+    with pytest.raises(demonstrator.DemonstrationError, match="a stand-in"):
+        run_main("social", *command, "--attempts", "2", "--map-size", "2")
+    assert not list((tmp_path / "checkpoints").glob("ckpt-*"))  # no phase-1 checkpoint: it never started
