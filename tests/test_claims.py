@@ -204,6 +204,8 @@ def test_a_level_where_a_condition_never_used_the_tool_is_left_out_of_the_mixing
     alone = claims.only_matching_mixes(tables(phase2_from_rates(paper_like), later))
     assert alone.cells == () and alone.ours == "a condition has no attempt after a first tool use"
     assert claims.verdict(alone) is Verdict.NOT_TESTABLE
+    without = claims.only_matching_mixes(tables(phase2_from_rates(paper_like), mixing[mixing["condition"] != "MI"]))
+    assert without.ours == "MI not run" and claims.verdict(without) is Verdict.NOT_TESTABLE
 
 
 def test_mixing_and_the_toddlers():

@@ -424,7 +424,9 @@ def only_matching_mixes(tables: Tables) -> Evidence:
         text = ", ".join(f"{c} {v:.2f}" for c, v in mixing.items())
         cells.append(Cell(f"at {level}: {text}", bool(holds)))
     if not cells:
-        return Evidence((), "a condition has no attempt after a first tool use", _agents(tables, PAPER_FOUR))
+        absent = [c for c in PAPER_FOUR if c not in set(tables.attempts["condition"])]
+        why = f"{', '.join(absent)} not run" if absent else "a condition has no attempt after a first tool use"
+        return Evidence((), why, _agents(tables, PAPER_FOUR))
     ours = f"holds at {sum(c.holds for c in cells)} of {len(cells)} levels; " + "; ".join(c.name for c in cells)
     return Evidence(tuple(cells), ours, _agents(tables, PAPER_FOUR))
 
