@@ -449,6 +449,19 @@ def add_sweep_arguments(parser: Parser) -> None:
     parser.add_argument("--dry-run", action="store_true", help="print the plan and its cost, run nothing")
 
 
+def check_sweep_fits(parser: Parser, spec, args) -> None:
+    """Refuse, in one line and before the output folder is made, a sweep whose shards would run on this machine
+    (no ``--scheduler``) and not fit in its memory (:func:`torchtool.sweep.check_fits`)."""
+    from torchtool import sweep
+    from torchtool.sweep_plan import SweepError
+
+    if args.scheduler is None:
+        try:
+            sweep.check_fits(spec)
+        except SweepError as error:
+            parser.error(str(error))
+
+
 def execute_sweep(prog: str, spec, out: Path, args, lock: files.FolderLock):
     """Run a sweep with the options of :func:`add_sweep_arguments` in ``out``, which the script holds (``lock``,
     from :func:`held_folder`), printing what happened.

@@ -24,6 +24,7 @@ from _common import (
     Parser,
     add_sweep_arguments,
     agents_per_condition,
+    check_sweep_fits,
     execute_sweep,
     experience_levels,
     held_folder,
@@ -202,10 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     out = args.out or Path("results/ablation-quick" if args.quick else "results/ablation")
     text = sweep_file(args)
-    try:
-        spec = sweep_plan.parse(text, "ablation preset")
-    except sweep_plan.SweepError as error:  # --agents, --experience and --shard-agents make its counts
-        parser.error(str(error))
+    spec = sweep_plan.parse(text, "ablation preset")
+    check_sweep_fits(parser, spec, args)  # --agents, --experience and --shard-agents make its sizes
     grid = sweep_plan.cells(spec)
     print(
         f"ablation: {len(grid)} cells ({sum(1 for c in grid if not c.values)} references, "

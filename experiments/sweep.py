@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from _common import Parser, add_sweep_arguments, execute_sweep, held_folder, provenance, write_json
+from _common import Parser, add_sweep_arguments, check_sweep_fits, execute_sweep, held_folder, provenance, write_json
 
 from torchtool import sweep, sweep_plan
 from torchtool.shard import MARKER, folder
@@ -54,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     except sweep_plan.SweepError as error:
         print(f"sweep.py: error: {error}", file=sys.stderr)
         return 2
+    check_sweep_fits(parser, spec, args)
     out = args.out if args.out is not None else Path("results/sweep") / args.sweep.stem
     print(f"sweep {args.sweep}: {sweep.describe_cost(spec)}; output {out}", flush=True)
     if args.dry_run:

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from torchtool import footprint, sweep_plan
+from torchtool import footprint, sweep, sweep_plan
 from torchtool.config import Config, ForwardModelConfig
 from torchtool.protocol import ProtocolRun, condition_seeds, init_agents
 
@@ -77,10 +77,16 @@ def test_starting_an_absurdly_long_run_is_refused_before_anything_is_allocated()
         init_agents(config, seeds, labels)
 
 
-def test_a_sweep_whose_shards_cannot_fit_is_refused_when_read(monkeypatch):
+def test_a_sweep_whose_shards_cannot_fit_here_is_refused_before_its_folder_is_made(monkeypatch, tmp_path):
+    """Read anywhere (a remote cluster's workers may have more memory), refused where its shards would run here."""
     text = 'profile = "paper"\nagents = 4\nshard_agents = 2\nexperience = [30]\n[vary]\n"protocol.attempts" = [5, 9]\n'
     spec = sweep_plan.parse(text)
     small = footprint.check_fits(sweep_plan.cells(spec)[0].config, 2)
     monkeypatch.setattr(footprint, "machine_bytes", lambda device="cpu": small)  # the 5 attempts' cell fits, 9 not
-    with pytest.raises(sweep_plan.SweepError, match=r"cell 'protocol.attempts = 9': its shards do not fit \(memory: 2"):
-        sweep_plan.parse(text)
+    assert sweep_plan.parse(text) == spec
+    message = r"cell 'protocol.attempts = 9': its shards do not fit \(memory: 2 agents"
+    with pytest.raises(sweep_plan.SweepError, match=message):
+        sweep.check_fits(spec)
+    with pytest.raises(sweep_plan.SweepError, match=message):
+        sweep.execute(spec, tmp_path / "out", progress=False)
+    assert not (tmp_path / "out").exists()

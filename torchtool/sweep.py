@@ -34,7 +34,7 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
-from torchtool import metrics, speed, worker
+from torchtool import footprint, metrics, speed, worker
 from torchtool.config import differences, to_dict
 from torchtool.files import FolderInUse, FolderLock, write_csv, write_json, write_parquet, write_text
 from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
@@ -406,6 +406,22 @@ def _workers_and_threads(
     return workers, threads
 
 
+def check_fits(spec: SweepSpec) -> None:
+    """Every cell's shards must fit in this machine's memory (:func:`torchtool.footprint.check_fits`).
+
+    For shards that run here (the local backend, or Dask's LocalCluster); on a remote cluster each shard checks on its
+    worker, whose memory may be larger.
+
+    Raises:
+        SweepError: naming the cell.
+    """
+    for cell in cells(spec):
+        try:
+            footprint.check_fits(cell.config, min(spec.shard_agents, spec.agents))
+        except footprint.TooLarge as error:
+            raise SweepError(f"cell {cell.name!r}: its shards do not fit ({error})") from None
+
+
 def execute(
     spec: SweepSpec,
     out: str | os.PathLike,
@@ -435,10 +451,13 @@ def execute(
     Raises:
         SweepError: for a folder that holds another sweep or that another sweep is running in (its
             :class:`~torchtool.files.FolderLock` is held while this runs), a scheduler address without the dask
-            backend, or the dask backend without Dask installed.
+            backend, the dask backend without Dask installed, or shards too large for this machine's memory where
+            they run here (:func:`check_fits`).
     """
     out = Path(out)
     _check_backend(backend, scheduler)
+    if scheduler is None:
+        check_fits(spec)
     if lock is not None:
         if not (lock.held and lock.folder.resolve() == out.resolve()):
             raise ValueError(f"lock: expected a held lock on {out}, got one on {lock.folder} (held: {lock.held})")

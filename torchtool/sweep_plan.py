@@ -46,7 +46,7 @@ from pathlib import Path
 
 import torch
 
-from torchtool import footprint, rng
+from torchtool import rng
 from torchtool.config import (
     DEFAULT_PROFILE,
     PAPER_AGENTS_PER_CONDITION,
@@ -348,17 +348,7 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
         interests_every=data.get("interests_every", COUNT_DEFAULTS["interests_every"]),
     )
     _check_values(spec, text, path)
-    _check_fits(spec, path)
     return spec
-
-
-def _check_fits(spec: SweepSpec, path: str) -> None:
-    """Every cell's shards must fit in this machine's memory (:func:`torchtool.footprint.check_fits`)."""
-    for cell in cells(spec):
-        try:
-            footprint.check_fits(cell.config, min(spec.shard_agents, spec.agents))
-        except footprint.TooLarge as error:
-            raise SweepError(f"{path}: cell {cell.name!r}: its shards do not fit ({error})") from None
 
 
 def load(path: str | os.PathLike) -> SweepSpec:
