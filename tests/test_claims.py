@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from torchtool import claims
+from torchtool import claims, metrics
 from torchtool.claims import Cell, Evidence, Tables, Verdict
 
 PROBLEMS = ("A", "B", "C")
@@ -115,6 +115,48 @@ def test_orderings_of_nothing_solved_are_not_testable():
         assert claims.verdict(measure(nothing)) is Verdict.NOT_TESTABLE
 
 
+def test_orderings_at_the_ceiling_are_not_testable():
+    # Everything solved: every rate is 1, so "rises" ties and GC is 0 points below the others; there is nothing to
+    # order, as with nothing solved.
+    everything = tables(phase2_from_rates(lambda c, n, p: 1.0))
+    for measure in (claims.rises_with_experience, claims.rises_a_to_c, claims.gc_lower_by_5_to_20, claims.mi_above_mc):
+        evidence = measure(everything)
+        assert claims.verdict(evidence) is Verdict.NOT_TESTABLE and "ceiling" in evidence.ours
+    # Unsolved problems are counted in the data each ordering compares: 9 of MI's and MC's 1200 left unsolved is the
+    # ceiling for C7, while C1 over every condition has thousands unsolved.
+    near = phase2_from_rates(lambda c, n, p: 1.0 if c in ("MC", "MI") else 0.5)
+    near.loc[near.index[(near["condition"] == "MI") & (near["seed"] < 3)][:9], "success"] = False
+    assert claims.verdict(claims.mi_above_mc(tables(near))) is Verdict.NOT_TESTABLE
+    near.loc[near.index[(near["condition"] == "MI") & (near["seed"] == 3)][:1], "success"] = False
+    assert claims.verdict(claims.mi_above_mc(tables(near))) is not Verdict.NOT_TESTABLE  # 10 unsolved
+    assert claims.verdict(claims.rises_with_experience(tables(near))) is not Verdict.NOT_TESTABLE
+
+
+def test_a_stated_rate_needs_enough_agents_to_contradict_it():
+    # With one agent fewer, no outcome's Wilson interval excludes the stated value on one side at least.
+    for stated in (0.21, 0.25, 0.27, 0.33, 0.5, 0.9):
+        n = claims.fewest_to_contradict(stated)
+        assert n > 1
+        none, every = metrics.wilson_interval(0, n - 1), metrics.wilson_interval(n - 1, n - 1)
+        assert none[1] >= stated or every[0] <= stated
+        assert metrics.wilson_interval(0, n)[1] < stated < metrics.wilson_interval(n, n)[0]
+    assert claims.fewest_to_contradict(0.25) == 12 and claims.fewest_to_contradict(0.5) == 4
+    with pytest.raises(ValueError, match="strictly between 0 and 1"):
+        claims.can_contradict(10, 1.0)
+    # C3 (25 %) with 11 MI agents is not testable whatever they do; with 12 it is, and 0 of 12 contradicts it.
+    for agents, verdicts in ((11, {Verdict.NOT_TESTABLE}), (12, {Verdict.HOLDS, Verdict.DOES_NOT_HOLD})):
+        for rate in (0.0, 0.25, 1.0):
+            evidence = claims.mi_a_at_1000(tables(phase2_from_rates(lambda c, n, p, r=rate: r, agents=agents)))
+            assert claims.verdict(evidence) in verdicts, (agents, rate, evidence.ours)
+    assert "11 of the 12 agents needed" in claims.mi_a_at_1000(tables(phase2_from_rates(lambda *_: 0.0, 11))).ours
+    twelve = tables(phase2_from_rates(lambda c, n, p: 0.0, agents=12))
+    assert claims.verdict(claims.mi_a_at_1000(twelve)) is Verdict.DOES_NOT_HOLD
+    # C5 with 12 MC agents: 21 % needs 15, so that cell is left out (and says why); 27 % and 33 % are tested.
+    c5 = claims.mc_at_1000(tables(phase2_from_rates(paper_like, agents=12)))
+    assert [c.name for c in c5.cells] == ["MC B at 1000", "MC C at 1000"]
+    assert "A: 12 of the 15 agents needed to contradict 21%: not testable" in c5.ours
+
+
 def interests_table(toy_wins: dict[int, bool], iterations: int = 100) -> pd.DataFrame:
     rows = []
     for seed, wins in toy_wins.items():
@@ -142,6 +184,15 @@ def test_toy_interest_dominates_counts_the_mi_agents():
         tables(phase2_from_rates(paper_like), None, interests_table({s: s < 2 for s in range(10)}))
     )
     assert few.value == pytest.approx(0.2) and claims.verdict(few) is Verdict.DOES_NOT_HOLD
+    # "most MI agents" needs 4 to be contradicted: with 3, every share's interval holds 1/2.
+    three = claims.toy_interest_dominates(
+        tables(phase2_from_rates(paper_like), None, interests_table({s: False for s in range(3)}))
+    )
+    assert claims.verdict(three) is Verdict.NOT_TESTABLE and three.ours.startswith("3 MI agents of the 4")
+    four = claims.toy_interest_dominates(
+        tables(phase2_from_rates(paper_like), None, interests_table({s: False for s in range(4)}))
+    )
+    assert claims.verdict(four) is Verdict.DOES_NOT_HOLD
 
 
 def attempts_table(p_hand_first: dict[str, float], p_hand_last: dict[str, float], tool_after: dict[str, float]):

@@ -5,13 +5,15 @@ from the tables of a run (:mod:`torchtool.metrics`: ``phase2``, ``attempts``, ``
 agents (a profile, or a sweep cell), and a verdict by one rule:
 
 * a **stated percentage** is split into cells (one per stated value); a cell holds when the paper's value lies in
-  our 95 % Wilson interval;
+  our 95 % Wilson interval, and is testable only when its agents are enough to contradict the value
+  (:func:`can_contradict`);
 * an **ordering** or other qualitative statement is split into cells (e.g. one per condition and problem); a cell
   holds when our point estimates satisfy it, and it is *significant* when the 95 % Newcombe interval of the
   difference behind it excludes 0 on the stated side;
 * the verdict is *holds* when every testable cell holds, *partly* when some do, *does not hold* when none does,
-  and *not testable at this size* when no cell can be tested (the level was not run, or fewer than
-  :data:`MIN_SUCCESSES` problems were solved in the data an ordering compares, so that there is nothing to order).
+  and *not testable at this size* when no cell can be tested (the level was not run, too few agents to contradict a
+  stated value, or fewer than :data:`MIN_OUTCOMES` problems solved, or left unsolved, in the data an ordering
+  compares, so that there is nothing to order: the floor or the ceiling).
   A cell whose value cannot be computed from the tables (a side of its comparison absent: one experience level or
   one problem only, a condition not run) is left out, not failed.
 
@@ -45,8 +47,10 @@ class Verdict(enum.Enum):
     NOT_TESTABLE = "not testable at this size"
 
 
-MIN_SUCCESSES = 10
-"""An ordering of success rates is testable only when its data hold at least this many solved problems."""
+MIN_OUTCOMES = 10
+"""An ordering of success rates is testable only when its data hold at least this many solved problems and this many
+unsolved ones: with (nearly) nothing solved, or (nearly) everything, the rates tie at the floor or the ceiling and
+there is nothing to order."""
 
 GREEDY = ("GC", "GI")
 MATCHING = ("MC", "MI")
@@ -139,10 +143,18 @@ def _difference(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float, float
     return k1 / n1 - k2 / n2, float(low), float(high)
 
 
-def _ordering(cells: list[Cell], successes: int, agents: int, what: str) -> Evidence:
-    """An ordering claim's evidence: testable only when something was solved and some cell has both its sides."""
-    if successes < MIN_SUCCESSES:
-        return Evidence((), f"{successes} problems solved in all: nothing to order", agents)
+def _ordering(cells: list[Cell], success: pd.Series, agents: int, what: str) -> Evidence:
+    """An ordering claim's evidence, testable when some cell has both its sides and the data hold enough outcomes.
+
+    ``success`` has one entry per agent and problem in the data the ordering compares; it needs
+    :data:`MIN_OUTCOMES` solved and as many unsolved.
+    """
+    solved = int(success.sum())
+    unsolved = len(success) - solved
+    if solved < MIN_OUTCOMES:
+        return Evidence((), f"{solved} problems solved in all: nothing to order", agents)
+    if unsolved < MIN_OUTCOMES:
+        return Evidence((), f"{unsolved} problems unsolved in all: at the ceiling, nothing to order", agents)
     if not cells:
         return Evidence((), "no cell has both sides of its comparison in the tables", agents)
     significant = sum(bool(c.significant) for c in cells)
@@ -153,12 +165,40 @@ def _ordering(cells: list[Cell], successes: int, agents: int, what: str) -> Evid
     )
 
 
+def can_contradict(n: int, stated: float) -> bool:
+    """Whether ``n`` agents can contradict a stated rate, on either side.
+
+    That is, the 95 % Wilson interval of 0 of ``n`` lies below it and that of ``n`` of ``n`` above it.
+
+    With fewer agents, no outcome can put the stated value outside the interval on one side at least, and "it lies
+    inside" would hold by construction there: 0 of 1 gives [0, 0.79] and 1 of 1 [0.21, 1], both holding 25 %; 0 of 11
+    still gives [0, 0.26].
+    """
+    if not 0 < stated < 1:
+        raise ValueError(f"stated: a rate strictly between 0 and 1, not {stated}")
+    if n < 1:
+        return False
+    (_, none_high), (all_low, _) = (metrics.wilson_interval(k, n) for k in (0, n))
+    return bool(none_high < stated < all_low)
+
+
+def fewest_to_contradict(stated: float) -> int:
+    """The fewest agents that :func:`can_contradict` ``stated``."""
+    n = 1
+    while not can_contradict(n, stated):
+        n += 1
+    return n
+
+
 def _percentages(tables: Tables, condition: str, level: int, stated: dict[str, float]) -> Evidence:
-    """Stated success rates of one condition at one level, one cell per problem."""
-    cells, parts = [], []
+    """Stated success rates of one condition at one level, one cell per problem with enough agents to contradict it."""
+    cells, parts, small = [], [], []
     for problem, paper in stated.items():
         k, n = _rate(tables.phase2, condition=condition, experience=level, problem=problem)
         if n == 0:
+            continue
+        if not can_contradict(n, paper):
+            small.append(f"{problem}: {n} of the {fewest_to_contradict(paper)} agents needed to contradict {paper:.0%}")
             continue
         low, high = (float(x) for x in metrics.wilson_interval(k, n))
         cells.append(
@@ -166,7 +206,9 @@ def _percentages(tables: Tables, condition: str, level: int, stated: dict[str, f
         )
         parts.append(f"{problem} {k / n:.2f} [{low:.2f}, {high:.2f}]")
     if not cells:
-        return Evidence((), _absent(tables.phase2, condition, level, list(stated)), _agents(tables, (condition,)))
+        why = "; ".join(small) if small else _absent(tables.phase2, condition, level, list(stated))
+        return Evidence((), why, _agents(tables, (condition,)))
+    parts += [f"({s}: not testable)" for s in small]
     one = cells[0] if len(cells) == 1 else Cell("", False)
     return Evidence(tuple(cells), "; ".join(parts), _agents(tables, (condition,)), one.value, one.low, one.high)
 
@@ -204,7 +246,7 @@ def rises_with_experience(tables: Tables) -> Evidence:
         holds = bool(np.all(np.diff(p) >= 0) and p[-1] > p[0])
         delta, low, high = _difference(int(k[-1]), int(n[-1]), int(k[0]), int(n[0]))
         cells.append(Cell(f"{condition} {problem}", holds, low > 0, delta, low, high))
-    return _ordering(cells, int(tables.phase2["success"].sum()), _agents(tables), "rises")
+    return _ordering(cells, tables.phase2["success"], _agents(tables), "rises")
 
 
 def rises_a_to_c(tables: Tables) -> Evidence:
@@ -230,7 +272,7 @@ def rises_a_to_c(tables: Tables) -> Evidence:
             int(part.loc[first, "size"]),
         )
         cells.append(Cell(f"{condition} at {level}", holds, low > 0, delta, low, high))
-    return _ordering(cells, int(tables.phase2["success"].sum()), _agents(tables), "rises from A to C")
+    return _ordering(cells, tables.phase2["success"], _agents(tables), "rises from A to C")
 
 
 @dataclass(frozen=True)
@@ -295,7 +337,7 @@ def gc_lower_by_5_to_20(tables: Tables) -> Evidence:
                 holds = bool(GC_GAP[0] - 1e-12 <= delta <= GC_GAP[1] + 1e-12)
                 cells.append(Cell(f"{other} - GC, {problem} at {level}", holds, low > 0, delta, low, high))
     data = tables.phase2[tables.phase2["condition"].isin(PAPER_FOUR)]
-    return _ordering(cells, int(data["success"].sum()), _agents(tables, PAPER_FOUR), "5 to 20 points")
+    return _ordering(cells, data["success"], _agents(tables, PAPER_FOUR), "5 to 20 points")
 
 
 def mi_above_mc(tables: Tables) -> Evidence:
@@ -310,7 +352,7 @@ def mi_above_mc(tables: Tables) -> Evidence:
             delta, low, high = _difference(k1, n1, k2, n2)
             cells.append(Cell(f"MI - MC, {problem} at {level}", delta > 0, low > 0, delta, low, high))
     data = tables.phase2[tables.phase2["condition"].isin(MATCHING)]
-    return _ordering(cells, int(data["success"].sum()), _agents(tables, MATCHING), "MI above MC")
+    return _ordering(cells, data["success"], _agents(tables, MATCHING), "MI above MC")
 
 
 def toy_interest_dominates(tables: Tables) -> Evidence:
@@ -329,6 +371,8 @@ def toy_interest_dominates(tables: Tables) -> Evidence:
     share = above.groupby(late["seed"]).mean()
     shows = share > 0.5
     k, n = int(shows.sum()), int(shows.size)
+    if not can_contradict(n, 0.5):
+        return Evidence((), f"{n} MI agents of the {fewest_to_contradict(0.5)} needed to contradict a majority", n)
     low, high = (float(x) for x in metrics.wilson_interval(k, n))
     cells = (Cell("most MI agents", k / n > 0.5, low > 0.5, k / n, low, high),)
     ours = f"{k} of {n} MI agents ({k / n:.2f} [{low:.2f}, {high:.2f}])"
@@ -629,7 +673,8 @@ RULE = (
     "inside our 95 % Wilson interval; an ordering holds in a cell when our point estimates are ordered, and is "
     "significant there when the 95 % Newcombe interval of the difference excludes 0; *holds* = every testable cell "
     f"holds, *partly* = some do, *does not hold* = none does, *not testable at this size* = no cell (the level was "
-    f"not run, or fewer than {MIN_SUCCESSES} problems solved in the data an ordering compares)."
+    "not run, too few agents for any outcome's interval to exclude a stated value, or fewer than "
+    f"{MIN_OUTCOMES} problems solved, or unsolved, in the data an ordering compares)."
 )
 
 
