@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -273,7 +274,9 @@ def test_a_format_1_checkpoint_of_the_previous_layout_resumes_exactly():
         r.run_phase2()
     _same(straight, loaded, atol=1e-5)
     for x, y in zip(straight.result().phase2, loaded.result().phase2, strict=True):
-        assert torch.equal(x.chosen, y.chosen) and torch.equal(x.success, y.success) and torch.equal(x.social, y.social)
+        assert torch.equal(x.chosen, y.chosen) and torch.equal(x.success, y.success)
+        for item in dataclasses.fields(x.social):
+            assert torch.equal(getattr(x.social, item.name), getattr(y.social, item.name)), item.name
 
 
 def test_a_checkpoint_with_the_old_names_of_model_4_loads_under_the_new_ones(tmp_path):

@@ -376,3 +376,8 @@ def test_tables_of_several_social_settings_are_refused():
             phase2.assign(social=setting), attempts.assign(social=setting), pd.DataFrame(), list(PROBLEMS)
         )
         assert table.set_index("claim").loc["C3", "verdict"] == Verdict.HOLDS.value
+    # one setting with two hint strengths: refused too, not pooled
+    strengths = phase2.assign(social="hint", hint_strength=np.where(phase2["seed"] % 2 == 0, 0.2, 0.5))
+    with pytest.raises(ValueError, match=r"setting 'hint' with different parameters \(hint_strength \[0.2, 0.5\]\)"):
+        tables(strengths)
+    assert claims.verdict(claims.mi_a_at_1000(tables(strengths.assign(hint_strength=0.5)))) is Verdict.HOLDS

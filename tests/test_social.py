@@ -4,14 +4,17 @@ and the memories it changes, mixed settings in one batch, configuration errors, 
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 from states import all_tensors
 
-from torchtool import checkpoint, demonstrator, social, spaces
+from torchtool import checkpoint, demonstrator, metrics, social, spaces
 from torchtool.config import (
     Config,
     ModelingSchedule,
@@ -22,9 +25,10 @@ from torchtool.config import (
     to_dict,
 )
 from torchtool.env import rollout
+from torchtool.files import sha256, write_parquet
 from torchtool.models.neighbours import SENTINEL
 from torchtool.models.nn_inverse import motor_inverse, stick_inverse
-from torchtool.protocol import ProtocolRun, condition_seeds, run
+from torchtool.protocol import Phase2Record, ProtocolRun, condition_seeds, run
 from torchtool.social import SocialSettings
 from torchtool.sweep_plan import SweepError, cells, parse
 
@@ -44,7 +48,7 @@ def test_control_setting_reproduces_the_code_before_the_social_settings(profile)
     result = run(config, seeds, labels)
     assert np.array_equal(result.phase1.motor.numpy(), reference[f"{profile}.phase1.motor"])
     for index, level in enumerate(result.phase2):
-        assert (level.social == 0).all()
+        assert (level.social.setting == 0).all()
         for name in FIELDS:
             assert np.array_equal(getattr(level, name).numpy(), reference[f"{profile}.{index}.{name}"], equal_nan=True)
 
@@ -159,9 +163,76 @@ def test_mixed_settings_in_one_batch_equal_separate_runs():
         rows = [i for i, s in enumerate(settings) if s == setting]
         alone = run(config, seeds[rows], [labels[i] for i in rows], social=[setting] * len(rows))
         for level_mixed, level_alone in zip(mixed.phase2, alone.phase2, strict=True):
-            for name in (*RECORD_FIELDS, "social"):
+            for name in RECORD_FIELDS:
                 got, want = getattr(level_mixed, name)[rows], getattr(level_alone, name)
                 assert torch.equal(got.nan_to_num(7.0), want.nan_to_num(7.0)), (setting, name)
+            for item in dataclasses.fields(SocialSettings):
+                got, want = getattr(level_mixed.social, item.name)[rows], getattr(level_alone.social, item.name)
+                assert torch.equal(got, want), (setting, item.name)
+
+
+def test_the_tables_record_each_agents_social_parameters_and_summaries_refuse_to_pool_variants(tmp_path):
+    config = Config.for_profile("paper", phase1_iterations=30, experience=(30,), attempts=3)
+    seeds, labels = condition_seeds(4, ["GC", "MI"], 3)
+    weak, seven = (
+        SocialConfig(SocialSetting.HINT, hint_strength=0.2),
+        SocialConfig(SocialSetting.MODELING, demonstrator_seed=7),
+    )
+    settings = [SocialConfig(), HINT, weak, MODELING, seven, SocialConfig()]
+    result = run(config, seeds, labels, social=settings)
+    names = metrics.RunLabels.of("paper", result.state)
+    phase2, attempts = metrics.phase2_table(result, names, config), metrics.attempts_table(result, names, config)
+    for table in (phase2, attempts):
+        per_agent = table.drop_duplicates("agent").set_index("agent").sort_index()
+        at = list(per_agent.columns).index("social")
+        assert list(per_agent.columns[at : at + 5]) == ["social", *metrics.SOCIAL_PARAMETERS]
+        assert per_agent["social"].tolist() == [s.setting.value for s in settings]
+        assert per_agent["hint_strength"].tolist() == [0.0, 0.5, 0.2, 0.0, 0.0, 0.0]
+        assert per_agent["modeling_schedule"].fillna("-").tolist() == ["-", "-", "-", "first", "first", "-"]
+        assert per_agent["demonstrator_seed"].fillna(-1).tolist() == [-1, -1, -1, 0, 7, -1]
+        assert per_agent["demonstrator_starts"].fillna(-1).tolist() == [-1, -1, -1, 64, 64, -1]
+    # The summaries group by the setting's name: two hint strengths (and two demonstrators) are refused, not pooled.
+    with pytest.raises(ValueError, match=r"setting 'hint' with different parameters \(hint_strength \[0.2, 0.5\]\)"):
+        metrics.success_rates(phase2)
+    with pytest.raises(ValueError, match=r"'modeling' with different parameters \(demonstrator_seed \[0, 7\]\)"):
+        metrics.summary_tables(phase2[phase2["social"] != "hint"], attempts, ["A", "B", "C"])
+    one_each = phase2[phase2["agent"].isin([0, 1, 3, 5])]  # one variant of each setting
+    assert set(metrics.success_rates(one_each)["social"]) == {"control", "hint", "modeling"}
+    # The files keep the columns (NA included).
+    write_parquet(phase2, tmp_path / "phase2.parquet")
+    back = pd.read_parquet(tmp_path / "phase2.parquet")
+    assert back["demonstrator_seed"].isna().tolist() == phase2["demonstrator_seed"].isna().tolist()
+    assert back["demonstrator_seed"].dropna().tolist() == phase2["demonstrator_seed"].dropna().tolist()
+
+
+def test_a_checkpoint_that_saved_only_the_codes_of_a_levels_settings_loads_their_parameters(tmp_path):
+    # Checkpoints written before the records kept the parameters saved phase2.<index>.social as codes.
+    config = Config.for_profile("paper", phase1_iterations=20, experience=(20,), attempts=2)
+    seeds, labels = condition_seeds(5, ["GC"], 3)
+    weak = SocialConfig(SocialSetting.HINT, hint_strength=0.2)
+    protocol_run = ProtocolRun.start(config, seeds, labels, social=[weak, SocialConfig(), weak])
+    protocol_run.run_phase1()
+    protocol_run.run_level(0)
+    folder = checkpoint.save(protocol_run, tmp_path / "run")
+    tensors = load_file(folder / checkpoint.TENSORS)
+    codes = tensors["phase2.0.social.setting"]
+    old = {k: v for k, v in tensors.items() if not k.startswith("phase2.0.social.")} | {"phase2.0.social": codes}
+
+    def level_after_writing(saved: dict) -> Phase2Record:
+        save_file(saved, folder / checkpoint.TENSORS)
+        meta = json.loads((folder / checkpoint.META).read_text())
+        digest = {"tensors_sha256": sha256(folder / checkpoint.TENSORS)}
+        (folder / checkpoint.META).write_text(json.dumps(meta | digest))
+        return checkpoint.load(folder, expected=config).phase2[0]
+
+    record = level_after_writing(old)
+    assert record.social.hint_strength.tolist() == [0.2, 0.0, 0.2]  # the run's settings, whose codes they are
+    # A level run under other settings than the run's: the codes, with the configuration's parameters.
+    record = level_after_writing(old | {"phase2.0.social": torch.tensor([0, 1, 1])})
+    assert record.social.setting.tolist() == [0, 1, 1] and record.social.hint_strength.tolist() == [0.0, 0.5, 0.5]
+    # Before the social settings: control.
+    record = level_after_writing({k: v for k, v in old.items() if k != "phase2.0.social"})
+    assert record.social.setting.tolist() == [0, 0, 0] and record.social.hint_strength.tolist() == [0.0] * 3
 
 
 def test_bad_social_values_name_the_field_and_the_allowed_values():
@@ -204,14 +275,15 @@ def test_the_config_setting_drives_phase_2_and_its_checkpoint_keeps_the_demonstr
     protocol_run = ProtocolRun.start(config, seeds, labels)
     protocol_run.run_phase1()
     record = protocol_run.run_level(0)
-    assert (record.social == social.SETTINGS.index(SocialSetting.MODELING)).all()
+    assert (record.social.setting == social.SETTINGS.index(SocialSetting.MODELING)).all()
     assert (protocol_run.state.samples.demonstrated == 1).all()
     folder = checkpoint.save(protocol_run, tmp_path / "run")
     loaded = checkpoint.load(folder, expected=config)
     for name in ("hand", "stick", "motor"):
         assert torch.equal(getattr(loaded.state.samples, name), getattr(protocol_run.state.samples, name)), name
     assert torch.equal(loaded.state.samples.demonstrated, protocol_run.state.samples.demonstrated)
-    assert torch.equal(loaded.phase2[0].social, record.social)
+    for item in dataclasses.fields(SocialSettings):
+        assert torch.equal(getattr(loaded.phase2[0].social, item.name), getattr(record.social, item.name)), item.name
 
 
 def test_each_agent_sees_the_demonstration_of_its_own_demonstrator_seed_and_starts(tmp_path):

@@ -43,7 +43,7 @@ from torchtool.config import (
 )
 from torchtool.files import replace_folder, sha256, temporary_folder
 from torchtool.protocol import Phase1Record, Phase2Record, ProtocolRun
-from torchtool.social import SocialSettings
+from torchtool.social import SETTINGS, SocialSettings
 from torchtool.state_part import Role, layout
 
 FORMAT_VERSION = 1
@@ -170,10 +170,11 @@ def _write(run: ProtocolRun, temporary: Path) -> None:
         tensors.update({f"snapshot.{level}.{name}": value for name, value in snapshot.tensors.items()})
     for index, result in run.phase2.items():
         for item in dataclasses.fields(result):
-            if item.name != "level":
+            if item.name not in ("level", "social"):
                 tensors[f"phase2.{index}.{item.name}"] = getattr(result, item.name)
+        tensors.update(_social_tensors(result.social, f"phase2.{index}.social."))
     if run.social is not None:
-        tensors.update({f"social.{f.name}": getattr(run.social, f.name) for f in dataclasses.fields(run.social)})
+        tensors.update(_social_tensors(run.social, "social."))
     save_file(_contiguous(tensors), temporary / TENSORS)
     meta = {
         "format_version": FORMAT_VERSION,
@@ -385,20 +386,48 @@ def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], devic
     if meta["snapshot_levels"] != taken:  # the state at each level reached, for phase 2 to roll back to
         raise ValueError(f"snapshot_levels {meta['snapshot_levels']!r}, expected {taken} at iteration {iteration}")
     snapshots = {int(level): _snapshot(state, tensors, f"snapshot.{level}.") for level in meta["snapshot_levels"]}
+    default = SocialSettings.uniform(config.protocol.social, state.num_agents, device)
+    social = _social_settings(tensors, "social.", default) if "social.setting" in tensors else None
     phase2 = {}
     for index in meta["phase2_levels_done"]:
-        fields = {f.name for f in dataclasses.fields(Phase2Record)} - {"level"}
-        values = {name: tensors[f"phase2.{index}.{name}"] for name in fields - {"social"}}
-        control = torch.zeros(state.num_agents, dtype=torch.int64, device=device)  # before the social settings
-        values["social"] = tensors.get(f"phase2.{index}.social", control)
+        fields = {f.name for f in dataclasses.fields(Phase2Record)} - {"level", "social"}
+        values = {name: tensors[f"phase2.{index}.{name}"] for name in fields}
+        values["social"] = _level_social(tensors, f"phase2.{index}.social", config, social or default)
         phase2[int(index)] = Phase2Record(level=config.protocol.experience[int(index)], **values)
-    social = None
-    if "social.setting" in tensors:
-        default = SocialSettings.uniform(config.protocol.social, state.num_agents, device)  # for fields added since
-        social = SocialSettings(
-            **{
-                f.name: tensors.get(f"social.{f.name}", getattr(default, f.name))
-                for f in dataclasses.fields(SocialSettings)
-            }
-        )
     return ProtocolRun(config, state, record, iteration, snapshots, phase2, social)
+
+
+def _social_tensors(social: SocialSettings, prefix: str) -> dict[str, torch.Tensor]:
+    """Copies of the tensors of ``social``, keyed ``prefix`` + field name.
+
+    Copies, since a level's settings are often the run's own tensors, which a safetensors file holds only once.
+    """
+    return {f"{prefix}{item.name}": getattr(social, item.name).clone() for item in dataclasses.fields(social)}
+
+
+def _social_settings(tensors: dict[str, torch.Tensor], prefix: str, default: SocialSettings) -> SocialSettings:
+    """The :class:`SocialSettings` saved under ``prefix``; a field no earlier version saved comes from ``default``."""
+    return SocialSettings(
+        **{
+            item.name: tensors.get(f"{prefix}{item.name}", getattr(default, item.name))
+            for item in dataclasses.fields(SocialSettings)
+        }
+    )
+
+
+def _level_social(tensors: dict[str, torch.Tensor], key: str, config: Config, run: SocialSettings) -> SocialSettings:
+    """The settings a saved phase-2 level ran under.
+
+    Checkpoints written before the records kept the parameters saved the settings' codes only (under ``key``, or
+    nothing before the social settings: control). Their parameters were the run's where the codes are the run's;
+    otherwise (a level run under other settings) they are taken to be ``config.protocol.social``'s.
+    """
+    if f"{key}.setting" in tensors:
+        return _social_settings(tensors, f"{key}.", run)
+    codes = tensors.get(key, torch.zeros_like(run.setting))
+    if torch.equal(codes.to(run.setting.device), run.setting):
+        return run
+    base = config.protocol.social
+    return SocialSettings.of(
+        [dataclasses.replace(base, setting=SETTINGS[int(code)]) for code in codes], run.setting.device
+    )

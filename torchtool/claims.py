@@ -89,7 +89,8 @@ class Tables:
 
     Raises:
         ValueError: where the tables' ``social`` columns hold more than one setting (the measures would pool the
-            agents of different settings, or compare a setting's agents with another's).
+            agents of different settings, or compare a setting's agents with another's), or one setting with
+            different parameters (:func:`torchtool.metrics.check_one_variant_per_setting`).
     """
 
     phase2: pd.DataFrame
@@ -107,6 +108,9 @@ class Tables:
                 f"one setting's rows (the paper's phase 2 is {control!r}: phase2[phase2['social'] == {control!r}] "
                 "and the same for the attempts), or a `by` column that separates the settings"
             )
+        for frame in frames:
+            if frame is not None:
+                metrics.check_one_variant_per_setting(frame)
 
 
 def verdict(evidence: Evidence) -> Verdict:

@@ -27,12 +27,12 @@ import torch
 from torchtool import recorded, spaces
 from torchtool.agent import AgentState, Snapshot, StepRecord
 from torchtool.choice import CONDITIONS, probability_of_first
-from torchtool.config import AgentConfig, Config, Measure, Rule, is_integer
+from torchtool.config import AgentConfig, Config, Measure, Rule, SocialSetting, is_integer
 from torchtool.files import write_atomic
 from torchtool.models.forward_mlp import local_interest
 from torchtool.models.neighbours import context_measures
 from torchtool.protocol import Phase2Record, ProtocolResult
-from torchtool.social import SETTINGS
+from torchtool.social import SCHEDULES, SETTINGS
 
 STRATEGIES = ("hand", "tool")
 """Strategy labels, by the :class:`~torchtool.config.Strategy` value."""
@@ -80,16 +80,58 @@ def _agent_columns(labels: RunLabels, repeat: int) -> dict[str, np.ndarray]:
     }
 
 
-def _social_names(level: Phase2Record) -> np.ndarray:
-    """(A,) the social setting name of each agent of a level."""
-    return np.asarray([s.value for s in SETTINGS])[level.social.cpu().numpy()]
+SOCIAL_PARAMETERS = ("hint_strength", "modeling_schedule", "demonstrator_starts", "demonstrator_seed")
+"""The columns after ``social`` in the phase-2 tables: the parameters of each agent's setting, empty (NA) where its
+setting has no such parameter (docs/model.md "Social scaffolding"; the hint strength is 0 outside the hint)."""
+
+
+def _social_columns(level: Phase2Record) -> dict[str, np.ndarray | pd.arrays.IntegerArray]:
+    """(A,) per agent of a level: its social setting's name and :data:`SOCIAL_PARAMETERS`."""
+    social = level.social
+    setting = social.setting.cpu().numpy()
+    modeling = setting == SETTINGS.index(SocialSetting.MODELING)
+    schedule = np.asarray([s.value for s in SCHEDULES], dtype=object)[social.schedule.cpu().numpy()]
+
+    def for_modeling(values: torch.Tensor) -> pd.arrays.IntegerArray:
+        column = pd.array(values.cpu().numpy(), dtype="Int64")
+        column[~modeling] = pd.NA
+        return column
+
+    return {
+        "social": np.asarray([s.value for s in SETTINGS])[setting],
+        "hint_strength": social.hint_strength.cpu().numpy(),
+        "modeling_schedule": np.where(modeling, schedule, None),
+        "demonstrator_starts": for_modeling(social.demonstrator_starts),
+        "demonstrator_seed": for_modeling(social.demonstrator_seed),
+    }
+
+
+def check_one_variant_per_setting(frame: pd.DataFrame) -> None:
+    """Raise a ValueError where agents of one social setting have different parameters in ``frame``.
+
+    The summaries and the claims group agents by the setting's name (:func:`groups`), so two hint strengths in one
+    table would be pooled into one "hint" row; such tables are to be summarised one variant at a time.
+    """
+    present = [c for c in SOCIAL_PARAMETERS if c in frame.columns]
+    if "social" not in frame.columns or not present:
+        return
+    variants = frame[["social", *present]].drop_duplicates()
+    for setting, part in variants.groupby("social", sort=True):
+        if len(part) > 1:
+            differing = [c for c in present if part[c].nunique(dropna=False) > 1]
+            values = "; ".join(f"{c} {sorted(part[c].dropna().unique().tolist())}" for c in differing)
+            raise ValueError(
+                f"social: these tables hold agents of the setting {setting!r} with different parameters ({values}); "
+                "the summaries group by the setting's name and would pool them: pass one variant's rows at a time "
+                f"(select on {', '.join(differing)})"
+            )
 
 
 def phase2_table(result: ProtocolResult, labels: RunLabels, config: Config) -> pd.DataFrame:
     """One row per (agent, experience level, problem): success, attempts used and strategy counts.
 
     ``social`` is the agent's phase-2 social setting (control, hint, modeling; docs/model.md "Social scaffolding"),
-    by name only: agents of one setting with different parameters (two hint strengths) share it.
+    and :data:`SOCIAL_PARAMETERS` its parameters.
     ``attempts`` is the 0-based index of the successful attempt, or the budget if unsolved (model.md §3.3);
     ``hand_attempts``/``tool_attempts`` count the chosen strategies, ``hand_outcomes``/``tool_outcomes`` the outcome
     labels (tool = the original's tool-path heuristic), ``first_strategy``/``first_outcome`` those of attempt 0.
@@ -102,8 +144,8 @@ def phase2_table(result: ProtocolResult, labels: RunLabels, config: Config) -> p
         made = chosen >= 0
         tool_outcome = level.tool_outcome.cpu().numpy() & made
         columns = _agent_columns(labels, num_problems)
+        columns.update({name: np.repeat(values, num_problems) for name, values in _social_columns(level).items()})
         columns.update(
-            social=np.repeat(_social_names(level), num_problems),
             experience=np.full(num * num_problems, level.level),
             problem=np.tile(np.asarray(names), num),
             success=level.success.cpu().numpy().reshape(-1),
@@ -141,7 +183,7 @@ def attempts_table(result: ProtocolResult, labels: RunLabels, config: Config) ->
                     "condition": np.asarray(labels.conditions)[agent],
                     "seed": np.asarray(labels.seeds, dtype=np.int64)[agent],
                     "agent": agent,
-                    "social": _social_names(level)[agent],
+                    **{name: values[agent] for name, values in _social_columns(level).items()},
                     "experience": level.level,
                     "problem": names[problem],
                     "attempt": attempt,
@@ -228,7 +270,13 @@ GROUP = ["profile", "condition", "experience"]
 
 
 def groups(frame: pd.DataFrame) -> list[str]:
-    """The grouping columns of a table: :data:`GROUP`, with ``social`` after the condition when the table has it."""
+    """The grouping columns of a table: :data:`GROUP`, with ``social`` after the condition when the table has it.
+
+    Raises:
+        ValueError: for a table whose agents of one setting have different parameters
+            (:func:`check_one_variant_per_setting`).
+    """
+    check_one_variant_per_setting(frame)
     return ["profile", "condition", "social", "experience"] if "social" in frame.columns else list(GROUP)
 
 

@@ -193,7 +193,8 @@ class Phase2Record:
         measure: (A, P, M, 2) the measures of models 3 and 4 behind the choice.
         repeated: (A, P, M) bool the attempt's motor command equals, exactly, one already in the agent's sample
             memory (a movement replayed without exploration; docs/model.md "The inference chain").
-        social: (A,) int64 the social setting of each agent (codes into :data:`torchtool.social.SETTINGS`).
+        social: the social setting each agent ran this level under, with its parameters (hint strength, modeling
+            schedule, demonstrator).
     """
 
     level: int
@@ -204,14 +205,14 @@ class Phase2Record:
     p_hand: torch.Tensor
     measure: torch.Tensor
     repeated: torch.Tensor
-    social: torch.Tensor
+    social: SocialSettings
 
     @staticmethod
     def empty(
-        level: int, social: torch.Tensor, num_problems: int, budget: int, device: torch.device | str
+        level: int, social: SocialSettings, num_problems: int, budget: int, device: torch.device | str
     ) -> Phase2Record:
-        """A record of no attempt yet for the agents of ``social`` (A,): every problem unsolved, all its budget used."""
-        num = social.shape[0]
+        """A record of no attempt yet for the agents of ``social``: every problem unsolved, all its budget used."""
+        num = social.num_agents
 
         def per_attempt(fill: object, dtype: torch.dtype, *trailing: int) -> torch.Tensor:
             return torch.full((num, num_problems, budget, *trailing), fill, dtype=dtype, device=device)
@@ -285,7 +286,7 @@ def phase2(
     num_problems, budget = len(protocol.problems), protocol.attempts
     positions = torch.tensor([p.position for p in protocol.problems], dtype=state.dtype, device=device)
     level = protocol.experience[level_index]
-    record = Phase2Record.empty(level, social.setting.clone(), num_problems, budget, device)
+    record = Phase2Record.empty(level, social, num_problems, budget, device)
     problem, attempt, moves = (torch.zeros(num, dtype=torch.int64, device=device) for _ in range(3))
     state.context = positions[problem].clone()  # the toy at problem A, the stick at rest
     _begin_problems(state, config, social, torch.ones(num, dtype=torch.bool, device=device), problem, on_boundary)
