@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import matplotlib.colors
+import numpy as np
 import pandas as pd
+import pytest
 import torch
 from PIL import Image
 from test_experiments import _not_blank
@@ -54,6 +56,7 @@ def test_waves_figure_places_each_attempt_of_the_first_agents_at_the_highest_lev
     assert sorted(p for p in points if p[2] != black) == sorted(expected)
     assert sorted(p[:2] for p in points if p[2] == black) == [(2, 0), (6, 0)]  # seed 7's last attempts: successes
     assert "(N = 20)" in ax.get_title()
+    assert [t.get_text() for t in figure.legends[0].get_texts()] == ["hand (chosen)", "tool (chosen)", "success"]
 
 
 def test_fig3_draws_groups_where_every_agent_or_none_succeeded():
@@ -72,3 +75,114 @@ def test_fig3_draws_groups_where_every_agent_or_none_succeeded():
     assert rates.set_index("condition").loc["MI", "high"] == 1.0 and rates.set_index("condition").loc["GC", "low"] == 0
     figure = plots.fig3_success(rates)
     assert len(figure.axes) == 1
+
+
+def _rates_table():
+    rows = []
+    for profile in ("paper", "icdl2016"):
+        for condition, base in (("GC", 0.1), ("MI", 0.3), ("MC", 0.2)):
+            if profile == "icdl2016" and condition == "MC":
+                continue  # a condition run by one profile only
+            for experience in (1000, 10000):
+                for problem, step in (("A", 0.0), ("B", 0.05), ("C", 0.1)):
+                    for seed in range(20):
+                        solved = seed < round(20 * (base + step + (0.2 if experience == 10000 else 0.0)))
+                        rows.append((profile, condition, seed, experience, problem, solved))
+    columns = ["profile", "condition", "seed", "experience", "problem", "success"]
+    return metrics.success_rates(pd.DataFrame(rows, columns=columns))
+
+
+def test_fig3_draws_each_conditions_rates_in_its_panel_and_names_every_series_once():
+    from torchtool.claims import STATED_RATES
+
+    rates = _rates_table()
+    figure = plots.fig3_success(rates, STATED_RATES)
+    profiles, problems = ["paper", "icdl2016"], ["A", "B", "C"]
+    assert len(figure.axes) == 6
+    for i, profile in enumerate(profiles):
+        for j, problem in enumerate(problems):
+            ax = figure.axes[3 * i + j]
+            assert ax.get_title() == f"{profile}: problem {problem}"
+            drawn = {c.get_label(): c.lines[0] for c in ax.containers}
+            part = rates[(rates["profile"] == profile) & (rates["problem"] == problem)]
+            assert set(drawn) == set(part["condition"])
+            for condition, line in drawn.items():
+                want = part[part["condition"] == condition].sort_values("experience")
+                assert list(line.get_xdata()) == want["experience"].tolist()
+                assert list(line.get_ydata()) == pytest.approx(want["rate"].tolist())
+                assert line.get_color() == plots.CONDITION_COLOURS[condition]
+            stars = [line for line in ax.lines if line.get_marker() == "*"]
+            stated = [s for s in STATED_RATES if s.problem == problem]
+            assert sorted((s.get_xdata()[0], s.get_ydata()[0]) for s in stars) == sorted(
+                (s.experience, s.rate) for s in stated
+            )
+    legend = [text.get_text() for text in figure.axes[2].get_legend().get_texts()]
+    assert sorted(legend) == sorted(["GC", "MI", "MC", "paper (MI)", "paper (MC)"])  # each once, from every panel
+    # the stars of a condition that was not run are not drawn
+    only_gc = plots.fig3_success(rates[rates["condition"] == "GC"], STATED_RATES)
+    assert not [line for ax in only_gc.axes for line in ax.lines if line.get_marker() == "*"]
+
+
+def test_the_figures_refuse_empty_tables_by_name():
+    for figure, table in (
+        (plots.fig3_success, _rates_table().iloc[:0]),
+        (plots.lp_traces_figure, pd.DataFrame(columns=["signal", "on_grid", "iteration"])),
+        (plots.lp_correlation_figure, pd.DataFrame(columns=["signal", "quantity", "mean", "agents"])),
+        (plots.social_figure, pd.DataFrame(columns=["social", "experience", "condition"])),
+    ):
+        with pytest.raises(ValueError, match=f"{figure.__name__}: the table is empty"):
+            figure(table)
+
+
+def test_lp_correlation_bars_are_the_mean_over_agents():
+    summary = pd.DataFrame(
+        {
+            "profile": "paper",
+            "signal": "goal",
+            "condition": ["GC", "MI", "GC", "MI"],
+            "quantity": ["hand_toy", "hand_toy", "stick_toy", "stick_toy"],
+            "mean": [0.2, 0.8, 0.5, 0.5],
+            "std": 0.1,
+            "agents": [1, 3, 2, 2],
+        }
+    )
+    (ax,) = plots.lp_correlation_figure(summary).axes
+    heights = [bar.get_height() for bar in ax.patches]
+    assert heights == pytest.approx([(0.2 * 1 + 0.8 * 3) / 4, 0.5])
+
+
+def test_social_figure_draws_a_setting_whose_measure_is_undefined():
+    # No agent of the control setting made a tool attempt: its q is NaN at every level (social.py writes NaN there).
+    rows = []
+    for setting in ("control", "hint"):
+        for experience in (60, 120):
+            undefined = setting == "control"
+            rows.append(
+                {
+                    "social": setting,
+                    "condition": "MI",
+                    "experience": experience,
+                    "non_tool": np.nan if undefined else 0.3,
+                    "non_tool_low": np.nan if undefined else 0.2,
+                    "non_tool_high": np.nan if undefined else 0.4,
+                    "success_last": 0.5,
+                    "success_last_low": 0.3,
+                    "success_last_high": 0.7,
+                }
+            )
+    figure = plots.social_figure(pd.DataFrame(rows))
+    control = figure.axes[0]
+    assert control.get_title().startswith("control") and control.get_xscale() == "log"
+    assert any("no value" in text.get_text() for text in control.texts)
+    assert control.get_xlim()[0] < 60 < 120 < control.get_xlim()[1]
+
+
+def test_fig5_marks_each_problem_with_its_own_marker_named_in_the_legend():
+    entry = {"profile": "paper", "condition": "MI", "seed": 1, "solved": 2, "maps": np.full((4, 3, 3), 0.5)}
+    problems = [("A", (-0.1, 1.2)), ("B", (0.0, 1.25)), ("C", (0.1, 1.2))]
+    figure = plots.fig5_preference_maps([entry], problems)
+    panel = figure.axes[0]
+    markers = {line.get_label(): (line.get_marker(), tuple(line.get_xydata()[0])) for line in panel.lines}
+    assert markers == {f"problem {n}": (plots.PROBLEM_MARKERS[n], xy) for n, xy in problems}
+    legend = [text.get_text() for text in figure.legends[0].get_texts()]
+    assert legend == ["problem A", "problem B", "problem C"]

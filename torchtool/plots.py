@@ -14,6 +14,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
 
 from torchtool import spaces
@@ -147,6 +148,26 @@ HAND_COLOUR = "#2166ac"
 TOOL_COLOUR = "#1a9850"
 
 
+def _legend(figure: Figure, ax: Axes, **kwargs: object) -> None:
+    """A legend on ``ax`` of every labelled series of ``figure``'s axes, each label once, in the order first drawn.
+
+    A legend built from one panel would leave out a series drawn only in others (the paper's stars on problem A, a
+    condition run by one profile only).
+    """
+    labels: dict[str, object] = {}
+    for axes in figure.axes:
+        for handle, label in zip(*axes.get_legend_handles_labels(), strict=True):
+            labels.setdefault(label, handle)
+    if labels:
+        ax.legend(list(labels.values()), list(labels), **kwargs)
+
+
+def _nonempty(table, what: str) -> None:
+    """Raise a ValueError naming the figure if ``table`` has no row to draw."""
+    if len(table) == 0:
+        raise ValueError(f"{what}: the table is empty, nothing to draw")
+
+
 def _grid(rows: int, columns: int, width: float = 3.6, height: float = 3.0) -> tuple[Figure, np.ndarray]:
     figure = Figure(figsize=(width * columns, height * rows), dpi=100)
     FigureCanvasAgg(figure)
@@ -158,8 +179,13 @@ def fig3_success(rates, stated=()) -> Figure:
     """Fig. 3: success rate vs experience with 95 % Wilson intervals.
 
     One panel per (profile, problem), one line per condition; ``stated`` (e.g. :data:`torchtool.claims.STATED_RATES`)
-    are the paper's stated rates, drawn as stars in the condition's colour.
+    are the paper's stated rates, drawn as stars in the condition's colour for the conditions in ``rates``.
+
+    Raises:
+        ValueError: for an empty ``rates``.
     """
+    _nonempty(rates, "fig3_success")
+    run = set(rates["condition"])
     profiles = list(dict.fromkeys(rates["profile"]))
     problems = list(dict.fromkeys(rates["problem"]))
     figure, axes = _grid(len(profiles), len(problems))
@@ -175,7 +201,7 @@ def fig3_success(rates, stated=()) -> Figure:
                 ax.errorbar(
                     x, y, yerr=error, marker="o", capsize=3, label=condition, color=CONDITION_COLOURS.get(condition)
                 )
-            for point in (p for p in stated if p.problem == problem):
+            for point in (p for p in stated if p.problem == problem and p.condition in run):
                 ax.plot(
                     point.experience,
                     point.rate,
@@ -192,9 +218,13 @@ def fig3_success(rates, stated=()) -> Figure:
             ax.set_xlabel("phase-1 iterations (experience)")
             ax.set_ylabel("success rate")
             ax.grid(alpha=0.3)
-    axes[0, -1].legend(title="condition", fontsize=8)
+    _legend(figure, axes[0, -1], title="condition", fontsize=8)
     figure.tight_layout()
     return figure
+
+
+PAPER_SPACE_NAMES = {"hand": "Hand", "stick": "Stick", "toy": "Block"}
+"""The paper's names of the goal spaces (S_Hand, S_Stick, S_Block; docs/model.md "Fig. 4") for the tables' names."""
 
 
 def fig4_interests(interests) -> Figure:
@@ -209,7 +239,8 @@ def fig4_interests(interests) -> Figure:
         agent = int(chosen["agent"].iloc[0])
         trace = chosen[chosen["agent"] == agent].sort_values("iteration")
         for space, colour in (("hand", HAND_COLOUR), ("stick", _STICK_COLOUR), ("toy", TOOL_COLOUR)):
-            ax.plot(trace["iteration"], trace[space], label=f"I_{space}", color=colour, linewidth=1.2)
+            label = f"I_{PAPER_SPACE_NAMES[space]} ({space})"
+            ax.plot(trace["iteration"], trace[space], label=label, color=colour, linewidth=1.2)
         condition = trace["condition"].iloc[0]
         ax.set_title(f"{profile}: interests of one {condition} agent (seed {int(trace['seed'].iloc[0])})")
         ax.set_xlabel("phase-1 iteration")
@@ -228,6 +259,7 @@ def preference_colormap():
 
 
 MOMENTS = ("before A", "after A", "after B", "after C")
+PROBLEM_MARKERS = {"A": "o", "B": "s", "C": "^"}
 
 
 def _error_bars(value: np.ndarray, low: object, high: object) -> np.ndarray:
@@ -262,9 +294,10 @@ def fig5_preference_maps(
                 vmax=1.0,
                 interpolation="nearest",
             )
-            for name, (x, y) in problems:
-                ax.plot(x, y, marker="x", color="black", markersize=5)
-                ax.annotate(name, (x, y), textcoords="offset points", xytext=(3, 3), fontsize=7)
+            for name, (x, y) in problems:  # the problems lie close together: a marker each, named in the legend
+                marker = PROBLEM_MARKERS.get(name, "x")
+                ax.plot(x, y, marker=marker, color="black", markerfacecolor="none", markersize=4, linestyle="none")
+                ax.lines[-1].set_label(f"problem {name}")
             ax.add_patch(Circle((0.0, 0.0), 1.0, fill=False, linestyle=":", color="grey"))
             ax.set_xticks([])
             ax.set_yticks([])
@@ -275,6 +308,8 @@ def fig5_preference_maps(
                 label = entry["condition"] if social == "control" else f"{entry['condition']}, {social}"
                 ax.set_ylabel(f"{entry['profile']}\n{label} ({entry['solved']}/{len(problems)} solved)", fontsize=8)
     if image is not None:
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        figure.legend(handles, labels, loc="upper center", ncol=len(labels), fontsize=8, frameon=False)
         figure.colorbar(image, ax=axes, shrink=0.6, label="P(hand): green tool, white 0.5, blue hand")
     return figure
 
@@ -318,7 +353,13 @@ def waves_figure(attempts, per_condition: int = 10) -> Figure:
         ax.set_xlabel("attempts, problems in order")
         ax.set_ylim(-2, len(seeds))
         ax.set_yticks([])
-    figure.tight_layout()
+    key = [
+        Line2D([], [], marker="s", linestyle="none", color=HAND_COLOUR, label="hand (chosen)"),
+        Line2D([], [], marker="s", linestyle="none", color=TOOL_COLOUR, label="tool (chosen)"),
+        Line2D([], [], marker="o", linestyle="none", color="black", markersize=4, label="success"),
+    ]
+    figure.legend(handles=key, loc="lower center", ncol=len(key), fontsize=7, frameon=False)
+    figure.tight_layout(rect=(0, 0.06, 1, 1))  # room for the key below the panels
     return figure
 
 
@@ -332,6 +373,7 @@ def lp_traces_figure(traces) -> Figure:
     one column per measured signal; one line per space. Scaling to the maximum puts the two signals, whose units
     differ, on one axis, so that the order in which the spaces become interesting can be read off.
     """
+    _nonempty(traces, "lp_traces_figure")
     drivers = list(dict.fromkeys(traces["signal"]))
     figure, axes = _grid(len(drivers), 2, width=5.0, height=3.2)
     for i, driver in enumerate(drivers):
@@ -349,18 +391,25 @@ def lp_traces_figure(traces) -> Figure:
             ax.set_ylabel("mean interest / its maximum")
             ax.set_ylim(-0.02, 1.05)
             ax.grid(alpha=0.3)
-    axes[0, -1].legend(fontsize=8)
+    _legend(figure, axes[0, -1], fontsize=8)
     figure.tight_layout()
     return figure
 
 
 def lp_correlation_figure(summary) -> Figure:
-    """Mean per-agent correlation over time of the two signals, per quantity (models and spaces), per driver."""
+    """Mean per-agent correlation over time of the two signals, per quantity (models and spaces), per driver.
+
+    ``summary`` is :func:`torchtool.lp_signals.correlation_summary` (per profile, signal, condition and quantity: the
+    mean over ``agents`` agents); each bar is the mean over every agent of the driver, so each cell counts by its
+    agents.
+    """
+    _nonempty(summary, "lp_correlation_figure")
     drivers = list(dict.fromkeys(summary["signal"]))
     figure, axes = _grid(1, len(drivers), width=5.5, height=3.2)
     for ax, driver in zip(axes[0], drivers, strict=True):
-        part = summary[summary["signal"] == driver]
-        pooled = part.groupby("quantity", sort=False)["mean"].mean()
+        part = summary[(summary["signal"] == driver) & (summary["agents"] > 0)]
+        total = (part["mean"] * part["agents"]).groupby(part["quantity"], sort=False).sum()
+        pooled = total / part.groupby("quantity", sort=False)["agents"].sum()
         ax.bar(range(len(pooled)), pooled.to_numpy(), color="#777777")
         ax.set_xticks(range(len(pooled)), list(pooled.index), rotation=45, ha="right", fontsize=8)
         ax.axhline(0, color="black", linewidth=0.5)
@@ -369,9 +418,6 @@ def lp_correlation_figure(summary) -> Figure:
         ax.set_ylabel("mean Pearson r over agents")
     figure.tight_layout()
     return figure
-
-
-PROBLEM_MARKERS = {"A": "o", "B": "s", "C": "^"}
 
 
 def ablation_figure(changes, experience: int) -> Figure:
@@ -472,7 +518,11 @@ def social_figure(table) -> Figure:
     horizontal lines. Bottom row: the success rate on the last problem (Wilson 95 % intervals) with the toddlers'
     success statements as shaded ranges.
     """
+    _nonempty(table, "social_figure")
     settings = [s for s in ("control", "hint", "modeling") if s in set(table["social"])]
+    levels = table["experience"].to_numpy(dtype=np.float64)
+    levels = levels[levels > 0] if (levels > 0).any() else np.ones(1)  # a log axis: level 0 is not drawn
+    span = (levels.min() / 1.3, levels.max() * 1.3)  # set, so that a panel with no finite value keeps its axis
     figure, axes = _grid(2, max(len(settings), 1), width=4.2, height=3.3)
     for column, setting in enumerate(settings):
         part = table[table["social"] == setting]
@@ -503,13 +553,16 @@ def social_figure(table) -> Figure:
                 for age, (bottom, top, text) in TODDLER_SUCCESS[setting].items():
                     ax.axhspan(bottom, top, color="grey", alpha=0.15 if age == "2.5 y" else 0.25)
                     ax.text(0.02, top - 0.06, f"toddlers {age}: {text}", transform=ax.get_yaxis_transform(), fontsize=7)
+            if not np.isfinite(part[value].to_numpy(dtype=np.float64)).any():
+                ax.text(0.5, 0.5, "no value (no agent reached it)", transform=ax.transAxes, ha="center", fontsize=8)
             ax.set_xscale("log")
+            ax.set_xlim(*span)
             ax.set_ylim(-0.02, 1.02)
             ax.set_title(f"{setting}: {title}", fontsize=9)
             ax.set_xlabel("phase-1 iterations (experience)")
             ax.grid(alpha=0.3)
         axes[0, column].set_ylabel("proportion of attempts")
         axes[1, column].set_ylabel("fraction of agents")
-    axes[0, -1].legend(fontsize=7)
+    _legend(figure, axes[0, -1], fontsize=7)
     figure.tight_layout()
     return figure
