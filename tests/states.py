@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import torch
 
 
 def all_tensors(state) -> dict[str, torch.Tensor]:
-    """Copies of every tensor of an agent state: its own by name (``"context"``), its parts' as ``"<part>.<field>"``."""
-    found = {name: value.clone() for name, value in state.tensors().items()}
-    for owner, part in state.parts().items():
-        found.update({f"{owner}.{item.name}": getattr(part, item.name).clone() for item in dataclasses.fields(part)})
-    return found
+    """Copies of every tensor of an agent state (:meth:`~torchtool.agent.AgentState.every_tensor`)."""
+    return {name: value.clone() for name, value in state.every_tensor().items()}
 
 
 def assert_same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> None:

@@ -60,7 +60,7 @@ from torchtool.recorded import FORWARD, Stored, recorded
 from torchtool.rng import Purpose, RandomStreams
 from torchtool.social import apply_hint
 from torchtool.spaces import Space
-from torchtool.state_part import StatePart, role_of
+from torchtool.state_part import StatePart, layout, role_of
 
 NO_MODEL = -1
 """Routing label of a movement that goes to model 3 without moving the toy (model.md §2.5 "none")."""
@@ -116,13 +116,13 @@ class Draws:
     def at(streams: RandomStreams, counter: torch.Tensor) -> Draws:
         """The draws of each agent at its counter (A,)."""
         parts = {}
-        for purpose, layout, draw in (
+        for purpose, widths, draw in (
             (Purpose.STEP_UNIFORM, _UNIFORM_LAYOUT, streams.uniform),
             (Purpose.STEP_NORMAL, _NORMAL_LAYOUT, streams.normal),
         ):
-            values = draw(counter, purpose, sum(n for _, n in layout))
+            values = draw(counter, purpose, sum(n for _, n in widths))
             start = 0
-            for name, num in layout:
+            for name, num in widths:
                 parts[name] = values[:, start : start + num]
                 start += num
         return Draws(**parts)
@@ -260,6 +260,17 @@ class AgentState:
     def tensors(self) -> dict[str, torch.Tensor]:
         """The state's own tensors (outside its parts) by name: the toy's position, the conditions, the seeds."""
         return {item.name: getattr(self, item.name) for item in dataclasses.fields(self) if role_of(item) is not None}
+
+    def every_tensor(self) -> dict[str, torch.Tensor]:
+        """Every tensor of the state (the tensors themselves), by dotted path.
+
+        Its own by name (``"context"``), and every declared field of each part, buffers whole, as
+        ``"<part>.<field>"``.
+        """
+        found = dict(self.tensors())
+        for owner, part in self.parts().items():
+            found.update({f"{owner}.{name}": getattr(part, name) for name, _ in layout(type(part))})
+        return found
 
     def small_state(self) -> dict[str, torch.Tensor]:
         """Every tensor a :class:`Snapshot` copies (the tensors themselves, not copies), by dotted path.

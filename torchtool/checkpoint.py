@@ -76,7 +76,7 @@ def _most(count: torch.Tensor | None) -> int:
     return int(count.max()) if count is not None and count.numel() else 0
 
 
-def _state_tensors(state: AgentState) -> dict[str, torch.Tensor]:
+def _trimmed_state(state: AgentState) -> dict[str, torch.Tensor]:
     """Every tensor of the state, each buffer trimmed to its filled head and tail (other slots hold fill values)."""
     tensors = {f"state.{name}": value for name, value in state.tensors().items()}
     for owner, part in state.parts().items():
@@ -164,7 +164,7 @@ def save(run: ProtocolRun, folder: str | os.PathLike, *, keep: int | None = None
 
 def _write(run: ProtocolRun, temporary: Path) -> None:
     """The checkpoint's two files, into the folder ``temporary``."""
-    tensors = _state_tensors(run.state)
+    tensors = _trimmed_state(run.state)
     tensors.update(_record_tensors(run.record, run.iteration))
     for level, snapshot in run.snapshots.items():
         tensors.update({f"snapshot.{level}.{name}": value for name, value in snapshot.tensors.items()})

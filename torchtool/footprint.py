@@ -11,13 +11,12 @@ later); :func:`check_fits` says instead what was asked for and what the machine 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 
 import torch
 
 from torchtool.agent import AgentState
 from torchtool.config import Config
-from torchtool.state_part import layout
 
 GIB = 1024**3
 
@@ -36,20 +35,13 @@ def _total(tensors: Iterable[torch.Tensor]) -> int:
     return sum(t.numel() * t.element_size() for t in tensors)
 
 
-def _state_tensors(state: AgentState) -> Iterator[torch.Tensor]:
-    """Every tensor of a state: its own, and each declared field of its parts (memories, interest, forward models)."""
-    yield from state.tensors().values()
-    for part in state.parts().values():
-        for name, _ in layout(type(part)):
-            yield getattr(part, name)
-
-
 def state_bytes(config: Config, num_agents: int, dtype: torch.dtype = torch.float32) -> int:
     """Bytes of ``num_agents`` agents' state with memories of ``config.protocol.capacity`` movements."""
     one = torch.zeros(1, dtype=torch.int64, device="cpu")  # measured on the CPU, whatever the default device
 
     def agent(capacity: int) -> int:
-        return _total(_state_tensors(AgentState.empty(one, one, capacity, dtype, "cpu", config.agent.forward)))
+        state = AgentState.empty(one, one, capacity, dtype, "cpu", config.agent.forward)
+        return _total(state.every_tensor().values())
 
     fixed, per_movement = _linear(agent)
     return num_agents * (fixed + per_movement * config.protocol.capacity)
