@@ -171,15 +171,17 @@ def check_fits(
     dtype: torch.dtype = torch.float32,
     *,
     record: bool = True,
+    side_by_side: int = 1,
 ) -> None:
     """Refuse, in one line, runs of ``num_agents`` agents whose memories (and phase-1 record, with ``record``) would
-    not fit in this machine's memory under any of ``configs`` (:func:`torchtool.footprint.check_fits`), before
-    anything is written."""
-    for config in configs:
-        try:
-            footprint.check_fits(config, num_agents, dtype, record=record)
-        except footprint.TooLarge as error:
-            parser.error(str(error))
+    not fit in this machine's memory under any of ``configs`` (:func:`torchtool.footprint.check_fits`), or, run
+    ``side_by_side`` at a time, not together (:func:`torchtool.footprint.check_side_by_side`), before anything is
+    written."""
+    try:
+        needs = [footprint.check_fits(config, num_agents, dtype, record=record) for config in configs]
+        footprint.check_side_by_side(needs, side_by_side)
+    except footprint.TooLarge as error:
+        parser.error(str(error))
 
 
 def seed_int(text: str) -> int:

@@ -294,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides["attempts"] = QUICK["attempts"]
     configs = {p: Config.for_profile(p, **overrides) for p in args.profiles}
     seeds, labels = condition_seeds(args.seed, conditions, args.agents)
-    check_fits(parser, configs.values(), len(labels))
+    jobs, threads_each = worker.share(len(configs), args.jobs)
+    check_fits(parser, configs.values(), len(labels), side_by_side=jobs)
     with prepare_output(parser, args.out, overwrite=args.overwrite, resume=args.resume, outputs=OUTPUTS):
         definition = {
             "profiles": {p: to_dict(c) for p, c in configs.items()},
@@ -306,7 +307,6 @@ def main(argv: list[str] | None = None) -> int:
         num = len(labels)
         phase1 = num * max(levels) * len(configs)
         phase2 = num * len(levels) * len(configs) * next(iter(configs.values())).protocol.attempts * 3
-        jobs, threads_each = worker.share(len(configs), args.jobs)
         threads = torch.get_num_threads() if jobs == 1 else jobs * threads_each
         print(
             f"torchtool {', '.join(configs)}: {len(conditions)} conditions x {args.agents} agents = {num} agents per "

@@ -90,3 +90,21 @@ def test_a_sweep_whose_shards_cannot_fit_here_is_refused_before_its_folder_is_ma
     with pytest.raises(sweep_plan.SweepError, match=message):
         sweep.execute(spec, tmp_path / "out", progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_runs_side_by_side_must_fit_together():
+    assert footprint.check_side_by_side([5, 3, 2], 2, available=8) == 8  # the two largest
+    assert footprint.check_side_by_side([5, 3, 2], 1, available=5) == 5
+    with pytest.raises(footprint.TooLarge, match=r"memory: 3 runs side by side need .* GiB together.*--jobs"):
+        footprint.check_side_by_side([5, 3, 2], 3, available=9)
+
+
+def test_reproduce_paper_refuses_profiles_that_fit_alone_but_not_side_by_side(monkeypatch, tmp_path):
+    from test_experiments import run_main
+
+    one = footprint.check_fits(Config.for_profile("paper", phase1_iterations=60, experience=(60,)), 5 * 2)
+    monkeypatch.setattr(footprint, "machine_bytes", lambda device="cpu": int(1.5 * one))
+    common = ("--agents", "2", "--experience", "60", "--out", str(tmp_path / "out"))
+    status, _, stderr = run_main("reproduce_paper", *common, "--jobs", "2")
+    assert status == 2 and "2 runs side by side need" in stderr and len(stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()

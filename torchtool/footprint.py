@@ -5,13 +5,17 @@ protocol run's phase-1 record keeps every iteration (``Phase1Record``). Both are
 and both grow linearly: in the agents, and in the capacity or the iterations. So their size is measured on one agent
 at two lengths and extrapolated, which stays true as the state's layout changes. A run whose size exceeds the
 machine's memory would fail at its first allocation with the allocator's message (or, under overcommit, be killed
-later); :func:`check_fits` says instead what was asked for and what the machine has.
+later); :func:`check_fits` says instead what was asked for and what the machine has, and
+:func:`check_side_by_side` the same for runs in processes side by side (reproduce_paper's profiles).
+
+What is checked is allocated up front, a lower bound of the peak: phase 2's records and a checkpoint's copies come on
+top of it, and other programs on the machine are not counted.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 
 import torch
 
@@ -109,3 +113,31 @@ def check_fits(
             "the agents, phase1_iterations (the largest experience level), or attempts"
         )
     return needed
+
+
+def check_side_by_side(
+    needs: Sequence[int], processes: int, device: torch.device | str = "cpu", *, available: int | None = None
+) -> int:
+    """Refuse runs that, ``processes`` of them at a time side by side, exceed the memory together.
+
+    Args:
+        needs: the bytes of each run (:func:`check_fits`, which checks each alone).
+        processes: how many run at once (the largest ``processes`` of ``needs`` are added up).
+        device: where they allocate.
+        available: bytes to compare with (default: :func:`machine_bytes` of ``device``; no check where unknown).
+
+    Returns:
+        The bytes the runs side by side allocate up front at most.
+
+    Raises:
+        TooLarge: naming the processes, what they need together and what there is.
+    """
+    together = sum(sorted(needs, reverse=True)[: max(1, processes)])
+    available = machine_bytes(device) if available is None else available
+    if available is not None and together > available:
+        raise TooLarge(
+            f"memory: {processes} runs side by side need {together / GIB:,.1f} GiB together, and "
+            f"{torch.device(device).type} memory is {available / GIB:,.1f} GiB; run fewer at once (--jobs) or lower "
+            "the agents"
+        )
+    return together
