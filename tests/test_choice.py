@@ -82,7 +82,18 @@ def test_probability_of_first(values, greedy_rule, expected):
     assert float(p[0]) == pytest.approx(expected, abs=1e-12)
 
 
-@pytest.mark.parametrize("values", [(0.2, 0.6), (-0.2, -0.05), (0.0, -0.3), (float("-inf"), -0.1), (0.0, 0.0)])
+@pytest.mark.parametrize(
+    "values",
+    [
+        (0.2, 0.6),
+        (-0.2, -0.05),
+        (0.0, -0.3),
+        (float("-inf"), -0.1),
+        (0.0, 0.0),
+        (float("nan"), 1.0),
+        (0.5, float("nan")),
+    ],
+)
 @pytest.mark.parametrize("greedy_rule", [True, False])
 def test_probability_matches_the_rule_frequencies(values, greedy_rule):
     num = 40000

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 from test_experiments import _not_blank, execute_notebook, run_main, run_main_ok
@@ -71,3 +72,38 @@ def test_traces_need_forward_models():
     result = run(config, seeds, labels)
     with pytest.raises(ValueError, match="traces_table: the run has no forward models"):
         lp_signals.traces_table(result, RunLabels.of("paper", result.state), "goal")
+
+
+def _traces(values_by_agent: dict[int, tuple[list[float], list[float]]]) -> pd.DataFrame:
+    """A traces table: per agent, the goal and forward interests of every model and space over iterations 10, 20,
+    ...; ``values_by_agent[agent] = (goal, forward)``, the same values for every quantity."""
+    rows = []
+    for agent, (goal, forward) in values_by_agent.items():
+        for t, (g, f) in enumerate(zip(goal, forward, strict=True)):
+            row = {"profile": "paper", "signal": "goal", "condition": "MI", "seed": agent, "agent": agent}
+            row |= {"iteration": 10 * (t + 1), "on_grid": True}
+            for name in (*lp_signals.MODELS, *lp_signals.SPACES):
+                row |= {f"goal_{name}": g, f"forward_{name}": f}
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def test_onsets_and_correlations_on_constructed_traces():
+    traces = _traces({0: ([0.0, 0.2, 0.6, 1.0, 0.8], [1.0, 0.8, 0.4, 0.0, 0.2]), 1: ([0.0] * 5, [0.0, 1, 2, 3, 4])})
+    onsets = lp_signals.onsets(traces).set_index(["agent", "kind", "space"])["onset"]
+    assert onsets[0, "goal", "hand"] == 30.0  # 0.6 is the first value at least half of the peak 1.0
+    assert onsets[0, "forward", "toy"] == 10.0
+    assert np.isnan(onsets[1, "goal", "stick"])  # an interest that stays 0 has no onset
+    assert onsets[1, "forward", "stick"] == 30.0  # 2 of 4
+    assert (
+        lp_signals.onsets(traces, fraction=1.0).set_index(["agent", "kind", "space"])["onset"][0, "goal", "hand"] == 40
+    )
+    for fraction in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match=r"fraction is a share of the maximum in \(0, 1\]"):
+            lp_signals.onsets(traces, fraction=fraction)
+    per_agent = lp_signals.correlations(traces).set_index(["agent", "quantity"])["correlation"]
+    goal, forward = np.array([0.0, 0.2, 0.6, 1.0, 0.8]), np.array([1.0, 0.8, 0.4, 0.0, 0.2])
+    assert per_agent[0, "hand"] == pytest.approx(np.corrcoef(goal, forward)[0, 1]) and per_agent[0, "hand"] < -0.9
+    assert np.isnan(per_agent[1, "hand"])  # a constant signal has no correlation
+    summary = lp_signals.correlation_summary(lp_signals.correlations(traces)).set_index("quantity")
+    assert summary.loc["hand", "agents"] == 1 and summary.loc["hand", "mean"] == pytest.approx(per_agent[0, "hand"])

@@ -117,3 +117,60 @@ def test_contextual_progress_both_readings(backend):
                 assert float(im.progress[0]) == pytest.approx(progress, abs=1e-15), mode
                 assert float(im.interest[0]) == pytest.approx(abs(progress), abs=1e-15)
         torch.testing.assert_close(im.competence[0, :4], torch.tensor(comp, dtype=torch.float64))
+
+
+def test_a_falling_competence_gives_negative_progress_and_its_absolute_interest():
+    # The step of Eq. 3 is negative when the goal is reached worse than at the nearest previous goal; P keeps the
+    # sign (Eq. 4) and the interest is |P| (Eq. 5).
+    config = AgentConfig(im_window=4, tie_rule=TieRule.LOWEST_INDEX)
+    im = GoalInterest.empty(1, 4, torch.float64, "cpu")
+    outcomes = torch.zeros(1, 6, 4, dtype=torch.float64)
+    goal = _t(1, 0, 0, 0, 0, 0)
+    for t, reached in enumerate((_t(1, 0, 0, 0, 0, 0), _t(0.4, 0, 0, 0, 0, 0))):  # first exactly, then 0.6 away
+        outcomes[0, :, t] = reached[0]
+        im.update_(goal, reached, torch.tensor([t]), outcomes, torch.tensor([True]), config, torch.zeros(1).double())
+    step = (0.0 - 0.6) / D6
+    assert float(im.progress[0]) == pytest.approx(step / 4, abs=1e-15) and step < 0
+    assert float(im.interest[0]) == pytest.approx(-step / 4, abs=1e-15)
+
+
+@pytest.mark.parametrize("rule", list(TieRule))
+def test_the_nearest_previous_goal_among_tied_ones_follows_the_tie_rule(rule):
+    # Two previous goals at the same distance from the new one, reached at different outcomes: Eq. 3 compares with
+    # the outcome of the goal the tie rule picks (the oldest, or the r-th tied one by the agent's draw).
+    config = AgentConfig(im_window=1, tie_rule=rule)
+    new_goal, reached = _t(0, 0, 0, 0, 0, 0), _t(0, 0, 0, 0, 0, 0)
+    previous = (_t(0.5, 0, 0, 0, 0, 0), _t(-0.5, 0, 0, 0, 0, 0))  # both 0.5 from the new goal
+    previous_reached = (_t(0.5, 0, 0, 0, 0, 0), _t(-0.2, 0, 0, 0, 0, 0))  # 0.5 and 0.2 from the new goal
+    for draw, picked in ((0.2, 0), (0.7, 1)):
+        im = GoalInterest.empty(1, 4, torch.float64, "cpu")
+        outcomes = torch.zeros(1, 6, 4, dtype=torch.float64)
+        for t in range(2):
+            outcomes[0, :, t] = previous_reached[t][0]
+            im.update_(
+                previous[t], previous_reached[t], torch.tensor([t]), outcomes, torch.tensor([True]), config, _t(0.0)[0]
+            )
+        im.update_(new_goal, reached, torch.tensor([2]), outcomes, torch.tensor([True]), config, _t(draw)[0])
+        chosen = 0 if rule is TieRule.LOWEST_INDEX else picked
+        expected = float(previous_reached[chosen][0].norm()) / D6  # D(g, r_j) - D(g, r), with D(g, r) = 0
+        assert float(im.progress[0]) == pytest.approx(expected, abs=1e-15), (rule, draw)
+
+
+def test_update_refuses_arguments_of_the_wrong_shape_by_name():
+    config = AgentConfig()
+    im = GoalInterest.empty(3, 4, torch.float64, "cpu")
+    outcomes = torch.zeros(3, 6, 4, dtype=torch.float64)
+    goal, sample, mask, draw = torch.zeros(3, 6).double(), torch.zeros(3).long(), torch.ones(3).bool(), torch.zeros(3)
+    for bad, message in (
+        ({"goal": torch.zeros(3, 7).double()}, r"goal must be \(3, 6\) \(A = 3 agents\), got \(3, 7\)"),
+        ({"goal": torch.zeros(3, 5).double()}, r"goal must be \(3, 6\)"),
+        ({"reached": torch.zeros(2, 6).double()}, r"reached must be \(3, 6\)"),
+        ({"outcomes": torch.zeros(3, 5, 4).double()}, r"outcomes must be \(3, 6, N\)"),
+        ({"mask": torch.ones(3)}, "mask must be a bool tensor"),
+    ):
+        args = {"goal": goal, "reached": goal, "sample": sample, "outcomes": outcomes, "mask": mask} | bad
+        with pytest.raises(ValueError, match="GoalInterest.update_: " + message):
+            im.update_(args["goal"], args["reached"], args["sample"], args["outcomes"], args["mask"], config, draw)
+    contextual = ContextInterest.empty(3, 4, torch.float64, "cpu")
+    with pytest.raises(ValueError, match=r"ContextInterest.update_: outcome must be \(3, 5\)"):
+        contextual.update_(torch.zeros(3, 6).double(), mask, config, draw.double(), draw.double())

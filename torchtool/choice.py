@@ -57,9 +57,14 @@ def _sample(weights: torch.Tensor, draw: torch.Tensor) -> torch.Tensor:
 
 
 def greedy(values: torch.Tensor, epsilon: float, draws: torch.Tensor) -> torch.Tensor:
-    """Epsilon-greedy choice (A,) int64 of values (A, K) with draws (A, 3) float64 (model.md §2.8)."""
+    """Epsilon-greedy choice (A,) int64 of values (A, K) with draws (A, 3) float64 (model.md §2.8).
+
+    A row whose sum is 0 or NaN is chosen uniformly, as :func:`proportional` does and :func:`probability_of_first`
+    says (argmax would take a NaN for the largest value).
+    """
     values = values.to(torch.float64)
-    uniform = (values.sum(dim=1) == 0) | (draws[:, 0] < epsilon)
+    total = values.sum(dim=1)
+    uniform = (total == 0) | torch.isnan(total) | (draws[:, 0] < epsilon)
     return torch.where(uniform, _uniform_pick(draws[:, 1], values.shape[1]), values.argmax(dim=1))
 
 

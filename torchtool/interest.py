@@ -4,7 +4,8 @@
 * :class:`GoalInterest` — the interest model of models 1 and 2: Eq. 3 progress against the nearest previous goal,
   smoothed by Eq. 4 and made absolute by Eq. 5.
 * :class:`ContextInterest` — the interest model of models 3 and 4 (model.md §2.5), with the original's per-update
-  absolute progress or the paper's signed Eq. 3.
+  absolute change from the minimum competence of the identical goals, or the paper's signed Eq. 3; smoothed by Eq. 4
+  and made absolute by Eq. 5 in both.
 The local measures of the method choice, competence_for_context and interest_pt (Eq. 6; model.md §2.4), are searches
 in a contextual model's memory: :func:`torchtool.models.neighbours.context_measures`.
 """
@@ -41,6 +42,23 @@ def space_interest(model_interest: torch.Tensor) -> torch.Tensor:
     return torch.stack(
         [model_interest[..., 0], model_interest[..., 1], model_interest[..., 2] + model_interest[..., 3]], dim=-1
     )
+
+
+def _check_shapes(owner: str, count: torch.Tensor, **tensors: tuple[torch.Tensor, tuple[int | None, ...]]) -> None:
+    """Raise a ValueError naming the argument whose shape is not (A, *trailing).
+
+    A is the model's agents; a None in ``trailing`` is any size.
+    """
+    num = count.shape[0]
+    for name, (value, trailing) in tensors.items():
+        expected = (num, *trailing)
+        shape = tuple(value.shape)
+        if len(shape) != len(expected) or any(e is not None and e != n for e, n in zip(expected, shape, strict=True)):
+            shown = "(" + ", ".join("N" if e is None else str(e) for e in expected) + ("," * (len(expected) == 1)) + ")"
+            raise ValueError(f"{owner}: {name} must be {shown} (A = {num} agents), got {shape}")
+    mask = tensors["mask"][0]
+    if mask.dtype != torch.bool:
+        raise ValueError(f"{owner}: mask must be a bool tensor, got {mask.dtype}")
 
 
 def _smooth_(progress: torch.Tensor, interest: torch.Tensor, step: torch.Tensor, mask: torch.Tensor, window: int):
@@ -102,6 +120,15 @@ class GoalInterest(StatePart):
             config: the agent configuration.
             draw: (A,) float64 tie-break draw for the nearest previous goal.
         """
+        _check_shapes(
+            "GoalInterest.update_",
+            self.count,
+            goal=(goal, (6,)),
+            reached=(reached, (6,)),
+            sample=(sample, ()),
+            mask=(mask, ()),
+            outcomes=(outcomes, (6, None)),
+        )
         normaliser = config.im_hand_normaliser
         competence = -torch.linalg.vector_norm(goal - reached, dim=1) / normaliser
         rows = torch.nonzero(mask).flatten()
@@ -164,6 +191,7 @@ class ContextInterest(StatePart):
             draw_nearest: (A,) float64 tie-break draw for the nearest previous goal.
             draw_identical: (A,) float64 tie-break draw for the capped set of goals identical to it.
         """
+        _check_shapes("ContextInterest.update_", self.count, outcome=(outcome, (5,)), mask=(mask, ()))
         context = outcome[:, 0:2]
         competence = point_competence(outcome, config.im_toy_normaliser, config.moved_tolerance)
         rows = torch.nonzero(mask & (self.count > 0)).flatten()

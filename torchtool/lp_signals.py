@@ -115,7 +115,12 @@ def onsets(traces: pd.DataFrame, fraction: float = 0.5) -> pd.DataFrame:
 
     The onset is the first iteration where the interest reaches ``fraction`` of its maximum over the run (NaN for
     an interest that stays 0).
+
+    Raises:
+        ValueError: for a ``fraction`` outside (0, 1] (above 1 nothing would reach it; at 0 or below, everything).
     """
+    if not 0 < fraction <= 1:  # NaN fails too
+        raise ValueError(f"onsets: fraction is a share of the maximum in (0, 1], got {fraction}")
     rows = []
     for key, agent in traces[traces["on_grid"]].groupby(AGENT_KEY, sort=False):
         iterations = agent["iteration"].to_numpy()
