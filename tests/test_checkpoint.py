@@ -54,6 +54,18 @@ def _same(a: ProtocolRun, b: ProtocolRun, atol: float = 0.0) -> None:
                 )
             else:
                 assert torch.equal(value, other), f"snapshot {level}: {name}"
+    assert a.phase2.keys() == b.phase2.keys()
+    for index, record in a.phase2.items():
+        assert record.level == b.phase2[index].level
+        for name, value in _record_tensors(record).items():
+            other, where = _record_tensors(b.phase2[index])[name], f"phase 2 at level {record.level}: {name}"
+            torch.testing.assert_close(value, other, rtol=0, atol=atol, equal_nan=True, msg=where)
+
+
+def _record_tensors(record) -> dict[str, torch.Tensor]:
+    """Every tensor of a phase-2 record, its social settings' as ``social.<field>``."""
+    found = {f.name: getattr(record, f.name) for f in dataclasses.fields(record) if f.name not in ("level", "social")}
+    return found | {f"social.{f.name}": getattr(record.social, f.name) for f in dataclasses.fields(record.social)}
 
 
 def test_round_trip_and_exact_continuation(tmp_path):
