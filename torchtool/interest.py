@@ -120,15 +120,26 @@ class GoalInterest(StatePart):
             config: the agent configuration.
             draw: (A,) float64 tie-break draw for the nearest previous goal.
         """
-        _check_shapes(
-            "GoalInterest.update_",
-            self.count,
-            goal=(goal, (6,)),
-            reached=(reached, (6,)),
-            sample=(sample, ()),
-            mask=(mask, ()),
-            outcomes=(outcomes, (6, None)),
-        )
+        num = self.count.shape[0]
+        six = (num, 6)
+        if not (  # the quick test of every iteration; the message names what is wrong
+            goal.shape == six
+            and reached.shape == six
+            and sample.shape == (num,)
+            and mask.shape == (num,)
+            and mask.dtype == torch.bool
+            and outcomes.shape[:2] == six
+            and outcomes.dim() == 3
+        ):
+            _check_shapes(
+                "GoalInterest.update_",
+                self.count,
+                goal=(goal, (6,)),
+                reached=(reached, (6,)),
+                sample=(sample, ()),
+                mask=(mask, ()),
+                outcomes=(outcomes, (6, None)),
+            )
         normaliser = config.im_hand_normaliser
         competence = -torch.linalg.vector_norm(goal - reached, dim=1) / normaliser
         rows = torch.nonzero(mask).flatten()
@@ -191,7 +202,9 @@ class ContextInterest(StatePart):
             draw_nearest: (A,) float64 tie-break draw for the nearest previous goal.
             draw_identical: (A,) float64 tie-break draw for the capped set of goals identical to it.
         """
-        _check_shapes("ContextInterest.update_", self.count, outcome=(outcome, (5,)), mask=(mask, ()))
+        num = self.count.shape[0]
+        if not (outcome.shape == (num, 5) and mask.shape == (num,) and mask.dtype == torch.bool):
+            _check_shapes("ContextInterest.update_", self.count, outcome=(outcome, (5,)), mask=(mask, ()))
         context = outcome[:, 0:2]
         competence = point_competence(outcome, config.im_toy_normaliser, config.moved_tolerance)
         rows = torch.nonzero(mask & (self.count > 0)).flatten()
