@@ -44,7 +44,6 @@ from torchtool import lp_signals, metrics, plots
 from torchtool.config import (
     Condition,
     Config,
-    ForwardModelConfig,
     InterestSource,
     ProgressSignal,
     to_dict,
@@ -102,7 +101,9 @@ def arm_configs(args) -> dict[str, Config]:
     base = Config.for_profile(args.profile, **overrides)
     configs = {}
     for arm, source in (("goal", InterestSource.GOAL_PROGRESS), ("forward", InterestSource.FORWARD_MODEL)):
-        forward = ForwardModelConfig(enabled=True, signal=ProgressSignal(args.signal), space_interest=source)
+        forward = dataclasses.replace(  # the profile's forward settings, switched on with this arm's choices
+            base.agent.forward, enabled=True, signal=ProgressSignal(args.signal), space_interest=source
+        )
         configs[arm] = dataclasses.replace(base, agent=dataclasses.replace(base.agent, forward=forward))
     return configs
 

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from torchtool import checkpoint
+from torchtool.agent import AgentState, learn_sensorimotor_
 from torchtool.config import (
     Config,
     ForwardModelConfig,
@@ -409,3 +410,105 @@ def test_local_interest_of_an_agent_does_not_depend_on_the_other_agents_sample_c
         both = fm.local_interest(model, context, torch.tensor([0, 1]), config)
         alone = fm.local_interest(model, context, torch.tensor([0]), config)
         assert both[0].item() == alone[0].item(), counts
+
+
+def _one_model(signal: ProgressSignal = ProgressSignal.NN_DELTA, num: int = 3, **options):
+    config = ForwardModelConfig(enabled=True, signal=signal, update=ProgressUpdate.EVERY_SAMPLE, **options)
+    streams = RandomStreams(derive_seeds(11, num))
+    model = ForwardModel.empty(HEAD, streams, 8, config, torch.float64, "cpu")
+    u = streams.uniform(0, Purpose.STEP_UNIFORM, LAYOUT.input_dim + LAYOUT.output_dim).to(torch.float64)
+    x, y = 2 * u[:, : LAYOUT.input_dim] - 1, u[:, LAYOUT.input_dim :] - 0.5
+    draws = streams.uniform(0, Purpose.FORWARD_MODEL, fm.ForwardModels.draws_per_model(config))
+    return model, config, x, y, draws
+
+
+def test_the_error_is_prequential_and_model_gain_is_the_error_before_minus_after_training():
+    model, config, x, y, draws = _one_model(ProgressSignal.MODEL_GAIN)
+    before = model.params.clone()
+    stored = allocate(3, LAYOUT.input_dim, 8, torch.float64, SENTINEL, "cpu")
+    count, everyone = torch.zeros(3, dtype=torch.int64), torch.ones(3, dtype=torch.bool)
+    seen = fm.observe_(model, HEAD, x, y, everyone, stored, count, draws, config, TieRule.RANDOM)
+    assert not torch.equal(model.params, before)  # it trained on the pair
+    error_before = fm.prediction_error(before, HEAD, config.hidden, x, y)
+    error_after = fm.prediction_error(model.params, HEAD, config.hidden, x, y)
+    assert torch.equal(seen.error, error_before)  # measured before any training on the pair (model.md §9.2)
+    assert not torch.allclose(error_after, error_before)
+    torch.testing.assert_close(seen.step_progress, error_before - error_after, rtol=0, atol=1e-15)
+    assert (seen.step_progress > 0).all()  # training on the pair lowers its own error
+
+
+def test_the_interest_is_the_absolute_or_the_positive_part_of_the_smoothed_progress():
+    for sign, expected in ((fm.ProgressSign.ABSOLUTE, [0.25, 0.5]), (fm.ProgressSign.POSITIVE, [0.0, 0.5])):
+        model, config, *_ = _one_model(num=2, smoothing=4, sign=sign)
+        fm.smooth_(model, torch.tensor([-1.0, 2.0], dtype=torch.float64), torch.ones(2, dtype=torch.bool), config)
+        assert model.progress.tolist() == [-0.25, 0.5] and model.interest.tolist() == expected, sign
+
+
+def test_the_local_interest_of_a_contextual_model_without_samples_is_the_empty_value():
+    config = ForwardModelConfig(enabled=True)
+    model = ForwardModel.empty(Model.HAND_TO_TOY, RandomStreams(derive_seeds(2, 2)), 4, config, torch.float64, "cpu")
+    got = fm.local_interest(model, torch.zeros(2, 2, dtype=torch.float64), torch.tensor([0, 1]), config)
+    assert got.tolist() == [fm.EMPTY_LOCAL_INTEREST] * 2 == [1.0, 1.0]
+
+
+@pytest.mark.parametrize("rule", list(TieRule))
+def test_nn_delta_takes_the_stored_error_of_the_tied_input_the_tie_rule_picks(rule):
+    # Two stored inputs at the same distance from x, with stored errors 0.5 and 0.2: e_old is the picked one's.
+    stored = torch.zeros(1, 2, 4, dtype=torch.float64)
+    stored[0, :, 0], stored[0, :, 1] = torch.tensor([1.0, 0.0]), torch.tensor([-1.0, 0.0])
+    stored_error = torch.tensor([[0.5, 0.2, float("nan"), float("nan")]], dtype=torch.float64)
+    x, error, one = (
+        torch.zeros(1, 2, dtype=torch.float64),
+        torch.tensor([0.1], dtype=torch.float64),
+        torch.ones(1).bool(),
+    )
+    count = torch.tensor([2])
+    for draw, picked in ((0.2, 0), (0.7, 1)):
+        step = fm.nn_delta(stored, count, stored_error, x, error, one, rule, torch.tensor([draw], dtype=torch.float64))
+        expected = float(stored_error[0, 0 if rule is TieRule.LOWEST_INDEX else picked]) - 0.1
+        assert float(step[0]) == pytest.approx(expected, abs=1e-15), (rule, draw)
+
+
+def test_every_sample_smooths_the_bootstraps_movements_and_controller_does_not():
+    progress = {}
+    for update in ProgressUpdate:
+        config = _forward_config(update=update)
+        seeds, labels = condition_seeds(3, ["GC"], 2)
+        run_ = ProtocolRun.start(config, seeds, labels)  # the bootstrap only
+        progress[update] = run_.state.forward.motor_hand.progress.clone()
+        assert int(run_.state.forward.motor_hand.count.min()) == config.protocol.bootstrap
+    assert torch.equal(progress[ProgressUpdate.CONTROLLER], torch.zeros(2, dtype=torch.float64))
+    assert (progress[ProgressUpdate.EVERY_SAMPLE] != 0).all()
+
+
+def test_a_full_memory_refuses_the_movement_before_the_forward_models_learn_it():
+    config = _forward_config()
+    codes = torch.zeros(2, dtype=torch.int64)  # GC
+    state = AgentState.empty(codes, derive_seeds(0, 2), 3, torch.float64, "cpu", config.agent.forward)
+    state.samples.demonstrate_(torch.zeros(2, 17, dtype=torch.float64), torch.ones(2, dtype=torch.bool))
+    motor = torch.zeros(2, 9, dtype=torch.float64)
+    sensory = torch.zeros(2, 17, dtype=torch.float64)
+    everyone = torch.ones(2, dtype=torch.bool)
+    for t in range(2):
+        learn_sensorimotor_(state, motor + t, sensory, ~everyone, everyone, config, torch.full((2,), t))
+    before = {name: value.clone() for name, value in state.every_tensor().items()}
+    with pytest.raises(ValueError, match="memory: a buffer of capacity 3 is full"):
+        learn_sensorimotor_(state, motor, sensory, ~everyone, everyone, config, torch.full((2,), 2))
+    for name, value in state.every_tensor().items():
+        assert _same(value, before[name]), name  # nothing changed, the forward models' training included
+
+
+def test_observe_refuses_pairs_of_the_wrong_shape_or_nan():
+    model, config, x, y, draws = _one_model()
+    stored = allocate(3, LAYOUT.input_dim, 8, torch.float64, SENTINEL, "cpu")
+    count, everyone = torch.zeros(3, dtype=torch.int64), torch.ones(3, dtype=torch.bool)
+    for bad_x, bad_y in ((x[:, :8], y), (torch.cat([x, x[:1]]), y), (x, y[:, :3])):
+        with pytest.raises(ValueError, match=r"observe_ \(MOTOR_TO_HAND\): expected x \(3, 9\), y \(3, 6\)"):
+            fm.observe_(model, HEAD, bad_x, bad_y, everyone, stored, count, draws, config, TieRule.RANDOM)
+    nan_x = x.clone()
+    nan_x[1, 0] = float("nan")
+    before = model.params.clone()
+    with pytest.raises(ValueError, match="a received input or outcome is NaN"):
+        fm.observe_(model, HEAD, nan_x, y, everyone, stored, count, draws, config, TieRule.RANDOM)
+    assert torch.equal(model.params, before)
+    fm.observe_(model, HEAD, nan_x, y, torch.tensor([True, False, True]), stored, count, draws, config, TieRule.RANDOM)

@@ -783,6 +783,7 @@ def learn_sensorimotor_(
     if state.forward is not None:
         if counter is None:
             raise ValueError("counter: the forward models need the movement's draw counter")
+        state.samples.check_room(active)  # before the forward models learn: a full memory changes nothing
         observations = _learn_forward_(
             state, motor, sensory, routed[Strategy.HAND], routed[Strategy.TOOL], counter, config
         )

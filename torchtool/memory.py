@@ -161,13 +161,13 @@ class SampleMemory(StatePart):
 
         A model becomes bootstrapped the first time a new outcome differs exactly from the previous one (model.md §2.3).
         """
-        self._check_room(mask)
+        self.check_room(mask)
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
         self.hand_bootstrapped |= mask & _differs_from_last(self.hand, self.count, hand)
         self.stick_bootstrapped |= mask & _differs_from_last(self.stick, self.count, stick)
         return append_((self.motor, self.hand, self.stick), (motor, hand, stick), self.count, mask)
 
-    def _check_room(self, mask: torch.Tensor) -> None:
+    def check_room(self, mask: torch.Tensor) -> None:
         """Raise, changing nothing, if a masked agent's next row would reach its demonstrated tail or the end.
 
         :func:`write_` checks only the end; the tail is this memory's own.
@@ -183,7 +183,7 @@ class SampleMemory(StatePart):
         unchanged. Returns the (A,) slots (meaningless where not masked).
         """
         hand, stick = spaces.hand(sensory), spaces.stick(sensory)
-        self._check_room(mask)
+        self.check_room(mask)
         self.stick_bootstrapped |= mask & _differs_from_last(self.stick, self.count, stick)
         slot = self.motor.shape[-1] - 1 - self.demonstrated
         write_((self.hand, self.stick), (hand, stick), slot, mask)

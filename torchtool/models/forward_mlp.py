@@ -468,13 +468,25 @@ def observe_(
 
     Returns:
         The :class:`Observation`.
+
+    Raises:
+        ValueError: for ``x``, ``y`` or ``mask`` not of the model's agents and sizes, or a NaN in a received pair
+            (it would make the weights NaN for good).
     """
+    layout, num = LAYOUTS[head], model.progress.shape[0]
+    if not (x.shape == (num, layout.input_dim) and y.shape == (num, layout.output_dim) and mask.shape == (num,)):
+        raise ValueError(
+            f"observe_ ({head.name}): expected x ({num}, {layout.input_dim}), y ({num}, {layout.output_dim}) and mask "
+            f"({num},) for its {num} agents, got {tuple(x.shape)}, {tuple(y.shape)} and {tuple(mask.shape)}"
+        )
     dtype = model.params.dtype
     x, y = x.to(dtype), y.to(dtype)
     nan = torch.full_like(model.progress, float("nan"))
     rows = torch.nonzero(mask).flatten()
     if rows.numel() == 0:
         return Observation(nan, nan, mask)
+    if bool(torch.isnan(x[rows]).any() | torch.isnan(y[rows]).any()):
+        raise ValueError(f"observe_ ({head.name}): a received input or outcome is NaN")
     hidden = config.hidden
     optimiser = _receiving(model, rows)
     params = optimiser[0]
