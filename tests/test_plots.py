@@ -186,3 +186,15 @@ def test_fig5_marks_each_problem_with_its_own_marker_named_in_the_legend():
     assert markers == {f"problem {n}": (plots.PROBLEM_MARKERS[n], xy) for n, xy in problems}
     legend = [text.get_text() for text in figure.legends[0].get_texts()]
     assert legend == ["problem A", "problem B", "problem C"]
+
+
+def test_fig3_draws_one_line_per_condition_and_social_setting_where_several_are_run():
+    rates = pd.concat([_rates_table().assign(social=s) for s in ("control", "hint")], ignore_index=True)
+    rates.loc[rates["social"] == "hint", "rate"] = 0.9
+    ax = plots.fig3_success(rates).axes[0]
+    drawn = {c.get_label(): c.lines[0] for c in ax.containers}
+    assert set(drawn) == {f"{c} ({s})" for c in ("GC", "MI", "MC") for s in ("control", "hint")}
+    assert all(list(drawn[f"{c} (hint)"].get_ydata()) == [0.9, 0.9] for c in ("GC", "MI", "MC"))
+    assert drawn["MI (hint)"].get_linestyle() == "--" and drawn["MI (control)"].get_linestyle() == "-"
+    one = plots.fig3_success(_rates_table().assign(social="control")).axes[0]
+    assert {c.get_label() for c in one.containers} == {"GC", "MI", "MC"}

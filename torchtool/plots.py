@@ -144,6 +144,8 @@ CONDITION_COLOURS = {
     "GFI": "#a6761d",
     "MFI": "#e6ab02",
 }
+SETTING_STYLES = {"control": "-", "hint": "--", "modeling": ":"}
+"""The line style of each phase-2 social setting where a figure draws several."""
 HAND_COLOUR = "#2166ac"
 TOOL_COLOUR = "#1a9850"
 
@@ -178,7 +180,8 @@ def _grid(rows: int, columns: int, width: float = 3.6, height: float = 3.0) -> t
 def fig3_success(rates, stated=()) -> Figure:
     """Fig. 3: success rate vs experience with 95 % Wilson intervals.
 
-    One panel per (profile, problem), one line per condition; ``stated`` (e.g. :data:`torchtool.claims.STATED_RATES`)
+    One panel per (profile, problem), one line per condition (and social setting, drawn in
+    :data:`SETTING_STYLES`, where ``rates`` holds several); ``stated`` (e.g. :data:`torchtool.claims.STATED_RATES`)
     are the paper's stated rates, drawn as stars in the condition's colour for the conditions in ``rates``.
 
     Raises:
@@ -186,6 +189,8 @@ def fig3_success(rates, stated=()) -> Figure:
     """
     _nonempty(rates, "fig3_success")
     run = set(rates["condition"])
+    by_setting = "social" in rates.columns and rates["social"].nunique() > 1  # one line per condition and setting
+    series = ["condition", "social"] if by_setting else ["condition"]
     profiles = list(dict.fromkeys(rates["profile"]))
     problems = list(dict.fromkeys(rates["problem"]))
     figure, axes = _grid(len(profiles), len(problems))
@@ -193,13 +198,21 @@ def fig3_success(rates, stated=()) -> Figure:
         for j, problem in enumerate(problems):
             ax = axes[i, j]
             part = rates[(rates["profile"] == profile) & (rates["problem"] == problem)]
-            for condition, line in part.groupby("condition", sort=False):
+            for key, line in part.groupby(series, sort=False):
+                condition, setting = (key[0], key[1]) if by_setting else (key[0], None)
                 line = line.sort_values("experience")
                 x = line["experience"].to_numpy()
                 y = line["rate"].to_numpy()
                 error = _error_bars(y, line["low"], line["high"])
                 ax.errorbar(
-                    x, y, yerr=error, marker="o", capsize=3, label=condition, color=CONDITION_COLOURS.get(condition)
+                    x,
+                    y,
+                    yerr=error,
+                    marker="o",
+                    capsize=3,
+                    label=condition if setting is None else f"{condition} ({setting})",
+                    color=CONDITION_COLOURS.get(condition),
+                    linestyle=SETTING_STYLES.get(setting, "-"),
                 )
             for point in (p for p in stated if p.problem == problem and p.condition in run):
                 ax.plot(
