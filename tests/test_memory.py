@@ -11,6 +11,7 @@ from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models.neighbours import SENTINEL
 from torchtool.protocol import bootstrap_, init_agents, phase1_
 from torchtool.rng import derive_seeds
+from torchtool.state_part import layout
 
 
 def test_append_writes_in_place_per_agent():
@@ -190,3 +191,31 @@ def test_clear_forgets_everything():
     ):
         for name in ours.__dataclass_fields__:
             assert torch.equal(getattr(ours, name), getattr(theirs, name)), name
+
+
+def test_a_full_context_memory_refuses_a_sample_changing_nothing():
+    memory = ContextMemory.empty(2, 1, torch.float64, "cpu")
+    outcome = torch.tensor([[0.1, 0.2, 0.3, 0.0, 0.5], [0.4, 0.5, 0.6, 0.0, 0.0]], dtype=torch.float64)
+    competence, moved, both = torch.full((2,), -0.1, dtype=torch.float64), torch.tensor([True, False]), torch.ones(2)
+    memory.append_(outcome, competence, torch.zeros(2, dtype=torch.int64), moved, both.bool())
+    before = {name: getattr(memory, name).clone() for name, _ in layout(ContextMemory)}
+    with pytest.raises(ValueError, match="memory: a buffer of capacity 1 is full"):
+        memory.append_(outcome + 1, competence, torch.ones(2, dtype=torch.int64), moved, torch.tensor([False, True]))
+    for name, value in before.items():  # the flags and the last outcome too, not only the buffers
+        assert torch.equal(getattr(memory, name), value), name
+
+
+@pytest.mark.parametrize("device_loop", [True, False], ids=["kernel", "torch"])
+def test_a_value_slot_or_mask_of_the_wrong_shape_is_refused_before_anything_is_written(device_loop):
+    buffer = torch.zeros(3, 6, 4, requires_grad=not device_loop)  # autograd takes the torch path
+    slot, mask = torch.zeros(3, dtype=torch.int64), torch.ones(3, dtype=torch.bool)
+    with torch.no_grad():
+        for value, s, m, message in (
+            (torch.ones(3, 5), slot, mask, r"value 0 must be \(3, 6\) for a buffer \(3, 6, 4\), got \(3, 5\)"),
+            (torch.ones(2, 6), slot, mask, r"value 0 must be \(3, 6\)"),
+            (torch.ones(3, 6), slot, mask[:2], r"slot and mask must be \(3,\), one per agent, got \(3,\) and \(2,\)"),
+            (torch.ones(3, 6), slot[:1], mask, r"slot and mask must be \(3,\)"),
+        ):
+            with pytest.raises(ValueError, match="memory: " + message):
+                memory.write_((buffer,), (value,), s, m)
+    assert not bool(buffer.any())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -137,3 +138,22 @@ def test_draws_follow_the_seeds_device_off_the_cpu():
     ):
         assert draws.device.type == "meta" and draws.dtype == torch.float64
     assert streams.uniform(3, Purpose.RESET, 4).shape == (6, 4)
+
+
+def test_non_integer_seeds_counters_and_counts_are_refused_not_rounded():
+    with pytest.raises(ValueError, match=r"seeds: expected integers, got a torch\.float64 tensor"):
+        RandomStreams.from_seeds(torch.tensor([1.7], dtype=torch.float64))
+    for seed in (1.5, True, "3"):
+        with pytest.raises(ValueError, match="seed: expected a 64-bit integer"):
+            RandomStreams.from_seeds([seed])
+    streams = RandomStreams(derive_seeds(0, 2))
+    for counter in (1.5, torch.tensor([1.0, 2.0]), True):
+        with pytest.raises(ValueError, match=r"counter: expected (an )?integer"):
+            streams.uniform(counter, Purpose.STEP_UNIFORM, 2)
+    with pytest.raises(ValueError, match=r"num: expected a non-negative integer count, got 2\.5"):
+        derive_seeds(0, 2.5)
+    with pytest.raises(ValueError, match="root_seed: expected a 64-bit integer"):
+        derive_seeds(0.5, 2)
+    assert torch.equal(
+        streams.uniform(np.int64(3), Purpose.STEP_UNIFORM, 2), streams.uniform(3, Purpose.STEP_UNIFORM, 2)
+    )

@@ -133,3 +133,25 @@ def test_with_small_state_shows_an_earlier_agent_without_copying_buffers():
     assert torch.equal(view.hand_toy_interest.interest, snapshot.tensors["hand_toy_interest.interest"])
     assert view.samples.motor.data_ptr() == run.state.samples.motor.data_ptr()
     assert int(run.state.samples.count[0]) > int(view.samples.count[0])  # the state itself is unchanged
+
+
+@state_part
+class _Deep(StatePart):
+    """A part with a four-dimensional buffer (A, D1, D2, N), whose middle size equals A."""
+
+    grid: torch.Tensor = role.buffer(count="count", fill=-7.0)
+    count: torch.Tensor = role.count()
+
+
+def test_truncating_a_buffer_of_more_than_three_dimensions_forgets_the_slots_of_each_agent():
+    for num in (2, 3):  # a middle size of 3: equal to A at num = 3, where a misaligned mask broadcast silently
+        part = _Deep(grid=torch.full((num, 3, 2, 5), -7.0), count=torch.full((num,), 4, dtype=torch.int64))
+        for k in range(4):  # written directly: the memory's writes are of (A, N) and (A, D, N) buffers
+            part.grid[..., k] = float(k)
+        part.truncate_to_({"count": torch.tensor([2, 3, 1][:num])})
+        for agent, kept in enumerate([2, 3, 1][:num]):
+            want = [float(k) for k in range(kept)] + [-7.0] * (5 - kept)
+            assert part.grid[agent, 1, 0].tolist() == want, (num, agent)
+            assert bool(part.grid[agent, :, :, kept:].eq(-7.0).all()) and bool(
+                part.grid[agent, :, :, :kept].ne(-7.0).all()
+            )

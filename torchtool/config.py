@@ -29,7 +29,7 @@ from typing import Annotated, TypeVar
 import numpy as np
 
 from torchtool import spaces
-from torchtool.rng import SEED_HIGH, SEED_LOW
+from torchtool.rng import SEED_HIGH, SEED_LOW, is_integer
 
 
 class Profile(enum.Enum):
@@ -172,11 +172,6 @@ def _check_fields(config: object, prefix: str) -> None:
         checked = _check_value(_hints(type(config))[item.name], value, f"{prefix}{item.name}")
         if checked is not value:
             object.__setattr__(config, item.name, checked)
-
-
-def is_integer(value: object) -> bool:
-    """A Python or numpy integer, and not a bool (``True`` is not a count, a seed or an index)."""
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_)
 
 
 def _check_value(hint: object, value: object, path: str) -> object:

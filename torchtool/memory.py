@@ -72,8 +72,10 @@ def write_(
     for tensors tracked by autograd, torch's indexed stores do.
 
     Raises:
-        ValueError: if a masked agent's slot lies outside the buffers (nothing is written).
+        ValueError: if a masked agent's slot lies outside the buffers, or a value, the slots or the mask are not of
+            the buffers' agents and sizes (nothing is written).
     """
+    _check_items(buffers, values, slot, mask)
     capacity = min(buffer.shape[-1] for buffer in buffers)
     if all(t.device.type == "cpu" and not t.requires_grad for t in (*buffers, *values)):
         from torchtool import _memory_kernel
@@ -83,6 +85,30 @@ def write_(
         written = _indexed_write_(buffers, values, slot, mask, capacity)
     if not written:
         raise _full_error(capacity)
+
+
+def _check_items(
+    buffers: Sequence[torch.Tensor], values: Sequence[torch.Tensor], slot: torch.Tensor, mask: torch.Tensor
+) -> None:
+    """Raise a ValueError unless each value is its buffer's item for every agent and slot and mask are (A,).
+
+    The numba loop reads the values and the mask by the buffers' sizes, so a smaller array would be read past its end.
+    """
+    if len(buffers) != len(values):
+        raise ValueError(f"memory: {len(buffers)} buffers but {len(values)} values")
+    for index, (buffer, value) in enumerate(zip(buffers, values, strict=True)):
+        if buffer.dim() not in (2, 3):
+            raise ValueError(f"memory: buffer {index} must be (A, N) or (A, D, N), got {tuple(buffer.shape)}")
+        if value.shape != buffer.shape[:-1]:
+            raise ValueError(
+                f"memory: value {index} must be {tuple(buffer.shape[:-1])} for a buffer {tuple(buffer.shape)}, got "
+                f"{tuple(value.shape)}"
+            )
+    num = buffers[0].shape[0] if buffers else 0
+    if slot.shape != (num,) or mask.shape != (num,):
+        raise ValueError(
+            f"memory: slot and mask must be ({num},), one per agent, got {tuple(slot.shape)} and {tuple(mask.shape)}"
+        )
 
 
 def _full_error(capacity: int) -> ValueError:
@@ -261,6 +287,8 @@ class ContextMemory(StatePart):
             moved: (A,) bool, the toy moved: the context is also stored as a good context.
             mask: (A,) bool, the agents whose movement is routed to this model.
         """
+        if bool((mask & (self.count >= self.context.shape[-1])).any()):  # before anything changes, the flags too
+            raise _full_error(self.context.shape[-1])  # (the good contexts are never more than the contexts)
         changed = (self.count > 0) & (outcome.to(self.last_outcome.dtype) != self.last_outcome).any(dim=1)
         self.bootstrapped |= mask & changed
         self.last_outcome.copy_(torch.where(mask[:, None], outcome.to(self.last_outcome.dtype), self.last_outcome))

@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import enum
 import math
+import numbers
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 _MASK64 = (1 << 64) - 1
@@ -25,12 +27,20 @@ SEED_LOW, SEED_HIGH = -(1 << 63), 1 << 64
 same 64 bits)."""
 
 
+def is_integer(value: object) -> bool:
+    """A Python or numpy integer, and not a bool (``True`` is not a count, a seed or an index)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_)
+
+
 def checked_seed(value: int, name: str = "seed") -> int:
     """``value`` as an int, if it is a 64-bit seed.
 
     Raises:
-        ValueError: for a value outside [-2**63, 2**64), which would alias another seed's stream.
+        ValueError: for a value that is not an integer (1.5 would be taken for 1), or outside [-2**63, 2**64), which
+            would alias another seed's stream.
     """
+    if not is_integer(value):
+        raise ValueError(f"{name}: expected a 64-bit integer in [-2**63, 2**64), got {value!r}")
     value = int(value)
     if not SEED_LOW <= value < SEED_HIGH:
         raise ValueError(f"{name}: expected a 64-bit integer in [-2**63, 2**64), got {value}")
@@ -104,9 +114,9 @@ def _salt(purpose: Purpose) -> int:
 
 def derive_seeds(root_seed: int, num: int, *, salt: int = 0) -> torch.Tensor:
     """Per-agent seeds ``(num,)`` int64 >= 0 derived from one root seed; seed i depends only on (root, salt, i)."""
-    if num < 0:
-        raise ValueError(f"num: expected a non-negative count, got {num}")
-    index = torch.arange(num, dtype=torch.int64)
+    if not is_integer(num) or num < 0:
+        raise ValueError(f"num: expected a non-negative integer count, got {num!r}")
+    index = torch.arange(int(num), dtype=torch.int64)
     root = torch.tensor(int64_seed(root_seed, "root_seed"), dtype=torch.int64)
     return _mix(_mix(root + _signed(salt * _PURPOSE_SALT)) ^ index) & ((1 << 63) - 1)
 
@@ -133,6 +143,8 @@ class RandomStreams:
         """Streams for explicit per-agent seeds."""
         if not isinstance(seeds, torch.Tensor):
             seeds = torch.tensor([int64_seed(s) for s in seeds], dtype=torch.int64)
+        elif seeds.dtype.is_floating_point or seeds.dtype.is_complex or seeds.dtype == torch.bool:
+            raise ValueError(f"seeds: expected integers, got a {seeds.dtype} tensor (a cast would round them)")
         return RandomStreams(seeds.to(torch.int64))
 
     @property
@@ -155,6 +167,11 @@ class RandomStreams:
 
     def _counters(self, counter: int | torch.Tensor) -> torch.Tensor:
         """``counter`` as (A,) int64 on the seeds' device."""
+        if isinstance(counter, torch.Tensor):
+            if counter.dtype.is_floating_point or counter.dtype.is_complex or counter.dtype == torch.bool:
+                raise ValueError(f"counter: expected integers, got a {counter.dtype} tensor")
+        elif not is_integer(counter):
+            raise ValueError(f"counter: expected an integer or an integer tensor, got {counter!r}")
         counter_t = torch.as_tensor(counter, dtype=torch.int64, device=self.seeds.device)
         if counter_t.dim() == 0:
             return counter_t.expand(self.seeds.shape[0])

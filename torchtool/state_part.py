@@ -37,7 +37,7 @@ class Role(enum.Enum):
     """What a field of a state part is, and so how snapshots, roll-backs and checkpoints treat it."""
 
     BUFFER = "buffer"
-    """(A, ..., N) append-only items on the last axis, filled from slot 0 up to a :attr:`COUNT`: a roll-back refills
+    """(A, N) or (A, D, N) append-only items on the last axis (the memory's writes take those two), filled from slot 0 up to a :attr:`COUNT`: a roll-back refills
     the slots beyond the earlier count, a checkpoint keeps only the filled head (and the tail, if it has one)."""
     COUNT = "count"
     """(A,) int64 the filled head of the buffers that name it: a roll-back truncates them to its earlier value."""
@@ -210,7 +210,7 @@ def truncate_(
         forget = torch.arange(high, device=count.device)[None, :] >= new_count[:, None]  # (A, high)
         for buffer, fill in kept:
             head = buffer[..., :high]
-            head.masked_fill_(forget[:, None, :] if buffer.dim() == 3 else forget, fill)
+            head.masked_fill_(forget.view(forget.shape[0], *[1] * (buffer.dim() - 2), high), fill)  # (A, ..., N)
     for buffer, _ in kept:
         neighbours.forget(buffer, new_count)
     count.copy_(new_count)
