@@ -120,12 +120,45 @@ def write_(
     agent's slot lies outside [0, ``capacity``), the buffers' least capacity. The buffers' arrays are their own memory
     (``Tensor.numpy``), so the writes land in them. The values are made contiguous; the memories' buffers, slots and
     masks already are, so numba compiles one specialisation per dtype.
+
+    Raises:
+        ValueError: for shapes that do not match (:func:`shape_problem`), before anything is written: the loops read
+            the values and the mask by the buffers' sizes, and would read a smaller array past its end.
     """
     slots, masked = slot.numpy(), mask.numpy()
+    fine = masked.shape == slots.shape and len(buffers) == len(values)
+    arrays, items = [], []
+    for buffer, value in zip(buffers, values, strict=False):  # unequal counts: not fine, shape_problem says so
+        array = buffer.numpy()
+        item = (value if value.dtype == buffer.dtype else value.to(buffer.dtype)).contiguous().numpy()
+        fine = fine and item.shape == array.shape[:-1] and array.shape[:1] == slots.shape and 2 <= array.ndim <= 3
+        arrays.append(array)
+        items.append(item)
+    if not fine:  # before anything is written
+        raise ValueError(shape_problem([a.shape for a in arrays], [i.shape for i in items], slots.shape, masked.shape))
     writers = _masked_inside(slots, masked, capacity)
     if writers <= 0:
         return writers == 0
-    for buffer, value in zip(buffers, values, strict=True):
-        item = (value if value.dtype == buffer.dtype else value.to(buffer.dtype)).contiguous()
-        (_write if buffer.dim() == 3 else _write_scalar)(buffer.numpy(), item.numpy(), slots, masked)
+    for array, item in zip(arrays, items, strict=True):
+        (_write if array.ndim == 3 else _write_scalar)(array, item, slots, masked)
     return True
+
+
+def shape_problem(
+    buffers: Sequence[tuple[int, ...]], values: Sequence[tuple[int, ...]], slot: tuple[int, ...], mask: tuple[int, ...]
+) -> str | None:
+    """What is wrong with the shapes (tuples) of a write, or None.
+
+    A write takes buffers (A, N) or (A, D, N), each value its buffer's item for every agent, and slot and mask (A,).
+    """
+    if len(buffers) != len(values):
+        return f"memory: {len(buffers)} buffers but {len(values)} values"
+    for index, (buffer, value) in enumerate(zip(buffers, values, strict=True)):
+        if len(buffer) not in (2, 3):
+            return f"memory: buffer {index} must be (A, N) or (A, D, N), got {buffer}"
+        if value != buffer[:-1]:
+            return f"memory: value {index} must be {buffer[:-1]} for a buffer {buffer}, got {value}"
+    num = buffers[0][0] if buffers else 0
+    if slot != (num,) or mask != (num,):
+        return f"memory: slot and mask must be ({num},), one per agent, got {slot} and {mask}"
+    return None

@@ -75,40 +75,19 @@ def write_(
         ValueError: if a masked agent's slot lies outside the buffers, or a value, the slots or the mask are not of
             the buffers' agents and sizes (nothing is written).
     """
-    _check_items(buffers, values, slot, mask)
+    from torchtool import _memory_kernel
+
     capacity = min(buffer.shape[-1] for buffer in buffers)
     if all(t.device.type == "cpu" and not t.requires_grad for t in (*buffers, *values)):
-        from torchtool import _memory_kernel
-
-        written = _memory_kernel.write_(buffers, values, slot, mask, capacity)
+        written = _memory_kernel.write_(buffers, values, slot, mask, capacity)  # checks the shapes on its arrays
     else:
+        shapes = [tuple(t.shape) for t in buffers], [tuple(t.shape) for t in values], tuple(slot.shape)
+        problem = _memory_kernel.shape_problem(*shapes, tuple(mask.shape))
+        if problem is not None:
+            raise ValueError(problem)
         written = _indexed_write_(buffers, values, slot, mask, capacity)
     if not written:
         raise _full_error(capacity)
-
-
-def _check_items(
-    buffers: Sequence[torch.Tensor], values: Sequence[torch.Tensor], slot: torch.Tensor, mask: torch.Tensor
-) -> None:
-    """Raise a ValueError unless each value is its buffer's item for every agent and slot and mask are (A,).
-
-    The numba loop reads the values and the mask by the buffers' sizes, so a smaller array would be read past its end.
-    """
-    if len(buffers) != len(values):
-        raise ValueError(f"memory: {len(buffers)} buffers but {len(values)} values")
-    for index, (buffer, value) in enumerate(zip(buffers, values, strict=True)):
-        if buffer.dim() not in (2, 3):
-            raise ValueError(f"memory: buffer {index} must be (A, N) or (A, D, N), got {tuple(buffer.shape)}")
-        if value.shape != buffer.shape[:-1]:
-            raise ValueError(
-                f"memory: value {index} must be {tuple(buffer.shape[:-1])} for a buffer {tuple(buffer.shape)}, got "
-                f"{tuple(value.shape)}"
-            )
-    num = buffers[0].shape[0] if buffers else 0
-    if slot.shape != (num,) or mask.shape != (num,):
-        raise ValueError(
-            f"memory: slot and mask must be ({num},), one per agent, got {tuple(slot.shape)} and {tuple(mask.shape)}"
-        )
 
 
 def _full_error(capacity: int) -> ValueError:
