@@ -512,3 +512,57 @@ def test_observe_refuses_pairs_of_the_wrong_shape_or_nan():
         fm.observe_(model, HEAD, nan_x, y, everyone, stored, count, draws, config, TieRule.RANDOM)
     assert torch.equal(model.params, before)
     fm.observe_(model, HEAD, nan_x, y, torch.tensor([True, False, True]), stored, count, draws, config, TieRule.RANDOM)
+
+
+def test_each_models_initial_weights_are_its_own_uniform_draws_scaled_by_fan_in():
+    streams = RandomStreams(derive_seeds(4, 3))
+    config = ForwardModelConfig(enabled=True, hidden=5)
+    for head, layout in LAYOUTS.items():
+        model = ForwardModel.empty(head, streams, 4, config, torch.float64, "cpu")
+        u = streams.uniform(-1 - int(head), Purpose.FORWARD_MODEL, model.params.shape[1])  # model k: counter -k
+        first = layout.input_dim * 5 + 5  # W1 and b1: fan-in I; W2 and b2: fan-in H
+        bounds = [1 / math.sqrt(layout.input_dim)] * first + [1 / math.sqrt(5)] * (u.shape[1] - first)
+        bound = torch.tensor(bounds, dtype=torch.float64)
+        assert torch.equal(model.params, (2 * u - 1) * bound), head
+    hand_toy, stick_toy = (
+        ForwardModel.empty(h, streams, 4, config, torch.float64, "cpu").params
+        for h in (Model.HAND_TO_TOY, Model.STICK_TO_TOY)
+    )
+    assert not torch.equal(hand_toy, stick_toy)  # models 3 and 4 have the same layout, not the same draws
+
+
+def test_the_reservoir_is_algorithm_r():
+    # Pair n (0-based) fills slot n while there is room, then replaces slot floor(u (n + 1)) if that is < R (here 2).
+    model, *_ = _one_model(num=1, reservoir=2)
+    one = torch.ones(1, dtype=torch.bool)
+    width = LAYOUT.input_dim + LAYOUT.output_dim
+    steps = [(0.9, [0, None]), (0.9, [0, 1]), (0.5, [0, 2]), (0.3, [0, 3]), (0.99, [0, 3]), (0.1, [5, 3])]
+    for n, (draw, expected) in enumerate(steps):  # floor(0.5 * 3) = 1, floor(0.3 * 4) = 1, 0.99 * 5 >= 2, 0.1 * 6 < 1
+        fm._reservoir_add_(
+            model, torch.full((1, width), float(n), dtype=torch.float64), one, torch.tensor([draw]).double()
+        )
+        held = [float(model.reservoir[0, k, 0]) if k < min(n + 1, 2) else None for k in range(2)]
+        assert held == expected, (n, held)
+    assert int(model.seen[0]) == len(steps)
+
+
+def test_the_prediction_error_scales_inputs_by_their_bounds_and_divides_by_the_outcomes_diameter():
+    # model.md 9.1-9.2: inputs and outputs divided by their bounds (1 for the motor dims, 1.5 for sensory dims); the
+    # error is the distance in the outcome's units over its box's diameter (3 sqrt(6) for S_Hand, 3 sqrt(3) for the
+    # toy's three predicted values).
+    generator = torch.Generator().manual_seed(3)
+    for head, bound, diameter in (
+        (Model.MOTOR_TO_HAND, 1.0, 3 * math.sqrt(6)),
+        (Model.HAND_TO_TOY, 1.5, 3 * math.sqrt(3)),
+    ):
+        layout = LAYOUTS[head]
+        params = torch.randn(
+            2, fm.num_params(layout.input_dim, 4, layout.output_dim), dtype=torch.float64, generator=generator
+        )
+        x = torch.rand(2, layout.input_dim, dtype=torch.float64, generator=generator) * 2 * bound - bound
+        y = torch.rand(2, layout.output_dim, dtype=torch.float64, generator=generator) * 3 - 1.5
+        w1, b1, w2, b2 = fm.unpack(params, layout.input_dim, 4, layout.output_dim)
+        hidden = torch.tanh(torch.einsum("ai,aih->ah", x / bound, w1) + b1)
+        predicted = (torch.einsum("ah,aho->ao", hidden, w2) + b2) * 1.5  # back to the outcome's units
+        expected = torch.linalg.vector_norm(predicted - y, dim=1) / diameter
+        torch.testing.assert_close(fm.prediction_error(params, head, 4, x, y), expected, rtol=1e-12, atol=0)
