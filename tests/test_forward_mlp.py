@@ -566,3 +566,17 @@ def test_the_prediction_error_scales_inputs_by_their_bounds_and_divides_by_the_o
         predicted = (torch.einsum("ah,aho->ao", hidden, w2) + b2) * 1.5  # back to the outcome's units
         expected = torch.linalg.vector_norm(predicted - y, dim=1) / diameter
         torch.testing.assert_close(fm.prediction_error(params, head, 4, x, y), expected, rtol=1e-12, atol=0)
+
+
+def test_under_controller_updates_a_models_interest_moves_only_when_it_was_the_controller_and_received():
+    config = _forward_config(update=ProgressUpdate.CONTROLLER)
+    seeds, labels = condition_seeds(8, ["MI", "GC"], 2)
+    record = run(config, seeds, labels).phase1
+    interest = record.columns["forward_interest"]  # (A, T, 4), after each iteration's update
+    received = ~torch.isnan(record.columns["forward_error"])  # (A, T, 4)
+    controller = record.columns["controller"].long()  # (A, T)
+    moved = interest[:, 1:] != interest[:, :-1]  # (A, T - 1, 4): the update of iterations 1 .. T - 1
+    for head in range(4):
+        chosen = (controller[:, 1:] == head) & received[:, 1:, head]
+        assert not bool((moved[..., head] & ~chosen).any()), head  # never without being the controller and receiving
+    assert bool(moved[..., 0].any()) and bool(moved[..., 1].any())  # and it does move for models 1 and 2
