@@ -580,3 +580,31 @@ def test_under_controller_updates_a_models_interest_moves_only_when_it_was_the_c
         chosen = (controller[:, 1:] == head) & received[:, 1:, head]
         assert not bool((moved[..., head] & ~chosen).any()), head  # never without being the controller and receiving
     assert bool(moved[..., 0].any()) and bool(moved[..., 1].any())  # and it does move for models 1 and 2
+
+
+def test_the_local_interest_is_the_mean_progress_of_the_nearest_samples_ties_to_the_oldest():
+    config = ForwardModelConfig(enabled=True, local_neighbours=2)
+    model = ForwardModel.empty(Model.HAND_TO_TOY, RandomStreams(derive_seeds(6, 1)), 6, config, torch.float64, "cpu")
+    # Five samples: the first, second and fourth tie at distance 0.1 from the context (0, 0); the others are farther.
+    contexts = [(0.1, 0.0), (0.0, 0.1), (0.5, 0.5), (-0.1, 0.0), (0.9, 0.0)]
+    progress = [0.4, -0.1, 9.0, 7.0, 9.0]
+    for k, ((cx, cy), p) in enumerate(zip(contexts, progress, strict=True)):
+        model.inputs[0, 0, k], model.inputs[0, 1, k] = cx, cy
+        model.step_progress[0, k] = p
+    model.count[0] = len(contexts)
+    got = fm.local_interest(model, torch.zeros(1, 2, dtype=torch.float64), torch.tensor([0]), config)
+    assert float(got[0]) == pytest.approx(abs((0.4 - 0.1) / 2), abs=1e-15)  # the two oldest of the three tied
+
+
+def test_the_first_adam_step_trains_on_the_new_pair():
+    # With batch = 1 and one step, the mini-batch is the new pair alone: the update is Adam's on its loss gradient.
+    model, config, x, y, draws = _one_model(batch=1, steps=1)
+    params, moment1, moment2 = model.params.clone(), model.moment1.clone(), model.moment2.clone()
+    adam_steps = model.adam_steps.clone()
+    stored = allocate(3, LAYOUT.input_dim, 8, torch.float64, SENTINEL, "cpu")
+    count, everyone = torch.zeros(3, dtype=torch.int64), torch.ones(3, dtype=torch.bool)
+    fm.observe_(model, HEAD, x, y, everyone, stored, count, draws, config, TieRule.RANDOM)
+    scaled_x, scaled_y = (x / LAYOUT.input_bound)[:, None, :], (y / 1.5)[:, None, :]
+    _, gradient = fm.loss_and_gradient(params, scaled_x, scaled_y, config.hidden)
+    fm.adam_(params, moment1, moment2, adam_steps, gradient, config.learning_rate)
+    assert torch.equal(model.params, params) and torch.equal(model.adam_steps, adam_steps)

@@ -429,7 +429,8 @@ def _train_(
     for s in range(config.steps):
         u = draws[:, 2 + s * picks : 2 + (s + 1) * picks]
         chosen = torch.minimum((u * fill[:, None]).long(), (fill.long() - 1).clamp(min=0)[:, None])  # (R, B - 1)
-        drawn = flat.index_select(0, (rows[:, None] * capacity + chosen).flatten()).view(rows.numel(), picks, -1)
+        drawn = flat.index_select(0, (rows[:, None] * capacity + chosen).flatten())
+        drawn = drawn.view(rows.numel(), picks, pair.shape[1])  # (R, B - 1, I + O); no pick when batch = 1
         batch = torch.cat([pair[rows, None, :], drawn], dim=1)  # (R, B, I + O)
         inputs, outputs = batch[..., : LAYOUTS[head].input_dim], batch[..., LAYOUTS[head].input_dim :]
         _, gradient = loss_and_gradient(params, inputs, outputs, config.hidden)
