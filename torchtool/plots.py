@@ -309,8 +309,8 @@ def fig5_preference_maps(
             )
             for name, (x, y) in problems:  # the problems lie close together: a marker each, named in the legend
                 marker = PROBLEM_MARKERS.get(name, "x")
-                ax.plot(x, y, marker=marker, color="black", markerfacecolor="none", markersize=4, linestyle="none")
-                ax.lines[-1].set_label(f"problem {name}")
+                style = {"color": "black", "markerfacecolor": "none", "markersize": 4, "linestyle": "none"}
+                ax.plot(x, y, marker=marker, label=f"problem {name}", **style)
             ax.add_patch(Circle((0.0, 0.0), 1.0, fill=False, linestyle=":", color="grey"))
             ax.set_xticks([])
             ax.set_yticks([])

@@ -32,6 +32,11 @@ def is_integer(value: object) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_)
 
 
+def _integer_dtype(dtype: torch.dtype) -> bool:
+    """Whether tensors of ``dtype`` hold integers (not floats, complex numbers or bools)."""
+    return not (dtype.is_floating_point or dtype.is_complex or dtype == torch.bool)
+
+
 def checked_seed(value: int, name: str = "seed") -> int:
     """``value`` as an int, if it is a 64-bit seed.
 
@@ -143,7 +148,7 @@ class RandomStreams:
         """Streams for explicit per-agent seeds."""
         if not isinstance(seeds, torch.Tensor):
             seeds = torch.tensor([int64_seed(s) for s in seeds], dtype=torch.int64)
-        elif seeds.dtype.is_floating_point or seeds.dtype.is_complex or seeds.dtype == torch.bool:
+        elif not _integer_dtype(seeds.dtype):
             raise ValueError(f"seeds: expected integers, got a {seeds.dtype} tensor (a cast would round them)")
         return RandomStreams(seeds.to(torch.int64))
 
@@ -168,7 +173,7 @@ class RandomStreams:
     def _counters(self, counter: int | torch.Tensor) -> torch.Tensor:
         """``counter`` as (A,) int64 on the seeds' device."""
         if isinstance(counter, torch.Tensor):
-            if counter.dtype.is_floating_point or counter.dtype.is_complex or counter.dtype == torch.bool:
+            if not _integer_dtype(counter.dtype):
                 raise ValueError(f"counter: expected integers, got a {counter.dtype} tensor")
         elif not is_integer(counter):
             raise ValueError(f"counter: expected an integer or an integer tensor, got {counter!r}")

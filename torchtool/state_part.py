@@ -37,9 +37,9 @@ class Role(enum.Enum):
     """What a field of a state part is, and so how snapshots, roll-backs and checkpoints treat it."""
 
     BUFFER = "buffer"
-    """(A, N) or (A, D, N) append-only items on the last axis (the memory's writes take those two), filled from slot 0
-    up to a :attr:`COUNT`: a roll-back refills the slots beyond the earlier count, a checkpoint keeps only the filled
-    head (and the tail, if it has one)."""
+    """(A, ..., N) append-only items on the last axis, filled from slot 0 up to a :attr:`COUNT` (the memory's writes
+    take (A, N) and (A, D, N)): a roll-back refills the slots beyond the earlier count, a checkpoint keeps only the
+    filled head (and the tail, if it has one)."""
     COUNT = "count"
     """(A,) int64 the filled head of the buffers that name it: a roll-back truncates them to its earlier value."""
     TAIL_COUNT = "tail count"
