@@ -459,7 +459,7 @@ def check_sweep_fits(parser: Parser, spec, args) -> None:
 
     if args.scheduler is None:
         try:
-            sweep.check_fits(spec)
+            sweep.check_fits(spec, args.workers)
         except SweepError as error:
             parser.error(str(error))
 

@@ -108,3 +108,16 @@ def test_reproduce_paper_refuses_profiles_that_fit_alone_but_not_side_by_side(mo
     status, _, stderr = run_main("reproduce_paper", *common, "--jobs", "2")
     assert status == 2 and "2 runs side by side need" in stderr and len(stderr.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_a_sweeps_shards_must_fit_side_by_side_on_its_workers(monkeypatch, tmp_path):
+    text = 'profile = "paper"\nagents = 4\nshard_agents = 2\nexperience = [30]\nconditions = ["GC"]\n'
+    spec = sweep_plan.parse(text)  # two shards of two agents
+    one = footprint.check_fits(sweep_plan.cells(spec)[0].config, 2)
+    monkeypatch.setattr(footprint, "machine_bytes", lambda device="cpu": int(1.5 * one))  # one fits, not two
+    sweep.check_fits(spec, workers=1)
+    with pytest.raises(sweep_plan.SweepError, match=r"the shards side by side do not fit \(memory: 2 runs side by"):
+        sweep.check_fits(spec, workers=2)
+    with pytest.raises(sweep_plan.SweepError, match="side by side"):
+        sweep.execute(spec, tmp_path / "out", workers=2, progress=False)
+    assert not (tmp_path / "out").exists()

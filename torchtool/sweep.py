@@ -406,20 +406,29 @@ def _workers_and_threads(
     return workers, threads
 
 
-def check_fits(spec: SweepSpec) -> None:
-    """Every cell's shards must fit in this machine's memory (:func:`torchtool.footprint.check_fits`).
+def check_fits(spec: SweepSpec, workers: int | None = None) -> None:
+    """Every cell's shards must fit in this machine's memory, alone and ``workers`` at a time side by side.
+
+    :func:`torchtool.footprint.check_fits` and :func:`~torchtool.footprint.check_side_by_side`; ``workers`` as
+    :func:`execute` takes it (default the cores, at most the shards).
 
     For shards that run here (the local backend, or Dask's LocalCluster); on a remote cluster each shard checks on its
     worker, whose memory may be larger.
 
     Raises:
-        SweepError: naming the cell.
+        SweepError: naming the cell whose shards do not fit alone, or the shards side by side.
     """
+    need = {}
     for cell in cells(spec):
         try:
-            footprint.check_fits(cell.config, min(spec.shard_agents, spec.agents))
+            need[cell.index] = footprint.check_fits(cell.config, min(spec.shard_agents, spec.agents))
         except footprint.TooLarge as error:
             raise SweepError(f"cell {cell.name!r}: its shards do not fit ({error})") from None
+    planned = shards(spec)
+    try:
+        footprint.check_side_by_side([need[s.cell.index] for s in planned], worker.share(len(planned), workers)[0])
+    except footprint.TooLarge as error:
+        raise SweepError(f"the shards side by side do not fit ({error}; or pass fewer --workers)") from None
 
 
 def execute(
@@ -457,7 +466,7 @@ def execute(
     out = Path(out)
     _check_backend(backend, scheduler)
     if scheduler is None:
-        check_fits(spec)
+        check_fits(spec, workers)
     if lock is not None:
         if not (lock.held and lock.folder.resolve() == out.resolve()):
             raise ValueError(f"lock: expected a held lock on {out}, got one on {lock.folder} (held: {lock.held})")
