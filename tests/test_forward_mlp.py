@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 
+from torchtool import agent as agent_module
 from torchtool import checkpoint
 from torchtool.agent import AgentState, learn_sensorimotor_
 from torchtool.config import (
@@ -608,3 +609,64 @@ def test_the_first_adam_step_trains_on_the_new_pair():
     _, gradient = fm.loss_and_gradient(params, scaled_x, scaled_y, config.hidden)
     fm.adam_(params, moment1, moment2, adam_steps, gradient, config.learning_rate)
     assert torch.equal(model.params, params) and torch.equal(model.adam_steps, adam_steps)
+
+
+def test_each_model_takes_its_own_slice_of_the_movements_forward_model_draws(monkeypatch):
+    # model.md 9.6: model k (in the order of Model) takes draws k d .. (k + 1) d - 1 of the movement's FORWARD_MODEL
+    # draws at its counter, d = 2 + steps (batch - 1): the nn-delta tie-break, the reservoir slot, the picks.
+    config = _forward_config(steps=2, batch=3)
+    seeds = derive_seeds(7, 2)
+    state = AgentState.empty(torch.zeros(2, dtype=torch.int64), seeds, 4, torch.float64, "cpu", config.agent.forward)
+    taken = {}
+
+    def spy(model, head, *args):
+        taken[head] = args[-3].clone()  # observe_(model, head, x, y, received, stored, count, draws, config, rule)
+        return fm.observe_(model, head, *args)
+
+    monkeypatch.setattr(agent_module, "observe_", spy)
+    generator = torch.Generator().manual_seed(2)
+    motor = torch.rand(2, 9, dtype=torch.float64, generator=generator)
+    sensory = torch.rand(2, 17, dtype=torch.float64, generator=generator)
+    everyone = torch.ones(2, dtype=torch.bool)
+    counter = torch.tensor([5, 11])  # each agent its own counter
+    learn_sensorimotor_(state, motor, sensory, ~everyone, everyone, config, counter)
+    per_model = 2 + 2 * (3 - 1)
+    assert fm.ForwardModels.draws_per_model(config.agent.forward) == per_model
+    everything = RandomStreams(seeds).uniform(counter, Purpose.FORWARD_MODEL, per_model * len(Model))
+    assert list(taken) == list(Model)
+    for k, head in enumerate(Model):
+        assert torch.equal(taken[head], everything[:, k * per_model : (k + 1) * per_model]), head
+
+
+def test_a_models_draws_are_the_nn_delta_tie_break_the_reservoir_slot_then_each_steps_picks():
+    # model.md 9.6: columns 0 (nn-delta's tie-break), 1 (Algorithm R's slot), then batch - 1 picks per Adam step.
+    model, config, x, y, _ = _one_model(num=1, reservoir=2, batch=2, steps=2)
+    one = torch.ones(1, dtype=torch.bool)
+    stored = allocate(1, LAYOUT.input_dim, 8, torch.float64, SENTINEL, "cpu")
+    count = torch.zeros(1, dtype=torch.int64)
+    old = [torch.full((1, LAYOUT.input_dim), v, dtype=torch.float64) for v in (0.5, -0.5)]
+    for stored_x in old:  # two stored inputs, each at the same distance from x = 0
+        fm.observe_(
+            model, HEAD, stored_x, y, one, stored, count, torch.full((1, 4), 0.5).double(), config, TieRule.RANDOM
+        )
+        append_((stored,), (stored_x,), count, one)
+    x = torch.zeros(1, LAYOUT.input_dim, dtype=torch.float64)
+    reservoir, errors = model.reservoir.clone(), model.error[0, :2].clone()
+    params, moment1, moment2, steps = (
+        t.clone() for t in (model.params, model.moment1, model.moment2, model.adam_steps)
+    )
+    error = fm.prediction_error(params, HEAD, config.hidden, x, y)
+    # tie-break 0.2: the first stored input; slot floor(0.5 * 3) = 1 takes the new pair; picks floor(0.9 * 2) = 1
+    # (the new pair, now in slot 1) for step 1 and floor(0.2 * 2) = 0 for step 2.
+    seen = fm.observe_(
+        model, HEAD, x, y, one, stored, count, torch.tensor([[0.2, 0.5, 0.9, 0.2]]).double(), config, TieRule.RANDOM
+    )
+    assert float(seen.step_progress[0]) == pytest.approx(float(errors[0] - error[0]), abs=1e-15)
+    assert float(errors[0]) != float(errors[1])
+    pair = torch.cat([x / LAYOUT.input_bound, y / 1.5], dim=1)
+    assert torch.equal(model.reservoir[0, 0], reservoir[0, 0]) and torch.equal(model.reservoir[0, 1], pair[0])
+    for pick in (pair[0], reservoir[0, 0]):
+        batch = torch.stack([pair[0], pick])[None]  # (1, 2, I + O)
+        _, gradient = fm.loss_and_gradient(params, batch[..., :9], batch[..., 9:], config.hidden)
+        fm.adam_(params, moment1, moment2, steps, gradient, config.learning_rate)
+    assert torch.equal(model.params, params)

@@ -25,7 +25,8 @@ After each movement a model receives, in this order (:func:`observe_`):
 4. the caller decides whether the smoothed progress is updated (Eq. 4-5: :func:`smooth_`).
 
 Every random number comes from the agent's stream with :attr:`~torchtool.rng.Purpose.FORWARD_MODEL`: the initial
-weights at counter :data:`INIT_COUNTER`, the reservoir and mini-batch draws at the movement's counter.
+weights at counter :data:`INIT_COUNTER`, the per-movement draws at the movement's counter: model k (0-based) takes
+the k-th :meth:`ForwardModels.draws_per_model` of them (model.md §9.6; :func:`observe_` names their columns).
 """
 
 from __future__ import annotations
