@@ -129,6 +129,12 @@ def test_a_pooled_ratio_of_one_agent_has_no_interval():
     assert value == 0.5 and low < value < high
 
 
+def test_a_pooled_ratios_resamples_without_a_denominator_are_left_out():
+    # An agent without attempts after the first tool use: about 1 resample in 27 draws it alone (0 / 0).
+    value, low, high = metrics.ratio_interval(np.array([1, 3, 0]), np.array([2, 4, 0]))
+    assert value == pytest.approx(4 / 6) and 0.5 <= low < value < high <= 0.75
+
+
 def test_the_waves_and_the_summary_of_no_attempts_are_empty_tables_with_their_columns():
     empty = _attempts().assign(repeated=False).iloc[:0]
     columns = {"profile": str, "condition": str, "seed": int, "experience": int, "problem": str, "success": bool}

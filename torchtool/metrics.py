@@ -407,8 +407,9 @@ def ratio_interval(
     """A pooled ratio sum(num) / sum(den) over agents and its 95 % agent-level (cluster) bootstrap interval.
 
     The agents are resampled with replacement, so the interval accounts for attempts of one agent being correlated.
-    Returns (value, low, high); NaN where the denominators sum to 0, and NaN bounds where fewer than two agents have
-    a denominator (one cluster has no spread to resample).
+    A resample that draws only agents without a denominator has no ratio and is left out (the interval is then
+    conditional on a defined ratio, as the value itself is). Returns (value, low, high); NaN where the denominators
+    sum to 0, and NaN bounds where fewer than two agents have a denominator (one cluster has no spread to resample).
     """
     num = np.asarray(numerators, dtype=np.float64)
     den = np.asarray(denominators, dtype=np.float64)
