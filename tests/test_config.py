@@ -319,6 +319,20 @@ def _env(**sensory):
          "spaces.MOTOR_DIM = 9 parameters"),
         (lambda: EnvConfig(dmp=DmpConfig(num_joints=1, num_basis=8)), "dmp.num_joints: expected 3, one DMP per arm "
          "link, got 1"),
+        # the toy's rest-magnet test follows the stick; resets and problems lie in the sensory box
+        (lambda: with_values(Config(), {"env.stick.length": 0.25}), "env.toy.rest_magnet_x: expected the stick's "
+         "resting magnet x, -0.9267766952966369 (stick.magnet_rest, from stick.handle_rest, length and angle_rest), "
+         "within toy.rest_magnet_tolerance = 0.0001, got -0.96213203: else the hand could never take the toy"),
+        (lambda: with_values(Config(), {"env.stick.angle_rest": 0.7}), "env.toy.rest_magnet_x: expected the stick's "
+         "resting magnet x"),
+        (lambda: with_values(Config(), {"env.toy.reset_high": (1.6, 0.5)}), "env.toy.reset_high: expected a corner "
+         "in the sensory box [-1.5, 1.5]^2 (sensory.clip, model.md §1.8): a toy drawn outside it would read as moved "
+         "by the clipping (§1.7.3), got (1.6, 0.5)"),
+        (lambda: with_values(Config(), {"env.toy.reset_low": (-0.5, -1.51)}), "env.toy.reset_low: expected a corner "
+         "in the sensory box"),
+        (lambda: with_values(Config(), {"protocol.problems": (ProblemSpec("D", (0.0, 1.6)),)}), "protocol.problems: "
+         "problem 'D' puts the toy at (0.0, 1.6), outside the sensory box [-1.5, 1.5]^2 (env.sensory.clip, model.md "
+         "§1.8), where its displacement could not be measured"),
     ],
 )  # fmt: skip
 def test_bad_values_name_the_field_and_what_is_allowed(build, message):
@@ -378,6 +392,13 @@ def test_every_field_of_every_config_has_a_declared_check():
         assert from_dict(json.loads(json.dumps(to_dict(config)))) == config
     hint = typing.get_type_hints(SensoryConfig)["sample_rows"]
     assert len(typing.get_args(hint)) == spaces.NUM_SAMPLES
+
+
+def test_a_stick_of_another_geometry_takes_its_rest_magnet_with_it():
+    stick = StickConfig(length=0.25, handle_rest=(-0.7, 0.3))
+    env = EnvConfig(stick=stick, toy=ToyConfig(rest_magnet_x=stick.magnet_rest[0]))
+    assert env.toy.rest_magnet_x == pytest.approx(-0.7 - 0.25 * math.sqrt(0.5))
+    with_values(Config(), {"env.toy.reset_low": (-1.5, -1.5), "env.toy.reset_high": (1.5, 1.5)})  # the box's edge
 
 
 def test_legitimate_values_still_pass():

@@ -468,6 +468,25 @@ class EnvConfig:
                 f"sensory.sample_rows: expected rows of the dmp.num_steps = {steps} recorded steps, in "
                 f"[0, {steps - 1}], got {self.sensory.sample_rows}"
             )
+        self._check_geometry()
+
+    def _check_geometry(self) -> None:
+        """The toy's rest-magnet test follows the stick, and resets draw in the sensory box (model.md §1.5, §1.9)."""
+        toy, clip = self.toy, self.sensory.clip
+        rest_x = self.stick.magnet_rest[0]
+        if abs(toy.rest_magnet_x - rest_x) >= toy.rest_magnet_tolerance:
+            raise ValueError(
+                f"toy.rest_magnet_x: expected the stick's resting magnet x, {rest_x!r} (stick.magnet_rest, from "
+                f"stick.handle_rest, length and angle_rest), within toy.rest_magnet_tolerance = "
+                f"{toy.rest_magnet_tolerance:g}, got {toy.rest_magnet_x!r}: else the hand could never take the toy "
+                "(model.md §1.5); set it with the stick's geometry"
+            )
+        for name, point in (("toy.reset_low", toy.reset_low), ("toy.reset_high", toy.reset_high)):
+            if any(abs(value) > clip for value in point):
+                raise ValueError(
+                    f"{name}: expected a corner in the sensory box [-{clip:g}, {clip:g}]^2 (sensory.clip, model.md "
+                    f"§1.8): a toy drawn outside it would read as moved by the clipping (§1.7.3), got {point}"
+                )
 
     @staticmethod
     def for_profile(profile: Profile | str = DEFAULT_PROFILE) -> EnvConfig:
@@ -985,6 +1004,14 @@ class Config:
 
     def __post_init__(self) -> None:
         _check_fields(self, "")
+        clip = self.env.sensory.clip
+        for problem in self.protocol.problems:
+            if any(abs(value) > clip for value in problem.position):
+                raise ValueError(
+                    f"protocol.problems: problem {problem.name!r} puts the toy at {problem.position}, outside the "
+                    f"sensory box [-{clip:g}, {clip:g}]^2 (env.sensory.clip, model.md §1.8), where its displacement "
+                    "could not be measured"
+                )
 
     @staticmethod
     def for_profile(profile: Profile | str = DEFAULT_PROFILE, **protocol: object) -> Config:
