@@ -17,7 +17,7 @@ def _recursive(motor: np.ndarray, config: DmpConfig) -> np.ndarray:
     centres, widths = (np.asarray(v) for v in config.basis())
     weights = motor[:6].reshape(3, 2) * config.weight_scale
     goal = motor[6:] * config.goal_scale
-    y, dy, x = np.zeros(3), np.zeros(3), 1.0
+    y, dy, x = np.full(3, config.start), np.zeros(3), 1.0
     out = []
     for _ in range(config.num_steps):
         x -= config.alpha_x * x * config.dt
@@ -64,10 +64,10 @@ def test_explauto_2017_layout():
 def test_golden_dmp_trajectories(golden_subset):
     params = torch.from_numpy(golden_subset["dmp_params"])
     got = dmp.trajectory(params, DmpConfig())
-    np.testing.assert_allclose(got.numpy(), golden_subset["dmp_traj"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.numpy(), golden_subset["dmp_traj"], rtol=0, atol=1e-13)
     fork = dataclasses.replace(DmpConfig(), zero_goal_front_term=True)
     np.testing.assert_allclose(
-        dmp.trajectory(params, fork).numpy(), golden_subset["dmp_traj_frontterm_variant"], rtol=0, atol=1e-9
+        dmp.trajectory(params, fork).numpy(), golden_subset["dmp_traj_frontterm_variant"], rtol=0, atol=1e-13
     )
 
 
@@ -80,16 +80,19 @@ def test_golden_dmp_trajectories(golden_subset):
         DmpConfig(zero_goal_front_term=True),
         DmpConfig(basis_layout=BasisLayout.EXPLAUTO_LATE_2016, goal_scaled_forcing=False),
         DmpConfig(basis_layout=BasisLayout.EXPLAUTO_2017, goal_scaled_forcing=False),
+        DmpConfig(start=0.3),
+        DmpConfig(start=0.3, zero_goal_front_term=True),
     ],
 )
 def test_closed_form_equals_step_by_step(config):
     generator = torch.Generator().manual_seed(2)
     motor = torch.rand(20, 9, dtype=torch.float64, generator=generator) * 2 - 1
     motor[0, 6] = 0.0  # an exact zero goal exercises the fork's front term
+    motor[1, 7] = config.start  # and so does a goal at the start
     got = dmp.trajectory(motor, config)
     assert got.shape == (20, 50, 3)
     for i in range(20):
-        np.testing.assert_allclose(got[i].numpy(), _recursive(motor[i].numpy(), config), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got[i].numpy(), _recursive(motor[i].numpy(), config), rtol=0, atol=1e-12)
 
 
 def test_weights_do_nothing_when_the_goal_is_zero():
@@ -105,3 +108,10 @@ def test_zero_weights_converge_towards_the_goal():
     np.testing.assert_allclose(traj[-1].numpy(), [0.5, -0.25, 0.1], atol=1e-3)
     # The first recorded row is one step in (the initial 0 is not recorded): ddy = a*b*g, dy = ddy*dt, y = dy*dt.
     torch.testing.assert_close(traj[0], motor[0, 6:] * 25 * 6.25 * 0.04**2)
+
+
+def test_the_coefficients_are_a_copy_of_the_cache():
+    coefficients = dmp.coefficients(DmpConfig(), torch.float64)
+    coefficients.mul_(0)  # a caller's change does not reach later trajectories
+    motor = torch.full((1, 9), 0.5, dtype=torch.float64)
+    assert float(dmp.trajectory(motor, DmpConfig()).abs().max()) > 0.1

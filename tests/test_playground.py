@@ -6,12 +6,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+import reference_world
 import torch
 
 from torchtool import spaces
 from torchtool.config import EnvConfig, StickConfig
 from torchtool.env import handle_noise, reset_context, rollout
-from torchtool.rng import RandomStreams, derive_seeds
+from torchtool.rng import Purpose, RandomStreams, derive_seeds
 
 ICDL = EnvConfig.for_profile("icdl2016")
 
@@ -51,12 +52,16 @@ def _near_threshold(rows: dict[str, np.ndarray], margin: float = 1e-6) -> np.nda
 def _check_float64(rows: dict[str, np.ndarray]) -> None:
     out = rollout(torch.from_numpy(rows["m"]), torch.from_numpy(rows["context"]), ICDL)
     assert out.sensory.dtype == torch.float64
-    np.testing.assert_allclose(out.joints.numpy(), rows["joints"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(out.hand.numpy(), rows["hand"][..., :2], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(out.hand_angle.numpy(), rows["hand"][..., 2], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(out.magnet.numpy(), rows["magnet"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(out.toy.numpy(), rows["toy"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(out.sensory.numpy(), rows["s"], rtol=0, atol=1e-9)
+    # model.md §1.11: about 1e-15 (the largest differences over the full recordings are 2.2e-15)
+    for name, got, expected in [
+        ("joints", out.joints, rows["joints"]),
+        ("hand", out.hand, rows["hand"][..., :2]),
+        ("hand_angle", out.hand_angle, rows["hand"][..., 2]),
+        ("magnet", out.magnet, rows["magnet"]),
+        ("toy", out.toy, rows["toy"]),
+        ("sensory", out.sensory, rows["s"]),
+    ]:
+        np.testing.assert_allclose(got.numpy(), expected, rtol=0, atol=1e-13, err_msg=name)
     np.testing.assert_array_equal(out.stick_held.numpy(), rows["held"])
     np.testing.assert_array_equal(out.toy_mode.numpy(), rows["mode"])
     np.testing.assert_array_equal(out.stick_grasped.numpy(), rows["stick_grasped"])
@@ -184,17 +189,20 @@ def test_hand_cannot_grasp_the_toy_once_the_stick_is_held():
     assert bool((grasp_step[both] < stick_step[both]).all())
 
 
-def test_batched_equals_per_row():
-    streams = RandomStreams(derive_seeds(3, 40))
-    motor = (2 * streams.uniform(0, 2, 9) - 1).double()
-    context = reset_context(streams, 1, dtype=torch.float64)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_batched_equals_per_row_bit_for_bit(dtype):
+    # An agent's movement does not depend on its batch: alone, in batches of 3 and 7, and in the whole batch.
+    streams = RandomStreams(derive_seeds(3, 42))
+    motor = (2 * streams.uniform(0, 2, 9) - 1).to(dtype)
+    context = reset_context(streams, 1, dtype=dtype)
     batch = rollout(motor, context, ICDL)
-    for i in range(40):
-        single = rollout(motor[i : i + 1], context[i : i + 1], ICDL)
-        for name in ["sensory", "joints", "hand", "magnet", "toy"]:
-            torch.testing.assert_close(getattr(single, name)[0], getattr(batch, name)[i], rtol=0, atol=1e-12)
-        for name in ["stick_held", "toy_mode", "stick_grasped", "toy_grasped_by_hand", "tool_path"]:
-            assert torch.equal(getattr(single, name)[0], getattr(batch, name)[i])
+    names = ["sensory", "joints", "hand", "magnet", "toy", "final_toy"]
+    names += ["stick_held", "toy_mode", "stick_grasped", "toy_grasped_by_hand", "tool_path"]
+    for size in (1, 3, 7):
+        for start in range(0, 42, size):
+            part = rollout(motor[start : start + size], context[start : start + size], ICDL)
+            for name in names:
+                assert torch.equal(getattr(part, name), getattr(batch, name)[start : start + size]), (size, name)
 
 
 def test_float32_default_and_float64_same_code_path():
@@ -230,6 +238,19 @@ def test_handle_noise_changes_only_held_steps():
     torch.testing.assert_close(
         (out.magnet - out.hand).norm(dim=-1)[held], torch.full((int(held.sum()),), 0.3, dtype=torch.float64)
     )
+    # The held stick points along the last link turned by handle_noise (0.1, units of pi) times the draw.
+    angle = torch.pi * (out.hand_angle + 0.1 * draws)
+    direction = torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1)
+    torch.testing.assert_close((out.magnet - out.hand)[held], 0.3 * direction[held], rtol=0, atol=1e-12)
+    for bad, match in (
+        (torch.full((4000, 50), float("nan")), "noise: expected finite values"),
+        (draws[:, :49], r"noise: expected shape \(A, 50\), got \(4000, 49\)"),
+        (draws[:10], r"noise: expected shape \(4000, 50\), got \(10, 50\)"),
+        (draws.long(), "noise: expected dtype float32 or float64"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            rollout(motor, context, noisy, noise=bad)
+    assert torch.equal(rollout(motor, context, noisy, noise=draws.numpy()).sensory, out.sensory)
 
 
 def test_reset_draws_in_the_box_and_per_agent():
@@ -237,7 +258,16 @@ def test_reset_draws_in_the_box_and_per_agent():
     context = reset_context(streams, 3)
     assert context.shape == (1000, 2) and context.dtype == torch.float32
     assert float(context.min()) >= -0.5 and float(context.max()) <= 0.5
+    for coordinate in context.T:  # uniform over the whole box: each coordinate's extremes near its corners
+        assert float(coordinate.min()) < -0.49 and float(coordinate.max()) > 0.49
+        assert abs(float((coordinate < 0).double().mean()) - 0.5) < 0.05
     assert float(context.std()) > 0.25
+    box = EnvConfig(toy=dataclasses.replace(ICDL.toy, reset_low=(0.1, -0.2), reset_high=(0.3, -0.2)))
+    moved = reset_context(streams, 3, box, dtype=torch.float64)
+    torch.testing.assert_close(moved[:, 0], 0.1 + 0.2 * streams.uniform(3, Purpose.RESET, 2)[:, 0])
+    assert bool((moved[:, 1] == -0.2).all())
+    with pytest.raises(ValueError, match=r"dtype: expected torch\.float32 or torch\.float64, got torch\.int64"):
+        reset_context(streams, 3, dtype=torch.int64)
     alone = reset_context(streams.select(slice(17, 18)), 3)
     assert torch.equal(alone[0], context[17])
     assert not torch.equal(reset_context(streams, 4), context)
@@ -265,6 +295,18 @@ def test_bad_input_is_rejected_with_a_clear_error(motor, context, match):
 def test_unknown_profile_is_rejected():
     with pytest.raises(ValueError, match="profile: unknown profile 'icdl'; allowed: 'paper', 'icdl2016'"):
         rollout(torch.zeros(1, 9), torch.zeros(1, 2), profile="icdl")
+
+
+def test_a_profile_passed_in_the_place_of_the_config_is_refused_by_name():
+    with pytest.raises(TypeError, match="config: expected an EnvConfig or None, got str; a profile is passed by name"):
+        rollout(torch.zeros(1, 9), torch.zeros(1, 2), "paper")
+
+
+def test_the_outcome_keeps_its_own_context():
+    context = torch.tensor([[0.3, 0.3]], dtype=torch.float64)
+    out = rollout(torch.zeros(1, 9, dtype=torch.float64), context, ICDL)
+    context.copy_(torch.tensor([[0.9, -0.9]]))  # the caller reuses its tensor, as the learner's step does
+    assert out.context.tolist() == [[0.3, 0.3]] and out.toy[0, 0].tolist() == [0.3, 0.3]
 
 
 def test_numpy_input_is_accepted():
@@ -306,3 +348,29 @@ def test_gradcheck_held_stick_magnet(golden_subset):
         return out.magnet[:, held]
 
     assert torch.autograd.gradcheck(magnet_while_held, (motor,))
+
+
+def test_rollout_equals_the_per_step_loop_of_model_md_near_the_resting_magnet():
+    # Two thirds of the toys within 0.12 of the resting magnet, where the rare rules of §1.5 are met: the resting
+    # magnet captures a toy, the magnet's toy goes to the hand, both rules hold for a free toy at one step (the hand
+    # wins). The golden recordings have no switch, and their captures are all by a moving stick.
+    generator = np.random.default_rng(1)
+    num = 600
+    motor = generator.uniform(-1, 1, (num, 9))
+    rest = np.asarray(ICDL.stick.magnet_rest)
+    near = rest + generator.uniform(-0.12, 0.12, (num * 2 // 3, 2))
+    context = np.concatenate([near, generator.uniform(-0.5, 0.5, (num - len(near), 2))])
+    out = rollout(torch.from_numpy(motor), torch.from_numpy(context), ICDL)
+    events = {"switch": 0, "tie": 0, "rest capture": 0}
+    for i in range(num):
+        expected = reference_world.movement(motor[i], context[i], ICDL)
+        np.testing.assert_allclose(out.sensory[i].numpy(), expected.sensory, rtol=0, atol=1e-12, err_msg=str(i))
+        np.testing.assert_allclose(out.toy[i].numpy(), expected.record[:, 4:], rtol=0, atol=1e-12, err_msg=str(i))
+        np.testing.assert_allclose(out.magnet[i].numpy(), expected.record[:, 2:4], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(out.final_toy[i].numpy(), expected.final_toy, rtol=0, atol=1e-12)
+        assert np.array_equal(out.toy_mode[i].numpy(), expected.toy_mode), i
+        assert np.array_equal(out.stick_held[i].numpy(), expected.stick_held), i
+        assert bool(out.tool_path[i]) == expected.tool_path, i
+        for event in expected.events:
+            events[event] += 1
+    assert min(events.values()) >= 2, events  # every rare rule was met, so a test of it

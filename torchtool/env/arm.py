@@ -3,7 +3,8 @@
 Joint values q are in units of pi, already clipped to [-1, 1]. The cumulative absolute angles are
 ``a_j = 0.5 + sum_{k<=j} q_k``; the hand is at ``sum_j L_j (cos(pi a_j), sin(pi a_j))`` and the hand angle, the
 orientation of the last link used to orient a held stick, is ``((a_3 + 1) mod 2) - 1`` (units of pi, in [-1, 1)).
-At rest (q = 0) the arm is vertical and the hand is at (0, 1). Everything here is smooth in q.
+At rest (q = 0) the arm is vertical and the hand is at (0, 1). The hand's position is smooth in q; its wrapped
+angle jumps where a_3 crosses an odd integer.
 """
 
 from __future__ import annotations

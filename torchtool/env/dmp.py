@@ -56,8 +56,8 @@ def _coefficients(config: DmpConfig) -> np.ndarray:
 
 
 def coefficients(config: DmpConfig, dtype: torch.dtype, device: torch.device | str = "cpu") -> torch.Tensor:
-    """The unit-input responses of :func:`_coefficients` as a (1 + K, T) tensor."""
-    return torch.as_tensor(_coefficients(config), dtype=dtype, device=device)
+    """The unit-input responses of :func:`_coefficients` as a (1 + K, T) tensor: a copy, not the cache."""
+    return torch.tensor(_coefficients(config), dtype=dtype, device=device)
 
 
 def front_factor(goal: torch.Tensor, config: DmpConfig) -> torch.Tensor:

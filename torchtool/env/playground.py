@@ -250,18 +250,25 @@ def _checked_inputs(
 
     ``noise`` comes back None when the configuration has no handle noise.
     """
+    if not isinstance(config, EnvConfig):
+        raise TypeError(
+            f"config: expected an EnvConfig or None, got {type(config).__name__}; a profile is passed by name, "
+            "profile=..."
+        )
     motor = _as_float_tensor("motor", motor, spaces.MOTOR_DIM)
     context = _as_float_tensor("context", context, 2).to(dtype=motor.dtype, device=motor.device)
     if context.shape[0] != motor.shape[0]:
         raise ValueError(
             f"context: expected one row per motor command ({motor.shape[0]} agents), got {context.shape[0]} rows"
         )
+    context = context.clone()  # the Outcome keeps it: the caller may change its own tensor afterwards
     if config.stick.handle_noise <= 0:
         return motor, context, None
     num_steps = config.dmp.num_steps
     if noise is None:
         raise ValueError("noise: stick.handle_noise > 0 needs (A, T) standard-normal draws, got None")
-    if tuple(noise.shape) != (motor.shape[0], num_steps):
+    noise = _as_float_tensor("noise", noise, num_steps)
+    if noise.shape[0] != motor.shape[0]:
         raise ValueError(f"noise: expected shape ({motor.shape[0]}, {num_steps}), got {tuple(noise.shape)}")
     return motor, context, noise.to(dtype=motor.dtype, device=motor.device)
 
@@ -281,7 +288,8 @@ def rollout(
             [-1, 1] are clipped to [-1, 1], as the original does (model.md §1.1).
         context: (A, 2) toy position before the movement; cast to the motor's dtype. The stick starts at rest.
         config: an explicit environment configuration; overrides ``profile``.
-        profile: the named profile whose environment to use when ``config`` is None (default ``paper``).
+        profile: the named profile whose environment to use when ``config`` is None (default
+            :data:`~torchtool.config.DEFAULT_PROFILE`, ``icdl2016``).
         noise: (A, T) standard-normal draws for the held stick's angle noise (model.md §1.4); required when
             ``config.stick.handle_noise > 0``, ignored otherwise. See :func:`handle_noise`.
 
@@ -291,6 +299,7 @@ def rollout(
     Raises:
         ValueError: on a wrong shape, mismatched agent counts, a non-float dtype, non-finite values, an unknown
             profile or missing noise.
+        TypeError: for a ``config`` that is not an :class:`EnvConfig` (a profile's name goes in ``profile``).
     """
     if config is None:
         config = EnvConfig.for_profile(parse_profile(profile))
@@ -340,6 +349,8 @@ def reset_context(
     The stick is at rest and the arm at rest before every movement anyway, so only the toy needs drawing. Agent
     k's position depends only on its own stream and ``counter``.
     """
+    if dtype not in _FLOAT_DTYPES:
+        raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
     toy = (config or EnvConfig()).toy
     uniform = streams.uniform(counter, Purpose.RESET, 2)  # (A, 2) float64
     low = torch.tensor(toy.reset_low, dtype=torch.float64, device=uniform.device)
