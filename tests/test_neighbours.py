@@ -230,6 +230,63 @@ def test_every_search_refuses_tie_break_draws_that_are_not_float64(backend):
                 call(bad)
 
 
+@pytest.mark.parametrize("backend", ["kernels", "indexed", "torch"])
+def test_every_search_refuses_arguments_it_would_read_or_write_past(backend):
+    # The kernels do not check their indexes: a count beyond the capacity made a tree build write past its arrays.
+    memory = _context_memory(8)
+    rows, draw = torch.arange(30), torch.zeros(30, dtype=torch.float64)
+    context = memory.context[rows, :, 0].clone()
+    config = AgentConfig()
+    full = memory.count.clone()
+
+    def searches(points=memory.context, count=full, query=context, rows=rows, draw=draw):
+        counted = dataclasses.replace(memory, count=count)
+        return [
+            lambda: neighbours.nearest(points, count, query, rows, TieRule.RANDOM, draw),
+            lambda: neighbours.context_measures(counted, query, rows, config, draw, draw),
+            lambda: neighbours.contextual_choice(counted, query, rows, config, draw, draw),
+            lambda: neighbours.stored_exactly(points, count, query, rows),
+        ]
+
+    bad = [
+        ({"count": full + 80}, r"the counts must lie in \[0, the buffer.s capacity\]"),
+        ({"count": full - 100}, r"the counts must lie in \[0, the buffer.s capacity\]"),
+        ({"count": full.int()}, r"count as int64 of shape \(30,\), got torch.int32"),
+        ({"rows": torch.tensor([3, 3])}, "the rows must be distinct, got a repeated row"),
+        ({"rows": torch.tensor([5, 2, 5])}, "the rows must be distinct"),
+        ({"rows": torch.tensor([0, 30])}, r"the rows must lie in \[0, the number of queries\)"),
+        ({"rows": torch.tensor([[0]])}, "expected rows as a 1-D int64 tensor"),
+        ({"query": context[:, :1]}, r"expected (query|value) of shape \(30, 2\), got \(30, 1\)"),
+        ({"draw": draw[:29]}, r"expected draw\w* of shape \(30,\), got \(29,\)"),
+    ]
+    with use_backend(backend):
+        for search in searches(rows=torch.tensor([4, 1, 7])):
+            search()  # distinct rows in any order: accepted
+        for arguments, match in bad:
+            for k, search in enumerate(searches(**arguments)):
+                if k == 3 and "draw" in arguments:
+                    continue  # stored_exactly takes no draw
+                with pytest.raises(ValueError, match=match):
+                    search()
+        with pytest.raises(
+            ValueError, match=r"identical_min: the listed agents' nearest_slot must lie in \[0, the buffer's capacity\)"
+        ):
+            neighbours.identical_min(
+                memory.context, memory.competence, full, torch.full((30,), 80), rows, 0.001, 2, TieRule.RANDOM, draw
+            )
+
+
+@pytest.mark.parametrize("rule", list(TieRule))
+def test_points_whose_distances_overflow_are_never_found_by_any_backend(rule):
+    points = torch.full((1, 6, 400), 1e20)  # float32: every squared distance to 0 is +inf
+    points[0, :, ::2] = -1e20
+    count, query, rows = torch.tensor([400]), torch.zeros(1, 6), torch.tensor([0])
+    for backend in ("kernels", "indexed", "torch"):
+        with use_backend(backend):
+            index, sq = neighbours.nearest(points, count, query, rows, rule, torch.tensor([0.6], dtype=torch.float64))
+        assert index.tolist() == [-1] and sq.tolist() == [math.inf], (backend, rule)
+
+
 @pytest.mark.parametrize("backend", ["kernels", "torch"])
 def test_stored_exactly_finds_exact_copies_only(backend):
     buffer = torch.full((2, 3, 5), 9.0)

@@ -14,7 +14,7 @@ import numba as nb
 import numpy as np
 
 from torchtool.models import grid_index
-from torchtool.models._scan import CHUNK, _chunk_distances, _kth_smallest, _uniform_rank, kernel
+from torchtool.models._scan import CHUNK, _chunk_distances, _kth_smallest, _uniform_rank, check_indexes, kernel
 
 
 @nb.njit
@@ -41,7 +41,7 @@ def _nearest_one(points, count, query, a, random, draw, scale):
                 ties = 1
             elif s == best:
                 ties += 1
-    if random and ties > 1:
+    if random and ties > 1 and best < np.inf:  # points at +inf (overflowed distances) are never found, as by torch
         wanted = _uniform_rank(draw, ties)
         seen = 0
         for start in range(0, num, CHUNK):
@@ -203,6 +203,7 @@ def _best_known(competence, a, index, sq, keep, found, penalised, toy_norm, rand
 @kernel
 def nearest(points, count, query, rows, random, draw, scale, out_index, out_sq):
     """Nearest point of each listed agent: points (A, D, N), query (A, D); writes out_index (A,), out_sq (A,)."""
+    check_indexes(count, points.shape[2], rows, out_index.shape[0])
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         index, best = _nearest_one(points, count, query[a], a, random, np.float64(draw[a]), scale[0])
@@ -253,6 +254,8 @@ def context_measures(
     radius_sq, toy_norm, interest_norm = np.float64(params[0]), params[1], params[2]
     at_zero, empty, no_grasp = params[3], params[4], params[5]
     one = good_context.dtype.type(1)  # the scale, in the dtype that ``nearest`` passes its own in
+    check_indexes(count, context.shape[2], rows, out_good_slot.shape[0])
+    check_indexes(good_count, good_context.shape[2], rows[:0], out_good_slot.shape[0])
     for r in range(rows.shape[0]):
         m = agent_of[rows[r]]
         grid_index.refresh(context, count, m, grid_policy, grid_built, grid_start, grid_slots, grid_coords)
@@ -316,6 +319,7 @@ def contextual_choice(
     params = (known radius^2, toy normaliser). The radius query goes through the grids of ``context``.
     """
     radius_sq, toy_norm = np.float64(params[0]), params[1]
+    check_indexes(count, context.shape[2], rows, out_slot.shape[0])
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         num = count[a]
@@ -359,6 +363,10 @@ def identical_min(
     goals (A, 2, N); params = (radius^2,). The radius query goes through the grids of ``goals``.
     """
     radius_sq = np.float64(params[0])
+    check_indexes(count, goals.shape[2], rows, out_min.shape[0])
+    for r in range(rows.shape[0]):
+        if nearest_slot[rows[r]] < 0 or nearest_slot[rows[r]] >= goals.shape[2]:
+            raise ValueError("identical_min: the listed agents' nearest_slot must lie in [0, the buffer's capacity)")
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         num = count[a]
@@ -386,6 +394,7 @@ def stored_exactly(buffer, count, value, rows, out):
     buffer (A, D, N); coordinate 0 is compared first and the others only where it matches.
     """
     dims = buffer.shape[1]
+    check_indexes(count, buffer.shape[2], rows, buffer.shape[0])
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         first = value[a, 0]

@@ -153,3 +153,37 @@ def _kth_smallest(values, k):
     order = np.arange(values.shape[0])
     _select(values, order, np.int64(0), values.shape[0], k)
     return values[order[k]]
+
+
+@nb.njit(cache=True)
+def index_problem(count, capacity, rows, queries):
+    """What is wrong with a search's counts (A,) and listed rows (R,), in one pass.
+
+    0 nothing, 1 a count outside [0, capacity], 2 a row outside [0, queries), 3 a repeated row (rows in any order;
+    increasing ones are known distinct in the one pass).
+    """
+    for value in count:
+        if value < 0 or value > capacity:
+            return 1
+    previous = -1
+    increasing = True
+    for row in rows:
+        if row < 0 or row >= queries:
+            return 2
+        increasing = increasing and row > previous
+        previous = row
+    if not increasing and np.unique(rows).size != rows.size:
+        return 3
+    return 0
+
+
+@nb.njit
+def check_indexes(count, capacity, rows, queries):
+    """Raise where :func:`index_problem` finds one: every kernel's first step, before it reads or writes by index."""
+    problem = index_problem(count, capacity, rows, queries)
+    if problem == 1:
+        raise ValueError("search: the counts must lie in [0, the buffer's capacity]")
+    if problem == 2:
+        raise ValueError("search: the rows must lie in [0, the number of queries)")
+    if problem == 3:
+        raise ValueError("search: the rows must be distinct, got a repeated row")

@@ -33,7 +33,7 @@ import torch
 
 from torchtool.models import buffer_index
 from torchtool.models._prefetch import prefetch_range
-from torchtool.models._scan import CHUNK, _chunk_distances, _select, _uniform_rank, kernel
+from torchtool.models._scan import CHUNK, _chunk_distances, _select, _uniform_rank, check_indexes, kernel
 
 LEAF_SIZE = 32
 """Points per leaf (at most), apart from leaves of identical points."""
@@ -320,12 +320,10 @@ def _indexed_nearest_one(points, count, query, a, random, draw, scale, built, or
     ties = singles
     for r in range(num_runs):
         ties += runs[r, 1] - runs[r, 0]
-    if ties == 0:
+    if ties == 0 or best == np.inf:  # the brute force records a first point only below +inf
         return -1, best
     if random and ties > 1:
         return _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, _uniform_rank(draw, ties)), best
-    if best == np.inf:  # the brute force records a first point only below +inf
-        return -1, best
     return _tied_slot(order, a, tied, singles, tree_singles, runs, num_runs, np.int64(0)), best
 
 
@@ -334,6 +332,7 @@ def nearest(
     points, count, query, rows, random, draw, scale, min_build, built, order, tree_points, box, kind, out_index, out_sq
 ):
     """As ``_kernels.nearest``, through the agents' trees; first (re)builds those that need it (``min_build``)."""
+    check_indexes(count, points.shape[2], rows, out_index.shape[0])
     for r in nb.prange(rows.shape[0]):
         a = rows[r]
         _refresh(points, count, a, min_build, built, order, tree_points, box, kind)

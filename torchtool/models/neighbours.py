@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from torchtool.config import TieRule
+from torchtool.models import _scan
 
 SENTINEL = 1.0e15
 """Coordinate value of an unfilled slot (far from everything; squared distances stay finite in float32)."""
@@ -110,14 +111,15 @@ the A = 500 phase 1 of ``experiments/bench.py`` (icdl2016, float32, 2 threads), 
   from iteration 2,500, 3 % less; from iteration 1,000, 1 % more (within the spread)."""
 
 
-def _work(count: torch.Tensor, rows: torch.Tensor) -> int:
+def _work(count: torch.Tensor, rows: torch.Tensor, agent_of: torch.Tensor | None = None) -> int:
     """The (listed agent, stored item) pairs a search scans by brute force: the listed agents' counts, summed.
 
     Called only for the kernels, whose tensors are on the CPU, so summed by numpy rather than by torch's indexing and
     sum: some eleven calls per iteration (experiments/README.md, "The buffers' reads in one loop", "Three of those
     calls made lighter", which pairs this and two other trims against the code before).
     """
-    return int(count.numpy()[rows.numpy()].sum())
+    listed = rows.numpy() if agent_of is None else agent_of.numpy().take(rows.numpy(), mode="clip")
+    return int(count.numpy().take(listed, mode="clip").sum())  # rows out of range: the kernel refuses them
 
 
 @contextlib.contextmanager
@@ -273,6 +275,68 @@ def _check_draws(**draws: torch.Tensor) -> None:
             raise ValueError(f"{name}: expected float64 tie-break draws, got {draw.dtype}")
 
 
+def _host(tensor: torch.Tensor) -> np.ndarray:
+    """A small index tensor's values on the host, for the argument checks."""
+    return tensor.numpy() if tensor.is_cpu else tensor.cpu().numpy()
+
+
+def check_search(
+    search: str,
+    buffers: dict[str, tuple[torch.Tensor, torch.Tensor]],
+    rows: torch.Tensor,
+    **per_query: tuple[torch.Tensor, tuple[int, ...]],
+) -> None:
+    """Refuse arguments of the wrong shape or dtype, naming the search and the argument.
+
+    The indexes the arguments hold are checked where they are used: by every kernel first
+    (``_scan.check_indexes``), by the torch searches with :func:`_check_indexes`.
+
+    Args:
+        search: the search's name, for the messages.
+        buffers: name -> (buffer (A, D, N), count (A,) int64) of each memory it reads.
+        rows: (R,) int64 the distinct queries to answer (two threads must not write one query).
+        per_query: name -> (tensor, the shape it must have).
+
+    Raises:
+        ValueError: naming the argument, what it is and what is allowed.
+    """
+    if rows.dim() != 1 or rows.dtype != torch.int64:
+        raise ValueError(
+            f"{search}: expected rows as a 1-D int64 tensor, got {rows.dtype} of shape {tuple(rows.shape)}"
+        )
+    for name, (tensor, shape) in per_query.items():
+        if tuple(tensor.shape) != shape:
+            raise ValueError(f"{search}: expected {name} of shape {shape}, got {tuple(tensor.shape)}")
+    for name, (buffer, count) in buffers.items():
+        if buffer.dim() != 3:
+            raise ValueError(f"{search}: expected {name} of shape (A, D, N), got {tuple(buffer.shape)}")
+        if count.shape != buffer.shape[:1] or count.dtype != torch.int64:
+            raise ValueError(
+                f"{search}: expected {name}'s count as int64 of shape ({buffer.shape[0]},), got {count.dtype} of "
+                f"shape {tuple(count.shape)}"
+            )
+
+
+def _check_indexes(search: str, buffers: dict[str, tuple[torch.Tensor, torch.Tensor]], rows, queries: int) -> None:
+    """The torch searches' check of what the kernels check first: counts in [0, N], rows in range and distinct."""
+    listed = _host(rows)
+    for k, (name, (buffer, count)) in enumerate(buffers.items()):
+        capacity, values = buffer.shape[2], _host(count)
+        problem = _scan.index_problem(values, np.int64(capacity), listed if k == 0 else listed[:0], np.int64(queries))
+        if problem == 1:
+            raise ValueError(
+                f"{search}: the counts must lie in [0, the buffer's capacity], {capacity} for {name}; got "
+                f"{values.min()} to {values.max()}"
+            )
+        if problem == 2:
+            raise ValueError(
+                f"{search}: the rows must lie in [0, the number of queries), {queries}; got {listed.min()} to "
+                f"{listed.max()}"
+            )
+        if problem == 3:
+            raise ValueError(f"{search}: the rows must be distinct, got a repeated row")
+
+
 def _scatter(default: torch.Tensor, rows: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
     out = default.clone()
     out[rows] = values.to(out.dtype)
@@ -294,7 +358,7 @@ def nearest(
         points: (A, D, N) buffer.
         count: (A,) filled slots.
         query: (A, D) one query per agent.
-        rows: (R,) int64 the agents to search for.
+        rows: (R,) int64 the distinct agents to search for (see :func:`check_search`).
         tie_rule: the rule for exactly tied nearest points.
         draw: (A,) float64 tie-break draws.
         scale: multiplies the squared distances (2 for S_Block goals (c, 0, -c) compared by their contexts).
@@ -304,6 +368,8 @@ def nearest(
     """
     _check_draws(draw=draw)
     num, device = points.shape[0], points.device
+    dim = points.shape[1] if points.dim() == 3 else -1
+    check_search("nearest", {"points": (points, count)}, rows, query=(query, (num, dim)), draw=(draw, (num,)))
     index = torch.full((num,), -1, dtype=torch.int64, device=device)
     sq = torch.full((num,), float("inf"), dtype=points.dtype, device=device)
     random = tie_rule is TieRule.RANDOM
@@ -311,6 +377,7 @@ def nearest(
     if kernels is not None:
         _compiled_nearest(kernels, points, count, query, rows, random, draw, scale, index, sq)
         return index, sq
+    _check_indexes("nearest", {"points": (points, count)}, rows, num)
     head = _head(points, count, rows)
     if rows.numel() == 0 or head == 0:
         return index, sq
@@ -410,6 +477,17 @@ def context_measures(
         if num and bool(((agent_of < 0) | (agent_of >= agents)).any()):
             low, high = int(agent_of.min()), int(agent_of.max())
             raise ValueError(f"agent_of: the memory has agents 0 to {agents - 1}, got {low} to {high}")
+    elif memory.count.shape != (num,):
+        raise ValueError(f"context_measures: expected one query per memory agent, got {num} for {memory.count.shape}")
+    buffers = {"context": (memory.context, memory.count), "good_context": (memory.good_context, memory.good_count)}
+    check_search(
+        "context_measures",
+        buffers,
+        rows,
+        query=(context, (num, 2)),
+        draw_good=(draw_good, (num,)),
+        draw_interest=(draw_interest, (num,)),
+    )
     measures = ContextMeasures(
         good_slot=torch.full((num,), -1, dtype=torch.int64, device=device),
         good_distance=torch.full((num,), float("inf"), dtype=dtype, device=device),
@@ -422,6 +500,7 @@ def context_measures(
             agent_of = torch.arange(memory.count.shape[0], device=device)
         _compiled_context_measures(kernels, memory, context, rows, agent_of, config, draw_good, draw_interest, measures)
         return measures
+    _check_indexes("context_measures", buffers, rows, num)
     if agent_of is not None:  # the torch searches read one memory per query: copy the agents' memories
         memory = _MemoryRows(*(getattr(memory, name)[agent_of] for name in _MemoryRows._fields))
     slot, good_sq = nearest(memory.good_context, memory.good_count, context, rows, config.tie_rule, draw_good)
@@ -459,7 +538,7 @@ def _compiled_context_measures(
         config.interest_empty_value,
         config.competence_no_grasp,
     ]
-    _compiled_for(kernels.context_measures, _work(memory.count, agent_of[rows]))(
+    _compiled_for(kernels.context_measures, _work(memory.count, rows, agent_of))(
         _np(memory.context),
         _np(memory.competence),
         _np(memory.count),
@@ -538,6 +617,14 @@ def contextual_choice(
 
     _check_draws(draw_cap=draw_cap, draw_pick=draw_pick)
     num, device = context.shape[0], context.device
+    check_search(
+        "contextual_choice",
+        {"context": (memory.context, memory.count)},
+        rows,
+        query=(context, (memory.count.shape[0], 2)),
+        draw_cap=(draw_cap, (num,)),
+        draw_pick=(draw_pick, (num,)),
+    )
     slot = torch.full((num,), -1, dtype=torch.int64, device=device)
     new = torch.ones(num, dtype=torch.bool, device=device)
     penalised = config.known_context_choice is KnownContextChoice.PENALISED_NEAREST
@@ -563,6 +650,7 @@ def contextual_choice(
             _out(new),
         )
         return slot, new
+    _check_indexes("contextual_choice", {"context": (memory.context, memory.count)}, rows, num)
     head = max(_head(memory.context, memory.count, rows), 1)
     sq = squared_distances(memory.context[rows, :, :head], context[rows])  # (R, n)
     valid = torch.arange(head, device=device) < memory.count[rows, None]
@@ -598,6 +686,15 @@ def identical_min(
     """
     _check_draws(draw=draw)
     num = goals.shape[0]
+    capacity = goals.shape[-1]
+    check_search(
+        "identical_min",
+        {"goals": (goals, count)},
+        rows,
+        competence=(competence, (num, capacity)),
+        nearest_slot=(nearest_slot, (num,)),
+        draw=(draw, (num,)),
+    )
     out = torch.full((num,), float("inf"), dtype=goals.dtype, device=goals.device)
     random = tie_rule is TieRule.RANDOM
     kernels = _kernels_for(goals)
@@ -616,6 +713,12 @@ def identical_min(
             _out(out),
         )
         return out
+    _check_indexes("identical_min", {"goals": (goals, count)}, rows, num)
+    slots = _host(nearest_slot[rows])
+    if slots.size and (slots.min() < 0 or slots.max() >= capacity):
+        raise ValueError(
+            f"identical_min: the listed agents' nearest_slot must lie in [0, the buffer's capacity), {capacity}"
+        )
     head = max(_head(goals, count, rows), 1)
     centre = goals[rows, :, nearest_slot[rows]]  # (R, 2)
     sq = squared_distances(goals[rows, :, :head], centre) * 2.0
@@ -634,6 +737,9 @@ def stored_exactly(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tenso
         value: (A, D) the items to look for (compared in the buffer's dtype).
         rows: (R,) int64 the agents to answer for.
     """
+    num = buffer.shape[0]
+    dim = buffer.shape[1] if buffer.dim() == 3 else -1
+    check_search("stored_exactly", {"buffer": (buffer, count)}, rows, value=(value, (num, dim)))
     found = torch.zeros(rows.numel(), dtype=torch.bool, device=buffer.device)
     value = value.to(buffer.dtype)
     kernels = _kernels_for(buffer)
@@ -642,6 +748,7 @@ def stored_exactly(buffer: torch.Tensor, count: torch.Tensor, value: torch.Tenso
             _np(buffer), _np(count), _np(value), _np(rows), _out(found)
         )
         return found
+    _check_indexes("stored_exactly", {"buffer": (buffer, count)}, rows, num)
     head = _head(buffer, count, rows)
     if head <= 0:
         return found
