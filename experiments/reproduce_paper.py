@@ -14,6 +14,7 @@ configurations, conditions, agents and root seed), and a --resume that asks for 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import shutil
 import sys
 import time
@@ -224,9 +225,9 @@ def run_profile(
     return timing
 
 
-def _start_worker(threads: int) -> None:
-    """A profile's process: its share of the cores, and its end with the parent's (``torchtool.worker``)."""
-    worker.exit_with_parent()
+def _start_worker(threads: int, parent: int) -> None:
+    """A profile's process: its share of the cores, and its end with the parent's, ``parent`` (``torchtool.worker``)."""
+    worker.exit_with_parent(parent)
     worker.use_threads(threads)
 
 
@@ -239,7 +240,8 @@ def run_profiles(
     if jobs == 1:
         return {p: run_profile(p, args, config, seeds, labels, args.out) for p, config in configs.items()}
     context = multiprocessing.get_context("spawn")  # not fork: the parent's thread pools do not survive a fork
-    with ProcessPoolExecutor(jobs, mp_context=context, initializer=_start_worker, initargs=(threads,)) as pool:
+    starting = {"initializer": _start_worker, "initargs": (threads, os.getpid())}
+    with ProcessPoolExecutor(jobs, mp_context=context, **starting) as pool:
         futures = {
             p: pool.submit(run_profile, p, args, config, seeds, labels, args.out, position)
             for position, (p, config) in enumerate(configs.items())

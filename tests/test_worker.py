@@ -51,7 +51,7 @@ time.sleep(600)
 CHILD = """
 import time
 from torchtool import worker
-worker.exit_with_parent(0.05)
+worker.exit_with_parent(poll_seconds=0.05)
 print("watching", flush=True)
 time.sleep(600)
 """
@@ -77,6 +77,15 @@ def test_a_worker_ends_soon_after_its_parent_is_killed():
         if running(child):
             os.kill(child, 9)
         parent.kill()
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX process semantics")
+def test_a_worker_whose_parent_died_before_it_started_ends_at_once():
+    # The parent's id as the parent gave it (its own), not the one read when the worker starts (already another).
+    code = "from torchtool import worker; worker.exit_with_parent(parent=-5); import time; time.sleep(60)"
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, timeout=60, capture_output=True, text=True)
+    assert (done.returncode, done.stderr) == (1, "") and time.monotonic() - started < 50  # ended, not failed
 
 
 @pytest.mark.parametrize(

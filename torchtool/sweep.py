@@ -267,7 +267,9 @@ def _run_local(todo: list[ShardTask], out: Path, workers: int, report: SweepRepo
     queue = todo
     context = multiprocessing.get_context("spawn")  # fresh interpreters: no forked torch / numba thread state
     while queue:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=worker.exit_with_parent)
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=context, initializer=worker.exit_with_parent, initargs=(os.getpid(),)
+        )
         try:
             futures = {pool.submit(run_shard, task, str(out)): task for task in queue}
             outcome = _LocalOutcome(out, report, progress)

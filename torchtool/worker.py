@@ -55,13 +55,17 @@ def use_threads(threads: int) -> None:
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
 
-def exit_with_parent(poll_seconds: float = PARENT_POLL_SECONDS) -> None:
+def exit_with_parent(parent: int | None = None, poll_seconds: float = PARENT_POLL_SECONDS) -> None:
     """End this process at once (exit status 1) within ``poll_seconds`` of its parent's end, however it ended.
 
     A daemon thread watches the parent's process id; when the parent is gone the process is re-parented and the id
-    changes.
+    changes. ``parent`` is the id the parent gave its worker (its ``os.getpid()``): a worker starts some seconds after
+    it is spawned (it imports torch first), and a parent that died meanwhile is found at once, where the parent id
+    read then would already be the new parent's. None reads it now.
     """
-    parent = os.getppid()
+    parent = os.getppid() if parent is None else parent
+    if os.getppid() != parent:
+        os._exit(1)
 
     def watch() -> None:
         while os.getppid() == parent:
