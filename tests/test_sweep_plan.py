@@ -89,6 +89,12 @@ def test_a_sweep_file_without_counts_gets_the_papers_run_size():
         ),
         ('[vary]\n"agent.forward" = [1]\n', r"line 2: agent\.forward: value 1: agent\.forward is a group of fields"),
         ('[vary]\n"protocol.reset_period" = 10\n', r"line 2: protocol\.reset_period: expected a non-empty list"),
+        (  # each value valid alone, one cell impossible: refused before anything runs
+            '[vary]\n"env.toy.reset_low" = [[-0.5, -0.5], [0.2, 0.2]]\n'
+            '"env.toy.reset_high" = [[0.5, 0.5], [0.1, 0.1]]\n',
+            r"line 2: env\.toy\.reset_low: the cell env\.toy\.reset_low = \[0\.2, 0\.2\], env\.toy\.reset_high = "
+            r"\[0\.1, 0\.1\] is not a valid configuration: toy\.reset_low: expected a corner at or below",
+        ),
     ],
 )
 def test_malformed_sweep_files_name_the_line_and_the_field(text, match):

@@ -321,6 +321,17 @@ def _check_values(spec: SweepSpec, text: str, path: str) -> None:
         except (KeyError, ValueError, TypeError) as error:
             message = error.args[0] if error.args else str(error)
             raise _fail(path, text, field_path, f"value {value!r}: {message}") from None
+    if len(spec.vary) < 2:
+        return
+    names = [name for name, _ in spec.vary]
+    for combination in itertools.product(*(values for _, values in spec.vary)):  # values valid alone, not together
+        values = tuple(zip(names, combination, strict=True))
+        try:
+            _config(spec, spec.profile, values)
+        except (KeyError, ValueError, TypeError) as error:
+            message = error.args[0] if error.args else str(error)
+            cell = ", ".join(f"{n} = {v!r}" for n, v in values)
+            raise _fail(path, text, names[0], f"the cell {cell} is not a valid configuration: {message}") from None
 
 
 def parse(text: str, path: str = "<sweep>") -> SweepSpec:
