@@ -134,6 +134,42 @@ def test_context_measures_backends_agree(tie_rule, cap):
     assert float(measures.competence[0]) == float("-inf") and float(measures.interest[0]) == 1.0
 
 
+def _same(a: torch.Tensor, b: torch.Tensor) -> bool:
+    return a.shape == b.shape and bool(((a == b) | (torch.isnan(a) & torch.isnan(b))).all())
+
+
+@pytest.mark.parametrize("seed", [4, 9, 13])
+def test_in_float32_the_torch_searches_give_the_kernels_bits(seed):
+    # The kernels take each root correctly rounded and derive the competence and interest in float64, rounding once;
+    # torch's own float32 sqrt on CPU is not correctly rounded, and float32 divisions round twice. interest_pt's means
+    # still differ in the last bits: torch's CPU cumulative sum adds float32 values in float64, the kernels in float32.
+    memory = _context_memory(seed, torch.float32)
+    generator = torch.Generator().manual_seed(seed)
+    context = memory.context[torch.arange(30), :, 0].clone() + torch.rand(30, 2, generator=generator) * 0.03
+    draws = [torch.rand(30, dtype=torch.float64, generator=generator) for _ in range(2)]
+    rows = torch.arange(30)
+    for config in (AgentConfig(interest_radius=0.03), AgentConfig(interest_radius=0.03, interest_cap=3)):
+        measures = {}
+        for backend in ("kernels", "torch"):
+            with use_backend(backend):
+                measures[backend] = neighbours.context_measures(memory, context, rows, config, *draws)
+        for name in ("good_slot", "good_distance", "competence"):
+            assert _same(getattr(measures["kernels"], name), getattr(measures["torch"], name)), name
+        torch.testing.assert_close(measures["kernels"].interest, measures["torch"].interest, rtol=2e-6, atol=1e-7)
+    # A near tie on the penalised score, which torch's own sqrt decided the other way.
+    near = ContextMemory.empty(1, 2, torch.float32, "cpu")
+    near.context[0] = torch.tensor([[0.025363270193338394, 0.015120378695428371], [0.007158647291362286, 0.0221321843]])
+    near.competence[0] = torch.tensor([-0.30000001192092896, -0.29993292689323425])
+    near.count[:] = 2
+    config = AgentConfig(tie_rule=TieRule.LOWEST_INDEX, known_context_choice=KnownContextChoice.PENALISED_NEAREST)
+    zero, one = torch.zeros(1, 2), torch.zeros(1, dtype=torch.float64)
+    chosen = {}
+    for backend in ("kernels", "torch"):
+        with use_backend(backend):
+            chosen[backend] = neighbours.contextual_choice(near, zero, torch.tensor([0]), config, one, one)[0]
+    assert chosen["kernels"].tolist() == chosen["torch"].tolist() == [1]
+
+
 @pytest.mark.parametrize("tie_rule", list(TieRule))
 @pytest.mark.parametrize("choice", list(KnownContextChoice))
 def test_contextual_choice_backends_agree(tie_rule, choice):
@@ -430,6 +466,69 @@ def test_kd_tree_forgets_what_truncation_forgets(small_trees):
         with use_backend("indexed"):
             got = neighbours.nearest(state.context, state.count, query, rows, tie_rule, draw)
         assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
+
+
+def _both_backends(buffer, count, query, rows):
+    draw = torch.zeros(buffer.shape[0], dtype=torch.float64)
+    found = []
+    for backend in ("kernels", "indexed"):
+        with use_backend(backend):
+            found.append(neighbours.nearest(buffer, count, query, rows, TieRule.LOWEST_INDEX, draw))
+    return found
+
+
+def test_the_trees_follow_roll_backs_of_one_item_of_a_base_and_counts_below_them(small_trees):
+    generator = torch.Generator().manual_seed(0)
+    base = torch.rand(4, 2, 100, generator=generator)
+    count = torch.full((4,), 60)
+    query, rows = base[:, :, 59].clone(), torch.arange(4)
+    # One item rolled back, and a different one in its slot before any search: the tree must not keep the old one.
+    _both_backends(base, count, query, rows)  # trees over 60 points
+    truncate_((base,), (neighbours.SENTINEL,), count, count - 1)
+    base[:, :, 59] = 9.0
+    count += 1
+    expected, got = _both_backends(base, count, query, rows)
+    assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
+    # Trees over a view of some agents; the base rolled back and regrown: the view's trees are dropped whole.
+    view, view_count = base[1:3], count[1:3].clone()
+    query[1:3] = view[:, :, 55]  # a point that the roll-back replaces
+    _both_backends(view, view_count, query[1:3], torch.arange(2))
+    truncate_((base,), (neighbours.SENTINEL,), count, count - 10)
+    base[:, :, 50:60] = 9.0
+    count += 10
+    expected, got = _both_backends(view, view_count, query[1:3], torch.arange(2))
+    assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
+    # A count below what the trees cover, without a truncation (a snapshot's view of the memory): the old points only.
+    _both_backends(base, count, query, rows)
+    expected, got = _both_backends(base, count - 25, query, rows)
+    assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
+    assert int(kd_index.index_for(base).built.min()) > 0
+
+
+def test_the_grids_answer_for_counts_below_what_they_cover(monkeypatch):
+    # A snapshot's view of a contextual memory (metrics.preference_map) searches with its older, smaller counts.
+    monkeypatch.setattr(grid_index, "MIN_BUILD", 16)
+    monkeypatch.setattr(grid_index, "REBUILD_TAIL", 8)
+    memory = _context_memory(3)
+    config = AgentConfig(interest_radius=0.03)
+    generator = torch.Generator().manual_seed(1)
+    context = memory.context[torch.arange(30), :, 0].clone()
+    draws = [torch.rand(30, dtype=torch.float64, generator=generator) for _ in range(2)]
+    rows = torch.arange(30)
+    with use_backend("indexed"):
+        neighbours.context_measures(memory, context, rows, config, *draws)  # grids over every stored sample
+    assert int(grid_index.index_for(memory.context).built.max()) >= 16
+    older = dataclasses.replace(
+        memory, count=(memory.count - 20).clamp(min=0), good_count=memory.good_count.clamp(max=3)
+    )
+    results = {}
+    for backend in ("kernels", "indexed"):
+        with use_backend(backend):
+            measures = neighbours.context_measures(older, context, rows, config, *draws)
+            choice = neighbours.contextual_choice(older, context, rows, config, *draws)
+        results[backend] = (*measures.__dict__.values(), *choice)
+    for expected, got in zip(*results.values(), strict=True):
+        assert _same(expected, got)
 
 
 def test_auto_uses_the_trees_from_their_agents_memory_size_on(monkeypatch):

@@ -3,9 +3,10 @@
 Each kernel handles one agent per (parallel) loop iteration, in one pass over its feature-major buffer (A, D, N) (the
 radius queries and the nearest good context: over the cells of the agent's grid that the query reaches, ``grid_index``,
 where it has one), for the listed agents only (``rows``), and writes into preallocated outputs. Distances are computed a
-chunk of slots at a time into a small local buffer (a loop that vectorises), then scanned. Arithmetic stays in the
-buffers' dtype: float parameters come in a ``params`` array of that dtype. The results are exactly those of the torch
-implementation in ``neighbours.py``.
+chunk of slots at a time into a small local buffer (a loop that vectorises), then scanned. Distances and sums are
+computed in the buffers' dtype, and float parameters come in a ``params`` array of that dtype; a distance's square
+root, and the competence and interest derived from it and interest_pt's means, are float64 (numba promotes them),
+rounded once when stored. ``neighbours.py`` says where its torch operations can differ in the last bits.
 """
 
 from __future__ import annotations
@@ -153,7 +154,7 @@ def _half_difference(competence, a, index, keep, found, kept):
             else:
                 second += competence[a, index[i]]
             seen += 1
-    zero = competence[a, 0] * 0  # divide in the buffers' dtype
+    zero = competence[a, 0] * 0  # with the int64 counts numba divides in float64 (rounded once when stored)
     return abs(second / (zero + (kept - half)) - first / (zero + half))
 
 

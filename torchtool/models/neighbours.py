@@ -16,7 +16,7 @@ boundary distance (or, for the contextual inverse, tied on score and distance):
 Capped sets ("at most ``cap`` nearest points within a radius") keep every point strictly closer than the cap-th
 nearest one, and choose among the points at exactly that distance by the tie rule.
 
-Three implementations give the same results, bit for bit: torch operations (any device); numba kernels
+Three implementations: torch operations (any device); numba kernels
 (``_kernels.py``: one brute-force pass per agent, no intermediate arrays) on CPU; and per-agent indexes over the
 append-only buffers on CPU: for :func:`nearest`, k-d trees (``kd_index.py``: a tree descent plus a scan of the points
 appended since the tree was built), and for the radius queries over 2-D contexts (:func:`context_measures`'
@@ -28,6 +28,16 @@ per agent), and a :func:`nearest` call whose agents hold at least :data:`TREE_PO
 average, goes through the trees (by size: the brute force is faster on small memories, the trees on large ones).
 ``"kernels"`` never uses an index, ``"indexed"`` always (from ``kd_index.MIN_BUILD`` and ``grid_index.MIN_BUILD``
 points per agent).
+
+The kernels and the indexes give the same results bit for bit (they share ``_scan``'s distances). The torch
+operations give the same points, and the same values wherever the arithmetic allows: squared distances in the
+buffers' dtype, a distance's root correctly rounded and the competence and interest derived from it in float64,
+rounded once to the dtype, as the kernels do (:func:`_sqrt`). Two differences remain, in the last bits of values:
+torch's own float64 sqrt on the CPU is not correctly rounded (one unit in the last place for about 1 % of roots
+here), and interest_pt's sums of float32 competences, which the kernels add in float32, torch's CPU cumulative sum
+adds in float64 (tests/test_neighbours.py, "in float32 the torch searches give the kernels' bits"). A choice can
+therefore differ between the backends where two candidates tie to the last bit; the histories of the tests' runs
+are the same.
 """
 
 from __future__ import annotations
@@ -319,6 +329,8 @@ def check_search(
 
 def _check_indexes(search: str, buffers: dict[str, tuple[torch.Tensor, torch.Tensor]], rows, queries: int) -> None:
     """The torch searches' check of what the kernels check first: counts in [0, N], rows in range and distinct."""
+    if rows.is_meta:  # shapes without values (the device tests)
+        return
     listed = _host(rows)
     for k, (name, (buffer, count)) in enumerate(buffers.items()):
         capacity, values = buffer.shape[2], _host(count)
@@ -335,6 +347,22 @@ def _check_indexes(search: str, buffers: dict[str, tuple[torch.Tensor, torch.Ten
             )
         if problem == 3:
             raise ValueError(f"{search}: the rows must be distinct, got a repeated row")
+
+
+def _param(value: float, dtype: torch.dtype) -> float:
+    """A float parameter as the kernels get it: rounded to the buffers' dtype (``_params``), as a Python float."""
+    return float(torch.tensor(value, dtype=dtype, device="cpu"))
+
+
+def _sqrt(values: torch.Tensor) -> torch.Tensor:
+    """Square roots as the kernels take them (numpy's: correctly rounded) where torch's own differ.
+
+    torch's CPU sqrt is not correctly rounded here: on this project's machine (torch 2.13, AVX2) it differed from
+    numpy's in the last bit for about 16 % of float32 and 1.2 % of float64 values, whatever the batch. A float32 root
+    is taken in float64 and rounded once, which is the correctly rounded float32 root (but where torch's float64 root
+    is one unit off at a float32 rounding boundary, which no test has met). float64 roots are torch's own.
+    """
+    return values.double().sqrt().to(values.dtype) if values.dtype == torch.float32 else values.sqrt()
 
 
 def _scatter(default: torch.Tensor, rows: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
@@ -504,12 +532,13 @@ def context_measures(
     if agent_of is not None:  # the torch searches read one memory per query: copy the agents' memories
         memory = _MemoryRows(*(getattr(memory, name)[agent_of] for name in _MemoryRows._fields))
     slot, good_sq = nearest(memory.good_context, memory.good_count, context, rows, config.tie_rule, draw_good)
-    distance = torch.where(slot >= 0, good_sq.sqrt(), float("inf"))[rows]
+    # As the kernel: the distance and what is derived from it in float64, each rounded once to the dtype.
+    distance = torch.where(slot >= 0, good_sq.double().sqrt(), float("inf"))[rows]  # (R,) float64
     count = memory.count[rows]
     has_good = memory.good_count[rows] > 0
     value = _interest_pt(memory, context, rows, config, draw_interest, distance, has_good)
-    comp = torch.where(has_good, -distance / config.toy_normaliser, config.competence_no_grasp)
-    comp = torch.where(count > 0, comp, float("-inf"))
+    comp = torch.where(has_good, -distance / _param(config.toy_normaliser, dtype), config.competence_no_grasp)
+    comp = torch.where(count > 0, comp.to(dtype), float("-inf"))
     return ContextMeasures(
         slot,
         _scatter(measures.good_distance, rows, distance),
@@ -571,7 +600,10 @@ def _interest_pt(
     distance: torch.Tensor,
     has_good: torch.Tensor,
 ) -> torch.Tensor:
-    """interest_pt (R,) of the agents ``rows``, given their (R,) distance to the nearest good context (torch)."""
+    """interest_pt (R,) of the agents ``rows``, given their (R,) float64 distance to the nearest good context (torch).
+
+    The sums in the dtype, the means, their difference and the inverse distance in float64, as the kernel does.
+    """
     dtype, device = context.dtype, context.device
     random = config.tie_rule is TieRule.RANDOM
     count = memory.count[rows]
@@ -584,14 +616,15 @@ def _interest_pt(
     rank = torch.cumsum(same, dim=1)  # 1-based rank among the selected, by time
     values = memory.competence[rows, :head]
     # Sums in time order (a cumulative sum is a sequential scan on CPU), as the kernels and the reference do.
-    first = torch.where(same & (rank <= half[:, None]), values, 0.0).cumsum(dim=1)[:, -1] / half.clamp(min=1).to(dtype)
+    first = torch.where(same & (rank <= half[:, None]), values, 0.0).cumsum(dim=1)[:, -1]
     second = torch.where(same & (rank > half[:, None]), values, 0.0).cumsum(dim=1)[:, -1]
-    second = second / (num_same - half).clamp(min=1).to(dtype)
+    first = first.double() / half.clamp(min=1).double()
+    second = second.double() / (num_same - half).clamp(min=1).double()
     derivative = (second - first).abs()
-    scaled = distance / config.interest_distance_normaliser
+    scaled = distance / _param(config.interest_distance_normaliser, dtype)
     inverse = torch.where(scaled == 0, config.interest_new_value_at_zero, 1.0 / scaled)
-    new_value = torch.where(has_good, inverse, config.interest_empty_value)
-    value = torch.where(num_same >= config.interest_min_samples, derivative, new_value)
+    new_value = torch.where(has_good, inverse, _param(config.interest_empty_value, dtype))
+    value = torch.where(num_same >= config.interest_min_samples, derivative, new_value).to(dtype)
     return torch.where(count > 0, value, config.interest_empty_value)
 
 
@@ -659,7 +692,7 @@ def contextual_choice(
     candidates = keep_capped(candidates, sq, None if cap < 0 else cap, random, draw_cap[rows])
     score = memory.competence[rows, :head]
     if penalised:
-        score = score - sq.sqrt() / config.toy_normaliser
+        score = score - _sqrt(sq) / config.toy_normaliser
     score = torch.where(candidates, score, float("-inf"))
     best = candidates & (score == score.amax(dim=1, keepdim=True))
     best_sq = torch.where(best, sq, float("inf"))
@@ -714,7 +747,7 @@ def identical_min(
         )
         return out
     _check_indexes("identical_min", {"goals": (goals, count)}, rows, num)
-    slots = _host(nearest_slot[rows])
+    slots = _host(nearest_slot[rows]) if not rows.is_meta else np.zeros(0, np.int64)
     if slots.size and (slots.min() < 0 or slots.max() >= capacity):
         raise ValueError(
             f"identical_min: the listed agents' nearest_slot must lie in [0, the buffer's capacity), {capacity}"
