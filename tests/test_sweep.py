@@ -195,6 +195,45 @@ def _cli(*args: str, timeout: float = 300) -> subprocess.Popen:
             signal.signal(signal.SIGINT, previous)
 
 
+def _kill_one_of_two_running(out: Path, done: threading.Event, killed: list[int]) -> None:
+    """Kill the worker of one shard while another shard is running too (each partial folder names its pid)."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not done.is_set():
+        pids = []
+        for partial in shard.partial_folders(out):
+            try:
+                pids.append(int((partial / "worker.pid").read_text()))
+            except (OSError, ValueError):
+                continue
+        if len(set(pids)) >= 2:
+            os.kill(pids[0], signal.SIGKILL)
+            killed.append(pids[0])
+            return
+        time.sleep(0.01)
+
+
+@pytest.mark.slow  # a sweep with a worker killed while another runs a shard
+def test_a_dead_worker_fails_its_own_shard_only_and_the_others_run_again(tmp_path):
+    # The dead worker breaks the pool, which ends the other worker too: its shard is not the dead one's victim.
+    text = SWEEP.format(agents=8, shard_agents=2, low=30, high=60, attempts=10)
+    path = tmp_path / "two.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    process = _cli(str(path), "--out", str(out), "--workers", "2")
+    done, killed = threading.Event(), []
+    killer = threading.Thread(target=_kill_one_of_two_running, args=(out, done, killed))
+    killer.start()
+    stdout, stderr = process.communicate(timeout=600)
+    done.set()
+    killer.join()
+    assert killed, f"no two shards were seen running:\n{stdout}\n{stderr}"
+    assert process.returncode == 1, stdout + stderr
+    failed = json.loads((out / sweep.FAILED).read_text())
+    assert len(failed) == 1, failed  # the killed worker's shard alone
+    spec = sweep_plan.load(path)
+    assert sum(shard.is_complete(out, t.key) for t in sweep.tasks(spec)) == len(sweep.tasks(spec)) - 1
+
+
 @pytest.mark.slow  # a sweep killed and rerun; the fast suite has damaged outputs never taken as complete
 def test_killing_a_worker_mid_sweep_then_rerunning_runs_only_the_missing_shards(tmp_path):
     text = SWEEP.format(agents=4, shard_agents=2, low=30, high=60, attempts=10)

@@ -22,6 +22,7 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
 import sys
 import time
 import traceback
@@ -259,10 +260,10 @@ def _poll(
 def _run_local(todo: list[ShardTask], out: Path, workers: int, report: SweepReport, progress: Progress) -> None:
     """A process pool on this machine.
 
-    A dead worker (killed, out of memory) fails the shard it was running; the shards it had not started run in a
-    fresh pool. The workers end with this process (:func:`torchtool.worker.exit_with_parent`), and an interrupt
-    (KeyboardInterrupt, SystemExit) stops them at once and starts no further shard; the finished shards are kept, and
-    the same sweep started again resumes.
+    A dead worker (killed, out of memory) fails the shard it was running. Its death breaks the pool, which ends the
+    other workers: the shards they were running, and those not started, run in a fresh pool. The workers end with
+    this process (:func:`torchtool.worker.exit_with_parent`), and an interrupt (KeyboardInterrupt, SystemExit) stops
+    them at once and starts no further shard; the finished shards are kept, and the same sweep started again resumes.
     """
     queue = todo
     context = multiprocessing.get_context("spawn")  # fresh interpreters: no forked torch / numba thread state
@@ -272,7 +273,7 @@ def _run_local(todo: list[ShardTask], out: Path, workers: int, report: SweepRepo
         )
         try:
             futures = {pool.submit(run_shard, task, str(out)): task for task in queue}
-            outcome = _LocalOutcome(out, report, progress)
+            outcome = _LocalOutcome(out, report, progress, pool)
             _poll(futures, lambda futures=futures: min(workers, sum(f.running() for f in futures)), progress, outcome)
         except BaseException:
             _stop(pool)
@@ -298,10 +299,26 @@ def _stop(pool: ProcessPoolExecutor) -> None:
 class _LocalOutcome:
     """What to do with a finished future of the process pool."""
 
-    def __init__(self, out: Path, report: SweepReport, progress: Progress) -> None:
-        self.out, self.report, self.progress = out, report, progress
+    def __init__(self, out: Path, report: SweepReport, progress: Progress, pool: ProcessPoolExecutor) -> None:
+        self.out, self.report, self.progress, self.pool = out, report, progress, pool
         self.retry: list[ShardTask] = []
         self.started_any = False
+
+    def _ended_by_the_pool(self, task: ShardTask) -> bool:
+        """Whether the shard's worker is alive or was ended by the broken pool (SIGTERM), not dead by itself.
+
+        A broken pool sets its futures' errors first, then terminates the workers left; the shard's worker is the
+        one its partial folder names. Where that cannot be told, the shard is taken as its worker's victim.
+        """
+        processes = getattr(self.pool, "_processes", None) or {}  # the pool has no public handle on its workers
+        for partial in partial_folders(self.out, task.key):
+            try:
+                pid = int((partial / "worker.pid").read_text())
+            except (OSError, ValueError):
+                continue
+            process = processes.get(pid)
+            return process is not None and process.exitcode in (None, -signal.SIGTERM)
+        return False
 
     def __call__(self, task: ShardTask, future) -> None:
         error = future.exception()
@@ -310,6 +327,9 @@ class _LocalOutcome:
             _record(self.report, self.progress, task, future.result())
         elif isinstance(error, BrokenProcessPool) and not partial_folders(self.out, task.key):
             self.retry.append(task)  # never started: its worker died running another shard
+        elif isinstance(error, BrokenProcessPool) and self._ended_by_the_pool(task):
+            self.started_any = True
+            self.retry.append(task)  # its worker was ended because another one died
         else:
             self.started_any = True
             if isinstance(error, BrokenProcessPool):
