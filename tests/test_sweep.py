@@ -314,6 +314,15 @@ def test_a_folder_of_other_files_is_not_taken_for_a_new_sweep(tmp_path):
     assert (out / "phase2.parquet").read_bytes() == b"another run's table"
 
 
+def test_a_plan_half_written_by_a_killed_first_run_does_not_block_the_folder(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / f".{sweep.PLAN}.tmp-999").write_text('{"profile": ')  # its writer was killed before the rename
+    sweep.check_plan(_spec(), out)
+    assert sorted(p.name for p in out.iterdir()) == [sweep.PLAN]
+    sweep.check_plan(_spec(), out)  # the same sweep again: accepted
+
+
 def test_a_folder_runs_one_sweep_at_a_time(tmp_path, monkeypatch):
     out = tmp_path / "out"
     with files.FolderLock(out), pytest.raises(sweep_plan.SweepError, match="is in use: another run is writing"):

@@ -89,6 +89,21 @@ def test_a_sweep_file_without_counts_gets_the_papers_run_size():
         ),
         ('[vary]\n"agent.forward" = [1]\n', r"line 2: agent\.forward: value 1: agent\.forward is a group of fields"),
         ('[vary]\n"protocol.reset_period" = 10\n', r"line 2: protocol\.reset_period: expected a non-empty list"),
+        (
+            '[vary]\n"agent.space_epsilon" = [0.05, 0.1, 0.05]\n',
+            r"line 2: agent\.space_epsilon: expected each value "
+            r"once \(each is a cell\), got 0\.05 more",
+        ),
+        (
+            "[vary]\nagent.space_epsilon = [0.05, 0.2]\n",
+            r"agent: a table in \[vary\]: quote a dotted field path, "
+            r'"agent\.space_epsilon" = \.\.\.',
+        ),
+        (
+            "[set]\nprotocol.attempts = 7\n",
+            r"protocol: a table in \[set\]: quote a dotted field path, "
+            r'"protocol\.attempts" = \.\.\.',
+        ),
         (  # each value valid alone, one cell impossible: refused before anything runs
             '[vary]\n"env.toy.reset_low" = [[-0.5, -0.5], [0.2, 0.2]]\n'
             '"env.toy.reset_high" = [[0.5, 0.5], [0.1, 0.1]]\n',

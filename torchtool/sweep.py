@@ -151,6 +151,8 @@ def check_plan(spec: SweepSpec, out: Path) -> None:
     path = out / PLAN
     mine = json.loads(json.dumps(plan(spec), default=str))
     if not path.exists():
+        for stale in out.glob(f".{PLAN}.tmp-*"):  # a first run killed while it wrote its plan (the folder is locked)
+            stale.unlink(missing_ok=True)
         if any(out.iterdir()):
             raise SweepError(
                 f"{out} holds no sweep ({PLAN} is missing) but is not empty: a sweep's tables would replace the "

@@ -294,14 +294,28 @@ def _read_fields(data: dict, text: str, path: str) -> tuple[tuple, tuple]:
     vary = data.get("vary", {})
     if not isinstance(vary, dict):
         raise _fail(path, text, "vary", "expected a table of field paths and lists of values")
+    fixed = data.get("set", {})
+    if not isinstance(fixed, dict):
+        raise _fail(path, text, "set", "expected a table of field paths and values")
+    for table, given in (("vary", vary), ("set", fixed)):
+        for field_path, value in given.items():
+            if isinstance(value, dict):  # TOML reads an unquoted dotted key as nested tables
+                inner = next(iter(value), "...")
+                raise _fail(
+                    path, text, field_path, f"a table in [{table}]: quote a dotted field path, "
+                    f'"{field_path}.{inner}" = ...'
+                )  # fmt: skip
     items = []
     for field_path, values in vary.items():
         if not isinstance(values, list) or not values:
             raise _fail(path, text, field_path, f"expected a non-empty list of values, got {values!r}")
+        seen = [json.dumps(v, sort_keys=True) for v in values]
+        repeated = sorted({v for v in seen if seen.count(v) > 1})
+        if repeated:
+            raise _fail(
+                path, text, field_path, f"expected each value once (each is a cell), got {', '.join(repeated)} more"
+            )
         items.append((field_path, tuple(values)))
-    fixed = data.get("set", {})
-    if not isinstance(fixed, dict):
-        raise _fail(path, text, "set", "expected a table of field paths and values")
     for field_path in fixed:
         if field_path in vary:
             raise _fail(path, text, field_path, "both varied and set: give it in one of [vary] and [set]")
