@@ -286,6 +286,44 @@ def test_partial_or_damaged_outputs_are_never_taken_as_complete(tmp_path, refere
     _assert_same(_merged(out), reference)
 
 
+def test_a_shard_with_a_same_size_corruption_or_another_file_list_is_not_complete(tmp_path, executed):
+    spec = _spec()
+    out = tmp_path / "out"
+    shutil.copytree(executed[0], out)
+    first, second, *_ = (t.key for t in sweep.tasks(spec))
+    assert shard.is_complete(out, first) and shard.is_complete(out, second)
+    table = shard.folder(out, first) / "phase2.parquet"
+    data = bytearray(table.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one byte flipped: the size is the same, the SHA-256 is not
+    table.write_bytes(bytes(data))
+    assert not shard.is_complete(out, first)
+    marker_path = shard.folder(out, second) / shard.MARKER
+    marker = json.loads(marker_path.read_text())
+    del marker["files"]["attempts.parquet"]  # a marker that lists fewer files than the tables
+    marker_path.write_text(json.dumps(marker))
+    assert not shard.is_complete(out, second)
+
+
+@pytest.mark.parametrize(
+    ("changed", "named"),
+    [
+        ("interests_every = 10\n", "interests_every = 5\n"),
+        ('conditions = ["GC", "MI"]\n', 'conditions = ["MI", "GC"]\n'),
+    ],
+)
+def test_a_folder_refuses_a_sweep_that_samples_or_numbers_its_agents_otherwise(tmp_path, changed, named):
+    # Neither changes a shard's key; each changes the tables the shards wrote (the interests' sampling, the agents'
+    # numbers), so the plan must refuse them.
+    out = tmp_path / "out"
+    out.mkdir()
+    text = SWEEP.format(agents=4, shard_agents=2, low=15, high=30, attempts=4)
+    sweep.check_plan(sweep_plan.parse(text, "a.toml"), out)
+    other = sweep_plan.parse(text.replace(changed, named), "b.toml")
+    assert {t.key for t in sweep.tasks(other)} == {t.key for t in sweep.tasks(sweep_plan.parse(text, "a.toml"))}
+    with pytest.raises(sweep_plan.SweepError, match="holds another sweep"):
+        sweep.check_plan(other, out)
+
+
 def test_a_folder_holds_one_sweep(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
