@@ -71,6 +71,13 @@ def test_a_sweep_file_without_counts_gets_the_papers_run_size():
         ('conditions = ["GC", "MI", "GC"]\n', r"line 1: conditions: expected each condition once, got \['GC'\] more"),
         ('conditions = "GC"\n', r"line 1: conditions: expected a list of condition names, got 'GC'"),
         ("agents = 0\n", r"line 1: agents: expected a positive integer, got 0"),
+        ("agents = true\n", r"line 1: agents: expected a positive integer, got True"),
+        ("conditions = []\n", r"line 1: conditions: expected at least one condition"),
+        ('preset = "ablation"\nprofile = "paper"\n', r"line 2: profile: not used with preset = 'ablation'"),
+        (  # a varied value is checked with the [set] values: this corner is fine alone, not below the set one
+            '[set]\n"env.toy.reset_high" = [0.1, 0.1]\n[vary]\n"env.toy.reset_low" = [[0.2, 0.2]]\n',
+            r"line 4: env\.toy\.reset_low: value \[0\.2, 0\.2\]: toy\.reset_low: expected a corner at or below",
+        ),
         ("experience = []\n", r"line 1: experience: expected a non-empty list of positive integers"),
         ("seed = 18446744073709551616\n", r"line 1: seed: expected a 64-bit integer in \[-2\*\*63, 2\*\*64\)"),
         (
