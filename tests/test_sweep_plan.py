@@ -74,6 +74,11 @@ def test_a_sweep_file_without_counts_gets_the_papers_run_size():
         ("agents = true\n", r"line 1: agents: expected a positive integer, got True"),
         ("conditions = []\n", r"line 1: conditions: expected at least one condition"),
         ('preset = "ablation"\nprofile = "paper"\n', r"line 2: profile: not used with preset = 'ablation'"),
+        (
+            'preset = "ablation"\n[set]\n"agent.space_epsilon" = 0.1\n',
+            r"line 3: agent\.space_epsilon: flipped by "
+            r"preset = 'ablation': it cannot also be set",
+        ),
         (  # a varied value is checked with the [set] values: this corner is fine alone, not below the set one
             '[set]\n"env.toy.reset_high" = [0.1, 0.1]\n[vary]\n"env.toy.reset_low" = [[0.2, 0.2]]\n',
             r"line 4: env\.toy\.reset_low: value \[0\.2, 0\.2\]: toy\.reset_low: expected a corner at or below",

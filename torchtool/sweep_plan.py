@@ -372,6 +372,11 @@ def parse(text: str, path: str = "<sweep>") -> SweepSpec:
         preset=preset,
         interests_every=data.get("interests_every", COUNT_DEFAULTS["interests_every"]),
     )
+    if preset is not None:  # a set field the preset flips would be the same in a cell and its reference
+        flipped = {name for _, _, values in _preset_cells(preset) for name, _ in values}
+        for field_path, _ in fixed:
+            if field_path in flipped:
+                raise _fail(path, text, field_path, f"flipped by preset = {preset.value!r}: it cannot also be set")
     _check_values(spec, text, path)
     return spec
 
