@@ -96,6 +96,13 @@ def test_the_demonstration_captures_the_toy_in_the_playground(profile):
         assert tuple(spaces.context(shown.sensory[None])[0].tolist()) == pytest.approx(problem.position)
 
 
+def test_the_demonstrator_refuses_a_playground_with_the_sticks_angle_noise():
+    env = Config.for_profile("icdl2016").env
+    noisy = dataclasses.replace(env, stick=dataclasses.replace(env.stick, handle_noise=0.1))
+    with pytest.raises(ValueError, match=r"demonstrator: .* without the stick's angle noise; got stick.handle_noise"):
+        demonstrator.find(noisy, (0.0, 1.25))
+
+
 def test_a_demonstration_lands_in_exactly_the_documented_memories(trained):
     state, config = trained.state, trained.config
     state.restore_(trained.snapshots[150])

@@ -41,7 +41,7 @@ from torchtool.config import (
     Routing,
     Strategy,
 )
-from torchtool.env import Outcome, rollout
+from torchtool.env import Outcome, handle_noise, rollout
 from torchtool.interest import ContextInterest, GoalInterest, point_competence, space_interest
 from torchtool.memory import ContextMemory, SampleMemory
 from torchtool.models.forward_mlp import (
@@ -938,7 +938,7 @@ def step(
     # 3. The inverse chain down to a motor command, with the exploration noise.
     inference = infer_motor(state, agent, goal, choice, draws, active)
     # 4. Execute (model.md §1).
-    outcome = rollout(inference.motor, context, config.env)
+    outcome = rollout(inference.motor, context, config.env, noise=_handle_noise(state, counter, config))
     # 5. Credit the sensorimotor models, then the interest models.
     learned = credit_(state, config, goal, choice, inference, outcome, draws, counter, active)
     # The toy stays where the movement left it; the arm and the stick return to rest (model.md §1.7 step 7).
@@ -985,12 +985,17 @@ def _observed(observations: dict[Model, Observation], name: str, state: AgentSta
     return torch.stack([getattr(observations[head], name) for head in Model], dim=1)
 
 
+def _handle_noise(state: AgentState, counter: torch.Tensor, config: Config) -> torch.Tensor | None:
+    """The held stick's angle noise of the movement at ``counter`` (A, T), or None where the option is off (§1.4)."""
+    return handle_noise(state.streams, counter, config.env) if config.env.stick.handle_noise > 0 else None
+
+
 def babble_(state: AgentState, config: Config, counter: torch.Tensor, active: torch.Tensor | None = None) -> None:
     """One bootstrap movement: a uniformly random command, sensorimotor models only (model.md §2.11)."""
     num = state.num_agents
     active = torch.ones(num, dtype=torch.bool, device=state.context.device) if active is None else active
     uniform = state.streams.uniform(counter, Purpose.BOOTSTRAP_MOTOR, spaces.MOTOR_DIM)
     motor = _box(uniform, spaces.MOTOR_BOUND, state.dtype)
-    outcome = rollout(motor, state.context, config.env)
+    outcome = rollout(motor, state.context, config.env, noise=_handle_noise(state, counter, config))
     learn_sensorimotor_(state, motor, outcome.sensory, outcome.stick_grasped, active, config, counter)
     state.context = torch.where(active[:, None], outcome.final_toy.to(state.dtype), state.context)

@@ -100,7 +100,14 @@ def find(
 
     Raises:
         DemonstrationError: if no start passes the check in the playground.
+        ValueError: for a playground with the held stick's angle noise (``stick.handle_noise`` > 0): the search and
+            its check are deterministic, and a demonstration under noise is not defined here.
     """
+    if config.stick.handle_noise > 0:
+        raise ValueError(
+            f"demonstrator: the experimenter's demonstration is searched in a playground without the stick's angle "
+            f"noise; got stick.handle_noise = {config.stick.handle_noise:g} (the modeling setting needs 0)"
+        )
     generator = torch.Generator().manual_seed(seed)
     motor = 2.0 * torch.rand(starts, spaces.MOTOR_DIM, generator=generator, dtype=torch.float64) - 1.0
     motor.requires_grad_(True)
