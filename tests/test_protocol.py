@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from torchtool.config import Condition, Config, NoisePlacement, Phase2Start, ProblemSpec, ProtocolConfig
-from torchtool.protocol import ProtocolRun, condition_seeds, init_agents, run
+from torchtool.protocol import ProtocolRun, condition_seeds, init_agents, phase1_, phase2, run
 from torchtool.rng import derive_seeds
 
 REACHABLE = (ProblemSpec("a", (-0.2, 0.7)), ProblemSpec("b", (0.0, 0.7)), ProblemSpec("c", (0.2, 0.7)))
@@ -136,6 +136,25 @@ def _phase1_done(profile: str) -> ProtocolRun:
 
 def _same(a, b) -> bool:
     return all(torch.equal(getattr(a, n).nan_to_num(7.0), getattr(b, n).nan_to_num(7.0)) for n in ("chosen", "p_hand"))
+
+
+def test_seeds_dtypes_conditions_and_iteration_ranges_a_run_cannot_use_are_refused():
+    config = Config.for_profile("paper", phase1_iterations=10, experience=(10,), attempts=2)
+    for seeds in (torch.tensor([1.5, 2.7]), torch.tensor([True, False]), [1.0, 2.0], [1, 2.5]):
+        with pytest.raises(ValueError, match="seeds?: expected"):  # taken for 1 and 2 (or 1 and 0) before
+            init_agents(config, seeds, ["GC", "MC"])
+    for dtype in (torch.float16, torch.bfloat16, torch.int32):
+        with pytest.raises(ValueError, match=rf"dtype: expected torch.float32 or torch.float64, got {dtype}"):
+            init_agents(config, torch.tensor([1, 2]), ["GC", "MC"], dtype=dtype)
+    assert init_agents(config, [3, 2**64 - 1], ["GC", "MC"]).seeds.tolist() == [3, -1]  # 64-bit seeds, as listed
+    with pytest.raises(ValueError, match="conditions: expected each condition once, got GC more than once"):
+        condition_seeds(0, ["GC", "gc"], 2)  # the same agents twice, counted as independent
+    state = init_agents(config, torch.tensor([1, 2]), ["GC", "MC"])
+    for start, stop in ((-1, 0), (0, 11), (5, 4), (0.5, 3)):
+        with pytest.raises(ValueError, match=r"phase 1: expected iterations 0 <= start <= stop <= phase1_iterations"):
+            phase1_(state, config, None, start=start, stop=stop)
+    with pytest.raises(ValueError, match=r"level_index: expected an index of protocol.experience, in \[0, 1\)"):
+        phase2(state, config, -1)
 
 
 def test_a_level_index_outside_experience_is_refused():

@@ -9,7 +9,8 @@ record::
     -> playground rollout -> sensory outcome (A, 17)               rollout -> Outcome
     -> credit outcome to a model -> update interest                credit_ -> Learned
 
-The first three stages read the state and write nothing; only :func:`credit_` writes. The hand and the tool
+The first three stages read the state and write nothing; :func:`credit_` writes the models, and the step then the
+toy's new position (the next context). The hand and the tool
 strategies share one code path through :data:`TOY_ROUTES`; which model infers from which goal is
 :func:`controller_of`.
 
@@ -843,7 +844,8 @@ def _learn_forward_(
 def interest_gate(on_toy: torch.Tensor, controller: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
     """(A,) bool whether the controller's interest model learns from the movement (model.md §2.5).
 
-    Models 1 and 2 always do; model 3 or 4 unless the movement was routed to the other contextual model.
+    Models 1 and 2 always do; model 3 or 4 when the movement was routed to it, or to neither (a toy that did not
+    move: ``NO_MODEL``), not when it was routed to the other contextual model.
     """
     return ~on_toy | (label == controller) | (label == NO_MODEL)
 

@@ -25,7 +25,7 @@ from torchtool.env import reset_context
 from torchtool.footprint import check_fits
 from torchtool.models.neighbours import stored_exactly
 from torchtool.recorded import logged
-from torchtool.rng import derive_seeds
+from torchtool.rng import RandomStreams, derive_seeds
 from torchtool.social import SocialSettings, demonstrate_, find_demonstrations
 from torchtool.spaces import Space
 
@@ -47,8 +47,11 @@ def condition_seeds(
         labels: the condition of each agent, in the same order.
     """
     seeds, labels = [], []
-    for item in conditions:
-        condition = parse_condition(item)
+    parsed = [parse_condition(item) for item in conditions]
+    repeated = sorted({c.value for c in parsed if parsed.count(c) > 1})
+    if repeated:  # its agents would be the same agents twice, counted as independent
+        raise ValueError(f"conditions: expected each condition once, got {', '.join(repeated)} more than once")
+    for condition in parsed:
         seeds.append(derive_seeds(root_seed, agents, salt=1 + list(Condition).index(condition)))
         labels += [condition] * agents
     if not seeds:
@@ -72,7 +75,12 @@ def init_agents(
         ValueError: for no agents, mismatched lengths, an unknown condition, or GFI / MFI without forward models.
         torchtool.footprint.TooLarge: for memories larger than the machine's memory.
     """
-    seeds = torch.as_tensor(seeds, dtype=torch.int64, device=device)
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
+    if isinstance(seeds, torch.Tensor) and seeds.dim() != 1:
+        raise ValueError(f"seeds: expected a non-empty 1-D tensor of per-agent seeds, got shape {tuple(seeds.shape)}")
+    listed = seeds if isinstance(seeds, torch.Tensor) else list(seeds)  # integers only: 1.5 would be taken for 1
+    seeds = RandomStreams.from_seeds(listed).seeds.to(device)
     if seeds.dim() != 1 or seeds.numel() < 1:
         raise ValueError(f"seeds: expected a non-empty 1-D tensor of per-agent seeds, got shape {tuple(seeds.shape)}")
     if len(conditions) != seeds.numel():
@@ -162,9 +170,17 @@ def phase1_(
     """Phase-1 iterations ``start + 1 .. stop`` (1-based t; default all), in place (model.md §2.12, §3.2).
 
     Before iteration t with t mod reset_period == 0 the toy is reset. ``on_iteration(t)`` is called after each.
+
+    Raises:
+        ValueError: unless 0 <= start <= stop <= protocol.phase1_iterations.
     """
     protocol = config.protocol
     stop = protocol.phase1_iterations if stop is None else stop
+    if not (is_integer(start) and is_integer(stop) and 0 <= start <= stop <= protocol.phase1_iterations):
+        raise ValueError(
+            f"phase 1: expected iterations 0 <= start <= stop <= phase1_iterations = {protocol.phase1_iterations}, "
+            f"got start = {start!r}, stop = {stop!r}"
+        )
     num = state.num_agents
     device = state.context.device
     everyone = torch.ones(num, dtype=torch.bool, device=device)
@@ -280,6 +296,11 @@ def phase2(
             names (docs/model.md "Social scaffolding").
     """
     protocol = config.protocol
+    levels = len(protocol.experience)
+    if not (is_integer(level_index) and 0 <= level_index < levels):  # a negative index would shift the counters
+        raise ValueError(
+            f"level_index: expected an index of protocol.experience, in [0, {levels}), got {level_index!r}"
+        )
     num, device = state.num_agents, state.context.device
     social = SocialSettings.uniform(protocol.social, num, device) if social is None else _checked(social, num)
     hint = social.hint_strength.to(device) if social.hints else None
