@@ -141,7 +141,7 @@ def _same(a, b) -> bool:
 def test_seeds_dtypes_conditions_and_iteration_ranges_a_run_cannot_use_are_refused():
     config = Config.for_profile("paper", phase1_iterations=10, experience=(10,), attempts=2)
     for seeds in (torch.tensor([1.5, 2.7]), torch.tensor([True, False]), [1.0, 2.0], [1, 2.5]):
-        with pytest.raises(ValueError, match="seeds?: expected"):  # taken for 1 and 2 (or 1 and 0) before
+        with pytest.raises(ValueError, match=r"seeds?: expected"):  # taken for 1 and 2 (or 1 and 0) before
             init_agents(config, seeds, ["GC", "MC"])
     for dtype in (torch.float16, torch.bfloat16, torch.int32):
         with pytest.raises(ValueError, match=rf"dtype: expected torch.float32 or torch.float64, got {dtype}"):
