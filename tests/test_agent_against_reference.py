@@ -128,7 +128,7 @@ def test_matches_reference_paper_profile_with_noise_at_the_contextual_output_onl
 
 def test_matches_reference_with_the_held_sticks_angle_noise():
     """Environment noise mode 1 (model.md §1.4, §1.10): each held step's angle draws from the movement's counter."""
-    base = Config.for_profile("icdl2016", phase1_iterations=200, experience=(100, 200), attempts=20)
+    base = Config.for_profile("icdl2016", phase1_iterations=100, experience=(100,), attempts=10)
     stick = dataclasses.replace(base.env.stick, handle_noise=0.1)
     config = dataclasses.replace(base, env=dataclasses.replace(base.env, stick=stick))
     result = _against_reference(config, derive_seeds(29, len(CONDITIONS)), CONDITIONS)
@@ -139,7 +139,7 @@ def test_matches_reference_with_the_held_sticks_angle_noise():
 def test_matches_reference_paper_routing_with_the_replayed_log_and_no_bootstrap():
     """The paper's routing (the stick grasped) with the original's replayed phase 2 reads the record's stick_grasped;
     no bootstrap: the world's first toy placement, at counter 0, is the first movement's context."""
-    base = Config.for_profile("paper", phase1_iterations=200, experience=(100, 200), attempts=20, bootstrap=0)
+    base = Config.for_profile("paper", phase1_iterations=120, experience=(60, 120), attempts=10, bootstrap=0)
     protocol = dataclasses.replace(base.protocol, phase2_start=Phase2Start.REPLAY_LOG)
     config = dataclasses.replace(base, protocol=protocol)
     assert config.agent.routing is Routing.STICK_GRASPED

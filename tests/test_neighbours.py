@@ -269,7 +269,7 @@ def test_every_search_refuses_tie_break_draws_that_are_not_float64(backend):
 @pytest.mark.parametrize("backend", ["kernels", "indexed", "torch"])
 def test_every_search_refuses_arguments_it_would_read_or_write_past(backend):
     # The kernels do not check their indexes: a count beyond the capacity made a tree build write past its arrays.
-    memory = _context_memory(8)
+    memory = _context_memory(8, torch.float32)  # float32: the trees' compilation the other k-d tests make
     rows, draw = torch.arange(30), torch.zeros(30, dtype=torch.float64)
     context = memory.context[rows, :, 0].clone()
     config = AgentConfig()
