@@ -212,22 +212,28 @@ def _kill_one_of_two_running(out: Path, done: threading.Event, killed: list[int]
         time.sleep(0.01)
 
 
-@pytest.mark.slow  # a sweep with a worker killed while another runs a shard
-def test_a_dead_worker_fails_its_own_shard_only_and_the_others_run_again(tmp_path):
-    # The dead worker breaks the pool, which ends the other worker too: its shard is not the dead one's victim.
-    text = SWEEP.format(agents=8, shard_agents=2, low=30, high=60, attempts=10)
-    path = tmp_path / "two.toml"
-    path.write_text(text)
+def _sweep_with_a_kill(tmp_path: Path, agents: int, workers: int, kill) -> tuple[Path, Path, str, str]:
+    """experiments/sweep.py on a small grid while ``kill(out, done, killed)`` kills a worker; (file, out, stdout,
+    stderr), once it has returned 1 (a shard failed)."""
+    path = tmp_path / "kill.toml"
+    path.write_text(SWEEP.format(agents=agents, shard_agents=2, low=30, high=60, attempts=10))
     out = tmp_path / "out"
-    process = _cli(str(path), "--out", str(out), "--workers", "2")
+    process = _cli(str(path), "--out", str(out), "--workers", str(workers))
     done, killed = threading.Event(), []
-    killer = threading.Thread(target=_kill_one_of_two_running, args=(out, done, killed))
+    killer = threading.Thread(target=kill, args=(out, done, killed))
     killer.start()
     stdout, stderr = process.communicate(timeout=600)
     done.set()
     killer.join()
-    assert killed, f"no two shards were seen running:\n{stdout}\n{stderr}"
+    assert killed, f"no worker was killed:\n{stdout}\n{stderr}"
     assert process.returncode == 1, stdout + stderr
+    return path, out, stdout, stderr
+
+
+@pytest.mark.slow  # a sweep with a worker killed while another runs a shard
+def test_a_dead_worker_fails_its_own_shard_only_and_the_others_run_again(tmp_path):
+    # The dead worker breaks the pool, which ends the other worker too: its shard is not the dead one's victim.
+    path, out, _, _ = _sweep_with_a_kill(tmp_path, agents=8, workers=2, kill=_kill_one_of_two_running)
     failed = json.loads((out / sweep.FAILED).read_text())
     assert len(failed) == 1, failed  # the killed worker's shard alone
     spec = sweep_plan.load(path)
@@ -236,20 +242,8 @@ def test_a_dead_worker_fails_its_own_shard_only_and_the_others_run_again(tmp_pat
 
 @pytest.mark.slow  # a sweep killed and rerun; the fast suite has damaged outputs never taken as complete
 def test_killing_a_worker_mid_sweep_then_rerunning_runs_only_the_missing_shards(tmp_path):
-    text = SWEEP.format(agents=4, shard_agents=2, low=30, high=60, attempts=10)
-    path = tmp_path / "kill.toml"
-    path.write_text(text)
+    path, out, stdout, stderr = _sweep_with_a_kill(tmp_path, agents=4, workers=1, kill=_kill_when_running)
     spec = sweep_plan.load(path)
-    out = tmp_path / "out"
-    process = _cli(str(path), "--out", str(out), "--workers", "1")
-    done, killed = threading.Event(), []
-    killer = threading.Thread(target=_kill_when_running, args=(out, done, killed))
-    killer.start()
-    stdout, stderr = process.communicate(timeout=300)
-    done.set()
-    killer.join()
-    assert killed, f"no shard was seen running:\n{stdout}\n{stderr}"
-    assert process.returncode == 1, stdout + stderr
     assert "worker process died" in stderr and "seeds" in stderr  # reported with its configuration and seeds
     failed = json.loads((out / sweep.FAILED).read_text())
     assert len(failed) == 1 and failed[0]["seeds"] and failed[0]["condition"] in ("GC", "MI")
