@@ -41,6 +41,7 @@ import json
 import os
 import re
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -337,15 +338,13 @@ def _check_values(spec: SweepSpec, text: str, path: str) -> None:
             raise _fail(path, text, field_path, f"value {value!r}: {message}") from None
     if len(spec.vary) < 2:
         return
-    names = [name for name, _ in spec.vary]
-    for combination in itertools.product(*(values for _, values in spec.vary)):  # values valid alone, not together
-        values = tuple(zip(names, combination, strict=True))
+    for values in _combinations(spec):  # the values are valid alone, maybe not together
         try:
             _config(spec, spec.profile, values)
         except (KeyError, ValueError, TypeError) as error:
             message = error.args[0] if error.args else str(error)
             cell = ", ".join(f"{n} = {v!r}" for n, v in values)
-            raise _fail(path, text, names[0], f"the cell {cell} is not a valid configuration: {message}") from None
+            raise _fail(path, text, values[0][0], f"the cell {cell} is not a valid configuration: {message}") from None
 
 
 def parse(text: str, path: str = "<sweep>") -> SweepSpec:
@@ -410,6 +409,13 @@ def _preset_cells(preset: Preset) -> list[tuple[Profile, str, tuple[tuple[str, o
     return [(variant.profile, variant.name, variant.values) for variant in grid]
 
 
+def _combinations(spec: SweepSpec) -> Iterator[tuple[tuple[str, object], ...]]:
+    """The ``[vary]`` grid: each combination of the varied values as (field path, value) pairs, in file order."""
+    names = [name for name, _ in spec.vary]
+    for combination in itertools.product(*(values for _, values in spec.vary)):
+        yield tuple(zip(names, combination, strict=True))
+
+
 def cells(spec: SweepSpec) -> list[Cell]:
     """The grid: one cell per combination of the varied values, or the preset's cells.
 
@@ -418,10 +424,8 @@ def cells(spec: SweepSpec) -> list[Cell]:
     if spec.preset is not None:
         planned = _preset_cells(spec.preset)
     else:
-        names = [name for name, _ in spec.vary]
         planned = []
-        for combination in itertools.product(*(values for _, values in spec.vary)):
-            values = tuple(zip(names, combination, strict=True))
+        for values in _combinations(spec):
             name = ", ".join(f"{n} = {v}" for n, v in values) or f"{spec.profile.value} (reference)"
             planned.append((spec.profile, name, values))
     return [
