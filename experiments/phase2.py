@@ -5,7 +5,7 @@
 The experience level is the checkpoint's phase-1 iteration N. As the checkpoint's profile prescribes, phase 2 starts
 from the checkpoint's agents as they were at N (paper: a checkpoint saved after phase 2 ran is rolled back to N) or
 from fresh agents given the first N logged movements (icdl2016), under each agent's saved social setting. Where N is
-one of the run's experience levels, phase 2 takes that level's draws, so it repeats the run's own phase 2 there.
+one of the run's experience levels, phase 2 repeats the run's own phase 2 there (its draws are keyed by N).
 Writes phase2.parquet, attempts.parquet, summary.csv, summary.md and manifest.json.
 """
 
@@ -67,11 +67,10 @@ def main(argv: list[str] | None = None) -> int:
             f"--attempts: at most {saved.attempts}, the attempts per problem the checkpoint's memories were sized "
             f"for, got {args.attempts}"
         )
-    listed = level in saved.experience  # the run's own level: its draws (they are keyed by the level's index)
+    listed = level in saved.experience  # the manifest's configuration lists the level run
     protocol = dataclasses.replace(
         saved, experience=saved.experience if listed else (level,), attempts=args.attempts or saved.attempts
     )
-    index = protocol.experience.index(level)
     config = dataclasses.replace(run.config, protocol=protocol)
     source = args.source if (args.source / checkpoint.META).exists() else checkpoint.latest(args.source)
     out = args.out or Path("results/phase2") / f"{source.parent.name}-{level}"
@@ -93,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
             f"phase 2 for {state.num_agents} agents at experience {level} ({protocol.phase2_start.value}) -> {out}",
             flush=True,
         )
-        record = phase2(state, config, index, social=run.social)
+        record = phase2(state, config, level, social=run.social)
         result = ProtocolResult(phase1=run.record, phase2=[record], state=state)
         labels = metrics.RunLabels.of(_profile_name(config), state)
         table = metrics.phase2_table(result, labels, config)

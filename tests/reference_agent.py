@@ -12,8 +12,8 @@ Everything is one agent, Python loops and numpy float64; the code favours the ob
 Project conventions (the original's behaviour does not fix them):
 
 * Movement counter k: bootstrap movement b has k = b; phase-1 iteration t (1-based) has k = bootstrap + t - 1; the
-  j-th phase-2 movement (0-based, across the problems of one level) at experience level index i has
-  k = 2**40 + i * 2**24 + j.
+  j-th phase-2 movement (0-based, across the problems of one level) at experience N has k = 2**40 + N * 2**24 + j
+  (model.md §3.5: keyed by N, not by the level's place in the list).
 * Per learner iteration: U = 43 uniforms (``Purpose.STEP_UNIFORM``), Z = 15 normals (``Purpose.STEP_NORMAL``), sliced
   as in the module constants below.
 * The toy is placed at creation with the reset draw of counter 0 (the same draw as bootstrap movement 0's reset),
@@ -695,7 +695,7 @@ class ReferenceAgent:
 
     # -- phase 2 (model.md §3.3) --------------------------------------------------------------------------------------
 
-    def phase2(self, level_index: int) -> dict:
+    def phase2(self, level: int) -> dict:
         """The problems in order on the current agent, space forced to S_Block, learning on."""
         protocol = self.config.protocol
         j = 0
@@ -707,7 +707,7 @@ class ReferenceAgent:
             trials = []
             solved_at = None
             for a in range(protocol.attempts):
-                k = PHASE2_BASE + level_index * PHASE2_LEVEL_STRIDE + j
+                k = PHASE2_BASE + level * PHASE2_LEVEL_STRIDE + j
                 j += 1
                 u, z = self._draws(k)
                 record = self._step(k, TOY_SPACE, u, z)
@@ -750,7 +750,7 @@ def run_reference(config: Config, seed: int, condition: Condition) -> dict:
         if continue_mode and t in levels:
             snapshots[t] = agent.snapshot()
     phase2 = []
-    for i, n in enumerate(protocol.experience):
+    for n in protocol.experience:
         level_agent = ReferenceAgent(config, seed, condition)
         if continue_mode:
             level_agent.restore(snapshots[n])
@@ -758,7 +758,7 @@ def run_reference(config: Config, seed: int, condition: Condition) -> dict:
             level_agent.clear_and_replay(
                 [r["motor"] for r in phase1], [r["sensory"] for r in phase1], [r["stick_grasped"] for r in phase1], n
             )
-        result = level_agent.phase2(i)
+        result = level_agent.phase2(n)
         result["level"] = n
         phase2.append(result)
     return {"phase1": phase1, "phase2": phase2}

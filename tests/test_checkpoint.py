@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -92,6 +93,32 @@ def test_checkpoint_after_phase2_levels(tmp_path):
     run.run_phase2()
     for x, y in zip(run.result().phase2, loaded.result().phase2, strict=True):
         assert torch.equal(x.chosen, y.chosen)
+
+
+def test_phase2_levels_saved_under_the_old_counters_are_dropped_and_run_again(tmp_path):
+    """A checkpoint without ``phase2_counters`` keyed phase 2's draws by the level's index: its phase-1 part loads as
+    it was, its finished levels are dropped with a warning; one with another rule is refused."""
+    run = _run(120)
+    run.run_level(run.level_order()[0])
+    path = checkpoint.save(run, tmp_path)
+    meta = json.loads((path / checkpoint.META).read_text())
+    assert meta["phase2_counters"] == checkpoint.PHASE2_COUNTERS
+    (path / checkpoint.META).write_text(json.dumps({key: v for key, v in meta.items() if key != "phase2_counters"}))
+    with pytest.warns(UserWarning, match=r"its phase 2 at experience \[120\] drew at counters keyed by the level's"):
+        old = checkpoint.load(path)
+    assert old.phase2 == {} and old.iteration == 120
+    for r in (run, old):
+        r.run_phase2()
+    _same(run, old)
+    before = checkpoint.save(_run(30), tmp_path / "phase1")
+    meta = json.loads((before / checkpoint.META).read_text())
+    (before / checkpoint.META).write_text(json.dumps({key: v for key, v in meta.items() if key != "phase2_counters"}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing to drop: no warning
+        assert checkpoint.load(before).iteration == 30
+    (before / checkpoint.META).write_text(json.dumps({**meta, "phase2_counters": "level_index"}))
+    with pytest.raises(checkpoint.CheckpointError, match="phase2_counters 'level_index', this torchtool reads"):
+        checkpoint.load(before)
 
 
 def test_keep_only_the_latest(tmp_path):
@@ -276,11 +303,15 @@ def test_a_format_1_checkpoint_of_the_previous_layout_resumes_exactly():
         import make_format1_checkpoint as fixture
     finally:
         sys.path.remove(str(DATA))
-    loaded = checkpoint.load(fixture.FOLDER, expected=fixture.config())
+    # Its phase 2 at 30 drew at counters keyed by the level's index, as phase 2 did then: dropped, to be run again.
+    with pytest.warns(UserWarning, match=r"its phase 2 at experience \[30\] drew at counters keyed by the level's"):
+        loaded = checkpoint.load(fixture.FOLDER, expected=fixture.config())
+    assert loaded.phase2 == {}
+    assert int(loaded.state.samples.demonstrated.sum()) == 1  # its demonstration, at the end of the buffers
     straight = fixture.start()
     straight.run_phase1()
-    straight.run_level(straight.level_order()[0])
-    assert int(loaded.state.samples.demonstrated.sum()) == 1  # its demonstration, at the end of the buffers
+    for r in (straight, loaded):
+        r.run_level(straight.level_order()[0])
     _same(straight, loaded, atol=1e-5)
     for r in (straight, loaded):
         r.run_phase2()

@@ -327,18 +327,18 @@ def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
         ("bench.py", ["--reference-block", "5"], "--reference-block: sets the blocks of --reference's iterations"),
         ("social.py", ["--map-size", "1001"], "--map-size: expected an integer in [2, 1000], got '1001'"),
         *(  # runs larger than any memory: refused before anything is allocated or written (torchtool.footprint)
-            (script, [option, str(10**15)], "movements and a phase-1 record of")
-            for script, option in [
-                ("reproduce_paper.py", "--experience"),
-                ("social.py", "--experience"),
-                ("compare_lp.py", "--experience"),
-                ("tie_rule_effect.py", "--experience"),
-                ("train.py", "--iterations"),
-                ("baselines.py", "--budget"),
-                ("ablation.py", "--experience"),
+            (script, [option, str(size)], "movements and a phase-1 record of")
+            for script, option, size in [  # within the draw counters' range (config.MOVEMENT_LIMIT, attempts)
+                ("reproduce_paper.py", "--experience", 10**11),
+                ("social.py", "--experience", 10**11),
+                ("compare_lp.py", "--experience", 10**11),
+                ("tie_rule_effect.py", "--experience", 10**11),
+                ("train.py", "--iterations", 10**11),
+                ("baselines.py", "--budget", 5 * 10**6),
+                ("ablation.py", "--experience", 10**11),
             ]
         ),
-        ("bench.py", ["--iterations", str(10**15)], "500 agents with memories of 1,000,000,000,000,703 movements need"),
+        ("bench.py", ["--iterations", str(10**11)], "500 agents with memories of 100,000,000,703 movements need"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):

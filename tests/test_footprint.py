@@ -69,7 +69,7 @@ def test_a_run_that_cannot_fit_is_refused_with_what_it_needs_and_what_there_is()
 
 
 def test_starting_an_absurdly_long_run_is_refused_before_anything_is_allocated():
-    config = _config(10**15)
+    config = _config(10**11)  # within the draw counters' range (2**38 movements), beyond any memory
     seeds, labels = condition_seeds(0, ["GC"], 2)
     with pytest.raises(footprint.TooLarge, match="phase1_iterations"):
         ProtocolRun.start(config, seeds, labels)

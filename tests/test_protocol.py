@@ -49,6 +49,13 @@ def test_unknown_names_and_impossible_configs_are_rejected():
         ProtocolConfig(reset_period=0)
     with pytest.raises(ValueError, match="attempts: expected a positive count"):
         ProtocolConfig(attempts=0)
+    # The draw counters' range (model.md §3.5): 2**24 phase-2 movements per level, 2**38 movements before phase 2.
+    assert ProtocolConfig(attempts=2**24 // 3).attempts == 5592405
+    with pytest.raises(ValueError, match=r"attempts: expected at most 5592405 attempts for 3 problems \(2\*\*24"):
+        ProtocolConfig(attempts=2**24 // 3 + 1)
+    assert ProtocolConfig(phase1_iterations=2**38 - 100).bootstrap == 100
+    with pytest.raises(ValueError, match=r"bootstrap \+ phase1_iterations: expected at most 2\*\*38 = 274877906944"):
+        ProtocolConfig(phase1_iterations=2**38 - 99)
 
 
 def test_phase2_stops_each_problem_at_its_first_success():
@@ -127,6 +134,23 @@ def test_phase2_repeats_are_the_replayed_commands(placement, replays):
     assert (rate > 0.5) if replays else (rate == 0.0), rate
 
 
+@pytest.mark.parametrize("start", list(Phase2Start))
+def test_an_agents_phase2_at_a_level_is_the_same_whatever_the_other_levels(start):
+    """The draw counters are keyed by the experience N, not by the level's place in ``experience`` (model.md §3.5)."""
+    records = {}
+    for experience in ((40,), (20, 40), (40, 30, 10)):
+        config = Config.for_profile(
+            "paper", phase1_iterations=40, experience=experience, attempts=4, phase2_start=start
+        )
+        result = run(config, derive_seeds(6, 4), ["GC", "MC", "GI", "MI"])
+        records[experience] = {level.level: level for level in result.phase2}
+    alone = records[(40,)][40]
+    assert bool((alone.chosen >= 0).any())
+    for experience in ((20, 40), (40, 30, 10)):
+        assert _same(records[experience][40], alone), experience
+    assert not _same(records[(20, 40)][20], alone)
+
+
 def _phase1_done(profile: str) -> ProtocolRun:
     config = Config.for_profile(profile, phase1_iterations=40, experience=(20, 40, 30), attempts=4)
     protocol_run = ProtocolRun.start(config, derive_seeds(5, 4), ["GC", "MC", "GI", "MI"])
@@ -153,8 +177,9 @@ def test_seeds_dtypes_conditions_and_iteration_ranges_a_run_cannot_use_are_refus
     for start, stop in ((-1, 0), (0, 11), (5, 4), (0.5, 3)):
         with pytest.raises(ValueError, match=r"phase 1: expected iterations 0 <= start <= stop <= phase1_iterations"):
             phase1_(state, config, None, start=start, stop=stop)
-    with pytest.raises(ValueError, match=r"level_index: expected an index of protocol.experience, in \[0, 1\)"):
-        phase2(state, config, -1)
+    for level in (-1, 11, True, 2.5):  # -1 would draw at level 0's counters
+        with pytest.raises(ValueError, match=r"level: expected an experience N in \[0, 10\] \(phase1_iterations\)"):
+            phase2(state, config, level)
 
 
 def test_a_level_index_outside_experience_is_refused():

@@ -168,7 +168,7 @@ def test_short_icdl_run_is_well_formed(icdl_runs, condition):
             assert n < config.protocol.attempts if solved else n == config.protocol.attempts
             np.testing.assert_array_equal(trials[0]["context"], problem.position)
             for a, trial in enumerate(trials):
-                assert trial["k"] == 2**40 + i * 2**24 + j
+                assert trial["k"] == 2**40 + level["level"] * 2**24 + j
                 j += 1
                 assert trial["chosen"] in (0, 1)
                 record = {"k": trial["k"], "controller": trial["chosen"] + 2, **trial}

@@ -21,6 +21,7 @@ import json
 import os
 import re
 import shutil
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -53,6 +54,12 @@ RENAMED_PARTS = {"tool_toy": "stick_toy", "tool_toy_interest": "stick_toy_intere
 """Parts of the state renamed since format 1 was first written (old name -> new name). A key's dotted components
 are looked up here on load, so a checkpoint written under the old names (``state.tool_toy.count``,
 ``snapshot.15.forward.tool_toy.params``) still loads and resumes."""
+
+PHASE2_COUNTERS = "experience"
+"""``meta.json``'s ``phase2_counters``: the phase-2 draw counters are keyed by the experience N (model.md §3.5).
+Checkpoints without the entry were written when they were keyed by the level's index in ``experience``: on load their
+finished phase-2 levels are dropped, with a warning, to be run again under the current rule (phase 1, the state and
+the snapshots are the same under both rules), so that a resumed run is the current code's run."""
 
 TENSORS = "tensors.safetensors"
 META = "meta.json"
@@ -182,6 +189,7 @@ def _write(run: ProtocolRun, temporary: Path) -> None:
         "config": to_dict(run.config),
         "iteration": run.iteration,
         "phase2_levels_done": sorted(run.phase2),
+        "phase2_counters": PHASE2_COUNTERS,
         "snapshot_levels": sorted(run.snapshots),
         "num_agents": run.state.num_agents,
         "dtype": str(run.state.dtype).removeprefix("torch."),
@@ -227,6 +235,8 @@ def _read_meta(path: Path) -> dict:
         raise _fail(meta_path, f"unreadable metadata (expected a JSON object, got {type(meta).__name__})")
     if meta.get("format_version") != FORMAT_VERSION:
         raise _fail(meta_path, f"format version {meta.get('format_version')!r}, this torchtool reads {FORMAT_VERSION}")
+    if meta.get("phase2_counters", PHASE2_COUNTERS) != PHASE2_COUNTERS:
+        raise _fail(meta_path, f"phase2_counters {meta['phase2_counters']!r}, this torchtool reads {PHASE2_COUNTERS!r}")
     if meta.get("dtype") not in DTYPES:
         raise _fail(meta_path, f"dtype {meta.get('dtype')!r}; allowed: {', '.join(DTYPES)}")
     return meta
@@ -257,6 +267,9 @@ def load(
         CheckpointError: naming the file and the problem, for a missing, truncated or corrupted checkpoint, another
             format version, or a configuration or agents that differ from the expected ones. Nothing is returned
             half-loaded.
+
+    A checkpoint written before phase 2's draw counters were keyed by N (:data:`PHASE2_COUNTERS`) loads without its
+    finished phase-2 levels, with a warning naming them: the run's phase 2 then runs them again.
     """
     path = Path(path)
     device = _device(device)
@@ -289,9 +302,17 @@ def load(
     if unlike:
         raise _fail(path, f"its agents differ from the expected ones: {'; '.join(unlike)}")
     try:
-        return _rebuild(config, meta, tensors, device)
+        run = _rebuild(config, meta, tensors, device)
     except (KeyError, RuntimeError, ValueError, TypeError, IndexError) as error:
         raise _fail(tensors_path, f"inconsistent contents ({error})") from error
+    dropped = [] if "phase2_counters" in meta else [config.protocol.experience[i] for i in meta["phase2_levels_done"]]
+    if dropped:
+        warnings.warn(
+            f"checkpoint {path}: its phase 2 at experience {dropped} drew at counters keyed by the level's index "
+            "(written before they were keyed by N, docs/model.md §3.5); dropped, to be run again",
+            stacklevel=2,
+        )
+    return run
 
 
 def _device(device: torch.device | str) -> torch.device:
@@ -389,7 +410,7 @@ def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], devic
     default = SocialSettings.uniform(config.protocol.social, state.num_agents, device)
     social = _social_settings(tensors, "social.", default) if "social.setting" in tensors else None
     phase2 = {}
-    for index in meta["phase2_levels_done"]:
+    for index in meta["phase2_levels_done"] if "phase2_counters" in meta else []:
         fields = {f.name for f in dataclasses.fields(Phase2Record)} - {"level", "social"}
         values = {name: tensors[f"phase2.{index}.{name}"] for name in fields}
         values["social"] = _level_social(tensors, f"phase2.{index}.social", config, social or default)

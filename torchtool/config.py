@@ -887,6 +887,15 @@ class ProblemSpec:
         _check_fields(self, "problem.")
 
 
+PHASE2_COUNTER = 1 << 40
+"""The draw counter of an agent's first phase-2 movement at experience N = 0 (model.md §3.5): far beyond any
+bootstrap or phase-1 movement index (those are below ``MOVEMENT_LIMIT``)."""
+PHASE2_LEVEL_STRIDE = 1 << 24
+"""The counters of the phase 2 at experience N start at ``PHASE2_COUNTER + N * PHASE2_LEVEL_STRIDE``: a level's
+attempts (at most ``PHASE2_LEVEL_STRIDE``) never reach those of experience N + 1."""
+MOVEMENT_LIMIT = 1 << 38
+"""At most this many bootstrap and phase-1 movements, so that every counter of phase 2 fits in an int64."""
+
 PAPER_PROBLEMS = (ProblemSpec("A", (-0.1, 1.2)), ProblemSpec("B", (0.0, 1.25)), ProblemSpec("C", (0.1, 1.2)))
 """Problems A, B, C, solved in this order by the same agent (model.md §3.3)."""
 
@@ -957,7 +966,8 @@ class ProtocolConfig:
     bootstrap at iterations 0, period, 2 period, ... The original's effective period is 10; the paper says 20
     (model.md §1.9, §5 row 2)."""
     experience: tuple[NonNegativeCount, ...] = (1000, 2000, 5000, 10000)
-    """Phase-1 experience levels N at which phase 2 is evaluated (model.md §3.3, §3.7)."""
+    """Phase-1 experience levels N at which phase 2 is evaluated (model.md §3.3, §3.7). An agent's phase 2 at N
+    draws at counters keyed by N, the same whatever the other levels listed (model.md §3.5)."""
     attempts: Count = 200
     """Attempts per phase-2 problem, stopping at the first success (model.md §3.3, §5 row 24)."""
     problems: tuple[ProblemSpec, ...] = PAPER_PROBLEMS
@@ -978,6 +988,17 @@ class ProtocolConfig:
         names = [problem.name for problem in self.problems]
         if len(set(names)) != len(names) or not all(names):
             raise ValueError(f"problems: expected distinct, non-empty names (the tables' problem column), got {names}")
+        if self.bootstrap + self.phase1_iterations > MOVEMENT_LIMIT:
+            raise ValueError(
+                f"bootstrap + phase1_iterations: expected at most 2**38 = {MOVEMENT_LIMIT} movements (the draw "
+                f"counters' range), got {self.bootstrap} + {self.phase1_iterations}"
+            )
+        if self.attempts * len(self.problems) > PHASE2_LEVEL_STRIDE:
+            raise ValueError(
+                f"attempts: expected at most {PHASE2_LEVEL_STRIDE // len(self.problems)} attempts for "
+                f"{len(self.problems)} problems (2**24 = {PHASE2_LEVEL_STRIDE} phase-2 movements per level, the draw "
+                f"counters' range), got {self.attempts}"
+            )
         beyond = [level for level in levels if level > self.phase1_iterations]
         if beyond:
             raise ValueError(

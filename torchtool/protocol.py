@@ -7,8 +7,10 @@
 * :func:`run` — the whole protocol for a batch of agents, phase 2 evaluated at every experience level, from the agent
   the profile prescribes (:class:`~torchtool.config.Phase2Start`).
 
-Draw counters: movement k of the bootstrap and phase 1 (k = 0 .. bootstrap + N1 - 1) uses counter k; the j-th
-phase-2 movement of an agent at the i-th experience level uses ``PHASE2_COUNTER + i * 2**24 + j``.
+Draw counters (model.md §3.5): movement k of the bootstrap and phase 1 (k = 0 .. bootstrap + N1 - 1) uses counter
+k; the j-th phase-2 movement of an agent at experience N uses ``PHASE2_COUNTER + N * PHASE2_LEVEL_STRIDE + j``
+(``config.PHASE2_COUNTER`` = 2**40, ``config.PHASE2_LEVEL_STRIDE`` = 2**24), so an agent's phase 2 at N is the same
+whatever the other levels of ``experience``.
 """
 
 from __future__ import annotations
@@ -20,7 +22,17 @@ import torch
 
 from torchtool.agent import AgentState, Snapshot, StepRecord, babble_, learn_sensorimotor_, step
 from torchtool.choice import condition_codes
-from torchtool.config import Condition, Config, Model, Phase2Start, SocialConfig, is_integer, parse_condition
+from torchtool.config import (
+    PHASE2_COUNTER,
+    PHASE2_LEVEL_STRIDE,
+    Condition,
+    Config,
+    Model,
+    Phase2Start,
+    SocialConfig,
+    is_integer,
+    parse_condition,
+)
 from torchtool.env import reset_context
 from torchtool.footprint import check_fits
 from torchtool.models.neighbours import stored_exactly
@@ -28,10 +40,6 @@ from torchtool.recorded import logged
 from torchtool.rng import RandomStreams, derive_seeds
 from torchtool.social import SocialSettings, demonstrate_, find_demonstrations
 from torchtool.spaces import Space
-
-PHASE2_COUNTER = 1 << 40
-"""First draw counter of phase 2 (far beyond any phase-1 movement index)."""
-_LEVEL_STRIDE = 1 << 24
 
 
 def condition_seeds(
@@ -274,7 +282,7 @@ class Phase2Record:
 def phase2(
     state: AgentState,
     config: Config,
-    level_index: int,
+    level: int,
     *,
     on_boundary: Callable[[int, AgentState, torch.Tensor], None] | None = None,
     social: SocialSettings | None = None,
@@ -287,7 +295,8 @@ def phase2(
     Args:
         state: the agents at the experience level.
         config: the configuration.
-        level_index: the level's index in ``config.protocol.experience`` (it keys the draw counters).
+        level: the experience N of the agents, in [0, phase1_iterations] (it keys the draw counters, model.md
+            §3.5, and is recorded in the :class:`Phase2Record`).
         on_boundary: called as ``on_boundary(p, state, agents)`` just before agents start problem p (for p = 0..P),
             with ``agents`` the (A,) mask of the agents at that boundary (p = P: the agents that just finished);
             after the demonstration of the modeling setting, if there is one.
@@ -296,22 +305,21 @@ def phase2(
             names (docs/model.md "Social scaffolding").
     """
     protocol = config.protocol
-    levels = len(protocol.experience)
-    if not (is_integer(level_index) and 0 <= level_index < levels):  # a negative index would shift the counters
+    if not (is_integer(level) and 0 <= level <= protocol.phase1_iterations):  # -1 would reuse level 0's counters
         raise ValueError(
-            f"level_index: expected an index of protocol.experience, in [0, {levels}), got {level_index!r}"
+            f"level: expected an experience N in [0, {protocol.phase1_iterations}] (phase1_iterations), got {level!r}"
         )
+    level = int(level)
     num, device = state.num_agents, state.context.device
     social = SocialSettings.uniform(protocol.social, num, device) if social is None else _checked(social, num)
     hint = social.hint_strength.to(device) if social.hints else None
     num_problems, budget = len(protocol.problems), protocol.attempts
     positions = torch.tensor([p.position for p in protocol.problems], dtype=state.dtype, device=device)
-    level = protocol.experience[level_index]
     record = Phase2Record.empty(level, social, num_problems, budget, device)
     problem, attempt, moves = (torch.zeros(num, dtype=torch.int64, device=device) for _ in range(3))
     state.context = positions[problem].clone()  # the toy at problem A, the stick at rest
     _begin_problems(state, config, social, torch.ones(num, dtype=torch.bool, device=device), problem, on_boundary)
-    base = PHASE2_COUNTER + level_index * _LEVEL_STRIDE
+    base = PHASE2_COUNTER + level * PHASE2_LEVEL_STRIDE
     while bool((problem < num_problems).any()):
         active = problem < num_problems
         result = step(state, config, base + moves, forced_space=Space.TOY, active=active, hint=hint)
@@ -547,7 +555,7 @@ class ProtocolRun:
         else:
             self.state.clear_()
             replay_(self.state, self.record, level, self.config)
-        result = phase2(self.state, self.config, index, on_boundary=on_boundary, social=settings)
+        result = phase2(self.state, self.config, level, on_boundary=on_boundary, social=settings)
         self.phase2[index] = result
         return result
 

@@ -5,7 +5,14 @@
 Writes control_reference.npz next to this file: for both profiles, 5 conditions x 2 agents (root seed 3), phase 1 of
 200 iterations, phase 2 at 100 and 200 with 10 attempts, the phase-2 records and the phase-1 motor commands.
 ``tests/test_social.py`` checks that the control setting reproduces them bit for bit. It was made at commit b3b34f9,
-the last commit before the social settings; run it on that commit to rebuild it.
+the last commit before the social settings, with one line changed there: phase 2's draw counters keyed by the
+experience N, as they are now (docs/model.md §3.5), instead of the level's index in ``experience``. In b3b34f9's
+``torchtool/protocol.py``, function ``phase2``::
+
+    base = PHASE2_COUNTER + protocol.experience[level_index] * _LEVEL_STRIDE   # was: level_index * _LEVEL_STRIDE
+
+To rebuild it, make that change on that commit and run this script there. (Unchanged, b3b34f9 rebuilds the earlier file,
+with index-keyed counters, bit for bit.)
 """
 
 import dataclasses
