@@ -21,6 +21,7 @@ from torchtool.config import (
     DEFAULT_PROFILE,
     PAPER_AGENTS_PER_CONDITION,
     PAPER_CONDITIONS,
+    PHASE2_COUNTERS,
     Condition,
     Config,
     Profile,
@@ -286,9 +287,11 @@ def check_run_definition(parser: Parser, out: Path, definition: dict, *, resume:
     differs. Options that leave the results as they are (``--jobs``, ``--checkpoint-every``) are not part of the
     definition. A folder written before the definition existed has none; it is then recorded as this command's,
     unless its ``manifest.json`` says another script wrote it (resuming would write this script's tables over those).
+    The definition records the rule of phase 2's draw counters (:data:`torchtool.config.PHASE2_COUNTERS`): a run
+    recorded before they were keyed by N is not resumed (its finished parts drew under the other rule).
     """
     path = out / RUN_DEFINITION
-    definition = json.loads(json.dumps(definition))  # as JSON reads it back: tuples as lists
+    definition = json.loads(json.dumps({**definition, "phase2_counters": PHASE2_COUNTERS}))  # tuples as lists
     if resume and not path.is_file():
         writer = _manifest_script(out)
         if writer is not None and writer != parser.prog:
@@ -298,6 +301,11 @@ def check_run_definition(parser: Parser, out: Path, definition: dict, *, resume:
             recorded = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError, UnicodeDecodeError) as error:
             parser.error(f"--resume: {path} cannot be read ({error}); pass --overwrite to start afresh")
+        if isinstance(recorded, dict) and "phase2_counters" not in recorded:
+            parser.error(
+                f"--resume: {out} holds a run written before phase 2's draw counters were keyed by the experience N "
+                "(docs/model.md §3.5): its finished parts would mix the two rules; pass --overwrite to start afresh"
+            )
         found = differences(recorded, definition)
         if found:
             parser.error(

@@ -397,16 +397,22 @@ def test_resume_refuses_a_command_that_defines_another_run(quick, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == [common.RUN_DEFINITION]  # nothing ran
 
 
-def test_a_run_definition_is_recorded_where_none_was(tmp_path):
+def test_a_run_definition_is_recorded_where_none_was(tmp_path, capsys):
     common = _script("_common")
     parser = common.Parser(prog="test")
     common.check_run_definition(parser, tmp_path, {"levels": (1, 2)}, resume=True)  # a folder from before: recorded
-    assert json.loads((tmp_path / common.RUN_DEFINITION).read_text()) == {"levels": [1, 2]}
+    recorded = {"levels": [1, 2], "phase2_counters": "experience"}  # with the rule of phase 2's draw counters
+    assert json.loads((tmp_path / common.RUN_DEFINITION).read_text()) == recorded
     common.check_run_definition(parser, tmp_path, {"levels": (1, 2)}, resume=True)  # the same: accepted
     with pytest.raises(SystemExit):
         common.check_run_definition(parser, tmp_path, {"levels": (1, 3)}, resume=True)
     common.check_run_definition(parser, tmp_path, {"levels": (1, 3)}, resume=False)  # a fresh run: its own
-    assert json.loads((tmp_path / common.RUN_DEFINITION).read_text()) == {"levels": [1, 3]}
+    assert json.loads((tmp_path / common.RUN_DEFINITION).read_text())["levels"] == [1, 3]
+    (tmp_path / common.RUN_DEFINITION).write_text(json.dumps({"levels": [1, 3]}))  # recorded before the rule was
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        common.check_run_definition(parser, tmp_path, {"levels": (1, 3)}, resume=True)
+    assert "written before phase 2's draw counters were keyed by the experience N" in capsys.readouterr().err
 
 
 def test_manifests_record_the_command_line_versions_commit_and_each_agent(monkeypatch):

@@ -331,6 +331,12 @@ def test_a_folder_holds_one_sweep(tmp_path):
     with pytest.raises(sweep_plan.SweepError, match=r"in experience; cell 0: config\.protocol\.experience, "
                        r"config\.protocol\.phase1_iterations\)"):  # fmt: skip
         sweep.check_plan(_spec(high=40), out)
+    plan = json.loads((out / sweep.PLAN).read_text())
+    assert plan["phase2_counters"] == "experience"
+    del plan["phase2_counters"]  # a plan written when phase 2's counters were keyed by the level's index
+    (out / sweep.PLAN).write_text(json.dumps(plan))
+    with pytest.raises(sweep_plan.SweepError, match=r"written before phase 2's draw counters were keyed by the exp"):
+        sweep.check_plan(_spec(), out)
     (out / sweep.PLAN).write_text("{")
     with pytest.raises(sweep_plan.SweepError, match=r"its plan\.json cannot be read"):
         sweep.check_plan(_spec(), out)

@@ -33,6 +33,7 @@ import torchtool
 from torchtool.agent import AgentState, Snapshot
 from torchtool.choice import CONDITIONS
 from torchtool.config import (
+    PHASE2_COUNTERS,
     Condition,
     Config,
     Phase2Start,
@@ -54,12 +55,6 @@ RENAMED_PARTS = {"tool_toy": "stick_toy", "tool_toy_interest": "stick_toy_intere
 """Parts of the state renamed since format 1 was first written (old name -> new name). A key's dotted components
 are looked up here on load, so a checkpoint written under the old names (``state.tool_toy.count``,
 ``snapshot.15.forward.tool_toy.params``) still loads and resumes."""
-
-PHASE2_COUNTERS = "experience"
-"""``meta.json``'s ``phase2_counters``: the phase-2 draw counters are keyed by the experience N (model.md §3.5).
-Checkpoints without the entry were written when they were keyed by the level's index in ``experience``: on load their
-finished phase-2 levels are dropped, with a warning, to be run again under the current rule (phase 1, the state and
-the snapshots are the same under both rules), so that a resumed run is the current code's run."""
 
 TENSORS = "tensors.safetensors"
 META = "meta.json"
@@ -268,8 +263,10 @@ def load(
             format version, or a configuration or agents that differ from the expected ones. Nothing is returned
             half-loaded.
 
-    A checkpoint written before phase 2's draw counters were keyed by N (:data:`PHASE2_COUNTERS`) loads without its
-    finished phase-2 levels, with a warning naming them: the run's phase 2 then runs them again.
+    A checkpoint written before phase 2's draw counters were keyed by N (no ``phase2_counters`` in its ``meta.json``,
+    :data:`~torchtool.config.PHASE2_COUNTERS`) loads without its finished phase-2 levels, with a warning naming them:
+    the run's phase 2 runs them again, under the current rule (phase 1, the state and the snapshots are the same under
+    both rules), so that a resumed run is the current code's run.
     """
     path = Path(path)
     device = _device(device)

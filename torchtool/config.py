@@ -893,6 +893,10 @@ bootstrap or phase-1 movement index (those are below ``MOVEMENT_LIMIT``)."""
 PHASE2_LEVEL_STRIDE = 1 << 24
 """The counters of the phase 2 at experience N start at ``PHASE2_COUNTER + N * PHASE2_LEVEL_STRIDE``: a level's
 attempts (at most ``PHASE2_LEVEL_STRIDE``) never reach those of experience N + 1."""
+PHASE2_COUNTERS = "experience"
+"""The rule of the phase-2 counters above (keyed by the experience N), as checkpoints (``meta.json``), sweep plans
+(``plan.json``) and the scripts' run definitions record it. A file without it was written when the counters were
+keyed by the level's index in ``experience`` (until 2026-12-24): its phase-2 results are not the current code's."""
 MOVEMENT_LIMIT = 1 << 38
 """At most this many bootstrap and phase-1 movements, so that every counter of phase 2 fits in an int64."""
 

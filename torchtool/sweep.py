@@ -36,7 +36,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from torchtool import footprint, metrics, speed, worker
-from torchtool.config import differences, to_dict
+from torchtool.config import PHASE2_COUNTERS, differences, to_dict
 from torchtool.files import FolderInUse, FolderLock, write_csv, write_json, write_parquet, write_text
 from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
 from torchtool.sweep_plan import SweepError, SweepSpec, cells, shards
@@ -97,6 +97,7 @@ def plan(spec: SweepSpec) -> dict:
         "experience": list(spec.experience),
         "seed": spec.seed,
         "interests_every": spec.interests_every,
+        "phase2_counters": PHASE2_COUNTERS,
         "cells": [
             {"cell": c.index, "profile": c.profile.value, "variant": c.name, "config": to_dict(c.config)}
             for c in cells(spec)
@@ -164,6 +165,12 @@ def check_plan(spec: SweepSpec, out: Path) -> None:
         theirs = json.loads(path.read_text())
     except ValueError:
         raise SweepError(f"{out}: its {PLAN} cannot be read: use another output folder, or remove it") from None
+    if isinstance(theirs, dict) and "phase2_counters" not in theirs:
+        raise SweepError(
+            f"{out} holds a sweep written before phase 2's draw counters were keyed by the experience N (docs/model.md "
+            "§3.5): its finished shards' phase 2 is not this code's; use another output folder, or remove it to start "
+            "again"
+        )
     differ = plan_differences(theirs, mine)
     if differ:
         shown = "; ".join(differ[:4]) + (f"; and {len(differ) - 4} more" if len(differ) > 4 else "")
