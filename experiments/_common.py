@@ -19,9 +19,12 @@ import torchtool
 from torchtool import files, footprint, rng
 from torchtool.config import (
     DEFAULT_PROFILE,
+    MOVEMENT_LIMIT,
     PAPER_AGENTS_PER_CONDITION,
     PAPER_CONDITIONS,
+    PAPER_PROBLEMS,
     PHASE2_COUNTERS,
+    PHASE2_LEVEL_STRIDE,
     Condition,
     Config,
     Profile,
@@ -126,7 +129,7 @@ class Parser(argparse.ArgumentParser):
         self.add_argument(
             "--experience",
             nargs="+",
-            type=positive_int,
+            type=level_int,
             default=None,
             help=f"phase-1 experience levels at which phase 2 runs; phase 1 lasts as long as the largest (default: "
             f"{shown})",
@@ -212,6 +215,40 @@ def non_negative_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
+    return value
+
+
+MOST_ITERATIONS = MOVEMENT_LIMIT - ProtocolConfig().bootstrap
+"""The most phase-1 iterations (or the highest experience level) a run of the default bootstrap can have: the draw
+counters' range (:data:`torchtool.config.MOVEMENT_LIMIT`)."""
+MOST_ATTEMPTS = PHASE2_LEVEL_STRIDE // len(PAPER_PROBLEMS)
+"""The most attempts per problem over the paper's three problems: the draw counters' range
+(:data:`torchtool.config.PHASE2_LEVEL_STRIDE` phase-2 movements per level)."""
+
+
+def iterations_int(text: str) -> int:
+    """An argparse type: a number of phase-1 iterations, an integer in [0, :data:`MOST_ITERATIONS`]."""
+    return _int_within(text, 0, MOST_ITERATIONS, "the draw counters' range: 2**38 movements with the bootstrap")
+
+
+def level_int(text: str) -> int:
+    """An argparse type: an experience level, an integer in [1, :data:`MOST_ITERATIONS`]."""
+    return _int_within(text, 1, MOST_ITERATIONS, "the draw counters' range: 2**38 movements with the bootstrap")
+
+
+def attempts_int(text: str) -> int:
+    """An argparse type: attempts per phase-2 problem, an integer in [1, :data:`MOST_ATTEMPTS`]."""
+    return _int_within(text, 1, MOST_ATTEMPTS, "the draw counters' range: 2**24 phase-2 movements per level")
+
+
+def _int_within(text: str, low: int, high: int, why: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {high}], got {text!r}") from None
+    if not low <= value <= high:
+        bound = f" ({why})" if value > high else ""
+        raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {high}]{bound}, got {value}")
     return value
 
 

@@ -34,9 +34,10 @@ import numpy as np
 import pandas as pd
 from _common import (
     Parser,
+    attempts_int,
     check_fits,
     condition,
-    non_negative_int,
+    iterations_int,
     positive_int,
     prepare_output,
     provenance,
@@ -65,7 +66,7 @@ def build_parser() -> Parser:
     )
     parser.add_argument(
         "--budget",
-        type=positive_int,
+        type=attempts_int,
         default=None,
         help=f"movements per problem (default: 200, phase 2's attempts; {QUICK['budget']} with --quick)",
     )
@@ -73,7 +74,7 @@ def build_parser() -> Parser:
     parser.add_argument("--condition", type=condition, default="MC", help="the learner's condition (default: MC)")
     parser.add_argument(
         "--phase1",
-        type=non_negative_int,
+        type=iterations_int,
         default=None,
         help=f"the learner's phase-1 iterations before phase 2 (default: 10000; {QUICK['phase1']} with --quick)",
     )

@@ -43,7 +43,7 @@ import time
 
 import numba
 import torch
-from _common import ROOT, Parser, check_fits, positive_int
+from _common import ROOT, Parser, check_fits, iterations_int, positive_int
 from numba.core import event
 
 from torchtool.agent import AgentState
@@ -177,7 +177,7 @@ def alternate(
 def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="bench.py", description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=500, help="number of agents A (default: 500)")
-    parser.add_argument("--iterations", type=int, default=10000, help="phase-1 iterations (default: 10000)")
+    parser.add_argument("--iterations", type=iterations_int, default=10000, help="phase-1 iterations (default: 10000)")
     parser.add_profile()
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
     parser.add_argument("--report", type=int, default=1000, help="print progress every N iterations (default: 1000)")

@@ -32,10 +32,10 @@ from _common import (
     Parser,
     agents_per_condition,
     agents_record,
+    attempts_int,
     check_fits,
     check_run_definition,
     experience_levels,
-    positive_int,
     prepare_output,
     probability,
     provenance,
@@ -122,7 +122,7 @@ def build_parser() -> Parser:
     parser.add_experience(QUICK["experience"])
     parser.add_argument(
         "--attempts",
-        type=positive_int,
+        type=attempts_int,
         default=None,
         help=f"attempts per problem (default: {ProtocolConfig().attempts}; {QUICK['attempts']} with --quick)",
     )

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import torch
-from _common import Parser, check_fits, held_folder, non_negative_int, positive_int, remove, stop_resuming
+from _common import Parser, check_fits, held_folder, iterations_int, positive_int, remove, stop_resuming
 from tqdm import tqdm
 
 from torchtool import checkpoint
@@ -29,9 +29,7 @@ def build_parser() -> Parser:
     parser = Parser(prog="train.py", description=__doc__.splitlines()[0])
     parser.add_conditions([Condition.MI], note=" to train, --agents of each")
     parser.add_argument("--agents", type=positive_int, default=10, help="agents per condition (default: 10)")
-    parser.add_argument(
-        "--iterations", type=non_negative_int, default=10000, help="phase-1 iterations (default: 10000)"
-    )
+    parser.add_argument("--iterations", type=iterations_int, default=10000, help="phase-1 iterations (default: 10000)")
     parser.add_profile()
     parser.add_seed()
     parser.add_checkpoint_every(1000)

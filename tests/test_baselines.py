@@ -40,7 +40,7 @@ def test_baselines_write_every_method_problem_and_seed(baselines, tmp_path):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--budget", "0"], "--budget: expected a positive integer, got 0"),
+        (["--budget", "0"], "--budget: expected an integer in [1, 5592405], got 0"),
         (["--cma-sigma", "0"], "--cma-sigma: expected a finite positive step size"),
         (["--cma-sigma", "inf"], "--cma-sigma: expected a finite positive step size, got inf"),
         (["--cma-popsize", "1"], "--cma-popsize: expected at least 2"),

@@ -312,11 +312,11 @@ def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
         ("reproduce_paper.py", ["--bogus"], "unrecognized arguments: --bogus"),
         ("reproduce_paper.py", ["--conditions", "XY"], "unknown condition 'XY'; allowed: GC, MC, GI, MI, RANDOM"),
         ("reproduce_paper.py", ["--profiles", "icdl"], "invalid choice: 'icdl'"),
-        ("reproduce_paper.py", ["--experience", "ten"], "--experience: expected a positive integer, got 'ten'"),
+        ("reproduce_paper.py", ["--experience", "ten"], "--experience: expected an integer in [1, 274877906844], got"),
         ("reproduce_paper.py", ["--overwrite", "--resume"], "--overwrite and --resume exclude each other"),
         ("reproduce_paper.py", ["--jobs", "0"], "--jobs: expected a positive integer, got 0"),
         ("reproduce_paper.py", ["--seed", str(2**64)], "--seed: expected an integer in [-2**63, 2**64), got"),
-        ("train.py", ["--iterations", "-5"], "--iterations: expected a non-negative integer, got -5"),
+        ("train.py", ["--iterations", "-5"], "--iterations: expected an integer in [0, 274877906844], got -5"),
         ("phase2.py", [], "the following arguments are required: --from"),
         ("phase2.py", ["--from", "/nonexistent/run"], "no checkpoint found"),
         ("bench.py", ["--agents", "x"], "argument --agents"),
@@ -339,6 +339,17 @@ def test_notebooks_execute_on_quick_results(quick, notebook, monkeypatch):
             ]
         ),
         ("bench.py", ["--iterations", str(10**11)], "500 agents with memories of 100,000,000,703 movements need"),
+        *(  # beyond the draw counters' range (config.MOVEMENT_LIMIT, PHASE2_LEVEL_STRIDE): refused as options
+            (script, [option, str(size)], f"expected an integer in [{low}, {high}] (the draw counters' range")
+            for script, option, size, low, high in [
+                ("reproduce_paper.py", "--experience", 2**38, 1, 2**38 - 100),
+                ("train.py", "--iterations", 2**38, 0, 2**38 - 100),
+                ("bench.py", "--iterations", 2**38, 0, 2**38 - 100),
+                ("baselines.py", "--phase1", 2**38, 0, 2**38 - 100),
+                ("social.py", "--attempts", 2**24 // 3 + 1, 1, 2**24 // 3),
+                ("baselines.py", "--budget", 2**24 // 3 + 1, 1, 2**24 // 3),
+            ]
+        ),
     ],
 )
 def test_bad_options_exit_2_with_one_line(script, args, message, tmp_path):
