@@ -300,9 +300,10 @@ def load(
         raise _fail(path, f"its agents differ from the expected ones: {'; '.join(unlike)}")
     try:
         run = _rebuild(config, meta, tensors, device)
+        old = "phase2_counters" not in meta  # written when phase 2's counters were keyed by the level's index
+        dropped = [config.protocol.experience[i] for i in meta["phase2_levels_done"]] if old else []
     except (KeyError, RuntimeError, ValueError, TypeError, IndexError) as error:
         raise _fail(tensors_path, f"inconsistent contents ({error})") from error
-    dropped = [] if "phase2_counters" in meta else [config.protocol.experience[i] for i in meta["phase2_levels_done"]]
     if dropped:
         warnings.warn(
             f"checkpoint {path}: its phase 2 at experience {dropped} drew at counters keyed by the level's index "
