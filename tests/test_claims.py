@@ -63,6 +63,34 @@ def test_verdict_rule():
     assert claims.verdict(Evidence((Cell("a", False),), "", 1)) is Verdict.DOES_NOT_HOLD
 
 
+def test_a_cell_is_significant_only_where_it_holds():
+    """C1 over three levels: 0.2, 0.7, 0.5 does not rise at every step, though 0.5 - 0.2 is significant."""
+    bump = tables(phase2_from_rates(lambda c, n, p: {1000: 0.2, 2000: 0.7, 10000: 0.5}[n], levels=(1000, 2000, 10000)))
+    evidence = claims.rises_with_experience(bump)
+    assert claims.verdict(evidence) is Verdict.DOES_NOT_HOLD
+    assert all(c.low > 0 and not c.significant for c in evidence.cells)
+    assert "(0 significant)" in evidence.ours
+    gap = tables(phase2_from_rates(lambda c, n, p: 0.1 if c == "GC" else 0.5))  # 40 points: beyond 5-20
+    evidence = claims.gc_lower_by_5_to_20(gap)
+    assert claims.verdict(evidence) is Verdict.DOES_NOT_HOLD and not any(c.significant for c in evidence.cells)
+
+
+def test_an_ordering_cell_at_its_own_floor_or_ceiling_is_not_testable():
+    """Rates that tie at 0 (or 1) on every compared side cannot be ordered: left out, not failed."""
+
+    def rates(condition, level, problem):  # the paper-like rates at 10 000; nothing solved (MC, MI) at 1000
+        return 0.0 if level == 1000 and condition in ("MC", "MI") else paper_like(condition, level, problem)
+
+    t = tables(phase2_from_rates(rates))
+    c7 = claims.mi_above_mc(t)  # MI 0 of 100 against MC 0 of 100 at 1000: three cells left out
+    assert claims.verdict(c7) is Verdict.HOLDS and len(c7.cells) == 3
+    c2 = claims.rises_a_to_c(t)  # MC and MI at 1000: 0, 0, 0
+    assert claims.verdict(c2) is Verdict.HOLDS and len(c2.cells) == 2 * 5 - 2
+    full = tables(phase2_from_rates(lambda c, n, p: 1.0 if c == "MI" else paper_like(c, n, p)))
+    assert all(c.name.split()[0] != "MI" for c in claims.rises_with_experience(full).cells)  # 1, 1: the ceiling
+    assert len(claims.rises_with_experience(full).cells) == 4 * 3
+
+
 def test_stated_percentages_hold_inside_the_wilson_interval():
     t = tables(phase2_from_rates(paper_like))
     for measure in (claims.mi_a_at_1000, claims.mi_a_at_10000, claims.mc_at_1000):
@@ -257,6 +285,17 @@ def test_a_level_where_a_condition_never_used_the_tool_is_left_out_of_the_mixing
     assert claims.verdict(alone) is Verdict.NOT_TESTABLE
     without = claims.only_matching_mixes(tables(phase2_from_rates(paper_like), mixing[mixing["condition"] != "MI"]))
     assert without.ours == "MI not run" and claims.verdict(without) is Verdict.NOT_TESTABLE
+
+
+def test_the_mixing_threshold_is_the_same_on_both_sides(monkeypatch):
+    """q = 0.9 mixes as q = 0.1 does (min(q, 1 - q) is 0.0999... in floating point)."""
+    attempts = attempts_table(*[dict.fromkeys(("GC", "MC", "GI", "MI"), 0.5)] * 3)
+    index = pd.MultiIndex.from_tuples([(c, 1000) for c in ("GC", "MC", "GI", "MI")], names=["condition", "experience"])
+    for matching_q in (0.9, 0.1):
+        q = pd.DataFrame({"chosen_non_tool": [0.0, matching_q, 1.0, matching_q]}, index=index)
+        monkeypatch.setattr(claims, "_non_tool", lambda tables, q=q: q)
+        evidence = claims.only_matching_mixes(tables(phase2_from_rates(paper_like), attempts))
+        assert claims.verdict(evidence) is Verdict.HOLDS, matching_q
 
 
 def test_mixing_and_the_toddlers():

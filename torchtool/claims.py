@@ -8,14 +8,16 @@ agents (a profile, or a sweep cell), and a verdict by one rule:
   our 95 % Wilson interval, and is testable only when its agents are enough to contradict the value
   (:func:`can_contradict`);
 * an **ordering** or other qualitative statement is split into cells (e.g. one per condition and problem); a cell
-  holds when our point estimates satisfy it, and it is *significant* when the 95 % Newcombe interval of the
-  difference behind it excludes 0 on the stated side;
+  holds when our point estimates satisfy it, and it is *significant* when it holds and the 95 % Newcombe interval of
+  the difference behind it excludes 0 on the stated side (C8: the Wilson interval of the share of agents lies above
+  one half; C9: a two-sided sign test over the agents);
 * the verdict is *holds* when every testable cell holds, *partly* when some do, *does not hold* when none does,
   and *not testable at this size* when no cell can be tested (the level was not run, too few agents to contradict a
   stated value, or fewer than :data:`MIN_OUTCOMES` problems solved, or left unsolved, in the data an ordering
   compares, so that there is nothing to order: the floor or the ceiling).
   A cell whose value cannot be computed from the tables (a side of its comparison absent: one experience level or
-  one problem only, a condition not run) is left out, not failed.
+  one problem only, a condition not run) is left out, not failed; so is an ordering's cell whose compared rates are
+  all 0 or all 1 (its own floor or ceiling: they tie whatever the agents could do).
 
 The claims are about one social setting (the paper's phase 2 is the control setting, docs/model.md §8): a group
 whose tables hold several settings is refused (:class:`Tables`).
@@ -169,6 +171,15 @@ def _ordering(cells: list[Cell], success: pd.Series, agents: int, what: str) -> 
     )
 
 
+def _tied_at_a_bound(k: np.ndarray, n: np.ndarray) -> bool:
+    """Whether an ordering's compared rates ``k / n`` are all 0 or all 1 (then the cell is not testable).
+
+    That is the cell's own floor or ceiling, where the rates tie whatever the agents could do (docs/model.md "The
+    paper's claims").
+    """
+    return bool(np.all(k == 0) or np.all(k == n))
+
+
 def can_contradict(n: int, stated: float) -> bool:
     """Whether ``n`` agents can contradict a stated rate, on either side.
 
@@ -244,12 +255,12 @@ def rises_with_experience(tables: Tables) -> Evidence:
     cells = []
     for (condition, problem), part in rates.groupby(level=[0, 1], sort=True):
         k, n = part["sum"].to_numpy(), part["size"].to_numpy()
-        if len(n) < 2:
-            continue  # run at one level only: nothing to compare
+        if len(n) < 2 or _tied_at_a_bound(k, n):
+            continue  # run at one level only, or nothing solved (or unsolved) at any: nothing to compare
         p = k / n
         holds = bool(np.all(np.diff(p) >= 0) and p[-1] > p[0])
         delta, low, high = _difference(int(k[-1]), int(n[-1]), int(k[0]), int(n[0]))
-        cells.append(Cell(f"{condition} {problem}", holds, low > 0, delta, low, high))
+        cells.append(Cell(f"{condition} {problem}", holds, holds and low > 0, delta, low, high))
     return _ordering(cells, tables.phase2["success"], _agents(tables), "rises")
 
 
@@ -265,8 +276,8 @@ def rises_a_to_c(tables: Tables) -> Evidence:
     cells = []
     for (condition, level), part in rates.groupby(level=[0, 1], sort=True):
         part = part.droplevel([0, 1]).reindex(list(tables.problems))
-        if part["size"].isna().any():
-            continue  # a problem not run here
+        if part["size"].isna().any() or _tied_at_a_bound(part["sum"].to_numpy(), part["size"].to_numpy()):
+            continue  # a problem not run here, or nothing solved (or unsolved) on any
         p = (part["sum"] / part["size"]).to_numpy()
         holds = bool(np.all(np.diff(p) >= 0) and p[-1] > p[0])
         delta, low, high = _difference(
@@ -275,7 +286,7 @@ def rises_a_to_c(tables: Tables) -> Evidence:
             int(part.loc[first, "sum"]),
             int(part.loc[first, "size"]),
         )
-        cells.append(Cell(f"{condition} at {level}", holds, low > 0, delta, low, high))
+        cells.append(Cell(f"{condition} at {level}", holds, holds and low > 0, delta, low, high))
     return _ordering(cells, tables.phase2["success"], _agents(tables), "rises from A to C")
 
 
@@ -335,11 +346,11 @@ def gc_lower_by_5_to_20(tables: Tables) -> Evidence:
             for level in sorted(tables.phase2["experience"].unique()):
                 k1, n1 = _rate(tables.phase2, condition=other, problem=problem, experience=level)
                 k2, n2 = _rate(tables.phase2, condition="GC", problem=problem, experience=level)
-                if n1 == 0 or n2 == 0:
+                if n1 == 0 or n2 == 0 or _tied_at_a_bound(np.array([k1, k2]), np.array([n1, n2])):
                     continue
                 delta, low, high = _difference(k1, n1, k2, n2)
                 holds = bool(GC_GAP[0] - 1e-12 <= delta <= GC_GAP[1] + 1e-12)
-                cells.append(Cell(f"{other} - GC, {problem} at {level}", holds, low > 0, delta, low, high))
+                cells.append(Cell(f"{other} - GC, {problem} at {level}", holds, holds and low > 0, delta, low, high))
     data = tables.phase2[tables.phase2["condition"].isin(PAPER_FOUR)]
     return _ordering(cells, data["success"], _agents(tables, PAPER_FOUR), "5 to 20 points")
 
@@ -351,7 +362,7 @@ def mi_above_mc(tables: Tables) -> Evidence:
         for level in sorted(tables.phase2["experience"].unique()):
             k1, n1 = _rate(tables.phase2, condition="MI", problem=problem, experience=level)
             k2, n2 = _rate(tables.phase2, condition="MC", problem=problem, experience=level)
-            if n1 == 0 or n2 == 0:
+            if n1 == 0 or n2 == 0 or _tied_at_a_bound(np.array([k1, k2]), np.array([n1, n2])):
                 continue
             delta, low, high = _difference(k1, n1, k2, n2)
             cells.append(Cell(f"MI - MC, {problem} at {level}", delta > 0, low > 0, delta, low, high))
@@ -409,9 +420,8 @@ def preference_moves_to_tool(tables: Tables) -> Evidence:
         first, last = by_agent.first(), by_agent.last()
         moved = first - last
         up, down = int((moved > 0).sum()), int((moved < 0).sum())
-        cells.append(
-            Cell(f"{condition} at {level}", bool(first.mean() > last.mean()), _sign_test(up, down), float(moved.mean()))
-        )
+        holds = bool(first.mean() > last.mean())
+        cells.append(Cell(f"{condition} at {level}", holds, holds and _sign_test(up, down), float(moved.mean())))
     graded = data["p_hand"].between(*GRADED, inclusive="neither")
     matching = float(graded[data["condition"].isin(MATCHING)].mean())
     greedy = float(graded[data["condition"].isin(GREEDY)].mean())
@@ -468,7 +478,8 @@ def only_matching_mixes(tables: Tables) -> Evidence:
             mixing[condition] = min(q, 1 - q) if not math.isnan(q) else math.nan
         if any(math.isnan(v) for v in mixing.values()):
             continue
-        holds = all(mixing[c] >= MIXING_MIN for c in MATCHING) and all(mixing[c] < MIXING_MIN for c in GREEDY)
+        mixes = {c: mixing[c] >= MIXING_MIN - 1e-12 for c in PAPER_FOUR}  # 1 - 0.9 is 0.0999...: q = 0.9 mixes
+        holds = all(mixes[c] for c in MATCHING) and not any(mixes[c] for c in GREEDY)
         text = ", ".join(f"{c} {v:.2f}" for c, v in mixing.items())
         cells.append(Cell(f"at {level}: {text}", bool(holds)))
     if not cells:
@@ -675,7 +686,9 @@ def markdown(table: pd.DataFrame) -> str:
 RULE = (
     'Verdict rule (docs/model.md "The paper\'s claims and the verdicts"): a stated percentage holds when it lies '
     "inside our 95 % Wilson interval; an ordering holds in a cell when our point estimates are ordered, and is "
-    "significant there when the 95 % Newcombe interval of the difference excludes 0; *holds* = every testable cell "
+    "significant there when it holds and the 95 % Newcombe interval of the difference excludes 0 (C8: the Wilson "
+    "interval of the share of agents lies above one half; C9: a two-sided sign test over the agents); a cell whose "
+    "compared rates are all 0 or all 1 is not testable; *holds* = every testable cell "
     f"holds, *partly* = some do, *does not hold* = none does, *not testable at this size* = no cell (the level was "
     "not run, too few agents for any outcome's interval to exclude a stated value, or fewer than "
     f"{MIN_OUTCOMES} problems solved, or unsolved, in the data an ordering compares)."
