@@ -103,6 +103,52 @@ def test_the_demonstrator_refuses_a_playground_with_the_sticks_angle_noise():
         demonstrator.find(noisy, (0.0, 1.25))
 
 
+def test_the_demonstrator_hands_out_copies_searches_under_inference_mode_and_checks_its_starts():
+    env = Config.for_profile("paper").env
+    shown = demonstrator.find(env, (0.0, 1.25))
+    shown.sensory.mul_(0.0)  # a caller's in-place change
+    again = demonstrator.find(env, (0.0, 1.25))
+    assert again.sensory.abs().sum() > 0 and again.sensory is not shown.sensory
+    with torch.inference_mode():  # a search not yet cached (starts, seed), run with gradients all the same
+        inside = demonstrator.find(env, (0.0, 1.25), starts=24, seed=7)
+    assert torch.equal(inside.motor, demonstrator.find(env, (0.0, 1.25), starts=24, seed=7).motor)
+    for starts in (0, -3, 2.5):
+        with pytest.raises(ValueError, match=r"demonstrator: starts: expected a positive number of starts"):
+            demonstrator.find(env, (0.0, 1.25), starts=starts)
+
+
+def test_social_settings_from_a_generator_by_value_and_masks_of_agents():
+    configs = [SocialConfig(), MODELING, HINT]
+    settings = social.SocialSettings.of(c for c in configs)  # read twice: not an empty batch
+    assert settings.num_agents == 3 and settings == social.SocialSettings.of(configs)
+    assert settings != social.SocialSettings.of([SocialConfig(), MODELING, SocialConfig()])
+    assert settings.demonstrators(torch.tensor([False, True, False])) == [(64, 0)]
+    for mask in (torch.tensor([0, 1, 0]), torch.tensor([True, False])):  # an index, not a mask; another batch
+        with pytest.raises(ValueError, match=r"mask: expected a \(3,\) torch.bool mask of the agents"):
+            settings.demonstrators(mask)
+
+
+def test_a_level_run_under_settings_whose_demonstration_fails_changes_nothing(trained, monkeypatch):
+    """run_level(social=...) searches the demonstrations first, as ProtocolRun.start does for the run's own."""
+    B = trained.config.protocol.problems[1].position
+    found = social.find
+
+    def failing_at_b(env, position, *args):
+        if tuple(position) == pytest.approx(B):
+            raise demonstrator.DemonstrationError("none at B (a stand-in)")
+        return found(env, position, *args)
+
+    monkeypatch.setattr(social, "find", failing_at_b)
+    each = SocialConfig(SocialSetting.MODELING, modeling_schedule=ModelingSchedule.EACH)
+    before = trained.state.samples.count.clone(), trained.state.samples.demonstrated.clone(), trained.phase2.get(0)
+    with pytest.raises(demonstrator.DemonstrationError, match="none at B"):
+        trained.run_level(0, social=social.SocialSettings.uniform(each, trained.state.num_agents))
+    assert torch.equal(trained.state.samples.count, before[0]) and torch.equal(
+        trained.state.samples.demonstrated, before[1]
+    )
+    assert trained.phase2.get(0) is before[2]
+
+
 def test_a_demonstration_lands_in_exactly_the_documented_memories(trained):
     state, config = trained.state, trained.config
     state.restore_(trained.snapshots[150])

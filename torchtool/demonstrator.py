@@ -21,13 +21,14 @@ an agent, so it is computed once and cached.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
 import torch
 
 from torchtool import spaces
-from torchtool.config import EnvConfig
+from torchtool.config import EnvConfig, is_integer
 from torchtool.env import arm, dmp, rollout
 
 TEMPERATURE = 0.02
@@ -87,7 +88,6 @@ def captures(motor: torch.Tensor, position: torch.Tensor, config: EnvConfig, tol
     return outcome.stick_grasped & outcome.toy_captured_by_magnet & ~outcome.toy_grasped_by_hand & moved
 
 
-@functools.lru_cache(maxsize=64)
 def find(
     config: EnvConfig,
     position: tuple[float, float],
@@ -98,28 +98,51 @@ def find(
 ) -> Demonstration:
     """The experimenter's demonstration at a toy position (cached; see the module docstring).
 
+    Each call returns its own copies of the demonstration's tensors, so a caller's in-place change leaves what later
+    callers are shown as it was. The search runs with gradients even under ``torch.no_grad`` or
+    ``torch.inference_mode``.
+
     Raises:
         DemonstrationError: if no start passes the check in the playground.
-        ValueError: for a playground with the held stick's angle noise (``stick.handle_noise`` > 0): the search and
-            its check are deterministic, and a demonstration under noise is not defined here.
+        ValueError: for ``starts`` not a positive integer, or a playground with the held stick's angle noise
+            (``stick.handle_noise`` > 0): the search and its check are deterministic, and a demonstration under noise
+            is not defined here.
     """
+    if not is_integer(starts) or starts < 1:
+        raise ValueError(f"demonstrator: starts: expected a positive number of starts, got {starts!r}")
     if config.stick.handle_noise > 0:
         raise ValueError(
             f"demonstrator: the experimenter's demonstration is searched in a playground without the stick's angle "
             f"noise; got stick.handle_noise = {config.stick.handle_noise:g} (the modeling setting needs 0)"
         )
+    found = _search(config, tuple(position), dtype, int(starts), seed, tolerance)
+    return dataclasses.replace(found, motor=found.motor.clone(), sensory=found.sensory.clone())
+
+
+@functools.cache  # a few entries per (starts, seed) and problem; each a few hundred bytes
+def _search(
+    config: EnvConfig, position: tuple[float, float], dtype: torch.dtype, starts: int, seed: int, tolerance: float
+) -> Demonstration:
+    """:func:`find`'s search, cached; its tensors are never handed out (``find`` gives copies)."""
+    with torch.inference_mode(False), torch.enable_grad():  # tensors made here take part in autograd
+        return _descend(config, position, dtype, starts, seed, tolerance)
+
+
+def _descend(
+    config: EnvConfig, position: tuple[float, float], dtype: torch.dtype, starts: int, seed: int, tolerance: float
+) -> Demonstration:
+    """The search itself (the module docstring), with gradients on."""
     generator = torch.Generator().manual_seed(seed)
     motor = 2.0 * torch.rand(starts, spaces.MOTOR_DIM, generator=generator, dtype=torch.float64) - 1.0
     motor.requires_grad_(True)
     toy = torch.tensor(position, dtype=torch.float64)
     optimiser = torch.optim.Adam([motor], lr=LEARNING_RATE)
-    with torch.enable_grad():
-        for _ in range(STEPS):
-            optimiser.zero_grad()
-            surrogate(motor, toy, config).sum().backward()
-            optimiser.step()
-            with torch.no_grad():
-                motor.clamp_(-1.0, 1.0)
+    for _ in range(STEPS):
+        optimiser.zero_grad()
+        surrogate(motor, toy, config).sum().backward()
+        optimiser.step()
+        with torch.no_grad():
+            motor.clamp_(-1.0, 1.0)
     with torch.no_grad():
         loss = surrogate(motor, toy, config)
         candidates = motor.detach().to(dtype)

@@ -528,6 +528,8 @@ class ProtocolRun:
         Raises:
             ValueError: before phase 1 has ended, for an index outside ``experience``, for ``social`` not the
                 :class:`SocialSettings` of the run's agents, or for a level above one already run when continuing.
+            torchtool.demonstrator.DemonstrationError: for ``social`` showing a demonstration that the experimenter
+                cannot find, before anything changes.
         """
         if not self.phase1_done:
             raise ValueError(
@@ -543,6 +545,8 @@ class ProtocolRun:
         index = int(index)  # a numpy integer too: the records are keyed by ints
         level = levels[index]
         settings = self.social if social is None else _checked(social, self.state.num_agents)
+        if social is not None:  # the run's own settings were searched when it started; these not yet
+            find_demonstrations(settings, self.config, self.state.dtype)  # a failing one stops here, nothing changed
         if self.continuing:
             lower = sorted({levels[i] for i in self.phase2 if levels[i] < level})
             if lower:

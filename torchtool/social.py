@@ -36,7 +36,7 @@ SCHEDULES: tuple[ModelingSchedule, ...] = tuple(ModelingSchedule)
 """Modeling schedules in the order of their per-agent integer code."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SocialSettings:
     """The phase-2 social setting of each of A agents: one :class:`SocialConfig` per agent, as tensors.
 
@@ -87,9 +87,21 @@ class SocialSettings:
                 f"social.demonstrator_starts: expected positive counts, got {self.demonstrator_starts.tolist()}"
             )
 
+    def __eq__(self, other: object) -> bool:
+        """Equal when every field holds the same values (the generated ``==`` of tensors fails beyond one agent)."""
+        if not isinstance(other, SocialSettings):
+            return NotImplemented
+        return all(
+            torch.equal(getattr(self, f.name), getattr(other, f.name).to(getattr(self, f.name).device))
+            for f in fields(self)
+        )
+
+    __hash__ = None  # equal by value, and tensors are mutable
+
     @staticmethod
     def of(configs: Sequence[SocialConfig], device: torch.device | str = "cpu") -> SocialSettings:
         """One setting per agent, from one :class:`SocialConfig` each."""
+        configs = list(configs)  # read twice below: a generator would be empty the second time
         for config in configs:
             if not isinstance(config, SocialConfig):
                 raise ValueError(f"social: expected a SocialConfig per agent, got {type(config).__name__}")
@@ -132,6 +144,9 @@ class SocialSettings:
 
     def demonstrators(self, mask: torch.Tensor) -> list[tuple[int, int]]:
         """The distinct (demonstrator starts, seed) of the agents ``mask`` (A,) bool, sorted: one search each."""
+        if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or tuple(mask.shape) != (self.num_agents,):
+            got = f"{tuple(mask.shape)} {mask.dtype}" if isinstance(mask, torch.Tensor) else type(mask).__name__
+            raise ValueError(f"mask: expected a ({self.num_agents},) torch.bool mask of the agents, got {got}")
         mask = mask.to(self.demonstrator_starts.device)
         starts, seeds = self.demonstrator_starts[mask].tolist(), self.demonstrator_seed[mask].tolist()
         return sorted(set(zip(starts, seeds, strict=True)))
