@@ -93,6 +93,15 @@ def _interval(row, low="low", high="high", value="change") -> str:
     return f"{row[value]:+.2f} [{row[low]:+.2f}, {row[high]:+.2f}]" + (" *" if row.get("significant") else "")
 
 
+def problem_order(plan: dict) -> list[str]:
+    """The problems' names in the order the agents meet them, as every cell of the plan has them (the waves,
+    Chen & Siegler's measure and C2 depend on the order: not the alphabet's)."""
+    orders = {tuple(p["name"] for p in cell["config"]["protocol"]["problems"]) for cell in plan["cells"]}
+    if len(orders) != 1:
+        raise ValueError(f"the cells meet the problems in different orders ({sorted(orders)}): report them apart")
+    return list(orders.pop())
+
+
 def report(out: Path) -> str:
     """The analysis of a complete sweep folder with reference cells: tables, figure and the Markdown report."""
     plan = json.loads((out / sweep.PLAN).read_text())
@@ -100,7 +109,7 @@ def report(out: Path) -> str:
     attempts = pd.read_parquet(out / "attempts.parquet")
     phase1 = pd.read_parquet(out / "phase1.parquet")
     cells = pd.read_csv(out / "cells.csv")
-    problems = sorted(phase2["problem"].unique())
+    problems = problem_order(plan)
     top = int(phase2["experience"].max())
     changes = ablation.success_changes(phase2, cells)
     found = ablation.findings(phase2, attempts, problems).merge(cells[["cell", "variant"]], on="cell")
@@ -188,12 +197,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.report is not None:
-        if not (args.report / "phase2.parquet").exists() or not (args.report / "cells.csv").exists():
-            parser.error(f"--report: {args.report} is not a complete sweep folder (no phase2.parquet, cells.csv)")
+        needed = (sweep.PLAN, "cells.csv", "phase1.parquet", "phase2.parquet", "attempts.parquet", "interests.parquet")
+        missing = [name for name in needed if not (args.report / name).exists()]
+        if missing:
+            parser.error(f"--report: {args.report} is not a complete sweep folder (no {', '.join(missing)})")
         cells = pd.read_csv(args.report / "cells.csv")
         if not cells["reference"].any():
             parser.error(f"--report: {args.report} has no reference cell (a cell equal to its base profile)")
-        write_text(report(args.report), args.report / "ablation.md")
+        try:
+            text = report(args.report)
+        except ValueError as error:
+            parser.error(f"--report: {error}")
+        write_text(text, args.report / "ablation.md")
         print(f"ablation: report {args.report / 'ablation.md'}")
         return 0
     args.agents = agents_per_condition(args, QUICK["agents"])

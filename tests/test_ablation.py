@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from test_experiments import SCRIPTS, _not_blank, _run, run_main
+from test_experiments import SCRIPTS, _not_blank, _run, _script, run_main
 
 from torchtool import ablation
 from torchtool.config import PROFILE_DIFFERENCES, Profile
@@ -107,6 +107,45 @@ def test_findings_hold_and_fail_as_constructed():
     names = [name for name, _ in ablation.FINDINGS]
     assert found.loc[0, names].tolist() == [True] * 5
     assert found.loc[1, names].tolist() == [False] * 5
+    # One level, or one problem: those findings have nothing to compare (None, not False).
+    one_level = ablation.findings(phase2[phase2["experience"] == 100], attempts, ["A", "B", "C"]).set_index("cell")
+    assert one_level["rises_with_experience"].isna().all() and one_level.loc[0, "rises_a_to_c"]
+    one_problem = ablation.findings(phase2[phase2["problem"] == "A"], attempts, ["A"]).set_index("cell")
+    assert one_problem["rises_a_to_c"].isna().all() and one_problem.loc[0, "rises_with_experience"]
+
+
+def test_the_report_takes_the_problems_in_the_order_the_agents_meet_them(tmp_path):
+    def cell(*names):
+        return {"config": {"protocol": {"problems": [{"name": n, "position": [0.0, 1.2]} for n in names]}}}
+
+    script = _script("ablation")
+    assert script.problem_order({"cells": [cell("C", "A"), cell("C", "A")]}) == ["C", "A"]
+    with pytest.raises(ValueError, match="the cells meet the problems in different orders"):
+        script.problem_order({"cells": [cell("A", "C"), cell("C", "A")]})
+    (tmp_path / "phase2.parquet").write_bytes(b"")
+    (tmp_path / "cells.csv").write_text("cell\n")
+    status, _, stderr = run_main("ablation", "--report", str(tmp_path))
+    assert status == 2 and "is not a complete sweep folder (no plan.json, phase1.parquet, attempts.parquet" in stderr
+
+
+def test_the_readings_grid_has_the_paper_reference_and_each_alternative_alone():
+    """Each reading's chosen value is the paper profile's, and each cell changes that one field."""
+    from torchtool import readings
+    from torchtool.config import Config, differences, field_value, from_dict, to_dict
+
+    paper = Config.for_profile("paper")
+    grid = readings.variants()
+    assert grid[0].values == () and [v.profile for v in grid] == [Profile.PAPER] * len(grid)
+    assert len(grid) == 1 + sum(len(r.alternatives) for r in readings.READINGS)
+    for reading in readings.READINGS:
+        assert field_value(paper, reading.field) == reading.chosen, reading.field
+    for variant in grid[1:]:
+        ((field, value),) = variant.values
+        view = to_dict(paper)
+        section, name = field.split(".")
+        view[section][name] = value
+        changed = from_dict(view)  # as a sweep cell reads it
+        assert differences(to_dict(paper), to_dict(changed)) == [field] and field_value(changed, field) == value
 
 
 def test_tool_use_takes_the_end_of_phase_1():

@@ -72,6 +72,9 @@ def test_traces_need_forward_models():
     result = run(config, seeds, labels)
     with pytest.raises(ValueError, match="traces_table: the run has no forward models"):
         lp_signals.traces_table(result, RunLabels.of("paper", result.state), "goal")
+    for every, detailed in ((0, 2), (-10, 2), (2.5, 2), (10, -1)):  # before any use of the run
+        with pytest.raises(ValueError, match=r"traces_table: (every|detailed): expected a (positive|non-negative) int"):
+            lp_signals.traces_table(result, RunLabels.of("paper", result.state), "goal", every=every, detailed=detailed)
 
 
 def _traces(values_by_agent: dict[int, tuple[list[float], list[float]]]) -> pd.DataFrame:

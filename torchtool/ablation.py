@@ -42,7 +42,8 @@ DMP_VARIANTS: tuple[tuple[str, tuple[tuple[str, object], ...]], ...] = (
     ("DMP: 2014 basis layout, no goal scaling", (("env.dmp.goal_scaled_forcing", False),)),
 )
 """The motor-primitive variants of model.md §7, beside the 2014 layout the reference profiles use (the author's modified
-DMP library is lost; these are the documented candidates)."""
+DMP library is lost; these are the documented candidates). The 2017 layout (``BasisLayout.EXPLAUTO_2017``, after the
+paper) is measured apart, by ``experiments/sweeps/gap_2017.toml``."""
 
 DMP_BASE = Profile.ICDL2016
 """The DMP variants are run on the original code's profile: the published-vs-code gap is that profile's."""
@@ -136,11 +137,19 @@ def findings(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[str]) 
         top = part["experience"].max()
         by_level = part.groupby("experience")["success"].mean().sort_index()
         row["success_by_experience"] = " ".join(f"{v:.3f}" for v in by_level)
-        row["rises_with_experience"] = bool(by_level.is_monotonic_increasing and by_level.iloc[-1] > by_level.iloc[0])
+        row["rises_with_experience"] = (  # one level: nothing to compare
+            bool(by_level.is_monotonic_increasing and by_level.iloc[-1] > by_level.iloc[0])
+            if len(by_level) > 1
+            else None
+        )
         highest = part[part["experience"] == top]
         by_problem = highest.groupby("problem")["success"].mean().reindex(problems)
         row["success_by_problem"] = " ".join(f"{v:.3f}" for v in by_problem)
-        row["rises_a_to_c"] = bool(by_problem.is_monotonic_increasing and by_problem.iloc[-1] > by_problem.iloc[0])
+        row["rises_a_to_c"] = (  # one problem, or one not run at the highest level: nothing to compare
+            bool(by_problem.is_monotonic_increasing and by_problem.iloc[-1] > by_problem.iloc[0])
+            if len(problems) > 1 and not by_problem.isna().any()
+            else None
+        )
         by_condition = highest.groupby("condition")["success"].mean()
         row["success_by_condition"] = " ".join(f"{c} {v:.3f}" for c, v in by_condition.items())
         others = [c for c in ("MC", "GI", "MI", "RANDOM") if c in by_condition]

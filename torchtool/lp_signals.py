@@ -17,6 +17,7 @@ import pandas as pd
 
 from torchtool import recorded
 from torchtool.agent import StepRecord
+from torchtool.config import is_integer
 from torchtool.interest import space_interest
 from torchtool.metrics import RunLabels
 from torchtool.protocol import ProtocolResult
@@ -48,8 +49,15 @@ def traces_table(
         detailed: agents per condition traced at every iteration.
 
     Raises:
-        ValueError: if the run has no forward-model record.
+        ValueError: if the run has no forward-model record, or for ``every`` not a positive integer or ``detailed``
+            not a non-negative one.
     """
+    for name, value in (("every", every), ("detailed", detailed)):
+        if not is_integer(value) or value < (1 if name == "every" else 0):
+            raise ValueError(
+                f"traces_table: {name}: expected {'a positive' if name == 'every' else 'a non-negative'} "
+                f"integer, got {value!r}"
+            )
     record = result.phase1
     if record.forward_interest.shape[-1] == 0:
         raise ValueError("traces_table: the run has no forward models (agent.forward.enabled is False)")
