@@ -395,6 +395,7 @@ def prepare_output(
                 parser.error(
                     f"--out: {out} exists and is not empty; pass --overwrite to replace it or --resume to continue"
                 )
+            files.remove_leftovers(out)  # temporaries of an earlier run's killed writes (checkpoints included)
         yield lock
 
 

@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -108,7 +109,8 @@ def test_a_file_reaches_the_disk_before_its_rename_and_the_rename_after(tmp_path
     events = _record_syncs_and_renames(monkeypatch)
     target = tmp_path / "table.csv"
     files.write_text("a,b\n", target)
-    temporary = str(files.atomic_path(target))
+    temporary = events[0][1]  # a fresh name per write
+    assert Path(temporary).name.startswith(f".table.csv.tmp-{os.getpid()}-")
     assert events == [("sync", temporary), ("rename", temporary, str(target)), ("sync", str(tmp_path))]
 
 
@@ -127,10 +129,32 @@ def test_a_folder_reaches_the_disk_before_its_rename_and_the_rename_before_the_o
     assert synced_first == {str(temporary / "meta.json"), str(temporary / "sub" / "tensors"), str(temporary / "sub"),
                             str(temporary)} and all(event[0] == "sync" for event in events[:4])  # fmt: skip
     assert events[3] == ("sync", str(temporary))  # the folder after everything in it
-    aside = str(tmp_path / f".ckpt.old-{os.getpid()}")
+    aside = events[4][2]
+    assert Path(aside).name.startswith(f".ckpt.old-{os.getpid()}-")
     assert events[4:] == [("rename", str(target), aside), ("rename", str(temporary), str(target)),
                           ("sync", str(tmp_path))]  # fmt: skip
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"] and (target / "sub" / "tensors").exists()
+
+
+def test_no_two_writes_share_a_temporary_and_a_killed_writers_leftovers_are_removed(tmp_path):
+    target = tmp_path / "t.txt"
+    assert files.atomic_path(target) != files.atomic_path(target)  # two threads of one process included
+    leftovers = [
+        tmp_path / ".t.txt.tmp-123",  # a killed write, before the random part
+        tmp_path / ".t.txt.tmp-123-0a1b2c3d.png",
+        tmp_path / "checkpoints" / "paper" / ".ckpt-0000030-00.tmp-77-deadbeef",  # a killed checkpoint's folder
+        tmp_path / "shards" / ".key.old-99-0a1b2c3d",
+    ]
+    kept = [tmp_path / ".hidden", tmp_path / "t.tmp-1", tmp_path / "notes.txt.tmp-12", tmp_path / "t.txt"]
+    for path in leftovers[:2] + kept:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("x")
+    for path in leftovers[2:]:
+        (path / "inner").mkdir(parents=True)
+    assert sorted(files.remove_leftovers(tmp_path)) == sorted(leftovers)
+    assert all(path.exists() for path in kept) and not any(path.exists() for path in leftovers)
+    files.write_text("é ü\n", target)  # UTF-8, whatever the locale
+    assert target.read_bytes() == "é ü\n".encode()
 
 
 def test_sha256(tmp_path):

@@ -296,6 +296,10 @@ def test_a_shard_with_a_same_size_corruption_or_another_file_list_is_not_complet
     del marker["files"]["attempts.parquet"]  # a marker that lists fewer files than the tables
     marker_path.write_text(json.dumps(marker))
     assert not shard.is_complete(out, second)
+    names = [*sorted(marker["files"]), "attempts.parquet"]
+    for listed in ([1, 2], dict.fromkeys(names, 5), dict.fromkeys(names, None), {n: {"bytes": 1} for n in names}):
+        marker_path.write_text(json.dumps({**marker, "files": listed}))  # damaged: not complete, never an error
+        assert not shard.is_complete(out, second), listed
 
 
 @pytest.mark.parametrize(
@@ -451,6 +455,29 @@ def test_a_shard_that_raises_is_reported_with_its_config_and_seeds_and_the_other
     assert "space_epsilon: expected a probability" in failure["error"] and "Traceback" in failure["traceback"]
     err = capsys.readouterr().err
     assert "FAILED shard broken-shard: cell 0" in err and f"seeds {other.seeds[0]}" in err
+    assert not shard.partial_folders(tmp_path)  # the broken shard's partial folder went with its error
+
+
+def test_a_partial_folder_of_an_earlier_pool_does_not_fail_a_shard_that_never_ran_in_this_one(tmp_path):
+    """A retried shard whose old partial folder names a worker of the first pool: retried again, not failed."""
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    task = sweep.tasks(_spec())[0]
+    stale = tmp_path / "shards" / f".{task.key}{shard.PARTIAL}aaaaaaaa"
+    stale.mkdir(parents=True)
+    (stale / "worker.pid").write_text("4242\n")
+
+    class Pool:  # the second pool: its only worker, 5555, is alive
+        def __init__(self) -> None:
+            self._processes = {5555: type("Process", (), {"exitcode": None})()}
+
+    report = sweep.SweepReport(total=1)
+    outcome = sweep._LocalOutcome(tmp_path, report, sweep.Progress(1, 0, enabled=False), Pool())
+    future = Future()
+    future.set_exception(BrokenProcessPool("another worker died"))
+    outcome(task, future)
+    assert outcome.retry == [task] and report.failed == []
 
 
 def _first_running_worker(out: Path, process: subprocess.Popen, timeout: float = 120) -> int:

@@ -3,7 +3,8 @@
 Every file and folder the project writes goes through here. A write goes to a temporary sibling in the same folder
 (so that the rename stays on one file system) and is renamed over the target only when complete: a reader sees the
 old file or the new one, never a half-written one, and an interrupted write leaves the old file as it was (and no
-temporary behind, unless the process itself is killed).
+temporary behind, unless the process itself is killed: then the next run that holds the folder removes it,
+:func:`remove_leftovers`). Temporary names hold the process id and a random part, so no two writes share one.
 
 Writes are also durable: a file's or a folder's contents are flushed to the disk (``fsync``) before its rename, and
 the rename itself after it (the parent folder's entry). So a machine that loses power or crashes leaves, as a killed
@@ -19,7 +20,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
+import uuid
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -40,7 +43,33 @@ def atomic_path(path: Path, suffix: str = "") -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}{suffix}")
+    return path.with_name(f".{path.name}.tmp-{_unique()}{suffix}")
+
+
+def _unique() -> str:
+    """The process id and a random part: no two writes share a temporary, even in two threads of one process."""
+    return f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+LEFTOVER = re.compile(r"\..+\.(tmp|old)-\d+(-[0-9a-f]{8})?(\.[A-Za-z0-9]+)?")
+"""The names of this module's temporaries (:func:`atomic_path`, :func:`replace_folder`'s old folder), with or without
+the random part that older versions did not add."""
+
+
+def remove_leftovers(folder: str | os.PathLike) -> list[Path]:
+    """Remove the temporaries that killed processes left anywhere under ``folder``; returns what was removed.
+
+    Only for a folder that this process holds (a :class:`FolderLock`): another writer's temporaries would go too.
+    """
+    removed = []
+    for root, folders, names in os.walk(folder):
+        for name in [*names, *folders]:
+            if LEFTOVER.fullmatch(name):
+                path = Path(root) / name
+                shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+                removed.append(path)
+        folders[:] = [name for name in folders if not LEFTOVER.fullmatch(name)]
+    return removed
 
 
 def write_atomic(path: str | os.PathLike, write: Callable[[Path], object], suffix: str = "") -> Path:
@@ -98,7 +127,7 @@ def write_csv(frame: pd.DataFrame, path: Path) -> None:
 
 def write_text(text: str, path: Path) -> None:
     """Write a text file atomically."""
-    write_atomic(path, lambda temporary: temporary.write_text(text))
+    write_atomic(path, lambda temporary: temporary.write_text(text, encoding="utf-8"))
 
 
 def write_json(data: object, path: Path) -> None:
@@ -129,9 +158,7 @@ def replace_folder(temporary: str | os.PathLike, target: str | os.PathLike) -> N
         os.replace(temporary, target)
         sync(target.parent)
         return
-    old = target.with_name(f".{target.name}.old-{os.getpid()}")
-    if old.exists():
-        shutil.rmtree(old)
+    old = target.with_name(f".{target.name}.old-{_unique()}")
     os.replace(target, old)
     os.replace(temporary, target)
     sync(target.parent)

@@ -104,14 +104,14 @@ def is_complete(root: Path, key: str) -> bool:
         files = marker["files"]
     except (OSError, ValueError, KeyError, TypeError):
         return False
-    if sorted(files) != sorted(f"{name}.parquet" for name in TABLES):
+    if not isinstance(files, dict) or sorted(files) != sorted(f"{name}.parquet" for name in TABLES):
         return False
     for name, entry in files.items():
         path = where / name
         try:
             if path.stat().st_size != entry["bytes"] or sha256(path) != entry["sha256"]:
                 return False
-        except OSError:
+        except (OSError, KeyError, TypeError):  # a damaged marker's entry: not complete
             return False
     return True
 
@@ -148,7 +148,8 @@ def tables(run: ProtocolRun, task: ShardTask, config: Config) -> dict[str, pd.Da
 def run_shard(task: ShardTask, root: str | os.PathLike) -> dict:
     """Run one shard unless it is complete; returns what happened (``skipped`` or ``ran``, seconds, host).
 
-    Raises whatever the run raises: the caller reports it with :meth:`ShardTask.describe`.
+    Raises whatever the run raises (its partial folder removed): the caller reports it with
+    :meth:`ShardTask.describe`. A killed worker leaves its partial folder, naming its process (``worker.pid``).
     """
     root = Path(root)
     if is_complete(root, task.key):
@@ -159,6 +160,15 @@ def run_shard(task: ShardTask, root: str | os.PathLike) -> dict:
     partial = Path(root) / "shards" / f".{task.key}{PARTIAL}{uuid.uuid4().hex[:8]}"
     partial.mkdir(parents=True)
     (partial / "worker.pid").write_text(f"{os.getpid()}\n")  # which process is running it (tests kill it)
+    try:
+        return _run_into(task, root, partial, start)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+
+
+def _run_into(task: ShardTask, root: Path, partial: Path, start: float) -> dict:
+    """:func:`run_shard`'s run, its tables and marker written into ``partial``, then renamed into place."""
     config = from_dict(json.loads(task.config))
     seeds = torch.tensor(task.seeds, dtype=torch.int64)
     run = ProtocolRun.start(config, seeds, [parse_condition(task.condition)] * len(task.seeds))
@@ -194,5 +204,11 @@ def run_shard(task: ShardTask, root: str | os.PathLike) -> dict:
             shutil.rmtree(partial, ignore_errors=True)
             return {"key": task.key, "status": "skipped"}
         shutil.rmtree(target)  # an incomplete leftover
-    replace_folder(partial, target)
+    try:
+        replace_folder(partial, target)
+    except OSError:
+        if not is_complete(root, task.key):
+            raise
+        shutil.rmtree(partial, ignore_errors=True)  # another run of the same task renamed its folder first
+        return {"key": task.key, "status": "skipped"}
     return {"key": task.key, "status": "ran", "seconds": round(seconds, 2), "host": marker["host"]}

@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from torchtool import footprint, metrics, speed, worker
 from torchtool.config import PHASE2_COUNTERS, differences, to_dict
-from torchtool.files import FolderInUse, FolderLock, write_csv, write_json, write_parquet, write_text
+from torchtool.files import FolderInUse, FolderLock, remove_leftovers, write_csv, write_json, write_parquet, write_text
 from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
 from torchtool.sweep_plan import SweepError, SweepSpec, cells, shards
 
@@ -277,6 +277,9 @@ def _run_local(todo: list[ShardTask], out: Path, workers: int, report: SweepRepo
     queue = todo
     context = multiprocessing.get_context("spawn")  # fresh interpreters: no forked torch / numba thread state
     while queue:
+        for task in queue:  # a retried shard's partial folder names a worker of the ended pool: not this one's
+            for partial in partial_folders(out, task.key):
+                shutil.rmtree(partial, ignore_errors=True)
         pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=context, initializer=worker.exit_with_parent, initargs=(os.getpid(),)
         )
@@ -317,17 +320,20 @@ class _LocalOutcome:
         """Whether the shard's worker is alive or was ended by the broken pool (SIGTERM), not dead by itself.
 
         A broken pool sets its futures' errors first, then terminates the workers left; the shard's worker is the
-        one its partial folder names. Where that cannot be told, the shard is taken as its worker's victim.
+        one its partial folder names. A partial folder naming a process of another pool (an earlier run's) says nothing
+        of this one: a shard with no partial folder of this pool's workers never started here. Where it cannot be
+        told (a partial folder without its process id), the shard is taken as its worker's victim.
         """
         processes = getattr(self.pool, "_processes", None) or {}  # the pool has no public handle on its workers
         for partial in partial_folders(self.out, task.key):
             try:
                 pid = int((partial / "worker.pid").read_text())
             except (OSError, ValueError):
-                continue
+                return False
             process = processes.get(pid)
-            return process is not None and process.exitcode in (None, -signal.SIGTERM)
-        return False
+            if process is not None:
+                return process.exitcode in (None, -signal.SIGTERM)
+        return True
 
     def __call__(self, task: ShardTask, future) -> None:
         error = future.exception()
@@ -420,9 +426,10 @@ def _check_backend(backend: Backend, scheduler: str | None) -> None:
 
 
 def _prepare_folder(spec: SweepSpec, out: Path) -> None:
-    """Create the output folder, check it holds this sweep, and clear the partial folders of killed shards."""
+    """Create the output folder, check it holds this sweep, and clear what killed writes and shards left."""
     out.mkdir(parents=True, exist_ok=True)
     check_plan(spec, out)
+    remove_leftovers(out)  # temporaries of killed writes (the folder is locked)
     for stale in partial_folders(out):  # left by shards killed part-way in an earlier run: never complete
         shutil.rmtree(stale, ignore_errors=True)
 
