@@ -110,6 +110,13 @@ def test_phase2_levels_saved_under_the_old_counters_are_dropped_and_run_again(tm
     for r in (run, old):
         r.run_phase2()
     _same(run, old)
+    for r in (run, old):  # both levels done: under continue, level 60's attempts overwrote rows level 120 needs
+        assert r.continuing and len(r.phase2) == 2
+    both = checkpoint.save(old, tmp_path / "both")
+    meta = json.loads((both / checkpoint.META).read_text())
+    (both / checkpoint.META).write_text(json.dumps({key: v for key, v in meta.items() if key != "phase2_counters"}))
+    with pytest.raises(checkpoint.CheckpointError, match=r"its phase 2 ran at experience \[60, 120\] with counters "):
+        checkpoint.load(both)
     before = checkpoint.save(_run(30), tmp_path / "phase1")
     meta = json.loads((before / checkpoint.META).read_text())
     (before / checkpoint.META).write_text(json.dumps({key: v for key, v in meta.items() if key != "phase2_counters"}))

@@ -122,6 +122,28 @@ def test_snapshot_restore_and_clear_over_the_schema(forward):
     assert_same(all_tensors(run.state), all_tensors(fresh))
 
 
+def test_a_snapshot_of_another_layout_or_of_a_later_state_is_refused_before_anything_changes():
+    config = Config.for_profile("paper", phase1_iterations=40, experience=(20, 40))
+    run = ProtocolRun.start(config, derive_seeds(5, 3), ["GC", "MI", "RANDOM"])
+    run.run_phase1(until=15)
+    early = run.state.snapshot()
+    one = run.state.select(slice(0, 1)).snapshot()  # one agent's: copy_ would spread it over all three
+    run.run_phase1(until=30)
+    later = run.state.snapshot()
+    forward = dataclasses.replace(config.agent, forward=ForwardModelConfig(enabled=True, smoothing=10))
+    other = ProtocolRun.start(dataclasses.replace(config, agent=forward), derive_seeds(5, 3), ["GC", "MI", "RANDOM"])
+    run.state.restore_(early)
+    before = all_tensors(run.state)
+    for snapshot, message in (
+        (one, r"snapshot: samples.count is \(1,\) torch.int64, this state's \(3,\) torch.int64"),
+        (other.state.snapshot(), r"snapshot: not of this state's layout \(it has \['forward\."),
+        (later, r"SampleMemory.count: expected counts at most the current ones"),  # rows 15..30 are forgotten
+    ):
+        with pytest.raises(ValueError, match=message):
+            run.state.restore_(snapshot)
+        assert_same(all_tensors(run.state), before)
+
+
 def test_with_small_state_shows_an_earlier_agent_without_copying_buffers():
     config = Config.for_profile("paper", phase1_iterations=30, experience=(30,))
     run = ProtocolRun.start(config, derive_seeds(2, 2), ["GC", "MC"])

@@ -325,8 +325,25 @@ class AgentState:
         return Snapshot({name: value.clone() for name, value in self.small_state().items()})
 
     def restore_(self, snapshot: Snapshot) -> None:
-        """Roll back to a :meth:`snapshot` taken earlier on this state, in place (later items are forgotten)."""
+        """Roll back to a :meth:`snapshot` taken earlier on this state, in place (later items are forgotten).
+
+        Raises:
+            ValueError: before anything changes, for a snapshot of another layout (other parts, shapes, dtypes:
+                another batch or configuration), or one that holds more items than the state (a later state's).
+        """
         saved = snapshot.tensors
+        mine = self.small_state()
+        if saved.keys() != mine.keys():
+            extra, missing = sorted(saved.keys() - mine.keys()), sorted(mine.keys() - saved.keys())
+            raise ValueError(f"snapshot: not of this state's layout (it has {extra[:3]} more, {missing[:3]} fewer)")
+        for name, value in mine.items():
+            if saved[name].shape != value.shape or saved[name].dtype != value.dtype:
+                raise ValueError(
+                    f"snapshot: {name} is {tuple(saved[name].shape)} {saved[name].dtype}, this state's "
+                    f"{tuple(value.shape)} {value.dtype}"
+                )
+        for owner, part in self.parts().items():  # all of them before any changes
+            part.check_earlier({name: saved[f"{owner}.{name}"] for name in part.small_state()})
         for owner, part in self.parts().items():
             part.restore_({name: saved[f"{owner}.{name}"] for name in part.small_state()})
         for name, value in self.small_state().items():

@@ -266,7 +266,9 @@ def load(
     A checkpoint written before phase 2's draw counters were keyed by N (no ``phase2_counters`` in its ``meta.json``,
     :data:`~torchtool.config.PHASE2_COUNTERS`) loads without its finished phase-2 levels, with a warning naming them:
     the run's phase 2 runs them again, under the current rule (phase 1, the state and the snapshots are the same under
-    both rules), so that a resumed run is the current code's run.
+    both rules), so that a resumed run is the current code's run. Under ``Phase2Start.CONTINUE`` that needs at most
+    one finished level (the highest, run first): after a second one, the memory rows the first needs are overwritten,
+    and such a checkpoint is refused.
     """
     path = Path(path)
     device = _device(device)
@@ -304,6 +306,14 @@ def load(
         dropped = [config.protocol.experience[i] for i in meta["phase2_levels_done"]] if old else []
     except (KeyError, RuntimeError, ValueError, TypeError, IndexError) as error:
         raise _fail(tensors_path, f"inconsistent contents ({error})") from error
+    if len(dropped) > 1 and run.continuing:  # the lower levels' attempts overwrote rows the higher ones need
+        raise _fail(
+            path,
+            f"its phase 2 ran at experience {sorted(dropped)} with counters keyed by the level's index (written "
+            "before they were keyed by N, docs/model.md §3.5); under phase2_start = continue the lower levels' "
+            "attempts overwrote memory rows of the higher ones, so they cannot run again: resume from a checkpoint "
+            "saved before phase 2 or after its first level, or start afresh",
+        )
     if dropped:
         warnings.warn(
             f"checkpoint {path}: its phase 2 at experience {dropped} drew at counters keyed by the level's index "

@@ -165,9 +165,23 @@ class StatePart:
 
     def restore_(self, earlier: Mapping[str, torch.Tensor]) -> None:
         """Roll back, in place, to an earlier :meth:`small_state` of this part (later items are forgotten)."""
+        self.check_earlier(earlier)
         self.truncate_to_(earlier)
         for name, value in self.small_state().items():
             value.copy_(earlier[name])
+
+    def check_earlier(self, earlier: Mapping[str, torch.Tensor]) -> None:
+        """Raise a ValueError, changing nothing, if ``earlier`` holds more items than this part (a later state's).
+
+        ``earlier`` maps each count field to its (A,) value, as :meth:`truncate_to_` takes it.
+        """
+        for name, d in layout(type(self)):
+            if d.role is Role.COUNT and name in earlier and bool((earlier[name] > getattr(self, name)).any()):
+                raise ValueError(
+                    f"{type(self).__name__}.{name}: expected counts at most the current ones "
+                    f"{getattr(self, name).tolist()}, got {earlier[name].tolist()} (a snapshot of a later state, or "
+                    "of one rolled back since)"
+                )
 
     def filled(self) -> dict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]]:
         """Each buffer with its (A,) count and tail count (None without a tail), by field name."""
@@ -205,6 +219,11 @@ def truncate_(
 
     Buffers are (A, D, N) or (A, N); one of capacity 0 (a forward model without stored inputs) is left alone.
     """
+    if bool((new_count > count).any()):  # its items beyond the current count were never stored here
+        raise ValueError(
+            f"truncate: expected counts at most the current ones {count.tolist()}, got {new_count.tolist()} (a "
+            "snapshot of a later state, or of one rolled back since)"
+        )
     kept = [(buffer, fill) for buffer, fill in zip(buffers, fills, strict=True) if buffer.shape[-1] > 0]
     high = int(count.max()) if count.numel() else 0
     if high > 0:
