@@ -43,6 +43,13 @@ def test_an_undeclared_record_field_fails_loudly():
         recorded.declared(_Record)
 
 
+def test_table_columns_must_name_each_component_of_a_1d_quantity():
+    assert recorded.Recorded(Stored.REAL, (3,), columns=("a", "b", "c")).columns == ("a", "b", "c")
+    for shape in ((2,), (3, 2), ()):
+        with pytest.raises(ValueError, match=r"recorded: 3 table columns \('a', 'b', 'c'\) for a quantity of"):
+            recorded.Recorded(Stored.REAL, shape, columns=("a", "b", "c"))
+
+
 def test_steps_are_written_into_the_record_as_declared(monkeypatch):
     config = Config.for_profile("paper", phase1_iterations=12, experience=(12,))
     run = ProtocolRun.start(config, derive_seeds(3, 2), ["GC", "MI"])

@@ -128,6 +128,13 @@ def test_social_settings_from_a_generator_by_value_and_masks_of_agents():
             settings.demonstrators(mask)
 
 
+def test_a_record_keeps_the_settings_it_ran_under(trained):
+    settings = social.SocialSettings.uniform(HINT, trained.state.num_agents)
+    record = trained.run_level(0, social=settings)
+    settings.hint_strength.fill_(1.0)  # the caller's tensors changed afterwards
+    assert record.social.hint_strength.tolist() == [0.5] * trained.state.num_agents
+
+
 def test_a_level_run_under_settings_whose_demonstration_fails_changes_nothing(trained, monkeypatch):
     """run_level(social=...) searches the demonstrations first, as ProtocolRun.start does for the run's own."""
     B = trained.config.protocol.problems[1].position

@@ -250,7 +250,7 @@ class Phase2Record:
             p_hand=per_attempt(float("nan"), torch.float64),
             measure=per_attempt(float("nan"), torch.float64, 2),
             repeated=per_attempt(False, torch.bool),
-            social=social,
+            social=social.copy(),  # the record keeps the settings it ran under, whatever changes the caller's
         )
 
     def write_attempt_(

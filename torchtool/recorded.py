@@ -58,6 +58,13 @@ class Recorded:
     logged: bool = True
     columns: tuple[str, ...] = ()
 
+    def __post_init__(self) -> None:
+        if self.columns and (len(self.shape) != 1 or self.shape[0] != len(self.columns)):
+            raise ValueError(
+                f"recorded: {len(self.columns)} table columns {self.columns} for a quantity of trailing shape "
+                f"{self.shape}: expected one column per component of a 1-D quantity"
+            )
+
     def trailing(self, forward: bool) -> tuple[int, ...]:
         """The trailing shape, :data:`FORWARD` resolved (4 with the forward models on, else 0)."""
         return tuple((4 if forward else 0) if size == FORWARD else size for size in self.shape)

@@ -119,6 +119,10 @@ class SocialSettings:
             demonstrator_seed=per_agent([int64_seed(c.demonstrator_seed) for c in configs], torch.int64),
         )
 
+    def copy(self) -> SocialSettings:
+        """The same settings in tensors of their own."""
+        return SocialSettings(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
+
     @staticmethod
     def uniform(config: SocialConfig, num_agents: int, device: torch.device | str = "cpu") -> SocialSettings:
         """Every agent in the same setting."""
