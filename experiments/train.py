@@ -20,7 +20,7 @@ import torch
 from _common import Parser, check_fits, held_folder, iterations_int, positive_int, remove, stop_resuming
 from tqdm import tqdm
 
-from torchtool import checkpoint
+from torchtool import checkpoint, files
 from torchtool.config import Condition, Config
 from torchtool.protocol import ProtocolRun, condition_seeds
 
@@ -83,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     dtype = getattr(torch, args.dtype)
     check_fits(parser, [config], len(conditions) * args.agents, dtype)
     with held_folder(parser, folder, "--run-name"):
+        files.remove_leftovers(folder)  # a killed save's temporary checkpoint folder (the folder is held)
         found = checkpoint.latest(folder)
         if found is not None and not args.resume:
             if not args.overwrite:

@@ -180,6 +180,8 @@ def test_train_names_a_checkpoints_folder_that_cannot_be_one(tmp_path):
 
 def test_train_resume_without_a_checkpoint_says_it_starts_the_run(tmp_path):
     arguments = ["--agents", "1", "--iterations", "0", "--checkpoints", str(tmp_path), "--run-name", "new"]
+    killed = tmp_path / "new" / ".ckpt-0000000-00.tmp-4242-0a1b2c3d"  # a save killed part-way, in an earlier run
+    (killed / "inner").mkdir(parents=True)
     printed = run_main_ok("train", *arguments, "--resume")
     assert f"--resume: no checkpoint in {tmp_path / 'new'} yet: starting the run" in printed
-    assert checkpoint.list_checkpoints(tmp_path / "new")
+    assert checkpoint.list_checkpoints(tmp_path / "new") and not killed.exists()
