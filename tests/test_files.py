@@ -115,6 +115,15 @@ def test_a_file_reaches_the_disk_before_its_rename_and_the_rename_after(tmp_path
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="the synced paths are read from /proc")
+def test_the_folders_a_write_creates_reach_the_disk_in_their_parents(tmp_path, monkeypatch):
+    events = _record_syncs_and_renames(monkeypatch)
+    files.write_text("x\n", tmp_path / "a" / "b" / "c.txt")
+    synced = [event[1] for event in events if event[0] == "sync"]
+    assert synced[:2] == [str(tmp_path), str(tmp_path / "a")]  # each new folder's entry, before the file's
+    assert (tmp_path / "a" / "b" / "c.txt").read_text() == "x\n"
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="the synced paths are read from /proc")
 def test_a_folder_reaches_the_disk_before_its_rename_and_the_rename_before_the_old_one_goes(tmp_path, monkeypatch):
     target = tmp_path / "ckpt"
     target.mkdir()

@@ -27,7 +27,7 @@ import torch
 
 from torchtool import metrics, worker
 from torchtool.config import Config, from_dict, parse_condition, to_dict
-from torchtool.files import replace_folder, sha256
+from torchtool.files import make_folder, replace_folder, sha256
 from torchtool.protocol import ProtocolRun
 from torchtool.sweep_plan import Shard, SweepSpec
 
@@ -158,7 +158,8 @@ def run_shard(task: ShardTask, root: str | os.PathLike) -> dict:
         worker.use_threads(task.threads)
     start = time.perf_counter()
     partial = Path(root) / "shards" / f".{task.key}{PARTIAL}{uuid.uuid4().hex[:8]}"
-    partial.mkdir(parents=True)
+    make_folder(partial.parent)
+    partial.mkdir()
     (partial / "worker.pid").write_text(f"{os.getpid()}\n")  # which process is running it (tests kill it)
     try:
         return _run_into(task, root, partial, start)
