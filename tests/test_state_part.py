@@ -144,6 +144,26 @@ def test_a_snapshot_of_another_layout_or_of_a_later_state_is_refused_before_anyt
         assert_same(all_tensors(run.state), before)
 
 
+def test_restoring_forgets_the_demonstrations_too():
+    """The modeling setting's demonstrations (the sample memory's tail): after a level, a roll-back is bit for bit the
+    state before it, and clear_ a fresh one."""
+    from torchtool.config import ModelingSchedule, SocialConfig, SocialSetting
+
+    config = Config.for_profile("paper", phase1_iterations=30, experience=(15, 30), attempts=3)
+    each = SocialConfig(SocialSetting.MODELING, modeling_schedule=ModelingSchedule.EACH)
+    run = ProtocolRun.start(config, derive_seeds(5, 2), ["GC", "MI"], social=[each, each])
+    run.run_phase1()
+    before = all_tensors(run.state)
+    run.run_level(run.level_order()[0])
+    assert bool((run.state.samples.demonstrated > 0).all())
+    run.state.restore_(run.snapshots[30])
+    assert_same(all_tensors(run.state), before)
+    run.run_level(run.level_order()[0])
+    run.state.clear_()
+    fresh = AgentState.empty(run.state.condition, run.state.seeds, config.protocol.capacity)
+    assert_same(all_tensors(run.state), all_tensors(fresh))
+
+
 def test_with_small_state_shows_an_earlier_agent_without_copying_buffers():
     config = Config.for_profile("paper", phase1_iterations=30, experience=(30,))
     run = ProtocolRun.start(config, derive_seeds(2, 2), ["GC", "MC"])

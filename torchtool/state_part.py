@@ -176,7 +176,8 @@ class StatePart:
         ``earlier`` maps each count field to its (A,) value, as :meth:`truncate_to_` takes it.
         """
         for name, d in layout(type(self)):
-            if d.role is Role.COUNT and name in earlier and bool((earlier[name] > getattr(self, name)).any()):
+            counted = d.role in (Role.COUNT, Role.TAIL_COUNT)
+            if counted and name in earlier and bool((earlier[name] > getattr(self, name)).any()):
                 raise ValueError(
                     f"{type(self).__name__}.{name}: expected counts at most the current ones "
                     f"{getattr(self, name).tolist()}, got {earlier[name].tolist()} (a snapshot of a later state, or "
@@ -194,12 +195,15 @@ class StatePart:
     def truncate_to_(self, counts: Mapping[str, torch.Tensor]) -> None:
         """Forget the items beyond earlier counts, in place.
 
-        ``counts`` maps each count field to its (A,) value (an earlier :meth:`small_state` will do). The buffers
-        of each count are refilled beyond it and the count is set; nothing else changes (:meth:`restore_` copies
-        the rest of the small state).
+        ``counts`` maps each count field to its (A,) value (an earlier :meth:`small_state` will do), and may map
+        tail counts too. The buffers of each count are refilled beyond it, and a tail's slots beyond its earlier
+        value, and the counts are set; nothing else changes (:meth:`restore_` copies the rest of the small state).
         """
         declared = layout(type(self))
         for name, d in declared:
+            if d.role is Role.TAIL_COUNT and name in counts:  # the items stored from the buffers' end
+                mine = [(getattr(self, b), e.fill) for b, e in declared if e.role is Role.BUFFER and e.tail == name]
+                _truncate_tail_([b for b, _ in mine], [f for _, f in mine], getattr(self, name), counts[name])
             if d.role is not Role.COUNT:
                 continue
             if name not in counts:
@@ -210,6 +214,21 @@ class StatePart:
     def select(self: Part, index: slice | torch.Tensor) -> Part:
         """The part of the agents ``index`` (views for a slice)."""
         return type(self)(**{name: getattr(self, name)[index] for name, _ in layout(type(self))})
+
+
+def _truncate_tail_(
+    buffers: Sequence[torch.Tensor], fills: Sequence[float], tail: torch.Tensor, new_tail: torch.Tensor
+) -> None:
+    """Forget the items stored from the end beyond ``new_tail`` (A,), in place, and set ``tail``.
+
+    Slots [N - tail, N - new_tail) are refilled (the tail is searched through copies, never through an index).
+    """
+    for buffer, fill in zip(buffers, fills, strict=True):
+        slots = torch.arange(buffer.shape[-1], device=tail.device)[None, :]  # (1, N)
+        capacity = buffer.shape[-1]
+        forget = (slots >= capacity - tail[:, None]) & (slots < capacity - new_tail[:, None])  # (A, N)
+        buffer.masked_fill_(forget.view(forget.shape[0], *[1] * (buffer.dim() - 2), capacity), fill)
+    tail.copy_(new_tail)
 
 
 def truncate_(
