@@ -145,6 +145,14 @@ def test_the_waves_and_the_summary_of_no_attempts_are_empty_tables_with_their_co
     assert tidy.empty and isinstance(text, str)
 
 
+def test_the_waves_refuse_tables_grouped_by_different_columns():
+    empty = _attempts().assign(repeated=False).iloc[:0]
+    columns = {"profile": str, "condition": str, "seed": int, "experience": int, "problem": str, "success": bool}
+    phase2 = pd.DataFrame(columns=[*columns, "attempts"]).astype(columns | {"attempts": int})
+    with pytest.raises(ValueError, match=r"waves: the attempts are grouped by .* give both tables a social column"):
+        metrics.waves(empty, phase2.assign(social="control"), PROBLEMS)
+
+
 def test_phase1_tool_use_is_the_fraction_of_the_movements_up_to_each_level_and_nan_at_level_0():
     config = Config.for_profile("icdl2016", phase1_iterations=40, experience=(0, 15, 40), attempts=2)
     seeds, labels = condition_seeds(2, ["GC", "MI"], 2)

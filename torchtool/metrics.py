@@ -309,6 +309,11 @@ def waves(attempts: pd.DataFrame, phase2: pd.DataFrame, problems: list[str]) -> 
     attempts on the problems following it. The first solved problem's own attempts are in neither pool.
     """
     group_by = groups(attempts)
+    if groups(phase2) != group_by:  # joined on these columns below
+        raise ValueError(
+            f"waves: the attempts are grouped by {group_by} and the phase-2 table by {groups(phase2)}: give both "
+            "tables a social column, or neither (as metrics.phase2_table and attempts_table write them)"
+        )
     first = _first_solved(phase2, problems).rename("first")
     data = attempts.assign(order=problem_order(attempts, problems)).join(first, on=[*group_by, "seed"])
     data["first"] = data["first"].fillna(len(problems))
