@@ -173,9 +173,15 @@ def test_each_profile_is_its_overrides_on_the_dataclass_defaults():
 
 def test_with_values_sets_dotted_paths_and_refuses_unknown_ones():
     config = with_values(
-        Config(), {"agent.space_epsilon": 0.3, "env.sensory.clip": 2.0, "agent.routing": Routing.TOOL_PATH}
+        Config(), {"agent.space_epsilon": 0.3, "env.dmp.weight_scale": 150.0, "agent.routing": Routing.TOOL_PATH}
     )
-    assert (config.agent.space_epsilon, config.env.sensory.clip, config.agent.routing) == (0.3, 2.0, Routing.TOOL_PATH)
+    assert (config.agent.space_epsilon, config.env.dmp.weight_scale, config.agent.routing) == (
+        0.3,
+        150.0,
+        Routing.TOOL_PATH,
+    )
+    with pytest.raises(ValueError, match=r"agent: given whole and field by field \(agent\.routing\): give one"):
+        with_values(Config(), {"agent": AgentConfig(space_epsilon=0.3), "agent.routing": Routing.TOOL_PATH})
     assert config.agent.strategy_epsilon == Config().agent.strategy_epsilon
     with pytest.raises(ValueError, match=r"agent\.spaceepsilon: unknown field 'spaceepsilon' of AgentConfig"):
         with_values(Config(), {"agent.spaceepsilon": 0.3})
@@ -243,6 +249,12 @@ def _env(**sensory):
         (lambda: AgentConfig(competence_no_grasp=-math.inf), "competence_no_grasp: expected a finite number, got -inf"),
         (lambda: DmpConfig(dt=math.nan), "dmp.dt: expected a finite positive number, got nan"),
         (lambda: DmpConfig(alpha_x=0.0), "dmp.alpha_x: expected a finite positive number, got 0.0"),
+        (lambda: DmpConfig(alpha_x=60.0), "dmp.alpha_x: expected alpha_x * dt < 1, so that the canonical system"),
+        (lambda: with_values(Config(), {"env.sensory.clip": 2.0}), "env.sensory.clip: expected 1.5 with a learner"),
+        (
+            lambda: with_values(Config(), {"agent.moved_tolerance": 1e-3}),
+            "agent.moved_tolerance: expected the environment's env.sensory.moved_tolerance (0.0001)",
+        ),
         (lambda: DmpConfig(weight_scale=10**400), "dmp.weight_scale: expected a finite number, got 1000"),
         (lambda: StickConfig(grasp_radius=-0.1), "stick.grasp_radius: expected a finite non-negative radius, got -0.1"),
         (lambda: StickConfig(handle_noise=-0.1), "stick.handle_noise: expected a finite non-negative std, got -0.1"),

@@ -320,6 +320,11 @@ class DmpConfig:
 
     def __post_init__(self) -> None:
         _check_fields(self, "dmp.")
+        if self.alpha_x * self.dt >= 1.0:
+            raise ValueError(
+                f"dmp.alpha_x: expected alpha_x * dt < 1, so that the canonical system x <- x - alpha_x * x * dt stays "
+                f"positive (model.md §1.2), got {self.alpha_x:g} * {self.dt:g}"
+            )
 
     @property
     def num_params(self) -> int:
@@ -1030,6 +1035,18 @@ class Config:
     def __post_init__(self) -> None:
         _check_fields(self, "")
         clip = self.env.sensory.clip
+        if clip != spaces.SENSORY_BOUND:  # the agent's side of the box is spaces.SENSORY_BOUND
+            raise ValueError(
+                f"env.sensory.clip: expected {spaces.SENSORY_BOUND:g} with a learner (its normalisers, random goals "
+                f"and clamps assume the sensory box [-{spaces.SENSORY_BOUND:g}, {spaces.SENSORY_BOUND:g}], model.md "
+                f"§1.8; an environment alone may clip otherwise), got {clip:g}"
+            )
+        if self.env.sensory.moved_tolerance != self.agent.moved_tolerance:  # one tolerance (model.md §1.7.5)
+            raise ValueError(
+                f"agent.moved_tolerance: expected the environment's env.sensory.moved_tolerance "
+                f"({self.env.sensory.moved_tolerance:g}): the learner's \"moved\" must be the world's, got "
+                f"{self.agent.moved_tolerance:g}"
+            )
         for problem in self.protocol.problems:
             if any(abs(value) > clip for value in problem.position):
                 raise ValueError(
@@ -1123,6 +1140,10 @@ def _with_values(config: object, values: dict[str, object], prefix: str) -> obje
             nested.setdefault(head, {})[rest] = value
         else:
             direct[head] = value
+    both = sorted(set(direct) & set(nested))
+    if both:  # the nested values would be applied to the old sub-config, dropping the given one
+        paths = ", ".join(f"{prefix}{head}.{rest}" for head in both for rest in nested[head])
+        raise ValueError(f"{prefix}{both[0]}: given whole and field by field ({paths}): give one of the two")
     for head, inner in nested.items():
         direct[head] = _with_values(getattr(config, head), inner, f"{prefix}{head}.")
     try:
