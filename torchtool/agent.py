@@ -342,11 +342,13 @@ class AgentState:
                     f"snapshot: {name} is {tuple(saved[name].shape)} {saved[name].dtype}, this state's "
                     f"{tuple(value.shape)} {value.dtype}"
                 )
-        for owner, part in self.parts().items():  # all of them before any changes
-            part.check_earlier({name: saved[f"{owner}.{name}"] for name in part.small_state()})
-        for owner, part in self.parts().items():
-            part.restore_({name: saved[f"{owner}.{name}"] for name in part.small_state()})
-        for name, value in self.small_state().items():
+        parts = self.parts()
+        earlier = {owner: {name: saved[f"{owner}.{name}"] for name in p.small_state()} for owner, p in parts.items()}
+        for owner, part in parts.items():  # all of them before any changes
+            part.check_earlier(earlier[owner])
+        for owner, part in parts.items():
+            part.truncate_to_(earlier[owner])  # the buffers; the small state, parts' included, is copied below
+        for name, value in mine.items():
             value.copy_(saved[name])
 
     def clear_(self) -> None:

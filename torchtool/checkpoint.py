@@ -300,9 +300,9 @@ def load(
     unlike = _agent_differences(meta, tensors, seeds, conditions, dtype)
     if unlike:
         raise _fail(path, f"its agents differ from the expected ones: {'; '.join(unlike)}")
+    old = "phase2_counters" not in meta  # written when phase 2's counters were keyed by the level's index
     try:
-        run = _rebuild(config, meta, tensors, device)
-        old = "phase2_counters" not in meta  # written when phase 2's counters were keyed by the level's index
+        run = _rebuild(config, meta, tensors, device, phase2_levels=[] if old else meta["phase2_levels_done"])
         dropped = [config.protocol.experience[i] for i in meta["phase2_levels_done"]] if old else []
     except (KeyError, RuntimeError, ValueError, TypeError, IndexError) as error:
         raise _fail(tensors_path, f"inconsistent contents ({error})") from error
@@ -392,7 +392,10 @@ def _snapshot(state: AgentState, tensors: dict[str, torch.Tensor], prefix: str) 
     return Snapshot({name: saved[name] for name in state.small_state()})
 
 
-def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], device: torch.device | str) -> ProtocolRun:
+def _rebuild(
+    config: Config, meta: dict, tensors: dict[str, torch.Tensor], device: torch.device | str, phase2_levels: list[int]
+) -> ProtocolRun:
+    """The run a checkpoint holds, with the finished phase-2 levels ``phase2_levels`` (indexes into experience)."""
     dtype = DTYPES[meta["dtype"]]
     state = AgentState.empty(
         tensors["state.condition"],
@@ -418,7 +421,7 @@ def _rebuild(config: Config, meta: dict, tensors: dict[str, torch.Tensor], devic
     default = SocialSettings.uniform(config.protocol.social, state.num_agents, device)
     social = _social_settings(tensors, "social.", default) if "social.setting" in tensors else None
     phase2 = {}
-    for index in meta["phase2_levels_done"] if "phase2_counters" in meta else []:
+    for index in phase2_levels:
         fields = {f.name for f in dataclasses.fields(Phase2Record)} - {"level", "social"}
         values = {name: tensors[f"phase2.{index}.{name}"] for name in fields}
         values["social"] = _level_social(tensors, f"phase2.{index}.social", config, social or default)

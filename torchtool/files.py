@@ -46,17 +46,15 @@ def atomic_path(path: Path, suffix: str = "") -> Path:
     return path.with_name(f".{path.name}.tmp-{_unique()}{suffix}")
 
 
-def make_folder(folder: str | os.PathLike) -> Path:
+def make_folder(folder: str | os.PathLike) -> None:
     """Create ``folder`` and its missing parents, each new folder's entry flushed to the disk in its own parent."""
-    target = Path(folder)
-    missing, folder = [], target
+    missing, folder = [], Path(folder)
     while not folder.is_dir() and folder != folder.parent:
         missing.append(folder)
         folder = folder.parent
     for new in reversed(missing):
         new.mkdir(exist_ok=True)
         sync(new.parent)
-    return target
 
 
 def _unique() -> str:

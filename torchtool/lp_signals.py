@@ -52,12 +52,10 @@ def traces_table(
         ValueError: if the run has no forward-model record, or for ``every`` not a positive integer or ``detailed``
             not a non-negative one.
     """
-    for name, value in (("every", every), ("detailed", detailed)):
-        if not is_integer(value) or value < (1 if name == "every" else 0):
-            raise ValueError(
-                f"traces_table: {name}: expected {'a positive' if name == 'every' else 'a non-negative'} "
-                f"integer, got {value!r}"
-            )
+    if not is_integer(every) or every < 1:
+        raise ValueError(f"traces_table: every: expected a positive integer, got {every!r}")
+    if not is_integer(detailed) or detailed < 0:
+        raise ValueError(f"traces_table: detailed: expected a non-negative integer, got {detailed!r}")
     record = result.phase1
     if record.forward_interest.shape[-1] == 0:
         raise ValueError("traces_table: the run has no forward models (agent.forward.enabled is False)")

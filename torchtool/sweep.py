@@ -146,14 +146,15 @@ def describe_cost(spec: SweepSpec) -> str:
 def check_plan(spec: SweepSpec, out: Path) -> None:
     """Check that the folder ``out`` holds ``spec``'s sweep, or nothing yet (then record ``spec``'s plan in it).
 
+    The caller holds the folder (:class:`~torchtool.files.FolderLock`): killed writes' temporaries are removed first.
+
     Raises:
         SweepError: ``out`` holds another sweep (the message names what differs), or files of something else.
     """
     path = out / PLAN
     mine = json.loads(json.dumps(plan(spec), default=str))
+    remove_leftovers(out)  # killed writes' temporaries (a first run's half-written plan among them): the folder is held
     if not path.exists():
-        for stale in out.glob(f".{PLAN}.tmp-*"):  # a first run killed while it wrote its plan (the folder is locked)
-            stale.unlink(missing_ok=True)
         if any(out.iterdir()):
             raise SweepError(
                 f"{out} holds no sweep ({PLAN} is missing) but is not empty: a sweep's tables would replace the "
@@ -277,9 +278,6 @@ def _run_local(todo: list[ShardTask], out: Path, workers: int, report: SweepRepo
     queue = todo
     context = multiprocessing.get_context("spawn")  # fresh interpreters: no forked torch / numba thread state
     while queue:
-        for task in queue:  # a retried shard's partial folder names a worker of the ended pool: not this one's
-            for partial in partial_folders(out, task.key):
-                shutil.rmtree(partial, ignore_errors=True)
         pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=context, initializer=worker.exit_with_parent, initargs=(os.getpid(),)
         )
@@ -429,7 +427,6 @@ def _prepare_folder(spec: SweepSpec, out: Path) -> None:
     """Create the output folder, check it holds this sweep, and clear what killed writes and shards left."""
     out.mkdir(parents=True, exist_ok=True)
     check_plan(spec, out)
-    remove_leftovers(out)  # temporaries of killed writes (the folder is locked)
     for stale in partial_folders(out):  # left by shards killed part-way in an earlier run: never complete
         shutil.rmtree(stale, ignore_errors=True)
 
