@@ -161,7 +161,7 @@ def test_an_interrupted_write_leaves_no_checkpoint(tmp_path, monkeypatch):
     def failing(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(checkpoint, "save_file", failing)
+    monkeypatch.setattr(checkpoint.tensor_file, "write", failing)
     with pytest.raises(OSError, match="disk full"):
         checkpoint.save(run, tmp_path)
     assert checkpoint.list_checkpoints(tmp_path) == []

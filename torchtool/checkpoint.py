@@ -27,9 +27,10 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 import torchtool
+from torchtool import tensor_file
 from torchtool.agent import AgentState, Snapshot
 from torchtool.choice import CONDITIONS
 from torchtool.config import (
@@ -123,10 +124,6 @@ def _record_tensors(record: Phase1Record, iterations: int) -> dict[str, torch.Te
     return {f"record.{name}": column[:, :iterations] for name, column in record.columns.items()}
 
 
-def _contiguous(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    return {name: value.detach().cpu().contiguous() for name, value in tensors.items()}
-
-
 def checkpoint_name(run: ProtocolRun) -> str:
     """``ckpt-<iteration, at least 7 digits>-<phase-2 levels done, at least 2 digits>``.
 
@@ -177,7 +174,7 @@ def _write(run: ProtocolRun, temporary: Path) -> None:
         tensors.update(_social_tensors(result.social, f"phase2.{index}.social."))
     if run.social is not None:
         tensors.update(_social_tensors(run.social, "social."))
-    save_file(_contiguous(tensors), temporary / TENSORS)
+    digest = tensor_file.write(tensors, temporary / TENSORS)  # the trimmed buffers written without copies of them
     meta = {
         "format_version": FORMAT_VERSION,
         "torchtool_version": torchtool.__version__,
@@ -188,7 +185,7 @@ def _write(run: ProtocolRun, temporary: Path) -> None:
         "snapshot_levels": sorted(run.snapshots),
         "num_agents": run.state.num_agents,
         "dtype": str(run.state.dtype).removeprefix("torch."),
-        "tensors_sha256": sha256(temporary / TENSORS),
+        "tensors_sha256": digest,
     }
     (temporary / META).write_text(json.dumps(meta, indent=1))
 

@@ -8,8 +8,9 @@ machine's memory would fail at its first allocation with the allocator's message
 later); :func:`check_fits` says instead what was asked for and what the machine has, and
 :func:`check_side_by_side` the same for runs in processes side by side (reproduce_paper's profiles).
 
-What is checked is allocated up front, a lower bound of the peak: phase 2's records and a checkpoint's copies come on
-top of it, and other programs on the machine are not counted.
+What is checked is allocated up front, a lower bound of the peak: phase 2's records come on top of it (a checkpoint's
+write adds at most ``tensor_file.SLAB_BYTES``: it copies no buffer whole), and other programs on the machine are not
+counted.
 """
 
 from __future__ import annotations
