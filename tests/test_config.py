@@ -22,6 +22,7 @@ from torchtool.config import (
     BasisLayout,
     Condition,
     Config,
+    ConfigError,
     DmpConfig,
     EnvConfig,
     ForwardModelConfig,
@@ -40,6 +41,8 @@ from torchtool.config import (
     SocialSetting,
     StickConfig,
     ToyConfig,
+    differences,
+    field_value,
     from_dict,
     parse_condition,
     parse_enum,
@@ -445,9 +448,174 @@ def test_numpy_scalars_are_stored_as_python_numbers():
 def test_from_dict_names_a_bad_saved_value():
     data = to_dict(Config())
     data["env"]["sensory"]["sample_rows"] = [15, 32]
-    with pytest.raises(ValueError, match=re.escape("sensory.sample_rows: expected a tuple of 3 values")):
+    with pytest.raises(ValueError, match="^" + re.escape("env.sensory.sample_rows: expected a tuple of 3 values")):
         from_dict(data)
     data = to_dict(Config())
     data["protocol"]["experience"] = 5
-    with pytest.raises(ValueError, match=re.escape("experience: expected a tuple of values, each a non-negative")):
+    message = "protocol.experience: expected a tuple of values, each a non-negative"
+    with pytest.raises(ValueError, match="^" + re.escape(message)):
         from_dict(data)
+
+
+def _saved(path, value):
+    """The JSON view of the default config with the entry at ``path`` (keys and list indices) set, or deleted."""
+    data = to_dict(Config())
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    if value is _DELETED:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return data
+
+
+_DELETED = object()
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"),
+    [
+        # a nested config's own checks name the field from that config (dmp.dt); from_dict names it from the top
+        (("env", "dmp", "dt"), -1.0, "env.dmp.dt: expected a finite positive number, got -1.0"),
+        (("env", "dmp", "alpha_x"), 60.0, "env.dmp.alpha_x: expected alpha_x * dt < 1"),
+        (("env", "dmp", "num_steps"), 40, "env.sensory.sample_rows: expected rows of the dmp.num_steps = 40"),
+        (("env", "toy", "reset_low"), [0.6, 0.0], "env.toy.reset_low: expected a corner at or below toy.reset_high"),
+        (("agent", "space_epsilon"), 3, "agent.space_epsilon: expected a probability in [0, 1], got 3"),
+        (("agent", "forward", "hidden"), 0, "agent.forward.hidden: expected a positive integer, got 0"),
+        (("protocol", "social", "hint_strength"), 3.0, "protocol.social.hint_strength: expected a probability"),
+        (("protocol", "experience"), [5, 20000], "protocol.experience: levels [20000] exceed phase1_iterations"),
+        # a problem of the list is named by its index, as a tuple's item is ([i])
+        (("protocol", "problems", 1, "name"), 3, "protocol.problems[1].name: expected a string, got int 3"),
+        (("protocol", "problems", 1, "position", 1), math.nan, "protocol.problems[1].position[1]: expected a finite"),
+        (("protocol", "problems", 1, "x"), 3, "protocol.problems[1]: unknown fields ['x'] in ProblemSpec; allowed: "
+         "['name', 'position']"),
+        (("protocol", "problems", 1, "name"), _DELETED, "protocol.problems[1]: missing fields ['name'] in ProblemSpec "
+         "(they have no default)"),
+        (("protocol", "problems", 1), 3, "protocol.problems[1]: expected an object for ProblemSpec, got int"),
+        # the reader's own refusals name the object they are about
+        (("env", "dmp", "foo"), 3, "env.dmp: unknown fields ['foo'] in DmpConfig; allowed: ['alpha_x', "),
+        (("agent", "forward"), 3, "agent.forward: expected an object for ForwardModelConfig, got int"),
+        (("envv",), {}, "config: unknown fields ['envv'] in Config; allowed: ['agent', 'env', 'protocol']"),
+    ],
+)  # fmt: skip
+def test_from_dict_names_a_nested_refusal_by_its_whole_path(path, value, message):
+    with pytest.raises(ConfigError, match="^" + re.escape(message)) as raised:
+        from_dict(_saved(path, value))
+    assert isinstance(raised.value, ValueError) and raised.value.args == (str(raised.value),)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Holder:
+    """A config that holds an environment under a name its own checks also use for a sub-config (``toy``)."""
+
+    toy: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    dmp: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+
+
+@pytest.mark.parametrize(
+    ("config", "values", "message"),
+    [
+        # the environment's cross checks name toy.rest_magnet_x and dmp.num_basis from the environment: once more
+        # its own path in front, whatever the first word of the message
+        (_Holder(), {"toy.stick.length": 0.25}, "toy.toy.rest_magnet_x: expected the stick's resting magnet x"),
+        (_Holder(), {"dmp.dmp.num_basis": 5}, "dmp.dmp.num_basis: expected 2, so that the motor command has"),
+        (_Holder(), {"toy.toy.reset_low": (0.6, 0.0)}, "toy.toy.reset_low: expected a corner at or below"),
+        (_Holder(), {"dmp.dmp.dt": -1.0}, "dmp.dmp.dt: expected a finite positive number, got -1.0"),
+        # a config given alone keeps its own name
+        (DmpConfig(), {"dt": -1.0}, "dmp.dt: expected a finite positive number, got -1.0"),
+        (EnvConfig(), {"dmp.dt": -1.0}, "dmp.dt: expected a finite positive number, got -1.0"),
+        (EnvConfig(), {"dmp.num_basis": 5}, "dmp.num_basis: expected 2, so that the motor command has"),
+        (AgentConfig(), {"forward.hidden": 0}, "forward.hidden: expected a positive integer, got 0"),
+        (ProtocolConfig(), {"experience": (20000,)}, "experience: levels [20000] exceed phase1_iterations"),
+        (Config(), {"env.dmp.num_basis": 5}, "env.dmp.num_basis: expected 2, so that the motor command has"),
+        (Config(), {"env.sensory.clip": 2.0}, "env.sensory.clip: expected 1.5 with a learner"),
+    ],
+)
+def test_with_values_names_a_refusal_once_from_the_given_config(config, values, message):
+    """Each refusal is a ConfigError that knows its field and the config that refused it, not read from its text."""
+    with pytest.raises(ConfigError, match="^" + re.escape(message)):
+        with_values(config, values)
+
+
+def test_a_refusal_knows_its_field_and_its_config():
+    import pickle
+
+    with pytest.raises(ConfigError) as raised:
+        with_values(Config(), {"env.dmp.dt": -1.0})
+    error = raised.value
+    assert (error.field, error.name, error.reason) == ("dt", "env.dmp.", "expected a finite positive number, got -1.0")
+    copy = pickle.loads(pickle.dumps(error))  # as a worker process sends it back
+    assert (type(copy), str(copy), copy.field, copy.name) == (ConfigError, str(error), "dt", "env.dmp.")
+    with pytest.raises(ConfigError) as raised:
+        ArmConfig(link_lengths=(0.5, -0.3, 0.2))
+    assert (raised.value.field, raised.value.name) == ("link_lengths[1]", "arm.")
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"agent.space_epsilon.x": 1}, "agent.space_epsilon.x: agent.space_epsilon is a field, not a "
+         "sub-configuration (it holds a probability in [0, 1]): name it whole, 'agent.space_epsilon'; the "
+         "sub-configurations of AgentConfig: ['forward']"),
+        ({"protocol.problems.name": "Z"}, "protocol.problems.name: protocol.problems is a field, not a "
+         "sub-configuration (it holds a tuple of values, each a ProblemSpec): name it whole, 'protocol.problems'"),
+        ({"env.arm.link_lengths.x": 1}, "env.arm.link_lengths.x: env.arm.link_lengths is a field, not a "
+         "sub-configuration (it holds a tuple of 3 values, each a finite positive number): name it whole, "
+         "'env.arm.link_lengths'; ArmConfig has none"),
+        ({"agent.interest_cap.x": 1}, "agent.interest_cap.x: agent.interest_cap is a field, not a sub-configuration "
+         "(it holds a positive count or None)"),
+        ({"agent.": AgentConfig()}, "'agent.': expected a dotted field path, field names joined by single dots (e.g. "
+         "'env.dmp.dt'), got an empty name (a leading, trailing or doubled dot)"),
+        ({"agent.": 1}, "'agent.': expected a dotted field path"),
+        ({"agent..space_epsilon": 0.1}, "'agent..space_epsilon': expected a dotted field path"),
+        ({".agent": AgentConfig()}, "'.agent': expected a dotted field path"),
+        ({"": Config()}, "'': expected a dotted field path"),
+        ({"agent.space_epsilon": 0.1, "env.": 1}, "'env.': expected a dotted field path"),
+        ({("agent", "space_epsilon"): 0.1}, "('agent', 'space_epsilon'): expected a dotted field path (a string, "
+         "e.g. 'env.dmp.dt'), got tuple"),
+    ],
+)  # fmt: skip
+def test_with_values_refuses_a_path_into_a_field_or_with_an_empty_name(values, message):
+    with pytest.raises(ValueError, match="^" + re.escape(message)):
+        with_values(Config(), values)
+
+
+def test_field_value_names_an_unknown_path_and_the_fields_there():
+    config = Config.for_profile("icdl2016")
+    assert field_value(config, "agent.space_epsilon") == 0.2
+    assert field_value(config, "env.dmp.basis_layout") == "pydmps_2014"
+    assert field_value(config, "env.sensory.sample_rows") == [15, 32, 49]
+    assert field_value(config, "agent.forward") == to_dict(config.agent.forward)
+    allowed = sorted(field.name for field in dataclasses.fields(AgentConfig))
+    for path, message in [
+        ("agent.spaceepsilon", f"agent.spaceepsilon: unknown field 'spaceepsilon' of AgentConfig; allowed: {allowed}"),
+        ("agnt.space_epsilon", "agnt.space_epsilon: unknown field 'agnt' of Config; allowed: ['agent', 'env', "),
+        ("env.dmp.dtt", "env.dmp.dtt: unknown field 'dtt' of DmpConfig; allowed: ['alpha_x', "),
+        ("agent.space_epsilon.x", "agent.space_epsilon.x: agent.space_epsilon is a field, not a sub-configuration"),
+        ("protocol.problems.0", "protocol.problems.0: protocol.problems is a field, not a sub-configuration"),
+        ("agent.", "'agent.': expected a dotted field path, field names joined by single dots"),
+        ("agent..forward", "'agent..forward': expected a dotted field path"),
+    ]:
+        with pytest.raises(KeyError) as raised:
+            field_value(config, path)
+        assert raised.value.args[0].startswith(message), (path, raised.value.args[0])
+
+
+def test_differences_reports_a_key_that_one_side_lacks():
+    assert differences({"a": 1, "b": {"c": None}}, {"a": 1, "b": {"c": None}}) == []
+    assert differences({"a": None}, {}) == ["a (only in the first)"]  # was taken for None: no difference
+    assert differences({}, {"a": None}) == ["a (only in the second)"]
+    assert differences({"a": {"b": 1, "c": 2}}, {"a": {"b": 3}, "d": [1]}) == [
+        "a.b",
+        "a.c (only in the first)",
+        "d (only in the second)",
+    ]
+    assert differences({"a": {"b": 1}}, {"a": 2}) == ["a"]  # a group against a value: the group's path
+    assert differences({"x": 1}, {}, "config.", ("the recorded run", "this one")) == [
+        "config.x (only in the recorded run)"
+    ]
+    old, new = to_dict(Config()), to_dict(Config.for_profile("icdl2016"))
+    del old["agent"]["forward"]["window"]
+    assert differences(old, new)[:2] == ["agent.contextual_progress", "agent.exploration_noise"]
+    assert "agent.forward.window (only in the second)" in differences(old, new)

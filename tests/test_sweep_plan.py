@@ -81,7 +81,7 @@ def test_a_sweep_file_without_counts_gets_the_papers_run_size():
         ),
         (  # a varied value is checked with the [set] values: this corner is fine alone, not below the set one
             '[set]\n"env.toy.reset_high" = [0.1, 0.1]\n[vary]\n"env.toy.reset_low" = [[0.2, 0.2]]\n',
-            r"line 4: env\.toy\.reset_low: value \[0\.2, 0\.2\]: toy\.reset_low: expected a corner at or below",
+            r"line 4: env\.toy\.reset_low: value \[0\.2, 0\.2\]: env\.toy\.reset_low: expected a corner at or below",
         ),
         ("experience = []\n", r"line 1: experience: expected a non-empty list of positive integers"),
         ("seed = 18446744073709551616\n", r"line 1: seed: expected a 64-bit integer in \[-2\*\*63, 2\*\*64\)"),
@@ -92,7 +92,7 @@ def test_a_sweep_file_without_counts_gets_the_papers_run_size():
         ),
         (
             '[vary]\n"agent.space_epsilon" = [1.5]\n',
-            r"line 2: agent\.space_epsilon: value 1\.5: space_epsilon: expected",
+            r"line 2: agent\.space_epsilon: value 1\.5: agent\.space_epsilon: expected",
         ),
         (
             '[vary]\n"agent.routing" = ["by_magic"]\n',
@@ -120,7 +120,7 @@ def test_a_sweep_file_without_counts_gets_the_papers_run_size():
             '[vary]\n"env.toy.reset_low" = [[-0.5, -0.5], [0.2, 0.2]]\n'
             '"env.toy.reset_high" = [[0.5, 0.5], [0.1, 0.1]]\n',
             r"line 2: env\.toy\.reset_low: the cell env\.toy\.reset_low = \[0\.2, 0\.2\], env\.toy\.reset_high = "
-            r"\[0\.1, 0\.1\] is not a valid configuration: toy\.reset_low: expected a corner at or below",
+            r"\[0\.1, 0\.1\] is not a valid configuration: env\.toy\.reset_low: expected a corner at or below",
         ),
     ],
 )

@@ -137,6 +137,31 @@ StepSize = Annotated[float, Allowed("a finite positive step size", low=0.0, open
 """A finite float > 0: an optimiser's learning rate."""
 
 
+class ConfigError(ValueError):
+    """A value that a configuration refuses: ``"{name}{field}: {reason}"``, a ValueError.
+
+    ``field`` is the refused field's path from the config that refused it (``dt``, ``link_lengths[1]``, or, for a
+    check across sub-configurations, ``sensory.sample_rows``); ``name`` is that config's name, with its dot: how it
+    names itself when built alone (``"dmp."``; ``""`` for those named from themselves, as :class:`EnvConfig`). A reader
+    that builds the config at a known path (:func:`with_values`, :func:`from_dict`) names the field from the top with
+    :meth:`at`.
+    """
+
+    def __init__(self, field: str, reason: str, name: str = "") -> None:
+        super().__init__(f"{name}{field}: {reason}")
+        self.field, self.reason, self.name = field, reason, name
+
+    def __reduce__(self) -> tuple[type, tuple[str, str, str]]:  # the three parts, not the message, rebuild it
+        return type(self), (self.field, self.reason, self.name)
+
+    def at(self, path: str) -> ConfigError:
+        """The same refusal by the config at the dotted ``path`` (with its dot: ``"env.dmp."``); itself for ``""``.
+
+        A top-level config (``path`` empty) keeps its own name.
+        """
+        return ConfigError(self.field, self.reason, path) if path else self
+
+
 class _Refused(Exception):
     """A value that its hint does not allow; ``shown`` is how the error shows it."""
 
@@ -150,7 +175,7 @@ def _hints(cls: type) -> dict[str, object]:
     return typing.get_type_hints(cls, include_extras=True)
 
 
-def _check_fields(config: object, prefix: str) -> None:
+def _check_fields(config: object, name: str) -> None:
     """Check every field of the dataclass ``config`` against its type hint (the one rule of every config).
 
     * an Enum field holds a member of its Enum (a string is refused: :func:`from_dict` and :func:`parse_enum` read
@@ -164,22 +189,27 @@ def _check_fields(config: object, prefix: str) -> None:
     numpy scalars are accepted and stored as the Python int, float or bool they equal, so that a config stays
     hashable, comparable and JSON-ready.
 
+    ``name`` is the config's name in its errors, with its dot (``"dmp."``, or ``""``: :class:`ConfigError`).
+
     Raises:
-        ValueError: ``"{prefix}{field}: expected {what is allowed}, got {value}"`` (``[i]`` added for a tuple's item).
+        ConfigError: ``"{name}{field}: expected {what is allowed}, got {value}"`` (``[i]`` added for a tuple's item).
     """
     for item in dataclasses.fields(config):
         value = getattr(config, item.name)
-        checked = _check_value(_hints(type(config))[item.name], value, f"{prefix}{item.name}")
+        try:
+            checked = _check_value(_hints(type(config))[item.name], value, item.name)
+        except ConfigError as error:
+            raise error.at(name) from None
         if checked is not value:
             object.__setattr__(config, item.name, checked)
 
 
 def _check_value(hint: object, value: object, path: str) -> object:
-    """``value`` as a field of hint ``hint`` stores it (numpy scalars made Python's), or a ValueError at ``path``."""
+    """``value`` as a field of hint ``hint`` stores it (numpy scalars made Python's), or a ConfigError at ``path``."""
     try:
         return _admitted(hint, value, path)
     except _Refused as refused:
-        raise ValueError(f"{path}: expected {_noun(hint)}, got {refused.shown}") from None
+        raise ConfigError(path, f"expected {_noun(hint)}, got {refused.shown}") from None
 
 
 def _admitted(hint: object, value: object, path: str) -> object:
@@ -321,9 +351,11 @@ class DmpConfig:
     def __post_init__(self) -> None:
         _check_fields(self, "dmp.")
         if self.alpha_x * self.dt >= 1.0:
-            raise ValueError(
-                f"dmp.alpha_x: expected alpha_x * dt < 1, so that the canonical system x <- x - alpha_x * x * dt stays "
-                f"positive (model.md §1.2), got {self.alpha_x:g} * {self.dt:g}"
+            raise ConfigError(
+                "alpha_x",
+                "expected alpha_x * dt < 1, so that the canonical system x <- x - alpha_x * x * dt stays positive "
+                f"(model.md §1.2), got {self.alpha_x:g} * {self.dt:g}",
+                "dmp.",
             )
 
     @property
@@ -418,9 +450,11 @@ class ToyConfig:
     def __post_init__(self) -> None:
         _check_fields(self, "toy.")
         if any(low > high for low, high in zip(self.reset_low, self.reset_high, strict=True)):
-            raise ValueError(
-                f"toy.reset_low: expected a corner at or below toy.reset_high in each coordinate, got reset_low = "
-                f"{self.reset_low} and reset_high = {self.reset_high}"
+            raise ConfigError(
+                "reset_low",
+                f"expected a corner at or below toy.reset_high in each coordinate, got reset_low = {self.reset_low} "
+                f"and reset_high = {self.reset_high}",
+                "toy.",
             )
 
 
@@ -441,9 +475,10 @@ class SensoryConfig:
         _check_fields(self, "sensory.")
         rows = self.sample_rows
         if any(earlier >= later for earlier, later in itertools.pairwise(rows)):
-            raise ValueError(
-                f"sensory.sample_rows: expected increasing rows (the first, middle and last sample, model.md §1.7), "
-                f"got {rows}"
+            raise ConfigError(
+                "sample_rows",
+                f"expected increasing rows (the first, middle and last sample, model.md §1.7), got {rows}",
+                "sensory.",
             )
 
 
@@ -461,17 +496,19 @@ class EnvConfig:
         _check_fields(self, "")
         links = len(self.arm.link_lengths)
         if self.dmp.num_joints != links:
-            raise ValueError(f"dmp.num_joints: expected {links}, one DMP per arm link, got {self.dmp.num_joints}")
+            raise ConfigError("dmp.num_joints", f"expected {links}, one DMP per arm link, got {self.dmp.num_joints}")
         if self.dmp.num_params != spaces.MOTOR_DIM:
-            raise ValueError(
-                f"dmp.num_basis: expected {spaces.MOTOR_DIM // links - 1}, so that the motor command has "
-                f"spaces.MOTOR_DIM = {spaces.MOTOR_DIM} parameters (model.md §1.1), got {self.dmp.num_basis}"
+            raise ConfigError(
+                "dmp.num_basis",
+                f"expected {spaces.MOTOR_DIM // links - 1}, so that the motor command has spaces.MOTOR_DIM = "
+                f"{spaces.MOTOR_DIM} parameters (model.md §1.1), got {self.dmp.num_basis}",
             )
         steps = self.dmp.num_steps
         if self.sensory.sample_rows[-1] >= steps:
-            raise ValueError(
-                f"sensory.sample_rows: expected rows of the dmp.num_steps = {steps} recorded steps, in "
-                f"[0, {steps - 1}], got {self.sensory.sample_rows}"
+            raise ConfigError(
+                "sensory.sample_rows",
+                f"expected rows of the dmp.num_steps = {steps} recorded steps, in [0, {steps - 1}], got "
+                f"{self.sensory.sample_rows}",
             )
         self._check_geometry()
 
@@ -480,17 +517,19 @@ class EnvConfig:
         toy, clip = self.toy, self.sensory.clip
         rest_x = self.stick.magnet_rest[0]
         if abs(toy.rest_magnet_x - rest_x) >= toy.rest_magnet_tolerance:
-            raise ValueError(
-                f"toy.rest_magnet_x: expected the stick's resting magnet x, {rest_x!r} (stick.magnet_rest, from "
-                f"stick.handle_rest, length and angle_rest), within toy.rest_magnet_tolerance = "
-                f"{toy.rest_magnet_tolerance:g}, got {toy.rest_magnet_x!r}: else the hand could never take the toy "
-                "(model.md §1.5); set it with the stick's geometry"
+            raise ConfigError(
+                "toy.rest_magnet_x",
+                f"expected the stick's resting magnet x, {rest_x!r} (stick.magnet_rest, from stick.handle_rest, "
+                f"length and angle_rest), within toy.rest_magnet_tolerance = {toy.rest_magnet_tolerance:g}, got "
+                f"{toy.rest_magnet_x!r}: else the hand could never take the toy (model.md §1.5); set it with the "
+                "stick's geometry",
             )
         for name, point in (("toy.reset_low", toy.reset_low), ("toy.reset_high", toy.reset_high)):
             if any(abs(value) > clip for value in point):
-                raise ValueError(
-                    f"{name}: expected a corner in the sensory box [-{clip:g}, {clip:g}]^2 (sensory.clip, model.md "
-                    f"§1.8): a toy drawn outside it would read as moved by the clipping (§1.7.3), got {point}"
+                raise ConfigError(
+                    name,
+                    f"expected a corner in the sensory box [-{clip:g}, {clip:g}]^2 (sensory.clip, model.md §1.8): a "
+                    f"toy drawn outside it would read as moved by the clipping (§1.7.3), got {point}",
                 )
 
     @staticmethod
@@ -796,7 +835,9 @@ class ForwardModelConfig:
     def __post_init__(self) -> None:
         _check_fields(self, "forward.")
         if self.space_interest is InterestSource.FORWARD_MODEL and not self.enabled:
-            raise ValueError("forward.space_interest: 'forward_model' needs forward models on (forward.enabled = True)")
+            raise ConfigError(
+                "space_interest", "'forward_model' needs forward models on (forward.enabled = True)", "forward."
+            )
 
 
 @dataclass(frozen=True)
@@ -991,28 +1032,33 @@ class ProtocolConfig:
         _check_fields(self, "")
         levels = self.experience
         if len(set(levels)) != len(levels):
-            raise ValueError(f"experience: expected distinct non-negative levels, got {levels}")
+            raise ConfigError("experience", f"expected distinct non-negative levels, got {levels}")
         if not self.problems:
-            raise ValueError("problems: expected at least one phase-2 problem (a tuple of ProblemSpec), got ()")
+            raise ConfigError("problems", "expected at least one phase-2 problem (a tuple of ProblemSpec), got ()")
         names = [problem.name for problem in self.problems]
         if len(set(names)) != len(names) or not all(names):
-            raise ValueError(f"problems: expected distinct, non-empty names (the tables' problem column), got {names}")
+            raise ConfigError(
+                "problems", f"expected distinct, non-empty names (the tables' problem column), got {names}"
+            )
         if self.bootstrap + self.phase1_iterations > MOVEMENT_LIMIT:
-            raise ValueError(
-                f"bootstrap + phase1_iterations: expected at most 2**38 = {MOVEMENT_LIMIT} movements (the draw "
-                f"counters' range), got {self.bootstrap} + {self.phase1_iterations}"
+            raise ConfigError(
+                "bootstrap + phase1_iterations",
+                f"expected at most 2**38 = {MOVEMENT_LIMIT} movements (the draw counters' range), got "
+                f"{self.bootstrap} + {self.phase1_iterations}",
             )
         if self.attempts * len(self.problems) > PHASE2_LEVEL_STRIDE:
-            raise ValueError(
-                f"attempts: expected at most {PHASE2_LEVEL_STRIDE // len(self.problems)} attempts for "
-                f"{len(self.problems)} problems (2**24 = {PHASE2_LEVEL_STRIDE} phase-2 movements per level, the draw "
-                f"counters' range), got {self.attempts}"
+            raise ConfigError(
+                "attempts",
+                f"expected at most {PHASE2_LEVEL_STRIDE // len(self.problems)} attempts for {len(self.problems)} "
+                f"problems (2**24 = {PHASE2_LEVEL_STRIDE} phase-2 movements per level, the draw counters' range), got "
+                f"{self.attempts}",
             )
         beyond = [level for level in levels if level > self.phase1_iterations]
         if beyond:
-            raise ValueError(
-                f"experience: levels {beyond} exceed phase1_iterations = {self.phase1_iterations}; allowed: levels in "
-                f"[0, {self.phase1_iterations}]"
+            raise ConfigError(
+                "experience",
+                f"levels {beyond} exceed phase1_iterations = {self.phase1_iterations}; allowed: levels in "
+                f"[0, {self.phase1_iterations}]",
             )
 
     @property
@@ -1036,23 +1082,25 @@ class Config:
         _check_fields(self, "")
         clip = self.env.sensory.clip
         if clip != spaces.SENSORY_BOUND:  # the agent's side of the box is spaces.SENSORY_BOUND
-            raise ValueError(
-                f"env.sensory.clip: expected {spaces.SENSORY_BOUND:g} with a learner (its normalisers, random goals "
-                f"and clamps assume the sensory box [-{spaces.SENSORY_BOUND:g}, {spaces.SENSORY_BOUND:g}], model.md "
-                f"§1.8; an environment alone may clip otherwise), got {clip:g}"
+            raise ConfigError(
+                "env.sensory.clip",
+                f"expected {spaces.SENSORY_BOUND:g} with a learner (its normalisers, random goals and clamps assume "
+                f"the sensory box [-{spaces.SENSORY_BOUND:g}, {spaces.SENSORY_BOUND:g}], model.md §1.8; an "
+                f"environment alone may clip otherwise), got {clip:g}",
             )
         if self.env.sensory.moved_tolerance != self.agent.moved_tolerance:  # one tolerance (model.md §1.7.5)
-            raise ValueError(
-                f"agent.moved_tolerance: expected the environment's env.sensory.moved_tolerance "
-                f"({self.env.sensory.moved_tolerance:g}): the learner's \"moved\" must be the world's, got "
-                f"{self.agent.moved_tolerance:g}"
+            raise ConfigError(
+                "agent.moved_tolerance",
+                f"expected the environment's env.sensory.moved_tolerance ({self.env.sensory.moved_tolerance:g}): the "
+                f"learner's \"moved\" must be the world's, got {self.agent.moved_tolerance:g}",
             )
         for problem in self.protocol.problems:
             if any(abs(value) > clip for value in problem.position):
-                raise ValueError(
-                    f"protocol.problems: problem {problem.name!r} puts the toy at {problem.position}, outside the "
-                    f"sensory box [-{clip:g}, {clip:g}]^2 (env.sensory.clip, model.md §1.8), where its displacement "
-                    "could not be measured"
+                raise ConfigError(
+                    "protocol.problems",
+                    f"problem {problem.name!r} puts the toy at {problem.position}, outside the sensory box "
+                    f"[-{clip:g}, {clip:g}]^2 (env.sensory.clip, model.md §1.8), where its displacement could not be "
+                    "measured",
                 )
 
     @staticmethod
@@ -1069,7 +1117,7 @@ class Config:
         known = {f.name for f in dataclasses.fields(ProtocolConfig)}
         unknown = sorted(set(protocol) - known)
         if unknown:
-            raise ValueError(f"protocol: unknown fields {unknown}; allowed: {sorted(known)}")
+            raise ConfigError("protocol", f"unknown fields {unknown}; allowed: {sorted(known)}")
         values = {path: override.value for path, override in PROFILE_OVERRIDES[profile].items()}
         values.update({f"protocol.{name}": value for name, value in protocol.items()})
         return with_values(Config(), values)
@@ -1121,57 +1169,117 @@ def with_values(config: object, values: dict[str, object]) -> object:
     list); :func:`from_dict` is the reader of JSON values.
 
     Raises:
-        ValueError: for a path that names no field, or a value that the field does not allow (:func:`_check_fields`).
+        ValueError: for a path that is not field names joined by single dots, that names no field, or that goes into
+            a field that is not a sub-configuration; a :class:`ConfigError` for a value that the field does not allow
+            (:func:`_check_fields`), its field named by its whole path from ``config``.
     """
+    for path in values:
+        malformed = _malformed_path(path)
+        if malformed:
+            raise ValueError(malformed)
     return _with_values(config, values, "")
 
 
 def _with_values(config: object, values: dict[str, object], prefix: str) -> object:
-    fields = {f.name for f in dataclasses.fields(config)}
+    fields = [f.name for f in dataclasses.fields(config)]
     direct: dict[str, object] = {}
     nested: dict[str, dict[str, object]] = {}
     for path, value in values.items():
         head, _, rest = path.partition(".")
         if head not in fields:
-            raise ValueError(
-                f"{prefix}{path}: unknown field {head!r} of {type(config).__name__}; allowed: {sorted(fields)}"
-            )
-        if rest:
+            raise ValueError(_unknown_field(f"{prefix}{path}", config, head))
+        if not rest:
+            direct[head] = value
+        elif _is_config(getattr(config, head)):
             nested.setdefault(head, {})[rest] = value
         else:
-            direct[head] = value
+            raise ValueError(_not_a_config(f"{prefix}{path}", config, head, prefix))
     both = sorted(set(direct) & set(nested))
     if both:  # the nested values would be applied to the old sub-config, dropping the given one
         paths = ", ".join(f"{prefix}{head}.{rest}" for head in both for rest in nested[head])
         raise ValueError(f"{prefix}{both[0]}: given whole and field by field ({paths}): give one of the two")
-    for head, inner in nested.items():
+    for head, inner in nested.items():  # a sub-config's refusal comes out named from the top already
         direct[head] = _with_values(getattr(config, head), inner, f"{prefix}{head}.")
     try:
         return dataclasses.replace(config, **direct)
-    except ValueError as error:  # name the field from the top: a nested config's checks name it from the config
-        message = str(error)
-        parent, _, own = prefix.removesuffix(".").rpartition(".")
-        if own and message.startswith(f"{own}."):  # the config names itself ("dmp.", "forward."): keep its name
-            raise ValueError(f"{parent}.{message}" if parent else message) from None
-        raise ValueError(f"{prefix}{message}") from None
+    except ConfigError as error:  # this config's own checks name the field from it: name it from the top
+        raise error.at(prefix) from None
+
+
+def _is_config(value: object) -> bool:
+    """Whether ``value`` is a config (a dataclass instance), whose fields a dotted path may name."""
+    return dataclasses.is_dataclass(value) and not isinstance(value, type)
+
+
+def _malformed_path(path: object) -> str | None:
+    """Why ``path`` is not a dotted field path (names joined by single dots), or None if it is one."""
+    if not isinstance(path, str):
+        return f"{path!r}: expected a dotted field path (a string, e.g. 'env.dmp.dt'), got {type(path).__name__}"
+    if not all(path.split(".")):
+        return (
+            f"{path!r}: expected a dotted field path, field names joined by single dots (e.g. 'env.dmp.dt'), got an "
+            "empty name (a leading, trailing or doubled dot)"
+        )
+    return None
+
+
+def _unknown_field(path: str, config: object, name: str) -> str:
+    """The error of a ``path`` whose part ``name`` is not a field of ``config``: the fields it has."""
+    fields = sorted(f.name for f in dataclasses.fields(config))
+    return f"{path}: unknown field {name!r} of {type(config).__name__}; allowed: {fields}"
+
+
+def _not_a_config(path: str, config: object, name: str, prefix: str) -> str:
+    """The error of a ``path`` that goes on past ``config``'s field ``name`` (at ``prefix``), not a config itself."""
+    kind = type(config)
+    inner = [f.name for f in dataclasses.fields(config) if _is_config(getattr(config, f.name))]
+    those = f"the sub-configurations of {kind.__name__}: {inner}" if inner else f"{kind.__name__} has none"
+    return (
+        f"{path}: {prefix}{name} is a field, not a sub-configuration (it holds {_noun(_hints(kind)[name])}): name it "
+        f"whole, '{prefix}{name}'; {those}"
+    )
 
 
 def field_value(config: object, path: str) -> object:
-    """The JSON-ready value (as :func:`to_dict` gives it) of a dotted field path, e.g. ``"env.dmp.basis_layout"``."""
-    value = to_dict(config)
-    for part in path.split("."):
-        value = value[part]
-    return value
+    """The JSON-ready value (as :func:`to_dict` gives it) of a dotted field path, e.g. ``"env.dmp.basis_layout"``.
+
+    Raises:
+        KeyError: for a path that is not field names joined by single dots, that names no field (the message lists
+            the fields where it fails), or that goes into a field that is not a sub-configuration.
+    """
+    malformed = _malformed_path(path)
+    if malformed:
+        raise KeyError(malformed)
+    parts = path.split(".")
+    node = config
+    for depth, part in enumerate(parts):
+        if part not in {f.name for f in dataclasses.fields(node)}:
+            raise KeyError(_unknown_field(path, node, part))
+        value = getattr(node, part)
+        if depth < len(parts) - 1 and not _is_config(value):
+            raise KeyError(_not_a_config(path, node, part, "".join(f"{above}." for above in parts[:depth])))
+        node = value
+    return to_dict(node)
 
 
-def differences(a: object, b: object, prefix: str = "") -> list[str]:
-    """The dotted paths at which two :func:`to_dict` views (or any nested dicts) differ, sorted; ``[]`` if equal."""
+def differences(
+    a: object, b: object, prefix: str = "", sides: tuple[str, str] = ("the first", "the second")
+) -> list[str]:
+    """The dotted paths at which two :func:`to_dict` views (or any nested dicts) differ, sorted; ``[]`` if equal.
+
+    A key that one side lacks is a difference whatever the other side holds there (None included), shown as
+    ``"{path} (only in {side})"`` with ``side`` the one of ``sides`` (what ``a`` and ``b`` are) that has it.
+    """
     if isinstance(a, dict) and isinstance(b, dict):
         found = []
         for key in sorted(set(a) | set(b)):
-            found += differences(a.get(key), b.get(key), f"{prefix}{key}.")
+            path = f"{prefix}{key}"
+            if key not in b or key not in a:
+                found.append(f"{path} (only in {sides[0] if key in a else sides[1]})")
+            else:
+                found += differences(a[key], b[key], f"{path}.", sides)
         return found
-    return [] if a == b else [prefix.rstrip(".")]
+    return [] if a == b else [prefix.removesuffix(".")]
 
 
 def to_dict(config: object) -> object:
@@ -1215,20 +1323,36 @@ def _from_value(hint: object, value: object, path: str) -> object:
 
 
 def _from_dict(cls: type, data: object, path: str = "") -> object:
+    """The ``cls`` of the JSON object ``data`` found at ``path`` (with its dot: ``"env.dmp."``; ``""`` at the top).
+
+    Every refusal names the field by its whole path: a nested config's own checks name it from that config.
+    """
+    where = path.removesuffix(".") or "config"
     if not isinstance(data, dict):
-        raise ValueError(f"config: expected an object for {cls.__name__}, got {type(data).__name__}")
-    fields = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - fields)
+        raise ConfigError(where, f"expected an object for {cls.__name__}, got {type(data).__name__}")
+    fields = dataclasses.fields(cls)
+    names = sorted(f.name for f in fields)
+    unknown = sorted(set(data) - set(names))
     if unknown:
-        raise ValueError(f"config: unknown fields {unknown} in {cls.__name__}; allowed: {sorted(fields)}")
+        raise ConfigError(where, f"unknown fields {unknown} in {cls.__name__}; allowed: {names}")
+    defaults = {f.name for f in fields if f.default is not dataclasses.MISSING}
+    defaults |= {f.name for f in fields if f.default_factory is not dataclasses.MISSING}
+    missing = [name for name in names if name not in data and name not in defaults]
+    if missing:
+        raise ConfigError(where, f"missing fields {missing} in {cls.__name__} (they have no default)")
     hints = typing.get_type_hints(cls)
-    return cls(**{name: _from_value(hints[name], value, f"{path}{name}") for name, value in data.items()})
+    values = {name: _from_value(hints[name], value, f"{path}{name}") for name, value in data.items()}
+    try:
+        return cls(**values)
+    except ConfigError as error:  # the config's own checks name the field from it: name it from the top
+        raise error.at(path) from None
 
 
 def from_dict(data: dict) -> Config:
     """The :class:`Config` of a :func:`to_dict` view (missing fields take their defaults).
 
     Raises:
-        ValueError: on unknown fields or invalid values.
+        ConfigError: (a ValueError) on unknown fields, missing fields that have no default, or invalid values, the
+            field named by its whole path (``env.dmp.dt``, ``protocol.problems[1].name``).
     """
     return _from_dict(Config, data)
