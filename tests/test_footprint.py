@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
 from torchtool import footprint, sweep, sweep_plan
-from torchtool.config import Config, ForwardModelConfig
+from torchtool.config import Config, ContextualProgress, ForwardModelConfig, ProgressSignal
+from torchtool.models import buffer_index
+from torchtool.models.buffer_index import IndexKind
+from torchtool.models.neighbours import use_backend
 from torchtool.protocol import ProtocolRun, condition_seeds, init_agents
 
 
@@ -48,20 +52,70 @@ def test_the_sizes_are_those_of_a_started_runs_state_and_record(iterations, agen
     assert footprint.record_bytes(config, len(labels), dtype) == _bytes_found(run.record)
 
 
+def _indexes_made(state) -> dict[tuple[str, IndexKind], int]:
+    """The indexes that searches made beside the state's tensors, by (dotted path, kind), with their bytes."""
+    made = {}
+    for path, tensor in state.every_tensor().items():
+        for kind in IndexKind:
+            if buffer_index.has_index(kind.index_class(), tensor):
+                index = buffer_index.index_for(kind.index_class(), tensor)
+                made[path, kind] = sum(v.nbytes for v in vars(index).values() if isinstance(v, np.ndarray))
+    return made
+
+
+@pytest.mark.parametrize(
+    ("profile", "agent", "dtype"),
+    [
+        ("paper", {}, torch.float32),
+        ("icdl2016", {"forward": ForwardModelConfig(True)}, torch.float64),  # nn-delta searches the samples' motors
+        ("icdl2016", {"forward": ForwardModelConfig(True, signal=ProgressSignal.WINDOW)}, torch.float32),
+        ("paper", {"contextual_progress": ContextualProgress.SIGNED_EQ3}, torch.float32),  # no identical goals
+    ],
+)
+def test_the_indexes_counted_are_those_a_runs_searches_make(profile, agent, dtype):
+    """Every search through its index (``indexed``): each declared buffer gets its indexes, and no other buffer."""
+    config = Config.for_profile(profile, phase1_iterations=80, experience=(80,), attempts=2)
+    config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, **agent))
+    conditions = ["GC", "MC", "GI", "MI", "RANDOM"] + (["GFI", "MFI"] if config.agent.forward.enabled else [])
+    seeds, labels = condition_seeds(0, conditions, 1)
+    with use_backend("indexed"):
+        run = ProtocolRun.start(config, seeds, labels, dtype=dtype)
+        run.run_phase1()
+        run.run_phase2()
+    declared = run.state.indexed_buffers(config.agent)
+    made = _indexes_made(run.state)
+    assert sorted(made, key=str) == sorted(((path, k) for path, (_, kinds) in declared.items() for k in kinds), key=str)
+    assert footprint.index_bytes(config, len(labels), dtype) == sum(made.values())
+
+
 def test_the_size_grows_linearly_with_the_agents_the_iterations_and_the_attempts():
     def size(iterations: int, agents: int = 10, attempts: int = 200) -> int:
-        return footprint.check_fits(_config(iterations, attempts=attempts), agents)
+        config = _config(iterations, attempts=attempts)
+        return footprint.state_bytes(config, agents) + footprint.record_bytes(config, agents)
 
     assert size(100, agents=20) == 2 * size(100)
     assert size(1900) - size(1000) == size(1000) - size(100) > 0
     assert size(100, attempts=1200) - size(100, attempts=700) == size(100, attempts=700) - size(100) > 0
+
+    def indexes(iterations: int, agents: int = 10) -> int:
+        return footprint.index_bytes(_config(iterations), agents)
+
+    assert indexes(100, agents=20) == 2 * indexes(100)
+    assert indexes(1900) > indexes(1000) > indexes(100) > 0  # a k-d tree's nodes double at some capacities
+    config = _config(1000)
+    together = sum(f(config, 7) for f in (footprint.state_bytes, footprint.index_bytes, footprint.record_bytes))
+    assert footprint.check_fits(config, 7) == together
+    assert footprint.check_fits(config, 7, device="meta") == together - footprint.index_bytes(config, 7)  # CPU only
 
 
 def test_a_run_that_cannot_fit_is_refused_with_what_it_needs_and_what_there_is():
     config = _config(1000)
     needed = footprint.check_fits(config, 7)
     assert footprint.check_fits(config, 7, available=needed) == needed
-    with pytest.raises(footprint.TooLarge, match=r"7 agents with memories of 1,\d{3} movements and a phase-1 record"):
+    with pytest.raises(
+        footprint.TooLarge,
+        match=r"7 agents with memories of 1,\d{3} movements \(and their search indexes\) and a phase-1 record",
+    ):
         footprint.check_fits(config, 7, available=needed - 1)
     with pytest.raises(MemoryError, match=r"need 0\.0 GiB, and cpu memory is 0\.0 GiB"):
         footprint.check_fits(config, 7, record=False, available=1)
@@ -73,7 +127,7 @@ def test_starting_an_absurdly_long_run_is_refused_before_anything_is_allocated()
     seeds, labels = condition_seeds(0, ["GC"], 2)
     with pytest.raises(footprint.TooLarge, match="phase1_iterations"):
         ProtocolRun.start(config, seeds, labels)
-    with pytest.raises(footprint.TooLarge, match="movements need"):
+    with pytest.raises(footprint.TooLarge, match=r"movements \(and their search indexes\) need"):
         init_agents(config, seeds, labels)
 
 

@@ -34,10 +34,12 @@ from torchtool.choice import choose_space, choose_strategy, uses_forward_models
 from torchtool.config import (
     AgentConfig,
     Config,
+    ContextualProgress,
     ForwardModelConfig,
     InterestSource,
     Model,
     NoisePlacement,
+    ProgressSignal,
     ProgressUpdate,
     Routing,
     Strategy,
@@ -45,6 +47,7 @@ from torchtool.config import (
 from torchtool.env import Outcome, handle_noise, rollout
 from torchtool.interest import ContextInterest, GoalInterest, point_competence, space_interest
 from torchtool.memory import ContextMemory, SampleMemory
+from torchtool.models.buffer_index import IndexKind
 from torchtool.models.forward_mlp import (
     ForwardModel,
     ForwardModels,
@@ -271,6 +274,32 @@ class AgentState:
         found = dict(self.tensors())
         for owner, part in self.parts().items():
             found.update({f"{owner}.{name}": getattr(part, name) for name, _ in layout(type(part))})
+        return found
+
+    def indexed_buffers(self, config: AgentConfig) -> dict[str, tuple[torch.Tensor, tuple[IndexKind, ...]]]:
+        """The buffers whose searches keep indexes beside them (``buffer_index``), with their kinds, by dotted path.
+
+        Each index holds a copy of its buffer's points and more, so ``footprint`` counts them before a run; the
+        searches themselves make them (``neighbours``), and a test checks that a run's searches make exactly these.
+        """
+        tree, grid = (IndexKind.KD_TREE,), (IndexKind.GRID,)
+        identical = config.contextual_progress is not ContextualProgress.SIGNED_EQ3  # neighbours.identical_min
+        found = {
+            "samples.hand": (self.samples.hand, tree),  # model 1's inverse (nn_inverse.motor_inverse)
+            "samples.stick": (self.samples.stick, tree),  # model 2's inverse (nn_inverse.stick_inverse)
+            "hand_interest.goals": (self.hand_interest.goals, tree),  # the nearest previous goal (model.md §2.5)
+            "stick_interest.goals": (self.stick_interest.goals, tree),
+        }
+        for name in ("hand_toy", "stick_toy"):  # the contextual models' radius queries (model.md §2.4)
+            memory = getattr(self, name)
+            found[f"{name}.context"] = (memory.context, grid)
+            found[f"{name}.good_context"] = (memory.good_context, grid)
+            goals = getattr(self, f"{name}_interest").goals  # the nearest goal, and those identical to it
+            found[f"{name}_interest.goals"] = (goals, tree + grid if identical else tree)
+        if self.forward is not None and self.forward.config.signal is ProgressSignal.NN_DELTA:  # model.md §9.3
+            found["samples.motor"] = (self.samples.motor, tree)  # model 1's forward model's previous inputs
+            for name in ("hand_toy", "stick_toy"):
+                found[f"forward.{name}.inputs"] = (getattr(self.forward, name).inputs, tree)
         return found
 
     def small_state(self) -> dict[str, torch.Tensor]:

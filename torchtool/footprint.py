@@ -1,16 +1,19 @@
-"""The memory a run allocates up front, known before it allocates: a run the machine cannot hold is refused.
+"""The memory a run allocates, known before it allocates: a run the machine cannot hold is refused.
 
 An agent keeps every movement it makes (its memories hold ``protocol.capacity`` movements, model.md §3) and a
 protocol run's phase-1 record keeps every iteration (``Phase1Record``). Both are allocated whole when the run starts,
 and both grow linearly: in the agents, and in the capacity or the iterations. So their size is measured on one agent
-at two lengths and extrapolated, which stays true as the state's layout changes. A run whose size exceeds the
-machine's memory would fail at its first allocation with the allocator's message (or, under overcommit, be killed
-later); :func:`check_fits` says instead what was asked for and what the machine has, and
-:func:`check_side_by_side` the same for runs in processes side by side (reproduce_paper's profiles).
+at two lengths and extrapolated, which stays true as the state's layout changes. The searches' indexes (k-d trees
+and grids, ``buffer_index``) are allocated for a buffer's whole capacity at its first indexed search: they are
+counted from the buffers the state declares searched (:meth:`AgentState.indexed_buffers`), each index's size taken
+from an empty one of one agent. A run whose size exceeds the machine's memory would fail at its first allocation
+with the allocator's message (or, under overcommit, be killed later); :func:`check_fits` says instead what was asked
+for and what the machine has, and :func:`check_side_by_side` the same for runs in processes side by side
+(reproduce_paper's profiles).
 
-What is checked is allocated up front, a lower bound of the peak: phase 2's records come on top of it (a checkpoint's
-write adds at most ``tensor_file.SLAB_BYTES``: it copies no buffer whole), and other programs on the machine are not
-counted.
+What is checked is a lower bound of the peak: phase 2's records come on top of it (a checkpoint's write adds at most
+``tensor_file.SLAB_BYTES``: it copies no buffer whole), and so do the libraries' own memory (torch, numba: about
+0.5 GB) and other programs on the machine.
 """
 
 from __future__ import annotations
@@ -52,6 +55,30 @@ def state_bytes(config: Config, num_agents: int, dtype: torch.dtype = torch.floa
     return num_agents * (fixed + per_movement * config.protocol.capacity)
 
 
+def index_bytes(config: Config, num_agents: int, dtype: torch.dtype = torch.float32) -> int:
+    """Bytes of the search indexes that ``num_agents`` agents' searches keep beside their memories, at the most.
+
+    Each buffer that :meth:`AgentState.indexed_buffers` names gets, once its searches use them, k-d trees or grids
+    for its whole capacity (``buffer_index``); each holds a copy of the buffer's points and more. The buffers' sizes
+    grow linearly with the capacity (measured at capacities 1 and 2, as :func:`state_bytes`), the indexes' not
+    quite (a k-d tree's nodes double at some capacities): each is sized at the run's capacity, allocating nothing.
+    """
+    one = torch.zeros(1, dtype=torch.int64, device="cpu")
+
+    def buffers(capacity: int) -> dict[str, tuple[torch.Tensor, tuple]]:
+        state = AgentState.empty(one, one, capacity, dtype, "cpu", config.agent.forward)
+        return state.indexed_buffers(config.agent)
+
+    small, larger = buffers(1), buffers(2)
+    capacity = config.protocol.capacity
+    per_agent = 0
+    for path, (buffer, kinds) in small.items():
+        grows = larger[path][0].shape[-1] - buffer.shape[-1]
+        slots = buffer.shape[-1] + grows * (capacity - 1)  # the buffer's last axis at the run's capacity
+        per_agent += sum(kind.bytes_per_agent(buffer.shape[1], slots, dtype) for kind in kinds)
+    return num_agents * per_agent
+
+
 def record_bytes(config: Config, num_agents: int, dtype: torch.dtype = torch.float32) -> int:
     """Bytes of the phase-1 record of ``num_agents`` agents over ``config.protocol.phase1_iterations`` iterations."""
     from torchtool.protocol import Phase1Record  # here, as the protocol checks its runs with this module
@@ -87,7 +114,7 @@ def check_fits(
     record: bool = True,
     available: int | None = None,
 ) -> int:
-    """Refuse a run whose agents' state (and, with ``record``, phase-1 record) exceeds the memory available.
+    """Refuse a run whose agents' state, search indexes (and, with ``record``, phase-1 record) exceed the memory.
 
     Args:
         config: the run's configuration (its capacity and phase-1 iterations; its forward models, if enabled).
@@ -103,13 +130,16 @@ def check_fits(
     Raises:
         TooLarge: naming the agents, the capacity and the iterations asked for, what they need and what there is.
     """
-    needed = state_bytes(config, num_agents, dtype) + (record_bytes(config, num_agents, dtype) if record else 0)
+    on_cpu = torch.device(device).type == "cpu"  # the indexes are the CPU searches' (a GPU's searches scan)
+    needed = state_bytes(config, num_agents, dtype) + (index_bytes(config, num_agents, dtype) if on_cpu else 0)
+    needed += record_bytes(config, num_agents, dtype) if record else 0
     available = machine_bytes(device) if available is None else available
     if available is not None and needed > available:
         protocol = config.protocol
         recorded = f" and a phase-1 record of {protocol.phase1_iterations:,} iterations" if record else ""
         raise TooLarge(
-            f"memory: {num_agents:,} agents with memories of {protocol.capacity:,} movements{recorded} need "
+            f"memory: {num_agents:,} agents with memories of {protocol.capacity:,} movements (and their search "
+            f"indexes){recorded} need "
             f"{needed / GIB:,.1f} GiB, and {torch.device(device).type} memory is {available / GIB:,.1f} GiB; lower "
             "the agents, phase1_iterations (the largest experience level), or attempts"
         )

@@ -9,6 +9,8 @@ where items are forgotten, through ``neighbours.forget``) drops what a truncatio
 
 from __future__ import annotations
 
+import enum
+import math
 import weakref
 from typing import Protocol, TypeVar
 
@@ -20,6 +22,12 @@ class BufferIndex(Protocol):
     """What a kind of index provides: an empty one for a buffer's shape, and forgetting agents' points."""
 
     @staticmethod
+    def shapes(
+        num_agents: int, dim: int, capacity: int, dtype: np.dtype
+    ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        """The shape and dtype of each array of :meth:`empty` (its size, known without allocating it)."""
+
+    @staticmethod
     def empty(num_agents: int, dim: int, capacity: int, dtype: np.dtype) -> BufferIndex:
         """An index for a buffer (A, D, N) of this dtype that covers no point yet."""
 
@@ -28,6 +36,34 @@ class BufferIndex(Protocol):
 
 
 Index = TypeVar("Index", bound=BufferIndex)
+
+
+class IndexKind(enum.Enum):
+    """A kind of index that a state part's buffer declares it gets (``state_part.buffer(indexes=...)``).
+
+    The searches make them (``neighbours``): the declaration is what ``footprint`` counts before a run, and a test
+    checks that the searches of a run make exactly the declared ones.
+    """
+
+    KD_TREE = "k-d trees"
+    """``kd_index.KdIndex``: the nearest-neighbour searches (``neighbours.nearest``)."""
+    GRID = "grids"
+    """``grid_index.GridIndex``: the radius searches over 2-D points (contexts, contextual goals)."""
+
+    def index_class(self) -> type[BufferIndex]:
+        """The index's class (its module imported here: numba compiles its kernels on first use)."""
+        if self is IndexKind.KD_TREE:
+            from torchtool.models.kd_index import KdIndex
+
+            return KdIndex
+        from torchtool.models.grid_index import GridIndex
+
+        return GridIndex
+
+    def bytes_per_agent(self, dim: int, capacity: int, dtype: torch.dtype) -> int:
+        """The bytes of one agent's index over a buffer (A, ``dim``, ``capacity``) of ``dtype`` (none allocated)."""
+        shapes = self.index_class().shapes(1, dim, capacity, torch.empty(0, dtype=dtype, device="cpu").numpy().dtype)
+        return sum(math.prod(shape) * kind.itemsize for shape, kind in shapes.values())
 
 
 def forget_built(built: np.ndarray, new_count: np.ndarray | None) -> None:

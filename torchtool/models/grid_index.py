@@ -89,16 +89,24 @@ class GridIndex:
     coords: np.ndarray
 
     @staticmethod
-    def empty(num_agents: int, dim: int, capacity: int, dtype: np.dtype) -> GridIndex:
-        """No grid yet for any agent."""
+    def shapes(
+        num_agents: int, dim: int, capacity: int, dtype: np.dtype
+    ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        """Each array's shape and dtype for a buffer (A, 2, N) of ``dtype``: what :meth:`empty` allocates."""
         if dim != 2:
             raise ValueError(f"grid index: the grids are over 2-D points, got a buffer of dimension {dim}")
-        return GridIndex(
-            built=np.zeros(num_agents, np.int64),
-            start=np.zeros((num_agents, BUCKETS + 1), np.int64),
-            slots=np.zeros((num_agents, capacity), np.int32),
-            coords=np.zeros((num_agents, 2, capacity), dtype),
-        )
+        return {
+            "built": ((num_agents,), np.dtype(np.int64)),
+            "start": ((num_agents, BUCKETS + 1), np.dtype(np.int64)),
+            "slots": ((num_agents, capacity), np.dtype(np.int32)),
+            "coords": ((num_agents, 2, capacity), np.dtype(dtype)),
+        }
+
+    @staticmethod
+    def empty(num_agents: int, dim: int, capacity: int, dtype: np.dtype) -> GridIndex:
+        """No grid yet for any agent."""
+        shapes = GridIndex.shapes(num_agents, dim, capacity, dtype)
+        return GridIndex(**{name: np.zeros(shape, kind) for name, (shape, kind) in shapes.items()})
 
     @staticmethod
     def none(num_agents: int, dtype: np.dtype) -> GridIndex:

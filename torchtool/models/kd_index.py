@@ -77,16 +77,24 @@ class KdIndex:
     kind: np.ndarray
 
     @staticmethod
+    def shapes(
+        num_agents: int, dim: int, capacity: int, dtype: np.dtype
+    ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        """Each array's shape and dtype for a buffer (A, D, N) of ``dtype``: what :meth:`empty` allocates."""
+        nodes = 2 ** (_depth(capacity) + 1) - 1
+        return {
+            "built": ((num_agents,), np.dtype(np.int64)),
+            "order": ((num_agents, capacity), np.dtype(np.int32)),
+            "points": ((num_agents, dim, capacity), np.dtype(dtype)),
+            "box": ((num_agents, nodes, 2, dim), np.dtype(dtype)),
+            "kind": ((num_agents, nodes), np.dtype(np.int8)),
+        }
+
+    @staticmethod
     def empty(num_agents: int, dim: int, capacity: int, dtype: np.dtype) -> KdIndex:
         """No tree yet for any agent."""
-        nodes = 2 ** (_depth(capacity) + 1) - 1
-        return KdIndex(
-            built=np.zeros(num_agents, np.int64),
-            order=np.zeros((num_agents, capacity), np.int32),
-            points=np.zeros((num_agents, dim, capacity), dtype),
-            box=np.zeros((num_agents, nodes, 2, dim), dtype),
-            kind=np.zeros((num_agents, nodes), np.int8),
-        )
+        shapes = KdIndex.shapes(num_agents, dim, capacity, dtype)
+        return KdIndex(**{name: np.zeros(shape, kind) for name, (shape, kind) in shapes.items()})
 
     def forget(self, new_count: np.ndarray | None) -> None:
         """Drop the trees that hold points beyond ``new_count`` (A,) (all of them for None)."""
