@@ -114,10 +114,10 @@ def test_a_run_that_cannot_fit_is_refused_with_what_it_needs_and_what_there_is()
     assert footprint.check_fits(config, 7, available=needed) == needed
     with pytest.raises(
         footprint.TooLarge,
-        match=r"7 agents with memories of 1,\d{3} movements \(and their search indexes\) and a phase-1 record",
+        match=r"7 agents with memories of 1,\d{3} movements and a phase-1 record",
     ):
         footprint.check_fits(config, 7, available=needed - 1)
-    with pytest.raises(MemoryError, match=r"need 0\.0 GiB, and cpu memory is 0\.0 GiB"):
+    with pytest.raises(MemoryError, match=r"need 0\.0 GiB \(their search indexes included\), and cpu memory is 0\.0"):
         footprint.check_fits(config, 7, record=False, available=1)
     assert footprint.machine_bytes("cpu") > 2**28  # some memory is known here, so the default check is on
 
@@ -127,7 +127,7 @@ def test_starting_an_absurdly_long_run_is_refused_before_anything_is_allocated()
     seeds, labels = condition_seeds(0, ["GC"], 2)
     with pytest.raises(footprint.TooLarge, match="phase1_iterations"):
         ProtocolRun.start(config, seeds, labels)
-    with pytest.raises(footprint.TooLarge, match=r"movements \(and their search indexes\) need"):
+    with pytest.raises(footprint.TooLarge, match=r"movements need .* GiB \(their search indexes included\)"):
         init_agents(config, seeds, labels)
 
 

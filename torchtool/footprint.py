@@ -138,10 +138,10 @@ def check_fits(
         protocol = config.protocol
         recorded = f" and a phase-1 record of {protocol.phase1_iterations:,} iterations" if record else ""
         raise TooLarge(
-            f"memory: {num_agents:,} agents with memories of {protocol.capacity:,} movements (and their search "
-            f"indexes){recorded} need "
-            f"{needed / GIB:,.1f} GiB, and {torch.device(device).type} memory is {available / GIB:,.1f} GiB; lower "
-            "the agents, phase1_iterations (the largest experience level), or attempts"
+            f"memory: {num_agents:,} agents with memories of {protocol.capacity:,} movements{recorded} need "
+            f"{needed / GIB:,.1f} GiB{' (their search indexes included)' if on_cpu else ''}, and "
+            f"{torch.device(device).type} memory is {available / GIB:,.1f} GiB; lower the agents, phase1_iterations "
+            "(the largest experience level), or attempts"
         )
     return needed
 
