@@ -343,7 +343,9 @@ def check_run_definition(parser: Parser, out: Path, definition: dict, *, resume:
                 f"--resume: {out} holds a run written before phase 2's draw counters were keyed by the experience N "
                 "(docs/model.md §3.5): its finished parts would mix the two rules; pass --overwrite to start afresh"
             )
-        found = differences(recorded, definition)
+        found = differences(recorded, definition) or [
+            f"the order of {path}" for path in _reordered(recorded, definition)
+        ]
         if found:
             parser.error(
                 f"--resume: {out} holds a run started with other options: they differ in {', '.join(found)}; resume "
@@ -351,6 +353,20 @@ def check_run_definition(parser: Parser, out: Path, definition: dict, *, resume:
             )
         return
     write_json(definition, path)
+
+
+def _reordered(a: object, b: object, prefix: str = "") -> list[str]:
+    """The dotted paths of the dicts that hold the same keys in ``a`` and ``b`` but in another order, sorted.
+
+    The order of a definition's profiles or settings is the order of the merged tables' rows, so a run resumed with
+    them reordered would not give the first command's tables.
+    """
+    if not (isinstance(a, dict) and isinstance(b, dict)) or set(a) != set(b):
+        return []
+    found = [prefix.removesuffix(".")] if list(a) != list(b) else []
+    for key in a:
+        found += _reordered(a[key], b[key], f"{prefix}{key}.")
+    return sorted(found)
 
 
 def _manifest_script(out: Path) -> str | None:
@@ -495,6 +511,12 @@ def add_sweep_arguments(parser: Parser) -> None:
         help="torch / numba threads per shard (default: cores / workers locally; 0 = the worker's default)",
     )
     parser.add_argument("--dry-run", action="store_true", help="print the plan and its cost, run nothing")
+
+
+def check_sweep_arguments(parser: Parser, args) -> None:
+    """Refuse, in one line, options of :func:`add_sweep_arguments` that do not go together."""
+    if args.scheduler is not None and args.backend != "dask":
+        parser.error("--scheduler: a scheduler's address is only used with --backend dask")
 
 
 def check_sweep_fits(parser: Parser, spec, args) -> None:

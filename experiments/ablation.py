@@ -24,6 +24,7 @@ from _common import (
     Parser,
     add_sweep_arguments,
     agents_per_condition,
+    check_sweep_arguments,
     check_sweep_fits,
     execute_sweep,
     experience_levels,
@@ -193,24 +194,44 @@ def _markdown(frame: pd.DataFrame) -> str:
     return markdown(frame.astype(object).where(frame.notna(), np.nan))
 
 
+def _report_only(parser: Parser, args) -> int:
+    """``--report FOLDER``: the report of a finished sweep folder, written into it while it is held."""
+    given = [
+        f"--{name.replace('_', '-')}"
+        for name, value in vars(args).items()
+        if name != "report" and value != parser.get_default(name)
+    ]
+    if given:
+        parser.error(
+            "--report: writes the report of a finished sweep folder into that folder and takes no other option, got "
+            + ", ".join(given)
+        )
+    if not args.report.is_dir():
+        parser.error(f"--report: {args.report} is not a folder (a finished ablation sweep's --out)")
+    folder = args.report
+    with held_folder(parser, folder, "--report"):  # no sweep writes into it meanwhile
+        needed = (sweep.PLAN, "cells.csv", "phase1.parquet", "phase2.parquet", "attempts.parquet", "interests.parquet")
+        missing = [name for name in needed if not (folder / name).exists()]
+        if missing:
+            parser.error(f"--report: {folder} is not a complete sweep folder (no {', '.join(missing)})")
+        cells = pd.read_csv(folder / "cells.csv")
+        if not cells["reference"].any():
+            parser.error(f"--report: {folder} has no reference cell (a cell equal to its base profile)")
+        try:
+            text = report(folder)
+        except ValueError as error:
+            parser.error(f"--report: {error}")
+        write_text(text, folder / "ablation.md")
+    print(f"ablation: report {folder / 'ablation.md'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.report is not None:
-        needed = (sweep.PLAN, "cells.csv", "phase1.parquet", "phase2.parquet", "attempts.parquet", "interests.parquet")
-        missing = [name for name in needed if not (args.report / name).exists()]
-        if missing:
-            parser.error(f"--report: {args.report} is not a complete sweep folder (no {', '.join(missing)})")
-        cells = pd.read_csv(args.report / "cells.csv")
-        if not cells["reference"].any():
-            parser.error(f"--report: {args.report} has no reference cell (a cell equal to its base profile)")
-        try:
-            text = report(args.report)
-        except ValueError as error:
-            parser.error(f"--report: {error}")
-        write_text(text, args.report / "ablation.md")
-        print(f"ablation: report {args.report / 'ablation.md'}")
-        return 0
+        return _report_only(parser, args)
+    check_sweep_arguments(parser, args)
     args.agents = agents_per_condition(args, QUICK["agents"])
     args.experience = experience_levels(args, QUICK["experience"])
     args.shard_agents = args.shard_agents or (

@@ -19,7 +19,16 @@ import sys
 import time
 from pathlib import Path
 
-from _common import Parser, add_sweep_arguments, check_sweep_fits, execute_sweep, held_folder, provenance, write_json
+from _common import (
+    Parser,
+    add_sweep_arguments,
+    check_sweep_arguments,
+    check_sweep_fits,
+    execute_sweep,
+    held_folder,
+    provenance,
+    write_json,
+)
 
 from torchtool import sweep, sweep_plan
 from torchtool.shard import MARKER, folder
@@ -47,8 +56,7 @@ def measured(out: Path, keys: list[str]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.scheduler is not None and args.backend != "dask":
-        parser.error("--scheduler is only used with --backend dask")
+    check_sweep_arguments(parser, args)
     try:
         spec = sweep_plan.load(args.sweep)
     except sweep_plan.SweepError as error:

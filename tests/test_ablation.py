@@ -128,6 +128,38 @@ def test_the_report_takes_the_problems_in_the_order_the_agents_meet_them(tmp_pat
     assert status == 2 and "is not a complete sweep folder (no plan.json, phase1.parquet, attempts.parquet" in stderr
 
 
+def test_the_report_alone_takes_no_sweep_option_and_holds_its_folder(tmp_path):
+    """``--report`` writes into the folder it names: options of a sweep are refused, and so is a held folder."""
+    from torchtool import files
+
+    out = tmp_path / "sweep"
+    out.mkdir()
+    for extra in (("--dry-run",), ("--out", str(tmp_path / "elsewhere")), ("--agents", "3")):
+        status, _, stderr = run_main("ablation", "--report", str(out), *extra)
+        assert status == 2 and "takes no other option, got " + extra[0] in stderr, (extra, stderr)
+    status, _, stderr = run_main("ablation", "--report", str(tmp_path / "missing"))
+    assert status == 2 and "is not a folder" in stderr and not (tmp_path / "missing").exists()
+    lock = files.FolderLock(out)
+    lock.acquire()
+    try:
+        status, _, stderr = run_main("ablation", "--report", str(out))
+    finally:
+        lock.release()
+    assert status == 2 and "--report: " in stderr and "in use" in stderr
+    assert not (out / "ablation.md").exists()
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_a_scheduler_without_the_dask_backend_is_refused_before_anything_is_written(tmp_path):
+    for script in ("ablation", "sweep"):
+        first = () if script == "ablation" else (str(SCRIPTS / "sweeps" / "example.toml"),)
+        status, _, stderr = run_main(
+            script, *first, "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / script)
+        )
+        assert status == 2 and "--scheduler: a scheduler's address is only used with --backend dask" in stderr, stderr
+        assert not (tmp_path / script).exists()
+
+
 def test_the_readings_grid_has_the_paper_reference_and_each_alternative_alone():
     """Each reading's chosen value is the paper profile's, and each cell changes that one field."""
     from torchtool import readings

@@ -400,6 +400,7 @@ def test_resume_refuses_a_command_that_defines_another_run(quick, tmp_path):
         ("--seed", "4"): "root_seed",
         ("--profiles", "paper"): "profiles.icdl2016",
         ("--experience", "100", "200"): "profiles.icdl2016.protocol.experience",
+        ("--profiles", *reversed(definition["profiles"])): "the order of profiles",  # the tables' row order
     }.items():
         status, _, stderr = run_main("reproduce_paper", "--quick", "--out", str(out), "--resume", *extra)
         lines = stderr.strip().splitlines()
