@@ -135,9 +135,13 @@ class Parser(argparse.ArgumentParser):
             f"{shown})",
         )
 
+    resumable = False
+    """Whether the script has ``--resume`` (:meth:`add_resume`): :func:`prepare_output`'s advice names it only then."""
+
     def add_resume(self) -> None:
         """``--resume``: continue an interrupted run in ``--out`` (see :func:`prepare_output`)."""
         self.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+        self.resumable = True
 
     def add_checkpoint_every(self, default: int) -> None:
         """``--checkpoint-every``: phase-1 iterations between checkpoints."""
@@ -408,9 +412,8 @@ def prepare_output(
                 for name in outputs:
                     remove(out / name)
             elif not resume:
-                parser.error(
-                    f"--out: {out} exists and is not empty; pass --overwrite to replace it or --resume to continue"
-                )
+                resume_too = " or --resume to continue" if parser.resumable else ""
+                parser.error(f"--out: {out} exists and is not empty; pass --overwrite to replace it{resume_too}")
             files.remove_leftovers(out)  # temporaries of an earlier run's killed writes (checkpoints included)
         yield lock
 

@@ -495,7 +495,8 @@ def test_a_run_holds_its_output_folder_and_a_second_run_there_stops(script, comp
         pass
     (out / "leftover.txt").write_text("from an earlier run")
     status, _, stderr = run_main(script, "--out", str(out))
-    assert status == 2 and "exists and is not empty" in stderr, stderr
+    assert status == 2 and "exists and is not empty; pass --overwrite to replace it" in stderr, stderr
+    assert ("--resume" in stderr) == (script in ("reproduce_paper", "social")), stderr  # only where there is one
     with files.FolderLock(out):  # refused inside the lock: released too
         pass
 
