@@ -44,7 +44,7 @@ from _common import (
 )
 from tqdm import tqdm
 
-from torchtool import checkpoint, claims, metrics, plots, speed, worker
+from torchtool import checkpoint, claims, files, metrics, plots, speed, worker
 from torchtool.config import Condition, Config, to_dict
 from torchtool.protocol import ProtocolRun, condition_seeds
 
@@ -203,7 +203,7 @@ def run_profile(
             metrics.save_preference_maps(_preference_maps(run, index, boundaries, profile), maps)
         checkpoint.save(run, folder, keep=2)
 
-    part.mkdir(parents=True, exist_ok=True)
+    files.make_folder(part)
     start2 = time.perf_counter()
     print(f"{profile}: phase 2 at levels {list(config.protocol.experience)}", flush=True)
     run.run_phase2(on_boundary=on_boundary, after_level=after_level)

@@ -46,7 +46,7 @@ from _common import (
     write_text,
 )
 
-from torchtool import checkpoint, metrics, plots
+from torchtool import checkpoint, files, metrics, plots
 from torchtool.agent import Snapshot
 from torchtool.config import (
     Condition,
@@ -246,7 +246,7 @@ def run_all(args, config: Config, seeds: torch.Tensor, labels: list[Condition]) 
     """Phase 1 once, then phase 2 at every level under every setting; resumable; tables into out/parts/."""
     out = args.out
     parts = out / "parts"
-    parts.mkdir(parents=True, exist_ok=True)
+    files.make_folder(parts)
     settings = _social_configs(args)
     levels = config.protocol.experience
     done = {(i, name) for i in range(len(levels)) for name in settings if (parts / f"{i}-{name}.DONE").exists()}

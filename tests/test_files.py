@@ -124,6 +124,15 @@ def test_the_folders_a_write_creates_reach_the_disk_in_their_parents(tmp_path, m
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="the synced paths are read from /proc")
+def test_the_folders_a_lock_creates_reach_the_disk_in_their_parents(tmp_path, monkeypatch):
+    """A run's --out (made by its lock) and the folders it fills later must survive a crash as its files do."""
+    events = _record_syncs_and_renames(monkeypatch)
+    with files.FolderLock(tmp_path / "out" / "run"):
+        synced = [event[1] for event in events if event[0] == "sync"]
+    assert synced[:2] == [str(tmp_path), str(tmp_path / "out")]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="the synced paths are read from /proc")
 def test_a_folder_reaches_the_disk_before_its_rename_and_the_rename_before_the_old_one_goes(tmp_path, monkeypatch):
     target = tmp_path / "ckpt"
     target.mkdir()

@@ -44,7 +44,7 @@ from torchtool.config import (
     parse_condition,
     to_dict,
 )
-from torchtool.files import replace_folder, sha256, temporary_folder
+from torchtool.files import make_folder, replace_folder, sha256, temporary_folder
 from torchtool.protocol import Phase1Record, Phase2Record, ProtocolRun
 from torchtool.social import SETTINGS, SocialSettings
 from torchtool.state_part import Role, layout
@@ -145,7 +145,7 @@ def save(run: ProtocolRun, folder: str | os.PathLike, *, keep: int | None = None
     if keep is not None and (not is_integer(keep) or keep < 1):
         raise ValueError(f"keep: expected a positive integer (this checkpoint and keep - 1 before it), got {keep!r}")
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    make_folder(folder)
     target = folder / checkpoint_name(run)
     temporary = temporary_folder(target)
     try:

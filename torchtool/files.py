@@ -221,7 +221,7 @@ class FolderLock:
         """
         if self._held:
             raise RuntimeError(f"{self.folder}: this FolderLock is held already")
-        self.folder.mkdir(parents=True, exist_ok=True)
+        make_folder(self.folder)
         if fcntl is None:
             warnings.warn(
                 f"{self.folder}: no folder locks on this system; nothing stops a second run here", stacklevel=2

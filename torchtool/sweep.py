@@ -37,7 +37,16 @@ from tqdm import tqdm
 
 from torchtool import footprint, metrics, speed, worker
 from torchtool.config import PHASE2_COUNTERS, differences, to_dict
-from torchtool.files import FolderInUse, FolderLock, remove_leftovers, write_csv, write_json, write_parquet, write_text
+from torchtool.files import (
+    FolderInUse,
+    FolderLock,
+    make_folder,
+    remove_leftovers,
+    write_csv,
+    write_json,
+    write_parquet,
+    write_text,
+)
 from torchtool.shard import TABLES, ShardTask, folder, is_complete, partial_folders, run_shard
 from torchtool.sweep_plan import SweepError, SweepSpec, cells, shards
 
@@ -425,7 +434,7 @@ def _check_backend(backend: Backend, scheduler: str | None) -> None:
 
 def _prepare_folder(spec: SweepSpec, out: Path) -> None:
     """Create the output folder, check it holds this sweep, and clear what killed writes and shards left."""
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     check_plan(spec, out)
     for stale in partial_folders(out):  # left by shards killed part-way in an earlier run: never complete
         shutil.rmtree(stale, ignore_errors=True)
