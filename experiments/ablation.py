@@ -7,8 +7,10 @@ time to its paper value, and the reverse from the paper profile; plus the DMP va
 five conditions at the paper's experience levels. The sweep is resumable like experiments/sweep.py (the same
 command runs only what is missing). Writes into --out, beside the sweep's merged tables: ablation_success.csv
 (change in success per cell, condition, level and problem with 95 % intervals), ablation_findings.csv (the paper's
-qualitative findings per cell), ablation_waves.csv, ablation_tool_use.csv (phase-1 tool use), ablation.md (the
-report) and ablation.png (the figure). The full default is sized for a cluster; its cost is printed first.
+qualitative findings per cell), ablation_waves.csv, ablation_tool_use.csv (phase-1 tool use), claims.csv and
+claims.md (the paper's claims per cell), ablation.md (the report), ablation.png (the figure), sweep.toml (the preset
+as run) and manifest.json. --report FOLDER writes the report files again from a finished folder. The full default is
+sized for a cluster; its cost is printed first.
 """
 
 from __future__ import annotations

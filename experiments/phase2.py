@@ -1,11 +1,13 @@
 """Run the phase-2 problems from a saved checkpoint.
 
-    python experiments/phase2.py --from checkpoints/<run-name>[/ckpt-...] [--out results/phase2/<run-name>]
+    python experiments/phase2.py --from checkpoints/<run-name>[/ckpt-...] [--out results/phase2/<run-name>-<N>]
 
 The experience level is the checkpoint's phase-1 iteration N. As the checkpoint's profile prescribes, phase 2 starts
 from the checkpoint's agents as they were at N (paper: a checkpoint saved after phase 2 ran is rolled back to N) or
 from fresh agents given the first N logged movements (icdl2016), under each agent's saved social setting. Where N is
-one of the run's experience levels, phase 2 repeats the run's own phase 2 there (its draws are keyed by N).
+one of the run's experience levels, phase 2 repeats the run's own phase 2 there (its draws are keyed by N), except
+from a paper (continue) checkpoint saved after phase 2 ran at a lower level, whose attempts overwrote the memory
+rows that level N needs: refused.
 Writes phase2.parquet, attempts.parquet, summary.csv, summary.md and manifest.json.
 """
 
@@ -48,7 +50,7 @@ def build_parser() -> Parser:
         "--attempts",
         type=positive_int,
         default=None,
-        help="attempts per problem (default: the checkpoint's configuration, 200)",
+        help="attempts per problem, at most the checkpoint's (default: the checkpoint's configuration's)",
     )
     return parser
 

@@ -5,8 +5,9 @@
 For each profile, all conditions' agents run in one batch: the bootstrap, phase 1, then phase 2 at each experience
 level. The profiles run side by side, each in its own process on its share of the cores (--jobs). Writes into
 --out: phase2.parquet, attempts.parquet, interests.parquet, preference_maps.npz, summary.csv, summary.md,
-fig3_success.png, fig4_interests.png, fig5_preference_maps.png, waves.png and manifest.json. The results depend only
-on the configuration and the root seed. An interrupted run continues with --resume (checkpoints in
+claims.csv, claims.md (the paper's claims and their verdicts), fig3_success.png, fig4_interests.png,
+fig5_preference_maps.png, waves.png, manifest.json and run.json. The results depend only on the configuration and the
+root seed. An interrupted run continues with --resume (checkpoints in
 <out>/checkpoints/<profile>/), given the options it was started with: <out>/run.json records them (the profiles'
 configurations, conditions, agents and root seed), and a --resume that asks for another run stops with an error.
 """
