@@ -595,3 +595,41 @@ class BoundaryStates:
             self.merged[problem] = {name: value.clone() for name, value in small.items()}
         for name, value in small.items():
             self.merged[problem][name][agents] = value[agents]
+
+
+def condition_maps(
+    run, record, boundaries: BoundaryStates, *, size: int = 100, hint_strength: float = 0.0
+) -> list[dict]:
+    """P(hand) maps of one agent per condition at each problem boundary of one phase-2 level (plots' Fig. 5).
+
+    The agent is the condition's first that solved the most of ``record``'s problems; its maps (P + 1, size, size)
+    are taken from its small state at each boundary (``boundaries``; the last after the last problem). Each entry
+    has condition, agent, seed, solved and maps: the caller adds its profile (and social setting) for
+    ``metrics.save_preference_maps``.
+    """
+    import numpy as np
+
+    from torchtool import metrics
+    from torchtool.agent import Snapshot
+    from torchtool.config import Condition
+
+    solved = metrics.solved_counts(record)
+    entries = []
+    for code in sorted(set(run.state.condition.tolist())):
+        agents = torch.nonzero(run.state.condition == code).flatten()
+        agent = int(agents[torch.argmax(solved[agents])])
+        views = [
+            metrics.agent_at(run.state, agent, Snapshot(boundaries.merged[p]))
+            for p in range(len(run.config.protocol.problems) + 1)
+        ]
+        maps = [metrics.preference_map(v, run.config.agent, size=size, hint_strength=hint_strength) for v in views]
+        entries.append(
+            {
+                "condition": list(Condition)[code].value,
+                "agent": agent,
+                "seed": int(run.state.seeds[agent]),
+                "solved": int(solved[agent]),
+                "maps": np.stack(maps),
+            }
+        )
+    return entries

@@ -22,7 +22,6 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import torch
 from _common import (
@@ -33,6 +32,7 @@ from _common import (
     agents_record,
     check_fits,
     check_run_definition,
+    condition_maps,
     experience_levels,
     positive_int,
     prepare_output,
@@ -94,37 +94,6 @@ def build_parser() -> Parser:
     )
     parser.add_checkpoint_every(2000)
     return parser
-
-
-def _preference_maps(run: ProtocolRun, index: int, boundaries: BoundaryStates, profile: str) -> list[dict]:
-    """One agent per condition (the first that solved all problems, else the one that solved most): 4 maps."""
-    from torchtool.agent import Snapshot
-
-    level = run.phase2[index]
-    solved = metrics.solved_counts(level)
-    entries = []
-    for code in sorted(set(run.state.condition.tolist())):
-        agents = torch.nonzero(run.state.condition == code).flatten()
-        agent = int(agents[torch.argmax(solved[agents])])
-        maps = np.stack(
-            [
-                metrics.preference_map(
-                    metrics.agent_at(run.state, agent, Snapshot(boundaries.merged[p])), run.config.agent
-                )
-                for p in range(len(run.config.protocol.problems) + 1)
-            ]
-        )
-        entries.append(
-            {
-                "profile": profile,
-                "condition": list(Condition)[code].value,
-                "agent": agent,
-                "seed": int(run.state.seeds[agent]),
-                "solved": int(solved[agent]),
-                "maps": maps,
-            }
-        )
-    return entries
 
 
 def _start_or_resume(
@@ -201,7 +170,8 @@ def run_profile(
 
     def after_level(index: int, record) -> None:
         if index == highest:
-            metrics.save_preference_maps(_preference_maps(run, index, boundaries, profile), maps)
+            entries = [{"profile": profile, **entry} for entry in condition_maps(run, run.phase2[index], boundaries)]
+            metrics.save_preference_maps(entries, maps)
         checkpoint.save(run, folder, keep=2)
 
     files.make_folder(part)

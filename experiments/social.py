@@ -35,6 +35,7 @@ from _common import (
     attempts_int,
     check_fits,
     check_run_definition,
+    condition_maps,
     experience_levels,
     prepare_output,
     probability,
@@ -47,7 +48,6 @@ from _common import (
 )
 
 from torchtool import checkpoint, files, metrics, plots
-from torchtool.agent import Snapshot
 from torchtool.config import (
     Condition,
     Config,
@@ -144,39 +144,6 @@ def build_parser() -> Parser:
         f"{QUICK['experience']}, {QUICK['attempts']} attempts per problem (default: off)",
     )
     return parser
-
-
-def _maps(run: ProtocolRun, record, boundaries: BoundaryStates, social: SocialConfig, args) -> list[dict]:
-    """P(hand) maps of one agent per condition (the one that solved most problems) at each problem boundary."""
-    solved = metrics.solved_counts(record)
-    hint = social.hint_strength if social.setting is SocialSetting.HINT else 0.0
-    entries = []
-    for code in sorted(set(run.state.condition.tolist())):
-        agents = torch.nonzero(run.state.condition == code).flatten()
-        agent = int(agents[torch.argmax(solved[agents])])
-        maps = np.stack(
-            [
-                metrics.preference_map(
-                    metrics.agent_at(run.state, agent, Snapshot(boundaries.merged[p])),
-                    run.config.agent,
-                    size=args.map_size,
-                    hint_strength=hint,
-                )
-                for p in range(len(run.config.protocol.problems) + 1)
-            ]
-        )
-        entries.append(
-            {
-                "profile": args.profile,
-                "condition": list(Condition)[code].value,
-                "social": social.setting.value,
-                "agent": agent,
-                "seed": int(run.state.seeds[agent]),
-                "solved": int(solved[agent]),
-                "maps": maps,
-            }
-        )
-    return entries
 
 
 def social_summary(phase2: pd.DataFrame, attempts: pd.DataFrame, problems: list[str]) -> pd.DataFrame:
@@ -292,7 +259,12 @@ def run_all(args, config: Config, seeds: torch.Tensor, labels: list[Condition]) 
                 metrics.attempts_table(result, run_labels, config), parts / f"{index}-{name}-attempts.parquet"
             )
             if maps_needed:
-                metrics.save_preference_maps(_maps(run, record, boundaries, social, args), parts / f"maps-{name}.npz")
+                hint = social.hint_strength if social.setting is SocialSetting.HINT else 0.0
+                entries = [
+                    {"profile": args.profile, "social": social.setting.value, **entry}
+                    for entry in condition_maps(run, record, boundaries, size=args.map_size, hint_strength=hint)
+                ]
+                metrics.save_preference_maps(entries, parts / f"maps-{name}.npz")
             write_text("complete\n", parts / f"{index}-{name}.DONE")
             print(
                 f"phase 2 at {levels[index]} ({name}): solved A/B/C "
