@@ -135,6 +135,15 @@ class Parser(argparse.ArgumentParser):
             f"{shown})",
         )
 
+    def add_quick(self, quick: dict) -> None:
+        """``--quick``: the script's small run (``quick``: its agents per condition, experience and attempts)."""
+        self.add_argument(
+            "--quick",
+            action="store_true",
+            help=f"a small run for tests and a first look: {quick['agents']} agents per condition, experience "
+            f"{quick['experience']}, {quick['attempts']} attempts per problem",
+        )
+
     resumable = False
     """Whether the script has ``--resume`` (:meth:`add_resume`): :func:`prepare_output`'s advice names it only then."""
 

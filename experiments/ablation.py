@@ -58,12 +58,7 @@ def build_parser() -> Parser:
     )
     parser.add_seed()
     parser.add_output(None, shown="results/ablation, results/ablation-quick", overwrite=False)
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        help=f"a small version for a first look and the tests: {QUICK['agents']} agents, experience "
-        f"{QUICK['experience']}, {QUICK['attempts']} attempts per problem",
-    )
+    parser.add_quick(QUICK)
     add_sweep_arguments(parser)
     parser.add_argument(
         "--report",

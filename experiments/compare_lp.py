@@ -83,12 +83,7 @@ def build_parser() -> Parser:
     )
     parser.add_seed()
     parser.add_output("results/compare_lp")
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        help=f"a small run: {QUICK['agents']} agents per condition, levels {QUICK['experience']}, "
-        f"{QUICK['attempts']} attempts",
-    )
+    parser.add_quick(QUICK)
     return parser
 
 

@@ -79,12 +79,7 @@ def build_parser() -> Parser:
     parser.add_seed()
     parser.add_output("results/reproduce")
     parser.add_resume()
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        help=f"a small run for tests and a first look: {QUICK['agents']} agents per condition, "
-        f"experience {QUICK['experience']}, {QUICK['attempts']} attempts per problem",
-    )
+    parser.add_quick(QUICK)
     parser.add_argument(
         "--jobs",
         type=positive_int,

@@ -137,12 +137,7 @@ def build_parser() -> Parser:
     parser.add_output("results/social")
     parser.add_resume()
     parser.add_checkpoint_every(2000)
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        help=f"a small run for tests and a first look: {QUICK['agents']} agents per condition, experience "
-        f"{QUICK['experience']}, {QUICK['attempts']} attempts per problem (default: off)",
-    )
+    parser.add_quick(QUICK)
     return parser
 
 
