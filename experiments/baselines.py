@@ -56,6 +56,9 @@ RUN_SEED_STRIDE = 1_000_003
 """Run i of the baselines (random search and CMA-ES) has the seed ``--seed`` x this + i."""
 CMA_SEED_END = 2**32
 """cma takes seeds below this (numpy's legacy seeding)."""
+MOST_SEEDS = (CMA_SEED_END - 1 - len(PAPER_PROBLEMS)) // 3 + 1
+"""The most runs per method: with ``--seed 0``, CMA-ES's seed of the last run (3 x (``--seeds`` - 1) plus the
+problem's number and 1, :func:`cma_es`) is then still below :data:`CMA_SEED_END`."""
 METHODS = ("random", "cmaes", "learner")
 
 
@@ -84,7 +87,14 @@ def build_parser() -> Parser:
     parser.add_argument(
         "--cma-sigma", type=float, default=0.5, help="CMA-ES initial step size, in [-1, 1] units (default: 0.5)"
     )
-    parser.add_seed()
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help=f"root seed, an integer in [0, {highest_seed(1)}], lower with over {_seeds_keeping_the_bound():,} --seeds "
+        f"(run i's seed is seed x {RUN_SEED_STRIDE:,} + i, and CMA-ES's, 3 times that plus the problem, must be below "
+        "2**32) (default: 0)",
+    )
     parser.add_output("results/baselines")
     parser.add_argument(
         "--quick",
@@ -92,6 +102,19 @@ def build_parser() -> Parser:
         help=f"a small run: {QUICK['seeds']} seeds, budget {QUICK['budget']}, phase 1 of {QUICK['phase1']}",
     )
     return parser
+
+
+def highest_seed(seeds: int) -> int:
+    """The highest ``--seed`` for ``seeds`` runs per method: CMA-ES's seed of the last run (3 x (``--seed`` x
+    :data:`RUN_SEED_STRIDE` + ``seeds`` - 1) plus the problem's number and 1) below :data:`CMA_SEED_END`; negative
+    where ``seeds`` is above :data:`MOST_SEEDS`."""
+    return (CMA_SEED_END - 1 - len(PAPER_PROBLEMS) - 3 * (seeds - 1)) // (3 * RUN_SEED_STRIDE)
+
+
+def _seeds_keeping_the_bound() -> int:
+    """The most ``--seeds`` for which :func:`highest_seed` is that of a single run."""
+    spare = CMA_SEED_END - 1 - len(PAPER_PROBLEMS) - highest_seed(1) * 3 * RUN_SEED_STRIDE
+    return spare // 3 + 1
 
 
 def _first(mask: np.ndarray) -> np.ndarray:
@@ -213,7 +236,12 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("seeds", "budget", "phase1"):
         if getattr(args, name) is None:
             setattr(args, name, QUICK[name] if args.quick else {"seeds": 30, "budget": 200, "phase1": 10000}[name])
-    highest = (CMA_SEED_END - 1 - len(PAPER_PROBLEMS) - 3 * (args.seeds - 1)) // (3 * RUN_SEED_STRIDE)
+    if args.seeds > MOST_SEEDS:
+        parser.error(
+            f"--seeds: expected at most {MOST_SEEDS:,} runs per method (CMA-ES's seed of run i, 3 x (seed x "
+            f"{RUN_SEED_STRIDE:,} + i) plus the problem, must be below 2**32, even with --seed 0), got {args.seeds:,}"
+        )
+    highest = highest_seed(args.seeds)
     if not 0 <= args.seed <= highest:
         parser.error(
             f"--seed: expected an integer in [0, {highest}] for {args.seeds} runs (run i's seed is seed x "

@@ -1,6 +1,6 @@
 """Roll out random movements in the playground and write pictures of them.
 
-    python experiments/demo.py [--agents 16] [--seed 0] [--out results/demo]
+    python experiments/demo.py [--agents 2000] [--seed 0] [--out results/demo]
 
 Writes ``scenes.png`` (the final step of a few movements, preferring ones that grasp the stick or the toy) and
 ``movement.gif`` (one whole movement), and prints how often the stick and the toy were grasped.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 
 import torch
-from _common import Parser
+from _common import Parser, held_folder, positive_int
 
 from torchtool import plots
 from torchtool.config import EnvConfig
@@ -21,13 +21,18 @@ from torchtool.rng import Purpose, RandomStreams, derive_seeds
 
 def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="demo.py", description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", type=int, default=2000, help="number of random movements (default: 2000)")
+    parser.add_argument("--agents", type=positive_int, default=2000, help="number of random movements (default: 2000)")
     parser.add_seed()
     parser.add_output("results/demo", overwrite=False)
     args = parser.parse_args(argv)
-    if args.agents < 1:
-        parser.error(f"--agents: expected a positive count, got {args.agents}")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out: {args.out} exists and is not a folder; choose a folder for the pictures")
+    with held_folder(parser, args.out):  # no second run writes its pictures meanwhile
+        return _demo(args)
 
+
+def _demo(args) -> int:
+    """The rollouts, their pictures in ``args.out`` (held) and the grasp rates."""
     config = EnvConfig()
     streams = RandomStreams(derive_seeds(args.seed, args.agents))
     motor = (2 * streams.uniform(0, Purpose.BOOTSTRAP_MOTOR, 9) - 1).float()  # (A, 9) uniform in [-1, 1]

@@ -13,13 +13,13 @@ No result table holds a wall time (those go to the manifests and shard markers),
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from _common import Parser
 
 from torchtool.files import write_text
 
@@ -47,20 +47,37 @@ def run_digests(folder: Path) -> dict[str, str]:
     return {path.name: table_digest(read[path.suffix](path)) for path in tables}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def build_parser() -> Parser:
+    parser = Parser(prog="digest.py", description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="the output folder of a run (its *.parquet and *.csv tables)")
     parser.add_argument("--out", type=Path, default=None, help="write the digests to this file (default: stdout)")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    text = "".join(f"{digest}  {name}\n" for name, digest in run_digests(args.folder).items())
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.folder.is_dir():
+        what = "does not exist" if not args.folder.exists() else "is not a folder"
+        parser.error(f"folder: {args.folder} {what}; give the --out folder of a finished run")
+    if args.out is not None:
+        if args.out.is_dir():
+            parser.error(f"--out: {args.out} is a folder; give the path of the file to write the digests to")
+        above = next((p for p in args.out.parents if p.exists()), None)  # the missing folders above are created
+        if above is not None and not above.is_dir():
+            parser.error(f"--out: cannot write {args.out}: {above} is a file, not a folder; choose another --out")
+    try:
+        digests = run_digests(args.folder)
+    except FileNotFoundError as error:  # a folder without tables
+        parser.error(f"folder: {error}")
+    text = "".join(f"{digest}  {name}\n" for name, digest in digests.items())
     if args.out is None:
         print(text, end="")
-    else:
+        return 0
+    try:
         write_text(text, args.out)
+    except OSError as error:  # no permission, a read-only file system, ...
+        parser.error(f"--out: cannot write {args.out} ({error.strerror or error}); choose another --out")
     return 0
 
 

@@ -11,6 +11,7 @@ requeued). Phase 2 from any checkpoint: experiments/phase2.py --from <checkpoint
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -38,12 +39,27 @@ def build_parser() -> Parser:
         "--checkpoints", type=Path, default=Path("checkpoints"), help="folder of the run folders (default: checkpoints)"
     )
     parser.add_argument(
-        "--run-name", default=None, help="the run folder's name (default: <profile>-<conditions>-<agents>x-seed<seed>)"
+        "--run-name",
+        default=None,
+        help="the run folder's name inside --checkpoints, without a path separator (default: "
+        "<profile>-<conditions>-<agents>x-seed<seed>)",
     )
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="default: float32")
     parser.add_argument("--resume", action="store_true", help="continue from the run folder's latest checkpoint")
     parser.add_argument("--overwrite", action="store_true", help="delete an existing run folder first")
     return parser
+
+
+def check_run_name(parser: Parser, name: str) -> None:
+    """Refuse a ``--run-name`` that is not one folder's name inside ``--checkpoints``: one with a path separator
+    (an absolute path would replace ``--checkpoints``, a ``..`` would leave it), ``.``, ``..`` or an empty one."""
+    separators = [s for s in dict.fromkeys(("/", os.sep, os.altsep)) if s]
+    if name in ("", ".", "..") or any(s in name for s in separators):
+        parser.error(
+            f"--run-name: expected the name of the run folder inside --checkpoints, one name: no "
+            f"{' or '.join(map(repr, separators))}, not '.', '..' or empty, got {name!r}; choose where the run folders "
+            "go with --checkpoints"
+        )
 
 
 class Interrupt:
@@ -74,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.resume and args.overwrite:
         parser.error("--overwrite and --resume exclude each other: choose one")
     conditions = args.conditions  # each once: _common.Distinct
+    if args.run_name is not None:
+        check_run_name(parser, args.run_name)
     name = args.run_name or f"{args.profile}-{'-'.join(c.value for c in conditions)}-{args.agents}x-seed{args.seed}"
     folder = args.checkpoints / name
     existing = next((p for p in (args.checkpoints, *args.checkpoints.parents) if p.exists()), None)

@@ -687,8 +687,8 @@ def test_digest_changes_with_any_value_and_only_then(tmp_path):
 
 
 def test_digest_of_a_folder_without_tables_says_so(tmp_path):
-    with pytest.raises(FileNotFoundError, match=r"no \*.parquet or \*.csv tables"):
-        run_main("digest", str(tmp_path))
+    status, _, stderr = run_main("digest", str(tmp_path))
+    assert status == 2 and len(stderr.strip().splitlines()) == 1 and "no *.parquet or *.csv tables" in stderr
 
 
 def test_digest_writes_the_same_lines_to_a_file(tmp_path):
