@@ -28,6 +28,9 @@ def _mixed() -> dict[str, torch.Tensor]:
         "a": torch.arange(12, dtype=torch.int32).reshape(3, 4).t(),  # transposed
         "z": torch.randn(3, 2, generator=generator).to(torch.float16),
         "u": torch.arange(5, dtype=torch.uint8),
+        'één 日本 "quoted" \\ \t': torch.arange(3, dtype=torch.int16),  # the header is UTF-8, not escaped ASCII
+        "one of a column": torch.randn(1, 4, generator=generator)[:, 0],  # one element, stride 4: "contiguous"
+        "one of a matrix": torch.randn(4, 4, generator=generator)[1:2, 2:3],
     }
 
 
@@ -64,18 +67,21 @@ def test_bad_tensors_are_refused_by_name(tmp_path):
         tensor_file.write({"x": [1.0]}, tmp_path / "t")
     with pytest.raises(ValueError, match="names as strings other than '__metadata__'"):
         tensor_file.write({"__metadata__": torch.zeros(1)}, tmp_path / "t")
+    with pytest.raises(ValueError, match="has no UTF-8 form"):
+        tensor_file.write({"a\ud800": torch.zeros(1)}, tmp_path / "t")
     with pytest.raises(ValueError, match=r"sparse is torch\.sparse_coo, expected a dense"):
         tensor_file.write({"sparse": torch.eye(3).to_sparse()}, tmp_path / "t")
     assert not (tmp_path / "t").exists()
 
 
 def test_writing_a_trimmed_buffer_needs_no_copy_of_it(tmp_path):
-    """A 400 MB view (the first 9/10 of a buffer's slots) is written with far less than its size in extra memory."""
+    """A 400 MB view (the first 10/11 of a buffer's slots) is written with far less than its size in extra memory,
+    also where one agent's row alone is larger than the scratch buffer."""
     script = textwrap.dedent(
         f"""
         import resource, torch
         from torchtool import tensor_file
-        buffer = torch.ones(100, 10, 110_000, dtype=torch.float32)  # 440 MB, every page touched
+        buffer = torch.ones(2, 500, 110_000, dtype=torch.float32)  # 440 MB, every page touched; rows of 200 MB
         view = buffer[..., :100_000]  # 400 MB, not contiguous
         before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         tensor_file.write({{"buffer": view}}, {str(tmp_path / "t.safetensors")!r})

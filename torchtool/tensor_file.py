@@ -5,7 +5,7 @@ n of a memory's N slots: views that are not contiguous) and its phase-1 record s
 was called: a transient as large as the filled memories and the record, on top of them. :func:`write` writes the
 bytes that ``safetensors.torch.save`` gives for the same tensors (header, order, padding: tested). A contiguous CPU
 tensor is written from its own memory; any other is copied slab by slab (rows of its first dimension) into one
-scratch buffer, so a write needs at most about :data:`SLAB_BYTES` more. (Separate copies of each slab would not do:
+scratch buffer, so a write needs at most :data:`SLAB_BYTES` more. (Separate copies of each slab would not do:
 the C allocator kept the freed slabs, 120 MB over a 400 MB tensor in 16 MB slabs, measured.) The bytes are hashed
 as they are written. Reading stays safetensors' (``load_file``).
 
@@ -26,7 +26,7 @@ import sys
 import torch
 
 SLAB_BYTES = 1 << 24
-"""The scratch buffer's size: the most bytes of a tensor copied at once (one row of its first dimension if larger)."""
+"""The scratch buffer's size: the most bytes of a tensor copied at once."""
 
 _DTYPES = {
     torch.uint64: "U64",
@@ -60,7 +60,7 @@ def _header(tensors: dict[str, torch.Tensor]) -> tuple[bytes, list[str]]:
             "data_offsets": [offset, offset + size],
         }
         offset += size
-    text = json.dumps(header, separators=(",", ":")).encode()
+    text = json.dumps(header, separators=(",", ":"), ensure_ascii=False).encode()  # UTF-8, as safetensors writes
     text += b" " * (-(len(text) + 8) % 8)
     return struct.pack("<Q", len(text)) + text, names
 
@@ -71,6 +71,10 @@ def _check(tensors: dict[str, torch.Tensor]) -> None:
     for name, tensor in tensors.items():
         if not isinstance(name, str) or name == "__metadata__":
             raise ValueError(f"tensor file: expected tensor names as strings other than '__metadata__', got {name!r}")
+        try:
+            name.encode()
+        except UnicodeEncodeError:
+            raise ValueError(f"tensor file: the name {name!r} has no UTF-8 form (a lone surrogate)") from None
         if not isinstance(tensor, torch.Tensor):
             raise TypeError(f"tensor file: {name} is a {type(tensor).__name__}, expected a tensor")
         if tensor.dtype not in _DTYPES:
@@ -83,19 +87,24 @@ def _check(tensors: dict[str, torch.Tensor]) -> None:
 def _pieces(tensor: torch.Tensor, scratch: torch.Tensor):
     """The tensor's bytes, row-major, as CPU uint8 pieces.
 
-    Its own memory where it is contiguous on the CPU, else slabs of rows of its first dimension copied in turn into
-    ``scratch`` (uint8, at least one row).
+    Its own memory where it is contiguous on the CPU; else slabs of rows of its first dimension copied in turn into
+    ``scratch`` (uint8), and a row larger than ``scratch`` taken the same way, one dimension further in (a 1-D
+    tensor's rows are single elements, so any tensor goes through any scratch of at least one element).
     """
     tensor = tensor.detach()
     if tensor.numel() == 0:
         return
-    if tensor.device.type == "cpu" and tensor.is_contiguous():
-        yield tensor.reshape(-1).view(torch.uint8)
+    if tensor.device.type == "cpu" and tensor.is_contiguous():  # packed row-major from its offset, whatever its strides
+        yield tensor.as_strided((tensor.numel(),), (1,)).view(torch.uint8)
         return
     if tensor.dim() == 0:
         tensor = tensor.reshape(1)
     row = tensor[0].numel() * tensor.element_size()
-    step = max(1, scratch.numel() // row)
+    if row > scratch.numel():  # more than one element (scratch holds one at least)
+        for index in range(tensor.shape[0]):
+            yield from _pieces(tensor[index], scratch)
+        return
+    step = scratch.numel() // row
     for start in range(0, tensor.shape[0], step):
         slab = tensor[start : start + step]
         nbytes = slab.numel() * slab.element_size()
@@ -106,21 +115,17 @@ def _pieces(tensor: torch.Tensor, scratch: torch.Tensor):
 def _scratch_bytes(tensors: dict[str, torch.Tensor]) -> int:
     """Bytes of the one buffer that every copied slab goes through.
 
-    :data:`SLAB_BYTES`, or one row where a row is larger, or less where no tensor to copy needs as much.
+    :data:`SLAB_BYTES`, or less where no tensor to copy needs as much, and at least one element of each.
     """
-    need = 0
-    for tensor in tensors.values():
-        if tensor.numel() == 0 or (tensor.device.type == "cpu" and tensor.is_contiguous()):
-            continue
-        row = tensor.element_size() * (tensor[0].numel() if tensor.dim() else 1)
-        need = max(need, min(tensor.numel() * tensor.element_size(), max(SLAB_BYTES, row)))
-    return need
+    copied = [t for t in tensors.values() if t.numel() and not (t.device.type == "cpu" and t.is_contiguous())]
+    return max((max(t.element_size(), min(SLAB_BYTES, t.numel() * t.element_size())) for t in copied), default=0)
 
 
 def write(tensors: dict[str, torch.Tensor], path: str | os.PathLike) -> str:
     """Write ``tensors`` (any layout, any device) to a safetensors file at ``path``; returns its SHA-256 as hex.
 
-    The file is written in place (the caller makes it atomic: ``files.write_atomic`` or a temporary folder).
+    The file is written in place: a failed write leaves a partial file, which the caller removes (it makes the write
+    atomic: ``files.write_atomic``, or a temporary folder as ``checkpoint.save``).
 
     Raises:
         ValueError: for a name that is not a string, a dtype safetensors has no name for, or a sparse tensor.
