@@ -497,6 +497,9 @@ _DELETED = object()
         (("env", "dmp", "foo"), 3, "env.dmp: unknown fields ['foo'] in DmpConfig; allowed: ['alpha_x', "),
         (("agent", "forward"), 3, "agent.forward: expected an object for ForwardModelConfig, got int"),
         (("envv",), {}, "config: unknown fields ['envv'] in Config; allowed: ['agent', 'env', 'protocol']"),
+        # an enum's unknown value, as any other refusal (a ConfigError)
+        (("agent", "tie_rule"), 5, "agent.tie_rule: unknown TieRule 5; allowed: 'random', 'lowest_index'"),
+        (("protocol", "social", "setting"), "x", "protocol.social.setting: unknown SocialSetting 'x'; allowed: "),
     ],
 )  # fmt: skip
 def test_from_dict_names_a_nested_refusal_by_its_whole_path(path, value, message):

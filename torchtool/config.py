@@ -63,7 +63,8 @@ def parse_enum(kind: type[E], value: object, name: str, noun: str = "value") -> 
         noun: what a value is called in the error ("value", "profile", "condition", ...).
 
     Raises:
-        ValueError: ``"{name}: unknown {noun} {value!r}; allowed: ..."``, listing every member's value.
+        ConfigError: (a ValueError) ``"{name}: unknown {noun} {value!r}; allowed: ..."``, listing every member's
+            value.
     """
     if isinstance(value, kind):
         return value
@@ -71,7 +72,7 @@ def parse_enum(kind: type[E], value: object, name: str, noun: str = "value") -> 
         return kind(value)
     except (ValueError, TypeError):
         allowed = ", ".join(repr(member.value) for member in kind)
-        raise ValueError(f"{name}: unknown {noun} {value!r}; allowed: {allowed}") from None
+        raise ConfigError(name, f"unknown {noun} {value!r}; allowed: {allowed}") from None
 
 
 def parse_profile(profile: Profile | str) -> Profile:
