@@ -356,7 +356,7 @@ def check_run_definition(parser: Parser, out: Path, definition: dict, *, resume:
                 f"--resume: {out} holds a run written before phase 2's draw counters were keyed by the experience N "
                 "(docs/model.md §3.5): its finished parts would mix the two rules; pass --overwrite to start afresh"
             )
-        found = differences(recorded, definition) or [
+        found = differences(recorded, definition, sides=("the recorded run", "this command")) or [
             f"the order of {path}" for path in _reordered(recorded, definition)
         ]
         if found:

@@ -398,7 +398,7 @@ def test_resume_refuses_a_command_that_defines_another_run(quick, tmp_path):
     for extra, differs in {
         ("--agents", "3"): "agents_per_condition",
         ("--seed", "4"): "root_seed",
-        ("--profiles", "paper"): "profiles.icdl2016",
+        ("--profiles", "paper"): "profiles.icdl2016 (only in the recorded run)",
         ("--experience", "100", "200"): "profiles.icdl2016.protocol.experience",
         ("--profiles", *reversed(definition["profiles"])): "the order of profiles",  # the tables' row order
     }.items():

@@ -287,7 +287,7 @@ def load(
     except (ValueError, TypeError, KeyError) as error:
         raise _fail(path / META, f"invalid configuration ({error})") from error
     if expected is not None and config != expected:
-        fields = differences(to_dict(config), to_dict(expected))
+        fields = differences(to_dict(config), to_dict(expected), sides=("the checkpoint", "the expected configuration"))
         raise _fail(path / META, f"its configuration differs from the expected one in {fields}")
     try:
         tensors = load_file(tensors_path, device=str(device))

@@ -203,7 +203,7 @@ def plan_differences(theirs: object, mine: dict) -> list[str]:
         count = len(stored) if isinstance(stored, list) else "no list of"
         return [*found, f"cells ({count} stored, {len(planned)} planned)"]
     for index, (old, new) in enumerate(zip(stored, planned, strict=True)):
-        paths = differences(old, new)
+        paths = differences(old, new, sides=("the stored plan", "this sweep"))
         if paths:
             found.append(f"cell {index}: {', '.join(paths[:3])}{', ...' if len(paths) > 3 else ''}")
     return found
