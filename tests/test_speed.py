@@ -13,6 +13,12 @@ def test_estimate_is_the_work_at_the_measured_rates_shared_by_the_cores():
     assert speed.estimate_seconds(speed.PHASE1_RATE_PER_CORE * 60, speed.PHASE2_RATE_PER_CORE * 30, cores=2) == 45.0
     with pytest.raises(ValueError, match="cores: expected a positive count, got 0"):
         speed.estimate_seconds(1.0, 1.0, cores=0)
+    for cores in (float("nan"), 1.5, "2"):  # NaN passed the old check (every comparison with NaN is False)
+        with pytest.raises(ValueError, match="cores: expected a positive count"):
+            speed.estimate_seconds(1.0, 1.0, cores=cores)
+    for work in (float("nan"), -1.0, float("inf")):
+        with pytest.raises(ValueError, match="phase2_attempts: expected a finite count of at least 0"):
+            speed.estimate_seconds(1.0, work)
 
 
 def test_the_sweep_cost_uses_the_same_rates():

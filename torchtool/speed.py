@@ -18,6 +18,10 @@ On a loaded machine the rates are much lower. The same default run on this proje
 
 from __future__ import annotations
 
+import math
+
+from torchtool.rng import is_integer
+
 PHASE1_RATE_PER_CORE = 10_000.0
 """Phase-1 agent-iterations per second and core (see the module docstring for the measurement)."""
 PHASE2_RATE_PER_CORE = 7_000.0
@@ -29,8 +33,12 @@ def estimate_seconds(phase1_agent_iterations: float, phase2_attempts: float, cor
     """The expected seconds of a run of this much work on ``cores`` cores, at the measured rates.
 
     Raises:
-        ValueError: for fewer than one core.
+        ValueError: for a count of cores that is not a positive integer (NaN, 1.5, 0), or work that is negative or
+            not finite.
     """
-    if cores < 1:
-        raise ValueError(f"cores: expected a positive count, got {cores}")
+    if not is_integer(cores) or cores < 1:
+        raise ValueError(f"cores: expected a positive count, got {cores!r}")
+    for name, work in (("phase1_agent_iterations", phase1_agent_iterations), ("phase2_attempts", phase2_attempts)):
+        if not (isinstance(work, int | float) and math.isfinite(work) and work >= 0):  # NaN fails every comparison
+            raise ValueError(f"{name}: expected a finite count of at least 0, got {work!r}")
     return (phase1_agent_iterations / PHASE1_RATE_PER_CORE + phase2_attempts / PHASE2_RATE_PER_CORE) / cores
