@@ -226,11 +226,26 @@ def test_toy_to_origin_succeeds_within_the_origin_radius():
     for motor in _actions(6, 400, 1)[:, 0]:
         _, reward, terminated, truncated, info = env.step(motor)
         assert math.isclose(reward, -float(np.hypot(*info["final_toy"])), rel_tol=1e-6)
-        assert terminated == (-reward < tgym.ORIGIN_RADIUS) == info["success"]
+        moved = bool((np.abs(info["final_toy"] - info["context"]) > 1e-4).any())
+        assert terminated == (moved and -reward < tgym.ORIGIN_RADIUS) == info["success"]
         assert not truncated
         if terminated:
             break
     assert terminated
+
+
+def test_toy_to_origin_is_not_won_by_leaving_a_toy_that_starts_near_the_origin():
+    """The reset box holds the target disk: a start inside it succeeds only once a movement moves the toy."""
+    for seed in range(200):
+        env = ToolUseEnv(task="toy_to_origin")
+        obs, _ = env.reset(seed=seed)
+        if np.hypot(*obs) < tgym.ORIGIN_RADIUS:
+            break
+    else:
+        pytest.fail("no start within the origin radius in 200 seeds")
+    _, reward, terminated, _, info = env.step(np.zeros(9, np.float32))  # the arm's rest pose: the toy stays put
+    assert np.array_equal(info["final_toy"], obs) and -reward < tgym.ORIGIN_RADIUS
+    assert not terminated and not info["success"]
 
 
 def test_truncation_start_option_and_observation_with_outcome():
@@ -394,3 +409,42 @@ def test_seeds_beyond_64_bits_are_refused_rather_than_aliased(make, message):
     with pytest.raises(ValueError, match=message):
         make()
     assert np.array_equal(ToolUseEnv().reset(seed=2**64 - 1)[0], ToolUseEnv().reset(seed=2**64 - 1)[0])
+
+
+def test_the_registered_limit_is_the_time_limits_and_a_callers_limit_is_kept():
+    """``env.spec.max_episode_steps`` tells when episodes are truncated, for make and make_vec, 200 or the caller's."""
+    zeros = np.zeros(9, np.float32)  # the toy, at problem A, never moves: no episode succeeds
+    for limit in (None, 300):
+        extra = {} if limit is None else {"max_episode_steps": limit}
+        env = gymnasium.make("torchtool/Capture-v0", start="A", **extra)
+        assert env.spec.max_episode_steps == (limit or 200)
+        env.reset(seed=0)
+        steps, truncated = 0, False
+        while not truncated:
+            *_, terminated, truncated, _ = env.step(zeros)
+            steps += 1
+            assert not terminated
+        assert steps == (limit or 200)
+        envs = gymnasium.make_vec("torchtool/Capture-v0", num_envs=2, start="A", **extra)
+        assert envs.episodes.max_movements == (limit or 200)
+    assert gymnasium.make_vec("torchtool/Capture-v0", num_envs=2, max_movements=50).episodes.max_movements == 50
+    assert ToolUseEnv().episodes.max_movements == 200  # built directly: its own limit
+
+
+def test_the_environments_keep_their_tensors_on_the_cpu_whatever_the_default_device():
+    with torch.device("meta"):  # as torch.set_default_device("cuda") in an RL script
+        env, envs = ToolUseEnv(), ToolUseVectorEnv(2)
+        obs, _ = env.reset(seed=0)
+        assert np.isfinite(env.step(np.zeros(9, np.float32))[0]).all() and np.isfinite(obs).all()
+        envs.reset(seed=0)
+        assert np.isfinite(envs.step(np.zeros((2, 9), np.float32))[0]).all()
+
+
+def test_actions_that_are_not_real_numbers_are_refused():
+    env = ToolUseEnv()
+    env.reset(seed=0)
+    for action in (["0.5"] * 9, np.zeros(9) + 1j, np.ones(9, bool), np.array([object()] * 9)):
+        with pytest.raises(ValueError, match="action: expected real numbers"):
+            env.step(action)
+    assert env.step(torch.zeros(9, requires_grad=True))[1] == 0.0  # a tensor that needs grad is read, not refused
+    assert env.step(np.zeros(9, np.int64))[1] == 0.0

@@ -4,7 +4,9 @@ Every task reads only the movement's :class:`~torchtool.env.Outcome`; rewards ar
 (no reductions across agents), so an environment's reward never depends on the batch it is stepped in.
 
 * ``toy_to_origin`` — reward ``-|toy|``, minus the Euclidean distance of the toy's final position (where it stays,
-  ``Outcome.final_toy``) to the origin, the arm's base. Success: that distance is below :data:`ORIGIN_RADIUS`.
+  ``Outcome.final_toy``) to the origin, the arm's base. Success: the movement moved the toy (a coordinate by more
+  than ``moved_tolerance``) and left it within :data:`ORIGIN_RADIUS` of the origin. (The reset box holds the target
+  disk: without the first condition about 3 % of phase-1 starts succeeded by leaving the toy alone.)
 * ``capture`` — reward 1 on success, else 0. Success: the toy was captured by the stick's magnet during the movement
   and moved (``|dy| > moved_tolerance``, the sensory vector's displacement; docs/model.md "Bootstrap, phase 1,
   phase 2"). For the phase-2 problems, which the hand cannot reach, this is exactly the learner's phase-2 success.
@@ -25,8 +27,8 @@ from torchtool.config import EnvConfig
 from torchtool.env import Outcome
 
 ORIGIN_RADIUS = 0.1
-"""``toy_to_origin`` succeeds when the toy ends strictly within this distance of the origin: the world's touching
-scale (the stick's grasp radius and the magnet's capture radius are 0.1, docs/model.md "World")."""
+"""``toy_to_origin`` succeeds when a movement leaves the toy strictly within this distance of the origin: the
+world's touching scale (the stick's grasp radius and the magnet's capture radius are 0.1, docs/model.md "World")."""
 
 
 def _distance(x: torch.Tensor, y: torch.Tensor, point_x: float | torch.Tensor, point_y: float | torch.Tensor):
@@ -45,7 +47,8 @@ class Task(enum.Enum):
     def success(self, outcome: Outcome, config: EnvConfig) -> torch.Tensor:
         """(A,) bool: the movement achieved the task."""
         if self is Task.TOY_TO_ORIGIN:
-            return _distance(outcome.final_toy[:, 0], outcome.final_toy[:, 1], 0.0, 0.0) < ORIGIN_RADIUS
+            moved = ((outcome.final_toy - outcome.context).abs() > config.sensory.moved_tolerance).any(dim=1)
+            return moved & (_distance(outcome.final_toy[:, 0], outcome.final_toy[:, 1], 0.0, 0.0) < ORIGIN_RADIUS)
         moved = outcome.sensory[:, spaces.DISPLACEMENT][:, 1].abs() > config.sensory.moved_tolerance
         return outcome.toy_captured_by_magnet & moved
 
