@@ -128,7 +128,7 @@ def random_search(problem: str, seeds: list[int], budget: int, profile: str) -> 
     import gymnasium
 
     envs = gymnasium.make_vec(
-        "torchtool/Capture-v0", num_envs=len(seeds), start=problem, max_movements=budget, profile=profile
+        "torchtool/Capture-v0", num_envs=len(seeds), start=problem, max_episode_steps=budget, profile=profile
     )
     envs.reset(seed=seeds)
     index = [p.name for p in PAPER_PROBLEMS].index(problem)
@@ -154,7 +154,7 @@ def cma_es(problem: str, seed: int, budget: int, profile: str, popsize: int = 10
     options = {"bounds": [-1, 1], "popsize": popsize, "seed": seed * 3 + index + 1, "verbose": -9}  # < CMA_SEED_END
     strategy = cma.CMAEvolutionStrategy(x0, sigma0, options)
     envs = gymnasium.make_vec(
-        "torchtool/CaptureShaped-v0", num_envs=popsize, start=problem, max_movements=budget, profile=profile
+        "torchtool/CaptureShaped-v0", num_envs=popsize, start=problem, max_episode_steps=budget, profile=profile
     )
     envs.reset(seed=seed)
     used = 0

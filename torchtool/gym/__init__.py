@@ -21,6 +21,7 @@ from __future__ import annotations
 import gymnasium
 
 from torchtool.gym.env import ToolUseEnv
+from torchtool.gym.episodes import MAX_MOVEMENTS
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import ORIGIN_RADIUS, Task
@@ -40,7 +41,8 @@ for _id, _kwargs in ENVIRONMENT_IDS.items():
             id=_id,
             entry_point="torchtool.gym.env:ToolUseEnv",
             vector_entry_point="torchtool.gym.vector:ToolUseVectorEnv",
-            kwargs=dict(_kwargs),
+            max_episode_steps=MAX_MOVEMENTS,  # truncation by gymnasium's TimeLimit, so that env.spec tells it
+            kwargs={"max_movements": None, **_kwargs},
         )
 
 __all__ = ["ENVIRONMENT_IDS", "ORIGIN_RADIUS", "Observation", "Start", "Task", "ToolUseEnv", "ToolUseVectorEnv"]

@@ -23,7 +23,7 @@ from gymnasium import spaces as gym_spaces
 
 from torchtool import spaces
 from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile, is_integer
-from torchtool.gym.episodes import Episodes, as_motor, make_episodes, reset_start
+from torchtool.gym.episodes import MAX_MOVEMENTS, Episodes, as_motor, make_episodes, reset_start
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import Task
@@ -83,7 +83,7 @@ class Playgrounds:
         task: Task | str,
         start: Start | str,
         observation: Observation | str,
-        max_movements: int,
+        max_movements: int | None,
         profile: Profile | str,
         config: EnvConfig | None,
         render_mode: str | None,
@@ -119,7 +119,9 @@ class ToolUseEnv(Playgrounds, gymnasium.Env):
         task: ``"capture"`` (default), ``"capture_shaped"`` or ``"toy_to_origin"`` (:class:`Task`).
         start: ``"phase1"`` (default: drawn in the reset box), ``"A"``, ``"B"`` or ``"C"`` (:class:`Start`).
         observation: ``"context"`` (default) or ``"context_and_outcome"`` (:class:`Observation`).
-        max_movements: movements per episode before truncation (default 200, phase 2's attempts per problem).
+        max_movements: movements per episode before truncation (default 200, phase 2's attempts per problem); None
+            for no limit of its own: :func:`gymnasium.make` gives the registered ids None, and its ``TimeLimit``
+            truncates them (after the registered ``max_episode_steps``, 200, or the caller's).
         profile: ``"paper"`` or ``"icdl2016"`` (default: :data:`~torchtool.config.DEFAULT_PROFILE`), the playground of
             that profile.
         config: an explicit playground configuration; overrides ``profile``.
@@ -137,7 +139,7 @@ class ToolUseEnv(Playgrounds, gymnasium.Env):
         *,
         start: Start | str = Start.PHASE1,
         observation: Observation | str = Observation.CONTEXT,
-        max_movements: int = 200,
+        max_movements: int | None = MAX_MOVEMENTS,
         profile: Profile | str = DEFAULT_PROFILE,
         config: EnvConfig | None = None,
         render_mode: str | None = None,
@@ -145,7 +147,7 @@ class ToolUseEnv(Playgrounds, gymnasium.Env):
         self._set_up(1, task, start, observation, max_movements, profile, config, render_mode)
         self.observation_space = self.episodes.observation.space
         self.action_space = action_space()
-        self._everyone = torch.zeros(1, dtype=torch.int64)
+        self._everyone = torch.zeros(1, dtype=torch.int64, device="cpu")  # the env's tensors live on the CPU
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         """Start an episode; ``seed`` reseeds the stream, ``options={"start": ...}`` places the toy this once."""

@@ -34,12 +34,18 @@ def as_motor(action: object, shape: tuple[int, ...], ignored: np.ndarray | None 
     their values need not be finite.
 
     Raises:
-        ValueError: on a wrong shape, a non-numeric value or a value that is not finite.
+        ValueError: on a wrong shape, values that are not real numbers (strings, complex, flags, objects) or a value
+            that is not finite.
     """
+    if isinstance(action, torch.Tensor):
+        action = action.detach().cpu().numpy()
     try:
-        array = np.asarray(action, dtype=np.float64)  # checked before float32, which would make 1e39 infinite
+        raw = np.asarray(action)
     except (TypeError, ValueError):
         raise ValueError(f"action: expected numbers of shape {shape}, got {action!r}") from None
+    if raw.dtype.kind not in "iuf":  # "0.5" and True would be read as numbers, 1j as its real part
+        raise ValueError(f"action: expected real numbers (integers or floats) of shape {shape}, got dtype {raw.dtype}")
+    array = raw.astype(np.float64)  # checked before float32, which would make 1e39 infinite
     if array.shape != shape:
         raise ValueError(f"action: expected shape {shape} (the 9 DMP parameters in [-1, 1]), got {array.shape}")
     finite = np.isfinite(array)
@@ -115,7 +121,7 @@ class Episodes:
         """N environments, not yet seeded or reset."""
 
         def counts() -> torch.Tensor:
-            return torch.zeros(num, dtype=torch.int64)
+            return torch.zeros(num, dtype=torch.int64, device="cpu")
 
         return Episodes(
             config=config,
@@ -124,14 +130,14 @@ class Episodes:
             observation=observation,
             max_movements=max_movements,
             seeds=counts(),
-            seeded=torch.zeros(num, dtype=torch.bool),
+            seeded=torch.zeros(num, dtype=torch.bool, device="cpu"),
             resets=counts(),
             movements=counts(),
             steps=counts(),
-            context=torch.zeros(num, 2, dtype=DTYPE),
-            sensory=torch.zeros(num, spaces.SENSORY_DIM, dtype=DTYPE),
-            last_motor=torch.zeros(num, spaces.MOTOR_DIM, dtype=DTYPE),
-            last_context=torch.zeros(num, 2, dtype=DTYPE),
+            context=torch.zeros(num, 2, dtype=DTYPE, device="cpu"),
+            sensory=torch.zeros(num, spaces.SENSORY_DIM, dtype=DTYPE, device="cpu"),
+            last_motor=torch.zeros(num, spaces.MOTOR_DIM, dtype=DTYPE, device="cpu"),
+            last_context=torch.zeros(num, 2, dtype=DTYPE, device="cpu"),
             last_counter=counts(),
         )
 
@@ -215,24 +221,32 @@ class Episodes:
         return plots.scene_image(outcome, 0, -1, self.config, size)
 
 
+MAX_MOVEMENTS = 200
+"""The environments' movements per episode before truncation by default: phase 2's attempts per problem."""
+NO_LIMIT = 2**63 - 1
+"""``max_movements`` for None: the episodes are never truncated by the environment itself (a ``TimeLimit`` may)."""
+
+
 def make_episodes(
     num: int,
     task: Task | str,
     start: Start | str,
     observation: Observation | str,
-    max_movements: int,
+    max_movements: int | None,
     profile: Profile | str,
     config: EnvConfig | None,
 ) -> Episodes:
     """Validated :class:`Episodes` from the environments' constructor arguments.
 
     Raises:
-        ValueError: for an unknown task, start, observation or profile, a ``max_movements`` not in [1, 2**63), or a
-            ``config`` that is not an :class:`~torchtool.config.EnvConfig`.
+        ValueError: for an unknown task, start, observation or profile, a ``max_movements`` neither in [1, 2**63)
+            nor None, or a ``config`` that is not an :class:`~torchtool.config.EnvConfig`.
     """
+    if max_movements is None:
+        max_movements = NO_LIMIT
     if not is_integer(max_movements) or not 1 <= max_movements < 2**63:
         raise ValueError(
-            f"max_movements: expected a positive integer below 2**63 (the episodes' int64 step counts), got "
+            f"max_movements: expected a positive integer below 2**63 (the episodes' int64 step counts) or None, got "
             f"{max_movements!r}"
         )
     if config is None:

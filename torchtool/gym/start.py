@@ -31,4 +31,4 @@ class Start(enum.Enum):
         if self is Start.PHASE1:
             return reset_context(streams, counter, config, dtype)
         (position,) = [p.position for p in PAPER_PROBLEMS if p.name == self.value]
-        return torch.tensor(position, dtype=dtype).expand(streams.num_agents, 2).clone()
+        return torch.tensor(position, dtype=dtype, device="cpu").expand(streams.num_agents, 2).clone()

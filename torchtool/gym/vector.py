@@ -26,7 +26,7 @@ from gymnasium.vector.utils import batch_space
 from torchtool import spaces
 from torchtool.config import DEFAULT_PROFILE, EnvConfig, Profile, is_integer, parse_enum
 from torchtool.gym.env import RENDER_MODES, Playgrounds, action_space, is_seed
-from torchtool.gym.episodes import as_motor, reset_start
+from torchtool.gym.episodes import MAX_MOVEMENTS, as_motor, reset_start
 from torchtool.gym.observation import Observation
 from torchtool.gym.start import Start
 from torchtool.gym.task import Task
@@ -51,8 +51,10 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
     Args:
         num_envs: the number of sub-environments N.
         task, start, observation, max_movements, profile, config, render_mode: as :class:`ToolUseEnv`'s.
-        max_episode_steps: if given, episodes are truncated after ``min(max_movements, max_episode_steps)``
-            movements: what :func:`gymnasium.make`'s ``TimeLimit`` does for a single environment.
+        max_episode_steps: if given (:func:`gymnasium.make_vec` gives the registered 200 or the caller's), episodes
+            are truncated after ``max_episode_steps`` movements, or ``min(max_movements, max_episode_steps)`` where
+            ``max_movements`` is given too: what :func:`gymnasium.make`'s ``TimeLimit`` does for a single
+            environment.
         autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or ``DISABLED`` (or their values).
 
     Raises:
@@ -66,7 +68,7 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
         *,
         start: Start | str = Start.PHASE1,
         observation: Observation | str = Observation.CONTEXT,
-        max_movements: int = 200,
+        max_movements: int | None = MAX_MOVEMENTS,
         max_episode_steps: int | None = None,
         profile: Profile | str = DEFAULT_PROFILE,
         config: EnvConfig | None = None,
@@ -78,7 +80,9 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
         if max_episode_steps is not None:
             if not is_integer(max_episode_steps) or max_episode_steps < 1:
                 raise ValueError(f"max_episode_steps: expected a positive integer or None, got {max_episode_steps!r}")
-            if is_integer(max_movements):
+            if max_movements is None:
+                max_movements = int(max_episode_steps)
+            elif is_integer(max_movements):
                 max_movements = min(int(max_movements), int(max_episode_steps))
         self.num_envs = int(num_envs)
         self._set_up(self.num_envs, task, start, observation, max_movements, profile, config, render_mode)
@@ -89,7 +93,6 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
         self.single_action_space = action_space()
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._ended = np.zeros(self.num_envs, dtype=np.bool_)
-        self._all = torch.arange(self.num_envs)
 
     def _seeds(self, seed: int | list[int | None] | None) -> list[int | None]:
         if seed is None:
@@ -135,11 +138,11 @@ class ToolUseVectorEnv(Playgrounds, VectorEnv):
         rows = np.flatnonzero(mask)
         explicit = [int(i) for i in rows if seeds[i] is not None]
         if explicit:
-            self.episodes.seed_(torch.tensor(explicit), [seeds[i] for i in explicit])
+            self.episodes.seed_(torch.tensor(explicit, device="cpu"), [seeds[i] for i in explicit])
         fresh = [int(i) for i in rows if seeds[i] is None and not bool(self.episodes.seeded[i])]
         if fresh:
             drawn = self.np_random.integers(0, 2**63 - 1, len(fresh))
-            self.episodes.seed_(torch.tensor(fresh), [int(s) for s in drawn])
+            self.episodes.seed_(torch.tensor(fresh, device="cpu"), [int(s) for s in drawn])
         self.episodes.reset_(torch.from_numpy(rows), start)
         self._ended[rows] = False
         return self.episodes.observe(), {}
