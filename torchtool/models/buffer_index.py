@@ -39,7 +39,7 @@ Index = TypeVar("Index", bound=BufferIndex)
 
 
 class IndexKind(enum.Enum):
-    """A kind of index that a state part's buffer declares it gets (``state_part.buffer(indexes=...)``).
+    """A kind of index that a searched buffer gets beside it, as ``AgentState.indexed_buffers`` declares.
 
     The searches make them (``neighbours``): the declaration is what ``footprint`` counts before a run, and a test
     checks that the searches of a run make exactly the declared ones.
