@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from torchtool import speed
@@ -16,7 +17,8 @@ def test_estimate_is_the_work_at_the_measured_rates_shared_by_the_cores():
     for cores in (float("nan"), 1.5, "2"):  # NaN passed the old check (every comparison with NaN is False)
         with pytest.raises(ValueError, match="cores: expected a positive count"):
             speed.estimate_seconds(1.0, 1.0, cores=cores)
-    for work in (float("nan"), -1.0, float("inf")):
+    assert speed.estimate_seconds(np.int64(10_000), np.float64(0.0), cores=np.int64(1)) == 1.0  # numpy's numbers
+    for work in (float("nan"), -1.0, float("inf"), True):
         with pytest.raises(ValueError, match="phase2_attempts: expected a finite count of at least 0"):
             speed.estimate_seconds(1.0, work)
 

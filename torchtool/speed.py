@@ -19,6 +19,7 @@ On a loaded machine the rates are much lower. The same default run on this proje
 from __future__ import annotations
 
 import math
+import numbers
 
 from torchtool.rng import is_integer
 
@@ -39,6 +40,7 @@ def estimate_seconds(phase1_agent_iterations: float, phase2_attempts: float, cor
     if not is_integer(cores) or cores < 1:
         raise ValueError(f"cores: expected a positive count, got {cores!r}")
     for name, work in (("phase1_agent_iterations", phase1_agent_iterations), ("phase2_attempts", phase2_attempts)):
-        if not (isinstance(work, int | float) and math.isfinite(work) and work >= 0):  # NaN fails every comparison
+        real = isinstance(work, numbers.Real) and not isinstance(work, bool)  # numpy's numbers too
+        if not (real and math.isfinite(work) and work >= 0):  # NaN fails every comparison
             raise ValueError(f"{name}: expected a finite count of at least 0, got {work!r}")
     return (phase1_agent_iterations / PHASE1_RATE_PER_CORE + phase2_attempts / PHASE2_RATE_PER_CORE) / cores
