@@ -211,24 +211,12 @@ def seed_int(text: str) -> int:
 
 def positive_int(text: str) -> int:
     """An argparse type: a positive integer."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+    return _int_within(text, 1, None, "a positive integer")
 
 
 def non_negative_int(text: str) -> int:
     """An argparse type: an integer >= 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
+    return _int_within(text, 0, None, "a non-negative integer")
 
 
 MOST_ITERATIONS = MOVEMENT_LIMIT - ProtocolConfig().bootstrap
@@ -239,29 +227,36 @@ MOST_ATTEMPTS = PHASE2_LEVEL_STRIDE // len(PAPER_PROBLEMS)
 (:data:`torchtool.config.PHASE2_LEVEL_STRIDE` phase-2 movements per level)."""
 
 
+_MOVEMENTS_RANGE = "the draw counters' range: 2**38 movements with the bootstrap"
+
+
 def iterations_int(text: str) -> int:
     """An argparse type: a number of phase-1 iterations, an integer in [0, :data:`MOST_ITERATIONS`]."""
-    return _int_within(text, 0, MOST_ITERATIONS, "the draw counters' range: 2**38 movements with the bootstrap")
+    return _int_within(text, 0, MOST_ITERATIONS, f"an integer in [0, {MOST_ITERATIONS}]", _MOVEMENTS_RANGE)
 
 
 def level_int(text: str) -> int:
     """An argparse type: an experience level, an integer in [1, :data:`MOST_ITERATIONS`]."""
-    return _int_within(text, 1, MOST_ITERATIONS, "the draw counters' range: 2**38 movements with the bootstrap")
+    return _int_within(text, 1, MOST_ITERATIONS, f"an integer in [1, {MOST_ITERATIONS}]", _MOVEMENTS_RANGE)
 
 
 def attempts_int(text: str) -> int:
     """An argparse type: attempts per phase-2 problem, an integer in [1, :data:`MOST_ATTEMPTS`]."""
-    return _int_within(text, 1, MOST_ATTEMPTS, "the draw counters' range: 2**24 phase-2 movements per level")
+    why = "the draw counters' range: 2**24 phase-2 movements per level"
+    return _int_within(text, 1, MOST_ATTEMPTS, f"an integer in [1, {MOST_ATTEMPTS}]", why)
 
 
-def _int_within(text: str, low: int, high: int, why: str) -> int:
+def _int_within(text: str, low: int, high: int | None, what: str, why: str = "") -> int:
+    """``text`` as an integer in [low, high] (None: no upper bound), else the argparse error "expected ``what``" (with
+    ``why`` for a value above ``high``)."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {high}], got {text!r}") from None
-    if not low <= value <= high:
-        bound = f" ({why})" if value > high else ""
-        raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {high}]{bound}, got {value}")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    above = high is not None and value > high
+    if value < low or above:
+        bound = f" ({why})" if above and why else ""
+        raise argparse.ArgumentTypeError(f"expected {what}{bound}, got {value}")
     return value
 
 

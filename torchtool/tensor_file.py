@@ -84,6 +84,11 @@ def _check(tensors: dict[str, torch.Tensor]) -> None:
             raise ValueError(f"tensor file: {name} is {tensor.layout}, expected a dense (strided) tensor")
 
 
+def _in_place(tensor: torch.Tensor) -> bool:
+    """Whether ``tensor``'s bytes are written from its own memory: contiguous on the CPU (else copied in slabs)."""
+    return tensor.device.type == "cpu" and tensor.is_contiguous()
+
+
 def _pieces(tensor: torch.Tensor, scratch: torch.Tensor):
     """The tensor's bytes, row-major, as CPU uint8 pieces.
 
@@ -94,7 +99,7 @@ def _pieces(tensor: torch.Tensor, scratch: torch.Tensor):
     tensor = tensor.detach()
     if tensor.numel() == 0:
         return
-    if tensor.device.type == "cpu" and tensor.is_contiguous():  # packed row-major from its offset, whatever its strides
+    if _in_place(tensor):  # packed row-major from its offset, whatever its strides (a one-element view's)
         yield tensor.as_strided((tensor.numel(),), (1,)).view(torch.uint8)
         return
     if tensor.dim() == 0:
@@ -117,7 +122,7 @@ def _scratch_bytes(tensors: dict[str, torch.Tensor]) -> int:
 
     :data:`SLAB_BYTES`, or less where no tensor to copy needs as much, and at least one element of each.
     """
-    copied = [t for t in tensors.values() if t.numel() and not (t.device.type == "cpu" and t.is_contiguous())]
+    copied = [t for t in tensors.values() if t.numel() and not _in_place(t)]
     return max((max(t.element_size(), min(SLAB_BYTES, t.numel() * t.element_size())) for t in copied), default=0)
 
 
@@ -128,8 +133,10 @@ def write(tensors: dict[str, torch.Tensor], path: str | os.PathLike) -> str:
     atomic: ``files.write_atomic``, or a temporary folder as ``checkpoint.save``).
 
     Raises:
-        ValueError: for a name that is not a string, a dtype safetensors has no name for, or a sparse tensor.
+        ValueError: for a name that is not a string (or has no UTF-8 form), a dtype safetensors has no name for, or
+            a sparse tensor.
         TypeError: for a value that is not a tensor.
+        RuntimeError: on a big-endian machine.
     """
     _check(tensors)
     header, names = _header(tensors)
